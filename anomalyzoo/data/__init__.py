@@ -1,0 +1,28 @@
+"""The data layer: decode, cache, label and split frames into FrameSets.
+
+``import anomalyzoo.data`` registers the sources ``cholec80``, ``saras``,
+``videos`` and ``folder`` in ``DATASETS`` (the ``data=`` config group).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from anomalyzoo.data import sources  # noqa: F401  (registers the sources)
+from anomalyzoo.data.frameset import FrameSet
+from anomalyzoo.data.sources.roots import generate_synthetic
+from anomalyzoo.registry import DATASETS
+
+
+def build_splits(data_cfg: DictConfig) -> dict[str, FrameSet]:
+    """``{"train", "calib", "test"}`` FrameSets of the source ``data_cfg.name``."""
+    return DATASETS.get(data_cfg.name)(data_cfg).load()
+
+
+def generate_dataset(data_cfg: DictConfig, root: str | Path) -> Path:
+    """Write the synthetic copy of ``data_cfg.name``'s layout to ``root`` (task=generate)."""
+    return generate_synthetic(data_cfg, data_cfg.name, Path(root).expanduser())
+
+
+__all__ = ["FrameSet", "build_splits", "generate_dataset"]

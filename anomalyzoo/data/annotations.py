@@ -1,0 +1,165 @@
+"""Parsers for anomalies.csv and the Cholec80 phase / tool files.
+
+Every parse error names the file and line. Cholec80 phases are mapped by
+name, never by integer, because public loaders disagree on the phase order.
+"""
+from __future__ import annotations
+
+import csv
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from anomalyzoo.data.frameset import NORMAL
+from anomalyzoo.errors import AnomalyzooError
+
+ANOMALIES_HEADER = ("video", "start_frame", "end_frame", "type")
+BUILTIN_ANOMALY_TYPES = ("bleeding", "smoke", "camera_out", "blocked_view", "defocus")
+CHOLEC80_PHASES = ("Preparation", "CalotTriangleDissection", "ClippingCutting",
+                   "GallbladderDissection", "GallbladderPackaging", "CleaningCoagulation",
+                   "GallbladderRetraction")
+CHOLEC80_TOOLS = ("Grasper", "Bipolar", "Hook", "Scissors", "Clipper", "Irrigator",
+                  "SpecimenBag")
+
+
+@dataclass(frozen=True)
+class AnomalySpan:
+    video: str
+    start: int        # first anomalous frame, native rate
+    end: int          # last anomalous frame (inclusive)
+    type: str
+    path: Path        # the csv and line it came from, for later errors
+    line: int
+
+
+def _int(text: str, what: str, path: Path, line: int) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise AnomalyzooError(f"{what} must be an integer, got {text!r}",
+                              path=path, line=line) from None
+
+
+def read_anomalies(path: Path) -> list[AnomalySpan]:
+    """Parse ``video,start_frame,end_frame,type`` rows (inclusive intervals)."""
+    path = Path(path)
+    if not path.is_file():
+        raise AnomalyzooError("anomaly label file does not exist", path=path)
+    spans = []
+    with path.open(newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header is None or tuple(h.strip() for h in header) != ANOMALIES_HEADER:
+            raise AnomalyzooError(f"header must be exactly '{','.join(ANOMALIES_HEADER)}', "
+                                  f"got {','.join(header or [])!r}", path=path, line=1)
+        for row in reader:
+            line = reader.line_num
+            if not any(cell.strip() for cell in row):
+                continue
+            if len(row) != len(ANOMALIES_HEADER):
+                raise AnomalyzooError(f"expected 4 comma-separated fields, got {len(row)}: "
+                                      f"{','.join(row)!r}", path=path, line=line)
+            video, start, end, kind = (cell.strip() for cell in row)
+            start = _int(start, "start_frame", path, line)
+            end = _int(end, "end_frame", path, line)
+            if not video or not kind:
+                raise AnomalyzooError("video and type must not be empty", path=path, line=line)
+            if kind == NORMAL:
+                raise AnomalyzooError(f"type '{NORMAL}' is reserved for normal frames",
+                                      path=path, line=line)
+            if start < 0 or start > end:
+                raise AnomalyzooError(f"need 0 <= start_frame <= end_frame, got "
+                                      f"{start} > {end}" if start > end else
+                                      f"start_frame must be >= 0, got {start}",
+                                      path=path, line=line)
+            spans.append(AnomalySpan(video, start, end, kind, path, line))
+    return spans
+
+
+def check_spans(spans: list[AnomalySpan], known_videos: Iterable[str],
+                frame_counts: dict[str, int]) -> None:
+    """Every span names a known video and ends inside it (where its length is known)."""
+    known = set(known_videos)
+    for s in spans:
+        if s.video not in known:
+            raise AnomalyzooError(f"video '{s.video}' is not in the dataset (known: "
+                                  f"{', '.join(sorted(known))})", path=s.path, line=s.line)
+        count = frame_counts.get(s.video)
+        if count is not None and s.end >= count:
+            raise AnomalyzooError(f"end_frame {s.end} is past the end of video '{s.video}' "
+                                  f"({count} frames, last index {count - 1})",
+                                  path=s.path, line=s.line)
+
+
+def label_frames(spans: list[AnomalySpan], video: str,
+                 frame_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame labels (int64 0/1) and types for one video's kept frames."""
+    labels = np.zeros(len(frame_index), dtype=np.int64)
+    types = np.full(len(frame_index), NORMAL, dtype=object)
+    for s in spans:
+        if s.video == video:
+            inside = (frame_index >= s.start) & (frame_index <= s.end)
+            labels[inside] = 1
+            types[inside] = s.type
+    return labels, types.astype(str)
+
+
+def _read_table(path: Path, header: tuple[str, ...]) -> list[tuple[int, list[str]]]:
+    """Whitespace-separated rows of a Cholec80 label file, header checked."""
+    path = Path(path)
+    lines = path.read_text(encoding="utf-8").splitlines()
+    if not lines or tuple(lines[0].split()) != header:
+        raise AnomalyzooError(f"header must be {'<TAB>'.join(header)!r}, got "
+                              f"{(lines[0] if lines else '')!r}", path=path, line=1)
+    rows = []
+    for number, text in enumerate(lines[1:], start=2):
+        fields = text.split()
+        if not fields:
+            continue
+        if len(fields) != len(header):
+            raise AnomalyzooError(f"expected {len(header)} fields, got {len(fields)}: "
+                                  f"{text!r}", path=path, line=number)
+        rows.append((number, fields))
+    return rows
+
+
+def read_phases(path: Path) -> np.ndarray:
+    """Phase name per native frame from ``videoNN-phase.txt``."""
+    phases = []
+    for line, (frame, phase) in _read_table(path, ("Frame", "Phase")):
+        if _int(frame, "Frame", path, line) != len(phases):
+            raise AnomalyzooError(f"expected Frame {len(phases)} (one row per frame from 0), "
+                                  f"got {frame}", path=path, line=line)
+        if phase not in CHOLEC80_PHASES:
+            raise AnomalyzooError(f"unknown phase {phase!r}; known: "
+                                  f"{', '.join(CHOLEC80_PHASES)}", path=path, line=line)
+        phases.append(phase)
+    return np.asarray(phases, dtype=str)
+
+
+def read_tools(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(frame int64 [K], presence uint8 [K, 7])`` from ``videoNN-tool.txt``."""
+    frames, presence = [], []
+    for line, fields in _read_table(path, ("Frame", *CHOLEC80_TOOLS)):
+        frames.append(_int(fields[0], "Frame", path, line))
+        values = [_int(v, "tool presence", path, line) for v in fields[1:]]
+        if any(v not in (0, 1) for v in values):
+            raise AnomalyzooError(f"tool presence must be 0 or 1, got {fields[1:]}",
+                                  path=path, line=line)
+        presence.append(values)
+    return (np.asarray(frames, dtype=np.int64),
+            np.asarray(presence, dtype=np.uint8).reshape(-1, len(CHOLEC80_TOOLS)))
+
+
+def truncate_to_video(n_rows: int, n_frames: int, path: Path) -> int:
+    """Real Cholec80 label files and decoded videos differ by a frame or so:
+    keep the shorter length and warn how many rows/frames were dropped."""
+    if n_rows != n_frames:
+        dropped = abs(n_rows - n_frames)
+        what = "label rows" if n_rows > n_frames else "trailing video frames"
+        warnings.warn(f"{path}: {n_rows} label rows but the video has {n_frames} frames; "
+                      f"dropped {dropped} {what}", stacklevel=2)
+    return min(n_rows, n_frames)

@@ -1,0 +1,150 @@
+"""On-disk uint8 frame cache: decode and resize once, memory-map ever after.
+
+An entry is ``<name>.npy`` (frames, uint8 RGB ``[N, S, S, 3]``) plus
+``<name>.json`` (the native index of each kept frame). The name carries a hash of
+the source files' identity (resolved path, size, mtime_ns), the image size, the
+stride and CACHE_VERSION, so an edited video or a new size/stride never hits a
+stale entry.
+
+Writes are atomic: frames stream into a temp file in the cache dir, the json is
+written next, and only then is the temp file renamed onto ``<name>.npy``. A
+reader only ever opens ``<name>.npy``, so a crash mid-write leaves a stray temp
+file that is never read, never a half-written cache.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import struct
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import cv2
+import numpy as np
+
+from anomalyzoo.data import video as video_io
+from anomalyzoo.data.preprocess import preprocess_frame
+from anomalyzoo.errors import AnomalyzooError
+
+log = logging.getLogger(__name__)
+
+CACHE_VERSION = 1   # bump when preprocessing changes, so old entries are not reused
+_HEADER_BYTES = 128  # fixed .npy header length: rewritable in place once N is known
+
+
+@dataclass(frozen=True)
+class CachedFrames:
+    frames: np.ndarray        # read-only memmap, uint8 RGB [N, S, S, 3]
+    frame_index: np.ndarray   # int64 [N], native index of each kept frame
+
+
+def file_identity(path: Path) -> list:
+    st = path.stat()
+    return [str(path.resolve()), st.st_size, st.st_mtime_ns]
+
+
+def _npy_header(n: int, size: int) -> bytes:
+    """A format-1.0 .npy header padded to a fixed length.
+
+    Fixed length lets frames stream to disk before their count is known: the
+    header is rewritten at the end without moving the data.
+    """
+    desc = {"descr": "|u1", "fortran_order": False, "shape": (n, size, size, 3)}
+    body = repr(desc).encode("latin1")
+    body = body.ljust(_HEADER_BYTES - 10 - 1) + b"\n"
+    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(body)) + body
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class FrameCache:
+    """Decoded frames of videos / image lists at one image size and stride."""
+
+    def __init__(self, cache_dir: str | Path, image_size: int, stride: int):
+        self.dir = Path(cache_dir).expanduser() / "frames"
+        self.image_size = int(image_size)
+        self.stride = int(stride)
+
+    def video(self, path: Path) -> CachedFrames:
+        """Every ``stride``-th frame of one video, decoded on the first call only."""
+        path = Path(path)
+        key = {"video": file_identity(path), "stride": self.stride}
+
+        def decode() -> Iterator[tuple[int, np.ndarray]]:
+            for index, bgr in video_io.iter_frames(path, self.stride):
+                yield index, preprocess_frame(bgr, self.image_size)
+
+        return self._get_or_build(path.stem, key, decode)
+
+    def images(self, paths: list[Path], indices: Iterable[int], name: str) -> CachedFrames:
+        """One entry for a list of image files; ``indices`` become its frame_index."""
+        key = {"images": [file_identity(p) for p in paths]}
+        indices = list(indices)
+
+        def decode() -> Iterator[tuple[int, np.ndarray]]:
+            for index, path in zip(indices, paths):
+                bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+                if bgr is None:
+                    raise AnomalyzooError("cannot read image (corrupt or unsupported)",
+                                          path=path)
+                yield index, preprocess_frame(bgr, self.image_size)
+
+        return self._get_or_build(name, key, decode)
+
+    def entry_path(self, stem: str, key: dict) -> Path:
+        key = {**key, "size": self.image_size, "version": CACHE_VERSION}
+        digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+        return self.dir / f"{stem}-{self.image_size}px-s{self.stride}-{digest}.npy"
+
+    def _get_or_build(self, stem: str, key: dict, decode) -> CachedFrames:
+        npy = self.entry_path(stem, key)
+        cached = self._read(npy)
+        if cached is None:
+            log.info("frame cache: decoding %s -> %s", stem, npy)
+            self._build(npy, decode())
+            cached = self._read(npy)
+        return cached
+
+    @staticmethod
+    def _read(npy: Path) -> CachedFrames | None:
+        meta = npy.with_suffix(".json")
+        if not (npy.is_file() and meta.is_file()):
+            return None
+        frames = np.load(npy, mmap_mode="r")
+        frame_index = np.asarray(json.loads(meta.read_text())["frame_index"], dtype=np.int64)
+        if len(frame_index) != len(frames):
+            return None  # json from a different build attempt: rebuild both
+        return CachedFrames(frames, frame_index)
+
+    def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray]]) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=f".{npy.name}.", suffix=".tmp")
+        try:
+            indices: list[int] = []
+            with os.fdopen(fd, "wb") as f:
+                f.write(_npy_header(0, self.image_size))
+                for index, rgb in frames:
+                    f.write(np.ascontiguousarray(rgb, dtype=np.uint8).tobytes())
+                    indices.append(int(index))
+                f.seek(0)
+                f.write(_npy_header(len(indices), self.image_size))
+                f.flush()
+                os.fsync(f.fileno())
+            _write_atomic(npy.with_suffix(".json"), json.dumps({"frame_index": indices}).encode())
+            os.replace(tmp, npy)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise

@@ -1,0 +1,70 @@
+"""FrameSet: the one dataset type every source produces and every model consumes.
+
+Frames are stored as uint8 RGB ``[N, H, W, 3]`` (usually a read-only memmap
+from the frame cache); labels and provenance live in parallel arrays so that
+per-type metrics and error-over-time plots never need to touch pixels.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+NORMAL = "normal"  # the anomaly type of a normal frame
+
+
+@dataclass
+class FrameSet(Dataset):
+    frames: np.ndarray                  # uint8 [N, H, W, 3], RGB
+    labels: np.ndarray                  # int64 [N], 1 = anomalous
+    types: np.ndarray                   # str  [N], NORMAL or the anomaly type
+    videos: np.ndarray                  # str  [N], video id
+    frame_index: np.ndarray             # int64 [N], frame index at native rate
+    fps: dict[str, float] = field(default_factory=dict)  # video id -> native fps
+
+    def __post_init__(self) -> None:
+        n = len(self.frames)
+        for name in ("labels", "types", "videos", "frame_index"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"FrameSet.{name} has {len(getattr(self, name))} rows, "
+                                 f"frames has {n}")
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int) -> dict:
+        img = torch.from_numpy(np.ascontiguousarray(self.frames[i])).permute(2, 0, 1)
+        return {
+            "image": img.float().div_(255.0),
+            "label": int(self.labels[i]),
+            "type": str(self.types[i]),
+            "video": str(self.videos[i]),
+            "frame": int(self.frame_index[i]),
+        }
+
+    def subset(self, mask: np.ndarray) -> "FrameSet":
+        idx = np.flatnonzero(mask)
+        return FrameSet(self.frames[idx], self.labels[idx], self.types[idx],
+                        self.videos[idx], self.frame_index[idx], dict(self.fps))
+
+    @property
+    def image_size(self) -> int:
+        return int(self.frames.shape[1])
+
+    @staticmethod
+    def concat(parts: list["FrameSet"]) -> "FrameSet":
+        if not parts:
+            raise ValueError("FrameSet.concat needs at least one part")
+        fps: dict[str, float] = {}
+        for p in parts:
+            fps.update(p.fps)
+        return FrameSet(
+            np.concatenate([p.frames for p in parts]),
+            np.concatenate([p.labels for p in parts]),
+            np.concatenate([p.types for p in parts]),
+            np.concatenate([p.videos for p in parts]),
+            np.concatenate([p.frame_index for p in parts]),
+            fps,
+        )

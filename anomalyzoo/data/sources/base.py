@@ -1,0 +1,152 @@
+"""The flow every video source shares: validate everything, then decode, then split.
+
+A source's ``plan()`` does all the checking (paths, CSVs, probing each video) and
+returns a VideoPlan. Nothing is decoded until the whole plan is valid, so bad
+input fails in seconds, before any training, and leaves the disk untouched.
+"""
+from __future__ import annotations
+
+import itertools
+import logging
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from anomalyzoo.data.annotations import AnomalySpan, label_frames, read_anomalies
+from anomalyzoo.data.cache import FrameCache
+from anomalyzoo.data.frameset import FrameSet
+from anomalyzoo.data.video import VideoInfo
+from anomalyzoo.errors import AnomalyzooError
+
+log = logging.getLogger(__name__)
+
+SPLITS = ("train", "calib", "test")
+
+
+def config_value(cfg: DictConfig, key: str, default: Any = None, required: bool = True) -> Any:
+    """``cfg[key]``; a missing (``???``) or unresolvable value is a user error naming the key."""
+    try:
+        value = None if OmegaConf.is_missing(cfg, key) else cfg.get(key, default)
+    except OmegaConfBaseException as exc:
+        raise AnomalyzooError(f"cannot resolve this setting: {exc}", key=f"data.{key}") from None
+    if value is None and required:
+        raise AnomalyzooError("this setting is required", key=f"data.{key}")
+    return value
+
+
+def id_list(value: Any, key: str) -> list[str] | None:
+    """A YAML list of video ids (or one id); ``None`` means 'use the default'."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, (list, tuple, ListConfig)):
+        return [str(v) for v in value]
+    raise AnomalyzooError(f"expected a list of video ids, got {value!r}", key=key)
+
+
+def read_anomalies_if_present(root: Path, name: str) -> list[AnomalySpan]:
+    path = root / "anomalies.csv"
+    if not path.is_file():
+        log.warning("data=%s: %s not found -> every frame is labelled normal", name, path)
+        return []
+    return read_anomalies(path)
+
+
+def list_videos(folder: Path) -> dict[str, Path]:
+    if not folder.is_dir():
+        raise AnomalyzooError("folder of the dataset layout is missing", path=folder)
+    return {p.stem: p for p in sorted(folder.glob("*.mp4"))}
+
+
+def check_splits(splits: dict[str, list[str]], known: Iterable[str], key: str) -> None:
+    """Every id exists, no video is in two splits, and there is something to train on."""
+    known = set(known)
+    for name, ids in splits.items():
+        unknown = sorted(set(ids) - known)
+        if unknown:
+            raise AnomalyzooError(f"unknown video(s) {', '.join(unknown)}; available: "
+                                  f"{', '.join(sorted(known))}", key=f"{key}.{name}")
+    for a, b in itertools.combinations(splits, 2):
+        both = sorted(set(splits[a]) & set(splits[b]))
+        if both:
+            raise AnomalyzooError(f"video(s) {', '.join(both)} are in both '{a}' and '{b}'; "
+                                  f"splits must not share videos", key=key)
+    if not splits["train"]:
+        raise AnomalyzooError("the train split has no videos", key=f"{key}.train")
+
+
+def frame_cache(cfg: DictConfig) -> FrameCache:
+    """The cache for this config's ``image_size`` and ``stride``, both checked."""
+    image_size = int(config_value(cfg, "image_size"))
+    stride = int(config_value(cfg, "stride", 1))
+    if image_size < 1:
+        raise AnomalyzooError(f"must be >= 1, got {image_size}", key="data.image_size")
+    if stride < 1:
+        raise AnomalyzooError(f"must be >= 1, got {stride}", key="data.stride")
+    return FrameCache(config_value(cfg, "cache_dir"), image_size, stride)
+
+
+def empty_frameset(image_size: int) -> FrameSet:
+    return FrameSet(np.zeros((0, image_size, image_size, 3), np.uint8),
+                    np.zeros(0, np.int64), np.zeros(0, str), np.zeros(0, str),
+                    np.zeros(0, np.int64))
+
+
+def join(parts: list[FrameSet], image_size: int) -> FrameSet:
+    """Concatenate, keeping a lone part as is so its frames stay memory-mapped."""
+    if not parts:
+        return empty_frameset(image_size)
+    return parts[0] if len(parts) == 1 else FrameSet.concat(parts)
+
+
+def normal_only(fs: FrameSet) -> FrameSet:
+    normal = fs.labels == 0
+    return fs if normal.all() else fs.subset(normal)
+
+
+@dataclass
+class VideoPlan:
+    infos: dict[str, VideoInfo]      # every video some split uses, probed
+    splits: dict[str, list[str]]     # split name -> video ids
+    spans: list[AnomalySpan]         # already checked against the videos
+    lengths: dict[str, int]          # usable native frames per video (label truncation)
+
+
+def video_frameset(cache: FrameCache, video: str, info: VideoInfo, length: int,
+                   spans: list[AnomalySpan]) -> FrameSet:
+    cached = cache.video(info.path)
+    kept = int(np.searchsorted(cached.frame_index, length))  # frame_index is increasing
+    frame_index = cached.frame_index[:kept]
+    labels, types = label_frames(spans, video, frame_index)
+    return FrameSet(cached.frames[:kept], labels, types, np.full(kept, video),
+                    frame_index, {video: info.fps})
+
+
+class VideoSource(ABC):
+    """Base of sources made of videos; subclasses implement ``plan()``."""
+
+    def __init__(self, cfg: DictConfig):
+        self.cfg = cfg
+        self.cache = frame_cache(cfg)
+        self.image_size = self.cache.image_size
+
+    @abstractmethod
+    def plan(self) -> VideoPlan:
+        """Validate every input and say which video goes where; decode nothing."""
+
+    def load(self) -> dict[str, FrameSet]:
+        plan = self.plan()
+        per_video = {v: video_frameset(self.cache, v, plan.infos[v], plan.lengths[v], plan.spans)
+                     for ids in plan.splits.values() for v in ids}
+        # train and calib hold normal frames only; test keeps every frame with its label
+        return {
+            "train": join([normal_only(per_video[v]) for v in plan.splits["train"]], self.image_size),
+            "calib": join([normal_only(per_video[v]) for v in plan.splits["calib"]], self.image_size),
+            "test": join([per_video[v] for v in plan.splits["test"]], self.image_size),
+        }

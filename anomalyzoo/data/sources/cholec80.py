@@ -1,0 +1,68 @@
+"""``data=cholec80``: the distributed Cholec80 layout plus an ``anomalies.csv``.
+
+    <root>/videos/videoNN.mp4
+    <root>/phase_annotations/videoNN-phase.txt   optional; validated when present
+    <root>/tool_annotations/videoNN-tool.txt     optional; validated when present
+    <root>/anomalies.csv                          optional; without it every frame is normal
+"""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from anomalyzoo.data import annotations, video
+from anomalyzoo.data.sources.base import (SPLITS, VideoPlan, VideoSource, check_splits, id_list,
+                                          list_videos, read_anomalies_if_present)
+from anomalyzoo.data.sources.roots import resolve_root
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.registry import DATASETS
+
+@DATASETS.register("cholec80")
+class Cholec80(VideoSource):
+    """After ``load()``, ``phases`` (phase name per native frame) and ``tools``
+    (``(frame, presence[K, 7])``) hold each used video's surgical labels, already
+    truncated to the video; FrameSet itself carries only the anomaly labels."""
+
+    def __init__(self, cfg):
+        super().__init__(cfg)
+        self.phases: dict[str, np.ndarray] = {}
+        self.tools: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def plan(self) -> VideoPlan:
+        root = resolve_root(self.cfg, "cholec80")
+        paths = list_videos(root / "videos")
+        if not paths:
+            raise AnomalyzooError("no .mp4 videos found", path=root / "videos")
+        declared = self.cfg.get("splits") or {}
+        splits = {}
+        for name in SPLITS:
+            splits[name] = id_list(declared.get(name), f"data.splits.{name}")
+            if splits[name] is None:
+                raise AnomalyzooError("declare this split's video ids", key=f"data.splits.{name}")
+        check_splits(splits, paths, "data.splits")
+        infos = {v: video.probe(paths[v]) for ids in splits.values() for v in ids}
+        lengths = {v: self._read_surgical_labels(root, v, info.frame_count)
+                   for v, info in infos.items()}
+        spans = read_anomalies_if_present(root, "cholec80")
+        annotations.check_spans(spans, paths, {v: i.frame_count for v, i in infos.items()})
+        return VideoPlan(infos, splits, spans, lengths)
+
+    def _read_surgical_labels(self, root: Path, video_id: str, frame_count: int) -> int:
+        """Parse phase/tool files; returns the usable length (shorter of labels and video)."""
+        length = frame_count
+        phase_path = root / "phase_annotations" / f"{video_id}-phase.txt"
+        if phase_path.is_file():
+            phases = annotations.read_phases(phase_path)
+            length = annotations.truncate_to_video(len(phases), frame_count, phase_path)
+            self.phases[video_id] = phases[:length]
+        tool_path = root / "tool_annotations" / f"{video_id}-tool.txt"
+        if tool_path.is_file():
+            frames, presence = annotations.read_tools(tool_path)
+            inside = frames < length
+            if not inside.all():
+                warnings.warn(f"{tool_path}: dropped {int((~inside).sum())} tool rows past "
+                              f"the video's last frame {length - 1}", stacklevel=2)
+            self.tools[video_id] = (frames[inside], presence[inside])
+        return length

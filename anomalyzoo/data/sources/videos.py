@@ -1,0 +1,67 @@
+"""``data=videos``: the user's own recordings, from a list and/or glob of files.
+
+Video ids are file stems. Default splits: test = the videos named in the
+anomalies csv, calib = the last remaining video in sorted order (when at least
+one other is left to train on), train = the rest.
+"""
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+
+from anomalyzoo.data import annotations, video
+from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, config_value,
+                                          id_list)
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.registry import DATASETS
+
+
+def expand_paths(value) -> dict[str, Path]:
+    """``paths``: one entry or a list; each a file or a glob (``**`` allowed)."""
+    entries = [value] if isinstance(value, str) else [str(v) for v in value]
+    found: dict[str, Path] = {}
+    for entry in entries:
+        pattern = str(Path(entry).expanduser())
+        if glob.has_magic(pattern):
+            matches = sorted(Path(p) for p in glob.glob(pattern, recursive=True))
+            matches = [p for p in matches if p.is_file()]
+            if not matches:
+                raise AnomalyzooError(f"pattern {entry!r} matches no files", key="data.paths")
+        else:
+            matches = [Path(pattern)]
+            if not matches[0].is_file():
+                raise AnomalyzooError("video file does not exist", path=pattern, key="data.paths")
+        for p in matches:
+            if p.stem in found and found[p.stem] != p:
+                raise AnomalyzooError(f"two videos share the id '{p.stem}': {found[p.stem]} "
+                                      f"and {p}; video ids are file stems", key="data.paths")
+            found[p.stem] = p
+    if not found:
+        raise AnomalyzooError("no videos given", key="data.paths")
+    return found
+
+
+@DATASETS.register("videos")
+class Videos(VideoSource):
+    def plan(self) -> VideoPlan:
+        paths = expand_paths(config_value(self.cfg, "paths"))
+        csv_path = self.cfg.get("anomalies")
+        spans = annotations.read_anomalies(Path(str(csv_path)).expanduser()) if csv_path else []
+        annotations.check_spans(spans, paths, {})
+        declared = self.cfg.get("splits") or {}
+        train = id_list(declared.get("train"), "data.splits.train")
+        calib = id_list(declared.get("calib"), "data.splits.calib")
+        test = id_list(declared.get("test"), "data.splits.test")
+        if test is None:
+            test = sorted({s.video for s in spans})
+        if calib is None:
+            left = [v for v in sorted(paths) if v not in test and v not in (train or [])]
+            calib = left[-1:] if len(left) >= 2 or train else []
+        if train is None:
+            train = [v for v in sorted(paths) if v not in test and v not in calib]
+        splits = {"train": train, "calib": calib, "test": test}
+        check_splits(splits, paths, "data.splits")
+        infos = {v: video.probe(paths[v]) for ids in splits.values() for v in ids}
+        counts = {v: i.frame_count for v, i in infos.items()}
+        annotations.check_spans(spans, paths, counts)
+        return VideoPlan(infos, splits, spans, counts)

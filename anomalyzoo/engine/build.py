@@ -1,0 +1,38 @@
+"""Build the pieces of a run from its config: network, system, trainer settings."""
+from __future__ import annotations
+
+from omegaconf import DictConfig, OmegaConf
+
+from anomalyzoo.engine.hardware import resolve_channels_last, resolve_precision
+from anomalyzoo.engine.system import ReconstructionSystem
+from anomalyzoo.losses import build_loss
+from anomalyzoo.registry import MODELS
+from anomalyzoo.scores import build_score
+
+
+def build_network(model_cfg: DictConfig):
+    return MODELS.get(model_cfg.name)(model_cfg)
+
+
+def runtime_precision(cfg: DictConfig) -> str:
+    return resolve_precision(str(cfg.trainer.precision), str(cfg.trainer.accelerator))
+
+
+def build_system(cfg: DictConfig) -> ReconstructionSystem:
+    precision = runtime_precision(cfg)
+    optim = cfg.model.optim
+    return ReconstructionSystem(
+        build_network(cfg.model), build_loss(cfg.loss), build_score(cfg.score),
+        lr=float(optim.lr), weight_decay=float(optim.get("weight_decay", 0.0)),
+        channels_last=resolve_channels_last(cfg.fast.channels_last, precision),
+        hparams={"model": cfg.model.name, "loss": cfg.loss.name})
+
+
+def trainer_kwargs(cfg: DictConfig) -> dict:
+    kw = OmegaConf.to_container(cfg.trainer, resolve=True)
+    kw["precision"] = runtime_precision(cfg)
+    return kw
+
+
+def count_parameters(module) -> int:
+    return sum(p.numel() for p in module.parameters())

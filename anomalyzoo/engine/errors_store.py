@@ -1,0 +1,66 @@
+"""errors.npz: every per-frame error of a run, so re-evaluation needs no retraining.
+
+Layout: ``<split>/<score key>`` float arrays plus ``<split>/labels|types|videos|frames``
+for split in calib, test.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from anomalyzoo.data.frameset import FrameSet
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.files import save_npz
+
+FILENAME = "errors.npz"
+META = ("labels", "types", "videos", "frames")
+
+
+def score_key(score_cfg) -> str:
+    """``rmse`` or ``patch_max[patch=8]``: the score name plus its non-default kwargs."""
+    extra = {k: v for k, v in score_cfg.items() if k != "name"}
+    if not extra:
+        return str(score_cfg.name)
+    return f"{score_cfg.name}[{','.join(f'{k}={v}' for k, v in sorted(extra.items()))}]"
+
+
+class ErrorStore:
+    def __init__(self, arrays: dict[str, np.ndarray] | None = None):
+        self.arrays = dict(arrays or {})
+
+    def add_split(self, split: str, frames: FrameSet, errors: dict[str, np.ndarray]) -> None:
+        self.arrays[f"{split}/labels"] = frames.labels
+        self.arrays[f"{split}/types"] = frames.types.astype(str)
+        self.arrays[f"{split}/videos"] = frames.videos.astype(str)
+        self.arrays[f"{split}/frames"] = frames.frame_index
+        for key, v in errors.items():
+            self.arrays[f"{split}/{key}"] = v
+
+    def has(self, split: str, key: str) -> bool:
+        return f"{split}/{key}" in self.arrays
+
+    def errors(self, split: str, key: str) -> np.ndarray:
+        try:
+            return self.arrays[f"{split}/{key}"]
+        except KeyError:
+            raise AnomalyzooError(f"no stored '{key}' errors for split '{split}'; stored: "
+                                  f"{', '.join(self.score_keys(split))}", path=FILENAME) from None
+
+    def meta(self, split: str) -> dict[str, np.ndarray]:
+        return {m: self.arrays[f"{split}/{m}"] for m in META}
+
+    def score_keys(self, split: str) -> list[str]:
+        pre = f"{split}/"
+        return sorted(k[len(pre):] for k in self.arrays if k.startswith(pre) and k[len(pre):] not in META)
+
+    def save(self, run_dir: Path) -> Path:
+        return save_npz(Path(run_dir) / FILENAME, **self.arrays)
+
+    @classmethod
+    def load(cls, run_dir: Path) -> "ErrorStore":
+        path = Path(run_dir) / FILENAME
+        if not path.is_file():
+            raise AnomalyzooError("run has no stored errors (did its test stage finish?)", path=path)
+        with np.load(path, allow_pickle=False) as z:
+            return cls({k: z[k] for k in z.files})

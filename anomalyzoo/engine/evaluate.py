@@ -1,0 +1,83 @@
+"""Calibrate a threshold policy on normal errors and evaluate it on the test errors.
+
+Works purely from an ErrorStore, so ``task=test from_run=DIR threshold=...``
+re-evaluates a finished run without retraining.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig
+
+from anomalyzoo.engine.errors_store import ErrorStore, score_key
+from anomalyzoo.report.figures import error_over_time, save
+from anomalyzoo.report.files import atomic_write_text, write_csv, write_json
+from anomalyzoo.report.metrics import detection_metrics
+from anomalyzoo.report.paper_tables import render_report
+from anomalyzoo.thresholds import build_threshold
+
+log = logging.getLogger(__name__)
+
+
+def split_validation(meta: dict, n_videos: int) -> np.ndarray:
+    """Mask of test frames held out as a *labelled* validation split (first n videos)."""
+    videos = list(dict.fromkeys(meta["videos"].tolist()))
+    held = set(videos[:n_videos])
+    if len(held) >= len(videos):
+        return np.zeros(len(meta["videos"]), dtype=bool)
+    return np.isin(meta["videos"], list(held))
+
+
+def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
+             extra: dict | None = None) -> dict:
+    """Fit ``cfg.threshold`` on calib errors, score test, write scores/metrics/report."""
+    out_dir = Path(out_dir)
+    key = score_key(cfg.score)
+    calib = store.errors("calib", key)
+    test_err = store.errors("test", key)
+    meta = store.meta("test")
+    policy = build_threshold(cfg.threshold)
+    val_mask = np.zeros(len(test_err), dtype=bool)
+    if policy.uses_labels:
+        val_mask = split_validation(meta, int(cfg.threshold.val_videos))
+        policy.fit(calib, test_err[val_mask], meta["labels"][val_mask])
+        log.warning("threshold=%s USES LABELS of held-out validation video(s) %s: analysis only",
+                    cfg.threshold.name, sorted(set(meta["videos"][val_mask].tolist())))
+    else:
+        policy.fit(calib)
+    keep = ~val_mask
+    err, labels = test_err[keep], meta["labels"][keep]
+    types, videos, frames = meta["types"][keep], meta["videos"][keep], meta["frames"][keep]
+    scores = policy.score(err)
+    preds = policy.predict(err)
+
+    metrics = detection_metrics(labels, scores, preds, types, videos)
+    metrics["threshold"] = policy.state()
+    metrics["score"] = key
+    metrics["calibration"] = {"frames": int(len(calib)), "error_mean": float(np.mean(calib)),
+                              "error_p1": float(np.percentile(calib, 1)),
+                              "error_p99": float(np.percentile(calib, 99))}
+    metrics.update(extra or {})
+
+    write_csv(out_dir / "scores.csv",
+              ["video", "frame", "error", "score", "label", "type", "prediction"],
+              zip(videos, frames.tolist(), err.round(6).tolist(), scores.round(6).tolist(),
+                  labels.tolist(), types, preds.tolist()))
+    write_json(out_dir / "metrics.json", metrics)
+    title = f"{cfg.model.name} on {cfg.data.name}: score={key}, threshold={cfg.threshold.name}"
+    atomic_write_text(out_dir / "report.md", render_report(metrics, title))
+    _error_figures(out_dir, videos, frames, err, types, metrics["threshold"], key, writer)
+    return metrics
+
+
+def _error_figures(out_dir, videos, frames, err, types, threshold, key, writer) -> None:
+    fig_dir = out_dir / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    for v in dict.fromkeys(videos.tolist()):
+        sel = videos == v
+        fig = error_over_time(v, frames[sel], err[sel], types[sel], threshold, key)
+        if writer is not None:
+            writer.add_figure(f"error_over_time/{v}", fig, 0, close=False)
+        save(fig, fig_dir / f"error_{v}.png")

@@ -1,0 +1,44 @@
+"""Which fast paths this machine supports: bf16 autocast and channels-last.
+
+bf16 is only a win where the CPU has native bf16 (AVX512-BF16 / AMX); on
+other CPUs it is emulated and can be >100x slower than fp32, so ``auto``
+must check rather than assume.
+"""
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import torch
+
+
+@functools.cache
+def cpu_flags() -> frozenset[str]:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return frozenset(line.split(":", 1)[1].split())
+    return frozenset()
+
+
+def cpu_has_bf16() -> bool:
+    return bool({"amx_bf16", "avx512_bf16"} & cpu_flags())
+
+
+def resolve_precision(precision: str, accelerator: str) -> str:
+    """Map ``auto`` to a Lightning precision string for this machine."""
+    if precision != "auto":
+        return precision
+    if accelerator in ("gpu", "cuda", "auto") and torch.cuda.is_available():
+        return "bf16-mixed" if torch.cuda.is_bf16_supported() else "16-mixed"
+    return "bf16-mixed" if cpu_has_bf16() else "32-true"
+
+
+def resolve_channels_last(setting, precision: str) -> bool:
+    """channels-last pays off with oneDNN bf16 kernels or on CUDA; off otherwise."""
+    if setting == "auto":
+        return precision.startswith("bf16") or torch.cuda.is_available()
+    return bool(setting)

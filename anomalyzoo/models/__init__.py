@@ -1,0 +1,2 @@
+"""Networks: blocks, encoders, decoders, skip styles and the model zoo."""
+from anomalyzoo.models import decoders, encoders, skips, zoo  # noqa: F401  (registration)

@@ -1,0 +1,11 @@
+"""The model zoo: every ``model=<name>`` maps to one builder registered here."""
+from __future__ import annotations
+
+from anomalyzoo.models.autoencoder import build_autoencoder
+from anomalyzoo.registry import MODELS
+
+# resae (paper), resae_noskip (authors' released code), unet_ae (concat skips)
+# and conv_ae (Hasan et al. 2016) are one Autoencoder class with different
+# parts; their YAML files say which.
+for _name in ("resae", "resae_lite", "resae_noskip", "unet_ae", "conv_ae"):
+    MODELS.register(_name)(build_autoencoder)

@@ -1,0 +1,137 @@
+"""One small Registry class (timm/fvcore style) and plugin discovery.
+
+Every swappable part of anomalyzoo -- encoders, decoders, skip styles, losses,
+scores, threshold policies, datasets, models, tasks -- lives in a Registry.
+Registries that back a Hydra config group (``model=``, ``loss=`` ...) can also
+publish a default config node, so a plugin's component becomes a command-line
+choice with no YAML file inside anomalyzoo (the fairseq habit).
+"""
+from __future__ import annotations
+
+import fnmatch
+import importlib
+import importlib.util
+import logging
+import sys
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any, Callable
+
+from anomalyzoo.errors import AnomalyzooError
+
+log = logging.getLogger(__name__)
+
+PLUGIN_GROUP = "anomalyzoo.plugins"
+
+
+class Registry:
+    """Name -> object map with a decorator to register and a helpful ``get``."""
+
+    def __init__(self, kind: str, group: str | None = None):
+        self.kind = kind          # used in error messages: "unknown <kind> 'x'"
+        self.group = group        # Hydra config group this registry backs, if any
+        self._items: dict[str, Any] = {}
+
+    def register(self, name: str, *, config: dict | None = None) -> Callable[[Any], Any]:
+        """Decorator. ``config`` (optional) is published as ``<group>=<name>``."""
+
+        def deco(obj: Any) -> Any:
+            if name in self._items and self._items[name] is not obj:
+                raise AnomalyzooError(f"{self.kind} '{name}' is already registered "
+                                      f"by {self._items[name]!r}")
+            self._items[name] = obj
+            if config is not None:
+                self._publish_config(name, config)
+            return obj
+
+        return deco
+
+    def _publish_config(self, name: str, config: dict) -> None:
+        if self.group is None:
+            raise AnomalyzooError(f"registry '{self.kind}' backs no config group; "
+                                  f"cannot publish a config for '{name}'")
+        from hydra.core.config_store import ConfigStore
+
+        ConfigStore.instance().store(group=self.group, name=name,
+                                     node={"name": name, **config})
+
+    def get(self, name: str) -> Any:
+        try:
+            return self._items[name]
+        except KeyError:
+            raise AnomalyzooError(f"unknown {self.kind} '{name}'; available: "
+                                  f"{', '.join(self.list())}") from None
+
+    def list(self, pattern: str = "*") -> list[str]:
+        return sorted(n for n in self._items if fnmatch.fnmatch(n, pattern))
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._items
+
+    def __repr__(self) -> str:
+        return f"Registry({self.kind!r}, {self.list()})"
+
+
+ENCODERS = Registry("encoder")
+DECODERS = Registry("decoder")
+SKIPS = Registry("skip style")
+LOSSES = Registry("loss", group="loss")
+SCORES = Registry("score", group="score")
+THRESHOLDS = Registry("threshold policy", group="threshold")
+DATASETS = Registry("dataset", group="data")
+MODELS = Registry("model", group="model")
+TASKS = Registry("task")
+
+_BUILTIN_MODULES = (
+    "anomalyzoo.models",
+    "anomalyzoo.losses",
+    "anomalyzoo.scores",
+    "anomalyzoo.thresholds",
+    "anomalyzoo.data",
+    "anomalyzoo.engine",
+)
+_loaded = False
+
+
+def _import_file(path: Path) -> None:
+    mod_name = f"anomalyzoo_plugins.{path.stem}"
+    if mod_name in sys.modules:
+        return
+    spec = importlib.util.spec_from_file_location(mod_name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[mod_name] = module
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:  # a broken plugin must name itself
+        del sys.modules[mod_name]
+        raise AnomalyzooError(f"plugin failed to import: {exc!r}", path=path) from exc
+
+
+def plugin_dirs() -> list[Path]:
+    """``plugins/`` beside the project plus any in $ANOMALYZOO_PLUGINS (':'-separated)."""
+    import os
+
+    dirs = [Path(__file__).resolve().parent.parent / "plugins"]
+    dirs += [Path(p) for p in os.environ.get("ANOMALYZOO_PLUGINS", "").split(os.pathsep) if p]
+    return [d for d in dirs if d.is_dir()]
+
+
+def load_all() -> None:
+    """Import built-ins, ``plugins/*.py`` and ``anomalyzoo.plugins`` entry points once."""
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for mod in _BUILTIN_MODULES:
+        importlib.import_module(mod)
+    for d in plugin_dirs():
+        for path in sorted(d.glob("*.py")):
+            if not path.name.startswith("_"):
+                _import_file(path)
+    for ep in entry_points(group=PLUGIN_GROUP):
+        try:
+            ep.load()
+        except Exception as exc:
+            raise AnomalyzooError(f"entry point '{ep.name}' ({ep.value}) failed to "
+                                  f"load: {exc!r}") from exc
+        log.debug("loaded plugin entry point %s", ep.name)

@@ -1,0 +1,1 @@
+"""Results: metrics.json, scores.csv, report.md, figures and sweep summaries."""

@@ -1,0 +1,47 @@
+"""TensorBoard extras beyond Lightning's scalars: reconstruction grids,
+error-over-time figures and hparams with final metrics."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from anomalyzoo.data.frameset import NORMAL, FrameSet
+from anomalyzoo.engine.inference import reconstruct
+from anomalyzoo.scores import error_map
+
+
+def sample_indices(frames: FrameSet, per_type: int = 4) -> dict[str, np.ndarray]:
+    """Evenly spaced test frames for each type (normal included)."""
+    out = {}
+    for t in sorted(set(frames.types.tolist())):
+        idx = np.flatnonzero(frames.types == t)
+        out[t] = idx[np.linspace(0, len(idx) - 1, min(per_type, len(idx))).astype(int)]
+    return out
+
+
+def reconstruction_grid(system, frames: FrameSet, idx: np.ndarray, precision: str) -> torch.Tensor:
+    """Rows of [input | reconstruction | error map], as one CHW image in [0, 1]."""
+    x = torch.stack([frames[int(i)]["image"] for i in idx])
+    recon = reconstruct(system, x, precision)
+    err = error_map(recon, x)
+    err = (err / err.amax().clamp_min(1e-6)).expand(-1, 3, -1, -1)  # per-grid contrast
+    rows = torch.cat([x, recon, err], dim=3)  # side by side
+    return torch.cat(list(rows), dim=1).clamp(0, 1)
+
+
+def log_grids(writer, system, frames: FrameSet, precision: str, step: int = 0) -> None:
+    for t, idx in sample_indices(frames).items():
+        tag = "normal" if t == NORMAL else t
+        writer.add_image(f"reconstruction/{tag}", reconstruction_grid(system, frames, idx, precision),
+                         step)
+
+
+def log_figure(writer, tag: str, fig, step: int = 0) -> None:
+    writer.add_figure(tag, fig, step, close=False)
+
+
+def log_hparams(writer, params: dict, metrics: dict) -> None:
+    flat = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in params.items()}
+    finals = {f"hparam/{k}": float(metrics[k]) for k in ("auroc", "aupr", "precision", "recall", "f1")
+              if metrics.get(k) is not None}
+    writer.add_hparams(flat, finals, run_name=".")

@@ -1,0 +1,66 @@
+"""Per-frame anomaly errors (``score=<name>``): (recon, target) -> one value per frame.
+
+Errors are reported in grey levels (x255) where that is meaningful, so a
+fitted threshold reads like the paper's theta = 48 / 65 rather than an opaque
+normalised number.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torchmetrics.functional.image import structural_similarity_index_measure as ssim_fn
+
+from anomalyzoo.registry import SCORES
+
+GREY = 255.0
+
+
+def _diff(recon, target):
+    return recon.float() - target.float()
+
+
+@SCORES.register("rmse")
+def rmse_score(recon, target, **_):
+    """The paper's score: per-frame RMSE, in grey levels."""
+    return _diff(recon, target).pow(2).flatten(1).mean(1).sqrt() * GREY
+
+
+@SCORES.register("mse")
+def mse_score(recon, target, **_):
+    return _diff(recon, target).pow(2).flatten(1).mean(1) * GREY ** 2
+
+
+@SCORES.register("l1")
+def l1_score(recon, target, **_):
+    return _diff(recon, target).abs().flatten(1).mean(1) * GREY
+
+
+@SCORES.register("ssim")
+def ssim_score(recon, target, **_):
+    """SSIM distance 1 - SSIM per frame (torchmetrics); sees local structure."""
+    s = ssim_fn(recon.float(), target.float(), data_range=1.0, reduction="none")
+    return 1.0 - s
+
+
+@SCORES.register("patch_max")
+def patch_max_score(recon, target, patch: int = 16, **_):
+    """Max over non-overlapping patches of the patch RMSE, in grey levels.
+
+    A small beginning bleed barely moves the global RMSE but dominates the
+    one patch it sits in.
+    """
+    err = _diff(recon, target).pow(2).mean(1, keepdim=True)
+    patch = min(patch, err.shape[-1])
+    return F.avg_pool2d(err, patch, stride=patch).flatten(1).amax(1).sqrt() * GREY
+
+
+def error_map(recon, target) -> torch.Tensor:
+    """Per-pixel RMSE over channels, [B, 1, H, W] in [0, 1], for visualisation."""
+    return _diff(recon, target).pow(2).mean(1, keepdim=True).sqrt()
+
+
+def build_score(cfg):
+    """``cfg`` is the ``score`` config node: ``{name, **kwargs}``."""
+    fn = SCORES.get(cfg.name)
+    kwargs = {k: v for k, v in cfg.items() if k != "name"}
+    return lambda recon, target: fn(recon, target, **kwargs)

@@ -1,0 +1,188 @@
+"""Threshold policies (``threshold=<name>``): fitted on calibration-normal errors.
+
+Every policy turns per-frame errors into a 0/1 label *and* a threshold-free
+anomaly score (larger = more anomalous), so AUROC is defined for every
+policy, two-sided ones included. A fitted policy is a plain dict
+(``state()``), stored with the run and with exported models.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.registry import THRESHOLDS
+
+
+def _percentile(errors: np.ndarray, q: float, key: str) -> float:
+    if not 0.0 <= q <= 100.0:
+        raise AnomalyzooError(f"percentile must be in [0, 100], got {q}", key=key)
+    if len(errors) == 0:
+        raise AnomalyzooError("no calibration errors to fit a threshold on "
+                              "(is the calibration split empty?)", key="data")
+    return float(np.percentile(errors, q))
+
+
+class ThresholdPolicy:
+    uses_labels = False  # True only for analysis policies fitted on labelled frames
+
+    def fit(self, calib_errors: np.ndarray, val_errors=None, val_labels=None) -> "ThresholdPolicy":
+        raise NotImplementedError
+
+    def predict(self, errors: np.ndarray) -> np.ndarray:
+        return (self.score(errors) > 0).astype(np.int64)
+
+    def score(self, errors: np.ndarray) -> np.ndarray:
+        """Signed distance outside the normal range; > 0 means anomalous."""
+        raise NotImplementedError
+
+    def state(self) -> dict:
+        raise NotImplementedError
+
+
+@THRESHOLDS.register("single")
+class SingleThreshold(ThresholdPolicy):
+    """Anomalous above theta. theta is given (``value``) or a calibration percentile."""
+
+    def __init__(self, value: float | None = None, percentile: float = 99.0):
+        self.value, self.percentile = value, percentile
+        self.high = None if value is None else float(value)
+
+    def fit(self, calib_errors, val_errors=None, val_labels=None):
+        if self.value is None:
+            self.high = _percentile(calib_errors, self.percentile, "threshold.percentile")
+        return self
+
+    def score(self, errors):
+        return np.asarray(errors, dtype=np.float64) - self.high
+
+    def state(self):
+        return {"name": "single", "high": self.high, "fitted_from": self._source()}
+
+    def _source(self):
+        return "value" if self.value is not None else f"p{self.percentile:g} of calibration"
+
+
+@THRESHOLDS.register("dual")
+class DualThreshold(ThresholdPolicy):
+    """Anomalous below theta_low or above theta_high (the paper's Cholec80 rule).
+
+    Smoke, defocus and blocked views smooth the image and can *lower* the
+    reconstruction error, so a one-sided threshold misses them entirely.
+    The score is the distance outside [low, high], normalised by the band width.
+    """
+
+    def __init__(self, low: float | None = None, high: float | None = None,
+                 low_percentile: float = 1.0, high_percentile: float = 99.0):
+        self.low_value, self.high_value = low, high
+        self.low_percentile, self.high_percentile = low_percentile, high_percentile
+        self.low = None if low is None else float(low)
+        self.high = None if high is None else float(high)
+
+    def fit(self, calib_errors, val_errors=None, val_labels=None):
+        if self.low_value is None:
+            self.low = _percentile(calib_errors, self.low_percentile, "threshold.low_percentile")
+        if self.high_value is None:
+            self.high = _percentile(calib_errors, self.high_percentile, "threshold.high_percentile")
+        if self.low > self.high:
+            raise AnomalyzooError(f"low threshold {self.low:g} is above high {self.high:g}",
+                                  key="threshold")
+        return self
+
+    def score(self, errors):
+        e = np.asarray(errors, dtype=np.float64)
+        width = max(self.high - self.low, 1e-12)
+        return np.maximum(self.low - e, e - self.high) / width
+
+    def state(self):
+        return {"name": "dual", "low": self.low, "high": self.high,
+                "low_percentile": None if self.low_value is not None else self.low_percentile,
+                "high_percentile": None if self.high_value is not None else self.high_percentile}
+
+
+@THRESHOLDS.register("percentile")
+class PercentileThreshold(DualThreshold):
+    """theta = the n-th percentile of calibration errors; ``low: null`` for one-sided."""
+
+    def __init__(self, high: float = 99.0, low: float | None = None):
+        super().__init__(low_percentile=low if low is not None else 0.0, high_percentile=high)
+        self.one_sided = low is None
+
+    def fit(self, calib_errors, val_errors=None, val_labels=None):
+        super().fit(calib_errors)
+        if self.one_sided:
+            self.low = -np.inf
+        return self
+
+    def score(self, errors):
+        if self.one_sided:
+            return np.asarray(errors, dtype=np.float64) - self.high
+        return super().score(errors)
+
+    def state(self):
+        return {"name": "percentile", "high": self.high,
+                "low": None if self.one_sided else self.low,
+                "high_percentile": self.high_percentile,
+                "low_percentile": None if self.one_sided else self.low_percentile}
+
+
+@THRESHOLDS.register("f1_optimal")
+class F1OptimalThreshold(SingleThreshold):
+    """ANALYSIS ONLY -- USES LABELS. theta maximising F1 on a labelled validation split.
+
+    This is an upper bound for a single threshold, not a deployable policy:
+    real deployments have no anomaly labels at calibration time.
+    """
+
+    uses_labels = True
+
+    def __init__(self, val_videos: int = 1):
+        super().__init__(value=None)
+        self.val_videos = val_videos
+
+    def fit(self, calib_errors, val_errors=None, val_labels=None):
+        if val_errors is None or len(val_errors) == 0 or np.sum(val_labels) == 0:
+            raise AnomalyzooError("f1_optimal needs a labelled validation split with anomalies "
+                                  "(threshold.val_videos test videos are held out for it)",
+                                  key="threshold.val_videos")
+        e = np.asarray(val_errors, dtype=np.float64)
+        y = np.asarray(val_labels, dtype=np.int64)
+        order = np.argsort(-e)
+        tp = np.cumsum(y[order])
+        fp = np.cumsum(1 - y[order])
+        f1 = 2 * tp / (tp + fp + y.sum())
+        best = int(np.argmax(f1))
+        # midpoint between the last flagged and the first unflagged error
+        nxt = e[order[best + 1]] if best + 1 < len(e) else e[order[best]] - 1e-6
+        self.high = float((e[order[best]] + nxt) / 2)
+        return self
+
+    def state(self):
+        return {"name": "f1_optimal", "high": self.high, "uses_labels": True,
+                "val_videos": self.val_videos}
+
+
+def build_threshold(cfg) -> ThresholdPolicy:
+    params = {k: v for k, v in cfg.items() if k != "name"}
+    try:
+        return THRESHOLDS.get(cfg.name)(**params)
+    except TypeError as exc:
+        raise AnomalyzooError(f"bad parameters for threshold '{cfg.name}': {exc}",
+                              key="threshold") from None
+
+
+def policy_from_state(state: dict) -> ThresholdPolicy:
+    """Rebuild a fitted policy from ``state()`` (for export and streaming)."""
+    state = dict(state)
+    name = state.pop("name")
+    if name == "single" or name == "f1_optimal":
+        policy = SingleThreshold(value=state["high"])
+    elif name == "dual":
+        policy = DualThreshold(low=state["low"], high=state["high"])
+    elif name == "percentile":
+        policy = PercentileThreshold(high=state["high_percentile"], low=state["low_percentile"])
+        policy.high = state["high"]
+        policy.low = -np.inf if state["low"] is None else state["low"]
+    else:
+        raise AnomalyzooError(f"unknown threshold policy '{name}' in stored state; available: "
+                              f"{', '.join(THRESHOLDS.list())}")
+    return policy

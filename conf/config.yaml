@@ -1,0 +1,34 @@
+# anomalyzoo's root config. Every group below selects one registered component
+# by name: `model=resae` -> conf/model/resae.yaml -> MODELS['resae'] in
+# anomalyzoo/models/zoo.py. Overrides: `python -m anomalyzoo model=unet_ae loss=ssim`.
+defaults:
+  - data: saras
+  - model: resae_lite        # the quick default; `model=resae` is the paper's configuration
+  - loss: rmse
+  - score: rmse
+  - threshold: dual
+  - trainer: default
+  - optional experiment: null
+  - _self_
+
+task: fit          # fit | test | generate (| stream | export): see anomalyzoo/engine/tasks.py
+seed: 0            # seeds python/numpy/torch and dataloader workers; recorded in metrics.json
+from_run: null     # task=test: the finished run directory to re-evaluate
+run_dir: ${hydra:runtime.output_dir}
+
+checkpoint:
+  # The paper keeps "the epoch delivering the lowest reconstruction error on
+  # average over the training samples"; val/error_mean uses calibration normals instead.
+  monitor: train/error_mean
+
+fast:
+  channels_last: auto   # auto: on with bf16 or CUDA; true/false to force
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra:job.num}

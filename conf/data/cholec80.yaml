@@ -1,0 +1,15 @@
+# data=cholec80: Cholec80 in its distributed layout (videos/, phase_annotations/,
+# tool_annotations/) plus anomalies.csv. See docs/readme_data.md.
+name: cholec80                 # registered source (anomalyzoo/data/sources/cholec80.py)
+root: null                     # your Cholec80 copy; null = synthetic copy generated on first use
+image_size: ${model.input_size}  # frames are resized (whole frame, INTER_AREA) to image_size^2
+stride: 5                      # keep every 5th native frame; real Cholec80 is commonly used at 1 fps = stride 25
+cache_dir: ${oc.env:ANOMALYZOO_CACHE,${oc.env:HOME}/.cache/anomalyzoo}  # frame cache + synthetic copies
+num_workers: 0                 # DataLoader workers (frames come memory-mapped from the cache)
+splits:                        # video ids per split; no video may be in two splits
+  train: [video01, video02, video03, video04, video05, video06]  # normal frames only
+  calib: [video07, video08]    # held-out normal frames for threshold fitting
+  test: [video09, video10, video11, video12]  # every frame, labelled from anomalies.csv
+synthetic:                     # passed to anomalyzoo.data.synthetic.generate when root is null
+  seed: 0                      # same seed, same videos
+  intensity: 1.0               # anomaly strength; lower is subtler

@@ -1,0 +1,2 @@
+# LOSSES['l1'] in anomalyzoo/losses.py
+name: l1

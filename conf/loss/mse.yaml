@@ -1,0 +1,2 @@
+# LOSSES['mse'] in anomalyzoo/losses.py
+name: mse

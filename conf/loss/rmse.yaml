@@ -1,0 +1,2 @@
+# The paper's training criterion: per-image RMSE (anomalyzoo/losses.py LOSSES['rmse']).
+name: rmse

@@ -1,0 +1,2 @@
+# 1 - SSIM via torchmetrics (LOSSES['ssim'] in anomalyzoo/losses.py)
+name: ssim

@@ -1,0 +1,2 @@
+# SCORES['mse'] in anomalyzoo/scores.py (grey-level units)
+name: mse

@@ -1,0 +1,2 @@
+# SSIM distance 1 - SSIM (SCORES['ssim'], torchmetrics)
+name: ssim

@@ -1,0 +1,32 @@
+import numpy as np
+import pytest
+
+from anomalyzoo.report.metrics import detection_metrics
+
+
+def test_metrics_on_a_hand_checked_example():
+    labels = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    types = np.array(["normal"] * 4 + ["smoke", "smoke", "bleeding", "bleeding"])
+    scores = np.array([0.1, 0.2, 0.3, 0.9, 0.8, 0.05, 0.95, 0.7])
+    preds = (scores > 0.5).astype(int)
+    videos = np.array(["a"] * 8)
+    m = detection_metrics(labels, scores, preds, types, videos)
+    assert m["confusion"] == {"tp": 3, "fp": 1, "fn": 1, "tn": 3}
+    assert m["precision"] == pytest.approx(0.75)
+    assert m["recall"] == pytest.approx(0.75)
+    # AUROC by hand: positive/negative pairs ranked correctly = 11 of 16
+    assert m["auroc"] == pytest.approx(11 / 16)
+    assert m["per_type"]["bleeding"]["recall"] == 1.0
+    assert m["per_type"]["smoke"]["recall"] == 0.5
+    assert m["per_type"]["smoke"]["precision"] == pytest.approx(0.5)  # 1 tp vs the 1 normal fp
+    assert m["per_type"]["bleeding"]["frames"] == 2
+    assert m["false_positive_rate"] == pytest.approx(0.25)
+
+
+def test_auroc_undefined_for_one_class_video():
+    labels = np.array([0, 0, 1, 1])
+    m = detection_metrics(labels, np.array([0.1, 0.2, 0.8, 0.9]), np.array([0, 0, 1, 1]),
+                          np.array(["normal", "normal", "x", "x"]), np.array(["a", "a", "b", "b"]))
+    assert m["auroc"] == 1.0
+    assert m["auroc_per_video"] == {"a": None, "b": None}
+    assert m["auroc_video_mean"] is None

@@ -1,0 +1,98 @@
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.losses import build_loss
+from anomalyzoo.models.autoencoder import build_autoencoder
+from anomalyzoo.models.blocks import ResidualUnit
+from anomalyzoo.registry import LOSSES, SCORES, SKIPS, load_all
+from anomalyzoo.scores import build_score, patch_max_score, rmse_score
+
+load_all()
+
+
+def _cfg(skip="residual", size=32, depth=2, **enc):
+    return OmegaConf.create({"input_size": size, "skip": skip,
+                             "encoder": {"name": "conv_stages", "width": 4, "depth": depth,
+                                         "units": 1, "unit": "residual", "latent_channels": 8, **enc},
+                             "decoder": {"name": "conv_stages", "skip_levels": None}})
+
+
+def test_residual_unit_is_identity_when_f_is_zero():
+    unit = ResidualUnit(4)
+    for m in unit.f.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            torch.nn.init.zeros_(m.weight)
+    unit.eval()
+    x = torch.rand(2, 4, 8, 8)  # non-negative, so ReLU(x) == x
+    torch.testing.assert_close(unit(x), x)
+
+
+@pytest.mark.parametrize("skip", SKIPS.list())
+def test_every_skip_style_gives_input_shaped_output(skip):
+    net = build_autoencoder(_cfg(skip))
+    x = torch.rand(2, 3, 32, 32)
+    y = net(x)
+    assert y.shape == x.shape and 0 <= y.min() and y.max() <= 1
+
+
+def test_skip_styles_differ_only_in_the_skip_modules():
+    sizes = {s: sum(p.numel() for p in build_autoencoder(_cfg(s)).parameters()) for s in SKIPS.list()}
+    assert sizes["residual"] == sizes["none"]  # additive skips add no parameters
+    assert sizes["concat"] > sizes["residual"]  # U-Net's merge convs do
+
+
+def test_residual_skip_changes_the_function():
+    torch.manual_seed(0)
+    a = build_autoencoder(_cfg("residual"))
+    b = build_autoencoder(_cfg("none"))
+    b.load_state_dict(a.state_dict())
+    a.eval(), b.eval()
+    x = torch.rand(1, 3, 32, 32)
+    assert not torch.allclose(a(x), b(x))
+
+
+def test_input_size_must_divide():
+    with pytest.raises(AnomalyzooError, match="model.input_size"):
+        build_autoencoder(_cfg(size=30))
+
+
+@pytest.mark.parametrize("name", [n for n in LOSSES.list() if n != "weighted"])
+def test_losses_zero_on_perfect_reconstruction(name):
+    x = torch.rand(2, 3, 32, 32)
+    fn = build_loss(OmegaConf.create({"name": name}))
+    assert float(fn(x, x)) == pytest.approx(0.0, abs=1e-4)
+    assert float(fn(torch.zeros_like(x), x)) > 0.01
+
+
+def test_weighted_loss_is_the_weighted_sum():
+    x, y = torch.rand(2, 3, 32, 32), torch.rand(2, 3, 32, 32)
+    w = build_loss(OmegaConf.create({"name": "weighted", "terms": {"mse": 2.0, "l1": 0.5}}))
+    expected = 2.0 * LOSSES.get("mse")(y, x) + 0.5 * LOSSES.get("l1")(y, x)
+    assert float(w(y, x)) == pytest.approx(float(expected), rel=1e-5)
+
+
+def test_rmse_score_in_grey_levels():
+    x = torch.zeros(1, 3, 16, 16)
+    y = torch.full_like(x, 0.2)
+    assert float(rmse_score(y, x)[0]) == pytest.approx(51.0, rel=1e-4)
+
+
+def test_patch_max_sees_a_small_local_defect_that_rmse_dilutes():
+    x = torch.zeros(2, 3, 64, 64)
+    y = x.clone()
+    y[1, :, :8, :8] = 1.0  # one small bright blob
+    assert float(patch_max_score(y, x, patch=8)[1]) > 10 * float(rmse_score(y, x)[1]) / 8
+    assert float(patch_max_score(y, x, patch=8)[1]) == pytest.approx(255.0)
+
+
+@pytest.mark.parametrize("name", SCORES.list())
+def test_every_score_is_per_frame_and_larger_for_worse(name):
+    fn = build_score(OmegaConf.create({"name": name}))
+    x = torch.rand(3, 3, 32, 32)
+    noise = torch.rand_like(x)
+    s_good = fn(x * 0.98 + noise * 0.02, x)
+    s_bad = fn(x * 0.5 + noise * 0.5, x)
+    assert s_good.shape == (3,)
+    assert (s_bad > s_good).all()
