@@ -14,8 +14,8 @@ def test_metrics_on_a_hand_checked_example():
     assert m["confusion"] == {"tp": 3, "fp": 1, "fn": 1, "tn": 3}
     assert m["precision"] == pytest.approx(0.75)
     assert m["recall"] == pytest.approx(0.75)
-    # AUROC by hand: positive/negative pairs ranked correctly = 11 of 16
-    assert m["auroc"] == pytest.approx(11 / 16)
+    # AUROC by hand: positive/negative pairs ranked correctly = 3 + 0 + 4 + 3 of 16
+    assert m["auroc"] == pytest.approx(10 / 16)
     assert m["per_type"]["bleeding"]["recall"] == 1.0
     assert m["per_type"]["smoke"]["recall"] == 0.5
     assert m["per_type"]["smoke"]["precision"] == pytest.approx(0.5)  # 1 tp vs the 1 normal fp

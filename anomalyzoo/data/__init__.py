@@ -3,8 +3,8 @@
 ``import anomalyzoo.data`` registers the sources ``cholec80``, ``saras``,
 ``videos`` and ``folder`` in ``DATASETS`` (the ``data=`` config group).
 """
-from __future__ import annotations
-
+# No `from __future__ import annotations` here: it would bind the name `annotations`
+# in this package and shadow the `anomalyzoo.data.annotations` submodule.
 from pathlib import Path
 
 from omegaconf import DictConfig

@@ -35,7 +35,7 @@ class FrameSet(Dataset):
         return len(self.frames)
 
     def __getitem__(self, i: int) -> dict:
-        img = torch.from_numpy(np.ascontiguousarray(self.frames[i])).permute(2, 0, 1)
+        img = torch.from_numpy(np.array(self.frames[i])).permute(2, 0, 1)  # copy: memmap is read-only
         return {
             "image": img.float().div_(255.0),
             "label": int(self.labels[i]),

@@ -35,6 +35,14 @@ def compute_errors(system, frames: FrameSet, *, batch_size: int = 64,
     loader = DataLoader(frames, batch_size=batch_size, shuffle=False)
     for batch in loader:
         x = batch["image"].to(device)
+        frame_errors = getattr(system.net, "frame_errors", None)
+        if frame_errors is not None:
+            # A model that is not a reconstructor (e.g. colorhist) defines its own
+            # per-frame error; every score key then holds that one error.
+            err = frame_errors(x).double().cpu()
+            for name in score_fns:
+                out[name].append(err)
+            continue
         with autocast_context(device, precision):
             recon = system(x)
         recon = recon.float()

@@ -40,18 +40,20 @@ class ReconstructionSystem(L.LightningModule):
         loss = self.loss_fn(recon, x) + self.extra_loss()
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training loss is {loss.item()} at step {self.global_step}")
-        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True)
+        n = x.shape[0]
+        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=n)
         # The paper picks the epoch with the lowest mean reconstruction error
         # over the training samples; ModelCheckpoint monitors this.
         self.log("train/error_mean", self.score_fn(recon.detach(), x).mean(),
-                 on_step=False, on_epoch=True)
+                 on_step=False, on_epoch=True, batch_size=n)
         return loss
 
     def validation_step(self, batch, batch_idx):
         x = batch["image"]
         recon = self(x)
-        self.log("val/loss", self.loss_fn(recon, x), prog_bar=True)
-        self.log("val/error_mean", self.score_fn(recon, x).mean(), prog_bar=True)
+        n = x.shape[0]
+        self.log("val/loss", self.loss_fn(recon, x), prog_bar=True, batch_size=n)
+        self.log("val/error_mean", self.score_fn(recon, x).mean(), prog_bar=True, batch_size=n)
 
     def configure_optimizers(self):
         return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)

@@ -10,7 +10,6 @@ import time
 from pathlib import Path
 
 import lightning as L
-import numpy as np
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import TensorBoardLogger
@@ -76,9 +75,9 @@ def fit(cfg: DictConfig) -> dict:
     """Train on normal frames, calibrate on held-out normals, evaluate on test videos."""
     out = run_dir(cfg)
     seed = L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    system = build_system(cfg)  # config mistakes surface before any decoding
     splits = build_splits(cfg.data)  # validates every file before training starts
     _check_splits(splits)
-    system = build_system(cfg)
     precision = runtime_precision(cfg)
     log.info("train %d / calib %d / test %d frames; precision=%s channels_last=%s",
              len(splits["train"]), len(splits["calib"]), len(splits["test"]), precision,
@@ -91,7 +90,12 @@ def fit(cfg: DictConfig) -> dict:
     dm = FrameDataModule(splits, batch_size=int(cfg.model.batch_size),
                          num_workers=int(cfg.data.num_workers), seed=seed)
     t0 = time.perf_counter()
-    trainer.fit(system, datamodule=dm)
+    if getattr(system.net, "trainable", True):
+        trainer.fit(system, datamodule=dm)
+    else:  # non-deep baselines (e.g. colorhist) fit in closed form on normal frames
+        system.net.fit_normal(splits["train"])
+        trainer.strategy.connect(system)
+        trainer.save_checkpoint(out / "checkpoints" / "best.ckpt")
     train_time = time.perf_counter() - t0
     if ckpt.best_model_path:
         state = torch.load(ckpt.best_model_path, map_location="cpu", weights_only=False)
