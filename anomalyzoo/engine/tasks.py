@@ -92,13 +92,15 @@ def fit(cfg: DictConfig) -> dict:
     t0 = time.perf_counter()
     if getattr(system.net, "trainable", True):
         trainer.fit(system, datamodule=dm)
+        best_path = ckpt.best_model_path
     else:  # non-deep baselines (e.g. colorhist) fit in closed form on normal frames
         system.net.fit_normal(splits["train"])
-        trainer.strategy.connect(system)
-        trainer.save_checkpoint(out / "checkpoints" / "best.ckpt")
+        best_path = out / "checkpoints" / "best.ckpt"
+        best_path.parent.mkdir(exist_ok=True)
+        torch.save({"state_dict": system.state_dict()}, best_path)
     train_time = time.perf_counter() - t0
-    if ckpt.best_model_path:
-        state = torch.load(ckpt.best_model_path, map_location="cpu", weights_only=False)
+    if best_path:
+        state = torch.load(best_path, map_location="cpu", weights_only=False)
         system.load_state_dict(state["state_dict"])
     system.to("cuda" if torch.cuda.is_available() and trainer.strategy.root_device.type == "cuda" else "cpu")
 
@@ -109,7 +111,7 @@ def fit(cfg: DictConfig) -> dict:
                    "score": score_key(cfg.score), "threshold": cfg.threshold.name, "seed": seed,
                    "input_size": int(cfg.model.input_size), "precision": precision,
                    "parameters": count_parameters(system.net), "epochs": trainer.current_epoch,
-                   "best_checkpoint": Path(ckpt.best_model_path).name or None},
+                   "best_checkpoint": Path(best_path).name if best_path else None},
         "train_time_s": train_time, "infer_fps": fps,
         "best_epoch_error": float(ckpt.best_model_score) if ckpt.best_model_score is not None else None,
     }
