@@ -35,13 +35,14 @@ def write_test_video(path: Path, n_frames: int) -> None:
     rng = np.random.default_rng(0)
     texture = cv2.resize(rng.integers(0, 255, (120, 214, 3), dtype=np.uint8), (WIDTH * 2, HEIGHT * 2),
                          interpolation=cv2.INTER_CUBIC)
+    scope = np.zeros((HEIGHT, WIDTH, 1), np.uint8)  # endoscope view: black outside a circle
+    cv2.circle(scope, (WIDTH // 2, HEIGHT // 2), 260, 1, -1)
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (WIDTH, HEIGHT))
     for i in range(n_frames):
         x, y = int(200 + 150 * np.sin(i / 40)), int(100 + 80 * np.cos(i / 55))  # slow camera drift
         frame = texture[y:y + HEIGHT, x:x + WIDTH].copy()
-        cv2.line(frame, (WIDTH, HEIGHT), (300 + i % 200, 200), (170, 170, 175), 18)
-        cv2.circle(frame, (WIDTH // 2, HEIGHT // 2), 230, (0, 0, 0), -1 if i < 0 else 0)
-        writer.write(frame)
+        cv2.line(frame, (WIDTH, HEIGHT), (300 + i % 200, 200), (170, 170, 175), 18)  # instrument
+        writer.write(frame * scope)
     writer.release()
 
 
@@ -82,7 +83,7 @@ def main() -> None:
             def run():
                 for start in range(0, len(frames), BATCH):
                     idx = np.sort(order[start:start + BATCH]) if shuffled else slice(start, start + BATCH)
-                    batch = torch.from_numpy(np.ascontiguousarray(frames[idx]))
+                    batch = torch.from_numpy(np.array(frames[idx]))  # copy out of the memmap
                     batch.permute(0, 3, 1, 2).float().div_(255.0)
             return run
 

@@ -14,8 +14,6 @@ import numpy as np
 
 from anomalyzoo.errors import AnomalyzooError
 
-VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".mpg", ".mpeg", ".webm")
-
 
 @dataclass(frozen=True)
 class VideoInfo:

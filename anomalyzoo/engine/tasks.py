@@ -23,15 +23,21 @@ from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.inference import compute_errors
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import SCORES, TASKS
+from anomalyzoo.report.files import atomic_write_text
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
 from anomalyzoo.scores import build_score
 
 log = logging.getLogger(__name__)
 
 
+RUN_CONFIG = "config.yaml"
+
+
 def run_dir(cfg: DictConfig) -> Path:
+    """The output directory, with the resolved config saved for later re-evaluation."""
     path = Path(cfg.run_dir)
     path.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path / RUN_CONFIG, OmegaConf.to_yaml(cfg, resolve=True))
     return path
 
 
@@ -116,7 +122,8 @@ def fit(cfg: DictConfig) -> dict:
         "best_epoch_error": float(ckpt.best_model_score) if ckpt.best_model_score is not None else None,
     }
     writer = logger.experiment
-    log_grids(writer, system, splits["test"], precision)
+    if not hasattr(system.net, "frame_errors"):  # only reconstructors have grids to show
+        log_grids(writer, system, splits["test"], precision)
     metrics = evaluate(cfg, store, out, writer=writer, extra=extra)
     log_hparams(writer, extra["params"], metrics)
     writer.flush()
@@ -126,9 +133,9 @@ def fit(cfg: DictConfig) -> dict:
 
 
 def _load_run_config(run: Path) -> DictConfig:
-    path = run / ".hydra" / "config.yaml"
+    path = run / RUN_CONFIG
     if not path.is_file():
-        raise AnomalyzooError("not an anomalyzoo run directory (no .hydra/config.yaml)", path=run)
+        raise AnomalyzooError(f"not an anomalyzoo run directory (no {RUN_CONFIG})", path=run)
     return OmegaConf.load(path)
 
 
@@ -140,7 +147,8 @@ def test(cfg: DictConfig) -> dict:
     run = Path(cfg.from_run)
     run_cfg = _load_run_config(run)
     store = ErrorStore.load(run)
-    eval_cfg = OmegaConf.merge(run_cfg, {"score": cfg.score, "threshold": cfg.threshold})
+    eval_cfg = run_cfg.copy()
+    eval_cfg.score, eval_cfg.threshold = cfg.score, cfg.threshold  # replace, never merge
     key = score_key(eval_cfg.score)
     if not store.has("test", key):
         store = _rescore(eval_cfg, run, store)

@@ -16,7 +16,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from anomalyzoo.data.frameset import NORMAL, FrameSet
-from anomalyzoo.data.sources.base import SPLITS, config_value, frame_cache, join
+from anomalyzoo.data.sources.base import SPLITS, config_value, empty_frameset, frame_cache, join
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import DATASETS
 
@@ -68,6 +68,9 @@ class Folder:
         anomalous = {}
         if (root / "anomalous").is_dir():
             for type_dir in sorted(p for p in (root / "anomalous").iterdir() if p.is_dir()):
+                if type_dir.name == NORMAL:
+                    raise AnomalyzooError(f"'{NORMAL}' is reserved for normal images; rename "
+                                          f"this anomaly type", path=type_dir)
                 anomalous[type_dir.name] = list(enumerate(list_images(type_dir)))[::stride]
         positions = split_positions(len(normal), config_value(self.cfg, "split_fractions"),
                                     int(self.cfg.get("seed", 0)))
@@ -75,15 +78,13 @@ class Folder:
                  for name, pos in positions.items()}
         tests = [parts["test"]] + [self._frames(images, kind, "test")
                                    for kind, images in anomalous.items() if images]
-        size = self.cache.image_size
         return {"train": parts["train"], "calib": parts["calib"],
-                "test": join([t for t in tests if len(t)], size)}
+                "test": join([t for t in tests if len(t)], self.cache.image_size)}
 
     def _frames(self, images: list[tuple[int, Path]], kind: str, split: str) -> FrameSet:
         """One cache entry per (folder, split); the video id is the type folder's name."""
-        size = self.cache.image_size
         if not images:
-            return join([], size)
+            return empty_frameset(self.cache.image_size)
         cached = self.cache.images([p for _, p in images], [i for i, _ in images],
                                    f"folder-{kind}-{split}")
         n = len(images)

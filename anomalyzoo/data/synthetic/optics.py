@@ -12,6 +12,9 @@ import cv2
 import numpy as np
 
 
+METER_STEP = 8  # the exposure loop looks at every 8th pixel
+
+
 @dataclass
 class Optics:
     mask: np.ndarray          # uint8 [h, w, 3]: vignette times white balance
@@ -33,7 +36,7 @@ class Optics:
         edge = np.clip((1.0 - r) * radius / max(1.5, 0.004 * w), 0.0, 1.0)  # soft field stop
         balance = np.array([rng.uniform(0.82, 0.95), rng.uniform(0.88, 0.97), 1.0], np.float32)  # BGR
         mask = (falloff * edge)[..., None] * balance * 255.0
-        metering = cv2.resize(falloff * edge, (32, 18), interpolation=cv2.INTER_AREA)
+        metering = (falloff * edge)[METER_STEP // 2::METER_STEP, METER_STEP // 2::METER_STEP]
         return cls(np.clip(mask, 0, 255).astype(np.uint8), centre, radius,
                    metering / metering.sum(), _noise_bank(rng, w, h), rng.uniform(0.36, 0.46))
 
@@ -53,7 +56,7 @@ class Optics:
 
     def meter(self, scene: np.ndarray) -> float:
         """Mean luma (0..1) the exposure loop sees, weighted like the light."""
-        small = cv2.resize(scene, (32, 18), interpolation=cv2.INTER_AREA)
+        small = scene[METER_STEP // 2::METER_STEP, METER_STEP // 2::METER_STEP]
         luma = small @ np.array([0.114, 0.587, 0.299], np.float32) / 255.0
         return float((luma * self.metering).sum())
 

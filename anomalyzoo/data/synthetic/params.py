@@ -1,0 +1,54 @@
+"""Per-layout defaults and validation of ``generate``'s keyword parameters."""
+from __future__ import annotations
+
+from anomalyzoo.errors import AnomalyzooError
+
+SUPPORTED_TYPES = ("bleeding", "smoke", "camera_out", "blocked_view", "defocus")
+
+_COMMON = {"seed": 0, "fps": 25, "intensity": 1.0, "workers": None}
+DEFAULTS: dict[str, dict] = {
+    # Cholec80: video01-08 normal, video09-12 with the paper's three surgical anomalies.
+    "cholec80": {**_COMMON, "width": 854, "height": 480, "normal_videos": 8, "test_videos": 4,
+                 "frames": 400, "test_frames": 400, "types": ("bleeding", "smoke", "camera_out")},
+    # SARAS: normal training clips, test clips with the technical anomalies.
+    "saras": {**_COMMON, "width": 720, "height": 480, "normal_videos": 12, "test_videos": 4,
+              "frames": 250, "test_frames": 400,
+              "types": ("blocked_view", "defocus", "camera_out", "smoke")},
+}
+
+_INT_MIN = {"seed": 0, "width": 32, "height": 32, "normal_videos": 0, "test_videos": 0,
+            "frames": 8, "test_frames": 24, "workers": 1}
+
+
+def resolve(layout: str, params: dict) -> dict:
+    """Defaults overlaid with ``params``; every problem names its key."""
+    if layout not in DEFAULTS:
+        raise AnomalyzooError(f"unknown synthetic layout {layout!r}; known: {sorted(DEFAULTS)}",
+                              key="layout")
+    unknown = sorted(set(params) - set(DEFAULTS[layout]))
+    if unknown:
+        raise AnomalyzooError(f"unknown synthetic parameter {unknown[0]!r}; known: "
+                              f"{sorted(DEFAULTS[layout])}", key=unknown[0])
+    cfg = {**DEFAULTS[layout], **params}
+    for key, lowest in _INT_MIN.items():
+        value = cfg[key]
+        if value is None and key == "workers":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
+            raise AnomalyzooError(f"must be an integer >= {lowest}, got {value!r}", key=key)
+    for key in ("width", "height"):
+        if cfg[key] % 2:
+            raise AnomalyzooError(f"must be even (the mp4v codec needs it), got {cfg[key]}", key=key)
+    for key, highest in (("fps", 240.0), ("intensity", 5.0)):
+        value = cfg[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= highest:
+            raise AnomalyzooError(f"must be a number in (0, {highest}], got {value!r}", key=key)
+    types = cfg["types"]
+    if isinstance(types, str) or not types:
+        raise AnomalyzooError(f"must be a non-empty list of anomaly types, got {types!r}", key="types")
+    bad = [t for t in types if t not in SUPPORTED_TYPES]
+    if bad:
+        raise AnomalyzooError(f"unknown anomaly type {bad[0]!r}; supported: {SUPPORTED_TYPES}",
+                              key="types")
+    cfg["types"] = tuple(dict.fromkeys(types))
+    return cfg

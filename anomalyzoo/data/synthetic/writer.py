@@ -1,0 +1,144 @@
+"""Writing a dataset to disk: layouts, annotation files, atomic publish.
+
+Each video is an independent job (its own seed), rendered in parallel worker
+processes; the parent writes the annotation files from what the workers
+report, into a temporary sibling directory that is renamed into place last.
+"""
+from __future__ import annotations
+
+import csv
+import multiprocessing
+import os
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from anomalyzoo.errors import AnomalyzooError
+
+from .anomalies import Span
+from .render import STYLES, Scene
+from .schedule import assign_types, place_spans, spans_per_video
+from .workflow import TOOLS
+
+LAYOUT_SEED = {"cholec80": 80, "saras": 5}
+
+
+@dataclass(frozen=True)
+class VideoJob:
+    name: str                     # video id as written in anomalies.csv
+    path: str                     # relative to the dataset root
+    seed: tuple[int, ...]
+    style: str
+    frame_size: tuple[int, int]
+    fps: float
+    n_frames: int
+    spans: tuple[Span, ...]
+    intensity: float
+
+
+@dataclass(frozen=True)
+class VideoResult:
+    phases: list[tuple[str, int, int]]
+    tools: list[frozenset[str]]   # visible tools, one entry per frame
+
+
+def render_job(job: VideoJob, root: str) -> VideoResult:
+    scene = Scene(job.seed, STYLES[job.style], job.frame_size, job.fps, job.n_frames,
+                  list(job.spans), job.intensity)
+    path = Path(root) / job.path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), job.fps, job.frame_size)
+    if not writer.isOpened():
+        raise AnomalyzooError("cv2.VideoWriter could not open an mp4v stream", path=path)
+    tools = []
+    try:
+        for frame in scene.frames():
+            writer.write(frame.image)
+            tools.append(frame.tools)
+    finally:
+        writer.release()
+    return VideoResult(scene.phases, tools)
+
+
+def _single_threaded_cv2() -> None:
+    cv2.setNumThreads(1)  # one process per core already; avoid oversubscription
+
+
+def render_all(jobs: list[VideoJob], root: Path, workers: int | None) -> list[VideoResult]:
+    workers = min(workers or os.cpu_count() or 1, len(jobs))
+    if workers <= 1:
+        return [render_job(job, str(root)) for job in jobs]
+    # spawn, not fork: the caller may hold torch/OpenMP threads that fork would break.
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_single_threaded_cv2) as pool:
+        return list(pool.map(render_job, jobs, [str(root)] * len(jobs)))
+
+
+def plan_jobs(layout: str, cfg: dict) -> list[VideoJob]:
+    rng = np.random.default_rng(np.random.SeedSequence([cfg["seed"], LAYOUT_SEED[layout]]))
+    per_video = spans_per_video(cfg["test_frames"])
+    test_types = assign_types(rng, cfg["types"], cfg["test_videos"], per_video)
+    size = (cfg["width"], cfg["height"])
+    jobs = []
+    n_normal = cfg["normal_videos"]
+    for index in range(n_normal + cfg["test_videos"]):
+        test = index >= n_normal
+        if layout == "cholec80":
+            name = f"video{index + 1:02d}"
+            path = f"videos/{name}.mp4"
+        else:
+            name = f"test_{index - n_normal + 1:02d}" if test else f"clip_{index + 1:02d}"
+            path = f"{'test' if test else 'train'}/{name}.mp4"
+        n = cfg["test_frames"] if test else cfg["frames"]
+        spans = tuple(place_spans(rng, n, test_types[index - n_normal])) if test else ()
+        jobs.append(VideoJob(name, path, (cfg["seed"], LAYOUT_SEED[layout], index), layout, size,
+                             float(cfg["fps"]), n, spans, float(cfg["intensity"])))
+    return jobs
+
+
+def write_annotations(layout: str, root: Path, jobs: list[VideoJob], results: list[VideoResult],
+                      fps: float) -> None:
+    with open(root / "anomalies.csv", "w", newline="") as f:
+        out = csv.writer(f, lineterminator="\n")
+        out.writerow(["video", "start_frame", "end_frame", "type"])
+        for job in jobs:
+            for span in job.spans:
+                out.writerow([job.name, span.start, span.end, span.type])
+    if layout != "cholec80":
+        return
+    (root / "phase_annotations").mkdir()
+    (root / "tool_annotations").mkdir()
+    tool_step = max(1, int(round(fps)))  # Cholec80 labels tools at 1 fps
+    for job, result in zip(jobs, results):
+        rows = ["Frame\tPhase"]
+        for phase, first, last in result.phases:
+            rows += [f"{i}\t{phase}" for i in range(first, last + 1)]
+        (root / "phase_annotations" / f"{job.name}-phase.txt").write_text("\n".join(rows) + "\n")
+        rows = ["Frame\t" + "\t".join(TOOLS)]
+        for i in range(0, job.n_frames, tool_step):
+            rows.append(f"{i}\t" + "\t".join(str(int(t in result.tools[i])) for t in TOOLS))
+        (root / "tool_annotations" / f"{job.name}-tool.txt").write_text("\n".join(rows) + "\n")
+
+
+def write_dataset(layout: str, root: Path, cfg: dict) -> Path:
+    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        raise AnomalyzooError("already exists and is not empty; refusing to overwrite it", path=root)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    staging = root.parent / f".{root.name}.tmp-{os.getpid()}"
+    shutil.rmtree(staging, ignore_errors=True)  # debris of an earlier crash with our pid
+    staging.mkdir()
+    try:
+        jobs = plan_jobs(layout, cfg)
+        results = render_all(jobs, staging, cfg["workers"])
+        write_annotations(layout, staging, jobs, results, cfg["fps"])
+        if root.exists():
+            root.rmdir()  # empty (checked above); os.replace needs it gone or empty
+        os.replace(staging, root)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return root

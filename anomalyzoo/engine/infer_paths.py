@@ -1,0 +1,208 @@
+"""Inference paths (``infer.path=<name>``): one trained network, several ways to run it.
+
+Every path turns a float batch ``[B, 3, S, S]`` in [0, 1] into a float32
+reconstruction on the CPU, so scores and thresholds downstream never know
+which path ran. ``auto`` picks the fastest path this machine supports: bf16
+only where the CPU has native bf16 (it is emulated, and far slower, elsewhere;
+see engine/hardware.py), and CUDA when a GPU is present.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from anomalyzoo.engine.hardware import cpu_has_bf16
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.registry import Registry
+
+log = logging.getLogger(__name__)
+
+INFER_PATHS = Registry("inference path")
+ONNX_INPUT, ONNX_OUTPUT = "images", "recon"
+Predictor = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass
+class Artifacts:
+    """What a path may build from: the network, and files an export already wrote."""
+
+    net: nn.Module                     # fp32, eval mode, on the CPU
+    image_size: int
+    onnx_file: Path | None = None      # fp32 ONNX (exported on demand when missing)
+    int8_file: Path | None = None      # statically quantized ONNX
+    calib_images: np.ndarray | None = None  # uint8 [N, S, S, 3] normal frames, for int8
+    threads: int | None = None         # intra-op threads; None = the library default
+    workdir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="anomalyzoo-infer-")))
+
+
+def to_input(images: np.ndarray) -> torch.Tensor:
+    """uint8 RGB ``[B, S, S, 3]`` -> float ``[B, 3, S, S]`` in [0, 1], as FrameSet does."""
+    return torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0).contiguous()
+
+
+def _torch_predictor(net: nn.Module, channels_last: bool, autocast) -> Predictor:
+    if channels_last:
+        net = net.to(memory_format=torch.channels_last)
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    device = next(net.parameters()).device
+
+    @torch.inference_mode()
+    def predict(x: torch.Tensor) -> torch.Tensor:
+        x = x.to(device, non_blocking=True).contiguous(memory_format=fmt)
+        with autocast():
+            return net(x).float().cpu()
+
+    return predict
+
+
+@INFER_PATHS.register("eager")
+def eager(art: Artifacts) -> Predictor:
+    """fp32 PyTorch, NCHW: the reference every other path is checked against."""
+    return _torch_predictor(art.net, False, contextlib.nullcontext)
+
+
+@INFER_PATHS.register("channels_last")
+def channels_last(art: Artifacts) -> Predictor:
+    """fp32 PyTorch, NHWC: oneDNN's blocked conv kernels instead of the slow NCHW ones at batch 1."""
+    return _torch_predictor(art.net, True, contextlib.nullcontext)
+
+
+@INFER_PATHS.register("bf16")
+def bf16(art: Artifacts) -> Predictor:
+    """NHWC + bf16 autocast: a win only with AMX / AVX512-BF16."""
+    if not cpu_has_bf16():
+        log.warning("infer.path=bf16 on a CPU without native bf16: it is emulated and "
+                    "much slower than fp32 here (infer.path=auto avoids it)")
+    return _torch_predictor(art.net, True, lambda: torch.autocast("cpu", dtype=torch.bfloat16))
+
+
+@INFER_PATHS.register("compile")
+def compiled(art: Artifacts) -> Predictor:
+    """torch.compile (Inductor) of the NHWC fp32 network: fuses BN+ReLU+add around the convs."""
+    net = torch.compile(art.net.to(memory_format=torch.channels_last), dynamic=False)
+    return _torch_predictor(net, True, contextlib.nullcontext)
+
+
+def _cuda_path(dtype: torch.dtype | None) -> Callable[[Artifacts], Predictor]:
+    def build(art: Artifacts) -> Predictor:
+        if not torch.cuda.is_available():
+            raise AnomalyzooError("no CUDA device is available on this machine", key="infer.path")
+        if dtype is torch.bfloat16 and not torch.cuda.is_bf16_supported():
+            raise AnomalyzooError("this GPU has no bf16 support; use cuda_fp16", key="infer.path")
+        torch.backends.cudnn.benchmark = True  # fixed input size: let cuDNN pick its fastest kernels
+        autocast = (contextlib.nullcontext if dtype is None
+                    else lambda: torch.autocast("cuda", dtype=dtype))
+        return _torch_predictor(art.net.cuda(), True, autocast)
+    return build
+
+
+INFER_PATHS.register("cuda")(_cuda_path(None))
+INFER_PATHS.register("cuda_fp16")(_cuda_path(torch.float16))
+INFER_PATHS.register("cuda_bf16")(_cuda_path(torch.bfloat16))
+
+
+def export_onnx(net: nn.Module, image_size: int, path: Path) -> Path:
+    """Write ``net`` as ONNX with a dynamic batch axis (input ``images``, output ``recon``)."""
+    try:
+        import onnx  # noqa: F401  (torch.onnx needs it; fail with a clear message)
+    except ImportError:
+        raise AnomalyzooError("ONNX export needs `pip install anomalyzoo[export]`",
+                              key="infer.path") from None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    example = torch.rand(2, 3, image_size, image_size)  # batch 2: batch 1 would be specialised
+    net = net.to(memory_format=torch.contiguous_format)
+    torch.onnx.export(net, (example,), str(path), input_names=[ONNX_INPUT], output_names=[ONNX_OUTPUT],
+                      dynamic_shapes=({0: torch.export.Dim("batch")},), dynamo=True, verbose=False)
+    return path
+
+
+def quantize_int8(onnx_file: Path, calib_images: np.ndarray, path: Path) -> Path:
+    """Static QDQ int8 quantization calibrated on normal frames (activations uint8, weights int8)."""
+    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
+                                          quantize_static)
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    if calib_images is None or len(calib_images) == 0:
+        raise AnomalyzooError("int8 quantization needs calibration frames", key="infer.path")
+
+    class Frames(CalibrationDataReader):
+        def __init__(self):
+            self.batches = iter(to_input(calib_images[i:i + 16]).numpy()
+                                for i in range(0, len(calib_images), 16))
+
+        def get_next(self):
+            batch = next(self.batches, None)
+            return None if batch is None else {ONNX_INPUT: batch}
+
+    prepared = path.with_name(path.stem + "_prep.onnx")
+    quant_pre_process(str(onnx_file), str(prepared), skip_symbolic_shape=True)
+    # per-channel weights keep the thin first/last convs accurate; reduce_range avoids the
+    # u8*s8 saturation of AVX2 kernels without VNNI
+    quantize_static(str(prepared), str(path), Frames(), quant_format=QuantFormat.QDQ,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                    per_channel=True, reduce_range=True)
+    prepared.unlink()
+    return path
+
+
+def _ort_predictor(model_file: Path, threads: int | None) -> Predictor:
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    if threads:
+        opts.intra_op_num_threads = int(threads)
+    providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider")
+                 if p in ort.get_available_providers()]
+    session = ort.InferenceSession(str(model_file), opts, providers=providers)
+
+    def predict(x: torch.Tensor) -> torch.Tensor:
+        out = session.run([ONNX_OUTPUT], {ONNX_INPUT: x.numpy()})[0]
+        return torch.from_numpy(out)
+
+    return predict
+
+
+@INFER_PATHS.register("onnx")
+def onnx_runtime(art: Artifacts) -> Predictor:
+    """ONNX Runtime on the fp32 export (CUDA provider when installed, else CPU)."""
+    if art.onnx_file is None:
+        art.onnx_file = export_onnx(art.net, art.image_size, art.workdir / "model.onnx")
+    return _ort_predictor(art.onnx_file, art.threads)
+
+
+@INFER_PATHS.register("int8")
+def int8(art: Artifacts) -> Predictor:
+    """ONNX Runtime on a static int8 model: check AUROC against eager before deploying it."""
+    if art.int8_file is None:
+        if art.onnx_file is None:
+            art.onnx_file = export_onnx(art.net, art.image_size, art.workdir / "model.onnx")
+        art.int8_file = quantize_int8(art.onnx_file, art.calib_images, art.workdir / "model_int8.onnx")
+    return _ort_predictor(art.int8_file, art.threads)
+
+
+def resolve_path(name: str) -> str:
+    """``auto`` -> a concrete path for this machine; any other name is checked and kept."""
+    if name != "auto":
+        INFER_PATHS.get(name)  # unknown names fail with the list of paths
+        return name
+    if torch.cuda.is_available():
+        return "cuda_bf16" if torch.cuda.is_bf16_supported() else "cuda_fp16"
+    # channels_last fp32 is the fastest path measured on AVX2-only CPUs (benchmarks/NOTES.md)
+    return "bf16" if cpu_has_bf16() else "channels_last"
+
+
+def build_predictor(name: str, art: Artifacts) -> tuple[str, Predictor]:
+    """-> (the concrete path name, its predictor)."""
+    name = resolve_path(name)
+    if art.threads:
+        torch.set_num_threads(int(art.threads))
+    return name, INFER_PATHS.get(name)(art)

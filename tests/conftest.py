@@ -1,0 +1,34 @@
+"""Shared fixtures: one tiny on-disk SARAS-layout dataset per session, composed configs."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from anomalyzoo.registry import load_all
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+load_all()
+
+
+@pytest.fixture(scope="session")
+def tiny_saras(tmp_path_factory) -> Path:
+    """4 normal train clips + 2 test clips with smoke / bleeding spans, 48x32 px."""
+    from data_fixtures import write_saras
+
+    root = tmp_path_factory.mktemp("tiny_saras") / "saras"
+    return write_saras(root, {f"clip_{i}": 40 for i in range(4)}, {"test_1": 60, "test_2": 60},
+                       [("test_1", 20, 39, "smoke"), ("test_2", 10, 30, "bleeding")])
+
+
+def compose_cfg(overrides: list[str]):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("config", overrides=overrides)
+
+
+@pytest.fixture
+def tiny_overrides(tiny_saras, tmp_path) -> list[str]:
+    return ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",
+            f"data.cache_dir={tmp_path / 'cache'}", f"run_dir={tmp_path / 'run'}",
+            "trainer.max_epochs=1", "trainer.enable_progress_bar=false"]

@@ -1,0 +1,96 @@
+"""Compose-based config tests: every registered option composes and instantiates."""
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import CONF_DIR, compose_cfg
+from hydra.errors import MissingConfigException
+
+from anomalyzoo.engine.build import build_system
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.losses import build_loss
+from anomalyzoo.registry import DATASETS, LOSSES, MODELS, SCORES, SKIPS, THRESHOLDS
+from anomalyzoo.scores import build_score
+from anomalyzoo.thresholds import build_threshold
+
+GROUPS = {"model": MODELS, "loss": LOSSES, "score": SCORES, "threshold": THRESHOLDS, "data": DATASETS}
+
+
+@pytest.mark.parametrize("group", GROUPS)
+def test_every_config_file_names_a_registered_component(group):
+    files = {p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml")}
+    assert files, group
+    for stem in files:
+        cfg = compose_cfg([f"{group}={stem}"])
+        assert cfg[group].name in GROUPS[group], f"conf/{group}/{stem}.yaml"
+
+
+def test_default_config_is_the_quick_paper_architecture():
+    cfg = compose_cfg([])
+    assert (cfg.model.name, cfg.data.name, cfg.threshold.name, cfg.score.name) == \
+        ("resae_lite", "saras", "dual", "rmse")
+    assert cfg.data.image_size == cfg.model.input_size == 64
+
+
+def test_resae_is_the_papers_configuration():
+    cfg = compose_cfg(["model=resae"])
+    assert cfg.model.input_size == 128 and cfg.model.skip == "residual"
+    assert cfg.model.optim.lr == 1e-3 and cfg.model.batch_size == 64
+    assert cfg.model.encoder.unit == "residual"
+
+
+@pytest.mark.parametrize("model", MODELS.list())
+def test_every_model_instantiates_and_reconstructs(model):
+    cfg = compose_cfg([f"model={model}"])
+    system = build_system(cfg)
+    size = int(cfg.model.input_size)
+    system.eval()
+    with torch.no_grad():
+        y = system(torch.rand(2, 3, size, size))
+    assert y.shape == (2, 3, size, size)
+
+
+@pytest.mark.parametrize("loss", LOSSES.list())
+def test_every_loss_instantiates(loss):
+    fn = build_loss(compose_cfg([f"loss={loss}"]).loss)
+    x = torch.rand(2, 3, 32, 32)
+    assert float(fn(x, x)) == pytest.approx(0.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("score", SCORES.list())
+def test_every_score_instantiates(score):
+    fn = build_score(compose_cfg([f"score={score}"]).score)
+    assert fn(torch.rand(2, 3, 32, 32), torch.rand(2, 3, 32, 32)).shape == (2,)
+
+
+@pytest.mark.parametrize("threshold", THRESHOLDS.list())
+def test_every_threshold_instantiates(threshold):
+    policy = build_threshold(compose_cfg([f"threshold={threshold}"]).threshold)
+    assert hasattr(policy, "fit") and hasattr(policy, "score")
+
+
+@pytest.mark.parametrize("skip", ["none", "residual", "concat"])
+def test_skip_style_is_a_one_word_override(skip):
+    cfg = compose_cfg(["model=resae", f"model.skip={skip}"])
+    net = build_system(cfg).net
+    assert len(net.decoder.skips) == cfg.model.encoder.depth - 1
+    assert all(type(m) is SKIPS.get(skip) for m in net.decoder.skips.values())
+
+
+def test_bad_group_option_lists_choices():
+    with pytest.raises(MissingConfigException) as err:
+        compose_cfg(["model=nope"])
+    assert "model/nope" in str(err.value)
+    assert "resae" in str(err.value.options) and "unet_ae" in str(err.value.options)
+
+
+def test_bad_component_name_in_config_lists_available():
+    cfg = compose_cfg(["model=resae", "model.skip=bogus"])
+    with pytest.raises(AnomalyzooError, match=r"unknown skip style 'bogus'; available: concat, none, residual"):
+        build_system(cfg)
+
+
+def test_bad_threshold_parameter_names_key():
+    cfg = compose_cfg(["threshold=single", "+threshold.bogus=1"])
+    with pytest.raises(AnomalyzooError, match="threshold 'single'"):
+        build_threshold(cfg.threshold)
