@@ -6,6 +6,8 @@ import sys
 from pathlib import Path
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from anomalyzoo.errors import AnomalyzooError
@@ -18,13 +20,22 @@ log = logging.getLogger("anomalyzoo")
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
     from anomalyzoo.engine.tasks import run
+    from anomalyzoo.report.summary import write_failure
 
+    load_all()  # launcher workers (joblib, submitit) are fresh processes
     try:
         return run(cfg)
-    except AnomalyzooError as exc:
-        log.error("error: %s", exc)
-        if cfg.get("fail_fast", True):
-            sys.exit(2)
+    except Exception as exc:
+        if HydraConfig.get().mode == RunMode.MULTIRUN:
+            # One failed run must not abort the sweep: record it for the summary table.
+            log.exception("run failed (recorded in failed.json; the sweep goes on): %s", exc)
+            write_failure(Path(HydraConfig.get().runtime.output_dir), exc)
+            return {"status": "failed", "error": str(exc)}
+        if isinstance(exc, AnomalyzooError):
+            log.error("error: %s", exc)  # into the run's log file
+            print(f"error: {exc}", file=sys.stderr)
+            if cfg.get("fail_fast", True):
+                sys.exit(2)
         raise
 
 

@@ -8,12 +8,16 @@ defaults:
   - score: rmse
   - threshold: dual
   - trainer: default
+  - stream: default
+  - infer: default
+  - export: default
   - optional experiment: null
   - _self_
 
 task: fit          # fit | test | generate (| stream | export): see anomalyzoo/engine/tasks.py
 seed: 0            # seeds python/numpy/torch and dataloader workers; recorded in metrics.json
 from_run: null     # task=test: the finished run directory to re-evaluate
+source: null       # task=stream: a video file, or a camera index (0, 1, ...)
 run_dir: ${hydra:runtime.output_dir}
 
 checkpoint:
@@ -32,3 +36,6 @@ hydra:
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra:job.num}
+  callbacks:
+    sweep_summary:  # summary.csv/.md/.png in the sweep dir when a multirun ends
+      _target_: anomalyzoo.report.sweep_callback.SweepSummary

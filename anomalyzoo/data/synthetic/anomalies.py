@@ -61,10 +61,9 @@ class Effect:
 
 
 def _lerp_to(frame: np.ndarray, colour: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """frame·(1−α) + colour·α with per-pixel α (float32 [h, w])."""
-    f = frame.astype(np.float32)
-    f += (colour.astype(np.float32) - f) * alpha[..., None]
-    return np.clip(f, 0, 255).astype(np.uint8)
+    """frame·(1−α) + colour·α for uint8 images and a float32 [h, w] α."""
+    alpha = np.ascontiguousarray(alpha, np.float32)
+    return cv2.blendLinear(frame, colour, 1.0 - alpha, alpha)
 
 
 class Bleeding(Effect):
@@ -96,8 +95,8 @@ class Bleeding(Effect):
         across = -dx * np.sin(flow) + dy * np.cos(flow)
         along = np.where(along > 0, along / (1 + 1.3 * smoothstep(along, 0, self.radius)), along)
         shape = (y1 - y0, x1 - x0)
-        self.distance = np.hypot(along, across) * (1 + 0.22 * fbm(rng, shape, 4, octaves=3))
-        self.gloss = smoothstep(fbm(rng, shape, 12, octaves=2), 1.6, 2.6)
+        self.distance = np.hypot(along, across) * (1 + 0.15 * fbm(rng, shape, 3, octaves=3))
+        self.gloss = smoothstep(fbm(rng, shape, 30 / self.scale, octaves=2), 2.2, 3.2)
         self.edge = 1.2 * self.scale
 
     def edit_tissue(self, work_map, base_map, i):
@@ -113,11 +112,12 @@ class Bleeding(Effect):
         fade = envelope(i, s.start, s.end, 1, self.ramp)  # suction clears it at the end
         cover = smoothstep(radius - self.distance, -self.edge, self.edge)
         depth = np.clip(1 - self.distance / radius, 0, 1)
-        alpha = cover * (0.72 + 0.25 * depth) * fade
-        blood = np.empty((*alpha.shape, 3), np.float32)
-        blood[:] = np.array([14, 10, 120], np.float32)  # BGR
-        blood *= (1 - 0.45 * depth)[..., None]
+        # Thin at the rim (translucent, brighter red), thick and near-black at the core.
+        alpha = cover * (0.5 + 0.45 * np.sqrt(depth)) * fade
+        thin, thick = np.array([22, 16, 150], np.float32), np.array([4, 3, 45], np.float32)
+        blood = thin + (thick - thin) * np.sqrt(depth)[..., None]  # BGR
         blood += (255 * 0.9 * self.gloss * cover)[..., None]  # wet glints on the pool
+        blood = np.clip(blood, 0, 255).astype(np.uint8)
         work_map[y0:y1, x0:x1] = _lerp_to(base_map[y0:y1, x0:x1], blood, alpha)
 
 
@@ -133,7 +133,8 @@ class Smoke(Effect):
         self.velocity = rng.uniform([-0.3, -0.8], [0.3, -0.3]) * lh / scene.fps  # rises
         self.source = np.array(scene.optics.centre) / 4 + rng.normal(0, 0.12, 2) * [lw, lh]
         self.alpha_max = min(0.95, 0.5 * intensity)
-        self.colour = np.array([210, 218, 224], np.float32)  # BGR, warm white
+        self.colour = np.empty((self.h, self.w, 3), np.uint8)
+        self.colour[:] = (210, 218, 224)  # BGR, warm white
         self.yy, self.xx = np.mgrid[0:lh, 0:lw].astype(np.float32)
 
     def composite(self, frame, i):
@@ -153,6 +154,9 @@ class Smoke(Effect):
         return _lerp_to(frame, self.colour, alpha)
 
 
+CAMERA_OUT_PULL_BACK = 0.3  # how far the view zooms out while leaving the cavity
+
+
 class CameraOut(Effect):
     """The scope is pulled back into the trocar: dark tube interior, motion blur."""
 
@@ -165,7 +169,7 @@ class CameraOut(Effect):
         cx, cy = lw * rng.uniform(0.4, 0.6), lh * rng.uniform(0.4, 0.6)
         rho = np.hypot(xx - cx, yy - cy) / (0.5 * lh)
         walls = 0.08 + 0.35 * smoothstep(rho, 0.2, 1.4)             # near walls are lit
-        ribs = 0.06 * np.sin(rho * rng.uniform(14, 22)) * smoothstep(rho, 0.3, 0.8)
+        ribs = 0.03 * np.sin(rho * rng.uniform(14, 22)) * smoothstep(rho, 0.3, 0.8)
         ring = 0.5 * np.exp(-((rho - rng.uniform(0.75, 1.0)) / 0.06) ** 2)  # lip reflection
         grain = 0.05 * fbm(rng, (lh, lw), 10, octaves=3)
         luma = np.clip(walls + ribs + ring + grain, 0, 1)
@@ -174,7 +178,7 @@ class CameraOut(Effect):
         self.blur_axis = int(rng.integers(2))
 
     def zoom_factor(self, i):
-        return 1.0 - 0.3 * self.strength(i)
+        return 1.0 - CAMERA_OUT_PULL_BACK * self.strength(i)
 
     def hides_tools(self, i):
         return self.strength(i) * self.depth > 0.5
@@ -212,17 +216,17 @@ class BlockedView(Effect):
             base = np.array([120, 140, 235], np.float32)
             tex = 1 + 0.12 * fbm(rng, self.low, 3, octaves=3)
         elif kind == "gauze":
-            base = np.array([215, 222, 228], np.float32)
-            weave = np.sin(xx * 1.3) * np.sin(yy * 1.3)
+            base = np.array([228, 236, 242], np.float32)
             stain = smoothstep(fbm(rng, self.low, 3, octaves=2), 0.6, 1.6)[..., None]
-            tex = 1 + 0.06 * weave + 0.05 * fbm(rng, self.low, 6, octaves=2)
+            tex = 1 + 0.06 * fbm(rng, self.low, 12, octaves=2, stretch=3.0)
             base = base * (1 - stain) + np.array([60, 60, 170], np.float32) * stain
         else:  # a shaft across the lens: metallic band, lit along its length
             base = np.array([95, 95, 105], np.float32)
             tex = 1 + 0.8 * np.exp(-((self.coord - rng.uniform(0.2, 0.8)) / 0.15) ** 2)
         colour = np.clip(base * np.asarray(tex, np.float32)[..., None], 0, 255)
         colour = cv2.GaussianBlur(colour, (0, 0), 2.0)  # far out of focus
-        self.colour = cv2.resize(colour, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
+        self.colour = cv2.resize(colour, (self.w, self.h),
+                                 interpolation=cv2.INTER_LINEAR).astype(np.uint8)
         self.softness = 0.12
 
     def composite(self, frame, i):

@@ -76,7 +76,7 @@ def plan_tracks(rng: np.random.Generator, steps, n: int, fps: float,
         opening = 0.45 * np.clip(smooth_signal(rng, n, fps, (0.2, 0.8)), 0, 1)
         scale = 1.35 if robotic else 1.0
         tracks.append(ToolTrack(tool, entry, tips.astype(np.float32), depth > 0, opening,
-                                rng.uniform(0.032, 0.042) * w * scale))
+                                rng.uniform(0.045, 0.06) * w * scale))
     return tracks
 
 
@@ -89,18 +89,22 @@ def _fill(img, points, colour):
                        cv2.LINE_AA, shift=2)
 
 
+_STRIP_EDGES = np.linspace(-1, 1, 8)
+_STRIP_MID = 0.5 * (_STRIP_EDGES[:-1] + _STRIP_EDGES[1:])
+_STRIP_LIGHT = 0.3 + 0.7 * np.sqrt(1 - _STRIP_MID ** 2)       # Lambert on a cylinder
+_STRIP_GLINT = np.exp(-((_STRIP_MID - 0.35) / 0.18) ** 2)       # the specular line
+
+
 def _draw_shaft(img, far, tip, w_far, w_tip, base, shine):
     """A cylinder as parallel strips: brightness follows the surface normal."""
     axis = tip - far
-    normal = np.array([-axis[1], axis[0]]) / (np.linalg.norm(axis) + 1e-6)
-    edges = np.linspace(-1, 1, 8)
-    for u0, u1 in zip(edges[:-1], edges[1:]):
-        u = 0.5 * (u0 + u1)
-        light = 0.3 + 0.7 * np.sqrt(1 - u * u)
-        glint = shine * np.exp(-((u - 0.35) / 0.18) ** 2)
-        _fill(img, [far + normal * u0 * w_far / 2, far + normal * u1 * w_far / 2,
-                    tip + normal * u1 * w_tip / 2, tip + normal * u0 * w_tip / 2],
-              base * light + 255 * glint)
+    normal = np.array([-axis[1], axis[0]], np.float32) / (np.linalg.norm(axis) + 1e-6)
+    at_far = far + np.outer(_STRIP_EDGES * w_far / 2, normal)
+    at_tip = tip + np.outer(_STRIP_EDGES * w_tip / 2, normal)
+    quads = _pts(np.stack([at_far[:-1], at_far[1:], at_tip[1:], at_tip[:-1]], 1))
+    colours = np.clip(base * _STRIP_LIGHT[:, None] + 255 * shine * _STRIP_GLINT[:, None], 0, 255)
+    for quad, colour in zip(quads, colours.tolist()):
+        cv2.fillConvexPoly(img, quad, colour, cv2.LINE_AA, shift=2)
 
 
 def _rotate(v, angle):
@@ -109,14 +113,18 @@ def _rotate(v, angle):
 
 
 def _draw_jaws(img, tip, d, n, w, opening, length, thickness):
+    """Two tapered metal jaws hinged at the tip, opening symmetrically."""
     for side in (-1, 1):
         jd = _rotate(d, side * opening / 2)
-        jn = np.array([-jd[1], jd[0]]) * side
+        jn = np.array([-jd[1], jd[0]], np.float32) * side
+        root_in, root_out = tip + n * side * 0.02 * w, tip + n * side * thickness * w
         end = tip + jd * length
-        _fill(img, [tip + n * side * 0.02 * w, tip + n * side * thickness * w,
-                    end + jn * 0.12 * w, end], METAL * 0.8)
-        cv2.line(img, tuple(_pts(tip + n * side * 0.2 * w)), tuple(_pts(end - jd * 0.15 * length)),
-                 (225, 225, 235), max(1, int(0.06 * w)), cv2.LINE_AA, shift=2)
+        _fill(img, [root_in, root_out, end + jn * 0.1 * w, end], METAL * 0.62)
+        _fill(img, [root_in, tip + n * side * 0.6 * thickness * w,
+                    end + jn * 0.05 * w, end], METAL * 0.95)  # the lit face
+        cv2.line(img, tuple(_pts(tip + n * side * 0.45 * thickness * w)),
+                 tuple(_pts(end - jd * 0.2 * length)), (215, 215, 225), max(1, int(0.04 * w)),
+                 cv2.LINE_AA, shift=2)
 
 
 def _draw_bag(img, tip, d, w):
@@ -158,22 +166,22 @@ def draw_tool(img: np.ndarray, track: ToolTrack, i: int, robotic: bool) -> np.nd
     opening = track.opening[i]
     reach = tip
     if track.tool in ("Grasper", "Scissors"):
-        length = (2.1 if track.tool == "Grasper" else 2.5) * w
+        length = (1.8 if track.tool == "Grasper" else 2.2) * w
         _draw_jaws(img, tip, d, n, w, opening if track.tool == "Grasper" else 0.6 * opening,
-                   length, 0.42 if track.tool == "Grasper" else 0.3)
+                   length, 0.45 if track.tool == "Grasper" else 0.35)
         reach = tip + d * length
     elif track.tool == "Clipper":
         _draw_jaws(img, tip, d, n, w, 0.3 * opening, 1.8 * w, 0.5)
         reach = tip + d * 1.8 * w
     elif track.tool == "Bipolar":
-        _draw_jaws(img, tip, d, n, w, 0.5 * opening, 1.9 * w, 0.22)
+        _draw_jaws(img, tip, d, n, w, 0.5 * opening, 1.9 * w, 0.28)
         reach = tip + d * 1.9 * w
     elif track.tool == "Hook":
         bend = tip + d * 1.5 * w
         reach = bend + n * 0.55 * w
         hook = _pts([tip, bend, reach])
-        cv2.polylines(img, [hook], False, (150, 152, 165), max(2, int(0.3 * w)), cv2.LINE_AA, shift=2)
-        cv2.polylines(img, [hook], False, (225, 225, 235), max(1, int(0.08 * w)), cv2.LINE_AA, shift=2)
+        cv2.polylines(img, [hook], False, (110, 112, 125), max(2, int(0.32 * w)), cv2.LINE_AA, shift=2)
+        cv2.polylines(img, [hook], False, (205, 205, 215), max(1, int(0.1 * w)), cv2.LINE_AA, shift=2)
     elif track.tool == "Irrigator":
         axes = (max(1, int(0.12 * w)), max(1, int(0.38 * w)))
         cv2.ellipse(img, tuple(int(v) for v in tip), axes, float(np.degrees(np.arctan2(d[1], d[0]))),

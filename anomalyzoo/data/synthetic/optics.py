@@ -38,7 +38,7 @@ class Optics:
         mask = (falloff * edge)[..., None] * balance * 255.0
         metering = (falloff * edge)[METER_STEP // 2::METER_STEP, METER_STEP // 2::METER_STEP]
         return cls(np.clip(mask, 0, 255).astype(np.uint8), centre, radius,
-                   metering / metering.sum(), _noise_bank(rng, w, h), rng.uniform(0.36, 0.46))
+                   metering / metering.sum(), _noise_bank(rng, w, h), rng.uniform(0.42, 0.52))
 
     def inside(self, points: np.ndarray, shrink: float = 0.97) -> np.ndarray:
         """Which frame points (x, y) are visible through the field stop."""

@@ -11,7 +11,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .anomalies import COMPOSITE_ORDER, EFFECTS, Span
+from .anomalies import CAMERA_OUT_PULL_BACK, COMPOSITE_ORDER, EFFECTS, Span
 from .camera import CameraPath
 from .instruments import draw_tool, plan_tracks
 from .optics import AutoExposure, Optics
@@ -29,9 +29,9 @@ class Style:
 
 STYLES = {
     # Cholec80: handheld scope, the circle cuts the image top and bottom.
-    "cholec80": Style(robotic=False, radius=(0.5, 0.6)),
+    "cholec80": Style(robotic=False, radius=(0.45, 0.53)),
     # SARAS (da Vinci prostatectomy): wider field, pinker and less fat.
-    "saras": Style(robotic=True, radius=(0.6, 0.7),
+    "saras": Style(robotic=True, radius=(0.58, 0.66),
                    palette_bias={"fat": 0.5, "liver": 0.4, "gallbladder": 0.2, "muscle": 1.6,
                                  "peritoneum": 1.6}),
 }
@@ -54,7 +54,8 @@ class Scene:
         self.tracks = plan_tracks(rng, steps, n_frames, fps, frame_size, style.robotic)
         self.optics = Optics.random(rng, frame_size, style.radius)
         self.camera = CameraPath.random(rng, n_frames, fps, frame_size)
-        map_shape = self.camera.fit_map(min_zoom_factor=0.65)  # room for camera_out's pull-back
+        pull_back = any(s.type == "camera_out" for s in spans)
+        map_shape = self.camera.fit_map(1.0 - CAMERA_OUT_PULL_BACK if pull_back else 1.0)
         palette = sample_palette(rng, style.palette_bias)
         self.base_map = build_tissue_map(rng, map_shape, palette, frame_size[1] / 480.0)
         self.light = rng.uniform(0.9, 1.1)

@@ -106,26 +106,27 @@ def build_tissue_map(rng: np.random.Generator, shape: tuple[int, int],
     depth = smoothstep(height, -0.5, 0.9)
     shade_low = (0.35 + 0.65 * facing ** 2) * (0.45 + 0.55 * depth)
 
-    # Per-pixel material properties, mixed by membership and upsampled.
+    # Per-pixel material properties, mixed by membership (low resolution).
     props = np.zeros((6, *low), np.float32)  # r, g, b, texture, gloss, vessels
     table = [MATERIALS[names[k]] for k in kinds] + [DEEP]
     for i, (rgb, tex, gloss, vess) in enumerate(table):
         props += member[i] * np.array([*rgb, tex, gloss, vess], np.float32)[:, None, None]
-    colour_jitter = 0.06 * fbm(rng, low, 4, octaves=3)
-    props[:3] *= 1.0 + colour_jitter
+    props[:3] *= 1.0 + 0.06 * fbm(rng, low, 4, octaves=3)
+    wet = smoothstep(fbm(rng, low, 5, octaves=2), -0.3, 1.2)
+    spot_gain = props[4] * facing ** 4 * wet
+    sheen = props[4] * 0.18 * facing ** 40
     up = lambda a: cv2.resize(a, (w, h), interpolation=cv2.INTER_CUBIC)
-    albedo = cv2.merge([up(props[c]) for c in range(3)])
-    texture_amp, gloss, vessel_amount = up(props[3]), up(props[4]), up(props[5])
-    shade, facing_up = up(shade_low), up(facing)
+    albedo = up(cv2.merge([props[0], props[1], props[2]]))
+    texture_amp, vessel_amount = up(props[3]), up(props[5])
+    shade = up(shade_low)
 
-    # Multi-scale surface texture: fat lobules, fibres, fine mottling.
+    # Multi-scale surface texture: fat lobules (with reddish borders), fibres, mottling.
     lobules = smoothstep(np.abs(fbm(rng, shape, 14 / scale ** 0.2, octaves=2)), 0.0, 0.5)
-    fibres = fbm(rng, shape, 40, octaves=3, stretch=4.0)
-    mottle = fbm(rng, shape, 45, octaves=2)
-    texture = 0.6 * (lobules - 0.6) + 0.4 * fibres + 0.5 * mottle
+    texture = (0.6 * (lobules - 0.6) + 0.4 * fbm(rng, shape, 40, octaves=3, stretch=4.0)
+               + 0.5 * fbm(rng, shape, 45, octaves=2))
+    border = 3.0 * (1.0 - lobules) * texture_amp
     albedo *= (1.0 + texture_amp * texture)[..., None]
-    redden = (3.0 * (1.0 - lobules) * texture_amp)[..., None]  # reddish lobule borders
-    albedo *= 1.0 - redden * np.array([0.05, 0.35, 0.5], np.float32)
+    albedo *= 1.0 - border[..., None] * np.array([0.05, 0.35, 0.5], np.float32)
 
     vessels = _draw_vessels(rng, shape, int(rng.integers(14, 24)), scale) * vessel_amount
     albedo += (VESSEL_RGB - albedo) * (0.75 * vessels)[..., None]
@@ -136,13 +137,9 @@ def build_tissue_map(rng: np.random.Generator, shape: tuple[int, int],
     rgb = albedo * shade[..., None] * (1.0 - shadow * np.array([0.0, 0.35, 0.45], np.float32))
 
     # Wet highlights: tiny spots on micro-bumps plus a broad sheen on domes.
-    bumps = fbm(rng, shape, 70 / scale ** 0.3, octaves=2)
-    wet = smoothstep(fbm(rng, low, 5, octaves=2), -0.3, 1.2)
-    spots = smoothstep(bumps, 1.7, 2.7) * facing_up ** 4 * up(wet)
+    spots = smoothstep(fbm(rng, shape, 70 / scale ** 0.3, octaves=2), 2.0, 2.9) * up(spot_gain)
     spots += 0.5 * cv2.GaussianBlur(spots, (0, 0), 2.5 * scale)  # glare halo
-    sheen = 0.18 * facing_up ** 40
-    specular = gloss * (1.6 * spots + sheen)
+    specular = 1.6 * spots + up(sheen)
     rgb += specular[..., None] * np.array([1.0, 0.97, 0.95], np.float32)
 
-    bgr = np.clip(rgb[..., ::-1] * 255.0, 0, 255).astype(np.uint8)
-    return bgr
+    return np.clip(rgb[..., ::-1] * 255.0, 0, 255).astype(np.uint8)

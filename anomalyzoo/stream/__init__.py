@@ -1,0 +1,1 @@
+"""Live and offline streaming detection: frame source, smoothing, events, deployed models."""

@@ -1,0 +1,92 @@
+"""Hysteresis: per-frame labels -> anomaly events that one noisy frame cannot open or close.
+
+An event opens after ``open_frames`` consecutive anomalous scored frames (it
+starts at the first of them) and closes after ``close_frames`` consecutive
+normal ones (it ends at the last anomalous frame before them).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from anomalyzoo.errors import AnomalyzooError
+
+EVENT_FIELDS = ["event", "start_frame", "end_frame", "start_time", "end_time",
+                "peak_frame", "peak_score", "frames", "closed_by"]
+
+
+@dataclass
+class Event:
+    event: int
+    start_frame: int
+    end_frame: int
+    start_time: float
+    end_time: float
+    peak_frame: int
+    peak_score: float
+    frames: int = 0          # anomalous scored frames inside the event
+    closed_by: str = ""      # "normal frames" or "end of stream"
+
+    def row(self) -> list:
+        return [self.event, self.start_frame, self.end_frame, round(self.start_time, 4),
+                round(self.end_time, 4), self.peak_frame, round(self.peak_score, 6),
+                self.frames, self.closed_by]
+
+
+class EventTracker:
+    def __init__(self, open_frames: int = 1, close_frames: int = 1):
+        for key, value in (("stream.open_frames", open_frames), ("stream.close_frames", close_frames)):
+            if int(value) < 1:
+                raise AnomalyzooError(f"must be >= 1, got {value}", key=key)
+        self.open_frames, self.close_frames = int(open_frames), int(close_frames)
+        self.current: Event | None = None
+        self.pending: list[tuple[int, float, float]] = []  # anomalous run not yet an event
+        self.normal_run = 0
+        self.count = 0
+
+    @property
+    def active(self) -> bool:
+        return self.current is not None
+
+    def update(self, frame: int, time: float, label: int, score: float) -> Event | None:
+        """Feed one scored frame; returns an event when this frame closes one."""
+        if self.current is None:
+            if not label:
+                self.pending.clear()
+                return None
+            self.pending.append((frame, time, score))
+            if len(self.pending) >= self.open_frames:
+                self._open()
+            return None
+        if label:
+            self.normal_run = 0
+            self._extend(frame, time, score)
+            return None
+        self.normal_run += 1
+        if self.normal_run >= self.close_frames:
+            return self._close("normal frames")
+        return None
+
+    def finish(self) -> Event | None:
+        """End of stream: an open event closes at its last anomalous frame."""
+        return self._close("end of stream") if self.current is not None else None
+
+    def _open(self) -> None:
+        self.count += 1
+        frame, time, score = self.pending[0]
+        self.current = Event(self.count, frame, frame, time, time, frame, score)
+        for frame, time, score in self.pending:
+            self._extend(frame, time, score)
+        self.pending.clear()
+        self.normal_run = 0
+
+    def _extend(self, frame: int, time: float, score: float) -> None:
+        ev = self.current
+        ev.end_frame, ev.end_time, ev.frames = frame, time, ev.frames + 1
+        if score > ev.peak_score:
+            ev.peak_frame, ev.peak_score = frame, score
+
+    def _close(self, why: str) -> Event:
+        event, self.current = self.current, None
+        event.closed_by = why
+        self.normal_run = 0
+        return event

@@ -1,0 +1,158 @@
+"""The frame source: a background thread decoding a video file or camera into a bounded queue.
+
+Decoding and resizing run here while the model runs on the main thread (cv2
+releases the GIL), so the two overlap. In ``realtime`` mode the reader keeps
+the source's pace and, when the queue is full because inference fell behind,
+drops the frame and counts it; in ``offline`` mode it waits instead, so every
+frame is scored.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from anomalyzoo.data.preprocess import preprocess_frame
+from anomalyzoo.errors import AnomalyzooError
+
+
+@dataclass
+class Frame:
+    index: int          # native frame index in the source
+    timestamp: float    # seconds: media time for files, since start for cameras
+    captured: float     # time.perf_counter() when decoded, for latency
+    image: np.ndarray   # uint8 RGB [S, S, 3], preprocessed as for training
+
+
+@dataclass
+class End:
+    """The last item: why the source stopped (``error`` is None for a clean end)."""
+    error: AnomalyzooError | None = None
+
+
+def camera_index(source) -> int | None:
+    """An int-like source (``0``, ``"1"``) names a camera; anything else is a file path."""
+    text = str(source).strip()
+    return int(text) if text.lstrip("-").isdigit() else None
+
+
+def open_capture(source) -> tuple[cv2.VideoCapture, int | None, float | None, str]:
+    """-> (capture, expected frame count or None, fps or None, a name for messages)."""
+    if source is None:
+        raise AnomalyzooError("task=stream needs source=<video file or camera index>", key="source")
+    cam = camera_index(source)
+    if cam is not None:
+        cap = cv2.VideoCapture(cam)
+        if not cap.isOpened():
+            raise AnomalyzooError(f"camera index {cam} cannot be opened (no such device, or it "
+                                  f"is busy)", key="source")
+        fps = cap.get(cv2.CAP_PROP_FPS)
+        return cap, None, fps if fps > 0 else None, f"camera {cam}"
+    path = Path(str(source)).expanduser()
+    if not path.is_file():
+        raise AnomalyzooError("video file does not exist", path=path, key="source")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise AnomalyzooError("cannot open video: corrupt, truncated or unsupported format",
+                              path=path, key="source")
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    return cap, count if count > 0 else None, fps if fps > 0 else None, str(path)
+
+
+class FrameReader(threading.Thread):
+    """Reads every ``stride``-th frame, preprocesses it and queues it."""
+
+    def __init__(self, source, image_size: int, *, stride: int = 1, realtime: bool = False,
+                 queue_size: int = 8, pace_fps: float | None = None):
+        super().__init__(name="anomalyzoo-frame-reader", daemon=True)
+        if stride < 1:
+            raise AnomalyzooError(f"must be >= 1, got {stride}", key="stream.stride")
+        self.cap, self.expected, fps, self.name = open_capture(source)
+        self.is_camera = self.expected is None and camera_index(source) is not None
+        self.fps = fps or 25.0
+        self.image_size, self.stride, self.realtime = image_size, stride, realtime
+        # a camera paces itself; a file replayed in realtime is paced to its fps (or pace_fps)
+        self.pace = None if (not realtime or self.is_camera) else float(pace_fps or self.fps)
+        self.queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
+        self.dropped = 0
+        self.read = 0               # native frames read, scored or not
+        self._stop_event = threading.Event()
+
+    def stop(self) -> None:
+        self._stop_event.set()
+
+    def run(self) -> None:
+        start = time.perf_counter()
+        try:
+            index = 0
+            while not self._stop_event.is_set():
+                if self.pace is not None:
+                    delay = start + index / self.pace - time.perf_counter()
+                    if delay > 0:
+                        time.sleep(delay)
+                if not self.cap.grab():
+                    self._finish(index)
+                    return
+                self.read = index + 1
+                if index % self.stride == 0:
+                    self._emit(index, start)
+                index += 1
+            self.queue.put(End())
+        except AnomalyzooError as exc:
+            self.queue.put(End(exc))
+        finally:
+            self.cap.release()
+
+    def _emit(self, index: int, start: float) -> None:
+        ok, bgr = self.cap.retrieve()
+        if not ok:
+            raise AnomalyzooError(f"frame {index} cannot be decoded", path=self.name, key="source")
+        now = time.perf_counter()
+        timestamp = now - start if self.is_camera else index / self.fps
+        frame = Frame(index, timestamp, now, preprocess_frame(bgr, self.image_size))
+        if not self.realtime:
+            self.queue.put(frame)  # offline: wait for the model, never drop
+            return
+        try:
+            self.queue.put_nowait(frame)
+        except queue.Full:
+            self.dropped += 1  # the model fell behind the source: drop, do not lag
+
+    def _finish(self, index: int) -> None:
+        if self.is_camera:
+            self.queue.put(End(AnomalyzooError(f"{self.name} stopped delivering frames after "
+                                               f"{index}", key="source")))
+        elif index == 0:
+            self.queue.put(End(AnomalyzooError("video has no decodable frames", path=self.name)))
+        elif self.expected is not None and index < self.expected:
+            self.queue.put(End(AnomalyzooError(f"video broke off at frame {index} of "
+                                               f"{self.expected}: truncated or corrupt",
+                                               path=self.name)))
+        else:
+            self.queue.put(End())
+
+    def batches(self, batch_size: int):
+        """Yield lists of up to ``batch_size`` frames: the first waits, the rest are whatever is
+        already queued, so a batch never adds latency. Ends with the source's End item."""
+        while True:
+            item = self.queue.get()
+            batch = []
+            while isinstance(item, Frame):
+                batch.append(item)
+                if len(batch) == batch_size:
+                    break
+                try:
+                    item = self.queue.get_nowait()
+                except queue.Empty:
+                    break
+            if batch:
+                yield batch
+            if isinstance(item, End):
+                yield item
+                return
