@@ -28,7 +28,8 @@ def main(cfg: DictConfig):
     except Exception as exc:
         if HydraConfig.get().mode == RunMode.MULTIRUN:
             # One failed run must not abort the sweep: record it for the summary table.
-            log.exception("run failed (recorded in failed.json; the sweep goes on): %s", exc)
+            log.error("run failed (recorded in failed.json; the sweep goes on): %s", exc,
+                      exc_info=not isinstance(exc, AnomalyzooError))  # user mistakes: one line
             write_failure(Path(HydraConfig.get().runtime.output_dir), exc)
             return {"status": "failed", "error": str(exc)}
         if isinstance(exc, AnomalyzooError):

@@ -87,7 +87,8 @@ def bf16(art: Artifacts) -> Predictor:
 @INFER_PATHS.register("compile")
 def compiled(art: Artifacts) -> Predictor:
     """torch.compile (Inductor) of the NHWC fp32 network: fuses BN+ReLU+add around the convs."""
-    net = torch.compile(art.net.to(memory_format=torch.channels_last), dynamic=False)
+    # default dynamic=None: a second batch size recompiles once with a symbolic batch, not per size
+    net = torch.compile(art.net.to(memory_format=torch.channels_last))
     return _torch_predictor(net, True, contextlib.nullcontext)
 
 
@@ -120,7 +121,8 @@ def export_onnx(net: nn.Module, image_size: int, path: Path) -> Path:
     example = torch.rand(2, 3, image_size, image_size)  # batch 2: batch 1 would be specialised
     net = net.to(memory_format=torch.contiguous_format)
     torch.onnx.export(net, (example,), str(path), input_names=[ONNX_INPUT], output_names=[ONNX_OUTPUT],
-                      dynamic_shapes=({0: torch.export.Dim("batch")},), dynamo=True, verbose=False)
+                      dynamic_shapes=({0: torch.export.Dim("batch")},), dynamo=True,
+                      external_data=False, verbose=False)  # one self-contained file
     return path
 
 
@@ -128,7 +130,6 @@ def quantize_int8(onnx_file: Path, calib_images: np.ndarray, path: Path) -> Path
     """Static QDQ int8 quantization calibrated on normal frames (activations uint8, weights int8)."""
     from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
                                           quantize_static)
-    from onnxruntime.quantization.shape_inference import quant_pre_process
 
     if calib_images is None or len(calib_images) == 0:
         raise AnomalyzooError("int8 quantization needs calibration frames", key="infer.path")
@@ -142,14 +143,11 @@ def quantize_int8(onnx_file: Path, calib_images: np.ndarray, path: Path) -> Path
             batch = next(self.batches, None)
             return None if batch is None else {ONNX_INPUT: batch}
 
-    prepared = path.with_name(path.stem + "_prep.onnx")
-    quant_pre_process(str(onnx_file), str(prepared), skip_symbolic_shape=True)
     # per-channel weights keep the thin first/last convs accurate; reduce_range avoids the
     # u8*s8 saturation of AVX2 kernels without VNNI
-    quantize_static(str(prepared), str(path), Frames(), quant_format=QuantFormat.QDQ,
+    quantize_static(str(onnx_file), str(path), Frames(), quant_format=QuantFormat.QDQ,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                     per_channel=True, reduce_range=True)
-    prepared.unlink()
     return path
 
 
@@ -158,6 +156,8 @@ def _ort_predictor(model_file: Path, threads: int | None) -> Predictor:
 
     opts = ort.SessionOptions()
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # idle ORT threads spin by default: on 2 cores that starves the decode thread of the stream
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     if threads:
         opts.intra_op_num_threads = int(threads)
     providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider")

@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig
 
+from anomalyzoo.engine.export import load_deployed
 from anomalyzoo.engine.infer_paths import build_predictor, resolve_path, to_input
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
 from anomalyzoo.report.files import write_json
 from anomalyzoo.stream.events import EventTracker
-from anomalyzoo.stream.model import load_deployed
 from anomalyzoo.stream.smoothing import build_smoother
 from anomalyzoo.stream.source import End, FrameReader
 from anomalyzoo.stream.writers import StreamWriter

@@ -68,7 +68,6 @@ class ColourHistogramModel(nn.Module):
         # are the model's parameters (counted in metrics.json), round-trip through
         # state_dict, and give the inference code a device to read.
         self.mean = nn.Parameter(torch.zeros(dim), requires_grad=False)
-        self.scale = nn.Parameter(torch.ones(dim), requires_grad=False)
         self.precision = nn.Parameter(torch.eye(dim), requires_grad=False)
         self.register_buffer("fitted", torch.tensor(False))
 
@@ -81,23 +80,25 @@ class ColourHistogramModel(nn.Module):
         """Fit the Gaussian to the features of a FrameSet of normal frames."""
         loader = DataLoader(frames, batch_size=self.batch_size, shuffle=False)
         feats = torch.cat([self.features(b["image"].to(self.mean.device)) for b in loader]).double()
-        mean, scale = feats.mean(0), feats.std(0).clamp_min(1e-6)
-        z = (feats - mean) / scale
-        corr = z.t() @ z / max(len(z) - 1, 1)
-        # Shrinking the correlation toward identity keeps it invertible with few
-        # frames and with histograms, whose bins sum to one (a singular covariance).
-        corr = (1 - self.shrinkage) * corr + self.shrinkage * torch.eye(len(mean), dtype=corr.dtype)
+        mean = feats.mean(0)
+        centred = feats - mean
+        cov = centred.t() @ centred / max(len(feats) - 1, 1)
+        # Shrinking toward the mean variance (Ledoit & Wolf's target) keeps the
+        # covariance invertible with few frames, with histogram bins that sum to one,
+        # and with bins no normal frame uses -- whose variance would otherwise be 0.
+        # sqrt-histogram and texture features share a scale of ~0.1, so no standardising.
+        target = torch.eye(len(mean), dtype=cov.dtype) * cov.diagonal().mean()
+        cov = (1 - self.shrinkage) * cov + self.shrinkage * target
         self.mean.copy_(mean)
-        self.scale.copy_(scale)
-        self.precision.copy_(torch.linalg.inv(corr))
+        self.precision.copy_(torch.linalg.inv(cov))
         self.fitted.fill_(True)
 
     def frame_errors(self, x: torch.Tensor) -> torch.Tensor:
         """[B, 3, H, W] -> [B] Mahalanobis distance of each frame to the normal Gaussian."""
         if not self.fitted:
             raise AnomalyzooError("colorhist has not been fitted; call fit_normal first")
-        z = (self.features(x) - self.mean) / self.scale
-        return ((z @ self.precision) * z).sum(1).clamp_min(0).sqrt()
+        d = self.features(x) - self.mean
+        return ((d @ self.precision) * d).sum(1).clamp_min(0).sqrt()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.frame_errors(x)

@@ -10,8 +10,8 @@
 # - features: one histogram per colour channel (sqrt, Hellinger embedding) plus the
 #   mean gradient magnitude and the Laplacian spread of brightness; no superpixels,
 #   no YIQ, no higher moments;
-# - the correlation matrix is shrunk toward identity (shrinkage) so it stays
-#   invertible with few frames.
+# - the covariance is shrunk toward its mean variance times identity (shrinkage) so
+#   it stays invertible with few frames and with colour bins no normal frame uses.
 # It is not trained: engine.tasks.fit calls fit_normal(train frames) in one pass,
 # so trainer.* and loss= do not apply; every score= key holds the same distance.
 name: colorhist
@@ -19,7 +19,7 @@ input_size: 128
 batch_size: 64
 space: hsv          # hsv | rgb
 bins: [16, 8, 8]    # histogram bins per channel (hue, saturation, value or R, G, B)
-shrinkage: 0.1      # weight of the identity in the shrunk correlation matrix
+shrinkage: 0.1      # weight of the (mean variance x identity) target in the shrunk covariance
 optim:              # read by the shared system builder; unused by this model
   lr: 0.0
   weight_decay: 0.0

@@ -144,12 +144,13 @@ class Smoke(Effect):
         lh, lw = self.low
         t = i - self.span.start
         oy, ox = (np.array([lh, lw]) / 2 + self.velocity[::-1] * t).astype(int) % [lh, lw]
-        density = smoothstep(0.55 + 0.35 * self.field[oy:oy + lh, ox:ox + lw]
-                             + 0.2 * self.detail[(oy * 2) % lh:(oy * 2) % lh + lh, ox:ox + lw], 0.15, 1.0)
-        spread = (0.15 + 0.35 * e) * lw
+        billows = smoothstep(0.5 + 0.35 * self.field[oy:oy + lh, ox:ox + lw]
+                             + 0.2 * self.detail[(oy * 2) % lh:(oy * 2) % lh + lh, ox:ox + lw], 0.1, 1.0)
+        spread = (0.25 + 0.45 * e) * lw
         sx, sy = self.source + self.velocity * t * 0.5
         plume = np.exp(-((self.xx - sx) ** 2 + (self.yy - sy) ** 2) / (2 * spread ** 2))
-        alpha = self.alpha_max * e * density * (0.3 + 0.7 * plume)
+        # A veil that fills the cavity, thicker in billows and near the source.
+        alpha = self.alpha_max * e * (0.45 + 0.55 * billows) * (0.5 + 0.5 * plume)
         alpha = cv2.resize(alpha, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
         return _lerp_to(frame, self.colour, alpha)
 

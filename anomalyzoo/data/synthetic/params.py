@@ -9,10 +9,10 @@ _COMMON = {"seed": 0, "fps": 25, "intensity": 1.0, "workers": None}
 DEFAULTS: dict[str, dict] = {
     # Cholec80: video01-08 normal, video09-12 with the paper's three surgical anomalies.
     "cholec80": {**_COMMON, "width": 854, "height": 480, "normal_videos": 8, "test_videos": 4,
-                 "frames": 400, "test_frames": 400, "types": ("bleeding", "smoke", "camera_out")},
+                 "frames": 300, "test_frames": 400, "types": ("bleeding", "smoke", "camera_out")},
     # SARAS: normal training clips, test clips with the technical anomalies.
     "saras": {**_COMMON, "width": 720, "height": 480, "normal_videos": 12, "test_videos": 4,
-              "frames": 250, "test_frames": 400,
+              "frames": 200, "test_frames": 400,
               "types": ("blocked_view", "defocus", "camera_out", "smoke")},
 }
 

@@ -57,7 +57,7 @@ class Scene:
         pull_back = any(s.type == "camera_out" for s in spans)
         map_shape = self.camera.fit_map(1.0 - CAMERA_OUT_PULL_BACK if pull_back else 1.0)
         palette = sample_palette(rng, style.palette_bias)
-        self.base_map = build_tissue_map(rng, map_shape, palette, frame_size[1] / 480.0)
+        self.base_map = build_tissue_map(rng, map_shape, palette, frame_size[1])
         self.light = rng.uniform(0.9, 1.1)
         self.effects = sorted((EFFECTS[s.type](s, rng, self, intensity) for s in spans),
                               key=lambda e: COMPOSITE_ORDER.index(e.span.type))

@@ -11,10 +11,12 @@ ANOMALOUS_SHARE = (0.30, 0.40)
 
 def assign_types(rng: np.random.Generator, types: tuple[str, ...], n_videos: int,
                  spans_per_video: int) -> list[list[str]]:
-    """Cycle through the types from a random start so each appears about equally."""
+    """Cycle through the types from a random start so each appears about equally,
+    shuffled within each video so no type always comes first."""
     offset = int(rng.integers(len(types)))
     order = [types[(offset + j) % len(types)] for j in range(n_videos * spans_per_video)]
-    return [order[v * spans_per_video:(v + 1) * spans_per_video] for v in range(n_videos)]
+    return [list(rng.permutation(order[v * spans_per_video:(v + 1) * spans_per_video]))
+            for v in range(n_videos)]
 
 
 def place_spans(rng: np.random.Generator, n: int, types: list[str]) -> list[Span]:

@@ -1,16 +1,18 @@
 """Writing a dataset to disk: layouts, annotation files, atomic publish.
 
-Each video is an independent job (its own seed), rendered in parallel worker
-processes; the parent writes the annotation files from what the workers
+Each video is an independent job (its own seed), rendered in parallel child
+interpreters (see worker.py); the parent writes the annotation files from what the workers
 report, into a temporary sibling directory that is renamed into place last.
 """
 from __future__ import annotations
 
 import csv
-import multiprocessing
 import os
+import pickle
 import shutil
-from concurrent.futures import ProcessPoolExecutor
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,18 +66,36 @@ def render_job(job: VideoJob, root: str) -> VideoResult:
     return VideoResult(scene.phases, tools)
 
 
-def _single_threaded_cv2() -> None:
-    cv2.setNumThreads(1)  # one process per core already; avoid oversubscription
-
-
 def render_all(jobs: list[VideoJob], root: Path, workers: int | None) -> list[VideoResult]:
     workers = min(workers or os.cpu_count() or 1, len(jobs))
     if workers <= 1:
         return [render_job(job, str(root)) for job in jobs]
-    # spawn, not fork: the caller may hold torch/OpenMP threads that fork would break.
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_single_threaded_cv2) as pool:
-        return list(pool.map(render_job, jobs, [str(root)] * len(jobs)))
+    # Deal the longest videos out first so the batches take about equally long.
+    order = sorted(range(len(jobs)), key=lambda k: -jobs[k].n_frames)
+    batches = [order[b::workers] for b in range(workers)]
+    with ThreadPoolExecutor(workers) as pool:
+        done = list(pool.map(lambda t: _render_in_child([jobs[k] for k in batches[t]], root, t),
+                             range(workers)))
+    results: list[VideoResult] = [None] * len(jobs)  # type: ignore[list-item]
+    for batch, batch_results in zip(batches, done):
+        for k, result in zip(batch, batch_results):
+            results[k] = result
+    return results
+
+
+def _render_in_child(jobs: list[VideoJob], root: Path, tag: int) -> list[VideoResult]:
+    result_path = root / f".worker-{tag}.pkl"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    child = subprocess.run([sys.executable, "-m", "anomalyzoo.data.synthetic.worker"],
+                           input=pickle.dumps((jobs, str(root), str(result_path))),
+                           env=env, capture_output=True)
+    if child.returncode != 0:
+        raise RuntimeError("synthetic video worker failed:\n"
+                           + child.stderr.decode(errors="replace")[-2000:])
+    with open(result_path, "rb") as f:
+        results = pickle.load(f)
+    result_path.unlink()
+    return results
 
 
 def plan_jobs(layout: str, cfg: dict) -> list[VideoJob]:

@@ -2,7 +2,7 @@
 # SLURM through Hydra's submitit launcher, one job per run:
 #   python -m anomalyzoo -m experiment=zoo hydra/launcher=slurm \
 #       hydra.launcher.partition=gpu [hydra.launcher.account=...]
-# Defaults size one resae run at 128 px: 1 GPU, 8 CPUs (DataLoader workers), 32 GB,
+# Defaults size one resae run at 128 px: 1 GPU, 8 CPUs (for data.num_workers), 32 GB,
 # 2 h. Logs and pickled jobs go to <sweep dir>/.submitit/<job id>/.
 # (`hydra/launcher=submitit_slurm` is the plugin's own config, with no resources set.)
 defaults:
@@ -14,4 +14,4 @@ cpus_per_task: 8
 mem_gb: 32
 partition: null          # your cluster's GPU partition
 array_parallelism: 32    # at most this many runs of a sweep at once
-name: anomalyzoo-${hydra.job.name}
+name: anomalyzoo         # SLURM job name

@@ -1,0 +1,61 @@
+"""task=export: files, metadata with the fitted threshold, and streaming from the export."""
+import json
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+from test_stream import exported, read_jsonl, restore_torch_threads, stream_run, trained_run  # noqa: F401
+
+from anomalyzoo.engine.export import load_deployed
+from anomalyzoo.engine.infer_paths import build_predictor
+from anomalyzoo.errors import AnomalyzooError
+
+
+def test_export_writes_models_and_metadata(exported, trained_run):
+    meta = json.loads((exported / "export.json").read_text())
+    run_metrics = json.loads((trained_run / "metrics.json").read_text())
+    assert meta["threshold"] == run_metrics["threshold"]
+    assert meta["threshold"]["name"] == "dual" and meta["threshold"]["low"] < meta["threshold"]["high"]
+    assert meta["score"] == {"name": "rmse"} and meta["model"] == "tiny_ae"
+    assert meta["preprocessing"]["image_size"] == 32 and meta["preprocessing"]["stride"] == 2
+    assert meta["preprocessing"]["colour_order"].startswith("RGB")
+    assert meta["training_run"] == str(trained_run.resolve())
+    for name in meta["files"].values():
+        assert (exported / name).is_file(), name
+    session = ort.InferenceSession(str(exported / meta["files"]["onnx"]))
+    x = np.random.default_rng(0).random((3, 3, 32, 32), dtype=np.float32)
+    (y,) = session.run(None, {"images": x})
+    assert y.shape == (3, 3, 32, 32) and 0.0 <= y.min() and y.max() <= 1.0
+
+
+def test_exported_programs_match_the_checkpoint(exported, trained_run):
+    images = np.random.default_rng(1).integers(0, 256, (5, 32, 32, 3), dtype=np.uint8)
+    from_run, from_export = load_deployed(trained_run), load_deployed(exported)
+    reference = from_run.errors(build_predictor("eager", from_run.artifacts)[1], images)
+    for path in ("eager", "onnx"):
+        errors = from_export.errors(build_predictor(path, from_export.artifacts)[1], images)
+        np.testing.assert_allclose(errors, reference, rtol=1e-4, err_msg=path)
+    assert from_export.policy.state() == from_run.policy.state()
+
+
+@pytest.mark.parametrize("path", ["onnx", "eager"])
+def test_stream_from_export_gives_the_checkpoints_labels(exported, trained_run, tiny_saras,
+                                                         tmp_path, path):
+    video = tiny_saras / "test" / "test_2.mp4"
+    stream_run(trained_run, video, tmp_path / "ckpt", "infer.path=eager")
+    summary = stream_run(exported, video, tmp_path / "export", f"infer.path={path}")
+    a, b = read_jsonl(tmp_path / "ckpt" / "stream.jsonl"), read_jsonl(tmp_path / "export" / "stream.jsonl")
+    assert summary["from"] == str(exported) and summary["stride"] == 2
+    assert [r["label"] for r in a] == [r["label"] for r in b] and len(a) == 30
+    assert (tmp_path / "ckpt" / "events.csv").read_text() == (tmp_path / "export" / "events.csv").read_text()
+
+
+def test_export_needs_a_run(tmp_path):
+    from conftest import compose_cfg
+
+    from anomalyzoo.engine.tasks import run
+
+    with pytest.raises(AnomalyzooError, match="from_run"):
+        run(compose_cfg(["task=export", f"run_dir={tmp_path}"]))
+    with pytest.raises(AnomalyzooError, match="not an anomalyzoo run directory"):
+        run(compose_cfg(["task=export", f"from_run={tmp_path}", f"run_dir={tmp_path / 'o'}"]))

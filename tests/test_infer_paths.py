@@ -1,0 +1,78 @@
+"""Inference-path parity: every path's AUROC within 0.005 of fp32 eager on the same frames."""
+import os
+
+import numpy as np
+import pytest
+import torch
+from test_stream import exported, restore_torch_threads, trained_run  # noqa: F401
+from torchmetrics.functional.classification import binary_auroc
+
+from anomalyzoo.data import build_splits
+from anomalyzoo.engine import infer_paths
+from anomalyzoo.engine.export import load_deployed
+from anomalyzoo.engine.hardware import cpu_has_bf16
+from anomalyzoo.engine.infer_paths import build_predictor, resolve_path
+from anomalyzoo.engine.tasks import _load_run_config
+from anomalyzoo.errors import AnomalyzooError
+
+SLOW = pytest.mark.skipif(not os.environ.get("ANOMALYZOO_SLOW_TESTS"),
+                          reason="torch.compile takes ~1 min on a 2-core CPU; ANOMALYZOO_SLOW_TESTS=1 runs it")
+
+
+@pytest.fixture(scope="module")
+def test_frames(trained_run):
+    frames = build_splits(_load_run_config(trained_run).data)["test"]
+    return np.asarray(frames.frames), frames.labels
+
+
+def auroc(model, path, frames, labels):
+    errors = model.errors(build_predictor(path, model.artifacts)[1], frames)
+    scores = model.policy.score(errors)
+    return float(binary_auroc(torch.as_tensor(scores), torch.as_tensor(labels))), errors
+
+
+@pytest.mark.parametrize("path", [
+    "channels_last", "onnx", "int8",
+    pytest.param("bf16", marks=pytest.mark.skipif(
+        not cpu_has_bf16(), reason="no native bf16 (AVX512-BF16/AMX) on this CPU: emulated, ~400x slower")),
+    pytest.param("cuda_fp16", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no GPU")),
+    pytest.param("compile", marks=SLOW),
+])
+def test_path_auroc_matches_eager(exported, test_frames, path):
+    model = load_deployed(exported)  # the export carries the int8 model quantized on calib frames
+    frames, labels = test_frames
+    reference, ref_errors = auroc(model, "eager", frames, labels)
+    value, errors = auroc(model, path, frames, labels)
+    assert abs(value - reference) <= 0.005, (path, value, reference)
+    fp32 = path in ("channels_last", "onnx", "compile")
+    tolerance = 1e-3 if fp32 else 0.05 * float(np.mean(ref_errors))  # grey levels
+    assert np.max(np.abs(errors - ref_errors)) <= tolerance
+
+
+def test_int8_is_quantized_from_a_run_on_its_calibration_frames(trained_run, exported, test_frames):
+    model = load_deployed(trained_run)
+    art = model.artifacts_for("int8")
+    art.onnx_file = exported / "model.onnx"  # reuse the export's fp32 ONNX: exporting takes seconds
+    assert art.calib_images.shape[1:] == (32, 32, 3) and len(art.calib_images) > 0
+    frames, _ = test_frames
+    eager = model.errors(build_predictor("eager", art)[1], frames[:8])
+    int8 = model.errors(build_predictor("int8", art)[1], frames[:8])
+    assert art.int8_file.is_file()
+    assert np.max(np.abs(int8 - eager)) <= 0.05 * float(np.mean(eager))
+
+
+def test_auto_uses_bf16_only_with_native_support(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(infer_paths, "cpu_has_bf16", lambda: False)
+    assert resolve_path("auto") == "channels_last"
+    monkeypatch.setattr(infer_paths, "cpu_has_bf16", lambda: True)
+    assert resolve_path("auto") == "bf16"
+    assert resolve_path("onnx") == "onnx"
+
+
+def test_unknown_or_unavailable_path_is_a_clear_error(trained_run, monkeypatch):
+    with pytest.raises(AnomalyzooError, match="unknown inference path 'fast'; available: .*onnx"):
+        resolve_path("fast")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(AnomalyzooError, match="no CUDA device"):
+        build_predictor("cuda", load_deployed(trained_run).artifacts)

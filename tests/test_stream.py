@@ -1,0 +1,177 @@
+"""task=stream on tiny videos: equality with the test stage, events, dropped frames, broken sources.
+
+``trained_run`` and ``exported`` are session fixtures shared with test_export.py and
+test_infer_paths.py (they import them): one tiny_ae run and one export, built once.
+"""
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import compose_cfg
+from data_fixtures import write_video
+
+from anomalyzoo.engine.tasks import run
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.stream.smoothing import build_smoother
+
+STRIDE = 2
+
+
+# Session fixtures imported by several modules are instantiated once per module, so each
+# builds into a fixed folder of the session's base temp dir and reuses what is there.
+@pytest.fixture(scope="session")
+def trained_run(tiny_saras, tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.getbasetemp() / "stream_run"
+    if not (tmp / "run" / "metrics.json").is_file():
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # a 1-epoch 32x32 model trains faster without OpenMP contention
+        run(compose_cfg(["model=tiny_ae", f"data.root={tiny_saras}", f"data.stride={STRIDE}",
+                         "data.calib_videos=1", f"data.cache_dir={tmp / 'cache'}",
+                         f"run_dir={tmp / 'run'}", "trainer.max_epochs=1",
+                         "trainer.enable_progress_bar=false"]))
+        torch.set_num_threads(threads)
+    return tmp / "run"
+
+
+@pytest.fixture(scope="session")
+def exported(trained_run, tmp_path_factory) -> Path:
+    out = tmp_path_factory.getbasetemp() / "stream_export"
+    if not (out / "export.json").is_file():
+        run(compose_cfg(["task=export", f"from_run={trained_run}", f"run_dir={out}",
+                         "export.int8=true"]))
+    return out
+
+
+@pytest.fixture(autouse=True)
+def restore_torch_threads():
+    """infer.threads sets torch's process-wide thread count; give other tests theirs back."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+def stream_run(from_dir, source, out: Path, *overrides) -> dict:
+    # one intra-op thread: tiny models on a shared 2-core CI box run faster without OpenMP contention
+    return run(compose_cfg(["task=stream", f"from_run={from_dir}", f"source={source}",
+                            f"run_dir={out}", "stream.console=false", "infer.threads=1", *overrides]))
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def stage_rows(trained_run, video):
+    with open(trained_run / "scores.csv") as f:
+        return [r for r in csv.DictReader(f) if r["video"] == video]
+
+
+@pytest.mark.parametrize("video,path", [("test_1", "eager"), ("test_2", "eager"), ("test_2", "auto")])
+def test_labels_equal_the_test_stage(trained_run, tiny_saras, tmp_path, video, path):
+    summary = stream_run(trained_run, tiny_saras / "test" / f"{video}.mp4", tmp_path,
+                         "stream.smoothing=none", f"infer.path={path}")
+    rows = read_jsonl(tmp_path / "stream.jsonl")
+    expected = stage_rows(trained_run, video)
+    assert summary["stride"] == STRIDE and summary["completed"] and summary["frames_dropped"] == 0
+    assert [r["frame"] for r in rows] == [int(e["frame"]) for e in expected]
+    assert [r["label"] for r in rows] == [int(e["prediction"]) for e in expected]
+    for r, e in zip(rows, expected):
+        assert r["error"] == pytest.approx(float(e["error"]), abs=1e-3)
+        assert r["score"] == pytest.approx(float(e["score"]), abs=1e-4)
+        assert r["time"] == pytest.approx(r["frame"] / 25.0)
+
+
+def test_events_are_the_label_runs_without_hysteresis(trained_run, tiny_saras, tmp_path):
+    stream_run(trained_run, tiny_saras / "test" / "test_1.mp4", tmp_path,
+               "stream.open_frames=1", "stream.close_frames=1", "stream.stride=1")
+    rows = read_jsonl(tmp_path / "stream.jsonl")
+    assert len(rows) == 60
+    runs, current = [], []
+    for r in rows:
+        if r["label"]:
+            current.append(r)
+        elif current:
+            runs.append(current)
+            current = []
+    if current:
+        runs.append(current)
+    with open(tmp_path / "events.csv") as f:
+        events = list(csv.DictReader(f))
+    assert len(events) == len(runs) > 0
+    for ev, r in zip(events, runs):
+        assert (int(ev["start_frame"]), int(ev["end_frame"])) == (r[0]["frame"], r[-1]["frame"])
+        assert int(ev["frames"]) == len(r)
+        assert float(ev["peak_score"]) == pytest.approx(max(x["score"] for x in r), abs=1e-5)
+        assert all(x["event"] == int(ev["event"]) for x in r)
+
+
+def test_hysteresis_ignores_single_noisy_frames():
+    tracker = EventTracker(open_frames=2, close_frames=2)
+    labels = [0, 1, 0, 1, 1, 1, 0, 1, 0, 0, 1, 0]
+    closed = [tracker.update(i, i / 10, lab, float(i)) for i, lab in enumerate(labels)]
+    events = [e for e in closed if e is not None]
+    assert len(events) == 1  # frame 1 alone never opens; the gap at 6 does not close
+    ev = events[0]
+    assert (ev.start_frame, ev.end_frame, ev.frames, ev.peak_frame) == (3, 7, 4, 7)
+    assert ev.closed_by == "normal frames"
+    assert tracker.finish() is None  # frame 10 alone did not open a second event
+
+
+def test_smoothers():
+    ma = build_smoother("moving_average", window=3, alpha=0.5)
+    assert [ma(v) for v in (3.0, 0.0, 0.0, 6.0)] == [3.0, 1.5, 1.0, 2.0]
+    ex = build_smoother("exponential", window=3, alpha=0.5)
+    assert [ex(v) for v in (4.0, 0.0, 2.0)] == [4.0, 2.0, 2.0]
+    none = build_smoother("none", window=3, alpha=0.5)
+    assert none(-1.25) == -1.25
+    with pytest.raises(AnomalyzooError, match="stream.alpha"):
+        build_smoother("exponential", window=3, alpha=0.0)
+    with pytest.raises(AnomalyzooError, match="available: exponential, moving_average, none"):
+        build_smoother("median", window=3, alpha=0.5)
+
+
+def test_realtime_drops_and_counts_frames_when_behind(trained_run, tiny_saras, tmp_path):
+    # paced far faster than the model runs, with room for one frame: the reader must drop
+    summary = stream_run(trained_run, tiny_saras / "test" / "test_1.mp4", tmp_path,
+                         "stream.mode=realtime", "stream.pace_fps=20000", "stream.queue_size=1",
+                         "stream.stride=1", "infer.path=eager")
+    rows = read_jsonl(tmp_path / "stream.jsonl")
+    assert summary["frames_read"] == 60
+    assert summary["frames_dropped"] > 0
+    assert summary["frames_scored"] + summary["frames_dropped"] == 60
+    assert len(rows) == summary["frames_scored"]
+    frames = [r["frame"] for r in rows]
+    assert frames == sorted(frames) and len(set(frames)) == len(frames)
+
+
+def test_missing_camera_is_a_clear_error(trained_run, tmp_path):
+    with pytest.raises(AnomalyzooError, match="camera index 97 cannot be opened"):
+        stream_run(trained_run, 97, tmp_path)
+
+
+def test_missing_video_names_the_file(trained_run, tmp_path):
+    with pytest.raises(AnomalyzooError, match="nope.mp4.*does not exist"):
+        stream_run(trained_run, tmp_path / "nope.mp4", tmp_path)
+
+
+def test_video_breaking_mid_stream_keeps_and_flushes_output(trained_run, tmp_path):
+    # MJPG-in-AVI declares 60 frames in its header; cutting the file loses the last ones
+    video = write_video(tmp_path / "broken.avi", 60, fourcc="MJPG")
+    data = video.read_bytes()
+    video.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "out"
+    with pytest.raises(AnomalyzooError, match="broke off at frame (\\d+) of 60"):
+        stream_run(trained_run, video, out, "stream.stride=1")
+    rows = read_jsonl(out / "stream.jsonl")
+    summary = json.loads((out / "stream_summary.json").read_text())
+    assert 0 < len(rows) < 60 and [r["frame"] for r in rows] == list(range(len(rows)))
+    assert summary["completed"] is False and "broke off" in summary["error"]
+    assert summary["frames_scored"] == len(rows)
+    assert (out / "events.csv").read_text().startswith("event,start_frame")
+
+
+def test_unknown_mode_names_the_key(trained_run, tiny_saras, tmp_path):
+    with pytest.raises(AnomalyzooError, match="stream.mode"):
+        stream_run(trained_run, tiny_saras / "test" / "test_1.mp4", tmp_path, "stream.mode=live")
