@@ -22,8 +22,8 @@ def main(cfg: DictConfig):
     from anomalyzoo.engine.tasks import run
     from anomalyzoo.report.summary import write_failure
 
-    load_all()  # launcher workers (joblib, submitit) are fresh processes
     try:
+        load_all()  # launcher workers (joblib, submitit) are fresh processes
         return run(cfg)
     except Exception as exc:
         if HydraConfig.get().mode == RunMode.MULTIRUN:

@@ -17,6 +17,7 @@ bf16 runs only at batch 1 without native bf16 (a 64-frame batch would take minut
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import subprocess
@@ -78,15 +79,17 @@ def matmul_gflops(n: int, dtype: torch.dtype, budget_s: float) -> float:
     return 2 * n ** 3 / median_time(lambda: a @ b, budget_s, min_calls=1, warmup=1) / 1e9
 
 
-def stream_fps(model: DeployedModel, predict, video: Path) -> float:
-    """Frames/s through the stream task's reader thread and scoring, offline, batch 1."""
+def stream_fps(model: DeployedModel | None, predict, video: Path) -> float:
+    """Frames/s through the stream task's reader thread and scoring, offline, batch 1.
+    ``model=None`` times decode + preprocessing alone: the ceiling for any path."""
     reader = FrameReader(video, SIZE, stride=1, realtime=False, queue_size=8)
     start, scored = time.perf_counter(), 0
     reader.start()
     for batch in reader.batches(1):
         if isinstance(batch, End):
             break
-        model.policy.score(model.errors(predict, np.stack([f.image for f in batch])))
+        if model is not None:
+            model.policy.score(model.errors(predict, np.stack([f.image for f in batch])))
         scored += len(batch)
     return scored / (time.perf_counter() - start)
 
@@ -124,6 +127,7 @@ def main() -> None:
     video = work / "clip_854x480.mp4"
     write_test_video(video, args.video_frames)
     calib = np.stack([f.image for f in _first_frames(video, 64)])
+    decode_fps = stream_fps(None, None, video)
     model = DeployedModel("resae", SIZE, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
                           Artifacts(net, SIZE, calib_images=calib, threads=threads, workdir=work), work)
 
@@ -152,7 +156,8 @@ def main() -> None:
         print(f"# {name}: b1 {row[1] * 1e3:.2f} ms/frame, b64 {row[64]} s/frame, "
               f"stream {row['stream']} fps, setup {row['setup_s']:.1f} s", file=sys.stderr)
 
-    print_table(rows, base, gflop, fp32_peak, bf16_peak, bf16_n, fp32_same_n, threads, native_bf16)
+    print_table(rows, base, gflop, fp32_peak, bf16_peak, bf16_n, fp32_same_n, threads, native_bf16,
+                decode_fps)
 
 
 def _first_frames(video: Path, n: int):
@@ -167,17 +172,21 @@ def _first_frames(video: Path, n: int):
     return frames[:n]
 
 
-def print_table(rows, base, gflop, fp32_peak, bf16_peak, bf16_n, fp32_same_n, threads, native_bf16):
+def print_table(rows, base, gflop, fp32_peak, bf16_peak, bf16_n, fp32_same_n, threads, native_bf16,
+                decode_fps):
     def fmt(v, spec):
         return "–" if v is None else format(v, spec)
 
-    print(f"Machine: {cpu_name()}, {torch.get_num_threads()} intra-op threads "
-          f"({threads} requested), torch {torch.__version__}, native bf16: {native_bf16}")
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    print(f"Machine: {cpu_name()}, {os.cpu_count()} cores, {threads} intra-op threads, torch "
+          f"{torch.__version__}, native bf16: {native_bf16}, load average at the end {load} "
+          f"(other processes share these cores: timings are medians)")
     print(f"resae 128x128: {gflop:.3f} GFLOP/frame (FlopCounterMode). Matmul ceiling in this run: "
           f"fp32 2048^3 {fp32_peak:.1f} GFLOP/s; bf16 {bf16_n}^3 {bf16_peak:.2f} GFLOP/s "
           f"(fp32 {bf16_n}^3 {fp32_same_n:.1f} GFLOP/s: bf16 is {fp32_same_n / bf16_peak:.0f}x slower)"
           if not native_bf16 else
           f"resae 128x128: {gflop:.3f} GFLOP/frame. Matmul: fp32 {fp32_peak:.1f}, bf16 {bf16_peak:.1f} GFLOP/s")
+    print(f"Decode + preprocess alone (reader thread, no model): {decode_fps:.1f} frames/s")
     print()
     print("| path | b1 ms/frame | b1 frames/s | b64 ms/frame | b64 frames/s | b1 GFLOP/s (÷fp32 mm, ÷bf16 mm) "
           "| b64 GFLOP/s (÷fp32 mm) | stream e2e fps (854×480 mp4, b1) | speed-up b1 / b64 / e2e vs eager "

@@ -51,7 +51,7 @@ class DeployedModel:
     threshold: dict             # the fitted policy state
     artifacts: Artifacts
     origin: Path                # the run or export directory it came from
-    calib_source: object = None  # data config whose calib split feeds int8 quantization
+    calib_source: DictConfig | None = None  # data config whose calib split feeds int8 quantization
 
     def __post_init__(self):
         self.score_fn = build_score(OmegaConf.create(self.score_cfg))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -40,7 +40,12 @@ class Artifacts:
     int8_file: Path | None = None      # statically quantized ONNX
     calib_images: np.ndarray | None = None  # uint8 [N, S, S, 3] normal frames, for int8
     threads: int | None = None         # intra-op threads; None = the library default
-    workdir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="anomalyzoo-infer-")))
+    workdir: Path | None = None        # where on-demand ONNX files go; None = a fresh temp dir
+
+    def scratch(self, name: str) -> Path:
+        if self.workdir is None:
+            self.workdir = Path(tempfile.mkdtemp(prefix="anomalyzoo-infer-"))
+        return self.workdir / name
 
 
 def to_input(images: np.ndarray) -> torch.Tensor:
@@ -175,7 +180,7 @@ def _ort_predictor(model_file: Path, threads: int | None) -> Predictor:
 def onnx_runtime(art: Artifacts) -> Predictor:
     """ONNX Runtime on the fp32 export (CUDA provider when installed, else CPU)."""
     if art.onnx_file is None:
-        art.onnx_file = export_onnx(art.net, art.image_size, art.workdir / "model.onnx")
+        art.onnx_file = export_onnx(art.net, art.image_size, art.scratch("model.onnx"))
     return _ort_predictor(art.onnx_file, art.threads)
 
 
@@ -184,8 +189,8 @@ def int8(art: Artifacts) -> Predictor:
     """ONNX Runtime on a static int8 model: check AUROC against eager before deploying it."""
     if art.int8_file is None:
         if art.onnx_file is None:
-            art.onnx_file = export_onnx(art.net, art.image_size, art.workdir / "model.onnx")
-        art.int8_file = quantize_int8(art.onnx_file, art.calib_images, art.workdir / "model_int8.onnx")
+            art.onnx_file = export_onnx(art.net, art.image_size, art.scratch("model.onnx"))
+        art.int8_file = quantize_int8(art.onnx_file, art.calib_images, art.scratch("model_int8.onnx"))
     return _ort_predictor(art.int8_file, art.threads)
 
 

@@ -42,7 +42,8 @@ def channel_histograms(x: torch.Tensor, bins: list[int]) -> torch.Tensor:
     out = []
     for c, n in enumerate(bins):
         idx = (x[:, c].flatten(1) * n).long().clamp(0, n - 1)
-        hist = torch.zeros(x.shape[0], n, device=x.device).scatter_add_(1, idx, torch.ones_like(idx, dtype=torch.float))
+        ones = torch.ones_like(idx, dtype=torch.float)
+        hist = torch.zeros(x.shape[0], n, device=x.device).scatter_add_(1, idx, ones)
         out.append(hist / idx.shape[1])
     return torch.cat(out, 1)
 
@@ -86,8 +87,8 @@ class ColourHistogramModel(nn.Module):
         # Shrinking toward the mean variance (Ledoit & Wolf's target) keeps the
         # covariance invertible with few frames, with histogram bins that sum to one,
         # and with bins no normal frame uses -- whose variance would otherwise be 0.
-        # sqrt-histogram and texture features share a scale of ~0.1, so no standardising.
-        target = torch.eye(len(mean), dtype=cov.dtype) * cov.diagonal().mean()
+        # sqrt-histogram and texture features both lie in [0, 1], so no standardising.
+        target = torch.eye(len(mean), dtype=cov.dtype, device=cov.device) * cov.diagonal().mean()
         cov = (1 - self.shrinkage) * cov + self.shrinkage * target
         self.mean.copy_(mean)
         self.precision.copy_(torch.linalg.inv(cov))
