@@ -35,8 +35,7 @@ def main(cfg: DictConfig):
         if isinstance(exc, AnomalyzooError):
             log.error("error: %s", exc)  # into the run's log file
             print(f"error: {exc}", file=sys.stderr)
-            if cfg.get("fail_fast", True):
-                sys.exit(2)
+            sys.exit(2)
         raise
 
 

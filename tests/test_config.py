@@ -1,11 +1,13 @@
 """Compose-based config tests: every registered option composes and instantiates."""
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from conftest import CONF_DIR, compose_cfg
 from hydra.errors import MissingConfigException
 
+from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.losses import build_loss
@@ -45,9 +47,15 @@ def test_every_model_instantiates_and_reconstructs(model):
     system = build_system(cfg)
     size = int(cfg.model.input_size)
     system.eval()
+    x = torch.rand(2, 3, size, size)
     with torch.no_grad():
-        y = system(torch.rand(2, 3, size, size))
-    assert y.shape == (2, 3, size, size)
+        if hasattr(system.net, "frame_errors"):  # not a reconstructor (colorhist)
+            normal = FrameSet((np.random.default_rng(0).random((8, size, size, 3)) * 255).astype(np.uint8),
+                              np.zeros(8, np.int64), np.full(8, "normal"), np.full(8, "v"), np.arange(8))
+            system.net.fit_normal(normal)
+            assert system.net.frame_errors(x).shape == (2,)
+        else:
+            assert system(x).shape == (2, 3, size, size)
 
 
 @pytest.mark.parametrize("loss", LOSSES.list())
