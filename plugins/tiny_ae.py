@@ -11,6 +11,7 @@ from anomalyzoo.registry import MODELS
 MODELS.register("tiny_ae", config={
     "input_size": 32,
     "batch_size": 16,
+    "epochs": 1,
     "skip": "residual",
     "encoder": {"name": "conv_stages", "width": 8, "depth": 2, "units": 1, "unit": "residual",
                 "latent_channels": 16},

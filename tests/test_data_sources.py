@@ -74,7 +74,7 @@ def test_cholec80_default_yaml_splits(tmp_path):
     assert sorted(set(splits["train"].videos)) == [f"video0{i}" for i in range(1, 7)]
     assert sorted(set(splits["calib"].videos)) == ["video07", "video08"]
     assert sorted(set(splits["test"].videos)) == ["video09", "video10", "video11", "video12"]
-    assert splits["test"].frame_index.tolist() == [0, 5] * 4  # default stride 5
+    assert splits["test"].frame_index.tolist() == [0, 2, 4] * 4  # default stride 2
 
 
 def test_second_load_is_served_from_the_cache(cholec_root, tmp_path, monkeypatch):

@@ -202,4 +202,8 @@ def generate(cfg: DictConfig) -> dict:
 
 def run(cfg: DictConfig) -> dict:
     """Dispatch on ``cfg.task``."""
+    if cfg.get("threads"):
+        # Parallel sweep jobs on few cores: one intra-op thread each avoids
+        # OpenMP threads spin-waiting on each other (5x slower when oversubscribed).
+        torch.set_num_threads(int(cfg.threads))
     return TASKS.get(str(cfg.task))(cfg)

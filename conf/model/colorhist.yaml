@@ -17,6 +17,7 @@
 name: colorhist
 input_size: 128
 batch_size: 64
+epochs: 0           # fitted in closed form: no training epochs
 space: hsv          # hsv | rgb
 bins: [16, 8, 8]    # histogram bins per channel (hue, saturation, value or R, G, B)
 shrinkage: 0.1      # weight of the (mean variance x identity) target in the shrunk covariance

@@ -18,11 +18,13 @@
 # - which levels get long skips: every stage above the bottleneck stage
 #   (skip_levels: null = depth - 1); the bottleneck stage is never bypassed.
 # - decoder upsampling: nearest + 3x3 conv (not stated; avoids checkerboards).
-# - epochs: the paper converged at 30 (SARAS) / 40 (Cholec80) on far more
-#   data; see trainer.max_epochs and the README for what the synthetic sets need.
+# - epochs: the paper converged at 30 (SARAS) / 40 (Cholec80) epochs of its
+#   data; `epochs` below is what the synthetic sets need within the CPU time
+#   budget (see the README's results); override with model.epochs=N.
 name: resae
 input_size: 128
 batch_size: 64
+epochs: 12              # trainer.max_epochs follows this
 skip: residual          # residual | concat | none  (SKIPS registry, anomalyzoo/models/skips.py)
 encoder:
   name: conv_stages     # ENCODERS registry, anomalyzoo/models/encoders.py

@@ -6,3 +6,4 @@ defaults:
   - _self_
 name: resae_lite
 input_size: 64
+epochs: 20
