@@ -34,7 +34,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from anomalyzoo.engine.build import build_network
 from anomalyzoo.engine.export import DeployedModel
 from anomalyzoo.engine.hardware import cpu_has_bf16
-from anomalyzoo.engine.infer_paths import Artifacts, build_predictor, to_input
+from anomalyzoo.engine.infer_paths import Artifacts, build_predictor
 from anomalyzoo.registry import load_all
 from anomalyzoo.stream.source import End, FrameReader
 

@@ -64,7 +64,9 @@ def test_int8_is_quantized_from_a_run_on_its_calibration_frames(trained_run, exp
 def test_auto_uses_bf16_only_with_native_support(monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     monkeypatch.setattr(infer_paths, "cpu_has_bf16", lambda: False)
-    assert resolve_path("auto") == "channels_last"
+    assert resolve_path("auto") == "onnx"
+    monkeypatch.setattr(infer_paths.importlib.util, "find_spec", lambda name: None)
+    assert resolve_path("auto") == "channels_last"  # without onnxruntime
     monkeypatch.setattr(infer_paths, "cpu_has_bf16", lambda: True)
     assert resolve_path("auto") == "bf16"
     assert resolve_path("onnx") == "onnx"

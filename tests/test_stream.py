@@ -54,9 +54,12 @@ def restore_torch_threads():
 
 
 def stream_run(from_dir, source, out: Path, *overrides) -> dict:
-    # one intra-op thread: tiny models on a shared 2-core CI box run faster without OpenMP contention
+    # one intra-op thread: tiny models on a shared 2-core CI box run faster without OpenMP
+    # contention; eager unless a test picks a path (auto would export ONNX first, seconds)
+    path = [] if any(o.startswith("infer.path=") for o in overrides) else ["infer.path=eager"]
     return run(compose_cfg(["task=stream", f"from_run={from_dir}", f"source={source}",
-                            f"run_dir={out}", "stream.console=false", "infer.threads=1", *overrides]))
+                            f"run_dir={out}", "stream.console=false", "infer.threads=1",
+                            *path, *overrides]))
 
 
 def read_jsonl(path: Path) -> list[dict]:
@@ -68,7 +71,7 @@ def stage_rows(trained_run, video):
         return [r for r in csv.DictReader(f) if r["video"] == video]
 
 
-@pytest.mark.parametrize("video,path", [("test_1", "eager"), ("test_2", "eager"), ("test_2", "auto")])
+@pytest.mark.parametrize("video,path", [("test_1", "eager"), ("test_2", "eager"), ("test_2", "channels_last")])
 def test_labels_equal_the_test_stage(trained_run, tiny_saras, tmp_path, video, path):
     summary = stream_run(trained_run, tiny_saras / "test" / f"{video}.mp4", tmp_path,
                          "stream.smoothing=none", f"infer.path={path}")

@@ -9,6 +9,7 @@ see engine/hardware.py), and CUDA when a GPU is present.
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import logging
 import tempfile
 from dataclasses import dataclass
@@ -201,8 +202,11 @@ def resolve_path(name: str) -> str:
         return name
     if torch.cuda.is_available():
         return "cuda_bf16" if torch.cuda.is_bf16_supported() else "cuda_fp16"
-    # channels_last fp32 is the fastest path measured on AVX2-only CPUs (benchmarks/NOTES.md)
-    return "bf16" if cpu_has_bf16() else "channels_last"
+    if cpu_has_bf16():
+        return "bf16"
+    # fp32 ONNX Runtime measured fastest on AVX2-only CPUs (benchmarks/NOTES.md); channels_last
+    # is the fastest path without the optional onnxruntime dependency
+    return "onnx" if importlib.util.find_spec("onnxruntime") else "channels_last"
 
 
 def build_predictor(name: str, art: Artifacts) -> tuple[str, Predictor]:

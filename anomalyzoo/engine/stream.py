@@ -70,7 +70,13 @@ def stream(cfg: DictConfig) -> dict:
         raise AnomalyzooError("task=stream needs from_run=<run or export directory>", key="from_run")
     sc = cfg.stream
     mode = _check_mode(str(sc.mode))
+    smoother = build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha))
+    tracker = EventTracker(int(sc.open_frames), int(sc.close_frames))
     model = load_deployed(cfg.from_run)
+    stride = int(sc.stride) if sc.stride is not None else model.stride
+    # open the source first: a missing camera or file fails before any model export or warm-up
+    reader = FrameReader(cfg.source, model.image_size, stride=stride, realtime=mode == "realtime",
+                         queue_size=int(sc.queue_size), pace_fps=sc.pace_fps)
     path_name = resolve_path(str(cfg.infer.path))
     art = model.artifacts_for(path_name)
     art.threads = cfg.infer.threads
@@ -78,13 +84,8 @@ def stream(cfg: DictConfig) -> dict:
     batch_size = max(1, int(sc.batch_size))
     for n in sorted({1, batch_size}):  # warm up (compile, ORT allocation) before the clock starts
         predict(to_input(np.zeros((n, model.image_size, model.image_size, 3), np.uint8)))
-    stride = int(sc.stride) if sc.stride is not None else model.stride
-    smoother = build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha))
-    tracker = EventTracker(int(sc.open_frames), int(sc.close_frames))
 
     out = Path(cfg.run_dir)
-    reader = FrameReader(cfg.source, model.image_size, stride=stride, realtime=mode == "realtime",
-                         queue_size=int(sc.queue_size), pace_fps=sc.pace_fps)
     writer = StreamWriter(out)
     console = ConsoleLine(bool(sc.console))
     log.info("streaming %s (%s, stride %d) with %s from %s via infer.path=%s",
