@@ -11,3 +11,10 @@ hydra:
     params:
       loss: rmse,mse,l1,ssim
       seed: 0,1,2
+
+# Sweep cells use the paper's architecture at 64 px for 6 epochs, so that
+# 3 seeds x 2 datasets fit a 2-core CPU in under an hour; drop these two lines
+# (or override model.input_size=128 model.epochs=12) for full-size cells.
+model:
+  input_size: 64
+  epochs: 6
