@@ -26,6 +26,7 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
+from anomalyzoo.atomic import atomic_write_bytes
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.preprocess import preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
@@ -57,17 +58,6 @@ def _npy_header(n: int, size: int) -> bytes:
     body = repr(desc).encode("latin1")
     body = body.ljust(_HEADER_BYTES - 10 - 1) + b"\n"
     return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(body)) + body
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class FrameCache:
@@ -143,7 +133,7 @@ class FrameCache:
                 f.write(_npy_header(len(indices), self.image_size))
                 f.flush()
                 os.fsync(f.fileno())
-            _write_atomic(npy.with_suffix(".json"), json.dumps({"frame_index": indices}).encode())
+            atomic_write_bytes(npy.with_suffix(".json"), json.dumps({"frame_index": indices}).encode())
             os.replace(tmp, npy)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
