@@ -30,3 +30,13 @@ def test_auroc_undefined_for_one_class_video():
     assert m["auroc"] == 1.0
     assert m["auroc_per_video"] == {"a": None, "b": None}
     assert m["auroc_video_mean"] is None
+
+
+def test_per_video_minmax_auroc_removes_between_video_offsets():
+    # video b's errors sit 10 above video a's: pooled AUROC suffers, per-video rescaling does not
+    labels = np.array([0, 0, 1, 0, 0, 1])
+    scores = np.array([0.1, 0.2, 0.5, 10.1, 10.2, 10.5])
+    m = detection_metrics(labels, scores, (scores > 5).astype(int), np.where(labels, "x", "normal"),
+                          np.array(["a"] * 3 + ["b"] * 3))
+    assert m["auroc"] == pytest.approx(6 / 8)
+    assert m["auroc_video_minmax"] == pytest.approx(1.0)

@@ -60,4 +60,19 @@ def detection_metrics(labels, scores, preds, types, videos) -> dict:
     defined = [a for a in per_video.values() if a is not None]
     out["auroc_per_video"] = per_video
     out["auroc_video_mean"] = float(np.mean(defined)) if defined else None
+    out["auroc_video_minmax"] = _auroc(_minmax_per_video(scores, videos), labels)
+    return out
+
+
+def _minmax_per_video(scores: np.ndarray, videos: np.ndarray) -> np.ndarray:
+    """The field's offline convention: rescale each video's scores to [0, 1].
+
+    It removes between-video offsets of the error, which a deployed detector
+    cannot do (it needs the whole video), so it is reported, never thresholded.
+    """
+    out = np.zeros(len(scores), dtype=np.float64)
+    for v in set(videos.tolist()):
+        sel = videos == v
+        lo, hi = scores[sel].min(), scores[sel].max()
+        out[sel] = (scores[sel] - lo) / (hi - lo) if hi > lo else 0.0
     return out

@@ -35,6 +35,8 @@ def render_report(metrics: dict, title: str) -> str:
         "", "## Threshold-free metrics", "",
         f"- AUROC (pooled): {_num(metrics['auroc'])}",
         f"- AUROC (mean over videos with both classes): {_num(metrics['auroc_video_mean'])}",
+        f"- AUROC after per-video min-max normalisation (offline convention, not deployable): "
+        f"{_num(metrics.get('auroc_video_minmax'))}",
         f"- AUPR: {_num(metrics['aupr'])}",
         f"- false-positive rate on normal test frames: {_pct(metrics['false_positive_rate'])}%",
         "",
