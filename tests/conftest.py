@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 from anomalyzoo.registry import load_all
@@ -32,3 +33,36 @@ def tiny_overrides(tiny_saras, tmp_path) -> list[str]:
     return ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",
             f"data.cache_dir={tmp_path / 'cache'}", f"run_dir={tmp_path / 'run'}",
             "trainer.max_epochs=1", "trainer.enable_progress_bar=false"]
+
+
+@pytest.fixture(scope="session")
+def trained_run(tiny_saras, tmp_path_factory) -> Path:
+    """One tiny trained run (tiny_ae, 1 epoch, stride 2) shared by the stream/export tests."""
+    from anomalyzoo.engine.tasks import run
+
+    tmp = tmp_path_factory.mktemp("stream_run")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a 1-epoch 32x32 model trains faster without OpenMP contention
+    run(compose_cfg(["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2",
+                     "data.calib_videos=1", f"data.cache_dir={tmp / 'cache'}",
+                     f"run_dir={tmp / 'run'}", "trainer.max_epochs=1",
+                     "trainer.enable_progress_bar=false"]))
+    torch.set_num_threads(threads)
+    return tmp / "run"
+
+
+@pytest.fixture(scope="session")
+def exported(trained_run, tmp_path_factory) -> Path:
+    from anomalyzoo.engine.tasks import run
+
+    out = tmp_path_factory.mktemp("stream_export")
+    run(compose_cfg(["task=export", f"from_run={trained_run}", f"run_dir={out}", "export.int8=true"]))
+    return out
+
+
+@pytest.fixture(autouse=True)
+def restore_torch_threads():
+    """infer.threads sets torch's process-wide thread count; give other tests theirs back."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import onnxruntime as ort
 import pytest
-from test_stream import exported, read_jsonl, restore_torch_threads, stream_run, trained_run  # noqa: F401
+from test_stream import read_jsonl, stream_run
 
 from anomalyzoo.engine.export import load_deployed
 from anomalyzoo.engine.infer_paths import build_predictor

@@ -4,7 +4,6 @@ import os
 import numpy as np
 import pytest
 import torch
-from test_stream import exported, restore_torch_threads, trained_run  # noqa: F401
 from torchmetrics.functional.classification import binary_auroc
 
 from anomalyzoo.data import build_splits

@@ -8,7 +8,6 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
 from conftest import compose_cfg
 from data_fixtures import write_video
 
@@ -16,42 +15,6 @@ from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.stream.events import EventTracker
 from anomalyzoo.stream.smoothing import build_smoother
-
-STRIDE = 2
-
-
-# Session fixtures imported by several modules are instantiated once per module, so each
-# builds into a fixed folder of the session's base temp dir and reuses what is there.
-@pytest.fixture(scope="session")
-def trained_run(tiny_saras, tmp_path_factory) -> Path:
-    tmp = tmp_path_factory.getbasetemp() / "stream_run"
-    if not (tmp / "run" / "metrics.json").is_file():
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)  # a 1-epoch 32x32 model trains faster without OpenMP contention
-        run(compose_cfg(["model=tiny_ae", f"data.root={tiny_saras}", f"data.stride={STRIDE}",
-                         "data.calib_videos=1", f"data.cache_dir={tmp / 'cache'}",
-                         f"run_dir={tmp / 'run'}", "trainer.max_epochs=1",
-                         "trainer.enable_progress_bar=false"]))
-        torch.set_num_threads(threads)
-    return tmp / "run"
-
-
-@pytest.fixture(scope="session")
-def exported(trained_run, tmp_path_factory) -> Path:
-    out = tmp_path_factory.getbasetemp() / "stream_export"
-    if not (out / "export.json").is_file():
-        run(compose_cfg(["task=export", f"from_run={trained_run}", f"run_dir={out}",
-                         "export.int8=true"]))
-    return out
-
-
-@pytest.fixture(autouse=True)
-def restore_torch_threads():
-    """infer.threads sets torch's process-wide thread count; give other tests theirs back."""
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
-
 
 def stream_run(from_dir, source, out: Path, *overrides) -> dict:
     # one intra-op thread: tiny models on a shared 2-core CI box run faster without OpenMP
@@ -77,7 +40,7 @@ def test_labels_equal_the_test_stage(trained_run, tiny_saras, tmp_path, video, p
                          "stream.smoothing=none", f"infer.path={path}")
     rows = read_jsonl(tmp_path / "stream.jsonl")
     expected = stage_rows(trained_run, video)
-    assert summary["stride"] == STRIDE and summary["completed"] and summary["frames_dropped"] == 0
+    assert summary["stride"] == 2 and summary["completed"] and summary["frames_dropped"] == 0
     assert [r["frame"] for r in rows] == [int(e["frame"]) for e in expected]
     assert [r["label"] for r in rows] == [int(e["prediction"]) for e in expected]
     for r, e in zip(rows, expected):
