@@ -21,7 +21,7 @@ from anomalyzoo.data import build_splits
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.engine.hardware import cpu_has_bf16
 from anomalyzoo.engine.inference import compute_errors
-from anomalyzoo.engine.tasks import _load_run_config
+from anomalyzoo.engine.tasks import load_run_config
 from anomalyzoo.registry import load_all
 from anomalyzoo.report.metrics import detection_metrics
 from anomalyzoo.scores import build_score
@@ -33,7 +33,7 @@ def main() -> None:
     ap.add_argument("run_dir", type=Path)
     args = ap.parse_args()
     load_all()
-    cfg = _load_run_config(args.run_dir)
+    cfg = load_run_config(args.run_dir)
     splits = build_splits(cfg.data)
     system = build_system(cfg)
     state = torch.load(args.run_dir / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=False)

@@ -13,7 +13,8 @@ from omegaconf import DictConfig
 
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
 from anomalyzoo.report.figures import error_over_time, save
-from anomalyzoo.report.files import atomic_write_text, write_csv, write_json
+from anomalyzoo.atomic import atomic_write_text
+from anomalyzoo.report.files import write_csv, write_json
 from anomalyzoo.report.metrics import detection_metrics
 from anomalyzoo.report.paper_tables import render_report
 from anomalyzoo.thresholds import build_threshold

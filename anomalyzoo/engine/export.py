@@ -29,7 +29,7 @@ from anomalyzoo.data import build_splits
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.engine.infer_paths import (ONNX_INPUT, ONNX_OUTPUT, Artifacts, Predictor,
                                            export_onnx, quantize_int8, to_input)
-from anomalyzoo.engine.tasks import _load_run_config
+from anomalyzoo.engine.tasks import load_run_config
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS, load_all
 from anomalyzoo.report.files import write_json
@@ -97,7 +97,7 @@ def _check_reconstructor(net, name: str) -> None:
 def load_run(run: Path) -> DeployedModel:
     load_all()  # plugin models (e.g. tiny_ae) must be registered before the build
     run = Path(run)
-    cfg = _load_run_config(run)
+    cfg = load_run_config(run)
     metrics_path = run / "metrics.json"
     if not metrics_path.is_file():
         raise AnomalyzooError("run has no metrics.json with a fitted threshold (did its test "

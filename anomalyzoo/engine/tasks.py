@@ -5,6 +5,7 @@ Hydra wrapper around ``run``. Tests call these functions directly.
 """
 from __future__ import annotations
 
+import json
 import logging
 import time
 from pathlib import Path
@@ -23,7 +24,7 @@ from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.inference import compute_errors
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import SCORES, TASKS
-from anomalyzoo.report.files import atomic_write_text
+from anomalyzoo.atomic import atomic_write_text
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
 from anomalyzoo.scores import build_score
 
@@ -108,7 +109,7 @@ def fit(cfg: DictConfig) -> dict:
     if best_path:
         state = torch.load(best_path, map_location="cpu", weights_only=False)
         system.load_state_dict(state["state_dict"])
-    system.to("cuda" if torch.cuda.is_available() and trainer.strategy.root_device.type == "cuda" else "cpu")
+    system.to(trainer.strategy.root_device)
 
     store, fps = measure_errors(cfg, system, splits, precision)
     store.save(out)
@@ -132,7 +133,7 @@ def fit(cfg: DictConfig) -> dict:
     return metrics
 
 
-def _load_run_config(run: Path) -> DictConfig:
+def load_run_config(run: Path) -> DictConfig:
     path = run / RUN_CONFIG
     if not path.is_file():
         raise AnomalyzooError(f"not an anomalyzoo run directory (no {RUN_CONFIG})", path=run)
@@ -145,7 +146,7 @@ def test(cfg: DictConfig) -> dict:
     if cfg.from_run is None:
         raise AnomalyzooError("task=test needs from_run=<run directory>", key="from_run")
     run = Path(cfg.from_run)
-    run_cfg = _load_run_config(run)
+    run_cfg = load_run_config(run)
     store = ErrorStore.load(run)
     eval_cfg = run_cfg.copy()
     eval_cfg.score, eval_cfg.threshold = cfg.score, cfg.threshold  # replace, never merge
@@ -156,7 +157,6 @@ def test(cfg: DictConfig) -> dict:
     previous = {}
     prev_path = run / "metrics.json"
     if prev_path.is_file():
-        import json
         prev = json.loads(prev_path.read_text())
         previous = {k: prev[k] for k in ("params", "train_time_s", "infer_fps") if k in prev}
         previous["params"] = {**previous.get("params", {}), "threshold": cfg.threshold.name,

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from anomalyzoo.atomic import atomic_write_text  # noqa: F401  (re-exported)
+from anomalyzoo.atomic import atomic_write_text
 
 
 def _jsonable(o):

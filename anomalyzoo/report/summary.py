@@ -26,7 +26,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from anomalyzoo.report.files import atomic_write_text, write_csv, write_json
+from anomalyzoo.atomic import atomic_write_text
+from anomalyzoo.report.files import write_csv, write_json
 
 FAILED = "failed.json"
 SEED = "seed"
