@@ -1,7 +1,8 @@
 """FrameSet: the one dataset type every source produces and every model consumes.
 
-Frames are stored as uint8 RGB ``[N, H, W, 3]`` (usually a read-only memmap
-from the frame cache); labels and provenance live in parallel arrays so that
+Frames are stored as uint8 RGB ``[N, H, W, 3]``: a read-only memmap from the
+frame cache, or a FrameStack over several of them (multi-video splits, subsets),
+so a split is never copied into RAM; labels and provenance live in parallel arrays so that
 per-type metrics and error-over-time plots never need to touch pixels.
 """
 from __future__ import annotations
@@ -12,12 +13,14 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from .framestack import FrameStack
+
 NORMAL = "normal"  # the anomaly type of a normal frame
 
 
 @dataclass
 class FrameSet(Dataset):
-    frames: np.ndarray                  # uint8 [N, H, W, 3], RGB
+    frames: np.ndarray | FrameStack     # uint8 [N, H, W, 3], RGB; never copied into RAM
     labels: np.ndarray                  # int64 [N], 1 = anomalous
     types: np.ndarray                   # str  [N], NORMAL or the anomaly type
     videos: np.ndarray                  # str  [N], video id
@@ -46,7 +49,7 @@ class FrameSet(Dataset):
 
     def subset(self, mask: np.ndarray) -> "FrameSet":
         idx = np.flatnonzero(mask)
-        return FrameSet(self.frames[idx], self.labels[idx], self.types[idx],
+        return FrameSet(FrameStack.of(self.frames)[idx], self.labels[idx], self.types[idx],
                         self.videos[idx], self.frame_index[idx], dict(self.fps))
 
     @property
@@ -61,7 +64,7 @@ class FrameSet(Dataset):
         for p in parts:
             fps.update(p.fps)
         return FrameSet(
-            np.concatenate([p.frames for p in parts]),
+            FrameStack.concat([FrameStack.of(p.frames) for p in parts]),
             np.concatenate([p.labels for p in parts]),
             np.concatenate([p.types for p in parts]),
             np.concatenate([p.videos for p in parts]),

@@ -99,7 +99,7 @@ def empty_frameset(image_size: int) -> FrameSet:
 
 
 def join(parts: list[FrameSet], image_size: int) -> FrameSet:
-    """Concatenate, keeping a lone part as is so its frames stay memory-mapped."""
+    """Concatenate; frames stay memory-mapped (a FrameStack over the parts' caches)."""
     if not parts:
         return empty_frameset(image_size)
     return parts[0] if len(parts) == 1 else FrameSet.concat(parts)
