@@ -24,12 +24,12 @@ class FrameStack:
         self.rows = np.arange(total, dtype=np.int64) if rows is None else np.asarray(rows, np.int64)
 
     @classmethod
-    def of(cls, frames) -> "FrameStack":
+    def of(cls, frames) -> FrameStack:
         """A FrameStack over ``frames`` (an array or a FrameStack), sharing its storage."""
         return frames if isinstance(frames, FrameStack) else cls([frames])
 
     @staticmethod
-    def concat(stacks: list["FrameStack"]) -> "FrameStack":
+    def concat(stacks: list[FrameStack]) -> FrameStack:
         parts, rows, offset = [], [], 0
         for s in stacks:
             parts += s.parts
