@@ -54,6 +54,29 @@ def patch_max_score(recon, target, patch: int = 16, **_):
     return F.avg_pool2d(err, patch, stride=patch).flatten(1).amax(1).sqrt() * GREY
 
 
+def _detail(images) -> torch.Tensor:
+    """Mean absolute horizontal + vertical luma difference per frame, in grey levels."""
+    w = images.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)
+    luma = (images.float() * w).sum(1)
+    dx = (luma[..., :, 1:] - luma[..., :, :-1]).abs().flatten(1).mean(1)
+    dy = (luma[..., 1:, :] - luma[..., :-1, :]).abs().flatten(1).mean(1)
+    return (dx + dy) * GREY
+
+
+@SCORES.register("detail_ratio")
+def detail_ratio_score(recon, target, eps: float = 0.5, **_):
+    """How much of the input's fine detail the reconstruction keeps: detail(recon) / detail(input).
+
+    An autoencoder trained on textured tissue blurs it, so normal frames sit at a
+    stable ratio below 1. Anomalies that smooth the image (smoke, defocus, a
+    camera pulled into the trocar) are reproduced whole and push the ratio *up*
+    although they push RMSE *down*; unfamiliar detail (glints, a new instrument)
+    pushes it down. Being a ratio, it does not follow each video's texture level
+    the way RMSE does. ``eps`` (grey levels) keeps a flat frame finite.
+    """
+    return (_detail(recon) + eps) / (_detail(target) + eps)
+
+
 def error_map(recon, target) -> torch.Tensor:
     """Per-pixel RMSE over channels, [B, 1, H, W] in [0, 1], for visualisation."""
     return _diff(recon, target).pow(2).mean(1, keepdim=True).sqrt()

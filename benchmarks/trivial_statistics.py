@@ -2,9 +2,9 @@
 
 Generates both default datasets (or reads them from --root/cholec80 and
 --root/saras), decodes every 5th frame of the test videos and reports, per
-anomaly type, the frame-level AUROC of mean brightness, mean R/G/B and global
-contrast (std) for that type's frames against the normal frames of the same
-test videos. Cells read "AUROC / max(AUROC, 1-AUROC)", since the direction is
+anomaly type, the frame-level AUROC of mean brightness, mean R/G/B, global
+contrast (std) and sharpness (mean |gradient|, native and at 128 px) for that
+type's frames against the normal frames of the same test videos. Cells read "AUROC / max(AUROC, 1-AUROC)", since the direction is
 unknown. camera_out is dark in reality too, so a high value there is expected.
 
     python benchmarks/trivial_statistics.py [--root DIR] [--stride 5]
@@ -25,13 +25,22 @@ from torchmetrics.functional import auroc
 
 from anomalyzoo.data.synthetic import generate
 
-STATISTICS = ("brightness", "mean R", "mean G", "mean B", "contrast (std)")
+STATISTICS = ("brightness", "mean R", "mean G", "mean B", "contrast (std)", "sharpness",
+              "sharpness 128 px")
+
+
+def sharpness(grey: np.ndarray) -> float:
+    """Mean absolute horizontal + vertical grey-level difference (the detail measure of
+    score=detail_ratio, without a model)."""
+    return float(np.abs(np.diff(grey, axis=1)).mean() + np.abs(np.diff(grey, axis=0)).mean())
 
 
 def frame_statistics(bgr: np.ndarray) -> list[float]:
     grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
     b, g, r = (bgr[..., c].mean() for c in range(3))
-    return [float(grey.mean()), float(r), float(g), float(b), float(grey.std())]
+    small = cv2.resize(grey, (128, 128), interpolation=cv2.INTER_AREA)  # the model's input
+    return [float(grey.mean()), float(r), float(g), float(b), float(grey.std()),
+            sharpness(grey), sharpness(small)]
 
 
 def test_frames(root: Path, stride: int):

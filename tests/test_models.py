@@ -7,7 +7,7 @@ from anomalyzoo.losses import build_loss
 from anomalyzoo.models.autoencoder import build_autoencoder
 from anomalyzoo.models.blocks import ResidualUnit
 from anomalyzoo.registry import LOSSES, SCORES, SKIPS, load_all
-from anomalyzoo.scores import build_score, patch_max_score, rmse_score
+from anomalyzoo.scores import build_score, detail_ratio_score, patch_max_score, rmse_score
 
 load_all()
 
@@ -87,7 +87,8 @@ def test_patch_max_sees_a_small_local_defect_that_rmse_dilutes():
     assert float(patch_max_score(y, x, patch=8)[1]) == pytest.approx(255.0)
 
 
-@pytest.mark.parametrize("name", SCORES.list())
+# detail_ratio is two-sided (1 = detail kept exactly); it has its own test below.
+@pytest.mark.parametrize("name", [n for n in SCORES.list() if n != "detail_ratio"])
 def test_every_score_is_per_frame_and_larger_for_worse(name):
     fn = build_score(OmegaConf.create({"name": name}))
     x = torch.rand(3, 3, 32, 32)
@@ -96,3 +97,29 @@ def test_every_score_is_per_frame_and_larger_for_worse(name):
     s_bad = fn(x * 0.5 + noise * 0.5, x)
     assert s_good.shape == (3,)
     assert (s_bad > s_good).all()
+
+
+def test_detail_ratio_drops_when_texture_is_blurred_and_rises_to_one_for_smooth_frames():
+    def blur(x):
+        return torch.nn.functional.avg_pool2d(x, 3, stride=1, padding=1, count_include_pad=False)
+
+    textured = torch.rand(1, 3, 64, 64)
+    blurred = blur(textured)
+    flat = torch.full((1, 3, 64, 64), 0.4)
+    assert float(detail_ratio_score(textured, textured)[0]) == pytest.approx(1.0)
+    # What an autoencoder does to normal tissue: keeps a fraction of the detail.
+    assert float(detail_ratio_score(blurred, textured)[0]) < 0.6
+    # A smooth (smoked, defocused) frame is reproduced whole; eps keeps it finite.
+    assert float(detail_ratio_score(flat, flat)[0]) == pytest.approx(1.0)
+    # The same blur of a half-contrast frame gives the same ratio: texture level cancels.
+    low = 0.5 + 0.5 * (textured - 0.5)
+    assert float(detail_ratio_score(blur(low), low, eps=0.0)[0]) == pytest.approx(
+        float(detail_ratio_score(blurred, textured, eps=0.0)[0]), rel=1e-4)
+
+
+def test_score_key_names_only_settings_that_differ_from_the_defaults():
+    from anomalyzoo.engine.errors_store import score_key
+
+    assert score_key(OmegaConf.create({"name": "patch_max", "patch": 16})) == "patch_max"
+    assert score_key(OmegaConf.create({"name": "patch_max", "patch": 4})) == "patch_max[patch=4]"
+    assert score_key(OmegaConf.create({"name": "detail_ratio", "eps": 0.5})) == "detail_ratio"

@@ -5,12 +5,14 @@ for split in calib, test.
 """
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
 
 import numpy as np
 
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.registry import SCORES
 from anomalyzoo.report.files import save_npz
 
 FILENAME = "errors.npz"
@@ -18,8 +20,11 @@ META = ("labels", "types", "videos", "frames")
 
 
 def score_key(score_cfg) -> str:
-    """``rmse`` or ``patch_max[patch=8]``: the score name plus its non-default kwargs."""
-    extra = {k: v for k, v in score_cfg.items() if k != "name"}
+    """``rmse`` or ``patch_max[patch=8]``: the score name plus the kwargs that differ from the
+    function's defaults, so ``score=patch_max`` finds the stored default ``patch_max`` errors."""
+    defaults = {name: p.default for name, p in
+                inspect.signature(SCORES.get(score_cfg.name)).parameters.items()}
+    extra = {k: v for k, v in score_cfg.items() if k != "name" and defaults.get(k, object()) != v}
     if not extra:
         return str(score_cfg.name)
     return f"{score_cfg.name}[{','.join(f'{k}={v}' for k, v in sorted(extra.items()))}]"
