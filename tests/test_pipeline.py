@@ -35,6 +35,9 @@ def test_fit_writes_the_run_directory(fitted):
     for key in ("auroc", "aupr", "precision", "recall", "f1", "confusion", "per_type", "threshold", "params"):
         assert key in on_disk
     assert set(on_disk["per_type"]) == {"smoke", "bleeding"}
+    assert set(on_disk["error_budget"]["per_type"]) == {"smoke", "bleeding"}
+    assert on_disk["error_budget"]["calibration"]["frames"] == 20
+    assert "## Error budget" in (run_dir / "report.md").read_text()
     assert on_disk["params"]["seed"] == 0 and on_disk["params"]["parameters"] > 0
 
 

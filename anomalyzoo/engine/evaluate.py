@@ -12,6 +12,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
+from anomalyzoo.report.error_budget import error_budget
 from anomalyzoo.report.figures import error_over_time, save
 from anomalyzoo.atomic import atomic_write_text
 from anomalyzoo.report.files import write_csv, write_json
@@ -60,6 +61,9 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
     metrics["calibration"] = {"frames": int(len(calib)), "error_mean": float(np.mean(calib)),
                               "error_p1": float(np.percentile(calib, 1)),
                               "error_p99": float(np.percentile(calib, 99))}
+    # Why a threshold on this score can or cannot work: spread between/within videos vs shifts.
+    metrics["error_budget"] = error_budget(calib, store.meta("calib")["videos"], err, labels,
+                                           types, videos)
     metrics.update(extra or {})
 
     write_csv(out_dir / "scores.csv",

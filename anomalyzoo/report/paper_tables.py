@@ -2,6 +2,8 @@
 threshold-free metrics the field expects."""
 from __future__ import annotations
 
+from anomalyzoo.report.error_budget import render_budget
+
 
 def _pct(v) -> str:
     return "n/a" if v is None else f"{100 * v:.1f}"
@@ -41,4 +43,9 @@ def render_report(metrics: dict, title: str) -> str:
         f"- false-positive rate on normal test frames: {_pct(metrics['false_positive_rate'])}%",
         "",
     ]
+    if "error_budget" in metrics:
+        lines += ["## Error budget: normal spread between and within videos vs each type's shift",
+                  "", "Effect size d = shift / within-video std of the test normals; at |d| < 1 "
+                  "a type mostly overlaps the normal frames on this score.", ""]
+        lines += render_budget(metrics["error_budget"]) + [""]
     return "\n".join(lines)
