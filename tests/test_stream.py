@@ -141,3 +141,20 @@ def test_video_breaking_mid_stream_keeps_and_flushes_output(trained_run, tmp_pat
 def test_unknown_mode_names_the_key(trained_run, tiny_saras, tmp_path):
     with pytest.raises(AnomalyzooError, match="stream.mode"):
         stream_run(trained_run, tiny_saras / "test" / "test_1.mp4", tmp_path, "stream.mode=live")
+
+
+def test_a_reevaluated_run_streams_with_its_own_score_and_threshold(trained_run, tiny_saras, tmp_path):
+    """task=test score=detail_ratio threshold=single, then stream that directory: the network
+    comes from the trained run, the score and threshold from the re-evaluation."""
+    evaluated = tmp_path / "evaluated"
+    metrics = run(compose_cfg(["task=test", f"from_run={trained_run}", "score=detail_ratio",
+                               "threshold=single", f"run_dir={evaluated}"]))
+    assert metrics["threshold"]["name"] == "single"
+    stream_run(evaluated, tiny_saras / "test" / "test_2.mp4", tmp_path / "stream",
+               "stream.smoothing=none")
+    rows = read_jsonl(tmp_path / "stream" / "stream.jsonl")
+    expected = stage_rows(evaluated, "test_2")
+    assert [r["label"] for r in rows] == [int(e["prediction"]) for e in expected]
+    assert all(0.0 < r["error"] < 2.0 for r in rows)  # a detail ratio, not RMSE in grey levels
+    for r, e in zip(rows, expected):
+        assert r["error"] == pytest.approx(float(e["error"]), abs=1e-4)

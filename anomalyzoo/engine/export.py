@@ -94,7 +94,16 @@ def _check_reconstructor(net, name: str) -> None:
                               f"support reconstruction models only", key="model.name")
 
 
+def trained_run(run: Path, cfg: DictConfig) -> Path:
+    """The directory holding the network: a ``task=test`` directory re-evaluated another run."""
+    if cfg.get("task") == "test" and cfg.get("from_run") and not (run / "checkpoints").is_dir():
+        return Path(cfg.from_run)
+    return run
+
+
 def load_run(run: Path) -> DeployedModel:
+    """A training run, or a ``task=test`` re-evaluation of one: the score and fitted threshold
+    come from ``run``, the network and preprocessing from the run that trained it."""
     load_all()  # plugin models (e.g. tiny_ae) must be registered before the build
     run = Path(run)
     cfg = load_run_config(run)
@@ -103,16 +112,19 @@ def load_run(run: Path) -> DeployedModel:
         raise AnomalyzooError("run has no metrics.json with a fitted threshold (did its test "
                               "stage finish?)", path=metrics_path)
     metrics = json.loads(metrics_path.read_text())
-    system = build_system(cfg)
-    _check_reconstructor(system.net, cfg.model.name)
-    state = torch.load(_checkpoint(run), map_location="cpu", weights_only=False)["state_dict"]
+    trained = trained_run(run, cfg)
+    train_cfg = cfg if trained == run else load_run_config(trained)
+    system = build_system(train_cfg)
+    _check_reconstructor(system.net, train_cfg.model.name)
+    state = torch.load(_checkpoint(trained), map_location="cpu", weights_only=False)["state_dict"]
     system.load_state_dict(state)
     net = system.net.float().eval().to(memory_format=torch.contiguous_format)
+    size = int(train_cfg.model.input_size)
     return DeployedModel(
-        model_name=str(cfg.model.name), image_size=int(cfg.model.input_size),
-        stride=int(cfg.data.stride), score_cfg=OmegaConf.to_container(cfg.score, resolve=True),
-        threshold=metrics["threshold"], artifacts=Artifacts(net, int(cfg.model.input_size)),
-        origin=run, calib_source=cfg.data)
+        model_name=str(train_cfg.model.name), image_size=size, stride=int(train_cfg.data.stride),
+        score_cfg=OmegaConf.to_container(cfg.score, resolve=True),
+        threshold=metrics["threshold"], artifacts=Artifacts(net, size),
+        origin=run, calib_source=train_cfg.data)
 
 
 def load_export(export_dir: Path) -> DeployedModel:
@@ -154,7 +166,7 @@ def preprocessing(image_size: int, stride: int) -> dict:
 @TASKS.register("export")
 def export(cfg: DictConfig) -> dict:
     if cfg.from_run is None:
-        raise AnomalyzooError("task=export needs from_run=<training run directory>", key="from_run")
+        raise AnomalyzooError("task=export needs from_run=<run directory>", key="from_run")
     model = load_run(Path(cfg.from_run))
     out = Path(cfg.run_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -169,7 +181,8 @@ def export(cfg: DictConfig) -> dict:
         quantize_int8(out / files["onnx"], calibration_frames(model.calib_source), out / files["onnx_int8"])
     meta = {
         "format_version": FORMAT_VERSION, "model": model.model_name,
-        "training_run": str(Path(cfg.from_run).resolve()),
+        "training_run": str(trained_run(Path(cfg.from_run), load_run_config(Path(cfg.from_run))).resolve()),
+        "threshold_run": str(Path(cfg.from_run).resolve()),  # differs after task=test re-evaluation
         "preprocessing": preprocessing(size, model.stride),
         "io": {"input": ONNX_INPUT, "output": ONNX_OUTPUT},
         "score": model.score_cfg,
