@@ -14,11 +14,12 @@ score (default: the run's own), the error budget that report.md also carries:
 - how many normal test frames and how many of each type fall outside the
   calibration band [p1, p99].
 
-    python benchmarks/error_budget.py RUN_DIR [--score rmse]
+    python benchmarks/error_budget.py RUN_DIR [--score KEY]
 """
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from anomalyzoo.engine.errors_store import ErrorStore
@@ -28,9 +29,11 @@ from anomalyzoo.report.error_budget import error_budget, render_budget
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
-    ap.add_argument("--score", default="rmse", help="stored score key (see errors.npz)")
+    ap.add_argument("--score", help="stored score key (see errors.npz); default: the run's own")
     args = ap.parse_args()
     store = ErrorStore.load(args.run_dir)
+    if args.score is None:
+        args.score = json.loads((args.run_dir / "metrics.json").read_text())["score"]
     cal_meta, test_meta = store.meta("calib"), store.meta("test")
     budget = error_budget(store.errors("calib", args.score), cal_meta["videos"],
                           store.errors("test", args.score), test_meta["labels"],

@@ -43,7 +43,7 @@ from decode_cache import write_test_video  # noqa: E402  (the shared 854x480 tes
 
 CONF = str(Path(__file__).resolve().parent.parent / "conf")
 SIZE = 128
-CPU_PATHS = ["eager", "channels_last", "bf16", "compile", "onnx", "int8"]
+CPU_PATHS = ["eager", "channels_last", "fused", "bf16", "compile", "onnx", "int8"]
 GPU_PATHS = ["cuda", "cuda_fp16", "cuda_bf16"]
 
 

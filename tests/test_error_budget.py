@@ -40,3 +40,12 @@ def test_undefined_cells_are_null_in_strict_json():
     assert budget["per_type"]["smoke"]["shift"] is None
     json.dumps(budget, allow_nan=False)
     assert "| smoke | 1 | n/a | n/a |" in "\n".join(render_budget(budget))
+
+
+def test_one_video_has_no_between_video_spread_and_non_finite_errors_are_left_out():
+    calib = np.array([1.0, 2.0, np.nan, 3.0])
+    budget = error_budget(calib, np.array(["c"] * 4), np.array([2.0, np.inf, 2.5]),
+                          np.array([0, 0, 0]), np.array(["normal"] * 3), np.array(["t"] * 3))
+    assert budget["calibration"]["frames"] == 3 and budget["test_normal"]["frames"] == 2
+    assert budget["calibration"]["between_video_std"] is None  # one video: undefined, not 0
+    assert budget["calibration"]["within_video_std"] == pytest.approx(np.std([1.0, 2.0, 3.0]))

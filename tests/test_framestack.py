@@ -49,3 +49,33 @@ def test_subset_of_concat_keeps_rows_and_labels_aligned(tmp_path):
 def test_parts_of_different_size_are_refused(tmp_path):
     with pytest.raises(ValueError, match="differ in frame shape"):
         FrameStack([np.zeros((2, 4, 4, 3), np.uint8), np.zeros((2, 8, 8, 3), np.uint8)])
+
+
+def test_indexing_edge_cases_follow_numpy(tmp_path):
+    a, b = _memmap(tmp_path, "a", 5, 0), _memmap(tmp_path, "b", 3, 100)
+    frames = FrameStack([a, b])
+    eager = np.concatenate([a, b])
+    assert frames[-1][0, 0, 0] == 102 and frames[np.int64(5)][0, 0, 0] == 100
+    assert frames[np.array(6)].shape == (4, 4, 3)  # a 0-d index is one frame, as in numpy
+    np.testing.assert_array_equal(frames[..., 1], eager[..., 1])
+    np.testing.assert_array_equal(frames[[0, 6], [1, 2]], eager[[0, 6], [1, 2]])
+    for bad in (True, None):
+        with pytest.raises(TypeError, match="FrameStack index"):
+            frames[bad]
+    with pytest.raises(ValueError, match="1-D index into 8 frames"):
+        FrameStack([a, b], np.array([0, 8]))
+    with pytest.raises(ValueError, match="without copying"):
+        np.asarray(frames, copy=False)
+
+
+def test_pickles_as_file_references_not_pixels(tmp_path):
+    import pickle
+
+    a = _memmap(tmp_path, "a", 200, 0)
+    for part in (a, a[50:120]):  # a slice keeps its parent's offset attribute: recomputed
+        stack = FrameStack([part], np.array([3, 0, 7]))
+        blob = pickle.dumps(stack)
+        assert len(blob) < 2000 < part.nbytes
+        again = pickle.loads(blob)
+        assert isinstance(again.parts[0], np.memmap)
+        np.testing.assert_array_equal(np.asarray(again), np.asarray(stack))

@@ -31,7 +31,7 @@ def auroc(model, path, frames, labels):
 
 
 @pytest.mark.parametrize("path", [
-    "channels_last", "onnx", "int8",
+    "channels_last", "fused", "onnx", "int8",
     pytest.param("bf16", marks=pytest.mark.skipif(
         not cpu_has_bf16(), reason="no native bf16 (AVX512-BF16/AMX) on this CPU: emulated, ~400x slower")),
     pytest.param("cuda_fp16", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no GPU")),
@@ -43,7 +43,7 @@ def test_path_auroc_matches_eager(exported, test_frames, path):
     reference, ref_errors = auroc(model, "eager", frames, labels)
     value, errors = auroc(model, path, frames, labels)
     assert abs(value - reference) <= 0.005, (path, value, reference)
-    fp32 = path in ("channels_last", "onnx", "compile")
+    fp32 = path in ("channels_last", "fused", "onnx", "compile")
     tolerance = 1e-3 if fp32 else 0.05 * float(np.mean(ref_errors))  # grey levels
     assert np.max(np.abs(errors - ref_errors)) <= tolerance
 
@@ -77,3 +77,15 @@ def test_unknown_or_unavailable_path_is_a_clear_error(trained_run, monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     with pytest.raises(AnomalyzooError, match="no CUDA device"):
         build_predictor("cuda", load_deployed(trained_run).artifacts)
+
+
+def test_fused_path_folds_every_batchnorm_and_keeps_the_reconstruction(trained_run, test_frames):
+    model = load_deployed(trained_run)  # a training run: nn.BatchNorm2d modules to fold
+    net = model.artifacts.net
+    folded = infer_paths.fold_batchnorm(net)
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    frames, _ = test_frames
+    eager = model.errors(build_predictor("eager", model.artifacts)[1], frames[:8])
+    fused = model.errors(build_predictor("fused", model.artifacts)[1], frames[:8])
+    assert np.max(np.abs(fused - eager)) <= 1e-3

@@ -109,6 +109,9 @@ def test_detail_ratio_drops_when_texture_is_blurred_and_rises_to_one_for_smooth_
     assert float(detail_ratio_score(textured, textured)[0]) == pytest.approx(1.0)
     # What an autoencoder does to normal tissue: keeps a fraction of the detail.
     assert float(detail_ratio_score(blurred, textured)[0]) < 0.6
+    # One value per frame, each frame on its own: [textured, flat] vs their blurs.
+    batch = detail_ratio_score(blur(torch.cat([textured, flat])), torch.cat([textured, flat]))
+    assert batch.shape == (2,) and batch[0] < 0.6 and float(batch[1]) == pytest.approx(1.0)
     # A smooth (smoked, defocused) frame is reproduced whole; eps keeps it finite.
     assert float(detail_ratio_score(flat, flat)[0]) == pytest.approx(1.0)
     # The same blur of a half-contrast frame gives the same ratio: texture level cancels.
@@ -123,3 +126,6 @@ def test_score_key_names_only_settings_that_differ_from_the_defaults():
     assert score_key(OmegaConf.create({"name": "patch_max", "patch": 16})) == "patch_max"
     assert score_key(OmegaConf.create({"name": "patch_max", "patch": 4})) == "patch_max[patch=4]"
     assert score_key(OmegaConf.create({"name": "detail_ratio", "eps": 0.5})) == "detail_ratio"
+    # numbers compare by value: an int override of a float default is the same setting
+    assert score_key(OmegaConf.create({"name": "detail_ratio", "eps": 1})) == \
+        score_key(OmegaConf.create({"name": "detail_ratio", "eps": 1.0})) == "detail_ratio[eps=1]"

@@ -154,7 +154,13 @@ def test_a_reevaluated_run_streams_with_its_own_score_and_threshold(trained_run,
                "stream.smoothing=none")
     rows = read_jsonl(tmp_path / "stream" / "stream.jsonl")
     expected = stage_rows(evaluated, "test_2")
+    assert rows and len(rows) == len(expected)
     assert [r["label"] for r in rows] == [int(e["prediction"]) for e in expected]
     assert all(0.0 < r["error"] < 2.0 for r in rows)  # a detail ratio, not RMSE in grey levels
     for r, e in zip(rows, expected):
         assert r["error"] == pytest.approx(float(e["error"]), abs=1e-4)
+
+
+def test_reevaluation_refuses_to_write_into_the_run_it_reads(trained_run):
+    with pytest.raises(AnomalyzooError, match="run_dir must differ from from_run"):
+        run(compose_cfg(["task=test", f"from_run={trained_run}", f"run_dir={trained_run}"]))

@@ -22,6 +22,8 @@ class FrameStack:
         self._starts = np.cumsum([0] + [len(p) for p in parts])
         total = int(self._starts[-1])
         self.rows = np.arange(total, dtype=np.int64) if rows is None else np.asarray(rows, np.int64)
+        if self.rows.ndim != 1 or (len(self.rows) and not 0 <= self.rows.min() <= self.rows.max() < total):
+            raise ValueError(f"FrameStack rows must be a 1-D index into {total} frames")
 
     @classmethod
     def of(cls, frames) -> FrameStack:
@@ -53,18 +55,55 @@ class FrameStack:
         return self.parts[part][row - self._starts[part]]
 
     def __getitem__(self, key):
-        if isinstance(key, tuple):  # frames[rows, y, x, c]: pick the rows, then index pixels
-            picked = self[key[0]]
+        if isinstance(key, tuple):  # frames[rows, y, x, c]
+            head, rest = key[0], key[1:]
+            simple = all(isinstance(k, (slice, int, np.integer)) for k in rest)
+            if head is Ellipsis or not simple:
+                return np.asarray(self)[key]  # numpy's own rules for the rare complex case
+            picked = self[head]
             if isinstance(picked, FrameStack):
-                return np.asarray(picked)[(slice(None),) + key[1:]]
-            return picked[key[1:]]
-        if isinstance(key, (int, np.integer)):
-            return self._frame(int(self.rows[key]))
+                return np.asarray(picked)[(slice(None),) + rest]
+            return picked[rest]
+        if isinstance(key, (bool, np.bool_)) or key is None:
+            raise TypeError(f"FrameStack index must be an int, slice, mask or index array, "
+                            f"not {key!r}")
+        if isinstance(key, (int, np.integer)) or (isinstance(key, np.ndarray) and key.ndim == 0):
+            return self._frame(int(self.rows[int(key)]))
         picked = self.rows[key]  # slice, bool mask or index array
         return FrameStack(self.parts, np.atleast_1d(picked))
 
     def __array__(self, dtype=None, copy=None):
+        if copy is False:
+            raise ValueError("a FrameStack cannot be viewed as one array without copying")
         out = np.empty(self.shape, self.dtype)
         for k, row in enumerate(self.rows):
             out[k] = self._frame(int(row))
         return out if dtype is None else out.astype(dtype)
+
+    # Pickled (DataLoader workers under spawn) as memmap file references, not as pixels.
+    def __getstate__(self):
+        return {"parts": [_file_view(p) or ("array", np.asarray(p)) for p in self.parts],
+                "rows": self.rows}
+
+    def __setstate__(self, state):
+        parts = []
+        for kind, *spec in state["parts"]:
+            if kind == "memmap":
+                filename, offset, shape, dtype = spec
+                parts.append(np.memmap(filename, dtype=dtype, mode="r", offset=offset, shape=shape))
+            else:
+                parts.append(spec[0])
+        self.__init__(parts, state["rows"])
+
+
+def _file_view(part: np.ndarray):
+    """("memmap", file, byte offset, shape, dtype) for a C-contiguous view into a memmapped file,
+    else None. A memmap slice keeps its parent's ``offset``, so the offset is recomputed from
+    the data pointers of the slice and of the array that owns the mapping."""
+    if not isinstance(part, np.memmap) or not part.filename or not part.flags.c_contiguous:
+        return None
+    root = part
+    while isinstance(root.base, np.memmap):
+        root = root.base
+    start = part.__array_interface__["data"][0] - root.__array_interface__["data"][0]
+    return ("memmap", part.filename, int(root.offset) + start, part.shape, part.dtype.str)

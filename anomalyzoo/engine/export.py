@@ -95,9 +95,16 @@ def _check_reconstructor(net, name: str) -> None:
 
 
 def trained_run(run: Path, cfg: DictConfig) -> Path:
-    """The directory holding the network: a ``task=test`` directory re-evaluated another run."""
-    if cfg.get("task") == "test" and cfg.get("from_run") and not (run / "checkpoints").is_dir():
-        return Path(cfg.from_run)
+    """The directory holding the network: a ``task=test`` directory re-evaluated another run
+    (which may itself be a re-evaluation: the chain is followed to the training run)."""
+    seen = {Path(run).resolve()}
+    while cfg.get("task") == "test" and cfg.get("from_run") and not (run / "checkpoints").is_dir():
+        run = Path(cfg.from_run)
+        if run.resolve() in seen:
+            raise AnomalyzooError("task=test directories re-evaluate each other in a loop",
+                                  path=run, key="from_run")
+        seen.add(run.resolve())
+        cfg = load_run_config(run)
     return run
 
 

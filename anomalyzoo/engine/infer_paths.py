@@ -81,6 +81,29 @@ def channels_last(art: Artifacts) -> Predictor:
     return _torch_predictor(art.net, True, contextlib.nullcontext)
 
 
+def fold_batchnorm(net: nn.Module) -> nn.Module:
+    """A copy of ``net`` with every eval-mode BatchNorm2d folded into the conv before it
+    (torch.fx); ``net`` itself is returned when it cannot be traced or has no BN module left
+    (a torch.export program keeps BN as functional ops: ONNX Runtime folds those itself)."""
+    from torch.fx.experimental.optimization import fuse
+
+    if not any(isinstance(m, nn.BatchNorm2d) for m in net.modules()):
+        log.warning("infer.path=fused: the network has no BatchNorm2d module to fold; "
+                    "running it as channels_last")
+        return net
+    try:
+        return fuse(net)
+    except Exception as exc:  # noqa: BLE001 - fx tracing fails in model-specific ways
+        log.warning("infer.path=fused: cannot trace the network (%s); running it unfused", exc)
+        return net
+
+
+@INFER_PATHS.register("fused")
+def fused(art: Artifacts) -> Predictor:
+    """channels_last with BatchNorm folded into the convolutions: one op fewer per conv."""
+    return _torch_predictor(fold_batchnorm(art.net), True, contextlib.nullcontext)
+
+
 @INFER_PATHS.register("bf16")
 def bf16(art: Artifacts) -> Predictor:
     """NHWC + bf16 autocast: a win only with AMX / AVX512-BF16."""

@@ -145,7 +145,11 @@ def test(cfg: DictConfig) -> dict:
     """Re-evaluate a finished run (``from_run=DIR``) with this command's score/threshold."""
     if cfg.from_run is None:
         raise AnomalyzooError("task=test needs from_run=<run directory>", key="from_run")
-    run = Path(cfg.from_run)
+    run = Path(cfg.from_run).resolve()
+    if Path(cfg.run_dir).resolve() == run:
+        raise AnomalyzooError("run_dir must differ from from_run: re-evaluation would overwrite "
+                              "the run's config and metrics", key="run_dir")
+    cfg.from_run = str(run)  # absolute in the saved config, so stream/export work from anywhere
     run_cfg = load_run_config(run)
     store = ErrorStore.load(run)
     eval_cfg = run_cfg.copy()

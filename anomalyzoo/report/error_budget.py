@@ -14,19 +14,29 @@ from anomalyzoo.data.frameset import NORMAL
 
 
 def video_spread(errors: np.ndarray, videos: np.ndarray) -> tuple[float, float]:
-    """(std of the per-video means, pooled std around each video's own mean)."""
+    """(std of the per-video means, pooled std around each video's own mean); the first is
+    undefined (NaN) for fewer than two videos."""
     if len(errors) == 0:
         return float("nan"), float("nan")
     names, inverse = np.unique(videos, return_inverse=True)
     means = np.bincount(inverse, weights=errors) / np.bincount(inverse)
-    return float(np.std(means)), float(np.std(errors - means[inverse]))
+    between = float(np.std(means)) if len(names) > 1 else float("nan")
+    return between, float(np.std(errors - means[inverse]))
 
 
 def error_budget(calib: np.ndarray, calib_videos: np.ndarray, test: np.ndarray,
                  test_labels: np.ndarray, test_types: np.ndarray, test_videos: np.ndarray,
                  low_q: float = 1.0, high_q: float = 99.0) -> dict:
     """Spread of the calibration and test-normal errors, and per type the mean shift from the
-    normal frames of the same test videos, also in units of the within-video std (effect size d)."""
+    normal frames of the same test videos, also in units of the within-video std (effect size d).
+
+    The band is always the calibration [p1, p99], whatever threshold policy the run used, so
+    budgets of runs with different policies compare. Non-finite errors are left out."""
+    keep = np.isfinite(calib)
+    calib, calib_videos = calib[keep], calib_videos[keep]
+    keep = np.isfinite(test)
+    test, test_labels, test_types, test_videos = (test[keep], test_labels[keep], test_types[keep],
+                                                  test_videos[keep])
     lo, hi = np.percentile(calib, [low_q, high_q]) if len(calib) else (np.nan, np.nan)
     normal = test_labels == 0
     groups = {"calibration": (calib, calib_videos), "test_normal": (test[normal], test_videos[normal])}
