@@ -23,6 +23,9 @@ import json
 from pathlib import Path
 
 from anomalyzoo.engine.errors_store import ErrorStore
+from anomalyzoo.engine.export import trained_run
+from anomalyzoo.engine.tasks import load_run_config
+from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.error_budget import error_budget, render_budget
 
 
@@ -31,12 +34,17 @@ def main() -> None:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--score", help="stored score key (see errors.npz); default: the run's own")
     args = ap.parse_args()
-    store = ErrorStore.load(args.run_dir)
     if args.score is None:
         args.score = json.loads((args.run_dir / "metrics.json").read_text())["score"]
+    # a task=test directory keeps no errors of its own: they live in the run it re-evaluated
+    errors_dir = trained_run(args.run_dir, load_run_config(args.run_dir))
+    try:
+        store = ErrorStore.load(errors_dir)
+        calib, test = store.errors("calib", args.score), store.errors("test", args.score)
+    except AnomalyzooError as exc:
+        raise SystemExit(f"error: {exc}") from None
     cal_meta, test_meta = store.meta("calib"), store.meta("test")
-    budget = error_budget(store.errors("calib", args.score), cal_meta["videos"],
-                          store.errors("test", args.score), test_meta["labels"],
+    budget = error_budget(calib, cal_meta["videos"], test, test_meta["labels"],
                           test_meta["types"], test_meta["videos"])
     print(f"run {args.run_dir}, score {args.score}\n")
     print("\n".join(render_budget(budget)))
