@@ -43,7 +43,7 @@ def error_budget(calib: np.ndarray, calib_videos: np.ndarray, test: np.ndarray,
     out: dict = {"band": [float(lo), float(hi)], "band_percentiles": [low_q, high_q]}
     for name, (err, vids) in groups.items():
         between, within = video_spread(err, vids)
-        out[name] = {"frames": int(len(err)), "videos": int(len(np.unique(vids))),
+        out[name] = {"frames": len(err), "videos": len(np.unique(vids)),
                      "mean": float(np.mean(err)) if len(err) else float("nan"),
                      "between_video_std": between, "within_video_std": within,
                      "outside_band": float(np.mean((err < lo) | (err > hi))) if len(err) else float("nan")}
@@ -88,8 +88,8 @@ def render_budget(budget: dict) -> list[str]:
         lines.append(f"| {name.replace('_', ' ')} | {g['videos']} | {_fmt(g['mean'], '.4g')} | "
                      f"{_fmt(g['between_video_std'], '.3g')} | {_fmt(g['within_video_std'], '.3g')} | "
                      f"{_fmt(g['outside_band'], '.1f', 100, ' %')} |")
-    lines += ["", "Test-normal mean minus calibration mean: "
-              f"{_fmt(budget['test_minus_calibration_mean'], '+.3g')}", "",
+    shift = _fmt(budget["test_minus_calibration_mean"], "+.3g")
+    lines += ["", f"Test-normal mean minus calibration mean: {shift}", "",
               "| type | frames | mean shift vs normal of its videos | effect size d | below band | above band |",
               "|---|---|---|---|---|---|"]
     for kind, t in budget["per_type"].items():
