@@ -129,7 +129,8 @@ def main() -> None:
     calib = np.stack([f.image for f in _first_frames(video, 64)])
     decode_fps = stream_fps(None, None, video)
     model = DeployedModel("resae", SIZE, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
-                          Artifacts(net, SIZE, calib_images=calib, threads=threads, workdir=work), work)
+                          Artifacts(net, SIZE, calib_images=calib, threads=threads, workdir=work),
+                          origin=work, weights_from=work)
 
     rows, base = [], {}
     for name in paths:

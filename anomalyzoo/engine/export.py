@@ -51,6 +51,7 @@ class DeployedModel:
     threshold: dict             # the fitted policy state
     artifacts: Artifacts
     origin: Path                # the run or export directory it came from
+    weights_from: Path          # where the network came from (the training run, or the export)
     calib_source: DictConfig | None = None  # data config whose calib split feeds int8 quantization
 
     def __post_init__(self):
@@ -95,16 +96,10 @@ def _check_reconstructor(net, name: str) -> None:
 
 
 def trained_run(run: Path, cfg: DictConfig) -> Path:
-    """The directory holding the network: a ``task=test`` directory re-evaluated another run
-    (which may itself be a re-evaluation: the chain is followed to the training run)."""
-    seen = {Path(run).resolve()}
-    while cfg.get("task") == "test" and cfg.get("from_run") and not (run / "checkpoints").is_dir():
-        run = Path(cfg.from_run)
-        if run.resolve() in seen:
-            raise AnomalyzooError("task=test directories re-evaluate each other in a loop",
-                                  path=run, key="from_run")
-        seen.add(run.resolve())
-        cfg = load_run_config(run)
+    """The directory holding the network: a ``task=test`` directory re-evaluated another run.
+    (One hop: task=test reads errors.npz, which only training runs have.)"""
+    if cfg.get("task") == "test" and cfg.get("from_run") and not (run / "checkpoints").is_dir():
+        return Path(cfg.from_run)
     return run
 
 
@@ -131,7 +126,7 @@ def load_run(run: Path) -> DeployedModel:
         model_name=str(train_cfg.model.name), image_size=size, stride=int(train_cfg.data.stride),
         score_cfg=OmegaConf.to_container(cfg.score, resolve=True),
         threshold=metrics["threshold"], artifacts=Artifacts(net, size),
-        origin=run, calib_source=train_cfg.data)
+        origin=run, weights_from=trained, calib_source=train_cfg.data)
 
 
 def load_export(export_dir: Path) -> DeployedModel:
@@ -151,7 +146,7 @@ def load_export(export_dir: Path) -> DeployedModel:
         score_cfg=meta["score"], threshold=meta["threshold"],
         artifacts=Artifacts(net, int(pre["image_size"]), onnx_file=export_dir / files["onnx"],
                             int8_file=None if int8 is None else export_dir / int8),
-        origin=export_dir)
+        origin=export_dir, weights_from=export_dir)
 
 
 def load_deployed(directory) -> DeployedModel:
@@ -188,8 +183,8 @@ def export(cfg: DictConfig) -> dict:
         quantize_int8(out / files["onnx"], calibration_frames(model.calib_source), out / files["onnx_int8"])
     meta = {
         "format_version": FORMAT_VERSION, "model": model.model_name,
-        "training_run": str(trained_run(Path(cfg.from_run), load_run_config(Path(cfg.from_run))).resolve()),
-        "threshold_run": str(Path(cfg.from_run).resolve()),  # differs after task=test re-evaluation
+        "training_run": str(model.weights_from.resolve()),
+        "threshold_run": str(model.origin.resolve()),  # differs after task=test re-evaluation
         "preprocessing": preprocessing(size, model.stride),
         "io": {"input": ONNX_INPUT, "output": ONNX_OUTPUT},
         "score": model.score_cfg,

@@ -200,21 +200,24 @@ def _ort_predictor(model_file: Path, threads: int | None) -> Predictor:
     return predict
 
 
+def _fp32_onnx(art: Artifacts) -> Path:
+    """The fp32 ONNX file, exported into scratch space on first use."""
+    if art.onnx_file is None:
+        art.onnx_file = export_onnx(art.net, art.image_size, art.scratch("model.onnx"))
+    return art.onnx_file
+
+
 @INFER_PATHS.register("onnx")
 def onnx_runtime(art: Artifacts) -> Predictor:
     """ONNX Runtime on the fp32 export (CUDA provider when installed, else CPU)."""
-    if art.onnx_file is None:
-        art.onnx_file = export_onnx(art.net, art.image_size, art.scratch("model.onnx"))
-    return _ort_predictor(art.onnx_file, art.threads)
+    return _ort_predictor(_fp32_onnx(art), art.threads)
 
 
 @INFER_PATHS.register("int8")
 def int8(art: Artifacts) -> Predictor:
     """ONNX Runtime on a static int8 model: check AUROC against eager before deploying it."""
     if art.int8_file is None:
-        if art.onnx_file is None:
-            art.onnx_file = export_onnx(art.net, art.image_size, art.scratch("model.onnx"))
-        art.int8_file = quantize_int8(art.onnx_file, art.calib_images, art.scratch("model_int8.onnx"))
+        art.int8_file = quantize_int8(_fp32_onnx(art), art.calib_images, art.scratch("model_int8.onnx"))
     return _ort_predictor(art.int8_file, art.threads)
 
 

@@ -9,10 +9,13 @@ intensity, and the same frame at intensity 0.5 and 2.0.
 from __future__ import annotations
 
 import argparse
+import io
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from anomalyzoo.atomic import atomic_write_bytes
 
 from .anomalies import Span
 from .params import DEFAULTS, SUPPORTED_TYPES
@@ -89,11 +92,10 @@ def main(argv=None) -> None:
                 ax.set_ylabel(row_names[r], fontsize=9)
     fig.suptitle(f"synthetic {args.layout} (seed {args.seed}, {w}x{h})", fontsize=10)
     fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
-    fig.savefig(tmp, dpi=110, format="png")
+    png = io.BytesIO()
+    fig.savefig(png, dpi=110, format="png")
     plt.close(fig)
-    tmp.replace(args.out)
+    atomic_write_bytes(args.out, png.getvalue())
     print(f"wrote {args.out}")
 
 
