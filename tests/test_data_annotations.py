@@ -80,3 +80,19 @@ def test_off_by_one_labels_are_truncated_with_a_warning(tmp_path):
         assert annotations.truncate_to_video(101, 100, path) == 100
     with pytest.warns(UserWarning, match="dropped 2 trailing video frames"):
         assert annotations.truncate_to_video(98, 100, path) == 98
+
+
+def test_overlapping_spans_of_different_types_name_both_lines(tmp_path):
+    path = write_anomalies(tmp_path / "anomalies.csv", [("v1", 0, 3, "smoke"), ("v2", 2, 9, "bleeding"),
+                                                        ("v1", 3, 6, "bleeding")])
+    with pytest.raises(AnomalyzooError, match="lines 2 and 4 overlap") as err:
+        annotations.read_anomalies(path)
+    assert f"{path}:4" in str(err.value) and "smoke 0-3" in str(err.value)
+
+
+def test_overlapping_spans_of_one_type_are_their_union(tmp_path):
+    path = write_anomalies(tmp_path / "anomalies.csv", [("v1", 4, 7, "smoke"), ("v1", 2, 5, "smoke"),
+                                                        ("v1", 8, 8, "bleeding")])
+    labels, types = annotations.label_frames(annotations.read_anomalies(path), "v1", np.arange(10))
+    assert labels.tolist() == [0, 0, 1, 1, 1, 1, 1, 1, 1, 0]
+    assert types.tolist() == ["normal"] * 2 + ["smoke"] * 6 + ["bleeding", "normal"]

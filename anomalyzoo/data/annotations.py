@@ -6,6 +6,7 @@ name, never by integer, because public loaders disagree on the phase order.
 from __future__ import annotations
 
 import csv
+import itertools
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,7 +77,27 @@ def read_anomalies(path: Path) -> list[AnomalySpan]:
                                       f"start_frame must be >= 0, got {start}",
                                       path=path, line=line)
             spans.append(AnomalySpan(video, start, end, kind, path, line))
+    _check_overlaps(spans)
     return spans
+
+
+def _check_overlaps(spans: list[AnomalySpan]) -> None:
+    """A frame has one type: spans of different types must not share a frame, or
+    label_frames would let the later row win silently. Spans of one type may overlap
+    (their union is labelled), so a pair of annotators' rows can simply be merged."""
+    for video, group in itertools.groupby(sorted(spans, key=lambda s: (s.video, s.start)),
+                                          key=lambda s: s.video):
+        furthest: dict[str, AnomalySpan] = {}  # type -> its span reaching furthest so far
+        for span in group:
+            for other in furthest.values():
+                if other.type != span.type and other.end >= span.start:
+                    a, b = sorted((other, span), key=lambda s: s.line)
+                    raise AnomalyzooError(
+                        f"lines {a.line} and {b.line} overlap with different types in video "
+                        f"'{video}': {a.type} {a.start}-{a.end} and {b.type} {b.start}-{b.end}; "
+                        f"a frame has one type, so trim one span", path=span.path, line=b.line)
+            if span.type not in furthest or span.end > furthest[span.type].end:
+                furthest[span.type] = span
 
 
 def check_spans(spans: list[AnomalySpan], known_videos: Iterable[str],
