@@ -93,6 +93,18 @@ def test_zero_frame_video(tmp_path):
     fails_cleanly(cfg, rec, tmp_path / "cache", "no decodable frames", str(rec / "empty.avi"))
 
 
+def test_truncated_video_fails_before_decoding(tmp_path):
+    rec = tmp_path / "rec"
+    write_video(rec / "a.mp4", 6)
+    write_video(rec / "cut.avi", 40, fourcc="MJPG")
+    (rec / "cut.avi").write_bytes((rec / "cut.avi").read_bytes()[:(rec / "cut.avi").stat().st_size // 2])
+    csv = write_anomalies(rec / "labels.csv", [("cut", 30, 35, "smoke")])
+    cfg = data_cfg("videos", tmp_path / "cache", paths=[str(rec / "a.mp4"), str(rec / "cut.avi")],
+                   anomalies=str(csv))
+    fails_cleanly(cfg, rec, tmp_path / "cache", "decodes only .* of the 40 frames it declares",
+                  str(rec / "cut.avi"))
+
+
 def test_video_in_two_splits(cholec, tmp_path):
     cfg = data_cfg("cholec80", tmp_path, root=str(cholec),
                    splits={"train": ["video01"], "calib": ["video03"], "test": ["video03"]})

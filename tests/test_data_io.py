@@ -48,6 +48,25 @@ def test_unreadable_videos_name_the_file(tmp_path, make):
         list(video_io.iter_frames(path))
 
 
+def truncated_video(path, n_frames: int = 40):
+    """An MJPG AVI cut in half: it opens and declares ``n_frames`` (its header says so)
+    but only the frames before the cut decode."""
+    write_video(path, n_frames, fourcc="MJPG")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+def test_a_video_decoding_fewer_frames_than_it_declares_names_both_counts(tmp_path):
+    path = truncated_video(tmp_path / "cut.avi")
+    with pytest.raises(AnomalyzooError, match=r"decodes only (\d+) of the 40 frames it declares") as err:
+        video_io.probe(path)
+    assert str(path) in str(err.value) and 0 < int(err.value.message.split()[2]) < 40
+    with pytest.raises(AnomalyzooError, match=r"decodes only \d+ of the 40 frames") as err:
+        list(video_io.iter_frames(path, stride=3))  # the cache's decoder checks it too
+    assert str(path) in str(err.value)
+
+
 def test_cache_hit_never_decodes_again(tmp_path, monkeypatch):
     path = write_video(tmp_path / "v.mp4", 12)
     cache = FrameCache(tmp_path / "cache", 16, 3)

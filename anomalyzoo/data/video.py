@@ -34,8 +34,15 @@ def _open(path: Path) -> cv2.VideoCapture:
     return cap
 
 
+def _short(path: Path, decoded: int, declared: int) -> AnomalyzooError:
+    # an error, not a warning: the shortened clip would silently drop its tail's labels
+    # and frames, and the stream treats the same file as broken off
+    return AnomalyzooError(f"decodes only {decoded} of the {declared} frames it declares: "
+                           f"truncated or corrupt", path=path)
+
+
 def probe(path: Path) -> VideoInfo:
-    """Frame count, fps and size; checks that at least one frame decodes."""
+    """Frame count, fps and size; checks that the first and the declared last frame decode."""
     path = Path(path)
     cap = _open(path)
     try:
@@ -45,15 +52,33 @@ def probe(path: Path) -> VideoInfo:
         height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         if not cap.read()[0]:
             raise AnomalyzooError("video has no decodable frames", path=path)
-        if count <= 0:  # some containers carry no frame count: count by grabbing
-            count = 1
-            while cap.grab():
-                count += 1
+        if count <= 0 or not _last_frame_decodes(cap, count):
+            # no count in the container, or the seek failed (seeks can miss): count them all
+            decoded = _count_frames(path)
+            if decoded < count:
+                raise _short(path, decoded, count)
+            count = decoded
     finally:
         cap.release()
     if not fps > 0:
         raise AnomalyzooError("video reports no frame rate", path=path)
     return VideoInfo(path, count, fps, width, height)
+
+
+def _last_frame_decodes(cap: cv2.VideoCapture, count: int) -> bool:
+    """One seek to the declared last frame: cheap, unlike grabbing every frame."""
+    return count == 1 or (cap.set(cv2.CAP_PROP_POS_FRAMES, count - 1) and cap.grab())
+
+
+def _count_frames(path: Path) -> int:
+    cap = _open(path)
+    try:
+        count = 0
+        while cap.grab():
+            count += 1
+    finally:
+        cap.release()
+    return count
 
 
 def iter_frames(path: Path, stride: int = 1) -> Iterator[tuple[int, np.ndarray]]:
@@ -66,6 +91,7 @@ def iter_frames(path: Path, stride: int = 1) -> Iterator[tuple[int, np.ndarray]]
         raise AnomalyzooError(f"stride must be >= 1, got {stride}", key="data.stride")
     path = Path(path)
     cap = _open(path)
+    declared = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     try:
         index = 0
         while cap.grab():
@@ -79,3 +105,5 @@ def iter_frames(path: Path, stride: int = 1) -> Iterator[tuple[int, np.ndarray]]
         cap.release()
     if index == 0:
         raise AnomalyzooError("video has no decodable frames", path=path)
+    if index < declared:  # probe() checked the ends only: a damaged middle can stop decoding too
+        raise _short(path, index, declared)
