@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -39,7 +40,25 @@ def main(cfg: DictConfig):
         raise
 
 
+def drop_cwd_from_sys_path() -> None:
+    """Take the current directory off ``sys.path`` before Hydra scans for its plugins.
+
+    ``python -m`` (and an empty ``$PYTHONPATH`` entry) put the current directory
+    on ``sys.path``, and Hydra imports every module of the ``hydra_plugins``
+    namespace package it can find there: a ``hydra_plugins/`` folder in whatever
+    directory a run starts from would execute. anomalyzoo is already imported by
+    now, and the code that runs by design (``plugins/``, $ANOMALYZOO_PLUGINS,
+    entry points, installed Hydra plugins) is found without the current directory.
+    """
+    try:
+        cwd = os.path.realpath(os.getcwd())
+    except FileNotFoundError:  # run from a deleted directory: nothing there to import
+        return
+    sys.path[:] = [p for p in sys.path if os.path.realpath(p or os.curdir) != cwd]
+
+
 def cli() -> None:
+    drop_cwd_from_sys_path()
     # Plugins register before Hydra composes, so their components are config choices.
     try:
         load_all()
