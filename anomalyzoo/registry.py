@@ -116,6 +116,28 @@ def plugin_dirs() -> list[Path]:
     return [d for d in dirs if d.is_dir()]
 
 
+def plugin_files() -> list[Path]:
+    """Every ``*.py`` (not ``_*``) in :func:`plugin_dirs`, once each, in load order.
+
+    A plugin is imported as ``anomalyzoo_plugins.<stem>``, so two different files
+    with one stem cannot both run. That is an error naming both files: keeping
+    only the first would silently run code other than what the user pointed at
+    (which file wins is an accident of directory order). The same file reached
+    twice (a directory listed twice, or $ANOMALYZOO_PLUGINS naming plugins/) is
+    one plugin, not a clash.
+    """
+    by_stem: dict[str, Path] = {}
+    for d in plugin_dirs():
+        for path in sorted(d.glob("*.py")):
+            if path.name.startswith("_"):
+                continue
+            first = by_stem.setdefault(path.stem, path)
+            if first.resolve() != path.resolve():
+                raise AnomalyzooError(f"plugin module name '{path.stem}' is already taken by "
+                                      f"{first}; rename one of the two files", path=path)
+    return list(by_stem.values())
+
+
 def load_all() -> None:
     """Import built-ins, ``plugins/*.py`` and ``anomalyzoo.plugins`` entry points once."""
     global _loaded
@@ -124,10 +146,8 @@ def load_all() -> None:
     _loaded = True
     for mod in _BUILTIN_MODULES:
         importlib.import_module(mod)
-    for d in plugin_dirs():
-        for path in sorted(d.glob("*.py")):
-            if not path.name.startswith("_"):
-                _import_file(path)
+    for path in plugin_files():
+        _import_file(path)
     for ep in entry_points(group=PLUGIN_GROUP):
         try:
             ep.load()
