@@ -8,6 +8,8 @@ from anomalyzoo.data import annotations
 from anomalyzoo.errors import AnomalyzooError
 from data_fixtures import write_anomalies
 
+TOOL_HEADER = "Frame\tGrasper\tBipolar\tHook\tScissors\tClipper\tIrrigator\tSpecimenBag\n"
+
 
 def test_anomaly_spans_label_frames_inclusively(tmp_path):
     path = write_anomalies(tmp_path / "anomalies.csv", [("v1", 2, 4, "smoke"), ("v1", 8, 8, "bleeding"),
@@ -63,12 +65,11 @@ def test_phases_are_mapped_by_name(tmp_path):
 
 
 def test_tools_parse_and_reject_non_binary(tmp_path):
-    header = "Frame\tGrasper\tBipolar\tHook\tScissors\tClipper\tIrrigator\tSpecimenBag\n"
     path = tmp_path / "video01-tool.txt"
-    path.write_text(header + "0\t1\t0\t0\t0\t0\t0\t0\n25\t1\t1\t0\t0\t0\t0\t1\n")
+    path.write_text(TOOL_HEADER + "0\t1\t0\t0\t0\t0\t0\t0\n25\t1\t1\t0\t0\t0\t0\t1\n")
     frames, presence = annotations.read_tools(path)
     assert frames.tolist() == [0, 25] and presence[1].tolist() == [1, 1, 0, 0, 0, 0, 1]
-    path.write_text(header + "0\t1\t0\t2\t0\t0\t0\t0\n")
+    path.write_text(TOOL_HEADER + "0\t1\t0\t2\t0\t0\t0\t0\n")
     with pytest.raises(AnomalyzooError, match="0 or 1") as err:
         annotations.read_tools(path)
     assert err.value.line == 2
@@ -96,3 +97,29 @@ def test_overlapping_spans_of_one_type_are_their_union(tmp_path):
     labels, types = annotations.label_frames(annotations.read_anomalies(path), "v1", np.arange(10))
     assert labels.tolist() == [0, 0, 1, 1, 1, 1, 1, 1, 1, 0]
     assert types.tolist() == ["normal"] * 2 + ["smoke"] * 6 + ["bleeding", "normal"]
+
+
+def test_a_utf8_bom_is_accepted_in_every_label_file(tmp_path):
+    bom = "\ufeff"  # Excel and Windows Notepad write one
+    (tmp_path / "anomalies.csv").write_text(bom + "video,start_frame,end_frame,type\r\nv1,1,2,smoke\r\n")
+    assert [(s.video, s.start, s.end) for s in annotations.read_anomalies(tmp_path / "anomalies.csv")] \
+        == [("v1", 1, 2)]
+    (tmp_path / "phase.txt").write_text(bom + "Frame\tPhase\n0\tPreparation\n")
+    assert annotations.read_phases(tmp_path / "phase.txt").tolist() == ["Preparation"]
+    (tmp_path / "tool.txt").write_text(bom + TOOL_HEADER + "0\t1\t0\t0\t0\t0\t0\t0\n")
+    assert annotations.read_tools(tmp_path / "tool.txt")[0].tolist() == [0]
+
+
+@pytest.mark.parametrize("read", [annotations.read_anomalies, annotations.read_phases])
+def test_bytes_that_are_not_utf8_name_their_line(tmp_path, read):
+    path = tmp_path / "labels.txt"
+    path.write_bytes(b"video,start_frame,end_frame,type\nv1,1,2,fum\xe9e\n")
+    with pytest.raises(AnomalyzooError, match="not UTF-8") as err:
+        read(path)
+    assert f"{path}:2" in str(err.value)
+
+
+def test_an_unreadable_label_file_is_one_line(tmp_path):
+    (tmp_path / "phase.txt").mkdir()
+    with pytest.raises(AnomalyzooError, match="cannot read"):
+        annotations.read_phases(tmp_path / "phase.txt")

@@ -6,6 +6,7 @@ name, never by integer, because public loaders disagree on the phase order.
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import warnings
 from dataclasses import dataclass
@@ -44,13 +45,27 @@ def _int(text: str, what: str, path: Path, line: int) -> int:
                               path=path, line=line) from None
 
 
+def _read_text(path: Path) -> str:
+    """The file as text: UTF-8, with the BOM that Excel and Notepad write skipped."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:  # a directory, no permission: still one line naming the file
+        raise AnomalyzooError(f"cannot read: {exc.strerror}", path=path) from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise AnomalyzooError(f"not UTF-8 text (byte 0x{data[exc.start]:02x}); save the file "
+                              f"as UTF-8", path=path,
+                              line=data.count(b"\n", 0, exc.start) + 1) from None
+
+
 def read_anomalies(path: Path) -> list[AnomalySpan]:
     """Parse ``video,start_frame,end_frame,type`` rows (inclusive intervals)."""
     path = Path(path)
     if not path.is_file():
         raise AnomalyzooError("anomaly label file does not exist", path=path)
     spans = []
-    with path.open(newline="", encoding="utf-8") as f:
+    with io.StringIO(_read_text(path), newline="") as f:
         reader = csv.reader(f)
         header = next(reader, None)
         if header is None or tuple(h.strip() for h in header) != ANOMALIES_HEADER:
@@ -131,7 +146,7 @@ def label_frames(spans: list[AnomalySpan], video: str,
 def _read_table(path: Path, header: tuple[str, ...]) -> list[tuple[int, list[str]]]:
     """Whitespace-separated rows of a Cholec80 label file, header checked."""
     path = Path(path)
-    lines = path.read_text(encoding="utf-8").splitlines()
+    lines = _read_text(path).splitlines()
     if not lines or tuple(lines[0].split()) != header:
         raise AnomalyzooError(f"header must be {'<TAB>'.join(header)!r}, got "
                               f"{(lines[0] if lines else '')!r}", path=path, line=1)
