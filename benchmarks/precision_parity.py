@@ -40,10 +40,8 @@ def main() -> None:
     system.load_state_dict(state["state_dict"])
     fns = {"e": build_score(cfg.score)}
     rows, errors = [], {}
-    for label, precision, channels_last in (("fp32 eager", "32-true", False),
-                                            ("bf16 autocast, channels-last", "bf16-mixed", True)):
-        system.channels_last = channels_last
-        system.net.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
+    # each precision runs the inference path the test stage would (infer_paths.precision_path)
+    for label, precision in (("fp32 eager", "32-true"), ("bf16 autocast, channels-last", "bf16-mixed")):
         t0 = time.perf_counter()
         calib = compute_errors(system, splits["calib"], precision=precision, score_fns=fns)["e"]
         test = compute_errors(system, splits["test"], precision=precision, score_fns=fns)["e"]

@@ -35,20 +35,33 @@ def tiny_overrides(tiny_saras, tmp_path) -> list[str]:
             "trainer.max_epochs=1", "trainer.enable_progress_bar=false"]
 
 
-@pytest.fixture(scope="session")
-def trained_run(tiny_saras, tmp_path_factory) -> Path:
-    """One tiny trained run (tiny_ae, 1 epoch, stride 2) shared by the stream/export tests."""
+def train_tiny(tiny_saras: Path, tmp: Path, *overrides: str) -> Path:
+    """A tiny trained run (tiny_ae, 1 epoch, stride 2) in ``tmp / 'run'``."""
     from anomalyzoo.engine.tasks import run
 
-    tmp = tmp_path_factory.mktemp("stream_run")
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a 1-epoch 32x32 model trains faster without OpenMP contention
     run(compose_cfg(["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2",
                      "data.calib_videos=1", f"data.cache_dir={tmp / 'cache'}",
                      f"run_dir={tmp / 'run'}", "trainer.max_epochs=1",
-                     "trainer.enable_progress_bar=false"]))
+                     "trainer.enable_progress_bar=false", *overrides]))
     torch.set_num_threads(threads)
     return tmp / "run"
+
+
+@pytest.fixture(scope="session")
+def trained_run(tiny_saras, tmp_path_factory) -> Path:
+    """One tiny run at precision=auto (bf16 with AMX, fp32 without), shared by the
+    stream/export tests."""
+    return train_tiny(tiny_saras, tmp_path_factory.mktemp("stream_run"))
+
+
+@pytest.fixture(scope="session", params=["32-true", "bf16-mixed"])
+def run_at_precision(request, tiny_saras, tmp_path_factory) -> Path:
+    """The tiny run trained and evaluated at each forced precision, on any CPU: bf16 is
+    emulated (slow, but tiny) where the CPU has no native bf16."""
+    return train_tiny(tiny_saras, tmp_path_factory.mktemp("run_" + request.param),
+                      f"trainer.precision={request.param}")
 
 
 @pytest.fixture(scope="session")

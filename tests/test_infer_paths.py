@@ -60,20 +60,30 @@ def test_int8_is_quantized_from_a_run_on_its_calibration_frames(trained_run, exp
     assert np.max(np.abs(int8 - eager)) <= 0.05 * float(np.mean(eager))
 
 
-def test_auto_uses_bf16_only_with_native_support(monkeypatch):
+def test_auto_keeps_the_precision_the_run_was_evaluated_at(monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    monkeypatch.setattr(infer_paths, "cpu_has_bf16", lambda: False)
-    assert resolve_path("auto") == "onnx"
+    assert resolve_path("auto", "32-true") == "onnx"  # fp32, like the fp32 test stage
+    assert resolve_path("auto", "bf16-mixed") == "bf16"  # whatever this CPU has: parity first
+    assert resolve_path("onnx", "bf16-mixed") == "onnx"  # a named path is kept
+    with pytest.raises(AnomalyzooError, match="key 'trainer.precision'.*needs a GPU"):
+        resolve_path("auto", "16-mixed")
     monkeypatch.setattr(infer_paths.importlib.util, "find_spec", lambda name: None)
-    assert resolve_path("auto") == "channels_last"  # without onnxruntime
-    monkeypatch.setattr(infer_paths, "cpu_has_bf16", lambda: True)
-    assert resolve_path("auto") == "bf16"
-    assert resolve_path("onnx") == "onnx"
+    assert resolve_path("auto", "32-true") == "channels_last"  # without onnxruntime
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert resolve_path("auto", "bf16-mixed") == "cuda_bf16"
+    assert resolve_path("auto", "16-mixed") == "cuda_fp16"
+    assert resolve_path("auto", "32-true") == "cuda"
+
+
+def test_the_test_stage_runs_the_path_of_its_precision():
+    assert infer_paths.precision_path("32-true", "cpu") == "eager"
+    assert infer_paths.precision_path("bf16-mixed", "cpu") == "bf16"
+    assert infer_paths.precision_path("bf16-mixed", "cuda") == "cuda_bf16"
 
 
 def test_unknown_or_unavailable_path_is_a_clear_error(trained_run, monkeypatch):
     with pytest.raises(AnomalyzooError, match="unknown inference path 'fast'; available: .*onnx"):
-        resolve_path("fast")
+        resolve_path("fast", "32-true")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     with pytest.raises(AnomalyzooError, match="no CUDA device"):
         build_predictor("cuda", load_deployed(trained_run).artifacts)

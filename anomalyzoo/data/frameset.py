@@ -10,10 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 from torch.utils.data import Dataset
 
 from .framestack import FrameStack
+from .preprocess import to_input
 
 NORMAL = "normal"  # the anomaly type of a normal frame
 
@@ -38,9 +38,8 @@ class FrameSet(Dataset):
         return len(self.frames)
 
     def __getitem__(self, i: int) -> dict:
-        img = torch.from_numpy(np.array(self.frames[i])).permute(2, 0, 1)  # copy: memmap is read-only
         return {
-            "image": img.float().div_(255.0),
+            "image": to_input(self.frames[i]),
             "label": int(self.labels[i]),
             "type": str(self.types[i]),
             "video": str(self.videos[i]),

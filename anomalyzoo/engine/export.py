@@ -27,8 +27,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.engine.build import build_system
+from anomalyzoo.data.preprocess import to_input
+from anomalyzoo.engine.hardware import resolve_precision
+from anomalyzoo.engine.inference import score_batch
 from anomalyzoo.engine.infer_paths import (ONNX_INPUT, ONNX_OUTPUT, Artifacts, Predictor,
-                                           export_onnx, quantize_int8, to_input)
+                                           export_onnx, quantize_int8)
 from anomalyzoo.engine.tasks import load_run_config
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS, load_all
@@ -52,6 +55,7 @@ class DeployedModel:
     artifacts: Artifacts
     origin: Path                # the run or export directory it came from
     weights_from: Path          # where the network came from (the training run, or the export)
+    precision: str              # Lightning precision the run was evaluated at: infer.path=auto keeps it
     calib_source: DictConfig | None = None  # data config whose calib split feeds int8 quantization
 
     def __post_init__(self):
@@ -60,8 +64,7 @@ class DeployedModel:
 
     def errors(self, predict: Predictor, images: np.ndarray) -> np.ndarray:
         """uint8 RGB ``[B, S, S, 3]`` (already preprocessed) -> float64 errors ``[B]``."""
-        x = to_input(images)
-        return self.score_fn(predict(x), x).double().numpy()
+        return score_batch(predict, to_input(images), {"e": self.score_fn})["e"].numpy()
 
     def artifacts_for(self, path: str) -> Artifacts:
         """The artifacts, with calibration frames loaded when int8 has to be quantized here."""
@@ -114,6 +117,8 @@ def load_run(run: Path) -> DeployedModel:
         raise AnomalyzooError("run has no metrics.json with a fitted threshold (did its test "
                               "stage finish?)", path=metrics_path)
     metrics = json.loads(metrics_path.read_text())
+    # runs from before precision was recorded were evaluated at this machine's auto choice
+    precision = metrics.get("params", {}).get("precision") or resolve_precision("auto", "cpu")
     trained = trained_run(run, cfg)
     train_cfg = cfg if trained == run else load_run_config(trained)
     system = build_system(train_cfg)
@@ -126,7 +131,7 @@ def load_run(run: Path) -> DeployedModel:
         model_name=str(train_cfg.model.name), image_size=size, stride=int(train_cfg.data.stride),
         score_cfg=OmegaConf.to_container(cfg.score, resolve=True),
         threshold=metrics["threshold"], artifacts=Artifacts(net, size),
-        origin=run, weights_from=trained, calib_source=train_cfg.data)
+        origin=run, weights_from=trained, precision=str(precision), calib_source=train_cfg.data)
 
 
 def load_export(export_dir: Path) -> DeployedModel:
@@ -146,7 +151,8 @@ def load_export(export_dir: Path) -> DeployedModel:
         score_cfg=meta["score"], threshold=meta["threshold"],
         artifacts=Artifacts(net, int(pre["image_size"]), onnx_file=export_dir / files["onnx"],
                             int8_file=None if int8 is None else export_dir / int8),
-        origin=export_dir, weights_from=export_dir)
+        origin=export_dir, weights_from=export_dir,
+        precision=str(meta.get("precision") or resolve_precision("auto", "cpu")))
 
 
 def load_deployed(directory) -> DeployedModel:
@@ -187,6 +193,7 @@ def export(cfg: DictConfig) -> dict:
         "threshold_run": str(model.origin.resolve()),  # differs after task=test re-evaluation
         "preprocessing": preprocessing(size, model.stride),
         "io": {"input": ONNX_INPUT, "output": ONNX_OUTPUT},
+        "precision": model.precision,  # what the threshold was fitted at; infer.path=auto keeps it
         "score": model.score_cfg,
         "threshold": model.threshold,
         "label_rule": "anomalous when the threshold policy's score(error) > 0",

@@ -2,9 +2,10 @@
 
 Every path turns a float batch ``[B, 3, S, S]`` in [0, 1] into a float32
 reconstruction on the CPU, so scores and thresholds downstream never know
-which path ran. ``auto`` picks the fastest path this machine supports: bf16
-only where the CPU has native bf16 (it is emulated, and far slower, elsewhere;
-see engine/hardware.py), and CUDA when a GPU is present.
+which path ran. ``auto`` runs the precision the run was evaluated at
+(``precision_path``), on the fastest path of that precision:
+bf16 runs stream on the ``bf16`` path, fp32 runs on ONNX Runtime where it is
+installed (fp32 like eager, measured fastest on AVX2 CPUs: benchmarks/NOTES.md).
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.engine.hardware import cpu_has_bf16
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import Registry
@@ -35,8 +37,8 @@ Predictor = Callable[[torch.Tensor], torch.Tensor]
 class Artifacts:
     """What a path may build from: the network, and files an export already wrote."""
 
-    net: nn.Module                     # fp32, eval mode, on the CPU
-    image_size: int
+    net: nn.Module                     # fp32, eval mode
+    image_size: int | None = None      # needed only by the ONNX paths
     onnx_file: Path | None = None      # fp32 ONNX (exported on demand when missing)
     int8_file: Path | None = None      # statically quantized ONNX
     calib_images: np.ndarray | None = None  # uint8 [N, S, S, 3] normal frames, for int8
@@ -47,11 +49,6 @@ class Artifacts:
         if self.workdir is None:
             self.workdir = Path(tempfile.mkdtemp(prefix="anomalyzoo-infer-"))
         return self.workdir / name
-
-
-def to_input(images: np.ndarray) -> torch.Tensor:
-    """uint8 RGB ``[B, S, S, 3]`` -> float ``[B, 3, S, S]`` in [0, 1], as FrameSet does."""
-    return torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0).contiguous()
 
 
 def _torch_predictor(net: nn.Module, channels_last: bool, autocast) -> Predictor:
@@ -139,8 +136,10 @@ INFER_PATHS.register("cuda_fp16")(_cuda_path(torch.float16))
 INFER_PATHS.register("cuda_bf16")(_cuda_path(torch.bfloat16))
 
 
-def export_onnx(net: nn.Module, image_size: int, path: Path) -> Path:
+def export_onnx(net: nn.Module, image_size: int | None, path: Path) -> Path:
     """Write ``net`` as ONNX with a dynamic batch axis (input ``images``, output ``recon``)."""
+    if image_size is None:
+        raise AnomalyzooError("ONNX export needs the model's input size", key="model.input_size")
     try:
         import onnx  # noqa: F401  (torch.onnx needs it; fail with a clear message)
     except ImportError:
@@ -221,23 +220,33 @@ def int8(art: Artifacts) -> Predictor:
     return _ort_predictor(art.int8_file, art.threads)
 
 
-def resolve_path(name: str) -> str:
-    """``auto`` -> a concrete path for this machine; any other name is checked and kept."""
+def precision_path(precision: str, device_type: str) -> str:
+    """The reference inference path that runs a network at a Lightning ``precision`` on ``device_type``:
+    what the test stage runs, and what ``auto`` keeps the precision of."""
+    bf16, fp16 = precision.startswith("bf16"), precision.startswith("16")
+    if device_type == "cuda":
+        return "cuda_bf16" if bf16 else "cuda_fp16" if fp16 else "cuda"
+    if fp16:
+        raise AnomalyzooError(f"precision '{precision}' needs a GPU; on a CPU use bf16-mixed or "
+                              f"32-true", key="trainer.precision")
+    return "bf16" if bf16 else "eager"
+
+
+def resolve_path(name: str, precision: str) -> str:
+    """``auto`` -> the fastest path at the run's ``precision`` (a Lightning precision string,
+    as recorded in metrics.json); any other name is checked and kept."""
     if name != "auto":
         INFER_PATHS.get(name)  # unknown names fail with the list of paths
         return name
-    if torch.cuda.is_available():
-        return "cuda_bf16" if torch.cuda.is_bf16_supported() else "cuda_fp16"
-    if cpu_has_bf16():
-        return "bf16"
-    # fp32 ONNX Runtime measured fastest on AVX2-only CPUs (benchmarks/NOTES.md); channels_last
-    # is the fastest path without the optional onnxruntime dependency
+    path = precision_path(precision, "cuda" if torch.cuda.is_available() else "cpu")
+    if path != "eager":
+        return path
     return "onnx" if importlib.util.find_spec("onnxruntime") else "channels_last"
 
 
-def build_predictor(name: str, art: Artifacts) -> tuple[str, Predictor]:
+def build_predictor(name: str, art: Artifacts, precision: str = "32-true") -> tuple[str, Predictor]:
     """-> (the concrete path name, its predictor)."""
-    name = resolve_path(name)
+    name = resolve_path(name, precision)
     if art.threads:
         torch.set_num_threads(int(art.threads))
     return name, INFER_PATHS.get(name)(art)

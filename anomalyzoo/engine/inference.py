@@ -1,4 +1,10 @@
-"""Batch inference: reconstruct a FrameSet and compute every per-frame score at once.
+"""The one inference stack: precision -> inference path -> predictor -> per-frame scores.
+
+The test stage, re-scoring, TensorBoard grids, export and the stream all run a
+network through an ``infer_paths`` predictor and score frames with
+``score_batch``. The precision a run was evaluated at picks its path here, in
+one place (``infer_paths.precision_path``), so the stream's ``infer.path=auto`` runs the same code as the test
+stage did (``bf16-mixed`` -> the ``bf16`` path, ``32-true`` -> fp32).
 
 All built-in scores are computed in one pass and stored with the run, so a
 model trained once can be re-evaluated with another ``score=`` or
@@ -6,22 +12,25 @@ model trained once can be re-evaluated with another ``score=`` or
 """
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
 from anomalyzoo.data.frameset import FrameSet
+from anomalyzoo.engine.infer_paths import Artifacts, Predictor, build_predictor, precision_path
 from anomalyzoo.registry import SCORES
 
 
-def autocast_context(device: torch.device, precision: str):
-    if precision.startswith("bf16"):
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    if precision.startswith("16"):
-        return torch.autocast(device.type, dtype=torch.float16)
-    return contextlib.nullcontext()
+def system_predictor(system, precision: str) -> Predictor:
+    """The predictor for a system's network on the device it sits on, at ``precision``."""
+    device = next(system.parameters()).device
+    return build_predictor(precision_path(precision, device.type), Artifacts(system.net))[1]
+
+
+def score_batch(predict: Predictor, x: torch.Tensor, score_fns: dict) -> dict[str, torch.Tensor]:
+    """float ``[B, 3, S, S]`` -> {score name: float64 [B]}; every task scores frames with this."""
+    recon = predict(x)
+    return {name: fn(recon, x).double() for name, fn in score_fns.items()}
 
 
 @torch.no_grad()
@@ -30,30 +39,19 @@ def compute_errors(system, frames: FrameSet, *, batch_size: int = 64,
     """-> {score name: float64 [N]} for every registered score (or ``score_fns``)."""
     score_fns = score_fns or {name: SCORES.get(name) for name in SCORES.list()}
     system.eval()
-    device = next(system.parameters()).device
+    frame_errors = getattr(system.net, "frame_errors", None)
+    predict = None if frame_errors is not None else system_predictor(system, precision)
     out = {name: [] for name in score_fns}
-    loader = DataLoader(frames, batch_size=batch_size, shuffle=False)
-    for batch in loader:
-        x = batch["image"].to(device)
-        frame_errors = getattr(system.net, "frame_errors", None)
+    for batch in DataLoader(frames, batch_size=batch_size, shuffle=False):
+        x = batch["image"]
         if frame_errors is not None:
             # A model that is not a reconstructor (e.g. colorhist) defines its own
             # per-frame error; every score key then holds that one error.
-            err = frame_errors(x).double().cpu()
-            for name in score_fns:
-                out[name].append(err)
-            continue
-        with autocast_context(device, precision):
-            recon = system(x)
-        recon = recon.float()
-        for name, fn in score_fns.items():
-            out[name].append(fn(recon, x).double().cpu())
+            device = next(system.parameters()).device
+            err = frame_errors(x.to(device)).double().cpu()
+            scored = {name: err for name in score_fns}
+        else:
+            scored = score_batch(predict, x, score_fns)
+        for name, v in scored.items():
+            out[name].append(v)
     return {name: (torch.cat(v).numpy() if v else np.zeros(0)) for name, v in out.items()}
-
-
-@torch.no_grad()
-def reconstruct(system, images: torch.Tensor, precision: str = "32-true") -> torch.Tensor:
-    system.eval()
-    device = next(system.parameters()).device
-    with autocast_context(device, precision):
-        return system(images.to(device)).float().cpu()

@@ -21,7 +21,8 @@ import numpy as np
 from omegaconf import DictConfig
 
 from anomalyzoo.engine.export import load_deployed
-from anomalyzoo.engine.infer_paths import build_predictor, resolve_path, to_input
+from anomalyzoo.data.preprocess import to_input
+from anomalyzoo.engine.infer_paths import build_predictor, resolve_path
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
 from anomalyzoo.report.files import write_json
@@ -77,7 +78,7 @@ def stream(cfg: DictConfig) -> dict:
     # open the source first: a missing camera or file fails before any model export or warm-up
     reader = FrameReader(cfg.source, model.image_size, stride=stride, realtime=mode == "realtime",
                          queue_size=int(sc.queue_size), pace_fps=sc.pace_fps)
-    path_name = resolve_path(str(cfg.infer.path))
+    path_name = resolve_path(str(cfg.infer.path), model.precision)
     art = model.artifacts_for(path_name)
     art.threads = cfg.infer.threads
     path_name, predict = build_predictor(path_name, art)

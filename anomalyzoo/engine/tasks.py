@@ -21,7 +21,7 @@ from anomalyzoo.engine.build import build_system, count_parameters, runtime_prec
 from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
 from anomalyzoo.engine.evaluate import evaluate
-from anomalyzoo.engine.inference import compute_errors
+from anomalyzoo.engine.inference import compute_errors, system_predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import SCORES, TASKS
 from anomalyzoo.atomic import atomic_write_text
@@ -124,7 +124,7 @@ def fit(cfg: DictConfig) -> dict:
     }
     writer = logger.experiment
     if not hasattr(system.net, "frame_errors"):  # only reconstructors have grids to show
-        log_grids(writer, system, splits["test"], precision)
+        log_grids(writer, system_predictor(system, precision), splits["test"])
     metrics = evaluate(cfg, store, out, writer=writer, extra=extra)
     log_hparams(writer, extra["params"], metrics)
     writer.flush()

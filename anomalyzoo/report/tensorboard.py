@@ -6,7 +6,6 @@ import numpy as np
 import torch
 
 from anomalyzoo.data.frameset import NORMAL, FrameSet
-from anomalyzoo.engine.inference import reconstruct
 from anomalyzoo.scores import error_map
 
 
@@ -19,21 +18,21 @@ def sample_indices(frames: FrameSet, per_type: int = 4) -> dict[str, np.ndarray]
     return out
 
 
-def reconstruction_grid(system, frames: FrameSet, idx: np.ndarray, precision: str) -> torch.Tensor:
-    """Rows of [input | reconstruction | error map], as one CHW image in [0, 1]."""
+def reconstruction_grid(predict, frames: FrameSet, idx: np.ndarray) -> torch.Tensor:
+    """Rows of [input | reconstruction | error map], as one CHW image in [0, 1].
+    ``predict`` maps a float batch to its reconstruction (the run's inference path)."""
     x = torch.stack([frames[int(i)]["image"] for i in idx])
-    recon = reconstruct(system, x, precision)
+    recon = predict(x)
     err = error_map(recon, x)
     err = (err / err.amax().clamp_min(1e-6)).expand(-1, 3, -1, -1)  # per-grid contrast
     rows = torch.cat([x, recon, err], dim=3)  # side by side
     return torch.cat(list(rows), dim=1).clamp(0, 1)
 
 
-def log_grids(writer, system, frames: FrameSet, precision: str, step: int = 0) -> None:
+def log_grids(writer, predict, frames: FrameSet, step: int = 0) -> None:
     for t, idx in sample_indices(frames).items():
         tag = "normal" if t == NORMAL else t
-        writer.add_image(f"reconstruction/{tag}", reconstruction_grid(system, frames, idx, precision),
-                         step)
+        writer.add_image(f"reconstruction/{tag}", reconstruction_grid(predict, frames, idx), step)
 
 
 def log_figure(writer, tag: str, fig, step: int = 0) -> None:
