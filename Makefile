@@ -1,0 +1,36 @@
+# Two commands on a fresh machine: `make run` and `make test`.
+# Both create .venv when it is missing and install into it once; the stamp file
+# .venv/.installed is newer than pyproject.toml after a successful install, so
+# later calls skip pip entirely. Details and the manual/GPU install: docs/install.md.
+
+PYTHON ?= python3
+VENV   ?= .venv
+# Installed before the project so pip keeps it: the CPU wheel is quick to fetch.
+# A GPU machine passes its CUDA build, e.g. `make install TORCH=torch`.
+TORCH  ?= torch==2.13.0
+ARGS   ?=
+
+PY    := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: run test install clean-venv
+
+run: $(STAMP)
+	$(PY) -m anomalyzoo $(ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest $(ARGS)
+
+install: $(STAMP)
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+
+$(STAMP): pyproject.toml | $(PY)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH)"
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $@
+
+clean-venv:
+	rm -rf $(VENV)
