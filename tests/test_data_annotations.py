@@ -29,6 +29,9 @@ def test_anomaly_spans_label_frames_inclusively(tmp_path):
     ("video,start_frame,end_frame,type\nv1,-1,2,smoke\n", 2, ">= 0"),
     ("video,start_frame,end_frame,type\nv1,1,2,normal\n", 2, "reserved"),
     ("", 1, "header must be exactly"),
+    ("video,start_frame,end_frame,type\nv1,1,2," + "x" * 200_000 + "\n", 2, "not valid CSV"),
+    ("video,start_frame,end_frame,type\nv1,1_0,20,smoke\n", 2, "start_frame must be an integer"),
+    ("video,start_frame,end_frame,type\nv1,0,1" + "0" * 18 + ",smoke\n", 2, "at most 18 digits"),
 ])
 def test_malformed_anomaly_csv_names_file_and_line(tmp_path, text, line, match):
     path = tmp_path / "anomalies.csv"
@@ -73,6 +76,10 @@ def test_tools_parse_and_reject_non_binary(tmp_path):
     with pytest.raises(AnomalyzooError, match="0 or 1") as err:
         annotations.read_tools(path)
     assert err.value.line == 2
+    path.write_text(TOOL_HEADER + "0\t1\t0\t0\t0\t0\t0\t0\n-25\t1\t0\t0\t0\t0\t0\t0\n")
+    with pytest.raises(AnomalyzooError, match="Frame must be >= 0") as err:
+        annotations.read_tools(path)
+    assert err.value.line == 3
 
 
 def test_off_by_one_labels_are_truncated_with_a_warning(tmp_path):

@@ -8,10 +8,11 @@ from __future__ import annotations
 import csv
 import io
 import itertools
+import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -37,12 +38,21 @@ class AnomalySpan:
     line: int
 
 
+# ASCII digits only (int() would take '1_0' and Arabic-Indic digits); 18 digits
+# always fit the int64 arrays that frame numbers become
+_INTEGER = re.compile(r"[+-]?[0-9]{1,18}")
+
+
+def _shown(text: str) -> str:
+    """``text`` quoted for a one-line message, cut if long."""
+    return repr(text) if len(text) <= 60 else repr(text[:60]) + "..."
+
+
 def _int(text: str, what: str, path: Path, line: int) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise AnomalyzooError(f"{what} must be an integer, got {text!r}",
-                              path=path, line=line) from None
+    if not _INTEGER.fullmatch(text):
+        raise AnomalyzooError(f"{what} must be an integer of at most 18 digits, got "
+                              f"{_shown(text)}", path=path, line=line)
+    return int(text)
 
 
 def _read_text(path: Path) -> str:
@@ -59,39 +69,47 @@ def _read_text(path: Path) -> str:
                               line=data.count(b"\n", 0, exc.start) + 1) from None
 
 
+def _csv_rows(path: Path) -> Iterator[tuple[int, list[str]]]:
+    """``(line, row)`` of a CSV file; csv's own errors (an overlong field) name the line."""
+    reader = csv.reader(io.StringIO(_read_text(path), newline=""))
+    try:
+        for row in reader:
+            yield reader.line_num, row
+    except csv.Error as exc:
+        raise AnomalyzooError(f"not valid CSV: {exc}", path=path, line=reader.line_num) from None
+
+
 def read_anomalies(path: Path) -> list[AnomalySpan]:
     """Parse ``video,start_frame,end_frame,type`` rows (inclusive intervals)."""
     path = Path(path)
     if not path.is_file():
         raise AnomalyzooError("anomaly label file does not exist", path=path)
     spans = []
-    with io.StringIO(_read_text(path), newline="") as f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if header is None or tuple(h.strip() for h in header) != ANOMALIES_HEADER:
-            raise AnomalyzooError(f"header must be exactly '{','.join(ANOMALIES_HEADER)}', "
-                                  f"got {','.join(header or [])!r}", path=path, line=1)
-        for row in reader:
-            line = reader.line_num
-            if not any(cell.strip() for cell in row):
-                continue
-            if len(row) != len(ANOMALIES_HEADER):
-                raise AnomalyzooError(f"expected 4 comma-separated fields, got {len(row)}: "
-                                      f"{','.join(row)!r}", path=path, line=line)
-            video, start, end, kind = (cell.strip() for cell in row)
-            start = _int(start, "start_frame", path, line)
-            end = _int(end, "end_frame", path, line)
-            if not video or not kind:
-                raise AnomalyzooError("video and type must not be empty", path=path, line=line)
-            if kind == NORMAL:
-                raise AnomalyzooError(f"type '{NORMAL}' is reserved for normal frames",
-                                      path=path, line=line)
-            if start < 0 or start > end:
-                raise AnomalyzooError(f"need 0 <= start_frame <= end_frame, got "
-                                      f"{start} > {end}" if start > end else
-                                      f"start_frame must be >= 0, got {start}",
-                                      path=path, line=line)
-            spans.append(AnomalySpan(video, start, end, kind, path, line))
+    rows = _csv_rows(path)
+    _, header = next(rows, (1, None))
+    if header is None or tuple(h.strip() for h in header) != ANOMALIES_HEADER:
+        raise AnomalyzooError(f"header must be exactly '{','.join(ANOMALIES_HEADER)}', "
+                              f"got {_shown(','.join(header or []))}", path=path, line=1)
+    for line, row in rows:
+        if not any(cell.strip() for cell in row):
+            continue
+        if len(row) != len(ANOMALIES_HEADER):
+            raise AnomalyzooError(f"expected 4 comma-separated fields, got {len(row)}: "
+                                  f"{_shown(','.join(row))}", path=path, line=line)
+        video, start, end, kind = (cell.strip() for cell in row)
+        start = _int(start, "start_frame", path, line)
+        end = _int(end, "end_frame", path, line)
+        if not video or not kind:
+            raise AnomalyzooError("video and type must not be empty", path=path, line=line)
+        if kind == NORMAL:
+            raise AnomalyzooError(f"type '{NORMAL}' is reserved for normal frames",
+                                  path=path, line=line)
+        if start < 0 or start > end:
+            raise AnomalyzooError(f"need 0 <= start_frame <= end_frame, got "
+                                  f"{start} > {end}" if start > end else
+                                  f"start_frame must be >= 0, got {start}",
+                                  path=path, line=line)
+        spans.append(AnomalySpan(video, start, end, kind, path, line))
     _check_overlaps(spans)
     return spans
 
@@ -149,7 +167,7 @@ def _read_table(path: Path, header: tuple[str, ...]) -> list[tuple[int, list[str
     lines = _read_text(path).splitlines()
     if not lines or tuple(lines[0].split()) != header:
         raise AnomalyzooError(f"header must be {'<TAB>'.join(header)!r}, got "
-                              f"{(lines[0] if lines else '')!r}", path=path, line=1)
+                              f"{_shown(lines[0] if lines else '')}", path=path, line=1)
     rows = []
     for number, text in enumerate(lines[1:], start=2):
         fields = text.split()
@@ -157,7 +175,7 @@ def _read_table(path: Path, header: tuple[str, ...]) -> list[tuple[int, list[str
             continue
         if len(fields) != len(header):
             raise AnomalyzooError(f"expected {len(header)} fields, got {len(fields)}: "
-                                  f"{text!r}", path=path, line=number)
+                                  f"{_shown(text)}", path=path, line=number)
         rows.append((number, fields))
     return rows
 
@@ -170,7 +188,7 @@ def read_phases(path: Path) -> np.ndarray:
             raise AnomalyzooError(f"expected Frame {len(phases)} (one row per frame from 0), "
                                   f"got {frame}", path=path, line=line)
         if phase not in CHOLEC80_PHASES:
-            raise AnomalyzooError(f"unknown phase {phase!r}; known: "
+            raise AnomalyzooError(f"unknown phase {_shown(phase)}; known: "
                                   f"{', '.join(CHOLEC80_PHASES)}", path=path, line=line)
         phases.append(phase)
     return np.asarray(phases, dtype=str)
@@ -180,7 +198,10 @@ def read_tools(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """``(frame int64 [K], presence uint8 [K, 7])`` from ``videoNN-tool.txt``."""
     frames, presence = [], []
     for line, fields in _read_table(path, ("Frame", *CHOLEC80_TOOLS)):
-        frames.append(_int(fields[0], "Frame", path, line))
+        frame = _int(fields[0], "Frame", path, line)
+        if frame < 0:
+            raise AnomalyzooError(f"Frame must be >= 0, got {frame}", path=path, line=line)
+        frames.append(frame)
         values = [_int(v, "tool presence", path, line) for v in fields[1:]]
         if any(v not in (0, 1) for v in values):
             raise AnomalyzooError(f"tool presence must be 0 or 1, got {fields[1:]}",

@@ -39,6 +39,14 @@ def config_value(cfg: DictConfig, key: str, default: Any = None, required: bool 
     return value
 
 
+def int_setting(cfg: DictConfig, key: str, default: int | None = None, minimum: int = 0) -> int:
+    """An integer setting ``>= minimum``; a float, a string or a bool is an error naming the key."""
+    value = config_value(cfg, key, default)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise AnomalyzooError(f"must be an integer >= {minimum}, got {value!r}", key=f"data.{key}")
+    return value
+
+
 def id_list(value: Any, key: str) -> list[str] | None:
     """A YAML list of video ids (or one id); ``None`` means 'use the default'."""
     if value is None:
@@ -83,13 +91,8 @@ def check_splits(splits: dict[str, list[str]], known: Iterable[str], key: str) -
 
 def frame_cache(cfg: DictConfig) -> FrameCache:
     """The cache for this config's ``image_size`` and ``stride``, both checked."""
-    image_size = int(config_value(cfg, "image_size"))
-    stride = int(config_value(cfg, "stride", 1))
-    if image_size < 1:
-        raise AnomalyzooError(f"must be >= 1, got {image_size}", key="data.image_size")
-    if stride < 1:
-        raise AnomalyzooError(f"must be >= 1, got {stride}", key="data.stride")
-    return FrameCache(config_value(cfg, "cache_dir"), image_size, stride)
+    return FrameCache(config_value(cfg, "cache_dir"), int_setting(cfg, "image_size", minimum=1),
+                      int_setting(cfg, "stride", 1, minimum=1))
 
 
 def empty_frameset(image_size: int) -> FrameSet:

@@ -9,6 +9,8 @@ or the type folder's name, the frame index the image's sorted position there.
 """
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from pathlib import Path
 
 import cv2
@@ -16,7 +18,8 @@ import numpy as np
 from omegaconf import DictConfig
 
 from anomalyzoo.data.frameset import NORMAL, FrameSet
-from anomalyzoo.data.sources.base import SPLITS, config_value, empty_frameset, frame_cache, join
+from anomalyzoo.data.sources.base import (SPLITS, config_value, empty_frameset, frame_cache,
+                                          int_setting, join)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import DATASETS
 
@@ -32,10 +35,21 @@ def list_images(folder: Path) -> list[Path]:
     return images
 
 
-def split_positions(n: int, fractions: DictConfig, seed: int) -> dict[str, np.ndarray]:
+def _fraction(value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan  # not a number: fails the finiteness check below
+
+
+def split_positions(n: int, fractions: Mapping, seed: int) -> dict[str, np.ndarray]:
     """Shuffle ``range(n)`` with ``seed`` and cut it by fractions (test takes the rest)."""
-    values = {name: float(fractions.get(name, 0.0)) for name in SPLITS}
-    if any(v < 0 for v in values.values()) or abs(sum(values.values()) - 1.0) > 1e-6:
+    if not isinstance(fractions, Mapping) or set(fractions) - set(SPLITS):
+        raise AnomalyzooError(f"expected fractions for {', '.join(SPLITS)} only, got {fractions}",
+                              key="data.split_fractions")
+    values = {name: _fraction(fractions.get(name, 0.0)) for name in SPLITS}
+    if not all(math.isfinite(v) and v >= 0 for v in values.values()) \
+            or abs(sum(values.values()) - 1.0) > 1e-6:
         raise AnomalyzooError(f"fractions must be >= 0 and sum to 1, got {values}",
                               key="data.split_fractions")
     order = np.random.default_rng(seed).permutation(n)
@@ -73,7 +87,7 @@ class Folder:
                                           f"this anomaly type", path=type_dir)
                 anomalous[type_dir.name] = list(enumerate(list_images(type_dir)))[::stride]
         positions = split_positions(len(normal), config_value(self.cfg, "split_fractions"),
-                                    int(self.cfg.get("seed", 0)))
+                                    int_setting(self.cfg, "seed", 0))
         parts = {name: self._frames([normal[i] for i in pos], NORMAL, name)
                  for name, pos in positions.items()}
         tests = [parts["test"]] + [self._frames(images, kind, "test")
