@@ -112,6 +112,18 @@ def test_video_in_two_splits(cholec, tmp_path):
     assert err.key == "data.splits"
 
 
+@pytest.mark.parametrize("name", ["cholec80", "videos"])
+@pytest.mark.parametrize("splits, match", [
+    ({**SPLITS, "val": ["video02"]}, "unknown split name.* val"),  # a typo would be ignored
+    (["video01", "video02"], "expected lists of video ids"),
+])
+def test_malformed_splits_name_the_key(cholec, tmp_path, name, splits, match):
+    cfg = data_cfg(name, tmp_path, root=str(cholec), paths=str(cholec / "videos" / "*.mp4"))
+    cfg.splits = splits
+    err = fails_cleanly(cfg, cholec, tmp_path, match, "data.splits")
+    assert err.key == "data.splits"
+
+
 def test_saras_csv_row_with_non_integer_frame(tmp_path):
     root = write_saras(tmp_path / "s", {"clip_01": 6, "clip_02": 6}, {"test_01": 6})
     (root / "anomalies.csv").write_text("video,start_frame,end_frame,type\ntest_01,two,4,smoke\n")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import logging
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
@@ -56,6 +57,19 @@ def id_list(value: Any, key: str) -> list[str] | None:
     if isinstance(value, (list, tuple, ListConfig)):
         return [str(v) for v in value]
     raise AnomalyzooError(f"expected a list of video ids, got {value!r}", key=key)
+
+
+def declared_splits(cfg: DictConfig) -> dict[str, list[str] | None]:
+    """``data.splits`` as split name -> video ids, ``None`` where a split is not given."""
+    declared = config_value(cfg, "splits", {}, required=False) or {}
+    if not isinstance(declared, Mapping):
+        raise AnomalyzooError(f"expected lists of video ids under {', '.join(SPLITS)}, got "
+                              f"{declared}", key="data.splits")
+    unknown = sorted(set(map(str, declared)) - set(SPLITS))
+    if unknown:  # a typo ('val') would otherwise leave that split at its default, silently
+        raise AnomalyzooError(f"unknown split name(s) {', '.join(unknown)}; the splits "
+                              f"are {', '.join(SPLITS)}", key="data.splits")
+    return {name: id_list(declared.get(name), f"data.splits.{name}") for name in SPLITS}
 
 
 def read_anomalies_if_present(root: Path, name: str) -> list[AnomalySpan]:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from anomalyzoo.data import annotations, video
-from anomalyzoo.data.sources.base import (SPLITS, VideoPlan, VideoSource, check_splits, id_list,
+from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, declared_splits,
                                           list_videos, read_anomalies_if_present)
 from anomalyzoo.data.sources.roots import resolve_root
 from anomalyzoo.errors import AnomalyzooError
@@ -35,11 +35,9 @@ class Cholec80(VideoSource):
         paths = list_videos(root / "videos")
         if not paths:
             raise AnomalyzooError("no .mp4 videos found", path=root / "videos")
-        declared = self.cfg.get("splits") or {}
-        splits = {}
-        for name in SPLITS:
-            splits[name] = id_list(declared.get(name), f"data.splits.{name}")
-            if splits[name] is None:
+        splits = declared_splits(self.cfg)
+        for name, ids in splits.items():
+            if ids is None:
                 raise AnomalyzooError("declare this split's video ids", key=f"data.splits.{name}")
         check_splits(splits, paths, "data.splits")
         infos = {v: video.probe(paths[v]) for ids in splits.values() for v in ids}

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from anomalyzoo.data import annotations, video
 from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, config_value,
-                                          id_list)
+                                          declared_splits)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import DATASETS
 
@@ -48,10 +48,8 @@ class Videos(VideoSource):
         csv_path = self.cfg.get("anomalies")
         spans = annotations.read_anomalies(Path(str(csv_path)).expanduser()) if csv_path else []
         annotations.check_spans(spans, paths, {})
-        declared = self.cfg.get("splits") or {}
-        train = id_list(declared.get("train"), "data.splits.train")
-        calib = id_list(declared.get("calib"), "data.splits.calib")
-        test = id_list(declared.get("test"), "data.splits.test")
+        declared = declared_splits(self.cfg)
+        train, calib, test = declared["train"], declared["calib"], declared["test"]
         if test is None:
             test = sorted({s.video for s in spans})
         if calib is None:
