@@ -9,7 +9,9 @@ stale entry.
 Writes are atomic: frames stream into a temp file in the cache dir, the json is
 written next, and only then is the temp file renamed onto ``<name>.npy``. A
 reader only ever opens ``<name>.npy``, so a crash mid-write leaves a stray temp
-file that is never read, never a half-written cache.
+file that is never read, never a half-written cache. An entry that is damaged
+anyway (truncated by a full disk, copied in part) is found on reading, logged
+as a warning naming the file, and rebuilt.
 """
 from __future__ import annotations
 
@@ -35,6 +37,9 @@ log = logging.getLogger(__name__)
 
 CACHE_VERSION = 1   # bump when preprocessing changes, so old entries are not reused
 _HEADER_BYTES = 128  # fixed .npy header length: rewritable in place once N is known
+# What reading a damaged entry raises: np.load on a truncated file or a bad header,
+# json on a cut or non-UTF-8 index, a missing key or a wrong type in it.
+_DAMAGE = (OSError, ValueError, EOFError, KeyError, TypeError)
 
 
 @dataclass(frozen=True)
@@ -101,22 +106,40 @@ class FrameCache:
 
     def _get_or_build(self, stem: str, key: dict, decode) -> CachedFrames:
         npy = self.entry_path(stem, key)
-        cached = self._read(npy)
-        if cached is None:
-            log.info("frame cache: decoding %s -> %s", stem, npy)
-            self._build(npy, decode())
+        try:
             cached = self._read(npy)
-        return cached
+        except _DAMAGE as exc:
+            log.warning("frame cache: %s is damaged (%s); rebuilding it", npy, exc)
+            cached = None
+        if cached is not None:
+            return cached
+        log.info("frame cache: decoding %s -> %s", stem, npy)
+        self._build(npy, decode())
+        try:
+            return self._read(npy)
+        except _DAMAGE as exc:
+            raise AnomalyzooError(f"frame cache entry unreadable right after it was "
+                                  f"written ({exc})", path=npy) from exc
 
-    @staticmethod
-    def _read(npy: Path) -> CachedFrames | None:
+    def _read(self, npy: Path) -> CachedFrames | None:
+        """The entry; None when it is missing; one of ``_DAMAGE`` when it is damaged.
+
+        Damage (a truncated or overwritten file, an index from another build) is
+        found here from the header, the file size and the index, not by a
+        traceback deep in training.
+        """
         meta = npy.with_suffix(".json")
         if not (npy.is_file() and meta.is_file()):
             return None
-        frames = np.load(npy, mmap_mode="r")
+        # .npy only (np.load would also take a zip as an .npz); checks that all the data is there
+        frames = np.lib.format.open_memmap(npy, mode="r")
         frame_index = np.asarray(json.loads(meta.read_text())["frame_index"], dtype=np.int64)
-        if len(frame_index) != len(frames):
-            return None  # json from a different build attempt: rebuild both
+        expected = (self.image_size, self.image_size, 3)
+        if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != expected:
+            raise ValueError(f"holds {frames.dtype} {list(frames.shape)}, "
+                             f"not uint8 [N, {', '.join(map(str, expected))}]")
+        if frame_index.shape != (len(frames),):
+            raise ValueError(f"{len(frames)} frames but {frame_index.size} in {meta.name}")
         return CachedFrames(frames, frame_index)
 
     def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray]]) -> None:
