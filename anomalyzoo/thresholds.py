@@ -13,12 +13,22 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import THRESHOLDS
 
 
+# one frame has no spread: a 1-frame split made a zero-width band that flagged every frame
+MIN_CALIBRATION_FRAMES = 2
+
+
+def check_percentile(q, key: str) -> float:
+    if isinstance(q, bool) or not isinstance(q, (int, float)) or not 0.0 <= q <= 100.0:
+        raise AnomalyzooError(f"percentile must be a number in [0, 100], got {q!r}", key=key)
+    return float(q)
+
+
 def _percentile(errors: np.ndarray, q: float, key: str) -> float:
-    if not 0.0 <= q <= 100.0:
-        raise AnomalyzooError(f"percentile must be in [0, 100], got {q}", key=key)
-    if len(errors) == 0:
-        raise AnomalyzooError("no calibration errors to fit a threshold on "
-                              "(is the calibration split empty?)", key="data")
+    q = check_percentile(q, key)
+    if len(errors) < MIN_CALIBRATION_FRAMES:
+        raise AnomalyzooError(f"the calibration split has {len(errors)} frames; fitting a "
+                              f"percentile threshold needs at least {MIN_CALIBRATION_FRAMES} "
+                              f"(more data.calib_videos or a smaller data.stride)", key="data")
     return float(np.percentile(errors, q))
 
 
@@ -38,12 +48,18 @@ class ThresholdPolicy:
     def state(self) -> dict:
         raise NotImplementedError
 
+    @classmethod
+    def from_state(cls, state: dict) -> "ThresholdPolicy":
+        """The fitted policy back from ``state()`` (export, stream); plugins override it."""
+        raise NotImplementedError(f"{cls.__name__} cannot be restored from a stored state")
+
 
 @THRESHOLDS.register("single")
 class SingleThreshold(ThresholdPolicy):
     """Anomalous above theta. theta is given (``value``) or a calibration percentile."""
 
     def __init__(self, value: float | None = None, percentile: float = 99.0):
+        check_percentile(percentile, "threshold.percentile")
         self.value, self.percentile = value, percentile
         self.high = None if value is None else float(value)
 
@@ -57,6 +73,10 @@ class SingleThreshold(ThresholdPolicy):
 
     def state(self):
         return {"name": "single", "high": self.high, "fitted_from": self._source()}
+
+    @classmethod
+    def from_state(cls, state):
+        return SingleThreshold(value=state["high"])
 
     def _source(self):
         return "value" if self.value is not None else f"p{self.percentile:g} of calibration"
@@ -73,6 +93,13 @@ class DualThreshold(ThresholdPolicy):
 
     def __init__(self, low: float | None = None, high: float | None = None,
                  low_percentile: float = 1.0, high_percentile: float = 99.0):
+        # checked here, when the config is built, not after training
+        if low is None and high is None:
+            lo = check_percentile(low_percentile, "threshold.low_percentile")
+            hi = check_percentile(high_percentile, "threshold.high_percentile")
+            if lo > hi:
+                raise AnomalyzooError(f"low_percentile {lo:g} is above high_percentile {hi:g}",
+                                      key="threshold.low_percentile")
         self.low_value, self.high_value = low, high
         self.low_percentile, self.high_percentile = low_percentile, high_percentile
         self.low = None if low is None else float(low)
@@ -86,6 +113,10 @@ class DualThreshold(ThresholdPolicy):
         if self.low > self.high:
             raise AnomalyzooError(f"low threshold {self.low:g} is above high {self.high:g}",
                                   key="threshold")
+        if self.low == self.high and self.low_value is None:
+            raise AnomalyzooError(f"the calibration errors give a zero-width band "
+                                  f"[{self.low:g}, {self.high:g}]: every frame would be flagged",
+                                  key="threshold")
         return self
 
     def score(self, errors):
@@ -97,6 +128,10 @@ class DualThreshold(ThresholdPolicy):
         return {"name": "dual", "low": self.low, "high": self.high,
                 "low_percentile": None if self.low_value is not None else self.low_percentile,
                 "high_percentile": None if self.high_value is not None else self.high_percentile}
+
+    @classmethod
+    def from_state(cls, state):
+        return DualThreshold(low=state["low"], high=state["high"])
 
 
 @THRESHOLDS.register("percentile")
@@ -123,6 +158,13 @@ class PercentileThreshold(DualThreshold):
                 "low": None if self.one_sided else self.low,
                 "high_percentile": self.high_percentile,
                 "low_percentile": None if self.one_sided else self.low_percentile}
+
+    @classmethod
+    def from_state(cls, state):
+        policy = PercentileThreshold(high=state["high_percentile"], low=state["low_percentile"])
+        policy.high = state["high"]
+        policy.low = -np.inf if state["low"] is None else state["low"]
+        return policy
 
 
 @THRESHOLDS.register("f1_optimal")
@@ -171,18 +213,12 @@ def build_threshold(cfg) -> ThresholdPolicy:
 
 
 def policy_from_state(state: dict) -> ThresholdPolicy:
-    """Rebuild a fitted policy from ``state()`` (for export and streaming)."""
-    state = dict(state)
-    name = state.pop("name")
-    if name == "single" or name == "f1_optimal":
-        policy = SingleThreshold(value=state["high"])
-    elif name == "dual":
-        policy = DualThreshold(low=state["low"], high=state["high"])
-    elif name == "percentile":
-        policy = PercentileThreshold(high=state["high_percentile"], low=state["low_percentile"])
-        policy.high = state["high"]
-        policy.low = -np.inf if state["low"] is None else state["low"]
-    else:
-        raise AnomalyzooError(f"unknown threshold policy '{name}' in stored state; available: "
-                              f"{', '.join(THRESHOLDS.list())}")
-    return policy
+    """Rebuild a fitted policy from ``state()`` through the registry (export and streaming),
+    so a plugin policy that defines ``from_state`` round-trips too."""
+    name = state.get("name")
+    cls = THRESHOLDS.get(name)  # an unknown name fails with the list of policies
+    try:
+        return cls.from_state(state)
+    except (KeyError, TypeError, ValueError, NotImplementedError) as exc:
+        raise AnomalyzooError(f"stored state of threshold policy '{name}' cannot be restored: "
+                              f"{type(exc).__name__} {exc}", key="threshold") from None

@@ -19,12 +19,9 @@ score (default: the run's own), the error budget that report.md also carries:
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from anomalyzoo.engine.errors_store import ErrorStore
-from anomalyzoo.engine.export import trained_run
-from anomalyzoo.engine.tasks import load_run_config
+from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.error_budget import error_budget, render_budget
 
@@ -34,12 +31,11 @@ def main() -> None:
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--score", help="stored score key (see errors.npz); default: the run's own")
     args = ap.parse_args()
-    if args.score is None:
-        args.score = json.loads((args.run_dir / "metrics.json").read_text())["score"]
-    # a task=test directory keeps no errors of its own: they live in the run it re-evaluated
-    errors_dir = trained_run(args.run_dir, load_run_config(args.run_dir))
     try:
-        store = ErrorStore.load(errors_dir)
+        run = RunDir.open(args.run_dir)
+        if args.score is None:
+            args.score = run.metrics()["score"]
+        store = run.errors()  # a task=test directory reads the errors of the run it re-evaluated
         calib, test = store.errors("calib", args.score), store.errors("test", args.score)
     except AnomalyzooError as exc:
         raise SystemExit(f"error: {exc}") from None

@@ -130,7 +130,7 @@ def main() -> None:
     decode_fps = stream_fps(None, None, video)
     model = DeployedModel("resae", SIZE, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
                           Artifacts(net, SIZE, calib_images=calib, threads=threads, workdir=work),
-                          origin=work, weights_from=work)
+                          origin=work, weights_from=work, precision="32-true")
 
     rows, base = [], {}
     for name in paths:

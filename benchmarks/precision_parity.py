@@ -15,13 +15,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from anomalyzoo.data import build_splits
-from anomalyzoo.engine.build import build_system
 from anomalyzoo.engine.hardware import cpu_has_bf16
 from anomalyzoo.engine.inference import compute_errors
-from anomalyzoo.engine.tasks import load_run_config
+from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.registry import load_all
 from anomalyzoo.report.metrics import detection_metrics
 from anomalyzoo.scores import build_score
@@ -33,11 +31,10 @@ def main() -> None:
     ap.add_argument("run_dir", type=Path)
     args = ap.parse_args()
     load_all()
-    cfg = load_run_config(args.run_dir)
+    run = RunDir.open(args.run_dir)
+    cfg = run.config()
     splits = build_splits(cfg.data)
-    system = build_system(cfg)
-    state = torch.load(args.run_dir / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=False)
-    system.load_state_dict(state["state_dict"])
+    system = run.load_system()  # weights_only: a shared run directory cannot run code
     fns = {"e": build_score(cfg.score)}
     rows, errors = [], {}
     # each precision runs the inference path the test stage would (infer_paths.precision_path)

@@ -20,6 +20,8 @@ threads: null      # torch intra-op threads; null = torch's default (all cores).
 from_run: null     # task=test: the finished run directory to re-evaluate
 source: null       # task=stream: a video file, or a camera index (0, 1, ...)
 run_dir: ${hydra:runtime.output_dir}
+resume: false      # task=fit: continue an interrupted run from run_dir's checkpoints/last.ckpt
+                   # (without it, a run_dir that already holds checkpoints is refused)
 
 checkpoint:
   # The paper keeps "the epoch delivering the lowest reconstruction error on

@@ -11,7 +11,7 @@ from anomalyzoo.engine import infer_paths
 from anomalyzoo.engine.export import load_deployed
 from anomalyzoo.engine.hardware import cpu_has_bf16
 from anomalyzoo.engine.infer_paths import build_predictor, resolve_path
-from anomalyzoo.engine.tasks import load_run_config
+from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
 
 SLOW = pytest.mark.skipif(not os.environ.get("ANOMALYZOO_SLOW_TESTS"),
@@ -20,7 +20,7 @@ SLOW = pytest.mark.skipif(not os.environ.get("ANOMALYZOO_SLOW_TESTS"),
 
 @pytest.fixture(scope="module")
 def test_frames(trained_run):
-    frames = build_splits(load_run_config(trained_run).data)["test"]
+    frames = build_splits(RunDir.open(trained_run).config().data)["test"]
     return np.asarray(frames.frames), frames.labels
 
 

@@ -79,9 +79,12 @@ def test_reevaluation_with_a_new_score_setting_recomputes_from_checkpoint(fitted
     _, run_dir, _ = fitted
     cfg = compose_cfg(["task=test", f"from_run={run_dir}", "score=patch_max", "score.patch=4",
                        f"run_dir={tmp_path}"])
+    source_errors = (run_dir / "errors.npz").read_bytes()
     m = run(cfg)
     assert m["score"] == "patch_max[patch=4]"
-    assert ErrorStore.load(run_dir).has("test", "patch_max[patch=4]")
+    # the recomputed errors live in the new directory; the source run is never written to
+    assert ErrorStore.load(tmp_path).has("test", "patch_max[patch=4]")
+    assert (run_dir / "errors.npz").read_bytes() == source_errors
 
 
 def test_report_has_the_papers_two_tables(fitted):

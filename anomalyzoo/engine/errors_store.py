@@ -6,6 +6,7 @@ for split in calib, test.
 from __future__ import annotations
 
 import inspect
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -78,5 +79,9 @@ class ErrorStore:
         path = Path(run_dir) / FILENAME
         if not path.is_file():
             raise AnomalyzooError("run has no stored errors (did its test stage finish?)", path=path)
-        with np.load(path, allow_pickle=False) as z:
-            return cls({k: z[k] for k in z.files})
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return cls({k: z[k] for k in z.files})
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise AnomalyzooError(f"cannot read the stored errors (truncated or corrupt?): {exc}",
+                                  path=path) from None

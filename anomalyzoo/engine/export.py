@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,13 +27,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.data import build_splits
-from anomalyzoo.engine.build import build_system
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.engine.hardware import resolve_precision
 from anomalyzoo.engine.inference import score_batch
 from anomalyzoo.engine.infer_paths import (ONNX_INPUT, ONNX_OUTPUT, Artifacts, Predictor,
                                            export_onnx, quantize_int8)
-from anomalyzoo.engine.tasks import load_run_config
+from anomalyzoo.engine.rundir import RunDir, require_from_run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS, load_all
 from anomalyzoo.report.files import write_json
@@ -84,75 +84,135 @@ def calibration_frames(data_cfg) -> np.ndarray:
     return np.asarray(frames[take])
 
 
-def _checkpoint(run: Path) -> Path:
-    for name in ("best.ckpt", "last.ckpt"):
-        path = run / "checkpoints" / name
-        if path.is_file():
-            return path
-    raise AnomalyzooError("run has no checkpoints/best.ckpt or last.ckpt", path=run)
-
-
 def _check_reconstructor(net, name: str) -> None:
     if hasattr(net, "frame_errors"):
         raise AnomalyzooError(f"model '{name}' scores frames directly; streaming and export "
                               f"support reconstruction models only", key="model.name")
 
 
-def trained_run(run: Path, cfg: DictConfig) -> Path:
-    """The directory holding the network: a ``task=test`` directory re-evaluated another run.
-    (One hop: task=test reads errors.npz, which only training runs have.)"""
-    if cfg.get("task") == "test" and cfg.get("from_run") and not (run / "checkpoints").is_dir():
-        return Path(cfg.from_run)
-    return run
-
-
 def load_run(run: Path) -> DeployedModel:
     """A training run, or a ``task=test`` re-evaluation of one: the score and fitted threshold
     come from ``run``, the network and preprocessing from the run that trained it."""
     load_all()  # plugin models (e.g. tiny_ae) must be registered before the build
-    run = Path(run)
-    cfg = load_run_config(run)
-    metrics_path = run / "metrics.json"
-    if not metrics_path.is_file():
-        raise AnomalyzooError("run has no metrics.json with a fitted threshold (did its test "
-                              "stage finish?)", path=metrics_path)
-    metrics = json.loads(metrics_path.read_text())
+    run_dir = RunDir.open(run)
+    cfg = run_dir.config()
+    metrics = run_dir.metrics()
+    threshold = check_threshold(metrics.get("threshold"), run_dir.metrics_path)
     # runs from before precision was recorded were evaluated at this machine's auto choice
-    precision = metrics.get("params", {}).get("precision") or resolve_precision("auto", "cpu")
-    trained = trained_run(run, cfg)
-    train_cfg = cfg if trained == run else load_run_config(trained)
-    system = build_system(train_cfg)
+    precision = (metrics.get("params") or {}).get("precision") or resolve_precision("auto", "cpu")
+    trained = run_dir.trained_from()
+    train_cfg = trained.config()
+    system = trained.load_system(train_cfg)
     _check_reconstructor(system.net, train_cfg.model.name)
-    state = torch.load(_checkpoint(trained), map_location="cpu", weights_only=False)["state_dict"]
-    system.load_state_dict(state)
     net = system.net.float().eval().to(memory_format=torch.contiguous_format)
     size = int(train_cfg.model.input_size)
     return DeployedModel(
         model_name=str(train_cfg.model.name), image_size=size, stride=int(train_cfg.data.stride),
         score_cfg=OmegaConf.to_container(cfg.score, resolve=True),
-        threshold=metrics["threshold"], artifacts=Artifacts(net, size),
-        origin=run, weights_from=trained, precision=str(precision), calib_source=train_cfg.data)
+        threshold=threshold, artifacts=Artifacts(net, size),
+        origin=run_dir.path, weights_from=trained.path, precision=str(precision),
+        calib_source=train_cfg.data)
+
+
+def check_threshold(state, path: Path) -> dict:
+    """A stored threshold policy: a mapping with a name, finite bounds, low <= high."""
+    if not isinstance(state, dict) or not isinstance(state.get("name"), str):
+        raise AnomalyzooError("no fitted threshold policy (a mapping with a 'name')", path=path,
+                              key="threshold")
+    bounds = {k: state.get(k) for k in ("low", "high") if state.get(k) is not None}
+    for k, v in bounds.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise AnomalyzooError(f"threshold {k} must be a finite number, got {v!r}", path=path,
+                                  key=f"threshold.{k}")
+    if len(bounds) == 2 and bounds["low"] > bounds["high"]:
+        raise AnomalyzooError(f"threshold low {bounds['low']} is above high {bounds['high']}",
+                              path=path, key="threshold")
+    return state
+
+
+def _export_file(export_dir: Path, meta_path: Path, files: dict, key: str, required: bool = True):
+    """A file named in export.json: a plain name inside the export directory, never a path
+    that leads out of it (absolute, ``..``, or a link pointing elsewhere)."""
+    name = files.get(key)
+    if name is None and not required:
+        return None
+    if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+        raise AnomalyzooError(f"files.{key} must be a file name inside the export directory, "
+                              f"got {name!r}", path=meta_path, key=f"files.{key}")
+    path = export_dir / name
+    if not path.resolve().is_relative_to(export_dir.resolve()):
+        raise AnomalyzooError(f"files.{key} leads outside the export directory", path=meta_path,
+                              key=f"files.{key}")
+    if not path.is_file():
+        raise AnomalyzooError(f"files.{key} names a file that does not exist", path=path)
+    return path
+
+
+def _meta_field(meta: dict, meta_path: Path, key: str, kind: type):
+    value = meta
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    if kind is int:
+        ok = isinstance(value, int) and not isinstance(value, bool) and value >= 1
+    else:
+        ok = isinstance(value, kind)
+    if not ok:
+        what = "a positive integer" if kind is int else kind.__name__
+        raise AnomalyzooError(f"{key} must be {what}, got {value!r}", path=meta_path, key=key)
+    return value
+
+
+def read_export_meta(export_dir: Path) -> dict:
+    """export.json, validated: version, fields, file names confined to the directory."""
+    meta_path = export_dir / EXPORT_META
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise AnomalyzooError(f"invalid JSON: {exc}", path=meta_path) from None
+    if not isinstance(meta, dict):
+        raise AnomalyzooError("export.json is not a JSON object", path=meta_path)
+    version = meta.get("format_version")
+    if version != FORMAT_VERSION:
+        raise AnomalyzooError(f"format_version {version!r} is not supported (this anomalyzoo "
+                              f"reads version {FORMAT_VERSION}); re-export with task=export",
+                              path=meta_path, key="format_version")
+    _meta_field(meta, meta_path, "model", str)
+    _meta_field(meta, meta_path, "preprocessing.image_size", int)
+    _meta_field(meta, meta_path, "preprocessing.stride", int)
+    score = _meta_field(meta, meta_path, "score", dict)
+    if not isinstance(score.get("name"), str):
+        raise AnomalyzooError("score must name a registered score", path=meta_path, key="score.name")
+    check_threshold(meta.get("threshold"), meta_path)
+    _meta_field(meta, meta_path, "files", dict)
+    return meta
+
+
+def _load_program(path: Path):
+    # torch.export.load unpickles parts of the archive: it runs only when a torch path
+    # (eager, bf16, ...) is asked for, never for infer.path=onnx/int8 (docs/security.md)
+    try:
+        return torch.export.load(str(path)).module()
+    except Exception as exc:  # noqa: BLE001 - a corrupt archive fails in many ways
+        raise AnomalyzooError(f"cannot load the torch.export program: {exc}", path=path) from None
 
 
 def load_export(export_dir: Path) -> DeployedModel:
     export_dir = Path(export_dir)
+    meta = read_export_meta(export_dir)
     meta_path = export_dir / EXPORT_META
-    meta = json.loads(meta_path.read_text())
     files = meta["files"]
-    try:
-        net = torch.export.load(str(export_dir / files["torch_export"])).module()
-    except (OSError, RuntimeError) as exc:
-        raise AnomalyzooError(f"cannot load the torch.export program: {exc}",
-                              path=export_dir / files["torch_export"]) from None
+    program = _export_file(export_dir, meta_path, files, "torch_export")
+    onnx_file = _export_file(export_dir, meta_path, files, "onnx")
+    int8 = _export_file(export_dir, meta_path, files, "onnx_int8", required=False)
     pre = meta["preprocessing"]
-    int8 = files.get("onnx_int8")
+    precision = meta.get("precision")
     return DeployedModel(
         model_name=meta["model"], image_size=int(pre["image_size"]), stride=int(pre["stride"]),
         score_cfg=meta["score"], threshold=meta["threshold"],
-        artifacts=Artifacts(net, int(pre["image_size"]), onnx_file=export_dir / files["onnx"],
-                            int8_file=None if int8 is None else export_dir / int8),
+        artifacts=Artifacts(None, int(pre["image_size"]), load_net=lambda: _load_program(program),
+                            onnx_file=onnx_file, int8_file=int8),
         origin=export_dir, weights_from=export_dir,
-        precision=str(meta.get("precision") or resolve_precision("auto", "cpu")))
+        precision=str(precision) if isinstance(precision, str) else resolve_precision("auto", "cpu"))
 
 
 def load_deployed(directory) -> DeployedModel:
@@ -173,9 +233,7 @@ def preprocessing(image_size: int, stride: int) -> dict:
 
 @TASKS.register("export")
 def export(cfg: DictConfig) -> dict:
-    if cfg.from_run is None:
-        raise AnomalyzooError("task=export needs from_run=<run directory>", key="from_run")
-    model = load_run(Path(cfg.from_run))
+    model = load_run(require_from_run(cfg, "export"))
     out = Path(cfg.run_dir)
     out.mkdir(parents=True, exist_ok=True)
     net, size = model.artifacts.net, model.image_size

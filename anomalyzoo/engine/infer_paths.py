@@ -37,13 +37,21 @@ Predictor = Callable[[torch.Tensor], torch.Tensor]
 class Artifacts:
     """What a path may build from: the network, and files an export already wrote."""
 
-    net: nn.Module                     # fp32, eval mode
+    net: nn.Module | None              # fp32, eval mode; None until load_net runs
     image_size: int | None = None      # needed only by the ONNX paths
+    load_net: Callable[[], nn.Module] | None = None  # an export's model.pt2, read only by torch paths
     onnx_file: Path | None = None      # fp32 ONNX (exported on demand when missing)
     int8_file: Path | None = None      # statically quantized ONNX
     calib_images: np.ndarray | None = None  # uint8 [N, S, S, 3] normal frames, for int8
     threads: int | None = None         # intra-op threads; None = the library default
     workdir: Path | None = None        # where on-demand ONNX files go; None = a fresh temp dir
+
+    def network(self) -> nn.Module:
+        if self.net is None:
+            if self.load_net is None:
+                raise AnomalyzooError("no network to run on this inference path", key="infer.path")
+            self.net = self.load_net()
+        return self.net
 
     def scratch(self, name: str) -> Path:
         if self.workdir is None:
@@ -69,13 +77,13 @@ def _torch_predictor(net: nn.Module, channels_last: bool, autocast) -> Predictor
 @INFER_PATHS.register("eager")
 def eager(art: Artifacts) -> Predictor:
     """fp32 PyTorch, NCHW: the reference every other path is checked against."""
-    return _torch_predictor(art.net, False, contextlib.nullcontext)
+    return _torch_predictor(art.network(), False, contextlib.nullcontext)
 
 
 @INFER_PATHS.register("channels_last")
 def channels_last(art: Artifacts) -> Predictor:
     """fp32 PyTorch, NHWC: oneDNN's blocked conv kernels instead of the slow NCHW ones at batch 1."""
-    return _torch_predictor(art.net, True, contextlib.nullcontext)
+    return _torch_predictor(art.network(), True, contextlib.nullcontext)
 
 
 def fold_batchnorm(net: nn.Module) -> nn.Module:
@@ -98,7 +106,7 @@ def fold_batchnorm(net: nn.Module) -> nn.Module:
 @INFER_PATHS.register("fused")
 def fused(art: Artifacts) -> Predictor:
     """channels_last with BatchNorm folded into the convolutions: one op fewer per conv."""
-    return _torch_predictor(fold_batchnorm(art.net), True, contextlib.nullcontext)
+    return _torch_predictor(fold_batchnorm(art.network()), True, contextlib.nullcontext)
 
 
 @INFER_PATHS.register("bf16")
@@ -107,14 +115,14 @@ def bf16(art: Artifacts) -> Predictor:
     if not cpu_has_bf16():
         log.warning("infer.path=bf16 on a CPU without native bf16: it is emulated and "
                     "much slower than fp32 here (infer.path=auto avoids it)")
-    return _torch_predictor(art.net, True, lambda: torch.autocast("cpu", dtype=torch.bfloat16))
+    return _torch_predictor(art.network(), True, lambda: torch.autocast("cpu", dtype=torch.bfloat16))
 
 
 @INFER_PATHS.register("compile")
 def compiled(art: Artifacts) -> Predictor:
     """torch.compile (Inductor) of the NHWC fp32 network: fuses BN+ReLU+add around the convs."""
     # default dynamic=None: a second batch size recompiles once with a symbolic batch, not per size
-    net = torch.compile(art.net.to(memory_format=torch.channels_last))
+    net = torch.compile(art.network().to(memory_format=torch.channels_last))
     return _torch_predictor(net, True, contextlib.nullcontext)
 
 
@@ -127,7 +135,7 @@ def _cuda_path(dtype: torch.dtype | None) -> Callable[[Artifacts], Predictor]:
         torch.backends.cudnn.benchmark = True  # fixed input size: let cuDNN pick its fastest kernels
         autocast = (contextlib.nullcontext if dtype is None
                     else lambda: torch.autocast("cuda", dtype=dtype))
-        return _torch_predictor(art.net.cuda(), True, autocast)
+        return _torch_predictor(art.network().cuda(), True, autocast)
     return build
 
 
@@ -202,7 +210,7 @@ def _ort_predictor(model_file: Path, threads: int | None) -> Predictor:
 def _fp32_onnx(art: Artifacts) -> Path:
     """The fp32 ONNX file, exported into scratch space on first use."""
     if art.onnx_file is None:
-        art.onnx_file = export_onnx(art.net, art.image_size, art.scratch("model.onnx"))
+        art.onnx_file = export_onnx(art.network(), art.image_size, art.scratch("model.onnx"))
     return art.onnx_file
 
 

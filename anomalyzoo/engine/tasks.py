@@ -5,7 +5,6 @@ Hydra wrapper around ``run``. Tests call these functions directly.
 """
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
@@ -14,7 +13,7 @@ import lightning as L
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import TensorBoardLogger
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from anomalyzoo.data import build_splits, generate_dataset
 from anomalyzoo.engine.build import build_system, count_parameters, runtime_precision, trainer_kwargs
@@ -22,24 +21,14 @@ from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
 from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.inference import compute_errors, system_predictor
+from anomalyzoo.engine.rundir import BEST, LAST, RunDir, load_checkpoint, require_from_run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import SCORES, TASKS
-from anomalyzoo.atomic import atomic_write_text
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
 from anomalyzoo.scores import build_score
+from anomalyzoo.thresholds import build_threshold
 
 log = logging.getLogger(__name__)
-
-
-RUN_CONFIG = "config.yaml"
-
-
-def run_dir(cfg: DictConfig) -> Path:
-    """The output directory, with the resolved config saved for later re-evaluation."""
-    path = Path(cfg.run_dir)
-    path.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path / RUN_CONFIG, OmegaConf.to_yaml(cfg, resolve=True))
-    return path
 
 
 def _check_splits(splits) -> None:
@@ -77,12 +66,47 @@ def _summary_line(metrics: dict) -> str:
             f"recall={f('recall')} f1={f('f1')}")
 
 
+def _check_training_config(cfg: DictConfig, system) -> None:
+    """What can be checked without data, before anything is decoded or trained."""
+    batch = cfg.model.get("batch_size")
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise AnomalyzooError(f"batch size must be an integer >= 1, got {batch!r}",
+                              key="model.batch_size")
+    epochs = cfg.trainer.get("max_epochs")
+    if getattr(system.net, "trainable", True) and (not isinstance(epochs, int) or epochs < 1):
+        # 0 epochs would report the metrics of untrained weights
+        raise AnomalyzooError(f"a trained model needs epochs >= 1, got {epochs!r}",
+                              key="model.epochs")
+    build_threshold(cfg.threshold)  # percentiles and their order
+
+
+def _resume_checkpoint(cfg: DictConfig, run: RunDir) -> Path | None:
+    """``resume=true`` continues from last.ckpt; without it a run directory that already holds
+    checkpoints is refused, so a rerun never mixes its checkpoints with an earlier run's."""
+    last = run.checkpoint_dir / LAST
+    if cfg.get("resume"):
+        if not last.is_file():
+            raise AnomalyzooError(f"resume=true but there is no {LAST} to continue from",
+                                  path=run.checkpoint_dir, key="resume")
+        load_checkpoint(last)  # refuses a crafted or truncated file before Lightning unpickles it
+        return last
+    if run.checkpoint_dir.is_dir() and any(run.checkpoint_dir.iterdir()):
+        raise AnomalyzooError("run directory already holds checkpoints; pass resume=true to "
+                              "continue that run, or choose another run_dir", path=run.checkpoint_dir,
+                              key="run_dir")
+    return None
+
+
 @TASKS.register("fit")
 def fit(cfg: DictConfig) -> dict:
     """Train on normal frames, calibrate on held-out normals, evaluate on test videos."""
-    out = run_dir(cfg)
+    run = RunDir(cfg.run_dir)
+    resume_from = _resume_checkpoint(cfg, run)
     seed = L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     system = build_system(cfg)  # config mistakes surface before any decoding
+    _check_training_config(cfg, system)
+    run = RunDir.create(cfg)
+    out = run.path
     splits = build_splits(cfg.data)  # validates every file before training starts
     _check_splits(splits)
     precision = runtime_precision(cfg)
@@ -90,29 +114,39 @@ def fit(cfg: DictConfig) -> dict:
              len(splits["train"]), len(splits["calib"]), len(splits["test"]), precision,
              system.channels_last)
     logger = TensorBoardLogger(save_dir=str(out), name="tb", version="", default_hp_metric=False)
-    ckpt = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor=cfg.checkpoint.monitor,
-                           mode="min", save_last=True, save_top_k=1)
-    trainer = L.Trainer(**trainer_kwargs(cfg), logger=logger, callbacks=[ckpt],
-                        default_root_dir=str(out))
+    # no best-v1.ckpt: a run directory holds one run's checkpoints (see _resume_checkpoint)
+    ckpt = ModelCheckpoint(dirpath=run.checkpoint_dir, filename=Path(BEST).stem,
+                           monitor=cfg.checkpoint.monitor, mode="min", save_last=True, save_top_k=1,
+                           enable_version_counter=False)
+    try:
+        trainer = L.Trainer(**trainer_kwargs(cfg), logger=logger, callbacks=[ckpt],
+                            default_root_dir=str(out))
+    except TypeError as exc:  # an unknown ++trainer.<key>: Trainer names it
+        raise AnomalyzooError(f"not a Trainer setting: {exc}", key="trainer") from None
     dm = FrameDataModule(splits, batch_size=int(cfg.model.batch_size),
                          num_workers=int(cfg.data.num_workers), seed=seed)
     t0 = time.perf_counter()
     if getattr(system.net, "trainable", True):
-        trainer.fit(system, datamodule=dm)
+        if resume_from is not None:
+            log.info("resuming from %s", resume_from)
+        trainer.fit(system, datamodule=dm, ckpt_path=resume_from)
+        # Ctrl-C: Lightning >= 2.4 exits; older releases return here. Never score half-trained weights
+        if trainer.interrupted:
+            raise AnomalyzooError(f"training was interrupted at epoch {trainer.current_epoch}; "
+                                  f"continue it with resume=true run_dir={out}", key="resume")
         best_path = ckpt.best_model_path
     else:  # non-deep baselines (e.g. colorhist) fit in closed form on normal frames
         system.net.fit_normal(splits["train"])
-        best_path = out / "checkpoints" / "best.ckpt"
+        best_path = run.checkpoint_dir / BEST
         best_path.parent.mkdir(exist_ok=True)
         torch.save({"state_dict": system.state_dict()}, best_path)
     train_time = time.perf_counter() - t0
     if best_path:
-        state = torch.load(best_path, map_location="cpu", weights_only=False)
-        system.load_state_dict(state["state_dict"])
+        system.load_state_dict(load_checkpoint(Path(best_path))["state_dict"])
     system.to(trainer.strategy.root_device)
 
     store, fps = measure_errors(cfg, system, splits, precision)
-    store.save(out)
+    run.save_errors(store)
     extra = {
         "params": {"model": cfg.model.name, "data": cfg.data.name, "loss": cfg.loss.name,
                    "score": score_key(cfg.score), "threshold": cfg.threshold.name, "seed": seed,
@@ -133,63 +167,50 @@ def fit(cfg: DictConfig) -> dict:
     return metrics
 
 
-def load_run_config(run: Path) -> DictConfig:
-    path = run / RUN_CONFIG
-    if not path.is_file():
-        raise AnomalyzooError(f"not an anomalyzoo run directory (no {RUN_CONFIG})", path=run)
-    return OmegaConf.load(path)
-
-
 @TASKS.register("test")
 def test(cfg: DictConfig) -> dict:
     """Re-evaluate a finished run (``from_run=DIR``) with this command's score/threshold."""
-    if cfg.from_run is None:
-        raise AnomalyzooError("task=test needs from_run=<run directory>", key="from_run")
-    run = Path(cfg.from_run).resolve()
-    if Path(cfg.run_dir).resolve() == run:
+    source = RunDir.open(require_from_run(cfg, "test").resolve())
+    if Path(cfg.run_dir).resolve() == source.path:
         raise AnomalyzooError("run_dir must differ from from_run: re-evaluation would overwrite "
                               "the run's config and metrics", key="run_dir")
-    cfg.from_run = str(run)  # absolute in the saved config, so stream/export work from anywhere
-    run_cfg = load_run_config(run)
-    store = ErrorStore.load(run)
+    cfg.from_run = str(source.path)  # absolute in the saved config, so stream/export work from anywhere
+    run_cfg = source.config()
+    store = source.errors()
     eval_cfg = run_cfg.copy()
     eval_cfg.score, eval_cfg.threshold = cfg.score, cfg.threshold  # replace, never merge
     key = score_key(eval_cfg.score)
+    out = RunDir.create(cfg)
     if not store.has("test", key):
-        store = _rescore(eval_cfg, run, store)
-    out = run_dir(cfg)
+        # the new errors go into this directory: the source run is never written to
+        store = _rescore(eval_cfg, source, store)
+        out.save_errors(store)
     previous = {}
-    prev_path = run / "metrics.json"
-    if prev_path.is_file():
-        prev = json.loads(prev_path.read_text())
+    if source.has_metrics():
+        prev = source.metrics()
         previous = {k: prev[k] for k in ("params", "train_time_s", "infer_fps") if k in prev}
         previous["params"] = {**previous.get("params", {}), "threshold": cfg.threshold.name,
-                              "score": key, "from_run": str(run)}
-    metrics = evaluate(eval_cfg, store, out, extra=previous)
-    log.info("run dir: %s", out)
+                              "score": key, "from_run": str(source.path)}
+    metrics = evaluate(eval_cfg, store, out.path, extra=previous)
+    log.info("run dir: %s", out.path)
     log.info("%s", _summary_line(metrics))
     return metrics
 
 
-def _rescore(cfg: DictConfig, run: Path, store: ErrorStore) -> ErrorStore:
+def _rescore(cfg: DictConfig, source: RunDir, store: ErrorStore) -> ErrorStore:
     """The requested score was not stored: reload the checkpoint and recompute it."""
-    ckpt = run / "checkpoints" / "best.ckpt"
-    if not ckpt.is_file():
-        ckpt = run / "checkpoints" / "last.ckpt"
-    if not ckpt.is_file():
-        raise AnomalyzooError("score not stored and no checkpoint to recompute it", path=run)
-    log.info("score %s not stored in %s: recomputing from %s", score_key(cfg.score), run, ckpt.name)
-    system = build_system(cfg)
-    system.load_state_dict(torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"])
+    log.info("score %s not stored in %s: recomputing from its checkpoint", score_key(cfg.score),
+             source.path)
+    system = source.load_system(cfg)
     splits = build_splits(cfg.data)
     precision = runtime_precision(cfg)
     fns = {score_key(cfg.score): build_score(cfg.score)}
+    store = ErrorStore(store.arrays)
     for split in ("calib", "test"):
         errs = compute_errors(system, splits[split], batch_size=int(cfg.model.batch_size),
                               precision=precision, score_fns=fns)
         for k, v in errs.items():
             store.arrays[f"{split}/{k}"] = v
-    store.save(run)
     return store
 
 
@@ -204,8 +225,28 @@ def generate(cfg: DictConfig) -> dict:
     return {"root": str(root)}
 
 
+# groups whose components read only the keys their config declares: an added key is a typo
+# (``+model.widht=3``) or a setting no code reads (``+ckpt_path=...``), never a new option
+STRICT_GROUPS = ("model", "data", "threshold", "score")
+
+
+def check_added_keys(overrides: list[str]) -> None:
+    """Refuse ``+key=`` / ``++key=`` overrides at the top level or under STRICT_GROUPS."""
+    for override in overrides:
+        if not override.startswith("+"):
+            continue
+        key = override.lstrip("+").split("=", 1)[0]
+        if "." not in key or key.split(".", 1)[0] in STRICT_GROUPS:
+            raise AnomalyzooError(f"'{override}' adds a key that no part of anomalyzoo reads "
+                                  f"(a typo?); override an existing key without '+'", key=key)
+
+
 def run(cfg: DictConfig) -> dict:
     """Dispatch on ``cfg.task``."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():  # the real command line (tests compose configs directly)
+        check_added_keys(list(HydraConfig.get().overrides.task))
     if cfg.get("threads"):
         # Parallel sweep jobs on few cores: one intra-op thread each avoids
         # OpenMP threads spin-waiting on each other (5x slower when oversubscribed).

@@ -1,0 +1,189 @@
+"""RunDir: the one owner of a run directory's files.
+
+A run directory is data that researchers share, so everything read from it is
+treated as untrusted: checkpoints load with ``torch.load(weights_only=True)``
+(a crafted pickle is refused, never executed), and every unreadable file is one
+line naming it. Layout::
+
+    config.yaml          the resolved config (written first)
+    metrics.json         metrics, the fitted threshold, params (best_checkpoint)
+    errors.npz           every per-frame error of calib and test (training runs only)
+    checkpoints/         best.ckpt, last.ckpt (training runs only)
+
+A ``task=test`` directory re-evaluates another run: its ``config.yaml`` names
+that run in ``from_run``, which holds the network (``trained_from``).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import pickle
+import zipfile
+from pathlib import Path
+
+import torch
+import yaml
+from omegaconf import DictConfig, OmegaConf
+
+from anomalyzoo.atomic import atomic_write_text
+from anomalyzoo.engine.build import build_system
+from anomalyzoo.engine.errors_store import FILENAME as ERRORS
+from anomalyzoo.engine.errors_store import ErrorStore
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.files import write_json
+
+log = logging.getLogger(__name__)
+
+CONFIG = "config.yaml"
+METRICS = "metrics.json"
+CHECKPOINTS = "checkpoints"
+BEST, LAST = "best.ckpt", "last.ckpt"
+
+
+def require_from_run(cfg: DictConfig, task: str, what: str = "run directory") -> Path:
+    """``from_run`` of a task that reads another run, or one line saying it is missing."""
+    if cfg.get("from_run") is None:
+        raise AnomalyzooError(f"task={task} needs from_run=<{what}>", key="from_run")
+    return Path(cfg.from_run)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """A Lightning checkpoint's dict, loaded without executing anything it contains."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        # weights_only refuses any pickle that would call code (os.system, eval, ...)
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise AnomalyzooError(f"refused to load: the checkpoint holds objects other than tensors "
+                              f"and plain data ({first}); it may be crafted", path=path) from None
+    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as exc:
+        raise AnomalyzooError(f"cannot read the checkpoint (truncated or corrupt?): "
+                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
+                              path=path) from None
+    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("state_dict"), dict):
+        raise AnomalyzooError("not a Lightning checkpoint (no state_dict)", path=path)
+    return ckpt
+
+
+class RunDir:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"RunDir({str(self.path)!r})"
+
+    # -- creating ---------------------------------------------------------------------------
+    @classmethod
+    def create(cls, cfg: DictConfig) -> "RunDir":
+        """``cfg.run_dir``, with the resolved config saved for later re-evaluation."""
+        run = cls(cfg.run_dir)
+        run.path.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run.path / CONFIG, OmegaConf.to_yaml(cfg, resolve=True))
+        return run
+
+    @classmethod
+    def open(cls, path: str | Path) -> "RunDir":
+        run = cls(path)
+        if not run.path.is_dir():
+            raise AnomalyzooError("run directory does not exist", path=run.path, key="from_run")
+        if not (run.path / CONFIG).is_file():
+            raise AnomalyzooError(f"not an anomalyzoo run directory (no {CONFIG})", path=run.path)
+        return run
+
+    # -- files ------------------------------------------------------------------------------
+    @property
+    def checkpoint_dir(self) -> Path:
+        return self.path / CHECKPOINTS
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / METRICS
+
+    def config(self) -> DictConfig:
+        path = self.path / CONFIG
+        try:
+            cfg = OmegaConf.load(path)
+        except FileNotFoundError:
+            raise AnomalyzooError(f"not an anomalyzoo run directory (no {CONFIG})",
+                                  path=self.path) from None
+        except (yaml.YAMLError, ValueError, UnicodeDecodeError) as exc:
+            raise AnomalyzooError(f"cannot parse the run's config: {str(exc).splitlines()[0]}",
+                                  path=path) from None
+        if not isinstance(cfg, DictConfig):
+            raise AnomalyzooError("the run's config is not a mapping", path=path)
+        return cfg
+
+    def has_metrics(self) -> bool:
+        return self.metrics_path.is_file()
+
+    def metrics(self) -> dict:
+        path = self.metrics_path
+        if not path.is_file():
+            raise AnomalyzooError(f"run has no {METRICS} (did its test stage finish?)", path=path)
+        try:
+            metrics = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise AnomalyzooError(f"corrupt {METRICS}: {exc}", path=path) from None
+        if not isinstance(metrics, dict):
+            raise AnomalyzooError(f"{METRICS} is not a JSON object", path=path)
+        return metrics
+
+    def write_metrics(self, metrics: dict) -> Path:
+        return write_json(self.metrics_path, metrics)
+
+    def errors(self) -> ErrorStore:
+        """This run's errors.npz; a ``task=test`` directory that recomputed nothing keeps none,
+        and reads those of the run it re-evaluated."""
+        if not (self.path / ERRORS).is_file() and self.trained_from() is not self:
+            return self.trained_from().errors()
+        return ErrorStore.load(self.path)
+
+    def save_errors(self, store: ErrorStore) -> Path:
+        return store.save(self.path)
+
+    # -- the trained network ----------------------------------------------------------------
+    def trained_from(self) -> "RunDir":
+        """The run that holds the network: ``from_run`` for a ``task=test`` directory (one hop:
+        task=test reads errors.npz, which only training runs have), else this run."""
+        cfg = self.config()
+        if cfg.get("task") == "test" and cfg.get("from_run") and not self.checkpoint_dir.is_dir():
+            return RunDir.open(cfg.from_run)
+        return self
+
+    def checkpoints(self) -> list[Path]:
+        """Candidates, best first: the checkpoint metrics.json names, then best, then last."""
+        names = []
+        if self.has_metrics():
+            named = (self.metrics().get("params") or {}).get("best_checkpoint")
+            if isinstance(named, str) and Path(named).name == named:  # a bare file name only
+                names.append(named)
+        names += [BEST, LAST]
+        paths = [self.checkpoint_dir / n for n in dict.fromkeys(names)]
+        found = [p for p in paths if p.is_file()]
+        if not found:
+            raise AnomalyzooError(f"run has no {CHECKPOINTS}/{BEST} or {LAST}", path=self.path)
+        return found
+
+    def state_dict(self) -> dict:
+        """The network weights of the best readable checkpoint: a truncated best.ckpt falls back
+        to last.ckpt with a warning; a refused (crafted) one stops everything."""
+        candidates = self.checkpoints()
+        for i, path in enumerate(candidates):
+            try:
+                return load_checkpoint(path)["state_dict"]
+            except AnomalyzooError as exc:
+                if "refused" in exc.message or i == len(candidates) - 1:
+                    raise
+                log.warning("%s; using %s instead", exc, candidates[i + 1].name)
+        raise AssertionError("unreachable")
+
+    def load_system(self, cfg: DictConfig | None = None):
+        """The trained system of this run (or of the run it re-evaluates), weights loaded, on the CPU."""
+        trained = self.trained_from()
+        system = build_system(cfg if cfg is not None else trained.config())
+        try:
+            system.load_state_dict(trained.state_dict())
+        except RuntimeError as exc:
+            raise AnomalyzooError(f"checkpoint does not fit the run's model: "
+                                  f"{str(exc).splitlines()[0]}", path=trained.checkpoint_dir) from None
+        return system
