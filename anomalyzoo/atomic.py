@@ -1,12 +1,16 @@
 """Atomic file writes: write a temporary file beside the target, then rename.
 
-A crash never leaves a half-written cache entry, metrics.json or report.
+A crash never leaves a half-written cache entry, metrics.json or report. And
+``exclusive_lock`` lets concurrent processes (a sweep's first runs on a fresh
+cache) build a shared artefact once instead of racing to write it.
 """
 from __future__ import annotations
 
 import os
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -25,3 +29,38 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode())
+
+
+@contextmanager
+def exclusive_lock(path: str | Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``path`` (created if missing) across processes.
+
+    The holder deletes the lock file on release, so none is left behind. A waiter
+    that then gets the lock of the deleted file sees that ``path`` no longer
+    names the file it holds, and queues again on the file there now: at most one
+    process is ever inside. POSIX only (fcntl).
+    """
+    import fcntl
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            held = os.fstat(fd)
+            current = os.stat(path)
+        except FileNotFoundError:  # deleted by the holder we waited for
+            os.close(fd)
+            continue
+        except BaseException:
+            os.close(fd)
+            raise
+        if (held.st_dev, held.st_ino) == (current.st_dev, current.st_ino):
+            break
+        os.close(fd)
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)  # while locked: see the docstring for the waiters
+        os.close(fd)

@@ -11,7 +11,8 @@ written next, and only then is the temp file renamed onto ``<name>.npy``. A
 reader only ever opens ``<name>.npy``, so a crash mid-write leaves a stray temp
 file that is never read, never a half-written cache. An entry that is damaged
 anyway (truncated by a full disk, copied in part) is found on reading, logged
-as a warning naming the file, and rebuilt.
+as a warning naming the file, and rebuilt. Concurrent runs build an entry once:
+a lock beside it makes the others wait and read it.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
-from anomalyzoo.atomic import atomic_write_bytes
+from anomalyzoo.atomic import atomic_write_bytes, exclusive_lock
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.preprocess import preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
@@ -113,13 +114,21 @@ class FrameCache:
             cached = None
         if cached is not None:
             return cached
-        log.info("frame cache: decoding %s -> %s", stem, npy)
-        self._build(npy, decode())
-        try:
-            return self._read(npy)
-        except _DAMAGE as exc:
-            raise AnomalyzooError(f"frame cache entry unreadable right after it was "
-                                  f"written ({exc})", path=npy) from exc
+        # Concurrent runs on one cache decode an entry once: the others wait, then read it.
+        with exclusive_lock(npy.with_name(f".{npy.name}.lock")):
+            try:
+                cached = self._read(npy)
+            except _DAMAGE:  # as it was a moment ago, warned about above
+                cached = None
+            if cached is None:
+                log.info("frame cache: decoding %s -> %s", stem, npy)
+                self._build(npy, decode())
+                try:
+                    cached = self._read(npy)
+                except _DAMAGE as exc:
+                    raise AnomalyzooError(f"frame cache entry unreadable right after it was "
+                                          f"written ({exc})", path=npy) from exc
+        return cached
 
     def _read(self, npy: Path) -> CachedFrames | None:
         """The entry; None when it is missing; one of ``_DAMAGE`` when it is damaged.
