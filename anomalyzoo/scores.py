@@ -6,8 +6,11 @@ normalised number.
 """
 from __future__ import annotations
 
+import functools
+
 import torch
 import torch.nn.functional as F
+from omegaconf import OmegaConf
 from torchmetrics.functional.image import structural_similarity_index_measure as ssim_fn
 
 from anomalyzoo.registry import SCORES
@@ -83,7 +86,13 @@ def error_map(recon, target) -> torch.Tensor:
 
 
 def build_score(cfg):
-    """``cfg`` is the ``score`` config node: ``{name, **kwargs}``."""
+    """``cfg`` is the ``score`` config node: ``{name, **kwargs}``.
+
+    A ``functools.partial`` of the module-level function, not a closure, so the
+    system that holds it pickles (``trainer.strategy=ddp_spawn`` sends it to each
+    rank). The kwargs become plain containers for the same reason.
+    """
     fn = SCORES.get(cfg.name)
-    kwargs = {k: v for k, v in cfg.items() if k != "name"}
-    return lambda recon, target: fn(recon, target, **kwargs)
+    node = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
+    kwargs = {k: v for k, v in node.items() if k != "name"}
+    return functools.partial(fn, **kwargs)

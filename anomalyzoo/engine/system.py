@@ -41,19 +41,24 @@ class ReconstructionSystem(L.LightningModule):
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training loss is {loss.item()} at step {self.global_step}")
         n = x.shape[0]
-        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=n)
+        # sync_dist: under DDP each epoch value is the frame-weighted mean over all
+        # ranks, so the monitored value (and best checkpoint) is the same on every
+        # rank; a no-op on one device.
+        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=n,
+                 sync_dist=True)
         # The paper picks the epoch with the lowest mean reconstruction error
         # over the training samples; ModelCheckpoint monitors this.
         self.log("train/error_mean", self.score_fn(recon.detach(), x).mean(),
-                 on_step=False, on_epoch=True, batch_size=n)
+                 on_step=False, on_epoch=True, batch_size=n, sync_dist=True)
         return loss
 
     def validation_step(self, batch, batch_idx):
         x = batch["image"]
         recon = self(x)
         n = x.shape[0]
-        self.log("val/loss", self.loss_fn(recon, x), prog_bar=True, batch_size=n)
-        self.log("val/error_mean", self.score_fn(recon, x).mean(), prog_bar=True, batch_size=n)
+        self.log("val/loss", self.loss_fn(recon, x), prog_bar=True, batch_size=n, sync_dist=True)
+        self.log("val/error_mean", self.score_fn(recon, x).mean(), prog_bar=True, batch_size=n,
+                 sync_dist=True)
 
     def configure_optimizers(self):
         return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)

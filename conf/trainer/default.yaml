@@ -1,8 +1,15 @@
-# Passed straight to lightning.Trainer(**trainer); any Trainer argument can be
-# overridden, e.g. trainer.accelerator=gpu trainer.devices=2 trainer.strategy=ddp.
+# Passed to lightning.Trainer(**trainer) (engine/build.py trainer_kwargs); any
+# Trainer argument can be overridden. Several devices on one machine:
+#   trainer.accelerator=gpu trainer.devices=2 trainer.strategy=ddp_spawn
+# The ranks are spawned for training only: the launching process gets rank 0's
+# weights, epoch count and best checkpoint back, then evaluates once and writes
+# the one metrics.json (tested on 2 CPU ranks: tests/test_scaleout.py).
+# model.batch_size is per rank: halve it to keep the single-device effective batch.
 max_epochs: ${model.epochs}   # each model config states the epochs it needs
 accelerator: auto
 devices: 1
+strategy: auto           # auto: Lightning's choice; ddp_spawn for several devices (see above)
+num_nodes: 1             # machines per run; ddp_spawn runs on one
 precision: auto          # auto: bf16-mixed on CPUs with native bf16 (AMX/AVX512-BF16) or CUDA, else 32-true
 log_every_n_steps: 5
 enable_progress_bar: true
