@@ -141,6 +141,10 @@ def fit(cfg: DictConfig) -> dict:
         best_path.parent.mkdir(exist_ok=True)
         torch.save({"state_dict": system.state_dict()}, best_path)
     train_time = time.perf_counter() - t0
+    if not trainer.is_global_zero:
+        # `ddp` and SLURM with tasks_per_node > 1 run this whole command once per rank:
+        # only rank 0 evaluates and writes metrics.json, the report and TensorBoard grids
+        return {}
     if best_path:
         system.load_state_dict(load_checkpoint(Path(best_path))["state_dict"])
     system.to(trainer.strategy.root_device)
