@@ -21,7 +21,6 @@ import json
 import logging
 import os
 import struct
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -29,7 +28,7 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
-from anomalyzoo.atomic import atomic_write_bytes, exclusive_lock
+from anomalyzoo.atomic import atomic_file, atomic_write_bytes, exclusive_lock
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.preprocess import preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
@@ -153,10 +152,9 @@ class FrameCache:
 
     def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray]]) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=f".{npy.name}.", suffix=".tmp")
-        try:
+        with atomic_file(npy) as tmp:
             indices: list[int] = []
-            with os.fdopen(fd, "wb") as f:
+            with open(tmp, "wb") as f:
                 f.write(_npy_header(0, self.image_size))
                 for index, rgb in frames:
                     f.write(np.ascontiguousarray(rgb, dtype=np.uint8).tobytes())
@@ -166,7 +164,3 @@ class FrameCache:
                 f.flush()
                 os.fsync(f.fileno())
             atomic_write_bytes(npy.with_suffix(".json"), json.dumps({"frame_index": indices}).encode())
-            os.replace(tmp, npy)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise

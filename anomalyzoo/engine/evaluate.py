@@ -12,10 +12,11 @@ import numpy as np
 from omegaconf import DictConfig
 
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
+from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.report.error_budget import error_budget
 from anomalyzoo.report.figures import error_over_time, save
 from anomalyzoo.atomic import atomic_write_text
-from anomalyzoo.report.files import write_csv, write_json
+from anomalyzoo.report.files import write_csv
 from anomalyzoo.report.metrics import detection_metrics
 from anomalyzoo.report.paper_tables import render_report
 from anomalyzoo.thresholds import build_threshold
@@ -70,7 +71,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
               ["video", "frame", "error", "score", "label", "type", "prediction"],
               zip(videos, frames.tolist(), err.round(6).tolist(), scores.round(6).tolist(),
                   labels.tolist(), types, preds.tolist()))
-    write_json(out_dir / "metrics.json", metrics)
+    RunDir(out_dir).write_metrics(metrics)
     title = f"{cfg.model.name} on {cfg.data.name}: score={key}, threshold={cfg.threshold.name}"
     atomic_write_text(out_dir / "report.md", render_report(metrics, title))
     _error_figures(out_dir, videos, frames, err, types, metrics["threshold"], key, writer)

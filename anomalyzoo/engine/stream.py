@@ -23,6 +23,7 @@ from omegaconf import DictConfig
 from anomalyzoo.engine.export import load_deployed
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.engine.infer_paths import build_predictor, resolve_path
+from anomalyzoo.engine.rundir import require_from_run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
 from anomalyzoo.report.files import write_json
@@ -67,13 +68,12 @@ def _check_mode(mode: str) -> str:
 @TASKS.register("stream")
 def stream(cfg: DictConfig) -> dict:
     """Stream ``source`` through the model of ``from_run`` (a run or an export directory)."""
-    if cfg.from_run is None:
-        raise AnomalyzooError("task=stream needs from_run=<run or export directory>", key="from_run")
+    from_run = require_from_run(cfg, "stream", "run or export directory")
     sc = cfg.stream
     mode = _check_mode(str(sc.mode))
     smoother = build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha))
     tracker = EventTracker(int(sc.open_frames), int(sc.close_frames))
-    model = load_deployed(cfg.from_run)
+    model = load_deployed(from_run)
     stride = int(sc.stride) if sc.stride is not None else model.stride
     # open the source first: a missing camera or file fails before any model export or warm-up
     reader = FrameReader(cfg.source, model.image_size, stride=stride, realtime=mode == "realtime",

@@ -4,13 +4,11 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from anomalyzoo.atomic import atomic_write_text
+from anomalyzoo.atomic import atomic_file, atomic_write_text
 
 
 def _jsonable(o):
@@ -36,13 +34,6 @@ def write_csv(path, header: list[str], rows) -> Path:
 
 
 def save_npz(path, **arrays) -> Path:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".npz")
-    os.close(fd)
-    try:
+    with atomic_file(path, suffix=".npz") as tmp:  # the suffix stops np.savez appending one
         np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return Path(path)

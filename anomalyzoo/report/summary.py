@@ -26,7 +26,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from anomalyzoo.atomic import atomic_write_text
+from anomalyzoo.atomic import atomic_file, atomic_write_text
 from anomalyzoo.report.files import write_csv, write_json
 
 FAILED = "failed.json"
@@ -226,10 +226,9 @@ def plot_cells(groups: list[dict], cell_keys: list[str], path: Path,
         ax.set_title(f"{m.upper()} (mean ± std over {SEED}s)")
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
+    with atomic_file(path, suffix=".png") as tmp:  # matplotlib picks the format by suffix
+        fig.savefig(tmp)
     plt.close(fig)
-    tmp.replace(path)  # atomic, like every other result file
     return path
 
 
