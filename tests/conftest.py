@@ -75,7 +75,7 @@ def exported(trained_run, tmp_path_factory) -> Path:
 
 @pytest.fixture(autouse=True)
 def restore_torch_threads():
-    """infer.threads sets torch's process-wide thread count; give other tests theirs back."""
+    """threads sets torch's process-wide thread count; give other tests theirs back."""
     threads = torch.get_num_threads()
     yield
     torch.set_num_threads(threads)

@@ -70,7 +70,7 @@ def _cli(args, **kw):
 
 def _tiny_args(tiny_saras, tmp: Path, epochs: int) -> list[str]:
     return ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",
-            f"data.cache_dir={tmp / 'cache'}", f"run_dir={tmp / 'run'}", f"model.epochs={epochs}",
+            f"data.cache_dir={tmp / 'cache'}", f"hydra.run.dir={tmp / 'run'}", f"model.epochs={epochs}",
             "trainer.enable_progress_bar=false", "threads=1"]
 
 

@@ -21,7 +21,7 @@ def stream_run(from_dir, source, out: Path, *overrides) -> dict:
     # contention; eager unless a test picks a path (auto would export ONNX first, seconds)
     path = [] if any(o.startswith("infer.path=") for o in overrides) else ["infer.path=eager"]
     return run(compose_cfg(["task=stream", f"from_run={from_dir}", f"source={source}",
-                            f"run_dir={out}", "stream.console=false", "infer.threads=1",
+                            f"run_dir={out}", "stream.console=false", "threads=1",
                             *path, *overrides]))
 
 

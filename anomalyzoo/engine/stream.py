@@ -80,7 +80,7 @@ def stream(cfg: DictConfig) -> dict:
                          queue_size=int(sc.queue_size), pace_fps=sc.pace_fps)
     path_name = resolve_path(str(cfg.infer.path), model.precision)
     art = model.artifacts_for(path_name)
-    art.threads = cfg.infer.threads
+    art.threads = cfg.get("threads")  # one setting for torch and ONNX Runtime
     path_name, predict = build_predictor(path_name, art)
     batch_size = max(1, int(sc.batch_size))
     for n in sorted({1, batch_size}):  # warm up (compile, ORT allocation) before the clock starts

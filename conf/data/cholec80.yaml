@@ -1,5 +1,5 @@
 # data=cholec80: Cholec80 in its distributed layout (videos/, phase_annotations/,
-# tool_annotations/) plus anomalies.csv. See the README's Data section.
+# tool_annotations/) plus anomalies.csv. See docs/data.md.
 name: cholec80                 # registered source (anomalyzoo/data/sources/cholec80.py)
 root: null                     # your Cholec80 copy; null = synthetic copy generated on first use
 image_size: ${model.input_size}  # frames are resized (whole frame, INTER_AREA) to image_size^2

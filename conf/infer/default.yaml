@@ -1,6 +1,7 @@
 # How the network runs in task=stream (anomalyzoo/engine/infer_paths.py, INFER_PATHS).
-# auto: cuda_bf16/cuda_fp16 with a GPU; bf16 on CPUs with native bf16 (AMX/AVX512-BF16); else onnx
-# (channels_last without onnxruntime). benchmarks/NOTES.md has the measurements behind this.
+# auto: the path that keeps the precision the run was evaluated at (metrics.json params.precision):
+# bf16 / cuda_bf16 for a bf16 run; an fp32 run gets cuda with a GPU, else onnx (channels_last
+# without onnxruntime). benchmarks/NOTES.md has the measurements behind the fp32 choice.
 path: auto             # auto | eager | channels_last | fused | bf16 | compile | onnx | int8 | cuda | cuda_fp16 | cuda_bf16
-threads: null          # intra-op threads for torch / ONNX Runtime; null = library default (all cores).
-                       # On a 2-core machine shared with other work, 1 is faster and steadier at batch 1.
+# threads: the top-level `threads` setting (conf/config.yaml) sets torch's and ONNX Runtime's
+# intra-op threads for every task, the stream included.

@@ -20,7 +20,7 @@
 # - decoder upsampling: nearest + 3x3 conv (not stated; avoids checkerboards).
 # - epochs: the paper converged at 30 (SARAS) / 40 (Cholec80) epochs of its
 #   data; `epochs` below is what the synthetic sets need within the CPU time
-#   budget (see the README's results); override with model.epochs=N.
+#   budget (see docs/results.md); override with model.epochs=N.
 name: resae
 input_size: 128
 batch_size: 64
