@@ -117,3 +117,9 @@ def test_resume_of_a_finished_stage_matches_an_uninterrupted_run(tiny_saras, tmp
         wb = b["state_dict"][name]
         if wa.is_floating_point():
             assert torch.allclose(wa, wb, rtol=0.2, atol=0.05), name
+
+
+def test_an_unknown_trainer_setting_is_one_line(tiny_overrides):
+    # Lightning's Trainer has no ckpt_path argument: a TypeError traceback before
+    with pytest.raises(AnomalyzooError, match="key 'trainer': not a Trainer setting.*ckpt_path"):
+        run(compose_cfg([*tiny_overrides, "++trainer.ckpt_path=last.ckpt"]))
