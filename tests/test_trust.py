@@ -74,6 +74,7 @@ def _rewrite_meta(export_dir: Path, edit) -> None:
     (lambda m: m.update(format_version=99), "format_version 99 is not supported"),
     (lambda m: m["threshold"].update(high=float("inf")), "threshold high must be a finite number"),
     (lambda m: m["threshold"].update(low=1e9, high=1.0), "low 1000000000.0 is above high 1.0"),
+    (lambda m: m["threshold"].update(low=-2e9, high=-1e9), "high -1000000000.0 is negative"),
     (lambda m: m.clear(), "format_version None"),
     (lambda m: m["preprocessing"].update(image_size="big"), "preprocessing.image_size"),
 ])

@@ -124,6 +124,10 @@ def check_threshold(state, path: Path) -> dict:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise AnomalyzooError(f"threshold {k} must be a finite number, got {v!r}", path=path,
                                   key=f"threshold.{k}")
+    if bounds.get("high", 0.0) < 0:
+        # per-frame errors (RMSE, SSIM distance, detail ratio, ...) are >= 0: every frame would alarm
+        raise AnomalyzooError(f"threshold high {bounds['high']} is negative: per-frame errors are "
+                              f">= 0, so every frame would be flagged", path=path, key="threshold.high")
     if len(bounds) == 2 and bounds["low"] > bounds["high"]:
         raise AnomalyzooError(f"threshold low {bounds['low']} is above high {bounds['high']}",
                               path=path, key="threshold")
