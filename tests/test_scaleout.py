@@ -13,7 +13,8 @@ import pytest
 from conftest import compose_cfg, train_tiny
 from omegaconf import OmegaConf
 
-from anomalyzoo.engine.build import SpawnDDPStrategy, build_system, resolve_strategy
+from anomalyzoo.engine.build import build_system
+from anomalyzoo.engine.ddp import SpawnDDPStrategy, resolve_strategy
 from anomalyzoo.losses import build_loss
 from anomalyzoo.report import summary
 from anomalyzoo.scores import build_score

@@ -229,8 +229,8 @@ def int8(art: Artifacts) -> Predictor:
 
 
 def precision_path(precision: str, device_type: str) -> str:
-    """The reference inference path that runs a network at a Lightning ``precision`` on ``device_type``:
-    what the test stage runs, and what ``auto`` keeps the precision of."""
+    """The inference path that runs a network at a Lightning ``precision`` on ``device_type``:
+    what the test stage runs, and whose precision ``auto`` keeps."""
     bf16, fp16 = precision.startswith("bf16"), precision.startswith("16")
     if device_type == "cuda":
         return "cuda_bf16" if bf16 else "cuda_fp16" if fp16 else "cuda"

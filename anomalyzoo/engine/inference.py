@@ -2,9 +2,9 @@
 
 The test stage, re-scoring, TensorBoard grids, export and the stream all run a
 network through an ``infer_paths`` predictor and score frames with
-``score_batch``. The precision a run was evaluated at picks its path here, in
-one place (``infer_paths.precision_path``), so the stream's ``infer.path=auto`` runs the same code as the test
-stage did (``bf16-mixed`` -> the ``bf16`` path, ``32-true`` -> fp32).
+``score_batch``. The precision a run was evaluated at picks its path in one
+place (``infer_paths.precision_path``), so the stream's ``infer.path=auto`` runs
+the same code as the test stage did (``bf16-mixed`` -> ``bf16``, ``32-true`` -> fp32).
 
 All built-in scores are computed in one pass and stored with the run, so a
 model trained once can be re-evaluated with another ``score=`` or
@@ -41,13 +41,13 @@ def compute_errors(system, frames: FrameSet, *, batch_size: int = 64,
     system.eval()
     frame_errors = getattr(system.net, "frame_errors", None)
     predict = None if frame_errors is not None else system_predictor(system, precision)
+    device = next(system.parameters()).device
     out = {name: [] for name in score_fns}
     for batch in DataLoader(frames, batch_size=batch_size, shuffle=False):
         x = batch["image"]
         if frame_errors is not None:
             # A model that is not a reconstructor (e.g. colorhist) defines its own
             # per-frame error; every score key then holds that one error.
-            device = next(system.parameters()).device
             err = frame_errors(x.to(device)).double().cpu()
             scored = {name: err for name in score_fns}
         else:

@@ -47,6 +47,10 @@ def require_from_run(cfg: DictConfig, task: str, what: str = "run directory") ->
     return Path(cfg.from_run)
 
 
+class RefusedCheckpoint(AnomalyzooError):
+    """A checkpoint that would run code when unpickled: never fall back past it."""
+
+
 def load_checkpoint(path: Path) -> dict:
     """A Lightning checkpoint's dict, loaded without executing anything it contains."""
     try:
@@ -54,7 +58,7 @@ def load_checkpoint(path: Path) -> dict:
     except pickle.UnpicklingError as exc:
         # weights_only refuses any pickle that would call code (os.system, eval, ...)
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise AnomalyzooError(f"refused to load: the checkpoint holds objects other than tensors "
+        raise RefusedCheckpoint(f"refused to load: the checkpoint holds objects other than tensors "
                               f"and plain data ({first}); it may be crafted", path=path) from None
     except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as exc:
         raise AnomalyzooError(f"cannot read the checkpoint (truncated or corrupt?): "
@@ -134,8 +138,10 @@ class RunDir:
     def errors(self) -> ErrorStore:
         """This run's errors.npz; a ``task=test`` directory that recomputed nothing keeps none,
         and reads those of the run it re-evaluated."""
-        if not (self.path / ERRORS).is_file() and self.trained_from() is not self:
-            return self.trained_from().errors()
+        if not (self.path / ERRORS).is_file():
+            trained = self.trained_from()
+            if trained is not self:
+                return trained.errors()
         return ErrorStore.load(self.path)
 
     def save_errors(self, store: ErrorStore) -> Path:
@@ -171,8 +177,10 @@ class RunDir:
         for i, path in enumerate(candidates):
             try:
                 return load_checkpoint(path)["state_dict"]
+            except RefusedCheckpoint:
+                raise
             except AnomalyzooError as exc:
-                if "refused" in exc.message or i == len(candidates) - 1:
+                if i == len(candidates) - 1:
                     raise
                 log.warning("%s; using %s instead", exc, candidates[i + 1].name)
         raise AssertionError("unreachable")
