@@ -99,3 +99,13 @@ def test_fused_path_folds_every_batchnorm_and_keeps_the_reconstruction(trained_r
     eager = model.errors(build_predictor("eager", model.artifacts)[1], frames[:8])
     fused = model.errors(build_predictor("fused", model.artifacts)[1], frames[:8])
     assert np.max(np.abs(fused - eager)) <= 1e-3
+
+
+def test_native_bf16_can_be_forced_either_way(monkeypatch):
+    from anomalyzoo.engine.hardware import resolve_precision
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setenv("ANOMALYZOO_NATIVE_BF16", "0")
+    assert not cpu_has_bf16() and resolve_precision("auto", "cpu") == "32-true"
+    monkeypatch.setenv("ANOMALYZOO_NATIVE_BF16", "1")
+    assert cpu_has_bf16() and resolve_precision("auto", "cpu") == "bf16-mixed"

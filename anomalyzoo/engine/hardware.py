@@ -7,6 +7,7 @@ must check rather than assume.
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 
 import torch
@@ -24,7 +25,15 @@ def cpu_flags() -> frozenset[str]:
     return frozenset()
 
 
+NATIVE_BF16_ENV = "ANOMALYZOO_NATIVE_BF16"
+
+
 def cpu_has_bf16() -> bool:
+    """Native bf16 (AMX / AVX512-BF16). ``ANOMALYZOO_NATIVE_BF16=0`` (or ``1``) overrides the
+    CPU flags, e.g. to run the suite as a machine of the other kind would decide."""
+    forced = os.environ.get(NATIVE_BF16_ENV)
+    if forced in ("0", "1"):
+        return forced == "1"
     return bool({"amx_bf16", "avx512_bf16"} & cpu_flags())
 
 
