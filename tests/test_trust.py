@@ -44,7 +44,7 @@ def test_a_crafted_checkpoint_is_refused_and_runs_nothing(shared_run, tiny_saras
                  "export": [],
                  # a score that is not stored makes task=test reload the checkpoint
                  "test": ["score=patch_max", "score.patch=4"]}[task]
-    with pytest.raises(AnomalyzooError, match="refused to load.*crafted"):
+    with pytest.raises(AnomalyzooError, match="refused to load, it may be crafted: .*posix.system"):
         run(compose_cfg([f"task={task}", f"from_run={shared_run}", f"run_dir={tmp_path / 'out'}",
                          *overrides]))
     assert not marker.exists()

@@ -56,10 +56,11 @@ def load_checkpoint(path: Path) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        # weights_only refuses any pickle that would call code (os.system, eval, ...)
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise RefusedCheckpoint(f"refused to load: the checkpoint holds objects other than tensors "
-                              f"and plain data ({first}); it may be crafted", path=path) from None
+        # weights_only refuses any pickle that would call code (os.system, eval, ...); name what
+        # it wanted to call, not torch's advice to retry with weights_only=False
+        culprit = next((line.strip() for line in str(exc).splitlines() if "GLOBAL" in line),
+                       "objects other than tensors and plain data")
+        raise RefusedCheckpoint(f"refused to load, it may be crafted: {culprit}", path=path) from None
     except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as exc:
         raise AnomalyzooError(f"cannot read the checkpoint (truncated or corrupt?): "
                               f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
