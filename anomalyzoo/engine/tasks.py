@@ -27,6 +27,7 @@ from anomalyzoo.registry import SCORES, TASKS
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
 from anomalyzoo.scores import build_score
 from anomalyzoo.thresholds import build_threshold
+from anomalyzoo.report.metrics import summary_line
 
 log = logging.getLogger(__name__)
 
@@ -56,14 +57,6 @@ def measure_errors(cfg, system, splits, precision) -> tuple[ErrorStore, float]:
                                                            precision=precision, score_fns=fns))
     fps = len(splits["test"]) / max(time.perf_counter() - t0, 1e-9)
     return store, fps
-
-
-def _summary_line(metrics: dict) -> str:
-    def f(k):
-        v = metrics.get(k)
-        return "n/a" if v is None else f"{v:.3f}"
-    return (f"auroc={f('auroc')} aupr={f('aupr')} precision={f('precision')} "
-            f"recall={f('recall')} f1={f('f1')}")
 
 
 def _check_training_config(cfg: DictConfig, system) -> None:
@@ -167,7 +160,7 @@ def fit(cfg: DictConfig) -> dict:
     log_hparams(writer, extra["params"], metrics)
     writer.flush()
     log.info("run dir: %s", out)
-    log.info("%s", _summary_line(metrics))
+    log.info("%s", summary_line(metrics))
     return metrics
 
 
@@ -197,7 +190,7 @@ def test(cfg: DictConfig) -> dict:
                               "score": key, "from_run": str(source.path)}
     metrics = evaluate(eval_cfg, store, out.path, extra=previous)
     log.info("run dir: %s", out.path)
-    log.info("%s", _summary_line(metrics))
+    log.info("%s", summary_line(metrics))
     return metrics
 
 

@@ -76,3 +76,12 @@ def _minmax_per_video(scores: np.ndarray, videos: np.ndarray) -> np.ndarray:
         lo, hi = scores[sel].min(), scores[sel].max()
         out[sel] = (scores[sel] - lo) / (hi - lo) if hi > lo else 0.0
     return out
+
+
+def summary_line(metrics: dict) -> str:
+    """The one line a finished run prints."""
+    def f(k):
+        v = metrics.get(k)
+        return "n/a" if v is None else f"{v:.3f}"
+    return (f"auroc={f('auroc')} aupr={f('aupr')} precision={f('precision')} "
+            f"recall={f('recall')} f1={f('f1')}")
