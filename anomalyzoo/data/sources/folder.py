@@ -1,4 +1,6 @@
-"""``data=folder``: still images, for data that is not video.
+"""``data=folder``: still images, for data that is not video, in one of two layouts.
+
+``layout: normal_anomalous``::
 
     <root>/normal/**/*.png|jpg|...           normal images
     <root>/anomalous/<type>/**/*.png|jpg|... anomalous images of one type
@@ -6,6 +8,20 @@
 Normal images are split into train / calib / test by ``split_fractions`` with a
 fixed ``seed``; every anomalous image goes to test. The video id is ``normal``
 or the type folder's name, the frame index the image's sorted position there.
+
+``layout: mvtec`` (MVTec AD, and anomalib's folder format)::
+
+    <root>/train/good/*.png                  normal training images
+    <root>/test/good/*.png                   normal test images
+    <root>/test/<defect>/*.png               anomalous test images of type <defect>
+    <root>/ground_truth/<defect>/*_mask.png  optional masks: not read
+
+The given train / test split is kept. ``calib_fraction`` of ``train/good`` (a
+``seed``-ed choice) becomes the calibration split. Every image is its own video
+``<train|test>-<folder>-<NNN>`` (NNN = sorted position in its folder), because
+still images are independent: a bootstrap over videos is then one over images.
+
+``layout: auto`` (the default) picks the layout from the folders under the root.
 """
 from __future__ import annotations
 
@@ -24,6 +40,8 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import DATASETS
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+LAYOUTS = ("auto", "normal_anomalous", "mvtec")
+MVTEC_NORMAL = "good"  # MVTec's folder name for normal images
 
 
 def list_images(folder: Path) -> list[Path]:
@@ -62,6 +80,50 @@ def split_positions(n: int, fractions: Mapping, seed: int) -> dict[str, np.ndarr
     return {name: np.sort(pos) for name, pos in cuts.items()}
 
 
+def calib_fraction(value) -> float:
+    """``data.calib_fraction``: a number strictly between 0 and 1."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not 0.0 < float(value) < 1.0:  # NaN fails this comparison too
+        raise AnomalyzooError(f"must be a number in (0, 1), got {value!r}",
+                              key="data.calib_fraction")
+    return float(value)
+
+
+def calib_positions(n: int, fraction: float, seed: int, folder: Path) -> np.ndarray:
+    """Sorted positions of the ``round(fraction * n)`` (at least 1) calibration images,
+    drawn from ``range(n)`` by a permutation seeded with ``seed``; at least one image
+    must be left to train on."""
+    n_calib = max(1, int(round(fraction * n)))
+    if n_calib >= n:
+        raise AnomalyzooError(f"{n} image(s) cannot give both training and calibration "
+                              f"images (data.calib_fraction={fraction})", path=folder)
+    return np.sort(np.random.default_rng(seed).permutation(n)[:n_calib])
+
+
+def detect_layout(root: Path, setting) -> str:
+    """The layout named by ``data.layout``, or for ``auto`` the one the root's folders show."""
+    if setting not in LAYOUTS:
+        raise AnomalyzooError(f"unknown layout {setting!r}; choose one of {', '.join(LAYOUTS)}",
+                              key="data.layout")
+    if setting != "auto":
+        return setting
+    ours = (root / "normal").is_dir()
+    mvtec = (root / "train").is_dir() or (root / "test").is_dir()
+    if ours and mvtec:
+        raise AnomalyzooError("both normal/ and train/ or test/ folders: the layout is "
+                              "ambiguous; set data.layout=normal_anomalous or data.layout=mvtec",
+                              path=root)
+    if not (ours or mvtec):
+        raise AnomalyzooError("no known image-folder layout: expected normal/ (and optionally "
+                              "anomalous/<type>/), or the MVTec AD layout train/good/, "
+                              "test/good/, test/<defect>/", path=root)
+    return "normal_anomalous" if ours else "mvtec"
+
+
+def class_folders(parent: Path) -> list[Path]:
+    return sorted(p for p in parent.iterdir() if p.is_dir())
+
+
 @DATASETS.register("folder")
 class Folder:
     def __init__(self, cfg: DictConfig):
@@ -72,35 +134,83 @@ class Folder:
         root = Path(str(config_value(self.cfg, "root"))).expanduser()
         if not root.is_dir():
             raise AnomalyzooError(f"data root does not exist: {root}", path=root, key="data.root")
+        layout = detect_layout(root, config_value(self.cfg, "layout", "auto"))
+        return self._load_mvtec(root) if layout == "mvtec" else self._load_normal_anomalous(root)
+
+    def _listed(self, folder: Path) -> list[tuple[int, Path]]:
+        """(sorted position, path) of every stride-th image; positions are taken before the
+        stride, so frame_index is the image's sorted position in its folder."""
+        return list(enumerate(list_images(folder)))[::self.cache.stride]
+
+    def _load_normal_anomalous(self, root: Path) -> dict[str, FrameSet]:
         if not (root / "normal").is_dir():
             raise AnomalyzooError("missing normal/ folder of the folder layout", path=root / "normal")
-        stride = self.cache.stride
-        # positions are taken before the stride so frame_index is the sorted position
-        normal = list(enumerate(list_images(root / "normal")))[::stride]
+        normal = self._listed(root / "normal")
         if not normal:
             raise AnomalyzooError("no images found", path=root / "normal")
         anomalous = {}
         if (root / "anomalous").is_dir():
-            for type_dir in sorted(p for p in (root / "anomalous").iterdir() if p.is_dir()):
+            for type_dir in class_folders(root / "anomalous"):
                 if type_dir.name == NORMAL:
                     raise AnomalyzooError(f"'{NORMAL}' is reserved for normal images; rename "
                                           f"this anomaly type", path=type_dir)
-                anomalous[type_dir.name] = list(enumerate(list_images(type_dir)))[::stride]
+                anomalous[type_dir.name] = self._listed(type_dir)
         positions = split_positions(len(normal), config_value(self.cfg, "split_fractions"),
                                     int_setting(self.cfg, "seed", 0))
-        parts = {name: self._frames([normal[i] for i in pos], NORMAL, name)
+        parts = {name: self._frames([normal[i] for i in pos], f"folder-{NORMAL}-{name}", NORMAL)
                  for name, pos in positions.items()}
-        tests = [parts["test"]] + [self._frames(images, kind, "test")
+        tests = [parts["test"]] + [self._frames(images, f"folder-{kind}-test", kind)
                                    for kind, images in anomalous.items() if images]
         return {"train": parts["train"], "calib": parts["calib"],
                 "test": join([t for t in tests if len(t)], self.cache.image_size)}
 
-    def _frames(self, images: list[tuple[int, Path]], kind: str, split: str) -> FrameSet:
-        """One cache entry per (folder, split); the video id is the type folder's name."""
+    def _load_mvtec(self, root: Path) -> dict[str, FrameSet]:
+        fraction = calib_fraction(config_value(self.cfg, "calib_fraction"))
+        seed = int_setting(self.cfg, "seed", 0)
+        train_dir, test_dir = root / "train", root / "test"
+        if not (train_dir / MVTEC_NORMAL).is_dir():
+            raise AnomalyzooError("missing train/good/ folder of the MVTec layout",
+                                  path=train_dir / MVTEC_NORMAL)
+        others = [p.name for p in class_folders(train_dir) if p.name != MVTEC_NORMAL]
+        if others:  # training images must be normal; silently dropping them would hide data
+            raise AnomalyzooError(f"train/ holds folder(s) {', '.join(others)} besides good/; "
+                                  f"the MVTec layout trains on train/good/ only", path=train_dir)
+        if not (test_dir / MVTEC_NORMAL).is_dir():
+            raise AnomalyzooError("missing test/good/ folder of the MVTec layout: the test "
+                                  "split needs normal images", path=test_dir / MVTEC_NORMAL)
+        if (test_dir / NORMAL).is_dir():
+            raise AnomalyzooError(f"'{NORMAL}' is reserved for normal images (MVTec calls them "
+                                  f"good/); rename this defect type", path=test_dir / NORMAL)
+        # every folder is listed and checked before anything is decoded
+        train = self._listed(train_dir / MVTEC_NORMAL)
+        if not train:
+            raise AnomalyzooError("no images found", path=train_dir / MVTEC_NORMAL)
+        tests = {d.name: self._listed(d) for d in class_folders(test_dir)}
+        if not tests[MVTEC_NORMAL]:
+            raise AnomalyzooError("no images found", path=test_dir / MVTEC_NORMAL)
+        calib = set(calib_positions(len(train), fraction, seed, train_dir / MVTEC_NORMAL).tolist())
+        parts = {"train": [im for i, im in enumerate(train) if i not in calib],
+                 "calib": [im for i, im in enumerate(train) if i in calib]}
+        out = {split: self._frames(images, f"folder-mvtec-train-{split}", NORMAL,
+                                   video_prefix=f"train-{MVTEC_NORMAL}")
+               for split, images in parts.items()}
+        # normal test images first, then each defect type in sorted order
+        order = [MVTEC_NORMAL] + [d for d in tests if d != MVTEC_NORMAL]
+        out["test"] = join([self._frames(tests[d], f"folder-mvtec-test-{d}",
+                                         NORMAL if d == MVTEC_NORMAL else d,
+                                         video_prefix=f"test-{d}")
+                            for d in order if tests[d]], self.cache.image_size)
+        return out
+
+    def _frames(self, images: list[tuple[int, Path]], name: str, kind: str,
+                video_prefix: str | None = None) -> FrameSet:
+        """One cache entry per (folder, split). The video id is ``kind`` (the whole folder
+        is one video) or, with ``video_prefix``, ``<prefix>-<NNN>`` per image."""
         if not images:
             return empty_frameset(self.cache.image_size)
-        cached = self.cache.images([p for _, p in images], [i for i, _ in images],
-                                   f"folder-{kind}-{split}")
+        cached = self.cache.images([p for _, p in images], [i for i, _ in images], name)
         n = len(images)
+        videos = (np.full(n, kind) if video_prefix is None
+                  else np.array([f"{video_prefix}-{i:03d}" for i, _ in images]))
         return FrameSet(cached.frames, np.full(n, int(kind != NORMAL), np.int64),
-                        np.full(n, kind), np.full(n, kind), cached.frame_index)
+                        np.full(n, kind), videos, cached.frame_index)
