@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -136,8 +137,7 @@ def main() -> None:
     for name in paths:
         t_build = time.perf_counter()
         net_copy = paper_network()  # each path may convert the module in place (NHWC, CUDA)
-        model.artifacts.net = net_copy
-        _, predict = build_predictor(name, model.artifacts)
+        _, predict = build_predictor(name, replace(model.artifacts, net=net_copy))
         model.errors(predict, calib[:1])  # first call: compiles / allocates
         row = {"path": name, "setup_s": time.perf_counter() - t_build}
         for batch in (1, 64):

@@ -49,10 +49,10 @@ def test_every_model_instantiates_and_reconstructs(model):
     system.eval()
     x = torch.rand(2, 3, size, size)
     with torch.no_grad():
-        if hasattr(system.net, "frame_errors"):  # not a reconstructor (colorhist)
+        if not system.reconstructs:  # a FrameScorer (colorhist)
             normal = FrameSet((np.random.default_rng(0).random((8, size, size, 3)) * 255).astype(np.uint8),
                               np.zeros(8, np.int64), np.full(8, "normal"), np.full(8, "v"), np.arange(8))
-            system.net.fit_normal(normal)
+            system.net.fit(normal)
             assert system.net.frame_errors(x).shape == (2,)
         else:
             assert system(x).shape == (2, 3, size, size)

@@ -1,5 +1,6 @@
 """Inference-path parity: every path's AUROC within 0.005 of fp32 eager on the same frames."""
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from anomalyzoo.data import build_splits
 from anomalyzoo.engine import infer_paths
 from anomalyzoo.engine.export import load_deployed
 from anomalyzoo.engine.hardware import cpu_has_bf16
-from anomalyzoo.engine.infer_paths import build_predictor, resolve_path
+from anomalyzoo.engine.infer_paths import build_predictor, int8_model, resolve_path
 from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
 
@@ -50,13 +51,13 @@ def test_path_auroc_matches_eager(exported, test_frames, path):
 
 def test_int8_is_quantized_from_a_run_on_its_calibration_frames(trained_run, exported, test_frames):
     model = load_deployed(trained_run)
-    art = model.artifacts_for("int8")
-    art.onnx_file = exported / "model.onnx"  # reuse the export's fp32 ONNX: exporting takes seconds
+    # reuse the export's fp32 ONNX: exporting takes seconds
+    art = replace(model.artifacts_for("int8"), onnx_file=exported / "model.onnx")
     assert art.calib_images.shape[1:] == (32, 32, 3) and len(art.calib_images) > 0
     frames, _ = test_frames
     eager = model.errors(build_predictor("eager", art)[1], frames[:8])
     int8 = model.errors(build_predictor("int8", art)[1], frames[:8])
-    assert art.int8_file.is_file()
+    assert art.int8_file is None and int8_model(art).is_file()  # quantized into scratch once
     assert np.max(np.abs(int8 - eager)) <= 0.05 * float(np.mean(eager))
 
 

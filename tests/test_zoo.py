@@ -56,18 +56,18 @@ def test_deep_models_reconstruct_input_shaped_images(model):
     net = build(model)
     x = torch.rand(2, 3, 32, 32)
     net.train()
-    y = net(x)
+    y, aux = net.reconstruct(x)
     assert y.shape == x.shape and 0 <= y.min() and y.max() <= 1
-    extra = getattr(net, "extra_loss", lambda: torch.zeros(()))()
+    extra = sum(aux.values(), torch.zeros(()))
     assert torch.isfinite(extra) and extra >= 0
     (y.mean() + extra).backward()  # the regulariser is differentiable with the loss
 
 
 @pytest.mark.parametrize("model", ["vae", "memae"])
-def test_regularised_models_report_a_positive_extra_loss(model):
+def test_regularised_models_return_a_positive_auxiliary_loss(model):
     net = build(model).train()
-    net(torch.rand(2, 3, 32, 32))
-    assert net.extra_loss().item() > 0
+    _, aux = net.reconstruct(torch.rand(2, 3, 32, 32))
+    assert len(aux) == 1 and next(iter(aux.values())).item() > 0
 
 
 def test_vae_samples_in_training_and_decodes_the_mean_in_eval():
@@ -80,14 +80,15 @@ def test_vae_samples_in_training_and_decodes_the_mean_in_eval():
     torch.testing.assert_close(net(x), net(x))
 
 
-def test_vae_kl_weight_scales_the_extra_loss():
+def test_vae_kl_weight_scales_the_kl_term():
     torch.manual_seed(0)
     a = build("vae", "model.kl_weight=1.0").eval()
     b = build("vae", "model.kl_weight=0.5").eval()
     b.load_state_dict(a.state_dict())
     x = torch.rand(2, 3, 32, 32)
-    a(x), b(x)
-    assert float(b.extra_loss()) == pytest.approx(0.5 * float(a.extra_loss()), rel=1e-5)
+    (recon_a, aux_a), (recon_b, aux_b) = a.reconstruct(x), b.reconstruct(x)
+    torch.testing.assert_close(recon_a, recon_b)
+    assert float(aux_b["kl"]) == pytest.approx(0.5 * float(aux_a["kl"]), rel=1e-5)
 
 
 @pytest.mark.parametrize("model", ["vae", "memae"])
@@ -144,7 +145,7 @@ def _tissue(rng, n: int) -> np.ndarray:
 def test_colorhist_separates_smoke_and_blur_from_normal_tissue():
     rng = np.random.default_rng(0)
     net = build("colorhist")
-    net.fit_normal(_frames(_tissue(rng, 64), "normal"))
+    net.fit(_frames(_tissue(rng, 64), "normal"))
     normal = _tissue(rng, 16)
     smoke = (0.5 * normal + 0.5 * 255).astype(np.uint8)  # alpha-composited toward white
     f = normal.astype(np.float32)
@@ -162,10 +163,10 @@ def test_colorhist_separates_smoke_and_blur_from_normal_tissue():
 def test_colorhist_state_dict_round_trips_and_unfitted_model_refuses():
     rng = np.random.default_rng(1)
     fitted = build("colorhist")
-    fitted.fit_normal(_frames(_tissue(rng, 32), "normal"))
+    fitted.fit(_frames(_tissue(rng, 32), "normal"))
     fresh = build("colorhist")
     x = torch.rand(3, 3, 32, 32)
-    with pytest.raises(AnomalyzooError, match="fit_normal"):
+    with pytest.raises(AnomalyzooError, match="not been fitted"):
         fresh.frame_errors(x)
     fresh.load_state_dict(fitted.state_dict())
     torch.testing.assert_close(fresh.frame_errors(x), fitted.frame_errors(x))
@@ -192,3 +193,23 @@ def test_new_zoo_models_run_the_shared_fit_path(model, saras_root, tmp_path):
     assert 0.0 <= saved["auroc"] <= 1.0 and 0.0 <= saved["f1"] <= 1.0
     assert set(saved["per_type"]) == {"smoke"}
     assert (tmp_path / "scores.csv").is_file() and (tmp_path / "errors.npz").is_file()
+
+
+def test_colorhist_is_fitted_by_a_lightning_epoch_equal_to_the_closed_form(saras_root, tmp_path):
+    """FrameScorerSystem: one Lightning epoch of summed statistics = fit() in one pass, and
+    Lightning (not hand-made code) writes the checkpoint the other tasks load."""
+    from anomalyzoo.data import build_splits
+    from anomalyzoo.engine.rundir import RunDir
+
+    root, cache = saras_root
+    cfg = compose_cfg("colorhist", f"data.root={root}", f"data.cache_dir={cache}", "data.stride=1",
+                      "data.calib_videos=1", "model.batch_size=5",  # several shuffled batches
+                      "trainer.enable_progress_bar=false", f"run_dir={tmp_path}")
+    fit(cfg)
+    ckpt = torch.load(tmp_path / "checkpoints" / "best.ckpt", weights_only=True)
+    assert "pytorch-lightning_version" in ckpt and ckpt["hyper_parameters"]["model"] == "colorhist"
+    system = RunDir(tmp_path).load_system()
+    reference = build("colorhist")
+    reference.fit(build_splits(cfg.data)["train"])
+    torch.testing.assert_close(system.net.mean, reference.mean, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(system.net.precision, reference.precision, rtol=1e-4, atol=1e-3)

@@ -5,8 +5,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.engine.ddp import resolve_strategy
 from anomalyzoo.engine.hardware import resolve_channels_last, resolve_precision
-from anomalyzoo.engine.system import ReconstructionSystem
+from anomalyzoo.engine.system import FrameScorerSystem, ReconstructionSystem
+from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.losses import build_loss
+from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.registry import MODELS
 from anomalyzoo.scores import build_score
 
@@ -19,14 +21,22 @@ def runtime_precision(cfg: DictConfig) -> str:
     return resolve_precision(str(cfg.trainer.precision), str(cfg.trainer.accelerator))
 
 
-def build_system(cfg: DictConfig) -> ReconstructionSystem:
+def build_system(cfg: DictConfig) -> ReconstructionSystem | FrameScorerSystem:
+    """The one place where the model's kind picks how it is trained and scored."""
+    net = build_network(cfg.model)
+    hparams = {"model": cfg.model.name, "loss": cfg.loss.name}
+    if isinstance(net, FrameScorer):
+        return FrameScorerSystem(net, hparams=hparams)
+    if not isinstance(net, Reconstructor):
+        raise AnomalyzooError(f"model '{cfg.model.name}' built a {type(net).__name__}; a model "
+                              f"builder must return a Reconstructor or a FrameScorer "
+                              f"(anomalyzoo.models.protocols)", key="model.name")
     precision = runtime_precision(cfg)
     optim = cfg.model.optim
     return ReconstructionSystem(
-        build_network(cfg.model), build_loss(cfg.loss), build_score(cfg.score),
+        net, build_loss(cfg.loss), build_score(cfg.score),
         lr=float(optim.lr), weight_decay=float(optim.get("weight_decay", 0.0)),
-        channels_last=resolve_channels_last(cfg.fast.channels_last, precision),
-        hparams={"model": cfg.model.name, "loss": cfg.loss.name})
+        channels_last=resolve_channels_last(cfg.fast.channels_last, precision), hparams=hparams)
 
 
 def trainer_kwargs(cfg: DictConfig) -> dict:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +73,7 @@ class DeployedModel:
             if self.calib_source is None:
                 raise AnomalyzooError("this export has no int8 model; re-export with "
                                       "export.int8=true", path=self.origin, key="infer.path")
-            art.calib_images = calibration_frames(self.calib_source)
+            art = replace(art, calib_images=calibration_frames(self.calib_source))
         return art
 
 
@@ -84,8 +84,8 @@ def calibration_frames(data_cfg) -> np.ndarray:
     return np.asarray(frames[take])
 
 
-def _check_reconstructor(net, name: str) -> None:
-    if hasattr(net, "frame_errors"):
+def _check_reconstructor(system, name: str) -> None:
+    if not system.reconstructs:
         raise AnomalyzooError(f"model '{name}' scores frames directly; streaming and export "
                               f"support reconstruction models only", key="model.name")
 
@@ -103,7 +103,7 @@ def load_run(run: Path) -> DeployedModel:
     trained = run_dir.trained_from()
     train_cfg = trained.config()
     system = trained.load_system(train_cfg)
-    _check_reconstructor(system.net, train_cfg.model.name)
+    _check_reconstructor(system, train_cfg.model.name)
     net = system.net.float().eval().to(memory_format=torch.contiguous_format)
     size = int(train_cfg.model.input_size)
     return DeployedModel(

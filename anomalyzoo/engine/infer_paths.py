@@ -10,6 +10,7 @@ installed (fp32 like eager, measured fastest on AVX2 CPUs: benchmarks/NOTES.md).
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
 import logging
 import tempfile
@@ -33,30 +34,40 @@ ONNX_INPUT, ONNX_OUTPUT = "images", "recon"
 Predictor = Callable[[torch.Tensor], torch.Tensor]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Artifacts:
-    """What a path may build from: the network, and files an export already wrote."""
+    """What a path may build from: the network, and files an export already wrote.
 
-    net: nn.Module | None              # fp32, eval mode; None until load_net runs
+    Immutable: a caller that needs other settings makes a copy with
+    ``dataclasses.replace``. The network of an export is loaded on first use and
+    on-demand ONNX files go to one scratch directory per Artifacts; both are cached,
+    never assigned.
+    """
+
+    net: nn.Module | None              # fp32, eval mode; None: an export's, loaded by load_net
     image_size: int | None = None      # needed only by the ONNX paths
     load_net: Callable[[], nn.Module] | None = None  # an export's model.pt2, read only by torch paths
-    onnx_file: Path | None = None      # fp32 ONNX (exported on demand when missing)
-    int8_file: Path | None = None      # statically quantized ONNX
+    onnx_file: Path | None = None      # fp32 ONNX (exported into scratch on demand when missing)
+    int8_file: Path | None = None      # statically quantized ONNX (likewise)
     calib_images: np.ndarray | None = None  # uint8 [N, S, S, 3] normal frames, for int8
     threads: int | None = None         # intra-op threads; None = the library default
     workdir: Path | None = None        # where on-demand ONNX files go; None = a fresh temp dir
 
     def network(self) -> nn.Module:
-        if self.net is None:
-            if self.load_net is None:
-                raise AnomalyzooError("no network to run on this inference path", key="infer.path")
-            self.net = self.load_net()
-        return self.net
+        return self.net if self.net is not None else self._loaded_net
+
+    @functools.cached_property
+    def _loaded_net(self) -> nn.Module:
+        if self.load_net is None:
+            raise AnomalyzooError("no network to run on this inference path", key="infer.path")
+        return self.load_net()
+
+    @functools.cached_property
+    def _scratch_dir(self) -> Path:
+        return self.workdir or Path(tempfile.mkdtemp(prefix="anomalyzoo-infer-"))
 
     def scratch(self, name: str) -> Path:
-        if self.workdir is None:
-            self.workdir = Path(tempfile.mkdtemp(prefix="anomalyzoo-infer-"))
-        return self.workdir / name
+        return self._scratch_dir / name
 
 
 def _torch_predictor(net: nn.Module, channels_last: bool, autocast) -> Predictor:
@@ -208,10 +219,19 @@ def _ort_predictor(model_file: Path, threads: int | None) -> Predictor:
 
 
 def _fp32_onnx(art: Artifacts) -> Path:
-    """The fp32 ONNX file, exported into scratch space on first use."""
-    if art.onnx_file is None:
-        art.onnx_file = export_onnx(art.network(), art.image_size, art.scratch("model.onnx"))
-    return art.onnx_file
+    """The fp32 ONNX file: the export's, or one exported into scratch space on first use."""
+    if art.onnx_file is not None:
+        return art.onnx_file
+    path = art.scratch("model.onnx")
+    return path if path.is_file() else export_onnx(art.network(), art.image_size, path)
+
+
+def int8_model(art: Artifacts) -> Path:
+    """The static int8 ONNX file: the export's, or one quantized into scratch on first use."""
+    if art.int8_file is not None:
+        return art.int8_file
+    path = art.scratch("model_int8.onnx")
+    return path if path.is_file() else quantize_int8(_fp32_onnx(art), art.calib_images, path)
 
 
 @INFER_PATHS.register("onnx")
@@ -223,9 +243,7 @@ def onnx_runtime(art: Artifacts) -> Predictor:
 @INFER_PATHS.register("int8")
 def int8(art: Artifacts) -> Predictor:
     """ONNX Runtime on a static int8 model: check AUROC against eager before deploying it."""
-    if art.int8_file is None:
-        art.int8_file = quantize_int8(_fp32_onnx(art), art.calib_images, art.scratch("model_int8.onnx"))
-    return _ort_predictor(art.int8_file, art.threads)
+    return _ort_predictor(int8_model(art), art.threads)
 
 
 def precision_path(precision: str, device_type: str) -> str:

@@ -17,14 +17,8 @@ import torch
 from torch.utils.data import DataLoader
 
 from anomalyzoo.data.frameset import FrameSet
-from anomalyzoo.engine.infer_paths import Artifacts, Predictor, build_predictor, precision_path
+from anomalyzoo.engine.infer_paths import Predictor
 from anomalyzoo.registry import SCORES
-
-
-def system_predictor(system, precision: str) -> Predictor:
-    """The predictor for a system's network on the device it sits on, at ``precision``."""
-    device = next(system.parameters()).device
-    return build_predictor(precision_path(precision, device.type), Artifacts(system.net))[1]
 
 
 def score_batch(predict: Predictor, x: torch.Tensor, score_fns: dict) -> dict[str, torch.Tensor]:
@@ -39,19 +33,9 @@ def compute_errors(system, frames: FrameSet, *, batch_size: int = 64,
     """-> {score name: float64 [N]} for every registered score (or ``score_fns``)."""
     score_fns = score_fns or {name: SCORES.get(name) for name in SCORES.list()}
     system.eval()
-    frame_errors = getattr(system.net, "frame_errors", None)
-    predict = None if frame_errors is not None else system_predictor(system, precision)
-    device = next(system.parameters()).device
+    score = system.batch_scorer(precision, score_fns)
     out = {name: [] for name in score_fns}
     for batch in DataLoader(frames, batch_size=batch_size, shuffle=False):
-        x = batch["image"]
-        if frame_errors is not None:
-            # A model that is not a reconstructor (e.g. colorhist) defines its own
-            # per-frame error; every score key then holds that one error.
-            err = frame_errors(x.to(device)).double().cpu()
-            scored = {name: err for name in score_fns}
-        else:
-            scored = score_batch(predict, x, score_fns)
-        for name, v in scored.items():
+        for name, v in score(batch["image"]).items():
             out[name].append(v)
     return {name: (torch.cat(v).numpy() if v else np.zeros(0)) for name, v in out.items()}

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ from anomalyzoo.engine.rundir import require_from_run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
 from anomalyzoo.report.files import write_json
+from anomalyzoo.stream.detector import Detector
 from anomalyzoo.stream.events import EventTracker
 from anomalyzoo.stream.smoothing import build_smoother
 from anomalyzoo.stream.source import End, FrameReader
@@ -65,90 +67,107 @@ def _check_mode(mode: str) -> str:
     return mode
 
 
+def _detector(sc: DictConfig, policy) -> Detector:
+    return Detector(policy, build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha)),
+                    EventTracker(int(sc.open_frames), int(sc.close_frames)))
+
+
+def _predictor(cfg: DictConfig, model, batch_size: int):
+    """The inference path, warmed up (compile, ORT allocation) before the clock starts."""
+    path_name = resolve_path(str(cfg.infer.path), model.precision)
+    # one `threads` setting for torch and ONNX Runtime
+    art = replace(model.artifacts_for(path_name), threads=cfg.get("threads"))
+    path_name, predict = build_predictor(path_name, art)
+    for n in sorted({1, batch_size}):
+        predict(to_input(np.zeros((n, model.image_size, model.image_size, 3), np.uint8)))
+    return path_name, predict
+
+
+@dataclass
+class _Tally:
+    """What the summary reports, counted as frames go by."""
+
+    scored: int = 0
+    anomalous: int = 0
+    latencies: list = field(default_factory=list)
+
+
+def _score_stream(reader, model, predict, detector: Detector, writer: StreamWriter,
+                  console: ConsoleLine, batch_size: int, tally: _Tally) -> AnomalyzooError | None:
+    """Score batches until the source ends; -> the source's error, or None at a clean end."""
+    t0 = time.perf_counter()
+    for batch in reader.batches(batch_size):
+        if isinstance(batch, End):
+            return batch.error
+        errors = model.errors(predict, np.stack([f.image for f in batch]))
+        done = time.perf_counter()
+        for frame, err in zip(batch, errors.tolist()):
+            step = detector.step(frame.index, frame.timestamp, err)
+            if step.closed is not None:
+                writer.event(step.closed)
+            latency = (done - frame.captured) * 1e3
+            tally.latencies.append(latency)
+            writer.frame({**step.record(), "latency_ms": round(latency, 3)})
+            tally.anomalous += step.label
+        tally.scored += len(batch)
+        writer.flush()
+        fps = tally.scored / max(time.perf_counter() - t0, 1e-9)
+        state = f"ANOMALY (event {detector.events})" if detector.active else "normal"
+        console.update(f"frame {batch[-1].index} | {fps:6.1f} fps | latency "
+                       f"{tally.latencies[-1]:6.1f} ms | dropped {reader.dropped} | {state}")
+    return None
+
+
 @TASKS.register("stream")
 def stream(cfg: DictConfig) -> dict:
     """Stream ``source`` through the model of ``from_run`` (a run or an export directory)."""
     from_run = require_from_run(cfg, "stream", "run or export directory")
     sc = cfg.stream
     mode = _check_mode(str(sc.mode))
-    smoother = build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha))
-    tracker = EventTracker(int(sc.open_frames), int(sc.close_frames))
     model = load_deployed(from_run)
+    detector = _detector(sc, model.policy)
     stride = int(sc.stride) if sc.stride is not None else model.stride
     # open the source first: a missing camera or file fails before any model export or warm-up
     reader = FrameReader(cfg.source, model.image_size, stride=stride, realtime=mode == "realtime",
                          queue_size=int(sc.queue_size), pace_fps=sc.pace_fps)
-    path_name = resolve_path(str(cfg.infer.path), model.precision)
-    art = model.artifacts_for(path_name)
-    art.threads = cfg.get("threads")  # one setting for torch and ONNX Runtime
-    path_name, predict = build_predictor(path_name, art)
     batch_size = max(1, int(sc.batch_size))
-    for n in sorted({1, batch_size}):  # warm up (compile, ORT allocation) before the clock starts
-        predict(to_input(np.zeros((n, model.image_size, model.image_size, 3), np.uint8)))
+    path_name, predict = _predictor(cfg, model, batch_size)
 
     out = Path(cfg.run_dir)
     writer = StreamWriter(out)
     console = ConsoleLine(bool(sc.console))
     log.info("streaming %s (%s, stride %d) with %s from %s via infer.path=%s",
              reader.name, mode, stride, model.model_name, model.origin, path_name)
-    scored, anomalous, events, latencies = 0, 0, 0, []
-    error: AnomalyzooError | None = None
+    tally = _Tally()
     t0 = time.perf_counter()
     reader.start()
     try:
-        for batch in reader.batches(batch_size):
-            if isinstance(batch, End):
-                error = batch.error
-                break
-            errors = model.errors(predict, np.stack([f.image for f in batch]))
-            scores = model.policy.score(errors)
-            done = time.perf_counter()
-            for frame, err, score in zip(batch, errors.tolist(), scores.tolist()):
-                smoothed = smoother(score)
-                label = int(smoothed > 0)
-                closed = tracker.update(frame.index, frame.timestamp, label, score)
-                if closed is not None:
-                    writer.event(closed)
-                    events += 1
-                latency = (done - frame.captured) * 1e3
-                latencies.append(latency)
-                writer.frame({"frame": frame.index, "time": round(frame.timestamp, 4),
-                              "error": round(err, 6), "score": round(score, 6),
-                              "smoothed": round(smoothed, 6), "label": label,
-                              "event": tracker.count if tracker.active else None,
-                              "latency_ms": round(latency, 3)})
-                anomalous += label
-            scored += len(batch)
-            writer.flush()
-            fps = scored / max(time.perf_counter() - t0, 1e-9)
-            state = f"ANOMALY (event {tracker.count})" if tracker.active else "normal"
-            console.update(f"frame {batch[-1].index} | {fps:6.1f} fps | latency "
-                           f"{latencies[-1]:6.1f} ms | dropped {reader.dropped} | {state}")
-    finally:
+        error = _score_stream(reader, model, predict, detector, writer, console, batch_size, tally)
+    finally:  # Ctrl-C or a crash: the frames and events so far stay complete on disk
         reader.stop()
-        last = tracker.finish()
+        last = detector.finish()
         if last is not None:
             writer.event(last)
-            events += 1
         writer.flush()
         writer.close()
     wall = time.perf_counter() - t0
+    lat = tally.latencies
     summary = {
         "source": reader.name, "mode": mode, "infer_path": path_name, "model": model.model_name,
         "from": str(model.origin), "stride": stride, "batch_size": batch_size,
-        "smoothing": str(sc.smoothing), "frames_read": reader.read, "frames_scored": scored,
-        "frames_dropped": reader.dropped, "anomalous_frames": anomalous, "events": events,
-        "wall_s": wall, "fps": scored / max(wall, 1e-9),
-        "latency_ms_p50": float(np.median(latencies)) if latencies else None,
-        "latency_ms_p95": float(np.percentile(latencies, 95)) if latencies else None,
+        "smoothing": str(sc.smoothing), "frames_read": reader.read, "frames_scored": tally.scored,
+        "frames_dropped": reader.dropped, "anomalous_frames": tally.anomalous,
+        "events": detector.events, "wall_s": wall, "fps": tally.scored / max(wall, 1e-9),
+        "latency_ms_p50": float(np.median(lat)) if lat else None,
+        "latency_ms_p95": float(np.percentile(lat, 95)) if lat else None,
         "completed": error is None, "error": None if error is None else str(error),
     }
     write_json(out / SUMMARY_FILE, summary)
-    console.update(f"{scored} frames scored, {reader.dropped} dropped, {events} events, "
-                   f"{summary['fps']:.1f} fps", final=True)
+    console.update(f"{tally.scored} frames scored, {reader.dropped} dropped, "
+                   f"{detector.events} events, {summary['fps']:.1f} fps", final=True)
     if error is not None:
         log.error("stream stopped early; the %d frames scored so far are in %s",
-                  scored, writer.frames_path)
+                  tally.scored, writer.frames_path)
         raise error
     log.info("run dir: %s", out)
     return summary

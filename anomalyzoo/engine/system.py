@@ -1,17 +1,34 @@
-"""The LightningModule: a *system* wrapping an injected network, loss and score.
+"""The LightningModules: one per model protocol (``models/protocols.py``).
 
-Method order follows Lightning's style guide. ``forward`` is inference only
-(image -> reconstruction); errors for thresholds come from ``score_fn``.
+``build.build_system`` picks the system from the network's kind, once; every
+task then asks the system, not the network, how to train and how to score:
+
+- ``ReconstructionSystem`` trains a ``Reconstructor`` by gradient on
+  loss(reconstruction, input) + its auxiliary losses; errors come from score functions.
+- ``FrameScorerSystem`` fits a ``FrameScorer`` in one Lightning epoch (statistics
+  accumulated per batch, the closed-form fit at the epoch's end), so Lightning writes
+  its checkpoint like any other run's.
+
+Method order follows Lightning's style guide. ``forward`` is inference only.
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import lightning as L
 import torch
-from torch import nn
+
+from anomalyzoo.engine.inference import score_batch
+from anomalyzoo.engine.infer_paths import Artifacts, Predictor, build_predictor, precision_path
+from anomalyzoo.models.protocols import FrameScorer, Reconstructor
+
+BatchScorer = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 
 
 class ReconstructionSystem(L.LightningModule):
-    def __init__(self, net: nn.Module, loss_fn, score_fn, lr: float = 1e-3,
+    reconstructs = True  # gradient training, reconstruction grids, export and streaming apply
+
+    def __init__(self, net: Reconstructor, loss_fn, score_fn, lr: float = 1e-3,
                  weight_decay: float = 0.0, channels_last: bool = False,
                  hparams: dict | None = None):
         super().__init__()
@@ -24,20 +41,16 @@ class ReconstructionSystem(L.LightningModule):
             self.net = self.net.to(memory_format=torch.channels_last)
         self.save_hyperparameters(hparams or {}, logger=False)
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        if self.channels_last:
-            images = images.contiguous(memory_format=torch.channels_last)
-        return self.net(images)
+    def _layout(self, images: torch.Tensor) -> torch.Tensor:
+        return images.contiguous(memory_format=torch.channels_last) if self.channels_last else images
 
-    def extra_loss(self) -> torch.Tensor | float:
-        """Model-specific regulariser (KL for a VAE, entropy for MemAE) from the last forward."""
-        fn = getattr(self.net, "extra_loss", None)
-        return fn() if fn is not None else 0.0
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.net(self._layout(images))
 
     def training_step(self, batch, batch_idx):
         x = batch["image"]
-        recon = self(x)
-        loss = self.loss_fn(recon, x) + self.extra_loss()
+        recon, aux = self.net.reconstruct(self._layout(x))
+        loss = self.loss_fn(recon, x) + sum(aux.values())
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training loss is {loss.item()} at step {self.global_step}")
         n = x.shape[0]
@@ -46,6 +59,9 @@ class ReconstructionSystem(L.LightningModule):
         # rank; a no-op on one device.
         self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=n,
                  sync_dist=True)
+        for name, value in aux.items():  # e.g. a VAE's KL term, logged beside the total
+            self.log(f"train/{name}", value, on_step=False, on_epoch=True, batch_size=n,
+                     sync_dist=True)
         # The paper picks the epoch with the lowest mean reconstruction error
         # over the training samples; ModelCheckpoint monitors this.
         self.log("train/error_mean", self.score_fn(recon.detach(), x).mean(),
@@ -62,3 +78,42 @@ class ReconstructionSystem(L.LightningModule):
 
     def configure_optimizers(self):
         return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+
+    def predictor(self, precision: str) -> Predictor:
+        """The inference path that runs this network at ``precision`` on its device."""
+        device = next(self.parameters()).device
+        return build_predictor(precision_path(precision, device.type), Artifacts(self.net))[1]
+
+    def batch_scorer(self, precision: str, score_fns: dict) -> BatchScorer:
+        predict = self.predictor(precision)
+        return lambda x: score_batch(predict, x, score_fns)
+
+
+class FrameScorerSystem(L.LightningModule):
+    reconstructs = False  # no grids, no export: the model gives errors, not images
+
+    def __init__(self, net: FrameScorer, hparams: dict | None = None):
+        super().__init__()
+        self.net = net
+        self.channels_last = False
+        self.automatic_optimization = False  # closed-form fit: no optimiser steps
+        self.save_hyperparameters(hparams or {}, logger=False)
+
+    def training_step(self, batch, batch_idx):
+        # features in fp32 whatever trainer.precision is: histograms need exact values
+        with torch.autocast(self.device.type, enabled=False):
+            self.net.observe(batch["image"].float())
+
+    def on_train_epoch_end(self):
+        self.net.fit_observed(sync=lambda t: self.trainer.strategy.reduce(t, reduce_op="sum"))
+        self.trainer.should_stop = True  # one pass over the normal frames is the whole fit
+
+    def configure_optimizers(self):
+        return None
+
+    def batch_scorer(self, precision: str, score_fns: dict) -> BatchScorer:
+        """Every score key holds the model's own per-frame error (``precision`` does not apply)."""
+        def score(x: torch.Tensor) -> dict[str, torch.Tensor]:
+            err = self.net.frame_errors(x.to(self.device)).double().cpu()
+            return {name: err for name in score_fns}
+        return score

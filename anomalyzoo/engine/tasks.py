@@ -20,7 +20,7 @@ from anomalyzoo.engine.build import build_system, count_parameters, runtime_prec
 from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
 from anomalyzoo.engine.evaluate import evaluate
-from anomalyzoo.engine.inference import compute_errors, system_predictor
+from anomalyzoo.engine.inference import compute_errors
 from anomalyzoo.engine.rundir import BEST, LAST, RunDir, load_checkpoint, require_from_run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import SCORES, TASKS
@@ -59,17 +59,16 @@ def measure_errors(cfg, system, splits, precision) -> tuple[ErrorStore, float]:
     return store, fps
 
 
-def _check_training_config(cfg: DictConfig, system) -> None:
+def _check_training_config(cfg: DictConfig) -> None:
     """What can be checked without data, before anything is decoded or trained."""
     batch = cfg.model.get("batch_size")
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise AnomalyzooError(f"batch size must be an integer >= 1, got {batch!r}",
                               key="model.batch_size")
     epochs = cfg.trainer.get("max_epochs")
-    if getattr(system.net, "trainable", True) and (not isinstance(epochs, int) or epochs < 1):
-        # 0 epochs would report the metrics of untrained weights
-        raise AnomalyzooError(f"a trained model needs epochs >= 1, got {epochs!r}",
-                              key="model.epochs")
+    if not isinstance(epochs, int) or epochs < 1:
+        # 0 epochs would report the metrics of untrained weights (or an unfitted colorhist)
+        raise AnomalyzooError(f"a model needs epochs >= 1, got {epochs!r}", key="model.epochs")
     build_threshold(cfg.threshold)  # percentiles and their order
 
 
@@ -97,7 +96,7 @@ def fit(cfg: DictConfig) -> dict:
     resume_from = _resume_checkpoint(cfg, run)
     seed = L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     system = build_system(cfg)  # config mistakes surface before any decoding
-    _check_training_config(cfg, system)
+    _check_training_config(cfg)
     run = RunDir.create(cfg)
     out = run.path
     splits = build_splits(cfg.data)  # validates every file before training starts
@@ -112,27 +111,26 @@ def fit(cfg: DictConfig) -> dict:
                            monitor=cfg.checkpoint.monitor, mode="min", save_last=True, save_top_k=1,
                            enable_version_counter=False)
     try:
-        trainer = L.Trainer(**trainer_kwargs(cfg), logger=logger, callbacks=[ckpt],
+        # a FrameScorer makes no optimiser step, so ModelCheckpoint would never save it
+        trainer = L.Trainer(**trainer_kwargs(cfg), logger=logger,
+                            callbacks=[ckpt] if system.reconstructs else [],
                             default_root_dir=str(out))
     except TypeError as exc:  # an unknown ++trainer.<key>: Trainer names it
         raise AnomalyzooError(f"not a Trainer setting: {exc}", key="trainer") from None
     dm = FrameDataModule(splits, batch_size=int(cfg.model.batch_size),
                          num_workers=int(cfg.data.num_workers), seed=seed)
     t0 = time.perf_counter()
-    if getattr(system.net, "trainable", True):
-        if resume_from is not None:
-            log.info("resuming from %s", resume_from)
-        trainer.fit(system, datamodule=dm, ckpt_path=resume_from)
-        # Ctrl-C: Lightning >= 2.4 exits; older releases return here. Never score half-trained weights
-        if trainer.interrupted:
-            raise AnomalyzooError(f"training was interrupted at epoch {trainer.current_epoch}; "
-                                  f"continue it with resume=true run_dir={out}", key="resume")
-        best_path = ckpt.best_model_path
-    else:  # non-deep baselines (e.g. colorhist) fit in closed form on normal frames
-        system.net.fit_normal(splits["train"])
-        best_path = run.checkpoint_dir / BEST
-        best_path.parent.mkdir(exist_ok=True)
-        torch.save({"state_dict": system.state_dict()}, best_path)
+    if resume_from is not None:
+        log.info("resuming from %s", resume_from)
+    trainer.fit(system, datamodule=dm, ckpt_path=resume_from)
+    # Ctrl-C: Lightning >= 2.4 exits; older releases return here. Never score half-trained weights
+    if trainer.interrupted:
+        raise AnomalyzooError(f"training was interrupted at epoch {trainer.current_epoch}; "
+                              f"continue it with resume=true run_dir={out}", key="resume")
+    best_path = ckpt.best_model_path
+    if not system.reconstructs:  # its one epoch was its fit: that state is the best
+        best_path = str(run.checkpoint_dir / BEST)
+        trainer.save_checkpoint(best_path)
     train_time = time.perf_counter() - t0
     if not trainer.is_global_zero:
         # `ddp` and SLURM with tasks_per_node > 1 run this whole command once per rank:
@@ -154,8 +152,8 @@ def fit(cfg: DictConfig) -> dict:
         "best_epoch_error": float(ckpt.best_model_score) if ckpt.best_model_score is not None else None,
     }
     writer = logger.experiment
-    if not hasattr(system.net, "frame_errors"):  # only reconstructors have grids to show
-        log_grids(writer, system_predictor(system, precision), splits["test"])
+    if system.reconstructs:  # only reconstructions make grids
+        log_grids(writer, system.predictor(precision), splits["test"])
     metrics = evaluate(cfg, store, out, writer=writer, extra=extra)
     log_hparams(writer, extra["params"], metrics)
     writer.flush()

@@ -10,10 +10,11 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.protocols import Reconstructor
 from anomalyzoo.registry import DECODERS, ENCODERS
 
 
-class Autoencoder(nn.Module):
+class Autoencoder(Reconstructor):
     def __init__(self, encoder: nn.Module, decoder: nn.Module):
         super().__init__()
         self.encoder = encoder

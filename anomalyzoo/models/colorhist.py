@@ -15,9 +15,9 @@ import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig
 from torch import nn
-from torch.utils.data import DataLoader
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.registry import MODELS
 
 SPACES = ("hsv", "rgb")
@@ -57,13 +57,11 @@ def texture_stats(x: torch.Tensor) -> torch.Tensor:
     return torch.stack([grad, lap], 1)
 
 
-class ColourHistogramModel(nn.Module):
-    trainable = False  # engine.tasks.fit calls fit_normal instead of Lightning training
-
-    def __init__(self, space: str, bins: list[int], shrinkage: float, batch_size: int = 64):
+class ColourHistogramModel(FrameScorer):
+    def __init__(self, space: str, bins: list[int], shrinkage: float):
         super().__init__()
         self.space, self.bins = space, list(bins)
-        self.shrinkage, self.batch_size = shrinkage, batch_size
+        self.shrinkage = shrinkage
         dim = sum(self.bins) + 2
         # The fitted Gaussian is held as frozen Parameters rather than buffers: they
         # are the model's parameters (counted in metrics.json), round-trip through
@@ -71,19 +69,37 @@ class ColourHistogramModel(nn.Module):
         self.mean = nn.Parameter(torch.zeros(dim), requires_grad=False)
         self.precision = nn.Parameter(torch.eye(dim), requires_grad=False)
         self.register_buffer("fitted", torch.tensor(False))
+        self._reset_statistics()
+
+    def _reset_statistics(self) -> None:
+        # float64 running sums (count, sum, sum of outer products): the fit needs one pass,
+        # in any batch order, and sums add across DDP ranks. Not state_dict entries.
+        dim = len(self.mean)
+        self._count = torch.zeros((), dtype=torch.float64)
+        self._sum = torch.zeros(dim, dtype=torch.float64)
+        self._outer = torch.zeros(dim, dim, dtype=torch.float64)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         colour = rgb_to_hsv(x) if self.space == "hsv" else x
         return torch.cat([channel_histograms(colour, self.bins).sqrt(), texture_stats(x)], 1)
 
     @torch.no_grad()
-    def fit_normal(self, frames) -> None:
-        """Fit the Gaussian to the features of a FrameSet of normal frames."""
-        loader = DataLoader(frames, batch_size=self.batch_size, shuffle=False)
-        feats = torch.cat([self.features(b["image"].to(self.mean.device)) for b in loader]).double()
-        mean = feats.mean(0)
-        centred = feats - mean
-        cov = centred.t() @ centred / max(len(feats) - 1, 1)
+    def observe(self, x: torch.Tensor) -> None:
+        feats = self.features(x.float()).double()
+        device = feats.device
+        self._count = self._count.to(device) + len(feats)
+        self._sum = self._sum.to(device) + feats.sum(0)
+        self._outer = self._outer.to(device) + feats.t() @ feats
+
+    @torch.no_grad()
+    def fit_observed(self, sync=lambda t: t) -> None:
+        """Fit the Gaussian to the features of every frame observed since the last fit."""
+        n, total, outer = sync(self._count), sync(self._sum), sync(self._outer)
+        if n < 2:
+            raise AnomalyzooError(f"colorhist needs at least 2 normal training frames, got {int(n)}",
+                                  key="data")
+        mean = total / n
+        cov = (outer - n * torch.outer(mean, mean)) / (n - 1)
         # Shrinking toward the mean variance (Ledoit & Wolf's target) keeps the
         # covariance invertible with few frames, with histogram bins that sum to one,
         # and with bins no normal frame uses -- whose variance would otherwise be 0.
@@ -93,16 +109,14 @@ class ColourHistogramModel(nn.Module):
         self.mean.copy_(mean)
         self.precision.copy_(torch.linalg.inv(cov))
         self.fitted.fill_(True)
+        self._reset_statistics()
 
     def frame_errors(self, x: torch.Tensor) -> torch.Tensor:
         """[B, 3, H, W] -> [B] Mahalanobis distance of each frame to the normal Gaussian."""
         if not self.fitted:
-            raise AnomalyzooError("colorhist has not been fitted; call fit_normal first")
-        d = self.features(x) - self.mean
+            raise AnomalyzooError("colorhist has not been fitted; call fit(frames) first")
+        d = self.features(x.float()) - self.mean
         return ((d @ self.precision) * d).sum(1).clamp_min(0).sqrt()
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.frame_errors(x)
 
 
 @MODELS.register("colorhist")
@@ -112,5 +126,4 @@ def build_colorhist(cfg: DictConfig) -> ColourHistogramModel:
                               key="model.space")
     if len(cfg.bins) != 3:
         raise AnomalyzooError("model.bins needs one bin count per colour channel", key="model.bins")
-    return ColourHistogramModel(str(cfg.space), [int(b) for b in cfg.bins], float(cfg.shrinkage),
-                                int(cfg.batch_size))
+    return ColourHistogramModel(str(cfg.space), [int(b) for b in cfg.bins], float(cfg.shrinkage))

@@ -5,8 +5,8 @@ memory of N slots: addressing weights are a softmax over cosine similarity,
 hard-shrunk (weights below lambda are zeroed, the rest re-normalised to sum 1)
 and the decoder sees only the weighted sum of slots. Anomalies must then be
 rebuilt from prototypes of normal frames, which is what makes their error large.
-The entropy of the addressing weights, which encourages sparse reads, reaches
-the training loss through ``extra_loss()``.
+The entropy of the addressing weights, which encourages sparse reads, is
+returned beside the reconstruction by ``reconstruct`` and added to the loss.
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from torch import nn
 
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.autoencoder import build_autoencoder
+from anomalyzoo.models.protocols import Reconstructor
 from anomalyzoo.registry import MODELS
 
 
@@ -50,7 +51,7 @@ class Memory(nn.Module):
         return read, weights
 
 
-class MemAE(nn.Module):
+class MemAE(Reconstructor):
     def __init__(self, encoder: nn.Module, memory: Memory, decoder: nn.Module,
                  entropy_weight: float):
         super().__init__()
@@ -58,16 +59,15 @@ class MemAE(nn.Module):
         self.memory = memory
         self.decoder = decoder
         self.entropy_weight = entropy_weight
-        self._entropy = torch.zeros(())
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def reconstruct(self, x: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         feats, code = self.encoder(x)
         read, weights = self.memory(code)
-        self._entropy = -(weights * torch.log(weights + 1e-12)).sum(dim=1).mean()
-        return self.decoder(feats, read)
+        entropy = -(weights * torch.log(weights + 1e-12)).sum(dim=1).mean()
+        return self.decoder(feats, read), {"entropy": self.entropy_weight * entropy}
 
-    def extra_loss(self) -> torch.Tensor:
-        return self.entropy_weight * self._entropy
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.reconstruct(x)[0]
 
 
 @MODELS.register("memae")

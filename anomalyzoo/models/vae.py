@@ -3,8 +3,8 @@
 The encoder's deterministic bottleneck projection is replaced by two 1x1 conv
 heads giving a spatial latent mean and log-variance; training samples
 z = mu + sigma * eps (reparameterisation) and eval decodes the mean, so the
-anomaly score is deterministic. The KL term reaches the training loss through
-``extra_loss()`` (ReconstructionSystem adds it).
+anomaly score is deterministic. The KL term is returned beside the
+reconstruction by ``reconstruct`` (ReconstructionSystem adds it to the loss).
 """
 from __future__ import annotations
 
@@ -14,10 +14,11 @@ from torch import nn
 
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.autoencoder import build_autoencoder
+from anomalyzoo.models.protocols import Reconstructor
 from anomalyzoo.registry import MODELS
 
 
-class ConvVAE(nn.Module):
+class ConvVAE(Reconstructor):
     def __init__(self, encoder: nn.Module, decoder: nn.Module, latent_channels: int,
                  kl_weight: float):
         super().__init__()
@@ -28,23 +29,22 @@ class ConvVAE(nn.Module):
         self.to_logvar = nn.Conv2d(encoder.widths[-1], latent_channels, 1)
         self.decoder = decoder
         self.kl_weight = kl_weight
-        self._kl = torch.zeros(())
 
     def encode(self, x: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
         feats, h = self.encoder(x)
         # Clamped so exp() cannot overflow in the first steps of training.
         return feats, self.to_mean(h), self.to_logvar(h).clamp(-10.0, 10.0)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def reconstruct(self, x: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         feats, mean, logvar = self.encode(x)
         z = mean + torch.randn_like(mean) * torch.exp(0.5 * logvar) if self.training else mean
         # KL(q(z|x) || N(0, I)) averaged per latent element, so kl_weight does not
         # depend on the latent map's size; the ELBO would sum it instead.
-        self._kl = 0.5 * (mean.pow(2) + logvar.exp() - 1.0 - logvar).mean()
-        return self.decoder(feats, z)
+        kl = 0.5 * (mean.pow(2) + logvar.exp() - 1.0 - logvar).mean()
+        return self.decoder(feats, z), {"kl": self.kl_weight * kl}
 
-    def extra_loss(self) -> torch.Tensor:
-        return self.kl_weight * self._kl
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.reconstruct(x)[0]
 
 
 @MODELS.register("vae")

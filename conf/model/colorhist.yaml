@@ -12,12 +12,14 @@
 #   no YIQ, no higher moments;
 # - the covariance is shrunk toward its mean variance times identity (shrinkage) so
 #   it stays invertible with few frames and with colour bins no normal frame uses.
-# It is not trained: engine.tasks.fit calls fit_normal(train frames) in one pass,
-# so trainer.* and loss= do not apply; every score= key holds the same distance.
+# It is not trained by gradient: fit runs one Lightning epoch that accumulates the
+# features' sums over the normal training frames (FrameScorer.observe) and fits the
+# Gaussian at its end, so loss= and the optimiser do not apply; every score= key
+# holds the same distance.
 name: colorhist
 input_size: 128
 batch_size: 64
-epochs: 0           # fitted in closed form: no training epochs
+epochs: 1           # one pass over the normal frames: the fit is closed form
 space: hsv          # hsv | rgb
 bins: [16, 8, 8]    # histogram bins per channel (hue, saturation, value or R, G, B)
 shrinkage: 0.1      # weight of the (mean variance x identity) target in the shrunk covariance

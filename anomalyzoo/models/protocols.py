@@ -1,0 +1,49 @@
+"""The two kinds of model a registry builder may return; the system is chosen from the kind.
+
+- ``Reconstructor``: ``forward(x)`` is the reconstruction (what inference paths, export
+  and the stream run); ``reconstruct(x)`` returns it with the model's auxiliary losses
+  (a VAE's KL, MemAE's addressing entropy) from the same pass, so training never reads
+  state left behind by a forward.
+- ``FrameScorer``: not a reconstructor (e.g. ``colorhist``). It is fitted in closed form
+  from statistics of normal frames -- ``observe`` each batch, then ``fit_observed`` --
+  and gives one error per frame with ``frame_errors``. ``fit(frames)`` runs both.
+
+``engine/build.build_system`` makes the one branch between them.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+
+AuxLosses = dict[str, torch.Tensor]
+
+
+class Reconstructor(nn.Module):
+    def reconstruct(self, x: torch.Tensor) -> tuple[torch.Tensor, AuxLosses]:
+        """-> (reconstruction, {name: weighted auxiliary loss}); no auxiliary loss by default."""
+        return self(x), {}
+
+
+class FrameScorer(nn.Module):
+    def observe(self, x: torch.Tensor) -> None:
+        """Accumulate the fit's statistics over a float batch ``[B, 3, S, S]`` of normal frames."""
+        raise NotImplementedError
+
+    def fit_observed(self, sync: Callable[[torch.Tensor], torch.Tensor] = lambda t: t) -> None:
+        """Fit from everything observed; ``sync`` sums a statistic over processes (DDP)."""
+        raise NotImplementedError
+
+    def frame_errors(self, x: torch.Tensor) -> torch.Tensor:
+        """float ``[B, 3, S, S]`` -> ``[B]`` per-frame errors (higher = more anomalous)."""
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def fit(self, frames, batch_size: int = 64) -> None:
+        """Fit on a FrameSet of normal frames in one pass (outside Lightning: tests, notebooks)."""
+        device = next(self.parameters()).device
+        for batch in DataLoader(frames, batch_size=batch_size, shuffle=False):
+            self.observe(batch["image"].to(device))
+        self.fit_observed()

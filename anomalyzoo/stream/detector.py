@@ -1,0 +1,60 @@
+"""The stream's decision logic, one frame at a time: fitted threshold -> smoothing -> events.
+
+``Detector.step(frame, time, error)`` is pure of I/O and clocks: the same errors
+give the same records and events, which is what the unit tests and the offline
+event scoring rely on. ``engine/stream.py`` is the wiring around it (source,
+inference path, writers, console).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from anomalyzoo.stream.events import Event, EventTracker
+from anomalyzoo.thresholds import ThresholdPolicy
+
+
+@dataclass(frozen=True)
+class Step:
+    """One scored frame: the stream.jsonl fields, and the event this frame closed, if any."""
+
+    frame: int
+    time: float
+    error: float
+    score: float      # the policy's score: > 0 is anomalous
+    smoothed: float
+    label: int        # 1 when the smoothed score is > 0
+    event: int | None  # the open event's number, None outside events
+    closed: Event | None = None
+
+    def record(self) -> dict:
+        return {"frame": self.frame, "time": round(self.time, 4), "error": round(self.error, 6),
+                "score": round(self.score, 6), "smoothed": round(self.smoothed, 6),
+                "label": self.label, "event": self.event}
+
+
+class Detector:
+    def __init__(self, policy: ThresholdPolicy, smoother, tracker: EventTracker):
+        self.policy, self.smoother, self.tracker = policy, smoother, tracker
+
+    def step(self, frame: int, time: float, error: float) -> Step:
+        score = float(self.policy.score(np.asarray([error], dtype=np.float64))[0])
+        smoothed = float(self.smoother(score))
+        label = int(smoothed > 0)
+        # the event's peak is the raw score: smoothing decides, it does not rewrite the peak
+        closed = self.tracker.update(frame, time, label, score)
+        event = self.tracker.count if self.tracker.active else None
+        return Step(frame, time, float(error), score, smoothed, label, event, closed)
+
+    def finish(self) -> Event | None:
+        """End of stream: closes the open event at its last anomalous frame."""
+        return self.tracker.finish()
+
+    @property
+    def active(self) -> bool:
+        return self.tracker.active
+
+    @property
+    def events(self) -> int:
+        return self.tracker.count
