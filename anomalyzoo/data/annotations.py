@@ -18,14 +18,9 @@ import numpy as np
 
 from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.vocabulary import CHOLEC80_PHASES, CHOLEC80_TOOLS
 
 ANOMALIES_HEADER = ("video", "start_frame", "end_frame", "type")
-BUILTIN_ANOMALY_TYPES = ("bleeding", "smoke", "camera_out", "blocked_view", "defocus")
-CHOLEC80_PHASES = ("Preparation", "CalotTriangleDissection", "ClippingCutting",
-                   "GallbladderDissection", "GallbladderPackaging", "CleaningCoagulation",
-                   "GallbladderRetraction")
-CHOLEC80_TOOLS = ("Grasper", "Bipolar", "Hook", "Scissors", "Clipper", "Irrigator",
-                  "SpecimenBag")
 
 
 @dataclass(frozen=True)

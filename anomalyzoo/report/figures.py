@@ -9,9 +9,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from anomalyzoo.data.frameset import NORMAL  # noqa: E402
+from anomalyzoo.vocabulary import ANOMALY_TYPES  # noqa: E402
 
-TYPE_COLOURS = {"bleeding": "tab:red", "smoke": "tab:grey", "camera_out": "tab:brown",
-                "blocked_view": "tab:purple", "defocus": "tab:cyan"}
+# strict: a new anomaly type must get its own colour here
+TYPE_COLOURS = dict(zip(ANOMALY_TYPES, ("tab:red", "tab:grey", "tab:brown", "tab:purple", "tab:cyan"),
+                        strict=True))
 
 
 def _spans(frames: np.ndarray, types: np.ndarray):

@@ -2,8 +2,7 @@
 from __future__ import annotations
 
 from anomalyzoo.errors import AnomalyzooError
-
-SUPPORTED_TYPES = ("bleeding", "smoke", "camera_out", "blocked_view", "defocus")
+from anomalyzoo.vocabulary import ANOMALY_TYPES as SUPPORTED_TYPES
 
 _COMMON = {"seed": 0, "fps": 25, "intensity": 1.0, "workers": None}
 DEFAULTS: dict[str, dict] = {

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-PHASES = ("Preparation", "CalotTriangleDissection", "ClippingCutting", "GallbladderDissection",
-          "GallbladderPackaging", "CleaningCoagulation", "GallbladderRetraction")
-TOOLS = ("Grasper", "Bipolar", "Hook", "Scissors", "Clipper", "Irrigator", "SpecimenBag")
+from anomalyzoo.vocabulary import CHOLEC80_PHASES as PHASES
+from anomalyzoo.vocabulary import CHOLEC80_TOOLS as TOOLS
 
 # Relative phase durations (Cholec80 averages, roughly) and per phase a list of
 # sequential steps, each step a list of alternative {slot: tool} sets.
