@@ -41,4 +41,4 @@ hydra:
     subdir: ${hydra:job.num}
   callbacks:
     sweep_summary:  # summary.csv/.md/.png in the sweep dir when a multirun ends
-      _target_: anomalyzoo.report.sweep_callback.SweepSummary
+      _target_: anomalyzoo.engine.sweep_callback.SweepSummary

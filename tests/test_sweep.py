@@ -9,6 +9,8 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from anomalyzoo.engine import sweep_results
+from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import SKIPS, load_all
 from anomalyzoo.report import summary
 from data_fixtures import write_saras
@@ -114,7 +116,7 @@ def test_summary_command_rebuilds_the_same_table(sweep, tmp_path, capsys):
     subprocess.run(["cp", "-r", str(sweep), str(copy)], check=True)
     for name in ("summary.csv", "summary.md", "summary.png"):
         (copy / name).unlink()
-    assert summary.main([str(copy)]) == 0
+    assert sweep_results.main([str(copy)]) == 0
     assert "8 runs: 2 ok, 6 failed" in capsys.readouterr().out
     assert (copy / "summary.csv").read_text() == (sweep / "summary.csv").read_text()
 
@@ -142,6 +144,123 @@ def test_a_single_failing_run_exits_nonzero_with_one_clear_line(tmp_path, monkey
     assert "error: unknown skip style 'bogus'; available: concat, none, residual" in err
     assert "Traceback" not in err
     assert not list(tmp_path.glob(f"outputs/*/*/{summary.FAILED}"))  # only sweeps record failures
+
+
+def test_overrides_are_parsed_by_hydras_grammar(tmp_path):
+    lines = ["+data.root='/data/a=b'", "model.layers=[1,2]", "name=\"x, y\"", "~seed",
+             "model@encoder=resnet", "model.optim.lr=1e-3"]
+    assert sweep_results.parse_overrides(lines) == {
+        "data.root": "/data/a=b", "model.layers": "[1,2]", "name": "x, y",
+        "model@encoder": "resnet", "model.optim.lr": "0.001"}
+    with pytest.raises(AnomalyzooError, match="overrides.yaml.*cannot parse"):
+        sweep_results.parse_overrides(["a=b=c"], tmp_path / "overrides.yaml")
+
+
+def write_job(sweep: Path, name: str, overrides: list[str], metrics: dict | None = None,
+              failed: str | None = None) -> Path:
+    job = sweep / name
+    (job / ".hydra").mkdir(parents=True)
+    (job / ".hydra" / "overrides.yaml").write_text(OmegaConf.to_yaml(overrides))
+    if metrics is not None:
+        (job / "metrics.json").write_text(json.dumps(metrics))
+    if failed is not None:
+        (job / summary.FAILED).write_text(json.dumps({"error": failed, "traceback": ""}))
+    return job
+
+
+def test_loader_reads_every_job_through_its_run_dir(tmp_path):
+    sweep = tmp_path / "sweep"
+    trained = write_job(tmp_path, "trained", ["model.skip=residual", "seed=1"], {"auroc": 0.9})
+    write_job(sweep, "10", ["task=test", f"from_run={trained}", "threshold=dual"], {"auroc": 0.8})
+    write_job(sweep, "2", ["seed=2"], failed="ValueError: boom")
+    write_job(sweep, "3", ["seed=3"])
+    (write_job(sweep, "4", ["seed=4"]) / "metrics.json").write_text("{not json")
+    runs = sweep_results.find_runs(sweep)
+    assert [r.name for r in runs] == ["2", "3", "4", "10"]  # job-number order, not text order
+    assert [r.status for r in runs] == ["failed", "incomplete", "incomplete", "ok"]
+    assert runs[0].error == "ValueError: boom"
+    assert "no metrics.json or failed.json" in runs[1].error and "corrupt metrics.json" in runs[2].error
+    # a re-evaluation joins the cell of the run it re-evaluates
+    assert runs[3].overrides == {"model.skip": "residual", "seed": "1", "threshold": "dual"}
+    assert runs[3].metrics == {"auroc": 0.8}
+
+
+def test_mean_and_sample_std_over_seeds():
+    rows = [{"status": "ok", "m": "a", "auroc": 0.6}, {"status": "ok", "m": "a", "auroc": 0.8},
+            {"status": "failed", "m": "a", "auroc": None}, {"status": "ok", "m": "b", "auroc": 0.7}]
+    a, b = summary.group_rows(rows, ["m"], ["auroc"])
+    assert (a["n"], a["n_ok"]) == (3, 2)
+    assert a["auroc_mean"] == pytest.approx(0.7) and a["auroc_std"] == pytest.approx(0.02 ** 0.5)
+    assert b["auroc_mean"] == pytest.approx(0.7) and b["auroc_std"] is None  # one value: no std
+
+
+def cell_run(name: str, cell: str, seed: int, auroc: float, ci: list[float] | None) -> summary.Run:
+    metrics = {"auroc": auroc, "f1": 0.5, "per_type": {"smoke": {"f1": 0.4}}}
+    if ci is not None:
+        metrics |= {"auroc_ci": ci, "tpr_at_fpr": {"0.05": 0.3, "0.01": 0.1},
+                    "tpr_at_fpr_ci": {"0.01": [0.0, 0.2]}}
+        metrics["per_type"]["smoke"]["f1_ci"] = [0.3, 0.5]
+    return summary.Run(name, {"model": cell, "seed": str(seed), "data.synthetic.seed": str(seed)},
+                       "ok", "", metrics)
+
+
+def cells_of(runs: list[summary.Run]) -> list[dict]:
+    return summary.group_rows(summary.run_rows(runs), ["model"], summary.value_columns(runs))
+
+
+def test_overlapping_auroc_intervals_are_not_separable():
+    runs = [cell_run("0", "a", 0, 0.65, [0.6, 0.7]), cell_run("1", "b", 0, 0.7, [0.65, 0.8]),
+            cell_run("2", "c", 0, 0.8, [0.75, 0.9])]
+    cells = cells_of(runs)
+    assert [c["auroc_ci"] for c in cells] == [(0.6, 0.7), (0.65, 0.8), (0.75, 0.9)]
+    # a overlaps b, b overlaps c; a and c are apart
+    assert summary.not_separable(cells) == [[1], [0, 2], [1]]
+
+
+def test_several_seeds_average_the_interval_bounds(tmp_path):
+    runs = [cell_run("0", "a", 0, 0.6, [0.5, 0.7]), cell_run("1", "a", 1, 0.8, [0.7, 0.9]),
+            cell_run("2", "b", 0, 0.95, [0.92, 0.98])]
+    a, b = cells_of(runs)
+    assert a["n_ok"] == 2 and a["auroc_ci"] == pytest.approx((0.6, 0.8))
+    assert a["f1/smoke_ci"] == pytest.approx((0.3, 0.5))
+    assert summary.not_separable([a, b]) == [[], []]
+    md = summary.write_summary(tmp_path, runs)["md"].read_text()
+    # both seed axes are averaged over, so two cells, not three
+    assert "## Cells: mean ± std over `seed`, `data.synthetic.seed`" in md
+    assert "| 1 | a | 2/2 | 0.700 ± 0.141 (0.600–0.800) |" in md
+    assert md.count("| — |") == 2  # both cells separable from every other
+    rows = summary.read_summary_csv(tmp_path / "summary.csv")
+    assert [r["auroc_ci_lo"] for r in rows] == [0.5, 0.7, 0.92]
+    assert rows[0]["tpr@fpr=0.01"] == 0.1 and rows[0]["tpr_ci_hi@fpr=0.01"] == 0.2
+    assert rows[0]["tpr_ci_lo@fpr=0.05"] is None  # no interval recorded for that level
+    assert rows[0]["f1_ci_lo/smoke"] == 0.3
+    assert list(rows[0]).index("tpr@fpr=0.01") < list(rows[0]).index("tpr@fpr=0.05")
+
+
+def test_runs_without_intervals_show_n_a(tmp_path):
+    runs = [cell_run("0", "a", 0, 0.6, None), cell_run("1", "b", 0, 0.9, [0.85, 0.95])]
+    a, b = cells_of(runs)
+    assert a["auroc_ci"] is None and summary.not_separable([a, b]) == [None, []]
+    md = summary.write_summary(tmp_path, runs)["md"].read_text()
+    assert "| 1 | a | 1/1 | 0.600 (n/a) |" in md and md.rstrip().count(" | n/a |") == 1
+    rows = summary.read_summary_csv(tmp_path / "summary.csv")
+    assert rows[0]["auroc_ci_lo"] is None and rows[1]["auroc_ci_lo"] == 0.85
+
+
+def test_hparams_go_through_lightnings_logger(tmp_path):
+    from lightning.pytorch.loggers import TensorBoardLogger
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from anomalyzoo.report.tensorboard import log_hparams
+
+    logger = TensorBoardLogger(save_dir=str(tmp_path), name="tb", version="", default_hp_metric=False)
+    log_hparams(logger, {"model": "tiny_ae", "best_checkpoint": None}, {"auroc": 0.75, "f1": None})
+    logger.experiment.flush()
+    events = EventAccumulator(str(tmp_path / "tb"))
+    events.Reload()
+    assert events.Tags()["scalars"] == ["hparam/auroc"]
+    assert "_hparams_/experiment" in events.PluginTagToContent("hparams")
+    assert logger.hparams == {"model": "tiny_ae", "best_checkpoint": None}
 
 
 def compose_hydra(*overrides: str):

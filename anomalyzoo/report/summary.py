@@ -1,40 +1,38 @@
-"""One results table for a multirun sweep: summary.csv, summary.md and summary.png.
+"""The results table of a multirun sweep, rendered from its runs: summary.csv, .md and .png.
 
-Reads every job directory of a sweep (``<sweep>/<n>/`` with ``.hydra/overrides.yaml``
-and either ``metrics.json`` or ``failed.json``) and writes, in the sweep directory:
+engine/sweep_results.py finds the job directories and reads them into
+``Run`` records; this module only turns those records into rows, cells and files:
 
 - ``summary.csv``: one row per run -- the overrides that vary across the sweep
-  (one column each), status and error, headline metrics, per-type F1, parameter
-  count, training time and inference frames per second;
+  (one column each), status and error, headline metrics with their 95 % bootstrap
+  interval (``<metric>_ci_lo`` / ``_ci_hi``), TPR at fixed FPRs, per-type F1 (with
+  ``f1_ci_lo/<type>`` / ``f1_ci_hi/<type>``), parameter count, training time and
+  inference frames per second; blank where a run has no such value;
 - ``summary.md``: the same runs, and a table of cells (runs grouped by their
-  overrides minus ``seed``) with mean ± std over seeds;
+  overrides minus the seed axes) with mean ± std over seeds, the bootstrap interval
+  beside it, and the cells whose AUROC intervals overlap (not separable);
 - ``summary.png``: AUROC and F1 per cell with std error bars.
-
-Runs by ``anomalyzoo.report.sweep_callback`` at the end of every multirun, or by hand:
-``python -m anomalyzoo.report.summary SWEEP_DIR``.
 """
 from __future__ import annotations
 
-import argparse
 import csv
-import json
-import math
-import sys
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from omegaconf import OmegaConf
+import numpy as np
 
 from anomalyzoo.atomic import atomic_file, atomic_write_text
 from anomalyzoo.report.files import write_csv, write_json
 
 FAILED = "failed.json"
-SEED = "seed"
+# Both seeds repeat a cell rather than define one: training (init, batches) and the synthetic data.
+SEEDS = ("seed", "data.synthetic.seed")
 HEADLINE = ("auroc", "aupr", "precision", "recall", "f1")
 COST = ("parameters", "train_time_s", "infer_fps")
 # Overrides that say how a run was made, not which cell it belongs to.
 NOT_A_CELL = ("from_run", "task")
+SEPARATION = "auroc"  # the metric whose intervals decide which cells a sweep can tell apart
 
 
 def write_failure(run_dir: Path, exc: BaseException) -> Path:
@@ -47,55 +45,50 @@ def write_failure(run_dir: Path, exc: BaseException) -> Path:
 
 @dataclass
 class Run:
-    name: str                        # the job's directory name (Hydra's job number)
-    overrides: dict[str, str]        # key -> value, in command-line order
-    status: str                      # ok | failed | incomplete
+    name: str                  # the job's directory name (Hydra's job number)
+    overrides: dict[str, str]  # key -> value, in command-line order
+    status: str                # ok | failed | incomplete
     error: str
-    values: dict[str, float | None]  # headline metrics, f1/<type>, cost columns
+    metrics: dict              # the metrics the run wrote; {} unless ok
 
 
-def _parse_overrides(lines: list[str]) -> dict[str, str]:
-    pairs = (line.split("=", 1) for line in lines if "=" in line)
-    return {k.lstrip("+~"): v for k, v in pairs}
+def ci_columns(col: str) -> tuple[str, str] | None:
+    """The csv columns of ``col``'s interval: auroc -> auroc_ci_lo/hi, f1/smoke ->
+    f1_ci_lo/smoke (not f1/..., which readers take for another per-type F1),
+    tpr@fpr=0.01 -> tpr_ci_lo@fpr=0.01; None for columns without one (cost)."""
+    metric, sep, rest = col.partition("/") if "/" in col else col.partition("@")
+    if metric not in (*HEADLINE, "tpr"):
+        return None
+    return tuple(f"{metric}_ci_{end}{sep}{rest}" for end in ("lo", "hi"))
 
 
-def _overrides(job_dir: Path) -> dict[str, str]:
-    own = _parse_overrides(list(OmegaConf.load(job_dir / ".hydra" / "overrides.yaml")))
-    source = Path(own.get("from_run", "")) / ".hydra" / "overrides.yaml"
-    if "from_run" in own and source.is_file():
-        # task=test re-evaluations inherit the trained run's cell (model, seed, ...),
-        # so a threshold comparison groups over seeds like the training sweep did.
-        inherited = _parse_overrides(list(OmegaConf.load(source)))
-        return {**inherited, **{k: v for k, v in own.items() if k not in NOT_A_CELL}}
-    return own
+def _interval(value) -> tuple[float | None, float | None]:
+    """``[lo, hi]`` as a run records it; (None, None) for runs written before intervals."""
+    if isinstance(value, (list, tuple)) and len(value) == 2 and all(
+            isinstance(v, (int, float)) for v in value):
+        return float(value[0]), float(value[1])
+    return None, None
 
 
-def _values(metrics: dict) -> dict[str, float | None]:
-    values = {k: metrics.get(k) for k in HEADLINE}
+def run_values(metrics: dict) -> dict[str, float | None]:
+    """A run's value columns (headline, TPR@FPR, per-type F1, cost) and their intervals."""
+    values: dict[str, float | None] = {}
+
+    def put(col: str, value, interval) -> None:
+        values[col] = value
+        values.update(zip(ci_columns(col), _interval(interval)))
+
+    for m in HEADLINE:
+        put(m, metrics.get(m), metrics.get(f"{m}_ci"))
+    tpr_ci = metrics.get("tpr_at_fpr_ci") or {}
+    for fpr, tpr in sorted((metrics.get("tpr_at_fpr") or {}).items(), key=lambda kv: float(kv[0])):
+        put(f"tpr@fpr={fpr}", tpr, tpr_ci.get(fpr))
     for t, m in sorted(metrics.get("per_type", {}).items()):
-        values[f"f1/{t}"] = m.get("f1")
+        put(f"f1/{t}", m.get("f1"), m.get("f1_ci"))
     values["parameters"] = metrics.get("params", {}).get("parameters")
     values["train_time_s"] = metrics.get("train_time_s")
     values["infer_fps"] = metrics.get("infer_fps")
     return values
-
-
-def read_run(job_dir: Path) -> Run:
-    job_dir = Path(job_dir)
-    overrides = _overrides(job_dir)
-    if (job_dir / "metrics.json").is_file():
-        metrics = json.loads((job_dir / "metrics.json").read_text())
-        return Run(job_dir.name, overrides, "ok", "", _values(metrics))
-    if (job_dir / FAILED).is_file():
-        error = json.loads((job_dir / FAILED).read_text())["error"]
-        return Run(job_dir.name, overrides, "failed", error, {})
-    return Run(job_dir.name, overrides, "incomplete", "no metrics.json or failed.json", {})
-
-
-def find_runs(sweep_dir: Path) -> list[Run]:
-    jobs = [p.parent.parent for p in Path(sweep_dir).glob("*/.hydra/overrides.yaml")]
-    jobs.sort(key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0, p.name))
-    return [read_run(j) for j in jobs]
 
 
 def varying_keys(runs: list[Run]) -> list[str]:
@@ -105,17 +98,24 @@ def varying_keys(runs: list[Run]) -> list[str]:
 
 
 def value_columns(runs: list[Run]) -> list[str]:
-    types = sorted({k for r in runs for k in r.values if k.startswith("f1/")})
-    return [*HEADLINE, *types, *COST]
+    """The metric columns of the tables, intervals left out: they go beside their metric."""
+    found = {k for r in runs for k in run_values(r.metrics)}
+    tprs = sorted((k for k in found if k.startswith("tpr@fpr=")), key=lambda k: float(k[8:]))
+    types = sorted(k for k in found if k.startswith("f1/"))
+    return [*HEADLINE, *tprs, *types, *COST]
 
 
 def run_rows(runs: list[Run]) -> list[dict]:
     """One flat dict per run: the columns of summary.csv."""
-    keys, cols = varying_keys(runs), value_columns(runs)
-    return [{"run": r.name, **{k: r.overrides.get(k, "") for k in keys},
-             "overrides": " ".join(f"{k}={v}" for k, v in r.overrides.items()),
-             "status": r.status, "error": r.error, **{c: r.values.get(c) for c in cols}}
-            for r in runs]
+    keys = varying_keys(runs)
+    cols = [c for col in value_columns(runs) for c in (col, *(ci_columns(col) or ()))]
+    rows = []
+    for r in runs:
+        values = run_values(r.metrics)
+        rows.append({"run": r.name, **{k: r.overrides.get(k, "") for k in keys},
+                     "overrides": " ".join(f"{k}={v}" for k, v in r.overrides.items()),
+                     "status": r.status, "error": r.error, **{c: values.get(c) for c in cols}})
+    return rows
 
 
 def read_summary_csv(path: Path) -> list[dict]:
@@ -132,16 +132,32 @@ def read_summary_csv(path: Path) -> list[dict]:
 
 
 def _mean_std(xs: list[float]) -> tuple[float | None, float | None]:
+    """Mean and sample std; no std from a single value."""
     if not xs:
         return None, None
-    mean = sum(xs) / len(xs)
-    if len(xs) == 1:
-        return mean, None
-    return mean, math.sqrt(sum((x - mean) ** 2 for x in xs) / (len(xs) - 1))  # sample std
+    a = np.asarray(xs, dtype=float)
+    return float(a.mean()), (float(a.std(ddof=1)) if len(a) > 1 else None)
+
+
+def _cell_interval(ok: list[dict], col: str) -> tuple[float, float] | None:
+    """The cell's interval of ``col``: a single seed's own bootstrap interval; over several
+    seeds the mean of their lower and of their upper bounds -- a rough band, not a bootstrap
+    over seeds and videos together, but enough to see which cells a sweep cannot tell apart.
+    None unless every run with a value has an interval (old runs have none)."""
+    lo_col, hi_col = ci_columns(col) or (None, None)
+    with_value = [m for m in ok if m.get(col) is not None]
+    if lo_col is None or not with_value:
+        return None
+    bounds = [(m.get(lo_col), m.get(hi_col)) for m in with_value]
+    if any(lo is None or hi is None for lo, hi in bounds):
+        return None
+    lo, hi = np.mean(bounds, axis=0)
+    return float(lo), float(hi)
 
 
 def group_rows(rows: list[dict], cell_keys: list[str], value_cols: list[str]) -> list[dict]:
-    """Cells of rows sharing ``cell_keys``: n, n_ok and <col>_mean / <col>_std over ok runs."""
+    """Cells of rows sharing ``cell_keys``: n, n_ok and, over ok runs, <col>_mean, <col>_std
+    and <col>_ci ((lo, hi), or None without intervals)."""
     cells: dict[tuple, list[dict]] = {}
     for row in rows:
         cells.setdefault(tuple(row.get(k) for k in cell_keys), []).append(row)
@@ -152,8 +168,21 @@ def group_rows(rows: list[dict], cell_keys: list[str], value_cols: list[str]) ->
         for c in value_cols:
             mean, std = _mean_std([float(m[c]) for m in ok if m.get(c) is not None])
             group[f"{c}_mean"], group[f"{c}_std"] = mean, std
+            group[f"{c}_ci"] = _cell_interval(ok, c)
         out.append(group)
     return out
+
+
+def not_separable(groups: list[dict], metric: str = SEPARATION) -> list[list[int] | None]:
+    """For each cell, the indices of the other cells whose ``metric`` interval overlaps its
+    own (the sweep cannot tell them apart); None for a cell without an interval."""
+    spans = [g.get(f"{metric}_ci") for g in groups]
+
+    def overlap(a, b) -> bool:
+        return b is not None and a[0] <= b[1] and b[0] <= a[1]
+
+    return [None if a is None else [j for j, b in enumerate(spans) if j != i and overlap(a, b)]
+            for i, a in enumerate(spans)]
 
 
 def _fmt(col: str, v) -> str:
@@ -166,6 +195,16 @@ def _fmt(col: str, v) -> str:
     if col in ("train_time_s", "infer_fps"):
         return f"{v:.1f}"
     return f"{v:.3f}"
+
+
+def _stat(group: dict, col: str) -> str:
+    """``mean ± std (lo–hi)`` of one cell's column; ``(n/a)`` where intervals are missing."""
+    mean, std = group[f"{col}_mean"], group[f"{col}_std"]
+    text = _fmt(col, mean) + (f" ± {_fmt(col, std)}" if std is not None else "")
+    if mean is not None and ci_columns(col):
+        ci = group[f"{col}_ci"]
+        text += " (n/a)" if ci is None else f" ({_fmt(col, ci[0])}–{_fmt(col, ci[1])})"
+    return text
 
 
 def _md_cell(text: str, limit: int = 160) -> str:
@@ -181,6 +220,7 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
 def render_markdown(sweep_dir: Path, runs: list[Run], rows: list[dict], groups: list[dict],
                     cell_keys: list[str]) -> str:
     keys, cols = varying_keys(runs), value_columns(runs)
+    seeds = [k for k in keys if k in SEEDS]
     counts = {s: sum(r.status == s for r in runs) for s in ("ok", "failed", "incomplete")}
     common = {k: v for k, v in (runs[0].overrides.items() if runs else []) if k not in keys}
     lines = [f"# Sweep summary: `{sweep_dir}`", "",
@@ -188,16 +228,19 @@ def render_markdown(sweep_dir: Path, runs: list[Run], rows: list[dict], groups: 
              f"{counts['incomplete']} incomplete.", ""]
     if common:
         lines += ["Common overrides: " + " ".join(f"`{k}={v}`" for k, v in common.items()), ""]
-    lines += [f"## Cells: mean ± std over `{SEED}`" if SEED in keys else "## Cells", ""]
-    cell_rows = []
-    for g in groups:
-        stats = []
-        for c in cols:
-            mean, std = g[f"{c}_mean"], g[f"{c}_std"]
-            stats.append(_fmt(c, mean) + (f" ± {_fmt(c, std)}" if std is not None else ""))
-        cell_rows.append([str(g[k]) for k in cell_keys] + [f"{g['n_ok']}/{g['n']}"] + stats)
-    lines += _md_table([*cell_keys, "ok runs", *cols], cell_rows)
-    lines += ["", "## Runs", ""]
+    over = ", ".join(f"`{k}`" for k in seeds)
+    lines += [f"## Cells: mean ± std over {over}" if seeds else "## Cells", ""]
+    apart = not_separable(groups)
+    cell_rows = [[str(i + 1), *(str(g[k]) for k in cell_keys), f"{g['n_ok']}/{g['n']}",
+                  *(_stat(g, c) for c in cols),
+                  "n/a" if near is None else ", ".join(str(j + 1) for j in near) or "—"]
+                 for i, (g, near) in enumerate(zip(groups, apart))]
+    lines += _md_table(["#", *cell_keys, "ok runs", *cols, f"{SEPARATION} not separable from"],
+                       cell_rows)
+    lines += ["", "(lo–hi): the 95 % bootstrap interval over test videos; over several seeds the "
+              "mean of their bounds; n/a for runs written without intervals. "
+              f"*Not separable from*: the cells (by #) whose {SEPARATION} intervals overlap "
+              "this cell's.", "", "## Runs", ""]
     lines += _md_table(["run", *keys, "status", *cols, "error"],
                        [[row["run"], *(row[k] for k in keys), row["status"],
                          *(_fmt(c, row[c]) for c in cols), row["error"]] for row in rows])
@@ -223,7 +266,7 @@ def plot_cells(groups: list[dict], cell_keys: list[str], path: Path,
         ax.bar(range(len(groups)), means, yerr=errs, capsize=4, color="tab:blue")
         ax.set_xticks(range(len(groups)), labels, fontsize=8)
         ax.set_ylim(0, 1)
-        ax.set_title(f"{m.upper()} (mean ± std over {SEED}s)")
+        ax.set_title(f"{m.upper()} (mean ± std over seeds)")
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     with atomic_file(path, suffix=".png") as tmp:  # matplotlib picks the format by suffix
@@ -232,12 +275,11 @@ def plot_cells(groups: list[dict], cell_keys: list[str], path: Path,
     return path
 
 
-def summarize(sweep_dir: str | Path) -> dict[str, Path]:
-    """Write summary.csv, summary.md and summary.png into ``sweep_dir``; returns their paths."""
+def write_summary(sweep_dir: str | Path, runs: list[Run]) -> dict[str, Path]:
+    """Write summary.csv, summary.md and summary.png of ``runs`` into ``sweep_dir``."""
     sweep_dir = Path(sweep_dir)
-    runs = find_runs(sweep_dir)
     rows = run_rows(runs)
-    cell_keys = [k for k in varying_keys(runs) if k != SEED]
+    cell_keys = [k for k in varying_keys(runs) if k not in SEEDS]
     groups = group_rows(rows, cell_keys, value_columns(runs))
     header = list(rows[0]) if rows else ["run", "overrides", "status", "error"]
     paths = {"csv": write_csv(sweep_dir / "summary.csv", header,
@@ -248,21 +290,3 @@ def summarize(sweep_dir: str | Path) -> dict[str, Path]:
     if figure is not None:
         paths["png"] = figure
     return paths
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m anomalyzoo.report.summary",
-                                     description="Rebuild the results table of a sweep directory.")
-    parser.add_argument("sweep_dir", type=Path)
-    args = parser.parse_args(argv)
-    if not args.sweep_dir.is_dir():
-        print(f"error: {args.sweep_dir}: not a directory", file=sys.stderr)
-        return 2
-    paths = summarize(args.sweep_dir)
-    print(paths["md"].read_text())
-    print("wrote " + ", ".join(str(p) for p in paths.values()))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,11 +1,13 @@
-"""TensorBoard extras beyond Lightning's scalars: reconstruction grids,
-error-over-time figures and hparams with final metrics."""
+"""TensorBoard extras beyond Lightning's scalars: reconstruction grids and hparams
+with final metrics."""
 from __future__ import annotations
 
 import numpy as np
 import torch
+from lightning.pytorch.loggers import TensorBoardLogger
 
 from anomalyzoo.data.frameset import NORMAL, FrameSet
+from anomalyzoo.report.summary import HEADLINE
 from anomalyzoo.scores import error_map
 
 
@@ -35,12 +37,15 @@ def log_grids(writer, predict, frames: FrameSet, step: int = 0) -> None:
         writer.add_image(f"reconstruction/{tag}", reconstruction_grid(predict, frames, idx), step)
 
 
-def log_figure(writer, tag: str, fig, step: int = 0) -> None:
-    writer.add_figure(tag, fig, step, close=False)
+def log_hparams(logger, params: dict, metrics: dict) -> None:
+    """The run's parameters with its final metrics, in TensorBoard's HPARAMS tab.
 
-
-def log_hparams(writer, params: dict, metrics: dict) -> None:
-    flat = {k: (v if isinstance(v, (int, float, str, bool)) else str(v)) for k, v in params.items()}
-    finals = {f"hparam/{k}": float(metrics[k]) for k in ("auroc", "aupr", "precision", "recall", "f1")
-              if metrics.get(k) is not None}
-    writer.add_hparams(flat, finals, run_name=".")
+    ``logger`` is the run's Lightning ``TensorBoardLogger``, which flattens and stringifies
+    the parameters itself. Until engine/tasks.py passes the logger, its SummaryWriter
+    (``logger.experiment``) is taken too, through torch's own ``add_hparams``."""
+    finals = {f"hparam/{k}": float(metrics[k]) for k in HEADLINE if metrics.get(k) is not None}
+    if isinstance(logger, TensorBoardLogger):
+        logger.log_hyperparams(params, finals)
+    else:
+        logger.add_hparams({k: v if isinstance(v, (int, float, str, bool)) else str(v)
+                            for k, v in params.items()}, finals, run_name=".")

@@ -11,7 +11,8 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from anomalyzoo.report.summary import find_runs, summarize
+from anomalyzoo.engine.sweep_results import find_runs
+from anomalyzoo.report.summary import write_summary
 
 log = logging.getLogger(__name__)
 
@@ -19,8 +20,9 @@ log = logging.getLogger(__name__)
 class SweepSummary(Callback):
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
-        paths = summarize(sweep_dir)
-        failed = [r.name for r in find_runs(sweep_dir) if r.status != "ok"]
+        runs = find_runs(sweep_dir)
+        paths = write_summary(sweep_dir, runs)
+        failed = [r.name for r in runs if r.status != "ok"]
         if failed:
             log.warning("%d run(s) did not finish: %s (errors in %s)", len(failed),
                         ", ".join(failed), paths["md"])

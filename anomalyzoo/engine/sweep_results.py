@@ -1,0 +1,108 @@
+"""A sweep's job results, read from its run directories for report/summary.py to render.
+
+A sweep directory holds one job directory per run (``<sweep>/<n>/`` with Hydra's
+``.hydra/overrides.yaml``), each ending with ``metrics.json`` (read through RunDir) or
+``failed.json``. Rebuild the table of any sweep, also a partial or interrupted one, with
+``python -m anomalyzoo.engine.sweep_results SWEEP_DIR``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import OverrideParseException
+from omegaconf import OmegaConf
+
+from anomalyzoo.engine.rundir import METRICS, RunDir
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.summary import FAILED, NOT_A_CELL, Run, write_summary
+
+OVERRIDES = Path(".hydra") / "overrides.yaml"
+
+
+def parse_overrides(lines: list[str], path: Path | None = None) -> dict[str, str]:
+    """``key -> value`` of Hydra override lines, parsed by Hydra's own grammar (so a quoted
+    value may hold '=' or ','); deletions (``~key``) name no value and are left out."""
+    try:
+        overrides = OverridesParser.create().parse_overrides([str(line) for line in lines])
+    except OverrideParseException as exc:
+        raise AnomalyzooError(f"cannot parse the overrides: {str(exc).splitlines()[0]}",
+                              path=path) from None
+    out = {}
+    for o in overrides:
+        if o.is_delete():
+            continue
+        key = o.key_or_group + (f"@{o.package}" if o.package else "")
+        value = o.value()
+        out[key] = value if isinstance(value, str) else o.get_value_element_as_str()
+    return out
+
+
+def _read_overrides(job_dir: Path) -> dict[str, str]:
+    path = job_dir / OVERRIDES
+    return parse_overrides(list(OmegaConf.load(path)), path)
+
+
+def job_overrides(job_dir: Path) -> dict[str, str]:
+    """The job's overrides; a ``task=test`` re-evaluation also inherits those of the run it
+    re-evaluates (model, seed, ...), so a threshold comparison groups over seeds like the
+    training sweep did."""
+    own = _read_overrides(job_dir)
+    source = Path(own.get("from_run", ""))
+    if "from_run" in own and (source / OVERRIDES).is_file():
+        return {**_read_overrides(source), **{k: v for k, v in own.items() if k not in NOT_A_CELL}}
+    return own
+
+
+def read_run(job_dir: Path) -> Run:
+    job_dir = Path(job_dir)
+    run, overrides = RunDir(job_dir), job_overrides(job_dir)
+    if run.has_metrics():
+        try:
+            return Run(job_dir.name, overrides, "ok", "", run.metrics())
+        except AnomalyzooError as exc:  # one corrupt file must not hide the sweep's other runs
+            return Run(job_dir.name, overrides, "incomplete", str(exc), {})
+    if (job_dir / FAILED).is_file():
+        try:
+            error = json.loads((job_dir / FAILED).read_text())["error"]
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+            error = f"unreadable {FAILED}: {exc}"
+        return Run(job_dir.name, overrides, "failed", error, {})
+    return Run(job_dir.name, overrides, "incomplete", f"no {METRICS} or {FAILED}", {})
+
+
+def find_runs(sweep_dir: Path) -> list[Run]:
+    """Every job of the sweep, in Hydra's job-number order."""
+    jobs = [p.parent.parent for p in Path(sweep_dir).glob(f"*/{OVERRIDES.as_posix()}")]
+    jobs.sort(key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0, p.name))
+    return [read_run(j) for j in jobs]
+
+
+def summarize(sweep_dir: str | Path) -> dict[str, Path]:
+    """Write summary.csv, summary.md and summary.png into ``sweep_dir``; returns their paths."""
+    return write_summary(sweep_dir, find_runs(Path(sweep_dir)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m anomalyzoo.engine.sweep_results",
+                                     description="Rebuild the results table of a sweep directory.")
+    parser.add_argument("sweep_dir", type=Path)
+    args = parser.parse_args(argv)
+    if not args.sweep_dir.is_dir():
+        print(f"error: {args.sweep_dir}: not a directory", file=sys.stderr)
+        return 2
+    try:
+        paths = summarize(args.sweep_dir)
+    except AnomalyzooError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(paths["md"].read_text())
+    print("wrote " + ", ".join(str(p) for p in paths.values()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
