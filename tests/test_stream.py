@@ -11,9 +11,11 @@ import pytest
 from conftest import compose_cfg
 from data_fixtures import write_video
 
+from anomalyzoo.engine import stream as engine_stream
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.stream.observer import Guarded, StreamObserver
 from anomalyzoo.stream.smoothing import build_smoother
 
 def stream_run(from_dir, source, out: Path, *overrides) -> dict:
@@ -211,3 +213,72 @@ def test_a_reevaluated_run_streams_with_its_own_score_and_threshold(trained_run,
 def test_reevaluation_refuses_to_write_into_the_run_it_reads(trained_run):
     with pytest.raises(AnomalyzooError, match="run_dir must differ from from_run"):
         run(compose_cfg(["task=test", f"from_run={trained_run}", f"run_dir={trained_run}"]))
+
+
+class _Recorder(StreamObserver):
+    """Records what a viewer sees; images every 3rd frame, like a rate-limited dashboard."""
+
+    def __init__(self, fail_on_frame=None):
+        self.calls, self.frames, self.images, self.events = [], [], [], []
+        self.fail_on_frame = fail_on_frame
+
+    def started(self, info):
+        self.calls.append(("started", info))
+
+    def wants_images(self, step):
+        return step.frame % 3 == 0
+
+    def frame(self, step, latency_ms, image, recon):
+        if step.frame == self.fail_on_frame:
+            raise ConnectionResetError("browser went away")
+        self.frames.append(step.record())
+        if image is not None:
+            self.images.append((image.shape, image.dtype, recon.shape, recon.dtype))
+
+    def event(self, event):
+        self.events.append(event.row())
+
+    def finished(self, summary):
+        self.calls.append(("finished", summary))
+
+
+def test_an_observer_sees_every_frame_and_event_the_files_hold(trained_run, tiny_saras, tmp_path,
+                                                               monkeypatch):
+    seen = _Recorder()
+    monkeypatch.setattr(engine_stream, "_observer", lambda cfg, out: Guarded(seen, engine_stream.log))
+    stream_run(trained_run, tiny_saras / "test" / "test_2.mp4", tmp_path, "stream.open_frames=1",
+               "stream.close_frames=1")
+    rows = read_jsonl(tmp_path / "stream.jsonl")
+    assert seen.frames == [{k: v for k, v in r.items() if k != "latency_ms"} for r in rows]
+    with open(tmp_path / "events.csv") as f:
+        assert len(seen.events) == len(list(csv.reader(f))) - 1 > 0
+    size = seen.calls[0][1]["image_size"]
+    assert seen.images and all(i == ((size, size, 3), "uint8", (size, size, 3), "uint8")
+                               for i in [(a, str(b), c, str(d)) for a, b, c, d in seen.images])
+    assert [c[0] for c in seen.calls] == ["started", "finished"]
+
+
+def test_an_observer_that_fails_is_switched_off_and_the_stream_goes_on(trained_run, tiny_saras,
+                                                                       tmp_path, monkeypatch):
+    seen = _Recorder(fail_on_frame=4)
+    monkeypatch.setattr(engine_stream, "_observer", lambda cfg, out: Guarded(seen, engine_stream.log))
+    summary = stream_run(trained_run, tiny_saras / "test" / "test_2.mp4", tmp_path)
+    rows = read_jsonl(tmp_path / "stream.jsonl")
+    assert summary["completed"] and len(rows) == summary["frames_scored"] > 3
+    assert [f["frame"] for f in seen.frames] == [0, 2]  # stride 2: frames 0 and 2, then 4 failed
+    assert seen.calls[-1][0] == "started"  # switched off: no finished call
+
+
+def test_dashboard_without_its_extra_names_the_extra(trained_run, tiny_saras, tmp_path, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_dashboard(name, *args, **kwargs):
+        if name.startswith("anomalyzoo.dashboard"):
+            raise ImportError("No module named 'uvicorn'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_dashboard)
+    with pytest.raises(AnomalyzooError, match=r"stream.dashboard.*anomalyzoo\[dashboard\]"):
+        stream_run(trained_run, tiny_saras / "test" / "test_2.mp4", tmp_path, "stream.dashboard=true")

@@ -29,7 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.engine.hardware import resolve_precision
-from anomalyzoo.engine.inference import score_batch
+from anomalyzoo.engine.inference import score_reconstruction
 from anomalyzoo.engine.infer_paths import (ONNX_INPUT, ONNX_OUTPUT, Artifacts, Predictor,
                                            export_onnx, quantize_int8)
 from anomalyzoo.engine.rundir import RunDir, require_from_run
@@ -64,7 +64,14 @@ class DeployedModel:
 
     def errors(self, predict: Predictor, images: np.ndarray) -> np.ndarray:
         """uint8 RGB ``[B, S, S, 3]`` (already preprocessed) -> float64 errors ``[B]``."""
-        return score_batch(predict, to_input(images), {"e": self.score_fn})["e"].numpy()
+        return self.reconstruct_and_score(predict, images)[0]
+
+    def reconstruct_and_score(self, predict: Predictor,
+                              images: np.ndarray) -> tuple[np.ndarray, torch.Tensor]:
+        """-> (float64 errors ``[B]``, float reconstructions ``[B, 3, S, S]`` in [0, 1])."""
+        x = to_input(images)
+        recon = predict(x)
+        return score_reconstruction(recon, x, {"e": self.score_fn})["e"].numpy(), recon
 
     def artifacts_for(self, path: str) -> Artifacts:
         """The artifacts, with calibration frames loaded when int8 has to be quantized here."""

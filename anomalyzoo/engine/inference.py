@@ -23,7 +23,12 @@ from anomalyzoo.registry import SCORES
 
 def score_batch(predict: Predictor, x: torch.Tensor, score_fns: dict) -> dict[str, torch.Tensor]:
     """float ``[B, 3, S, S]`` -> {score name: float64 [B]}; every task scores frames with this."""
-    recon = predict(x)
+    return score_reconstruction(predict(x), x, score_fns)
+
+
+def score_reconstruction(recon: torch.Tensor, x: torch.Tensor,
+                         score_fns: dict) -> dict[str, torch.Tensor]:
+    """The per-frame scores of a reconstruction (for callers that also show it, e.g. the stream)."""
     return {name: fn(recon, x).double() for name, fn in score_fns.items()}
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import torch
 from omegaconf import DictConfig
 
 from anomalyzoo.engine.export import load_deployed
@@ -30,6 +31,7 @@ from anomalyzoo.registry import TASKS
 from anomalyzoo.report.files import write_json
 from anomalyzoo.stream.detector import Detector
 from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.stream.observer import Guarded, StreamObserver
 from anomalyzoo.stream.smoothing import build_smoother
 from anomalyzoo.stream.source import End, FrameReader
 from anomalyzoo.stream.writers import StreamWriter
@@ -92,27 +94,59 @@ class _Tally:
     latencies: list = field(default_factory=list)
 
 
+def _observer(cfg: DictConfig, out: Path) -> StreamObserver:
+    """The live dashboard when ``stream.dashboard=true``, else a silent observer."""
+    sc = cfg.stream
+    if not sc.get("dashboard"):
+        return StreamObserver()
+    try:
+        from anomalyzoo.dashboard.live import LiveDashboard
+    except ImportError as exc:
+        raise AnomalyzooError(f"the dashboard needs `pip install anomalyzoo[dashboard]` "
+                              f"({exc})", key="stream.dashboard") from None
+    return Guarded(LiveDashboard(host=str(sc.dashboard_host), port=int(sc.dashboard_port),
+                                 run_dir=out), log)
+
+
+def _to_uint8(recon) -> np.ndarray:
+    """float ``[B, 3, S, S]`` in [0, 1] -> uint8 ``[B, S, S, 3]``."""
+    return (recon.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()
+
+
 def _score_stream(reader, model, predict, detector: Detector, writer: StreamWriter,
-                  console: ConsoleLine, batch_size: int, tally: _Tally) -> AnomalyzooError | None:
+                  console: ConsoleLine, observer: StreamObserver, batch_size: int,
+                  tally: _Tally) -> AnomalyzooError | None:
     """Score batches until the source ends; -> the source's error, or None at a clean end."""
     t0 = time.perf_counter()
     for batch in reader.batches(batch_size):
         if isinstance(batch, End):
             return batch.error
-        errors = model.errors(predict, np.stack([f.image for f in batch]))
+        images = np.stack([f.image for f in batch])
+        errors, recon = model.reconstruct_and_score(predict, images)
         done = time.perf_counter()
-        for frame, err in zip(batch, errors.tolist()):
+        recon_u8 = None
+        for i, (frame, err) in enumerate(zip(batch, errors.tolist())):
             step = detector.step(frame.index, frame.timestamp, err)
             if step.closed is not None:
                 writer.event(step.closed)
+                observer.event(step.closed)
             latency = (done - frame.captured) * 1e3
             tally.latencies.append(latency)
             writer.frame({**step.record(), "latency_ms": round(latency, 3)})
             tally.anomalous += step.label
+            if observer.wants_images(step):
+                recon_u8 = _to_uint8(recon) if recon_u8 is None else recon_u8
+                observer.frame(step, latency, images[i], recon_u8[i])
+            else:
+                observer.frame(step, latency, None, None)
         tally.scored += len(batch)
         writer.flush()
-        fps = tally.scored / max(time.perf_counter() - t0, 1e-9)
+        elapsed = time.perf_counter() - t0
+        fps = tally.scored / max(elapsed, 1e-9)
         state = f"ANOMALY (event {detector.events})" if detector.active else "normal"
+        observer.status({"fps": fps, "frames_scored": tally.scored, "frames_dropped": reader.dropped,
+                         "elapsed_s": elapsed, "latency_ms": tally.latencies[-1],
+                         "event": detector.events if detector.active else None})
         console.update(f"frame {batch[-1].index} | {fps:6.1f} fps | latency "
                        f"{tally.latencies[-1]:6.1f} ms | dropped {reader.dropped} | {state}")
     return None
@@ -136,18 +170,25 @@ def stream(cfg: DictConfig) -> dict:
     out = Path(cfg.run_dir)
     writer = StreamWriter(out)
     console = ConsoleLine(bool(sc.console))
+    observer = _observer(cfg, out)
     log.info("streaming %s (%s, stride %d) with %s from %s via infer.path=%s",
              reader.name, mode, stride, model.model_name, model.origin, path_name)
+    observer.started({"source": reader.name, "mode": mode, "infer_path": path_name,
+                      "model": model.model_name, "from": str(model.origin), "stride": stride,
+                      "score": model.score_cfg.get("name"), "threshold": model.threshold,
+                      "image_size": model.image_size})
     tally = _Tally()
     t0 = time.perf_counter()
     reader.start()
     try:
-        error = _score_stream(reader, model, predict, detector, writer, console, batch_size, tally)
+        error = _score_stream(reader, model, predict, detector, writer, console, observer,
+                              batch_size, tally)
     finally:  # Ctrl-C or a crash: the frames and events so far stay complete on disk
         reader.stop()
         last = detector.finish()
         if last is not None:
             writer.event(last)
+            observer.event(last)
         writer.flush()
         writer.close()
     wall = time.perf_counter() - t0
@@ -163,6 +204,7 @@ def stream(cfg: DictConfig) -> dict:
         "completed": error is None, "error": None if error is None else str(error),
     }
     write_json(out / SUMMARY_FILE, summary)
+    observer.finished(summary)
     console.update(f"{tally.scored} frames scored, {reader.dropped} dropped, "
                    f"{detector.events} events, {summary['fps']:.1f} fps", final=True)
     if error is not None:

@@ -10,3 +10,6 @@ alpha: 0.3             # exponential: weight of the newest frame
 open_frames: 2         # consecutive anomalous frames that open an event
 close_frames: 3        # consecutive normal frames that close it
 console: true          # live fps / latency / state line
+dashboard: false       # true: serve the live dashboard (needs `pip install -e ".[dashboard]"`); see docs/deployment.md
+dashboard_host: 127.0.0.1  # bind address; anything else exposes frames of the video to the network
+dashboard_port: 8765   # 0 = any free port (printed on start)
