@@ -40,3 +40,14 @@ def test_per_video_minmax_auroc_removes_between_video_offsets():
                           np.array(["a"] * 3 + ["b"] * 3))
     assert m["auroc"] == pytest.approx(6 / 8)
     assert m["auroc_video_minmax"] == pytest.approx(1.0)
+
+
+def test_scores_far_above_the_threshold_keep_their_order():
+    # torchmetrics reads scores outside [0, 1] as logits; sigmoid(40) == sigmoid(60) == 1.0 in
+    # float64, which would tie these and give 0.5
+    labels = np.array([0, 1, 1])
+    scores = np.array([40.0, 50.0, 60.0])
+    m = detection_metrics(labels, scores, np.ones(3, int), np.array(["normal", "x", "x"]),
+                          np.array(["a"] * 3))
+    assert m["auroc"] == 1.0 and m["aupr"] == 1.0
+    assert m["auroc_per_video"]["a"] == 1.0

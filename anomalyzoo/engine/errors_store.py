@@ -1,7 +1,8 @@
 """errors.npz: every per-frame error of a run, so re-evaluation needs no retraining.
 
 Layout: ``<split>/<score key>`` float arrays plus ``<split>/labels|types|videos|frames``
-for split in calib, test.
+for split in calib, test, and ``<split>/fps`` (each frame's source fps, NaN where the
+source has none), which stores written before it was added lack.
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from anomalyzoo.report.files import save_npz
 
 FILENAME = "errors.npz"
 META = ("labels", "types", "videos", "frames")
+OPTIONAL_META = ("fps",)  # absent from older errors.npz: meta() leaves it out
 
 
 def _same(default, value) -> bool:
@@ -51,6 +53,9 @@ class ErrorStore:
         self.arrays[f"{split}/types"] = frames.types.astype(str)
         self.arrays[f"{split}/videos"] = frames.videos.astype(str)
         self.arrays[f"{split}/frames"] = frames.frame_index
+        ids, video_of = np.unique(frames.videos.astype(str), return_inverse=True)
+        self.arrays[f"{split}/fps"] = np.array([frames.fps.get(v, np.nan) for v in ids],
+                                               dtype=np.float64)[video_of]
         for key, v in errors.items():
             self.arrays[f"{split}/{key}"] = v
 
@@ -65,11 +70,13 @@ class ErrorStore:
                                   f"{', '.join(self.score_keys(split))}", path=FILENAME) from None
 
     def meta(self, split: str) -> dict[str, np.ndarray]:
-        return {m: self.arrays[f"{split}/{m}"] for m in META}
+        return {m: self.arrays[f"{split}/{m}"] for m in META + OPTIONAL_META
+                if m in META or f"{split}/{m}" in self.arrays}
 
     def score_keys(self, split: str) -> list[str]:
         pre = f"{split}/"
-        return sorted(k[len(pre):] for k in self.arrays if k.startswith(pre) and k[len(pre):] not in META)
+        return sorted(k[len(pre):] for k in self.arrays
+                      if k.startswith(pre) and k[len(pre):] not in META + OPTIONAL_META)
 
     def save(self, run_dir: Path) -> Path:
         return save_npz(Path(run_dir) / FILENAME, **self.arrays)

@@ -16,6 +16,8 @@ from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.report.error_budget import error_budget
 from anomalyzoo.report.figures import error_over_time, save
 from anomalyzoo.atomic import atomic_write_text
+from anomalyzoo.report.bootstrap import Bootstrap
+from anomalyzoo.report.events_eval import event_metrics
 from anomalyzoo.report.files import write_csv
 from anomalyzoo.report.metrics import detection_metrics
 from anomalyzoo.report.paper_tables import render_report
@@ -35,8 +37,14 @@ def split_validation(meta: dict, n_videos: int) -> np.ndarray:
 
 def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
              extra: dict | None = None) -> dict:
-    """Fit ``cfg.threshold`` on calib errors, score test, write scores/metrics/report."""
+    """Fit ``cfg.threshold`` on calib errors, score test, write scores/metrics/report.
+
+    Intervals come from the optional ``bootstrap:`` config section (resamples, seed,
+    level; defaults in report.bootstrap.Bootstrap); events use ``stream.open_frames`` and
+    ``stream.close_frames``, the hysteresis ``task=stream`` applies.
+    """
     out_dir = Path(out_dir)
+    bootstrap = Bootstrap.from_cfg(cfg.get("bootstrap"))
     key = score_key(cfg.score)
     calib = store.errors("calib", key)
     test_err = store.errors("test", key)
@@ -56,7 +64,10 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
     scores = policy.score(err)
     preds = policy.predict(err)
 
-    metrics = detection_metrics(labels, scores, preds, types, videos)
+    metrics = detection_metrics(labels, scores, preds, types, videos, bootstrap=bootstrap)
+    metrics["events"] = event_metrics(videos, frames, types, labels, preds, scores,
+                                      meta["fps"][keep] if "fps" in meta else None,
+                                      int(cfg.stream.open_frames), int(cfg.stream.close_frames))
     metrics["threshold"] = policy.state()
     metrics["score"] = key
     metrics["calibration"] = {"frames": int(len(calib)), "error_mean": float(np.mean(calib)),

@@ -1,0 +1,264 @@
+"""Benchmark metrics: the bootstrap over test videos, TPR at a fixed FPR, the flag-all
+baseline, event-level scoring with the stream's hysteresis, and its agreement with
+``task=stream`` on one video."""
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+from conftest import compose_cfg
+from torchmetrics.functional.classification import (binary_auroc, binary_average_precision,
+                                                    binary_roc)
+
+from anomalyzoo.engine.errors_store import ErrorStore
+from anomalyzoo.engine.evaluate import evaluate
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.bootstrap import CI_METRICS, Bootstrap, weighted_metrics
+from anomalyzoo.report.events_eval import event_metrics, video_alarms
+from anomalyzoo.report.metrics import detection_metrics, summary_line
+from anomalyzoo.report.paper_tables import render_report
+
+
+def one_video(seed: int, n: int = 40):
+    """Scores, labels, predictions and types of one video with smoke and bleeding frames."""
+    rng = np.random.default_rng(seed)
+    types = np.array(["normal"] * n, dtype=object)
+    types[5:12], types[25:30] = "smoke", "bleeding"
+    labels = (types != "normal").astype(int)
+    scores = np.round(rng.normal(size=n) + labels, 1)  # rounded: ties across classes
+    return scores, labels, (scores > 0.8).astype(int), types.astype(str)
+
+
+def stack(parts, names):
+    scores, labels, preds, types = (np.concatenate(x) for x in zip(*parts))
+    videos = np.concatenate([[name] * len(p[0]) for name, p in zip(names, parts)])
+    return labels, scores, preds, types, videos
+
+
+def test_identical_videos_give_zero_width_intervals_at_the_point():
+    # every resample of copies of one video pools to the same frame distribution; a bootstrap
+    # over frames instead of videos would spread
+    labels, scores, preds, types, videos = stack([one_video(0)] * 3, ["a", "b", "c"])
+    m = detection_metrics(labels, scores, preds, types, videos, bootstrap=Bootstrap(300, seed=1))
+    assert m["bootstrap"]["resamples"] == 300 and m["bootstrap"]["videos"] == 3
+    for scope in (m, m["per_type"]["smoke"], m["per_type"]["bleeding"]):
+        for key in CI_METRICS:
+            assert scope[f"{key}_ci"] == pytest.approx([scope[key]] * 2, abs=1e-6), key
+        for level, ci in scope["tpr_at_fpr_ci"].items():
+            assert ci == pytest.approx([scope["tpr_at_fpr"][level]] * 2, abs=1e-9)
+
+
+def test_interval_of_two_videos_by_hand():
+    # video a: both anomalous frames flagged; b: neither. A resample is aa, ab or bb with
+    # probability 1/4, 1/2, 1/4, so its pooled recall is 1, 0.5 or 0: the 95 % interval is [0, 1]
+    a = (np.array([0.1, 0.2, 0.8, 0.9]), np.array([0, 0, 1, 1]), np.array([0, 0, 1, 1]),
+         np.array(["normal", "normal", "x", "x"]))
+    b = (a[0], a[1], np.zeros(4, int), a[3])
+    labels, scores, preds, types, videos = stack([a, b], ["a", "b"])
+    m = detection_metrics(labels, scores, preds, types, videos, bootstrap=Bootstrap(1000))
+    assert m["recall"] == 0.5 and m["recall_ci"] == [0.0, 1.0]
+    assert m["auroc_ci"] == [1.0, 1.0]  # each video separates perfectly on its own
+    assert m["bootstrap"]["used"] == {"all": 1000, "x": 1000}
+
+
+def test_resamples_with_one_class_are_skipped():
+    # a holds only normal frames, b only anomalous: aa and bb are undefined, ab is the test set
+    labels = np.array([0, 0, 0, 1, 1, 1])
+    scores = np.array([0.1, 0.5, 0.3, 0.4, 0.9, 0.2])
+    types, videos = np.where(labels, "x", "normal"), np.array(["a"] * 3 + ["b"] * 3)
+    boot = Bootstrap(400, seed=3)
+    m = detection_metrics(labels, scores, (scores > 0.35).astype(int), types, videos, bootstrap=boot)
+    both = int((boot.counts(2) == 1).all(axis=1).sum())
+    assert 100 < both < 300 and m["bootstrap"]["used"]["all"] == both
+    assert m["auroc_ci"] == pytest.approx([m["auroc"]] * 2)
+    assert m["recall_ci"] == pytest.approx([m["recall"]] * 2)
+
+
+def test_resampled_metrics_equal_torchmetrics_on_the_repeated_frames():
+    parts = [one_video(s, n=200) for s in range(4)]
+    parts = [(sc + 0.7 * k, *rest) for k, (sc, *rest) in enumerate(parts)]  # between-video offsets
+    labels, scores, preds, types, videos = stack(parts, list("abcd"))
+    counts = Bootstrap(6, seed=5).counts(4)
+    _, video_idx = np.unique(videos, return_inverse=True)
+    got = weighted_metrics(counts, video_idx, labels, scores, preds)
+    for r, row in enumerate(counts):
+        idx = np.concatenate([np.flatnonzero(video_idx == k) for k in range(4) for _ in range(row[k])])
+        # scores in [0, 1] by rank (order and ties kept), so torchmetrics applies no sigmoid
+        s = torch.tensor(np.unique(scores[idx], return_inverse=True)[1] / len(idx))
+        lab = torch.tensor(labels[idx])
+        assert got["auroc"][r] == pytest.approx(float(binary_auroc(s, lab)), abs=1e-6)
+        assert got["aupr"][r] == pytest.approx(float(binary_average_precision(s, lab)), abs=1e-6)
+        fpr, tpr, _ = binary_roc(s, lab)
+        for level in (0.01, 0.05):
+            assert got[f"tpr@{level:g}"][r] == pytest.approx(float(tpr[fpr <= level].max()))
+        tp = int((preds[idx] & labels[idx]).sum())
+        assert got["recall"][r] == pytest.approx(tp / labels[idx].sum())
+
+
+def test_tpr_at_fpr_on_a_hand_made_score_list():
+    # 20 normals scored 1..20. FPR <= 1 %: no normal flagged, threshold above 20 -> 30, 20.5
+    # of 5 positives; FPR <= 5 %: one normal (20) may be flagged -> 19.5 joins: 3 of 5
+    normal = np.arange(1, 21, dtype=float)
+    positive = np.array([30, 20.5, 19.5, 18.5, 3])
+    scores = np.r_[normal, positive]
+    labels = np.r_[np.zeros(20, int), np.ones(5, int)]
+    types = np.where(labels, "smoke", "normal")
+    m = detection_metrics(labels, scores, (scores > 19).astype(int), types, np.full(25, "v"))
+    assert m["tpr_at_fpr"] == pytest.approx({"0.01": 0.4, "0.05": 0.6})
+    assert m["per_type"]["smoke"]["tpr_at_fpr"] == pytest.approx({"0.01": 0.4, "0.05": 0.6})
+    assert m["false_positive_rate"] == pytest.approx(1 / 20)
+
+
+def test_prevalence_and_the_flag_all_baseline():
+    labels = np.array([0, 0, 0, 0, 0, 1, 1, 1])
+    types = np.array(["normal"] * 5 + ["smoke", "bleeding", "bleeding"])
+    m = detection_metrics(labels, np.arange(8.0), labels, types, np.full(8, "v"))
+    assert m["prevalence"] == pytest.approx(3 / 8)
+    assert m["flag_all"] == pytest.approx({"precision": 3 / 8, "recall": 1.0, "f1": 6 / 11})
+    assert m["per_type"]["smoke"]["prevalence"] == pytest.approx(1 / 6)
+    assert m["per_type"]["bleeding"]["flag_all"]["precision"] == pytest.approx(2 / 7)
+
+
+def test_per_type_keys_are_present():
+    labels, scores, preds, types, videos = stack([one_video(s) for s in range(3)], list("abc"))
+    m = detection_metrics(labels, scores, preds, types, videos, bootstrap=Bootstrap(50))
+    keys = {f"{k}_ci" for k in CI_METRICS} | {"tpr_at_fpr", "tpr_at_fpr_ci", "prevalence",
+                                              "flag_all", "aupr"}
+    assert keys <= set(m) and {"false_positive_rate", "bootstrap"} <= set(m)
+    for t in ("smoke", "bleeding"):
+        assert keys <= set(m["per_type"][t])
+        assert set(m["per_type"][t]["tpr_at_fpr_ci"]) == {"0.01", "0.05"}
+    assert "resamples_used" not in m and set(m["bootstrap"]["used"]) == {"all", "smoke", "bleeding"}
+
+
+def test_without_bootstrap_no_interval_is_made_up():
+    labels, scores, preds, types, videos = stack([one_video(0)], ["a"])
+    m = detection_metrics(labels, scores, preds, types, videos)
+    assert "auroc_ci" not in m and "bootstrap" not in m and "tpr_at_fpr" in m
+
+
+def test_bad_bootstrap_settings_name_the_key():
+    with pytest.raises(AnomalyzooError, match="bootstrap.resamples"):
+        Bootstrap.from_cfg({"resamples": -1})
+    with pytest.raises(AnomalyzooError, match="bootstrap.sed"):
+        Bootstrap.from_cfg({"sed": 1})
+    assert Bootstrap.from_cfg(None) == Bootstrap(1000, 0)
+
+
+# one video at 10 fps, frames 0..29: smoke 5..12, bleeding 20..24
+EVENT_TYPES = np.array(["normal"] * 5 + ["smoke"] * 8 + ["normal"] * 7 + ["bleeding"] * 5
+                       + ["normal"] * 5)
+EVENT_PREDS = np.zeros(30, int)
+EVENT_PREDS[[2, 7, 8, 9, 11, 15, 16, 22]] = 1  # 2, 22: lone frames; 15-16: on normal frames
+
+
+def hand_events(open_frames, close_frames, fps=10.0, order=None):
+    order = np.arange(30) if order is None else order
+    labels = (EVENT_TYPES != "normal").astype(int)
+    return event_metrics(np.full(30, "v"), np.arange(30)[order], EVENT_TYPES[order],
+                         labels[order], EVENT_PREDS[order], EVENT_PREDS[order].astype(float),
+                         None if fps is None else np.full(30, fps), open_frames, close_frames)
+
+
+def test_event_onset_delay_false_alarm_and_missed_span_with_hysteresis():
+    ev = hand_events(open_frames=2, close_frames=2)
+    # smoke: 7-8 open the event at frame 8 (0.3 s after onset 5); the gap at 10 does not close
+    # it. 15-16 open a false alarm. 2 and 22 alone open nothing, so bleeding is missed.
+    assert ev["per_type"]["smoke"] == {"spans": 1, "detected": 1, "recall": 1.0,
+                                       "delay_s": {"median": pytest.approx(0.3),
+                                                   "p90": pytest.approx(0.3)}}
+    assert ev["per_type"]["bleeding"]["detected"] == 0 and ev["per_type"]["bleeding"]["recall"] == 0
+    assert (ev["spans"], ev["detected"], ev["recall"]) == (2, 1, 0.5)
+    assert (ev["alarms"], ev["false_alarms"]) == (2, 1)
+    assert ev["normal_hours"] == pytest.approx(17 * 0.1 / 3600)  # 17 normal frames of 0.1 s
+    assert ev["false_alarms_per_hour"] == pytest.approx(3600 / 1.7)
+    assert ev["time_basis"] == "native frame index / source fps"
+
+
+def test_without_hysteresis_every_flagged_run_is_an_event():
+    ev = hand_events(open_frames=1, close_frames=1)
+    # runs 2, 7-9, 11, 15-16, 22: frames 2 and 15-16 are false alarms; 22 catches bleeding
+    assert (ev["alarms"], ev["false_alarms"], ev["detected"]) == (5, 2, 2)
+    assert ev["per_type"]["smoke"]["delay_s"]["median"] == pytest.approx(0.2)
+    assert ev["per_type"]["bleeding"]["delay_s"]["median"] == pytest.approx(0.2)
+
+
+def test_events_follow_frame_order_and_fall_back_to_25_fps():
+    shuffled = hand_events(2, 2, fps=None, order=np.random.default_rng(0).permutation(30))
+    assert shuffled["per_type"]["smoke"]["delay_s"]["median"] == pytest.approx(3 / 25)
+    assert shuffled["false_alarms"] == 1 and "assumed" in shuffled["time_basis"]
+
+
+def test_alarmed_frames_are_the_frames_an_event_is_open_after():
+    events, event_of = video_alarms(np.arange(30), np.arange(30) / 10, EVENT_PREDS,
+                                    EVENT_PREDS.astype(float), 2, 2)
+    assert [(e.start_frame, e.end_frame) for e in events] == [(7, 11), (15, 16)]
+    assert np.flatnonzero(event_of == 1).tolist() == [8, 9, 10, 11, 12]
+    assert np.flatnonzero(event_of == 2).tolist() == [16, 17]
+
+
+def test_summary_line_and_report_show_intervals_and_events():
+    labels, scores, preds, types, videos = stack([one_video(s) for s in range(3)], list("abc"))
+    m = detection_metrics(labels, scores, preds, types, videos, bootstrap=Bootstrap(100))
+    m["events"] = event_metrics(videos, np.tile(np.arange(40), 3), types, labels, preds, scores,
+                                np.full(120, 25.0), 2, 3)
+    m["threshold"] = {"name": "single", "high": 0.8}
+    lo, hi = m["auroc_ci"]
+    line = summary_line(m)
+    assert line.startswith(f"auroc={m['auroc']:.3f} [{lo:.2f}, {hi:.2f}] "
+                           f"tpr@5%fpr={m['tpr_at_fpr']['0.05']:.3f} aupr=")
+    assert line.endswith(f"events={m['events']['detected']}/{m['events']['spans']}")
+    text = render_report(m, "t")
+    assert f"{m['auroc']:.3f} [{lo:.3f}, {hi:.3f}]" in text
+    assert "## Events" in text and "flag-all" in text and "TPR at 5 % FPR" in text
+    assert summary_line({"auroc": None}).startswith("auroc=n/a tpr@5%fpr=n/a")
+
+
+def test_an_errors_file_without_fps_still_evaluates(tmp_path):
+    rng = np.random.default_rng(0)
+    _, labels, _, types = one_video(0)
+    store = ErrorStore({"calib/rmse": rng.uniform(0.9, 1.1, 40), "calib/labels": np.zeros(40, int),
+                        "calib/types": np.full(40, "normal"), "calib/videos": np.full(40, "c"),
+                        "calib/frames": np.arange(40), "test/rmse": 1 + labels * rng.uniform(0, 1, 40),
+                        "test/labels": labels, "test/types": types, "test/videos": np.full(40, "t"),
+                        "test/frames": 2 * np.arange(40)})
+    assert "fps" not in store.meta("test") and store.score_keys("test") == ["rmse"]
+    cfg = compose_cfg(["threshold=single", "model=tiny_ae", "+bootstrap.resamples=20"])
+    m = evaluate(cfg, store, tmp_path)
+    assert "assumed" in m["events"]["time_basis"] and m["bootstrap"]["resamples"] == 20
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk["events"]["spans"] == 2 and "auroc_ci" in on_disk
+
+
+@pytest.mark.parametrize("run_at_precision", ["32-true"], indirect=True)
+def test_offline_events_equal_the_streams_on_one_video(run_at_precision, tiny_saras, tmp_path):
+    from test_stream import read_jsonl, stage_rows, stream_run
+
+    run_dir = run_at_precision
+    summary = stream_run(run_dir, tiny_saras / "test" / "test_1.mp4", tmp_path,
+                         "stream.smoothing=none", "infer.path=eager")
+    assert summary["completed"]
+    config = json.loads((run_dir / "metrics.json").read_text())
+    rows = stage_rows(run_dir, "test_1")
+    streamed = read_jsonl(tmp_path / "stream.jsonl")
+    preds = [int(r["prediction"]) for r in rows]
+    assert [r["label"] for r in streamed] == preds  # fp32 eager: the test stage's labels
+    frames = np.array([int(r["frame"]) for r in rows])
+    open_frames, close_frames = config["events"]["open_frames"], config["events"]["close_frames"]
+    events, event_of = video_alarms(frames, frames / 25.0, preds, [float(r["score"]) for r in rows],
+                                    open_frames, close_frames)
+    with open(tmp_path / "events.csv") as f:
+        live = list(csv.DictReader(f))
+    assert len(live) == len(events) > 0  # (the tiny fp32 run opens one event on test_1)
+    for row, ev in zip(live, events):
+        assert (int(row["start_frame"]), int(row["end_frame"]), int(row["frames"]),
+                row["closed_by"]) == (ev.start_frame, ev.end_frame, ev.frames, ev.closed_by)
+        assert float(row["start_time"]) == pytest.approx(ev.start_time, abs=1e-4)
+    assert [r["event"] or 0 for r in streamed] == event_of.tolist()
+    # and the run's metrics.json counted the events of this same logic over both test videos
+    other = stage_rows(run_dir, "test_2")
+    frames_2 = np.array([int(r["frame"]) for r in other])
+    events_2, _ = video_alarms(frames_2, frames_2 / 25.0, [int(r["prediction"]) for r in other],
+                               [float(r["score"]) for r in other], open_frames, close_frames)
+    assert config["events"]["alarms"] == len(events) + len(events_2)
