@@ -21,7 +21,7 @@ log = logging.getLogger("anomalyzoo")
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
     from anomalyzoo.engine.tasks import run
-    from anomalyzoo.report.summary import write_failure
+    from anomalyzoo.engine.rundir import RunDir
 
     try:
         load_all()  # launcher workers (joblib, submitit) are fresh processes
@@ -31,7 +31,7 @@ def main(cfg: DictConfig):
             # One failed run must not abort the sweep: record it for the summary table.
             log.error("run failed (recorded in failed.json; the sweep goes on): %s", exc,
                       exc_info=not isinstance(exc, AnomalyzooError))  # user mistakes: one line
-            write_failure(Path(HydraConfig.get().runtime.output_dir), exc)
+            RunDir(HydraConfig.get().runtime.output_dir).write_failure(exc)
             return {"status": "failed", "error": str(exc)}
         if isinstance(exc, AnomalyzooError):
             log.error("error: %s", exc)  # into the run's log file

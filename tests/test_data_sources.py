@@ -57,17 +57,6 @@ def test_cholec80_splits_labels_and_stride(cholec_root, tmp_path):
     assert test[0]["image"].shape == (3, 16, 16)
 
 
-def test_cholec80_keeps_surgical_labels_truncated(cholec_root, tmp_path):
-    source = DATASETS.get("cholec80")(data_cfg("cholec80", tmp_path, root=str(cholec_root),
-                                               splits=CHOLEC_SPLITS))
-    with pytest.warns(UserWarning):
-        source.load()
-    assert len(source.phases["video01"]) == 20 and len(source.phases["video03"]) == 18
-    assert source.phases["video01"][0] == "Preparation"
-    frames, presence = source.tools["video01"]
-    assert frames.tolist() == [0] and presence.shape == (1, 7)
-
-
 def test_cholec80_default_yaml_splits(tmp_path):
     root = write_cholec80(tmp_path / "c80", {f"video{i:02d}": 6 for i in range(1, 13)})
     splits = build_splits(data_cfg("cholec80", tmp_path / "cache", root=str(root)))

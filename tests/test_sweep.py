@@ -10,6 +10,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from anomalyzoo.engine import sweep_results
+from anomalyzoo.engine.rundir import FAILED
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import SKIPS, load_all
 from anomalyzoo.report import summary
@@ -90,7 +91,7 @@ def test_failed_runs_are_in_the_table_with_their_error(sweep, rows):
         else:  # lr=1e10 diverges in the first steps
             assert r["error"].startswith("FloatingPointError: training loss is nan")
         assert r["auroc"] is None
-        record = json.loads((sweep / str(int(r["run"])) / summary.FAILED).read_text())
+        record = json.loads((sweep / str(int(r["run"])) / FAILED).read_text())
         assert record["error"] == r["error"] and "Traceback" in record["traceback"]
     md = (sweep / "summary.md").read_text()
     assert "8 runs: 2 ok, 6 failed" in md and "unknown skip style" in md
@@ -143,7 +144,7 @@ def test_a_single_failing_run_exits_nonzero_with_one_clear_line(tmp_path, monkey
     err = capsys.readouterr().err
     assert "error: unknown skip style 'bogus'; available: concat, none, residual" in err
     assert "Traceback" not in err
-    assert not list(tmp_path.glob(f"outputs/*/*/{summary.FAILED}"))  # only sweeps record failures
+    assert not list(tmp_path.glob(f"outputs/*/*/{FAILED}"))  # only sweeps record failures
 
 
 def test_overrides_are_parsed_by_hydras_grammar(tmp_path):
@@ -164,7 +165,7 @@ def write_job(sweep: Path, name: str, overrides: list[str], metrics: dict | None
     if metrics is not None:
         (job / "metrics.json").write_text(json.dumps(metrics))
     if failed is not None:
-        (job / summary.FAILED).write_text(json.dumps({"error": failed, "traceback": ""}))
+        (job / FAILED).write_text(json.dumps({"error": failed, "traceback": ""}))
     return job
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import pickle
+import traceback
 import zipfile
 from pathlib import Path
 
@@ -36,6 +37,7 @@ log = logging.getLogger(__name__)
 
 CONFIG = "config.yaml"
 METRICS = "metrics.json"
+FAILED = "failed.json"  # a sweep job that raised: the summary table shows it with its error
 CHECKPOINTS = "checkpoints"
 BEST, LAST = "best.ckpt", "last.ckpt"
 
@@ -135,6 +137,13 @@ class RunDir:
 
     def write_metrics(self, metrics: dict) -> Path:
         return write_json(self.metrics_path, metrics)
+
+    def write_failure(self, exc: BaseException) -> Path:
+        """Record a failed run so the sweep table shows it with its error."""
+        return write_json(self.path / FAILED, {
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": "".join(traceback.format_exception(exc)),
+        })
 
     def errors(self) -> ErrorStore:
         """This run's errors.npz; a ``task=test`` directory that recomputed nothing keeps none,

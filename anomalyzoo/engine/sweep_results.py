@@ -16,9 +16,9 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import OverrideParseException
 from omegaconf import OmegaConf
 
-from anomalyzoo.engine.rundir import METRICS, RunDir
+from anomalyzoo.engine.rundir import FAILED, METRICS, RunDir
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.summary import FAILED, NOT_A_CELL, Run, write_summary
+from anomalyzoo.report.summary import NOT_A_CELL, Run, write_summary
 
 OVERRIDES = Path(".hydra") / "overrides.yaml"
 

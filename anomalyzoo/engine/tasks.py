@@ -155,7 +155,7 @@ def fit(cfg: DictConfig) -> dict:
     if system.reconstructs:  # only reconstructions make grids
         log_grids(writer, system.predictor(precision), splits["test"])
     metrics = evaluate(cfg, store, out, writer=writer, extra=extra)
-    log_hparams(writer, extra["params"], metrics)
+    log_hparams(logger, extra["params"], metrics)
     writer.flush()
     log.info("run dir: %s", out)
     log.info("%s", summary_line(metrics))

@@ -16,7 +16,6 @@ engine/sweep_results.py finds the job directories and reads them into
 from __future__ import annotations
 
 import csv
-import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +24,6 @@ import numpy as np
 from anomalyzoo.atomic import atomic_file, atomic_write_text
 from anomalyzoo.report.files import write_csv, write_json
 
-FAILED = "failed.json"
 # Both seeds repeat a cell rather than define one: training (init, batches) and the synthetic data.
 SEEDS = ("seed", "data.synthetic.seed")
 HEADLINE = ("auroc", "aupr", "precision", "recall", "f1")
@@ -33,14 +31,6 @@ COST = ("parameters", "train_time_s", "infer_fps")
 # Overrides that say how a run was made, not which cell it belongs to.
 NOT_A_CELL = ("from_run", "task")
 SEPARATION = "auroc"  # the metric whose intervals decide which cells a sweep can tell apart
-
-
-def write_failure(run_dir: Path, exc: BaseException) -> Path:
-    """Record a failed run so the sweep table shows it with its error."""
-    return write_json(Path(run_dir) / FAILED, {
-        "error": f"{type(exc).__name__}: {exc}",
-        "traceback": "".join(traceback.format_exception(exc)),
-    })
 
 
 @dataclass

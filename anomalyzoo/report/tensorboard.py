@@ -37,15 +37,8 @@ def log_grids(writer, predict, frames: FrameSet, step: int = 0) -> None:
         writer.add_image(f"reconstruction/{tag}", reconstruction_grid(predict, frames, idx), step)
 
 
-def log_hparams(logger, params: dict, metrics: dict) -> None:
-    """The run's parameters with its final metrics, in TensorBoard's HPARAMS tab.
-
-    ``logger`` is the run's Lightning ``TensorBoardLogger``, which flattens and stringifies
-    the parameters itself. Until engine/tasks.py passes the logger, its SummaryWriter
-    (``logger.experiment``) is taken too, through torch's own ``add_hparams``."""
+def log_hparams(logger: TensorBoardLogger, params: dict, metrics: dict) -> None:
+    """The run's parameters with its final metrics, in TensorBoard's HPARAMS tab
+    (the Lightning logger flattens and stringifies the parameters itself)."""
     finals = {f"hparam/{k}": float(metrics[k]) for k in HEADLINE if metrics.get(k) is not None}
-    if isinstance(logger, TensorBoardLogger):
-        logger.log_hyperparams(params, finals)
-    else:
-        logger.add_hparams({k: v if isinstance(v, (int, float, str, bool)) else str(v)
-                            for k, v in params.items()}, finals, run_name=".")
+    logger.log_hyperparams(params, finals)

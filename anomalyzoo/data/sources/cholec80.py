@@ -10,8 +10,6 @@ from __future__ import annotations
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 from anomalyzoo.data import annotations, video
 from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, declared_splits,
                                           list_videos, read_anomalies_if_present)
@@ -21,14 +19,8 @@ from anomalyzoo.registry import DATASETS
 
 @DATASETS.register("cholec80")
 class Cholec80(VideoSource):
-    """After ``load()``, ``phases`` (phase name per native frame) and ``tools``
-    (``(frame, presence[K, 7])``) hold each used video's surgical labels, already
-    truncated to the video; FrameSet itself carries only the anomaly labels."""
-
-    def __init__(self, cfg):
-        super().__init__(cfg)
-        self.phases: dict[str, np.ndarray] = {}
-        self.tools: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    """Only the anomaly labels reach FrameSet; the phase and tool files are parsed to
+    report a malformed one (file and line) before any decoding, then dropped."""
 
     def plan(self) -> VideoPlan:
         root = resolve_root(self.cfg, "cholec80")
@@ -48,19 +40,17 @@ class Cholec80(VideoSource):
         return VideoPlan(infos, splits, spans, lengths)
 
     def _read_surgical_labels(self, root: Path, video_id: str, frame_count: int) -> int:
-        """Parse phase/tool files; returns the usable length (shorter of labels and video)."""
+        """Validate the phase/tool files; returns the usable length (shorter of labels and video)."""
         length = frame_count
         phase_path = root / "phase_annotations" / f"{video_id}-phase.txt"
         if phase_path.is_file():
             phases = annotations.read_phases(phase_path)
             length = annotations.truncate_to_video(len(phases), frame_count, phase_path)
-            self.phases[video_id] = phases[:length]
         tool_path = root / "tool_annotations" / f"{video_id}-tool.txt"
         if tool_path.is_file():
-            frames, presence = annotations.read_tools(tool_path)
-            inside = frames < length
-            if not inside.all():
-                warnings.warn(f"{tool_path}: dropped {int((~inside).sum())} tool rows past "
-                              f"the video's last frame {length - 1}", stacklevel=2)
-            self.tools[video_id] = (frames[inside], presence[inside])
+            frames, _ = annotations.read_tools(tool_path)
+            past = int((frames >= length).sum())
+            if past:
+                warnings.warn(f"{tool_path}: {past} tool rows past the video's last frame "
+                              f"{length - 1} are ignored", stacklevel=2)
         return length
