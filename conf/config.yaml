@@ -23,6 +23,10 @@ run_dir: ${hydra:runtime.output_dir}
 resume: false      # task=fit: continue an interrupted run from run_dir's checkpoints/last.ckpt
                    # (without it, a run_dir that already holds checkpoints is refused)
 
+bootstrap:          # 95 % intervals on every metric, from resampling whole test videos (anomalyzoo/report/bootstrap.py)
+  resamples: 1000   # 0 = no intervals
+  seed: 0
+  level: 0.95
 checkpoint:
   # The paper keeps "the epoch delivering the lowest reconstruction error on
   # average over the training samples"; val/error_mean uses calibration normals instead.

@@ -75,6 +75,17 @@ def test_reevaluation_needs_no_retraining(fitted, tmp_path):
     assert (tmp_path / "metrics.json").is_file() and (tmp_path / "report.md").is_file()
 
 
+def test_reevaluation_takes_this_commands_event_and_bootstrap_settings(fitted, tmp_path):
+    metrics, run_dir, _ = fitted
+    cfg = compose_cfg(["task=test", f"from_run={run_dir}", "stream.open_frames=1000",
+                       "bootstrap.resamples=50", "bootstrap.seed=3", f"run_dir={tmp_path}"])
+    again = run(cfg)
+    assert again["events"]["open_frames"] == 1000 != metrics["events"]["open_frames"]
+    assert again["events"]["alarms"] == 0  # no test video has 1000 consecutive anomalous frames
+    assert again["bootstrap"]["resamples"] == 50 and again["bootstrap"]["seed"] == 3
+    assert again["auroc"] == pytest.approx(metrics["auroc"])  # same errors, same threshold
+
+
 def test_reevaluation_with_a_new_score_setting_recomputes_from_checkpoint(fitted, tmp_path):
     _, run_dir, _ = fitted
     cfg = compose_cfg(["task=test", f"from_run={run_dir}", "score=patch_max", "score.patch=4",

@@ -173,7 +173,10 @@ def test(cfg: DictConfig) -> dict:
     run_cfg = source.config()
     store = source.errors()
     eval_cfg = run_cfg.copy()
-    eval_cfg.score, eval_cfg.threshold = cfg.score, cfg.threshold  # replace, never merge
+    # this command's evaluation settings replace (never merge with) the run's: score,
+    # threshold, the event hysteresis and the bootstrap
+    eval_cfg.score, eval_cfg.threshold, eval_cfg.stream = cfg.score, cfg.threshold, cfg.stream
+    eval_cfg.bootstrap = cfg.bootstrap
     key = score_key(eval_cfg.score)
     out = RunDir.create(cfg)
     if not store.has("test", key):
