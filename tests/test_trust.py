@@ -93,7 +93,7 @@ def test_invalid_export_json_is_one_line(exported, tmp_path):
 
     shared = Path(shutil.copytree(exported, tmp_path / "export"))
     (shared / "export.json").write_text("{not json")
-    with pytest.raises(AnomalyzooError, match="export.json: invalid JSON"):
+    with pytest.raises(AnomalyzooError, match="export.json: corrupt export.json"):
         load_deployed(shared)
 
 

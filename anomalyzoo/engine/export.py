@@ -16,7 +16,6 @@ labels as from the checkpoint: the threshold travels with the model.
 """
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass, replace
@@ -35,7 +34,7 @@ from anomalyzoo.engine.infer_paths import (ONNX_INPUT, ONNX_OUTPUT, Artifacts, P
 from anomalyzoo.engine.rundir import RunDir, require_from_run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS, load_all
-from anomalyzoo.report.files import write_json
+from anomalyzoo.report.files import read_json_object, write_json
 from anomalyzoo.scores import build_score
 from anomalyzoo.thresholds import ThresholdPolicy, policy_from_state
 
@@ -176,12 +175,7 @@ def _meta_field(meta: dict, meta_path: Path, key: str, kind: type):
 def read_export_meta(export_dir: Path) -> dict:
     """export.json, validated: version, fields, file names confined to the directory."""
     meta_path = export_dir / EXPORT_META
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise AnomalyzooError(f"invalid JSON: {exc}", path=meta_path) from None
-    if not isinstance(meta, dict):
-        raise AnomalyzooError("export.json is not a JSON object", path=meta_path)
+    meta = read_json_object(meta_path)
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
         raise AnomalyzooError(f"format_version {version!r} is not supported (this anomalyzoo "

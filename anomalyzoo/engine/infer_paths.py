@@ -218,20 +218,22 @@ def _ort_predictor(model_file: Path, threads: int | None) -> Predictor:
     return predict
 
 
+def _made_once(given: Path | None, scratch: Path, make: Callable[[Path], Path]) -> Path:
+    """The export's file when it has one, else ``scratch``, made on first use and then reused."""
+    if given is not None:
+        return given
+    return scratch if scratch.is_file() else make(scratch)
+
+
 def _fp32_onnx(art: Artifacts) -> Path:
-    """The fp32 ONNX file: the export's, or one exported into scratch space on first use."""
-    if art.onnx_file is not None:
-        return art.onnx_file
-    path = art.scratch("model.onnx")
-    return path if path.is_file() else export_onnx(art.network(), art.image_size, path)
+    return _made_once(art.onnx_file, art.scratch("model.onnx"),
+                      lambda path: export_onnx(art.network(), art.image_size, path))
 
 
 def int8_model(art: Artifacts) -> Path:
-    """The static int8 ONNX file: the export's, or one quantized into scratch on first use."""
-    if art.int8_file is not None:
-        return art.int8_file
-    path = art.scratch("model_int8.onnx")
-    return path if path.is_file() else quantize_int8(_fp32_onnx(art), art.calib_images, path)
+    """The static int8 ONNX file: the export's, or one quantized on the calibration frames."""
+    return _made_once(art.int8_file, art.scratch("model_int8.onnx"),
+                      lambda path: quantize_int8(_fp32_onnx(art), art.calib_images, path))
 
 
 @INFER_PATHS.register("onnx")

@@ -15,7 +15,6 @@ that run in ``from_run``, which holds the network (``trained_from``).
 """
 from __future__ import annotations
 
-import json
 import logging
 import pickle
 import traceback
@@ -31,7 +30,7 @@ from anomalyzoo.engine.build import build_system
 from anomalyzoo.engine.errors_store import FILENAME as ERRORS
 from anomalyzoo.engine.errors_store import ErrorStore
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.files import write_json
+from anomalyzoo.report.files import read_json_object, write_json
 
 log = logging.getLogger(__name__)
 
@@ -127,13 +126,7 @@ class RunDir:
         path = self.metrics_path
         if not path.is_file():
             raise AnomalyzooError(f"run has no {METRICS} (did its test stage finish?)", path=path)
-        try:
-            metrics = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise AnomalyzooError(f"corrupt {METRICS}: {exc}", path=path) from None
-        if not isinstance(metrics, dict):
-            raise AnomalyzooError(f"{METRICS} is not a JSON object", path=path)
-        return metrics
+        return read_json_object(path)
 
     def write_metrics(self, metrics: dict) -> Path:
         return write_json(self.metrics_path, metrics)

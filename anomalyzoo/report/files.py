@@ -1,4 +1,5 @@
-"""Atomic writers for run outputs: a crash never leaves a half-written result."""
+"""Run output files: atomic writers (a crash never leaves a half-written result), and the
+checked JSON reader."""
 from __future__ import annotations
 
 import csv
@@ -23,6 +24,19 @@ def _jsonable(o):
 
 def write_json(path, obj) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=2, default=_jsonable, allow_nan=False) + "\n")
+
+
+def read_json_object(path: Path) -> dict:
+    """A JSON file that must hold an object; a cut, non-UTF-8 or non-object file names itself."""
+    from anomalyzoo.errors import AnomalyzooError
+
+    try:
+        obj = json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise AnomalyzooError(f"corrupt {Path(path).name}: {exc}", path=path) from None
+    if not isinstance(obj, dict):
+        raise AnomalyzooError(f"{Path(path).name} is not a JSON object", path=path)
+    return obj
 
 
 def write_csv(path, header: list[str], rows) -> Path:
