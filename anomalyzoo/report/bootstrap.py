@@ -24,6 +24,7 @@ import numpy as np
 
 from anomalyzoo.errors import AnomalyzooError
 
+# the frame-level metrics every run reports, each with its interval (also the sweep table's)
 CI_METRICS = ("auroc", "aupr", "precision", "recall", "f1")
 FPR_LEVELS = (0.01, 0.05)
 _CHUNK = 250  # resamples evaluated at once: bounds memory at CHUNK x score levels floats

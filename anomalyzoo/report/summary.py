@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from anomalyzoo.atomic import atomic_file, atomic_write_text
+from anomalyzoo.report.bootstrap import CI_METRICS
 from anomalyzoo.report.files import write_csv, write_json
 
 # Both seeds repeat a cell rather than define one: training (init, batches) and the synthetic data.
 SEEDS = ("seed", "data.synthetic.seed")
-HEADLINE = ("auroc", "aupr", "precision", "recall", "f1")
 COST = ("parameters", "train_time_s", "infer_fps")
 # Overrides that say how a run was made, not which cell it belongs to.
 NOT_A_CELL = ("from_run", "task")
@@ -47,7 +47,7 @@ def ci_columns(col: str) -> tuple[str, str] | None:
     f1_ci_lo/smoke (not f1/..., which readers take for another per-type F1),
     tpr@fpr=0.01 -> tpr_ci_lo@fpr=0.01; None for columns without one (cost)."""
     metric, sep, rest = col.partition("/") if "/" in col else col.partition("@")
-    if metric not in (*HEADLINE, "tpr"):
+    if metric not in (*CI_METRICS, "tpr"):
         return None
     return tuple(f"{metric}_ci_{end}{sep}{rest}" for end in ("lo", "hi"))
 
@@ -68,7 +68,7 @@ def run_values(metrics: dict) -> dict[str, float | None]:
         values[col] = value
         values.update(zip(ci_columns(col), _interval(interval)))
 
-    for m in HEADLINE:
+    for m in CI_METRICS:
         put(m, metrics.get(m), metrics.get(f"{m}_ci"))
     tpr_ci = metrics.get("tpr_at_fpr_ci") or {}
     for fpr, tpr in sorted((metrics.get("tpr_at_fpr") or {}).items(), key=lambda kv: float(kv[0])):
@@ -92,7 +92,7 @@ def value_columns(runs: list[Run]) -> list[str]:
     found = {k for r in runs for k in run_values(r.metrics)}
     tprs = sorted((k for k in found if k.startswith("tpr@fpr=")), key=lambda k: float(k[8:]))
     types = sorted(k for k in found if k.startswith("f1/"))
-    return [*HEADLINE, *tprs, *types, *COST]
+    return [*CI_METRICS, *tprs, *types, *COST]
 
 
 def run_rows(runs: list[Run]) -> list[dict]:

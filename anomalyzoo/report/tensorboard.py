@@ -7,7 +7,7 @@ import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 
 from anomalyzoo.data.frameset import NORMAL, FrameSet
-from anomalyzoo.report.summary import HEADLINE
+from anomalyzoo.report.bootstrap import CI_METRICS
 from anomalyzoo.scores import error_map
 
 
@@ -40,5 +40,5 @@ def log_grids(writer, predict, frames: FrameSet, step: int = 0) -> None:
 def log_hparams(logger: TensorBoardLogger, params: dict, metrics: dict) -> None:
     """The run's parameters with its final metrics, in TensorBoard's HPARAMS tab
     (the Lightning logger flattens and stringifies the parameters itself)."""
-    finals = {f"hparam/{k}": float(metrics[k]) for k in HEADLINE if metrics.get(k) is not None}
+    finals = {f"hparam/{k}": float(metrics[k]) for k in CI_METRICS if metrics.get(k) is not None}
     logger.log_hyperparams(params, finals)
