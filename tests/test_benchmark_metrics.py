@@ -224,7 +224,7 @@ def test_an_errors_file_without_fps_still_evaluates(tmp_path):
                         "test/labels": labels, "test/types": types, "test/videos": np.full(40, "t"),
                         "test/frames": 2 * np.arange(40)})
     assert "fps" not in store.meta("test") and store.score_keys("test") == ["rmse"]
-    cfg = compose_cfg(["threshold=single", "model=tiny_ae", "+bootstrap.resamples=20"])
+    cfg = compose_cfg(["threshold=single", "model=tiny_ae", "bootstrap.resamples=20"])
     m = evaluate(cfg, store, tmp_path)
     assert "assumed" in m["events"]["time_basis"] and m["bootstrap"]["resamples"] == 20
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
