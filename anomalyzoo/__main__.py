@@ -1,8 +1,14 @@
 """``python -m anomalyzoo [overrides]``: a thin Hydra entry that dispatches on ``task``."""
 from __future__ import annotations
 
-import logging
 import os
+
+# Before anything imports torch: libgomp reads these when it loads. Idle OpenMP threads
+# sleep instead of spinning, so on a shared machine (or beside the stream's decode thread)
+# they do not burn the cores other work needs; a user's own setting wins (docs/benchmarks.md).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import logging
 import sys
 from pathlib import Path
 

@@ -17,6 +17,7 @@ bf16 runs only at batch 1 without native bf16 (a 64-frame batch would take minut
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
@@ -95,6 +96,82 @@ def stream_fps(model: DeployedModel | None, predict, video: Path) -> float:
     return scored / (time.perf_counter() - start)
 
 
+def realtime_latencies(model: DeployedModel, predict, video: Path, fps: float = 25.0):
+    """Per-frame latency (decoded -> scored, ms) of a realtime replay at ``fps``, batch 1, as the
+    stream task measures it; -> (latencies, frames dropped)."""
+    reader = FrameReader(video, SIZE, stride=1, realtime=True, queue_size=8, pace_fps=fps)
+    latencies = []
+    reader.start()
+    for batch in reader.batches(1):
+        if isinstance(batch, End):
+            break
+        model.errors(predict, np.stack([f.image for f in batch]))
+        done = time.perf_counter()
+        latencies += [(done - f.captured) * 1e3 for f in batch]
+    return latencies, reader.dropped
+
+
+def bench_model(net, work: Path, video: Path, threads: int | None) -> DeployedModel:
+    """Random-weight resae as a deployed model (score rmse, a dual band), int8 calibrated on
+    the clip's first frames."""
+    calib = np.stack([f.image for f in _first_frames(video, 64)])
+    return DeployedModel("resae", SIZE, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
+                         Artifacts(net, SIZE, calib_images=calib, threads=threads, workdir=work),
+                         origin=work, weights_from=work, precision="32-true")
+
+
+# (label, OMP_WAIT_POLICY or None for libgomp's default, intra-op threads: all cores or cores - 1)
+LATENCY_CONFIGS = [("default wait, all cores", None, "all"),
+                   ("PASSIVE, all cores", "PASSIVE", "all"),
+                   ("PASSIVE, cores − 1 (stream default)", "PASSIVE", "budget")]
+
+
+def latency_child(path: str, threads: int, frames: int) -> None:
+    """One realtime replay in this (fresh) process; prints its latency percentiles as JSON."""
+    work = Path(tempfile.mkdtemp(prefix="anomalyzoo-bench-"))
+    video = work / "clip_854x480.mp4"
+    write_test_video(video, frames)
+    model = bench_model(paper_network(), work, video, threads)
+    _, predict = build_predictor(path, model.artifacts)
+    for _ in range(3):  # compile / allocate before the clock
+        model.errors(predict, np.zeros((1, SIZE, SIZE, 3), np.uint8))
+    lat, dropped = realtime_latencies(model, predict, video)
+    print(json.dumps({"n": len(lat), "dropped": dropped, "threads": torch.get_num_threads(),
+                      **{f"p{q}": float(np.percentile(lat, q)) for q in (50, 90, 99)}}))
+
+
+def latency_table(paths: list[str], frames: int) -> None:
+    """Realtime (25 fps, batch 1) latency per path and thread/wait setting, each in a fresh
+    process (libgomp reads OMP_WAIT_POLICY when it loads), alone and beside one busy process."""
+    from anomalyzoo.engine.hardware import cores
+
+    print(f"\nRealtime latency, 854×480 at 25 fps, batch 1, {frames} frames; one busy process = "
+          f"`python -c 'while True: pass'` on the same {cores()} cores. Load average before: "
+          f"{', '.join(f'{v:.1f}' for v in os.getloadavg())}\n")
+    print("| path | threads / OpenMP wait | load | p50 ms | p90 ms | p99 ms | dropped |")
+    print("|---|---|---|---|---|---|---|")
+    for path in paths:
+        for busy in (False, True):
+            for label, policy, threads in LATENCY_CONFIGS:
+                env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+                if policy:
+                    env["OMP_WAIT_POLICY"] = policy
+                n = cores() if threads == "all" else max(1, cores() - 1)
+                load = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
+                try:
+                    out = subprocess.run([sys.executable, __file__, "--latency-child", path,
+                                          "--threads", str(n), "--video-frames", str(frames)],
+                                         env=env, capture_output=True, text=True, check=True).stdout
+                finally:
+                    if load is not None:
+                        load.kill()
+                        load.wait()
+                r = json.loads(out.strip().splitlines()[-1])
+                print(f"| {path} | {r['threads']} / {label} | {'1 busy process' if busy else 'none'} "
+                      f"| {r['p50']:.1f} | {r['p90']:.1f} | {r['p99']:.1f} | {r['dropped']} |", flush=True)
+    print(f"\nLoad average after: {', '.join(f'{v:.1f}' for v in os.getloadavg())}")
+
+
 def cpu_name() -> str:
     try:
         out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
@@ -110,7 +187,15 @@ def main() -> None:
     ap.add_argument("--budget-s", type=float, default=8.0, help="timing budget per measurement")
     ap.add_argument("--video-frames", type=int, default=150)
     ap.add_argument("--paths", default=None, help="comma-separated subset of paths")
+    ap.add_argument("--latency", action="store_true",
+                    help="only the realtime latency table (fresh process per setting, ±1 busy process)")
+    ap.add_argument("--latency-child", metavar="PATH", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.latency_child:
+        return latency_child(args.latency_child, args.threads, args.video_frames)
+    if args.latency:
+        return latency_table(args.paths.split(",") if args.paths else ["eager", "bf16", "onnx"],
+                             args.video_frames)
     if args.threads:
         torch.set_num_threads(args.threads)
     threads = torch.get_num_threads()

@@ -282,3 +282,47 @@ def test_dashboard_without_its_extra_names_the_extra(trained_run, tiny_saras, tm
     monkeypatch.setattr(builtins, "__import__", no_dashboard)
     with pytest.raises(AnomalyzooError, match=r"stream.dashboard.*anomalyzoo\[dashboard\]"):
         stream_run(trained_run, tiny_saras / "test" / "test_2.mp4", tmp_path, "stream.dashboard=true")
+
+
+def test_the_stream_leaves_the_decode_thread_a_core_unless_threads_is_set(monkeypatch):
+    from anomalyzoo.engine import hardware
+
+    monkeypatch.setattr(hardware, "cores", lambda: 8)
+    assert hardware.stream_threads(None) == 7 and hardware.stream_threads(3) == 3
+    monkeypatch.setattr(hardware, "cores", lambda: 1)
+    assert hardware.stream_threads(None) == 1
+
+
+def test_batch_size_auto_is_1_in_realtime_and_a_micro_batch_offline():
+    assert engine_stream._batch_size("auto", "realtime") == 1
+    assert engine_stream._batch_size("auto", "offline") == engine_stream.OFFLINE_BATCH > 1
+    assert engine_stream._batch_size(4, "realtime") == 4
+    with pytest.raises(AnomalyzooError, match="stream.batch_size"):
+        engine_stream._batch_size(0, "offline")
+
+
+def test_offline_micro_batches_give_the_frames_labels_and_events_of_batch_1(trained_run, tiny_saras,
+                                                                           tmp_path, monkeypatch):
+    import time
+
+    video = tiny_saras / "test" / "test_2.mp4"
+    hysteresis = ("stream.open_frames=1", "stream.close_frames=1")
+    single = stream_run(trained_run, video, tmp_path / "b1", "stream.batch_size=1", *hysteresis)
+    build = engine_stream._predictor
+
+    def slow_predictor(cfg, model, batch_size):  # a model slower than the decoder: batches fill
+        name, predict = build(cfg, model, batch_size)
+        return name, lambda x: (time.sleep(0.05), predict(x))[1]
+
+    monkeypatch.setattr(engine_stream, "_predictor", slow_predictor)
+    batched = stream_run(trained_run, video, tmp_path / "b16", "stream.batch_size=auto", *hysteresis)
+    assert batched["batch_size"] == engine_stream.OFFLINE_BATCH and batched["mean_batch"] > 1.5
+    assert single["mean_batch"] == 1 and batched["frames_scored"] == single["frames_scored"]
+    rows1, rows16 = read_jsonl(tmp_path / "b1" / "stream.jsonl"), read_jsonl(tmp_path / "b16" / "stream.jsonl")
+    drop = ("latency_ms", "error", "score")
+    assert [{k: v for k, v in r.items() if k not in drop} for r in rows16] == \
+           [{k: v for k, v in r.items() if k not in drop} for r in rows1]
+    for a, b in zip(rows1, rows16):  # fp32 kernels of another batch size: last-bit differences
+        assert b["error"] == pytest.approx(a["error"], rel=1e-5, abs=1e-6)
+    assert (tmp_path / "b16" / "events.csv").read_text() == (tmp_path / "b1" / "events.csv").read_text()
+    assert single["events"] == batched["events"] > 0

@@ -51,3 +51,20 @@ def resolve_channels_last(setting, precision: str) -> bool:
     if setting == "auto":
         return precision.startswith("bf16") or torch.cuda.is_available()
     return bool(setting)
+
+
+def cores() -> int:
+    """CPU cores this process may run on (its affinity mask, e.g. a container's cpuset)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
+def stream_threads(setting) -> int:
+    """Intra-op threads of the stream's inference path: the ``threads`` setting when given,
+    else every core but the one the decode thread keeps (at least 1). More threads than
+    that make OpenMP workers and the decoder take turns on a core: the latency tail."""
+    if setting:
+        return int(setting)
+    return max(1, cores() - 1)

@@ -23,6 +23,7 @@ import torch
 from omegaconf import DictConfig
 
 from anomalyzoo.engine.export import load_deployed
+from anomalyzoo.engine.hardware import stream_threads
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.engine.infer_paths import build_predictor, resolve_path
 from anomalyzoo.engine.rundir import require_from_run
@@ -74,11 +75,28 @@ def _detector(sc: DictConfig, policy) -> Detector:
                     EventTracker(int(sc.open_frames), int(sc.close_frames)))
 
 
+OFFLINE_BATCH = 16  # batch 16 reaches most of batch 64's per-frame speed (docs/benchmarks.md)
+
+
+def _batch_size(setting, mode: str) -> int:
+    """``auto``: 1 in realtime (a batch would add latency), OFFLINE_BATCH offline. A batch takes
+    the frames already decoded and never waits for more, so it fills only when the model lags."""
+    if setting is None or str(setting) == "auto":
+        return 1 if mode == "realtime" else OFFLINE_BATCH
+    try:
+        value = int(setting)
+    except (TypeError, ValueError):
+        value = 0
+    if value < 1:
+        raise AnomalyzooError(f"must be auto or an integer >= 1, got {setting!r}", key="stream.batch_size")
+    return value
+
+
 def _predictor(cfg: DictConfig, model, batch_size: int):
     """The inference path, warmed up (compile, ORT allocation) before the clock starts."""
     path_name = resolve_path(str(cfg.infer.path), model.precision)
-    # one `threads` setting for torch and ONNX Runtime
-    art = replace(model.artifacts_for(path_name), threads=cfg.get("threads"))
+    # one `threads` setting for torch and ONNX Runtime; unset, the decode thread keeps a core
+    art = replace(model.artifacts_for(path_name), threads=stream_threads(cfg.get("threads")))
     path_name, predict = build_predictor(path_name, art)
     for n in sorted({1, batch_size}):
         predict(to_input(np.zeros((n, model.image_size, model.image_size, 3), np.uint8)))
@@ -91,6 +109,7 @@ class _Tally:
 
     scored: int = 0
     anomalous: int = 0
+    batches: int = 0
     latencies: list = field(default_factory=list)
 
 
@@ -140,6 +159,7 @@ def _score_stream(reader, model, predict, detector: Detector, writer: StreamWrit
             else:
                 observer.frame(step, latency, None, None)
         tally.scored += len(batch)
+        tally.batches += 1
         writer.flush()
         elapsed = time.perf_counter() - t0
         fps = tally.scored / max(elapsed, 1e-9)
@@ -161,10 +181,12 @@ def stream(cfg: DictConfig) -> dict:
     model = load_deployed(from_run)
     detector = _detector(sc, model.policy)
     stride = int(sc.stride) if sc.stride is not None else model.stride
-    # open the source first: a missing camera or file fails before any model export or warm-up
+    batch_size = _batch_size(sc.batch_size, mode)
+    # open the source first: a missing camera or file fails before any model export or warm-up;
+    # offline, the queue holds a full batch or two, so the model can take whole batches
+    queue_size = int(sc.queue_size) if mode == "realtime" else max(int(sc.queue_size), 2 * batch_size)
     reader = FrameReader(cfg.source, model.image_size, stride=stride, realtime=mode == "realtime",
-                         queue_size=int(sc.queue_size), pace_fps=sc.pace_fps)
-    batch_size = max(1, int(sc.batch_size))
+                         queue_size=queue_size, pace_fps=sc.pace_fps)
     path_name, predict = _predictor(cfg, model, batch_size)
 
     out = Path(cfg.run_dir)
@@ -196,11 +218,14 @@ def stream(cfg: DictConfig) -> dict:
     summary = {
         "source": reader.name, "mode": mode, "infer_path": path_name, "model": model.model_name,
         "from": str(model.origin), "stride": stride, "batch_size": batch_size,
+        "mean_batch": tally.scored / max(tally.batches, 1), "threads": torch.get_num_threads(),
         "smoothing": str(sc.smoothing), "frames_read": reader.read, "frames_scored": tally.scored,
         "frames_dropped": reader.dropped, "anomalous_frames": tally.anomalous,
         "events": detector.events, "wall_s": wall, "fps": tally.scored / max(wall, 1e-9),
         "latency_ms_p50": float(np.median(lat)) if lat else None,
+        "latency_ms_p90": float(np.percentile(lat, 90)) if lat else None,
         "latency_ms_p95": float(np.percentile(lat, 95)) if lat else None,
+        "latency_ms_p99": float(np.percentile(lat, 99)) if lat else None,
         "completed": error is None, "error": None if error is None else str(error),
     }
     write_json(out / SUMMARY_FILE, summary)
