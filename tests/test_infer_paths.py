@@ -18,6 +18,9 @@ from anomalyzoo.errors import AnomalyzooError
 SLOW = pytest.mark.skipif(not os.environ.get("ANOMALYZOO_SLOW_TESTS"),
                           reason="torch.compile takes ~1 min on a 2-core CPU; ANOMALYZOO_SLOW_TESTS=1 runs it")
 
+NATIVE_BF16 = pytest.mark.skipif(not cpu_has_bf16(), reason="no native bf16 (AVX512-BF16/AMX) on "
+                                                           "this CPU: emulated, ~400x slower")
+
 
 @pytest.fixture(scope="module")
 def test_frames(trained_run):
@@ -33,10 +36,11 @@ def auroc(model, path, frames, labels):
 
 @pytest.mark.parametrize("path", [
     "channels_last", "fused", "onnx", "int8",
-    pytest.param("bf16", marks=pytest.mark.skipif(
-        not cpu_has_bf16(), reason="no native bf16 (AVX512-BF16/AMX) on this CPU: emulated, ~400x slower")),
+    pytest.param("bf16", marks=NATIVE_BF16),
+    pytest.param("bf16_weights", marks=NATIVE_BF16),
     pytest.param("cuda_fp16", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no GPU")),
     pytest.param("compile", marks=SLOW),
+    pytest.param("compile_bf16", marks=[SLOW, NATIVE_BF16]),
 ])
 def test_path_auroc_matches_eager(exported, test_frames, path):
     model = load_deployed(exported)  # the export carries the int8 model quantized on calib frames
@@ -110,3 +114,13 @@ def test_native_bf16_can_be_forced_either_way(monkeypatch):
     assert not cpu_has_bf16() and resolve_precision("auto", "cpu") == "32-true"
     monkeypatch.setenv("ANOMALYZOO_NATIVE_BF16", "1")
     assert cpu_has_bf16() and resolve_precision("auto", "cpu") == "bf16-mixed"
+
+
+@pytest.mark.parametrize("path", ["bf16", "bf16_weights"])
+def test_bf16_paths_forced_without_native_bf16_warn(trained_run, monkeypatch, caplog, path):
+    monkeypatch.setenv("ANOMALYZOO_NATIVE_BF16", "0")
+    model = load_deployed(trained_run)
+    frames = np.zeros((2, model.image_size, model.image_size, 3), np.uint8)
+    errors = model.errors(build_predictor(path, model.artifacts)[1], frames)
+    assert errors.dtype == np.float64 and errors.shape == (2,)
+    assert f"infer.path={path} on a CPU without native bf16" in caplog.text

@@ -326,3 +326,18 @@ def test_offline_micro_batches_give_the_frames_labels_and_events_of_batch_1(trai
         assert b["error"] == pytest.approx(a["error"], rel=1e-5, abs=1e-6)
     assert (tmp_path / "b16" / "events.csv").read_text() == (tmp_path / "b1" / "events.csv").read_text()
     assert single["events"] == batched["events"] > 0
+
+
+@pytest.mark.parametrize("path", ["bf16_weights", pytest.param("compile_bf16", marks=pytest.mark.skipif(
+    not __import__("os").environ.get("ANOMALYZOO_SLOW_TESTS"), reason="torch.compile: ANOMALYZOO_SLOW_TESTS=1"))])
+def test_pure_bf16_paths_give_the_labels_of_a_bf16_test_stage(run_at_precision, tiny_saras, tmp_path, path):
+    """bf16 weights (not autocast) on a bf16 run: within the bf16 tolerance of its test stage
+    (tiny, so it runs on CPUs that emulate bf16 too)."""
+    if run_precision(run_at_precision) != "bf16-mixed":
+        pytest.skip("a pure-bf16 stream against a bf16 test stage")
+    summary = stream_run(run_at_precision, tiny_saras / "test" / "test_1.mp4", tmp_path,
+                         "stream.smoothing=none", f"infer.path={path}")
+    threshold = json.loads((run_at_precision / "metrics.json").read_text())["threshold"]
+    assert summary["infer_path"] == path
+    assert_stream_matches_stage(read_jsonl(tmp_path / "stream.jsonl"),
+                                stage_rows(run_at_precision, "test_1"), BF16_REL_TOLERANCE, threshold)

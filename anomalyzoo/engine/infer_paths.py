@@ -10,6 +10,7 @@ installed (fp32 like eager, measured fastest on AVX2 CPUs: benchmarks/NOTES.md).
 from __future__ import annotations
 
 import contextlib
+import copy
 import functools
 import importlib.util
 import logging
@@ -123,10 +124,44 @@ def fused(art: Artifacts) -> Predictor:
 @INFER_PATHS.register("bf16")
 def bf16(art: Artifacts) -> Predictor:
     """NHWC + bf16 autocast: a win only with AMX / AVX512-BF16."""
-    if not cpu_has_bf16():
-        log.warning("infer.path=bf16 on a CPU without native bf16: it is emulated and "
-                    "much slower than fp32 here (infer.path=auto avoids it)")
+    _warn_emulated_bf16("bf16")
     return _torch_predictor(art.network(), True, lambda: torch.autocast("cpu", dtype=torch.bfloat16))
+
+
+def _warn_emulated_bf16(path: str) -> None:
+    if not cpu_has_bf16():
+        log.warning("infer.path=%s on a CPU without native bf16: it is emulated and much "
+                    "slower than fp32 here (infer.path=auto avoids it)", path)
+
+
+def _bf16_network(art: Artifacts) -> nn.Module:
+    """A copy of the network with bf16 weights in NHWC (the shared fp32 one stays as it is)."""
+    return copy.deepcopy(art.network()).to(dtype=torch.bfloat16, memory_format=torch.channels_last)
+
+
+def _bf16_predictor(net: nn.Module) -> Predictor:
+    device = next(net.parameters()).device
+
+    @torch.inference_mode()
+    def predict(x: torch.Tensor) -> torch.Tensor:
+        x = x.to(device, torch.bfloat16).contiguous(memory_format=torch.channels_last)
+        return net(x).float().cpu()
+
+    return predict
+
+
+@INFER_PATHS.register("bf16_weights")
+def bf16_weights(art: Artifacts) -> Predictor:
+    """bf16 weights and activations throughout, NHWC (no autocast casts per op): AMX only."""
+    _warn_emulated_bf16("bf16_weights")
+    return _bf16_predictor(_bf16_network(art))
+
+
+@INFER_PATHS.register("compile_bf16")
+def compile_bf16(art: Artifacts) -> Predictor:
+    """torch.compile (Inductor) of bf16_weights: fused bf16 kernels around oneDNN's AMX convs."""
+    _warn_emulated_bf16("compile_bf16")
+    return _bf16_predictor(torch.compile(_bf16_network(art)))
 
 
 @INFER_PATHS.register("compile")
