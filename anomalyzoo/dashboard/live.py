@@ -1,0 +1,220 @@
+"""``stream.dashboard=true``: the live page, fed by the stream's observer calls.
+
+The stream thread only appends references to a deque (an atomic, lock-free append
+under the GIL): no encoding, no I/O, no waiting on a browser. The server's event loop
+drains that deque every tick into the page's state (``LiveBoard``) and encodes at most
+one thumbnail per tick. Thumbnails are asked for at most ``THUMBS_PER_S`` times a
+second, plus every new peak of an anomalous run, so that a clicked event can show its
+peak frame's input and reconstruction.
+"""
+from __future__ import annotations
+
+import base64
+import time
+from collections import OrderedDict, deque
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from anomalyzoo.dashboard.server import Server, jsonable
+from anomalyzoo.stream.detector import Step
+from anomalyzoo.stream.events import EVENT_FIELDS, Event
+from anomalyzoo.stream.observer import StreamObserver
+
+THUMBS_PER_S = 5.0
+MAX_POINTS = 200_000      # points kept for the page (a camera runs for hours): ~8 h at 5 fps
+MAX_EVENT_IMAGES = 500    # events whose peak frames stay clickable
+HEAT_GAIN = 4.0           # heat map colour scale: full red at |input - recon| = 64/255
+POINT_FIELDS = ("frame", "time", "error", "score", "smoothed", "label", "event", "latency_ms")
+
+
+def heat_map(image: np.ndarray, recon: np.ndarray) -> np.ndarray:
+    """Per-pixel |input - recon| (mean over channels) as a JET colour map, RGB uint8."""
+    diff = np.abs(image.astype(np.int16) - recon.astype(np.int16)).mean(axis=2)
+    grey = np.clip(diff * HEAT_GAIN, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(cv2.applyColorMap(grey, cv2.COLORMAP_JET), cv2.COLOR_BGR2RGB)
+
+
+def jpeg(rgb: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, 90])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def triptych(image: np.ndarray, recon: np.ndarray) -> dict[str, bytes]:
+    return {"input": jpeg(image), "recon": jpeg(recon), "heat": jpeg(heat_map(image, recon))}
+
+
+def data_url(body: bytes) -> str:
+    return "data:image/jpeg;base64," + base64.b64encode(body).decode("ascii")
+
+
+def event_row(event: Event) -> dict:
+    row = dict(zip(EVENT_FIELDS, event.row()))
+    row["duration_s"] = round(event.end_time - event.start_time, 4)
+    return row
+
+
+class LiveBoard:
+    """The live page's state. ``inbox`` is filled by the stream thread; the rest runs on the
+    server's loop."""
+
+    def __init__(self):
+        self.inbox: deque = deque()
+        self.points = {f: deque(maxlen=MAX_POINTS) for f in POINT_FIELDS}
+        self.info: dict = {}
+        self.status: dict = {}
+        self.summary: dict | None = None
+        self.events: list[dict] = []
+        self.open: dict | None = None
+        self.run_start: tuple[int, float] | None = None  # first frame of an anomalous run
+        self.thumb: dict | None = None
+        self.candidate: tuple | None = None  # (frame, image, recon) of the current run's peak
+        self.event_images: OrderedDict[int, tuple | dict] = OrderedDict()
+
+    # -- the loop side ----------------------------------------------------------------------
+    def snapshot(self) -> dict:
+        return {"kind": "live", "info": self.info, "status": self.status,
+                "points": {f: list(v) for f, v in self.points.items()},
+                "events": self.events, "open": self.open, "thumb": self.thumb,
+                "summary": self.summary}
+
+    def drain(self) -> list[tuple[str, dict]]:
+        new = {f: [] for f in POINT_FIELDS}
+        out, thumb, status = [], None, None
+        while self.inbox:
+            kind, *item = self.inbox.popleft()
+            if kind == "frame":
+                self._point(item[0], new)
+            elif kind == "thumb":
+                thumb = item
+            elif kind == "peak":
+                self.candidate = tuple(item)
+            elif kind == "event":
+                self._closed(item[0], out, new)
+            elif kind == "status":
+                status = item[0]
+            elif kind == "started":
+                self.info = item[0]
+                out.append(("info", self.info))
+            elif kind == "finished":
+                if new["frame"]:
+                    out.append(("points", {"points": new, "open": self.open}))
+                    new = {f: [] for f in POINT_FIELDS}
+                self.summary = item[0]
+                out.append(("finished", self.summary))
+        if new["frame"]:
+            out.append(("points", {"points": new, "open": self.open}))
+        if thumb is not None:
+            frame, image, recon = thumb
+            self.thumb = {"frame": frame, **{k: data_url(v) for k, v in triptych(image, recon).items()}}
+            out.append(("thumb", self.thumb))
+        if status is not None:
+            self.status = status
+            out.append(("status", status))
+        return out
+
+    def _point(self, values: tuple, new: dict) -> None:
+        for f, v in zip(POINT_FIELDS, values):
+            v = jsonable(v)
+            self.points[f].append(v)
+            new[f].append(v)
+        frame, t, _, score, _, label, event, _ = values
+        if event is None:
+            self.open = None
+            if not label:
+                self.run_start = None
+            elif self.run_start is None:
+                self.run_start = (frame, t)
+            return
+        if self.open is None or self.open["event"] != event:
+            start = self.run_start or (frame, t)
+            self.open = {"event": event, "start_frame": start[0], "start_time": start[1],
+                         "peak_frame": frame, "peak_score": jsonable(score)}
+        self.open.update(end_frame=frame, end_time=t,
+                         duration_s=round(t - self.open["start_time"], 4))
+        if label and score > (self.open["peak_score"] or -np.inf):
+            self.open.update(peak_frame=frame, peak_score=jsonable(score))
+        self.run_start = None
+
+    def _closed(self, event: Event, out: list, new: dict) -> None:
+        if new["frame"]:  # the points before it first, so the page shades what it has drawn
+            out.append(("points", {"points": {f: list(v) for f, v in new.items()}, "open": None}))
+            for v in new.values():
+                v.clear()
+        row = event_row(event)
+        self.events.append(row)
+        if self.candidate is not None and self.candidate[0] == event.peak_frame:
+            self.event_images[event.event] = self.candidate[1:]
+            while len(self.event_images) > MAX_EVENT_IMAGES:
+                self.event_images.popitem(last=False)
+        self.candidate = None
+        if self.open is not None and self.open["event"] == event.event:
+            self.open = None
+        out.append(("event", row))
+
+    def image(self, event: int, kind: str) -> bytes | None:
+        if self.open is not None and event == self.open["event"] and self.candidate is not None:
+            return triptych(*self.candidate[1:])[kind]  # the open event's peak so far
+        stored = self.event_images.get(event)
+        if stored is None:
+            return None
+        if isinstance(stored, tuple):  # encoded when first asked for
+            stored = self.event_images[event] = triptych(*stored)
+        return stored[kind]
+
+
+class LiveDashboard(StreamObserver):
+    """Serves the live page while ``task=stream`` runs (``stream.dashboard=true``)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, run_dir: Path | None = None):
+        self.board = LiveBoard()
+        self.server = Server(self.board, host, port)
+        self.url = self.server.url
+        self.run_dir = run_dir
+        self.inbox = self.board.inbox
+        self.last_thumb = -np.inf
+        self.best = -np.inf          # the current anomalous run's peak score
+        self.want_thumb = self.want_peak = False
+
+    def started(self, info: dict) -> None:
+        self.inbox.append(("started", {**info, "run_dir": str(self.run_dir or "")}))
+        self.server.announce("live dashboard")
+
+    def wants_images(self, step: Step) -> bool:
+        if not step.label and step.event is None:
+            self.best = -np.inf  # a new anomalous run starts its own peak
+        now = time.monotonic()
+        self.want_thumb = now - self.last_thumb >= 1.0 / THUMBS_PER_S
+        # the event's peak is the highest raw score of its anomalous frames (EventTracker)
+        self.want_peak = bool(step.label) and step.score > self.best
+        return self.want_thumb or self.want_peak
+
+    def frame(self, step: Step, latency_ms: float, image, recon) -> None:
+        self.inbox.append(("frame", (step.frame, step.time, step.error, step.score, step.smoothed,
+                                     step.label, step.event, round(latency_ms, 3))))
+        if image is None:
+            return
+        if self.want_thumb:
+            self.last_thumb = time.monotonic()
+            self.inbox.append(("thumb", step.frame, image, recon))
+        if self.want_peak:
+            self.best = step.score
+            self.inbox.append(("peak", step.frame, image, recon))
+
+    def event(self, event: Event) -> None:
+        self.inbox.append(("event", event))
+        self.best = -np.inf
+
+    def status(self, status: dict) -> None:
+        self.inbox.append(("status", dict(status)))
+
+    def finished(self, summary: dict) -> None:
+        """The page keeps what it shows; the server lives until the process ends (or close())."""
+        self.inbox.append(("finished", dict(summary)))
+
+    def close(self) -> None:
+        self.server.close()
