@@ -7,6 +7,8 @@ policy, two-sided ones included. A fitted policy is a plain dict
 """
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from anomalyzoo.errors import AnomalyzooError
@@ -34,6 +36,7 @@ def _percentile(errors: np.ndarray, q: float, key: str) -> float:
 
 class ThresholdPolicy:
     uses_labels = False  # True only for analysis policies fitted on labelled frames
+    sequential = False   # True: a frame's score depends on the earlier frames of its video
 
     def fit(self, calib_errors: np.ndarray, val_errors=None, val_labels=None) -> "ThresholdPolicy":
         raise NotImplementedError
@@ -52,6 +55,26 @@ class ThresholdPolicy:
     def from_state(cls, state: dict) -> "ThresholdPolicy":
         """The fitted policy back from ``state()`` (export, stream); plugins override it."""
         raise NotImplementedError(f"{cls.__name__} cannot be restored from a stored state")
+
+    def scorer(self):
+        """A scorer for one video, fed its errors frame by frame in order: what the stream
+        runs. A sequential policy keeps its per-video state in it."""
+        return lambda error: float(self.score(np.asarray([error], dtype=np.float64))[0])
+
+    def score_videos(self, errors: np.ndarray, videos: np.ndarray,
+                     frames: np.ndarray) -> np.ndarray:
+        """Scores of a whole test set, each video fed to its own scorer in frame order, as
+        the stream would see it; frame-wise policies score all frames at once."""
+        errors = np.asarray(errors, dtype=np.float64)
+        if not self.sequential:
+            return self.score(errors)
+        out = np.empty(len(errors), dtype=np.float64)
+        for v in dict.fromkeys(np.asarray(videos).tolist()):
+            idx = np.flatnonzero(np.asarray(videos) == v)
+            idx = idx[np.argsort(np.asarray(frames)[idx], kind="stable")]
+            score = self.scorer()
+            out[idx] = [score(e) for e in errors[idx]]
+        return out
 
 
 @THRESHOLDS.register("single")
@@ -164,6 +187,106 @@ class PercentileThreshold(DualThreshold):
         policy = PercentileThreshold(high=state["high_percentile"], low=state["low_percentile"])
         policy.high = state["high"]
         policy.low = -np.inf if state["low"] is None else state["low"]
+        return policy
+
+
+@THRESHOLDS.register("adaptive")
+class AdaptiveBand(ThresholdPolicy):
+    """A dual band around each video's own recent normal error (causal, stream-ready).
+
+    Between-patient offsets of the error are what break a fixed band: a new patient's
+    normal error may sit above a band fitted on other patients. Here a frame's error is
+    compared with the median of the last ``window`` frames of the *same* video that were
+    judged normal (the calibration median until ``warmup`` of them exist), in units of the
+    within-video spread of the calibration errors. Frames judged anomalous never enter the
+    history, so a long event does not become its own baseline. The z-band [z_low, z_high]
+    is the calibration percentiles of the same causal z-scores. Only past frames of the
+    video are used: no oracle. It assumes a video starts normal: its first ``warmup``
+    frames enter the history whatever their score, so a stream that starts inside an
+    anomaly takes it for that video's normal until the history rolls over.
+    """
+
+    sequential = True
+
+    def __init__(self, window: int = 50, warmup: int = 10, low_percentile: float | None = 1.0,
+                 high_percentile: float = 99.0):
+        for key, value, lowest in (("threshold.window", window, 1), ("threshold.warmup", warmup, 1)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
+                raise AnomalyzooError(f"must be an integer >= {lowest}, got {value!r}", key=key)
+        if warmup > window:
+            raise AnomalyzooError(f"warmup {warmup} is longer than the window {window}",
+                                  key="threshold.warmup")
+        hi = check_percentile(high_percentile, "threshold.high_percentile")
+        if low_percentile is not None and check_percentile(low_percentile,
+                                                           "threshold.low_percentile") >= hi:
+            raise AnomalyzooError(f"low_percentile {low_percentile:g} is not below "
+                                  f"high_percentile {hi:g}", key="threshold.low_percentile")
+        self.window, self.warmup = window, warmup
+        self.low_percentile, self.high_percentile = low_percentile, high_percentile
+        self.median = self.scale = self.z_low = self.z_high = None
+
+    def fit(self, calib_errors, val_errors=None, val_labels=None, calib_videos=None):
+        e = np.asarray(calib_errors, dtype=np.float64)
+        if len(e) < MIN_CALIBRATION_FRAMES:
+            _percentile(e, self.high_percentile, "threshold.high_percentile")  # names the problem
+        videos = np.zeros(len(e)) if calib_videos is None else np.asarray(calib_videos)
+        self.median = float(np.median(e))
+        # within-video robust spread: MAD around each video's own median, pooled
+        resid = np.concatenate([e[videos == v] - np.median(e[videos == v])
+                                for v in dict.fromkeys(videos.tolist())])
+        self.scale = float(1.4826 * np.median(np.abs(resid))) or float(np.std(e)) or 1e-12
+        self.z_low, self.z_high = -np.inf, np.inf  # every calibration frame enters the history
+        z = np.concatenate([self._z_scores(e[videos == v]) for v in dict.fromkeys(videos.tolist())])
+        self.z_high = float(np.percentile(z, self.high_percentile))
+        self.z_low = (-np.inf if self.low_percentile is None
+                      else float(np.percentile(z, self.low_percentile)))
+        if not self.z_low < self.z_high:
+            raise AnomalyzooError(f"the calibration errors give a zero-width band "
+                                  f"[{self.z_low:g}, {self.z_high:g}]", key="threshold")
+        return self
+
+    def _z_scores(self, errors: np.ndarray) -> np.ndarray:
+        z_of = self._stepper()
+        return np.array([z_of(x)[0] for x in errors])
+
+    def _stepper(self):
+        history: deque[float] = deque(maxlen=self.window)
+        width = (self.z_high - self.z_low) if np.isfinite(self.z_high - self.z_low) else 1.0
+
+        def step(error: float) -> tuple[float, float]:
+            base = float(np.median(history)) if len(history) >= self.warmup else self.median
+            z = (float(error) - base) / self.scale
+            score = max(z - self.z_high, self.z_low - z) / width
+            # the video's first `warmup` frames always build its baseline (a stream starts
+            # on a normal view); later, only frames judged normal extend it
+            if score <= 0 or len(history) < self.warmup:
+                history.append(float(error))
+            return z, score
+
+        return step
+
+    def scorer(self):
+        step = self._stepper()
+        return lambda error: step(error)[1]
+
+    def score(self, errors):
+        """One video's errors in frame order (use ``score_videos`` for a test set)."""
+        score = self.scorer()
+        return np.array([score(e) for e in np.asarray(errors, dtype=np.float64)])
+
+    def state(self):
+        return {"name": "adaptive", "median": self.median, "scale": self.scale,
+                "z_low": None if not np.isfinite(self.z_low) else self.z_low,
+                "z_high": self.z_high, "window": self.window, "warmup": self.warmup,
+                "low_percentile": self.low_percentile, "high_percentile": self.high_percentile}
+
+    @classmethod
+    def from_state(cls, state):
+        policy = AdaptiveBand(int(state["window"]), int(state["warmup"]),
+                              state["low_percentile"], state["high_percentile"])
+        policy.median, policy.scale = float(state["median"]), float(state["scale"])
+        policy.z_high = float(state["z_high"])
+        policy.z_low = -np.inf if state["z_low"] is None else float(state["z_low"])
         return policy
 
 

@@ -341,3 +341,21 @@ def test_pure_bf16_paths_give_the_labels_of_a_bf16_test_stage(run_at_precision, 
     assert summary["infer_path"] == path
     assert_stream_matches_stage(read_jsonl(tmp_path / "stream.jsonl"),
                                 stage_rows(run_at_precision, "test_1"), BF16_REL_TOLERANCE, threshold)
+
+
+def test_an_adaptive_band_streams_the_labels_of_its_test_stage(run_at_precision, tiny_saras, tmp_path):
+    """threshold=adaptive keeps a per-video history: the stream feeds it frame by frame, the
+    test stage each video in frame order; at fp32 both give the same scores and labels."""
+    if run_precision(run_at_precision) != "32-true":
+        pytest.skip("exact sequential parity needs the fp32 stage (a bf16 label flip changes the history)")
+    evaluated = tmp_path / "evaluated"
+    metrics = run(compose_cfg(["task=test", f"from_run={run_at_precision}", "threshold=adaptive",
+                               "threshold.window=8", "threshold.warmup=3", f"run_dir={evaluated}"]))
+    assert metrics["threshold"]["name"] == "adaptive"
+    stream_run(evaluated, tiny_saras / "test" / "test_2.mp4", tmp_path / "stream",
+               "stream.smoothing=none", "infer.path=eager")
+    rows = read_jsonl(tmp_path / "stream" / "stream.jsonl")
+    expected = stage_rows(evaluated, "test_2")
+    assert [r["label"] for r in rows] == [int(e["prediction"]) for e in expected]
+    for r, e in zip(rows, expected):
+        assert r["score"] == pytest.approx(float(e["score"]), abs=1e-4)

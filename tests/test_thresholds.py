@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -63,3 +65,55 @@ def test_state_round_trip_gives_same_labels(policy):
     restored = policy_from_state(policy.state())
     np.testing.assert_array_equal(restored.predict(errors), policy.predict(errors))
     np.testing.assert_allclose(restored.score(errors), policy.score(errors))
+
+
+def _offset_videos(rng, offsets, n=200, noise=1.0):
+    errors = np.concatenate([o + rng.normal(0, noise, n) for o in offsets])
+    videos = np.repeat([f"v{i}" for i in range(len(offsets))], n)
+    return errors, videos
+
+
+def test_adaptive_band_follows_a_new_patients_offset_where_a_fixed_band_alarms():
+    from anomalyzoo.thresholds import AdaptiveBand, DualThreshold
+
+    rng = np.random.default_rng(0)
+    calib, calib_videos = _offset_videos(rng, [10.0, 11.0, 12.0])
+    test = 16.0 + rng.normal(0, 1.0, 300)  # a new patient, 4 points above every calibration one
+    test[200:240] += 8.0                    # a 40-frame event on top of it
+    frames = np.arange(300)
+    fixed = DualThreshold().fit(calib)
+    adaptive = AdaptiveBand(window=50, warmup=10).fit(calib, calib_videos=calib_videos)
+    fixed_alarm = fixed.score(test) > 0
+    adaptive_alarm = adaptive.score_videos(test, np.full(300, "t"), frames) > 0
+    assert fixed_alarm[:200].mean() > 0.9  # the fixed band flags the new patient's normal frames
+    assert adaptive_alarm[20:200].mean() < 0.05  # once the history exists, they are normal
+    assert adaptive_alarm[200:240].mean() > 0.9  # the event is caught, and stays caught:
+    assert adaptive_alarm[230:240].all()         # its frames never enter the history
+
+
+def test_adaptive_band_scores_offline_as_the_stream_does_and_round_trips():
+    from anomalyzoo.thresholds import AdaptiveBand
+
+    rng = np.random.default_rng(1)
+    calib, calib_videos = _offset_videos(rng, [5.0, 7.0])
+    policy = AdaptiveBand(window=20, warmup=5).fit(calib, calib_videos=calib_videos)
+    errors = np.r_[6 + rng.normal(0, 1, 60), 3 + rng.normal(0, 1, 60)]
+    videos, frames = np.repeat(["a", "b"], 60), np.r_[np.arange(60)[::-1], np.arange(60)]
+    offline = policy.score_videos(errors, videos, frames)
+    restored = policy_from_state(json.loads(json.dumps(policy.state())))
+    for v in ("a", "b"):  # each video fresh, in frame order, one frame at a time
+        idx = np.flatnonzero(videos == v)
+        idx = idx[np.argsort(frames[idx])]
+        stream = restored.scorer()
+        np.testing.assert_allclose([stream(e) for e in errors[idx]], offline[idx])
+
+
+@pytest.mark.parametrize("kwargs,key", [({"window": 0}, "threshold.window"),
+                                        ({"window": 5, "warmup": 6}, "threshold.warmup"),
+                                        ({"low_percentile": 99.0}, "threshold.low_percentile"),
+                                        ({"high_percentile": 101}, "threshold.high_percentile")])
+def test_adaptive_band_settings_are_checked_when_built(kwargs, key):
+    from anomalyzoo.thresholds import AdaptiveBand
+
+    with pytest.raises(AnomalyzooError, match=key):
+        AdaptiveBand(**kwargs)

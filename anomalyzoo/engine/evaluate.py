@@ -56,13 +56,16 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
         policy.fit(calib, test_err[val_mask], meta["labels"][val_mask])
         log.warning("threshold=%s USES LABELS of held-out validation video(s) %s: analysis only",
                     cfg.threshold.name, sorted(set(meta["videos"][val_mask].tolist())))
+    elif policy.sequential:  # a per-video baseline: calibrated on each calibration video alone
+        policy.fit(calib, calib_videos=store.meta("calib")["videos"])
     else:
         policy.fit(calib)
     keep = ~val_mask
     err, labels = test_err[keep], meta["labels"][keep]
     types, videos, frames = meta["types"][keep], meta["videos"][keep], meta["frames"][keep]
-    scores = policy.score(err)
-    preds = policy.predict(err)
+    # each video in frame order, as the stream feeds it (matters for sequential policies)
+    scores = policy.score_videos(err, videos, frames)
+    preds = (scores > 0).astype(np.int64)
 
     metrics = detection_metrics(labels, scores, preds, types, videos, bootstrap=bootstrap)
     metrics["events"] = event_metrics(videos, frames, types, labels, preds, scores,

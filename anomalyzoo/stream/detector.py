@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from anomalyzoo.stream.events import Event, EventTracker
 from anomalyzoo.thresholds import ThresholdPolicy
 
@@ -37,9 +35,10 @@ class Step:
 class Detector:
     def __init__(self, policy: ThresholdPolicy, smoother, tracker: EventTracker):
         self.policy, self.smoother, self.tracker = policy, smoother, tracker
+        self.score = policy.scorer()  # one video: a sequential policy keeps its history here
 
     def step(self, frame: int, time: float, error: float) -> Step:
-        score = float(self.policy.score(np.asarray([error], dtype=np.float64))[0])
+        score = float(self.score(error))
         smoothed = float(self.smoother(score))
         label = int(smoothed > 0)
         # the event's peak is the raw score: smoothing decides, it does not rewrite the peak
