@@ -310,9 +310,9 @@ def test_offline_micro_batches_give_the_frames_labels_and_events_of_batch_1(trai
     single = stream_run(trained_run, video, tmp_path / "b1", "stream.batch_size=1", *hysteresis)
     build = engine_stream._predictor
 
-    def slow_predictor(cfg, model, batch_size):  # a model slower than the decoder: batches fill
-        name, predict = build(cfg, model, batch_size)
-        return name, lambda x: (time.sleep(0.05), predict(x))[1]
+    def slow_predictor(cfg, model, batch_size, *source):  # slower than the decoder: batches fill
+        name, predict, auto = build(cfg, model, batch_size, *source)
+        return name, lambda x: (time.sleep(0.05), predict(x))[1], auto
 
     monkeypatch.setattr(engine_stream, "_predictor", slow_predictor)
     batched = stream_run(trained_run, video, tmp_path / "b16", "stream.batch_size=auto", *hysteresis)

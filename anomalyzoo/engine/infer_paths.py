@@ -3,9 +3,11 @@
 Every path turns a float batch ``[B, 3, S, S]`` in [0, 1] into a float32
 reconstruction on the CPU, so scores and thresholds downstream never know
 which path ran. ``auto`` runs the precision the run was evaluated at
-(``precision_path``), on the fastest path of that precision:
-bf16 runs stream on the ``bf16`` path, fp32 runs on ONNX Runtime where it is
-installed (fp32 like eager, measured fastest on AVX2 CPUs: benchmarks/NOTES.md).
+(``precision_path``). The stream measures which path of that precision is fastest
+on this machine (engine/auto_path.py); ``resolve_path`` is the rule without a
+measurement, used on a GPU and by callers that do not stream: bf16 runs on the
+``bf16`` path, fp32 runs on ONNX Runtime where it is installed (measured fastest on
+AVX2 CPUs: benchmarks/NOTES.md).
 """
 from __future__ import annotations
 

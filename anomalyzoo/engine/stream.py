@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
+from anomalyzoo.engine.auto_path import auto_path
 from anomalyzoo.engine.export import load_deployed
 from anomalyzoo.engine.hardware import stream_threads
 from anomalyzoo.data.preprocess import to_input
@@ -92,15 +93,39 @@ def _batch_size(setting, mode: str) -> int:
     return value
 
 
-def _predictor(cfg: DictConfig, model, batch_size: int):
-    """The inference path, warmed up (compile, ORT allocation) before the clock starts."""
-    path_name = resolve_path(str(cfg.infer.path), model.precision)
+def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, int] = (854, 480),
+               fps: float = 25.0):
+    """-> (path name, its predictor warmed up (compile, ORT allocation) before the clock starts,
+    how ``auto`` chose it or None). ``auto`` on a CPU measures (engine/auto_path.py)."""
+    sc = cfg.stream
     # one `threads` setting for torch and ONNX Runtime; unset, the decode thread keeps a core
-    art = replace(model.artifacts_for(path_name), threads=stream_threads(cfg.get("threads")))
-    path_name, predict = build_predictor(path_name, art)
+    threads = stream_threads(cfg.get("threads"))
+    auto = None
+    if str(cfg.infer.path) == "auto" and not torch.cuda.is_available():
+        path_name, predict, auto = auto_path(
+            model, threads=threads, batch_size=batch_size, realtime=str(sc.mode) == "realtime",
+            pace=float(sc.pace_fps or fps), budget_ms=_budget(sc.get("latency_budget_ms")),
+            queue_size=int(sc.queue_size), frame_size=frame_size)
+    else:
+        path_name = resolve_path(str(cfg.infer.path), model.precision)
+        art = replace(model.artifacts_for(path_name), threads=threads)
+        path_name, predict = build_predictor(path_name, art)
     for n in sorted({1, batch_size}):
         predict(to_input(np.zeros((n, model.image_size, model.image_size, 3), np.uint8)))
-    return path_name, predict
+    return path_name, predict, auto
+
+
+def _budget(setting) -> float | None:
+    if setting is None:
+        return None
+    try:
+        value = float(setting)
+    except (TypeError, ValueError):
+        value = -1.0
+    if value <= 0:
+        raise AnomalyzooError(f"must be a positive number of ms or null, got {setting!r}",
+                              key="stream.latency_budget_ms")
+    return value
 
 
 @dataclass
@@ -187,7 +212,7 @@ def stream(cfg: DictConfig) -> dict:
     queue_size = int(sc.queue_size) if mode == "realtime" else max(int(sc.queue_size), 2 * batch_size)
     reader = FrameReader(cfg.source, model.image_size, stride=stride, realtime=mode == "realtime",
                          queue_size=queue_size, pace_fps=sc.pace_fps)
-    path_name, predict = _predictor(cfg, model, batch_size)
+    path_name, predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
 
     out = Path(cfg.run_dir)
     writer = StreamWriter(out)
@@ -227,6 +252,7 @@ def stream(cfg: DictConfig) -> dict:
         "latency_ms_p95": float(np.percentile(lat, 95)) if lat else None,
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat else None,
         "completed": error is None, "error": None if error is None else str(error),
+        "infer_auto": auto,  # infer.path=auto: the candidates measured, the prunes, the choice
     }
     write_json(out / SUMMARY_FILE, summary)
     observer.finished(summary)

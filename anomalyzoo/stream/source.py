@@ -74,6 +74,8 @@ class FrameReader(threading.Thread):
         if stride < 1:
             raise AnomalyzooError(f"must be >= 1, got {stride}", key="stream.stride")
         self.cap, self.expected, fps, self.name = open_capture(source)
+        self.frame_size = (int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or 854,
+                           int(self.cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) or 480)  # native w, h
         self.is_camera = self.expected is None and camera_index(source) is not None
         self.fps = fps or 25.0
         self.image_size, self.stride, self.realtime = image_size, stride, realtime
@@ -140,19 +142,65 @@ class FrameReader(threading.Thread):
     def batches(self, batch_size: int):
         """Yield lists of up to ``batch_size`` frames: the first waits, the rest are whatever is
         already queued, so a batch never adds latency. Ends with the source's End item."""
-        while True:
-            item = self.queue.get()
-            batch = []
-            while isinstance(item, Frame):
-                batch.append(item)
-                if len(batch) == batch_size:
-                    break
-                try:
-                    item = self.queue.get_nowait()
-                except queue.Empty:
-                    break
-            if batch:
-                yield batch
-            if isinstance(item, End):
-                yield item
-                return
+        return queued_batches(self.queue, batch_size)
+
+
+def queued_batches(frames: queue.Queue, batch_size: int):
+    """FrameReader.batches over any queue of Frame items ended by an End item."""
+    while True:
+        item = frames.get()
+        batch = []
+        while isinstance(item, Frame):
+            batch.append(item)
+            if len(batch) == batch_size:
+                break
+            try:
+                item = frames.get_nowait()
+            except queue.Empty:
+                break
+        if batch:
+            yield batch
+        if isinstance(item, End):
+            yield item
+            return
+
+
+class SyntheticFeed(threading.Thread):
+    """A FrameReader stand-in for measuring: decodes one JPEG of a ``frame_size`` picture
+    over and over (decode + preprocess_frame, the reader thread's work) for ``seconds``.
+    ``pace`` frames/s with drops when the queue is full (realtime), else as fast as the
+    consumer takes them (offline)."""
+
+    def __init__(self, image_size: int, frame_size: tuple[int, int], seconds: float, *,
+                 pace: float | None = None, queue_size: int = 8):
+        super().__init__(name="anomalyzoo-synthetic-feed", daemon=True)
+        w, h = frame_size
+        rng = np.random.default_rng(0)  # smooth texture: JPEG-decodes like video content
+        picture = cv2.resize(rng.integers(0, 256, (max(h // 8, 1), max(w // 8, 1), 3), np.uint8),
+                             (w, h), interpolation=cv2.INTER_CUBIC)
+        self.jpeg = cv2.imencode(".jpg", picture)[1]
+        self.image_size, self.seconds, self.pace = image_size, seconds, pace
+        self.queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
+        self.dropped = 0
+
+    def run(self) -> None:
+        start, index = time.perf_counter(), 0
+        while time.perf_counter() - start < self.seconds:
+            if self.pace is not None:
+                delay = start + index / self.pace - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+            image = preprocess_frame(cv2.imdecode(self.jpeg, cv2.IMREAD_COLOR), self.image_size)
+            frame = Frame(index, index / (self.pace or 25.0), time.perf_counter(), image)
+            index += 1
+            if self.pace is None:
+                self.queue.put(frame)
+                continue
+            try:
+                self.queue.put_nowait(frame)
+            except queue.Full:
+                self.dropped += 1
+        self.queue.put(End())
+
+    def batches(self, batch_size: int):
+        return queued_batches(self.queue, batch_size)

@@ -1,7 +1,12 @@
 # How the network runs in task=stream (anomalyzoo/engine/infer_paths.py, INFER_PATHS).
-# auto: the path that keeps the precision the run was evaluated at (metrics.json params.precision):
-# bf16 / cuda_bf16 for a bf16 run; an fp32 run gets cuda with a GPU, else onnx (channels_last
-# without onnxruntime). benchmarks/NOTES.md has the measurements behind the fp32 choice.
+# auto, on a CPU: measured (anomalyzoo/engine/auto_path.py). Paths of the precision the run was
+# evaluated at (metrics.json params.precision: bf16 | bf16_weights for a bf16 run, onnx |
+# channels_last | fused | eager for fp32; no bf16_weights without native bf16; compile/int8 only
+# by name) are timed for a second each beside a decoding thread, once per machine and model
+# (cached in $ANOMALYZOO_CACHE or ~/.cache/anomalyzoo/infer_auto.json); the fastest whose p90
+# latency fits stream.latency_budget_ms (realtime) and whose errors agree with the test stage's
+# path is run. stream_summary.json (infer_auto) says what was measured and why it won.
+# With a GPU: cuda_bf16 / cuda_fp16 / cuda, the run's precision.
 path: auto             # auto | eager | channels_last | fused | bf16 | bf16_weights | compile | compile_bf16 | onnx | int8 | cuda | cuda_fp16 | cuda_bf16
 # threads: the top-level `threads` setting (conf/config.yaml) sets torch's and ONNX Runtime's
 # intra-op threads for every task. Unset (null), the stream gives its path all cores but one:

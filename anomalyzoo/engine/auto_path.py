@@ -1,0 +1,264 @@
+"""``infer.path=auto`` on a CPU: rules prune the candidate paths, a probe measures the rest.
+
+Rules only remove paths that cannot be right here: those of another precision than
+the run was evaluated at (the stream's labels must equal its test stage), bf16 paths
+on a CPU without native bf16, paths whose library is missing, and torch.compile
+(compiling takes longer than the whole probe; name the path to use it). The probe
+then scores a synthetic decode-like feed (``SyntheticFeed``: the decode thread runs,
+as it does in the stream) through every remaining path for ``PROBE_S`` seconds each,
+and ``choose`` takes the fastest whose p90 latency fits ``stream.latency_budget_ms``
+(realtime; a recorded file has no latency budget), among the paths whose errors on a
+few frames agree with the test stage's path (``pick``: pure bf16 weights can drift
+from bf16 autocast on a detail score). The timings are cached per CPU model, core
+count, torch version, network, input size, precision, mode, batch size, threads and
+source size in ``$ANOMALYZOO_CACHE`` (else ``~/.cache/anomalyzoo``)/``infer_auto.json``,
+so the probe runs once per machine and model; the parity check runs every time (it
+depends on the weights). ``stream_summary.json`` records it all.
+"""
+from __future__ import annotations
+
+import copy
+import importlib.util
+import json
+import logging
+import os
+import platform
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+import torch
+
+from anomalyzoo.engine.hardware import cores, cpu_has_bf16
+from anomalyzoo.engine.infer_paths import Predictor, build_predictor, precision_path
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.files import write_json
+from anomalyzoo.stream.source import End, SyntheticFeed
+
+log = logging.getLogger(__name__)
+
+CACHE_FILE = "infer_auto.json"
+PROBE_S = 1.0  # per candidate, after its warm-up
+TIE = 0.95     # fps this close to the fastest is within the probe's noise
+# a path whose per-frame errors differ from the test stage's path by more than this (relative)
+# is not chosen: half the stream's stated bf16 tolerance (2e-3), as the check frames are few
+PARITY_REL_TOL = 1e-3
+FP32_PATHS = ("onnx", "channels_last", "fused", "eager")
+BF16_PATHS = ("bf16", "bf16_weights")
+COMPILED = ("compile", "compile_bf16")
+
+
+def cache_path() -> Path:
+    root = os.environ.get("ANOMALYZOO_CACHE") or Path.home() / ".cache" / "anomalyzoo"
+    return Path(root) / CACHE_FILE
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown CPU"
+
+
+def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch_size: int,
+              threads: int, frame_size: tuple[int, int]) -> str:
+    """What the measured ranking depends on: the machine, the network and the workload."""
+    return (f"{cpu_model()} | {cores()} cores | torch {torch.__version__} | {model_name} "
+            f"{image_size}px | {precision} | {mode} b{batch_size} | {threads} threads | "
+            f"source {frame_size[0]}x{frame_size[1]}")
+
+
+def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool) -> tuple[list[str], dict]:
+    """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``."""
+    bf16_run = precision.startswith("bf16")
+    family = BF16_PATHS if bf16_run else FP32_PATHS
+    pruned = {p: f"not the run's precision ({precision}): its labels would not be the test stage's"
+              for p in (FP32_PATHS if bf16_run else BF16_PATHS) + ("int8",)}
+    pruned.update({p: "torch.compile takes longer than the probe (name the path to use it)"
+                   for p in COMPILED})
+    keep = list(family)
+    if bf16_run and not native_bf16:
+        # bf16 stays: it is the test stage's own path, the only one with its labels
+        pruned["bf16_weights"] = "no native bf16 on this CPU (emulated, slower than fp32)"
+        keep.remove("bf16_weights")
+    if not have_onnxruntime and "onnx" in keep:
+        pruned["onnx"] = "onnxruntime is not installed"
+        keep.remove("onnx")
+    return keep, pruned
+
+
+def choose(measured: dict[str, dict], budget_ms: float | None, rank: str = "fps") -> tuple[str, str]:
+    """The fastest (by ``rank``) of the measured paths whose p90 latency fits ``budget_ms``;
+    none fits -> the one with the lowest p90. -> (path, why)."""
+    if not measured:
+        raise AnomalyzooError("no inference path could be measured for infer.path=auto",
+                              key="infer.path")
+    fits = {p: m for p, m in measured.items() if budget_ms is None or m["p90_ms"] <= budget_ms}
+    if fits:
+        top = max(m[rank] for m in fits.values())
+        # within TIE of the fastest is a draw (the decoder may cap them all): less model time wins
+        best = max((p for p in fits if fits[p][rank] >= TIE * top),
+                   key=lambda p: fits[p].get("model_fps", 0.0))
+        within = "" if budget_ms is None else f" whose p90 latency fits {budget_ms:g} ms"
+        return best, (f"the fastest ({measured[best][rank]:.1f} {rank.replace('_', ' ')}) of "
+                      f"{len(fits)} measured path(s){within}")
+    best = min(measured, key=lambda p: measured[p]["p90_ms"])
+    return best, (f"no path's p90 latency fits {budget_ms:g} ms; the lowest p90 "
+                  f"({measured[best]['p90_ms']:.1f} ms)")
+
+
+def pick(measured: dict[str, dict], budget_ms: float | None, rank: str, reference: str,
+         agrees: Callable[[str], bool]) -> tuple[str, str]:
+    """``choose`` among the paths whose errors agree with ``reference`` (the test stage's path,
+    which always does), asking ``agrees`` only about the paths it would choose."""
+    eligible = dict(measured)
+    while eligible:
+        choice, why = choose(eligible, budget_ms, rank)
+        if choice == reference or agrees(choice):
+            return choice, why
+        del eligible[choice]
+    return reference, "the test stage's own path: no measured path agrees with it"
+
+
+def read_cache(path: Path) -> dict:
+    """The cache's entries; a missing file is empty, a corrupt one is ignored with a warning."""
+    if not path.is_file():
+        return {}
+    try:
+        entries = json.loads(path.read_text())
+        if not isinstance(entries, dict):
+            raise ValueError("not a JSON object")
+        return entries
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        log.warning("ignoring the corrupt infer.path=auto cache %s (%s); measuring again", path, exc)
+        return {}
+
+
+def write_cache(path: Path, key: str, entry: dict) -> None:
+    try:
+        write_json(path, {**read_cache(path), key: entry})
+    except OSError as exc:  # a read-only home: the choice is still made, only not kept
+        log.warning("cannot write the infer.path=auto cache %s (%s)", path, exc)
+
+
+def measure(predict: Predictor, score: Callable, image_size: int, frame_size: tuple[int, int],
+            batch_size: int, pace: float | None, queue_size: int, seconds: float) -> dict:
+    """One path end to end beside a decoding thread: fps, model fps (frames per second of
+    scoring time), latency p50/p90 in ms."""
+    feed = SyntheticFeed(image_size, frame_size, seconds, pace=pace, queue_size=queue_size)
+    latencies, busy = [], 0.0
+    start = time.perf_counter()
+    feed.start()
+    for batch in feed.batches(batch_size):
+        if isinstance(batch, End):
+            break
+        t = time.perf_counter()
+        score(predict, np.stack([f.image for f in batch]))
+        done = time.perf_counter()
+        busy += done - t
+        latencies += [(done - f.captured) * 1e3 for f in batch]
+    wall = time.perf_counter() - start
+    if not latencies:
+        return {"frames": 0}
+    return {"fps": len(latencies) / wall, "model_fps": len(latencies) / max(busy, 1e-9),
+            "p50_ms": float(np.percentile(latencies, 50)),
+            "p90_ms": float(np.percentile(latencies, 90)),
+            "frames": len(latencies), "dropped": feed.dropped}
+
+
+def check_frames(model, n: int = 8) -> np.ndarray:
+    """A few frames to compare paths on: the run's calibration frames when loaded, else
+    smooth random pictures (uint8 ``[n, S, S, 3]``)."""
+    calib = model.artifacts.calib_images
+    if calib is not None and len(calib):
+        return np.asarray(calib[np.linspace(0, len(calib) - 1, min(n, len(calib))).astype(int)])
+    size, rng = model.image_size, np.random.default_rng(0)
+    return np.stack([cv2.resize(rng.integers(0, 256, (8, 8, 3), np.uint8), (size, size),
+                                interpolation=cv2.INTER_CUBIC) for _ in range(n)])
+
+
+def deviation(errors: np.ndarray, reference: np.ndarray) -> float:
+    """The largest relative difference of one frame's error between two paths."""
+    return float(np.max(np.abs(errors - reference) / np.maximum(np.abs(reference), 1e-9)))
+
+
+def auto_path(model, *, threads: int, batch_size: int, realtime: bool, pace: float,
+              budget_ms: float | None, queue_size: int,
+              frame_size: tuple[int, int]) -> tuple[str, Predictor, dict]:
+    """-> (path, its warmed predictor, what the summary records about the choice) for a
+    DeployedModel on this CPU. The timings come from the cache, else are measured now and
+    cached; the parity check (each path's errors within PARITY_REL_TOL of the test stage's
+    path on a few frames) runs every time: it depends on the weights and the score."""
+    paths, pruned = candidates(model.precision, cpu_has_bf16(),
+                               importlib.util.find_spec("onnxruntime") is not None)
+    mode = "realtime" if realtime else "offline"
+    budget = budget_ms if realtime else None
+    rank = "model_fps" if realtime else "fps"  # realtime fps is the source's pace for every path
+    key = cache_key(model.model_name, model.image_size, model.precision, mode, batch_size, threads,
+                    frame_size)
+    file = cache_path()
+    frames = check_frames(model)
+    predictors: dict[str, Predictor] = {}
+
+    def build(path: str) -> Predictor:
+        if path not in predictors:
+            # a copy per path: channels_last and the ONNX export convert the module in place
+            art = model.artifacts_for(path)
+            art = replace(art, net=copy.deepcopy(art.network()), threads=threads)
+            predictors[path] = build_predictor(path, art)[1]
+        return predictors[path]
+
+    reference = precision_path(model.precision, "cpu")  # what the test stage ran
+    ref_errors = model.errors(build(reference), frames)
+    parity: dict[str, float] = {}
+
+    def agrees(path: str) -> bool:
+        if path not in parity:
+            parity[path] = deviation(model.errors(build(path), frames), ref_errors)
+        if parity[path] > PARITY_REL_TOL:
+            pruned[path] = (f"its errors differ from the test stage's path ({reference}) by up to "
+                            f"{parity[path]:.1e} (relative; more than {PARITY_REL_TOL:g})")
+        return parity[path] <= PARITY_REL_TOL
+
+    t0 = time.perf_counter()
+    cached = read_cache(file).get(key)
+    hit = isinstance(cached, dict) and isinstance(cached.get("candidates"), dict) and \
+        all(isinstance(m, dict) and rank in m and "p90_ms" in m for m in cached["candidates"].values())
+    if hit:
+        measured = {p: m for p, m in cached["candidates"].items() if p in paths}
+    else:
+        measured = {}
+        for path in paths:
+            t = time.perf_counter()
+            try:
+                predict = build(path)
+                for n in sorted({1, batch_size}):
+                    model.errors(predict, np.zeros((n, model.image_size, model.image_size, 3), np.uint8))
+            except Exception as exc:  # noqa: BLE001 - a path that cannot run here is not a candidate
+                pruned[path] = f"failed to build: {exc}"
+                continue
+            setup = time.perf_counter() - t
+            result = measure(predict, model.errors, model.image_size, frame_size, batch_size,
+                             pace if realtime else None, queue_size, PROBE_S)
+            if result["frames"]:
+                measured[path] = {**result, "setup_s": setup}
+            else:
+                pruned[path] = f"scored no frame in {PROBE_S:g} s"
+        cached = {"candidates": measured, "key": key, "probe_s": time.perf_counter() - t0,
+                  "measured_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        write_cache(file, key, cached)
+    choice, why = pick(measured, budget, rank, reference, agrees)
+    log.info("infer.path=auto: %s, %s (%s; timings %s %s)", choice, why, ", ".join(measured) or "none",
+             "cached in" if hit else "measured now, cached in", file)
+    return choice, build(choice), {
+        "choice": choice, "why": why, "budget_ms": budget, "ranked_by": rank, "candidates": measured,
+        "pruned": pruned, "parity_rel_deviation": parity, "reference_path": reference,
+        "cache": "hit" if hit else "fresh probe", "cache_file": str(file), "key": key,
+        "measured_at": cached.get("measured_at"), "probe_s": cached.get("probe_s"),
+        "auto_s": time.perf_counter() - t0}

@@ -1,0 +1,103 @@
+"""infer.path=auto measures: rule prunes, the pure choice on fake timings, the cache, the summary."""
+import json
+
+import pytest
+
+from anomalyzoo.engine import auto_path
+from anomalyzoo.engine.auto_path import BF16_PATHS, FP32_PATHS, candidates, choose
+from anomalyzoo.errors import AnomalyzooError
+
+
+def timing(fps, p90, model_fps=None):
+    return {"fps": fps, "p90_ms": p90, "model_fps": model_fps if model_fps is not None else fps}
+
+
+def test_the_fastest_path_within_the_latency_budget_wins():
+    measured = {"bf16": timing(50, 236), "onnx": timing(90, 7.4), "int8": timing(96, 60)}
+    assert choose(measured, 40.0)[0] == "onnx"   # int8 is faster but misses the budget
+    assert choose(measured, None)[0] == "int8"   # offline: no budget
+    path, why = choose(measured, 5.0)            # nothing fits: the lowest p90
+    assert path == "onnx" and "lowest p90" in why
+
+
+def test_a_draw_in_fps_goes_to_the_path_with_less_model_time():
+    # all capped by the decoder near 137 fps: the one that leaves the cores freer wins
+    measured = {"eager": timing(136, 20, model_fps=150), "onnx": timing(134, 20, model_fps=400)}
+    assert choose(measured, None)[0] == "onnx"
+    assert choose({"eager": timing(100, 20, 150), "onnx": timing(134, 20, 140)}, None)[0] == "onnx"
+    with pytest.raises(AnomalyzooError, match="infer.path"):
+        choose({}, 40.0)
+
+
+def test_a_path_that_disagrees_with_the_test_stage_is_passed_over():
+    measured = {"bf16": timing(100, 10), "bf16_weights": timing(200, 10)}
+    asked = []
+
+    def agrees(path):
+        asked.append(path)
+        return False
+
+    assert auto_path.pick(measured, 40.0, "fps", "bf16", agrees)[0] == "bf16" and asked == ["bf16_weights"]
+    assert auto_path.pick(measured, 40.0, "fps", "bf16", lambda p: True)[0] == "bf16_weights"
+    assert auto_path.pick({}, 40.0, "fps", "eager", agrees)[0] == "eager"
+    assert auto_path.deviation(auto_path.np.array([1.0, 2.02]), auto_path.np.array([1.0, 2.0])) == \
+        pytest.approx(0.01)
+
+
+def test_rules_prune_but_keep_the_runs_precision():
+    paths, pruned = candidates("32-true", native_bf16=True, have_onnxruntime=True)
+    assert set(paths) == set(FP32_PATHS)
+    assert {"bf16", "bf16_weights", "int8", "compile", "compile_bf16"} <= set(pruned)
+    paths, pruned = candidates("bf16-mixed", native_bf16=True, have_onnxruntime=True)
+    assert set(paths) == set(BF16_PATHS) and "onnx" in pruned
+    paths, pruned = candidates("bf16-mixed", native_bf16=False, have_onnxruntime=True)
+    assert paths == ["bf16"] and "native bf16" in pruned["bf16_weights"]  # the test stage's path
+    paths, pruned = candidates("32-true", native_bf16=False, have_onnxruntime=False)
+    assert "onnx" not in paths and "not installed" in pruned["onnx"]
+
+
+def test_the_cache_round_trips_and_a_corrupt_file_is_ignored_with_a_warning(tmp_path, monkeypatch,
+                                                                            caplog):
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path))
+    file = auto_path.cache_path()
+    assert file.parent == tmp_path and auto_path.read_cache(file) == {}
+    auto_path.write_cache(file, "k1", {"choice": "onnx"})
+    auto_path.write_cache(file, "k2", {"choice": "eager"})
+    assert auto_path.read_cache(file) == {"k1": {"choice": "onnx"}, "k2": {"choice": "eager"}}
+    for corrupt in (b"{not json", b"[1, 2]", b"\xff\xfe"):  # cut, not an object, not UTF-8
+        file.write_bytes(corrupt)
+        caplog.clear()
+        assert auto_path.read_cache(file) == {}
+        assert "ignoring the corrupt infer.path=auto cache" in caplog.text
+    auto_path.write_cache(file, "k3", {"choice": "fused"})  # a corrupt file is replaced
+    assert auto_path.read_cache(file) == {"k3": {"choice": "fused"}}
+
+
+def test_the_key_names_the_machine_and_the_workload():
+    key = auto_path.cache_key("resae", 128, "32-true", "offline", 16, 1, (854, 480))
+    assert auto_path.cpu_model() in key and "torch " in key and "resae 128px" in key
+    assert key != auto_path.cache_key("resae", 128, "32-true", "realtime", 1, 1, (854, 480))
+
+
+def test_stream_summary_explains_a_measured_choice_then_a_cached_one(run_at_precision, tiny_saras,
+                                                                     tmp_path, monkeypatch):
+    from test_stream import read_jsonl, stream_run
+
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(auto_path, "PROBE_S", 0.3)
+    video = tiny_saras / "test" / "test_2.mp4"
+    first = stream_run(run_at_precision, video, tmp_path / "a", "infer.path=auto")
+    auto = first["infer_auto"]
+    bf16 = json.loads((run_at_precision / "metrics.json").read_text())["params"]["precision"] == "bf16-mixed"
+    assert auto["cache"] == "fresh probe" and first["infer_path"] == auto["choice"]
+    assert auto["choice"] in (BF16_PATHS if bf16 else FP32_PATHS) and auto["why"]
+    assert set(auto["candidates"]) | set(auto["pruned"]) >= {"eager", "bf16", "int8", "compile"}
+    for m in auto["candidates"].values():
+        assert m["fps"] > 0 and m["model_fps"] > 0 and m["p90_ms"] >= m["p50_ms"] > 0
+    cached = json.loads((tmp_path / "cache" / "infer_auto.json").read_text())[auto["key"]]
+    assert cached["candidates"] == auto["candidates"] and auto["reference_path"] in auto["candidates"]
+    second = stream_run(run_at_precision, video, tmp_path / "b", "infer.path=auto")
+    assert second["infer_auto"]["cache"] == "hit" and second["infer_path"] == auto["choice"]
+    assert len(read_jsonl(tmp_path / "b" / "stream.jsonl")) == second["frames_scored"] > 0
+    on_disk = json.loads((tmp_path / "b" / "stream_summary.json").read_text())
+    assert on_disk["infer_auto"]["choice"] == auto["choice"]
