@@ -1,24 +1,38 @@
-"""How fast does the paper model (resae, 128x128) run on each inference path, on this machine?
+"""How fast does a network run on each inference path, alone and in the stream, on this machine?
 
-    python benchmarks/inference_paths.py [--threads N] [--budget-s 8] [--video-frames 150]
+    python benchmarks/inference_paths.py [--model resae|resae_lite] [--video-size 854x480]
+                                         [--threads N] [--budget-s 2] [--video-frames 150]
                                          [--paths eager,channels_last,...]
+    python benchmarks/inference_paths.py --latency [--paths eager,bf16,onnx] [--video-frames 100]
 
-One markdown table from one run. Each path (anomalyzoo/engine/infer_paths.py) is timed
-on random-weight resae at batch 1 (streaming) and batch 64 (offline), as the median
-ms/frame over as many calls as fit in --budget-s (at least 3). Alongside:
+One markdown table from one run. Each path (anomalyzoo/engine/infer_paths.py) scores the
+random-weight network at batch 1, 16 and 64, timed as the median ms/frame over as many
+calls as fit in --budget-s (at least 3), with the process's CPU time per frame beside it
+(core-seconds: what the path takes from the cores the decoder also needs). Alongside:
   * GFLOP/frame from torch.utils.flop_counter.FlopCounterMode (a conv's MACs x 2);
-  * the machine's practical ceiling: fp32 2048^3 and bf16 matmuls measured in this run
-    (bf16 at 512^3 where the CPU has no native bf16: emulated, a 2048^3 takes minutes);
-  * end-to-end streaming fps: a cv2-drawn 854x480 25 fps mp4 through the stream task's
-    reader thread (decode + preprocess_frame) and scoring, offline mode, batch 1;
+  * the matmul rates measured in this run: fp32 2048^3 and bf16 (bf16 at 512^3 where the
+    CPU has no native bf16: emulated, a 2048^3 takes minutes);
+  * end-to-end stream fps: a cv2-drawn 25 fps mp4 through the stream task's reader thread
+    (decode + preprocess_frame) and scoring, offline, at batch 1 and at the stream's
+    offline micro-batch (stream.batch_size=auto), each beside its pipeline ceiling:
+    cores / (decode core-s/frame + the path's model core-s/frame at that batch), capped by
+    the decode-only rate, both measured in this run;
   * the speed-up over eager fp32 measured in the same run.
-bf16 runs only at batch 1 without native bf16 (a 64-frame batch would take minutes).
+Threads default to the stream's: every core but the decoder's (hardware.stream_threads).
+OMP_WAIT_POLICY=PASSIVE as the CLI sets it, unless the environment has a value.
+bf16 paths run at batch 1 only (one call) without native bf16 (emulated: minutes otherwise).
+
+--latency: the realtime (25 fps, batch 1) latency p50/p90/p99 per path, per OpenMP wait
+policy and thread count, alone and beside one busy process, each in a fresh process.
 """
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as `python -m anomalyzoo` does, before torch
+
 import argparse
 import json
-import os
 import platform
 import statistics
 import subprocess
@@ -28,6 +42,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
@@ -35,8 +50,9 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from anomalyzoo.engine.build import build_network
 from anomalyzoo.engine.export import DeployedModel
-from anomalyzoo.engine.hardware import cpu_has_bf16
+from anomalyzoo.engine.hardware import cores, cpu_has_bf16, stream_threads
 from anomalyzoo.engine.infer_paths import Artifacts, build_predictor
+from anomalyzoo.engine.stream import OFFLINE_BATCH
 from anomalyzoo.registry import load_all
 from anomalyzoo.stream.source import End, FrameReader
 
@@ -44,36 +60,44 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from decode_cache import write_test_video  # noqa: E402  (the shared 854x480 test clip)
 
 CONF = str(Path(__file__).resolve().parent.parent / "conf")
-SIZE = 128
-CPU_PATHS = ["eager", "channels_last", "fused", "bf16", "compile", "onnx", "int8"]
+CPU_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "compile", "compile_bf16",
+             "onnx", "int8"]
 GPU_PATHS = ["cuda", "cuda_fp16", "cuda_bf16"]
+BF16_PATHS = ("bf16", "bf16_weights", "compile_bf16")
+BATCHES = (1, OFFLINE_BATCH, 64)
 
 
-def paper_network() -> torch.nn.Module:
+def network(model: str = "resae") -> tuple[torch.nn.Module, int]:
+    """The model's network with seed-0 random weights, and its input size."""
     load_all()
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        cfg = compose("config", overrides=["model=resae"])
+        cfg = compose("config", overrides=[f"model={model}"])
     torch.manual_seed(0)
-    return build_network(cfg.model).eval()
+    return build_network(cfg.model).eval(), int(cfg.model.input_size)
 
 
-def gflop_per_frame(net) -> float:
+def gflop_per_frame(net, size: int) -> float:
     with FlopCounterMode(display=False) as counter, torch.no_grad():
-        net(torch.rand(1, 3, SIZE, SIZE))
+        net(torch.rand(1, 3, size, size))
     return counter.get_total_flops() / 1e9
 
 
-def median_time(fn, budget_s: float, min_calls: int = 3, warmup: int = 2) -> float:
+def timed(fn, budget_s: float, min_calls: int = 3, warmup: int = 2) -> tuple[float, float]:
+    """-> (median wall s per call, mean process CPU s per call) over as many calls as fit."""
     for _ in range(warmup):
         fn()
-    times, start = [], time.perf_counter()
+    times, start, cpu = [], time.perf_counter(), time.process_time()
     while len(times) < min_calls or time.perf_counter() - start < budget_s:
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
         if len(times) >= 200:
             break
-    return statistics.median(times)
+    return statistics.median(times), (time.process_time() - cpu) / len(times)
+
+
+def median_time(fn, budget_s: float, min_calls: int = 3, warmup: int = 2) -> float:
+    return timed(fn, budget_s, min_calls, warmup)[0]
 
 
 def matmul_gflops(n: int, dtype: torch.dtype, budget_s: float) -> float:
@@ -81,25 +105,74 @@ def matmul_gflops(n: int, dtype: torch.dtype, budget_s: float) -> float:
     return 2 * n ** 3 / median_time(lambda: a @ b, budget_s, min_calls=1, warmup=1) / 1e9
 
 
-def stream_fps(model: DeployedModel | None, predict, video: Path) -> float:
-    """Frames/s through the stream task's reader thread and scoring, offline, batch 1.
+def matmul_rates(budget_s: float, native_bf16: bool) -> dict:
+    """fp32 2048^3 and bf16 matmul GFLOP/s (bf16 at 512^3 when emulated, with fp32 at 512^3)."""
+    fp32 = matmul_gflops(2048, torch.float32, budget_s)
+    n = 2048 if native_bf16 else 512
+    return {"fp32": fp32, "bf16": matmul_gflops(n, torch.bfloat16, budget_s), "bf16_n": n,
+            "fp32_same_n": fp32 if n == 2048 else matmul_gflops(n, torch.float32, budget_s)}
+
+
+def write_video(path: Path, frames: int, size: tuple[int, int]) -> Path:
+    """The shared 854x480 clip, resized to ``size`` (w, h) when another size is asked for."""
+    if size == (854, 480):
+        write_test_video(path, frames)
+        return path
+    small = path.with_name("clip_854x480.mp4")
+    write_test_video(small, frames)
+    src = cv2.VideoCapture(str(small))
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, size)
+    while True:
+        ok, frame = src.read()
+        if not ok:
+            break
+        out.write(cv2.resize(frame, size, interpolation=cv2.INTER_CUBIC))
+    src.release()
+    out.release()
+    return path
+
+
+def stream_fps(model: DeployedModel | None, predict, video: Path, batch: int = 1) -> tuple[float, float]:
+    """(frames/s, process CPU s/frame) through the stream task's reader thread and scoring,
+    offline, at ``batch`` (as stream.batch_size: only frames already decoded join a batch).
     ``model=None`` times decode + preprocessing alone: the ceiling for any path."""
-    reader = FrameReader(video, SIZE, stride=1, realtime=False, queue_size=8)
-    start, scored = time.perf_counter(), 0
+    size = 128 if model is None else model.image_size
+    reader = FrameReader(video, size, stride=1, realtime=False, queue_size=max(8, 2 * batch))
+    start, cpu, scored = time.perf_counter(), time.process_time(), 0
     reader.start()
-    for batch in reader.batches(1):
-        if isinstance(batch, End):
+    for frames in reader.batches(batch):
+        if isinstance(frames, End):
             break
         if model is not None:
-            model.policy.score(model.errors(predict, np.stack([f.image for f in batch])))
-        scored += len(batch)
-    return scored / (time.perf_counter() - start)
+            model.policy.score(model.errors(predict, np.stack([f.image for f in frames])))
+        scored += len(frames)
+    return scored / (time.perf_counter() - start), (time.process_time() - cpu) / max(scored, 1)
+
+
+def decode_cost(video: Path, size: int) -> tuple[float, float]:
+    """Decode + preprocess alone: (frames/s, core-s/frame), the median of 3 passes."""
+    runs = []
+    for _ in range(3):
+        reader = FrameReader(video, size, stride=1, realtime=False, queue_size=8)
+        start, cpu, n = time.perf_counter(), time.process_time(), 0
+        reader.start()
+        for frames in reader.batches(64):
+            if isinstance(frames, End):
+                break
+            n += len(frames)
+        runs.append((n / (time.perf_counter() - start), (time.process_time() - cpu) / n))
+    return statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
+
+
+def ceiling(decode_fps: float, decode_cs: float, model_cs: float) -> float:
+    """The pipeline ceiling: cores / (decode + model core-s/frame), capped by decode alone."""
+    return min(decode_fps, cores() / (decode_cs + model_cs))
 
 
 def realtime_latencies(model: DeployedModel, predict, video: Path, fps: float = 25.0):
     """Per-frame latency (decoded -> scored, ms) of a realtime replay at ``fps``, batch 1, as the
     stream task measures it; -> (latencies, frames dropped)."""
-    reader = FrameReader(video, SIZE, stride=1, realtime=True, queue_size=8, pace_fps=fps)
+    reader = FrameReader(video, model.image_size, stride=1, realtime=True, queue_size=8, pace_fps=fps)
     latencies = []
     reader.start()
     for batch in reader.batches(1):
@@ -111,12 +184,24 @@ def realtime_latencies(model: DeployedModel, predict, video: Path, fps: float = 
     return latencies, reader.dropped
 
 
-def bench_model(net, work: Path, video: Path, threads: int | None) -> DeployedModel:
-    """Random-weight resae as a deployed model (score rmse, a dual band), int8 calibrated on
-    the clip's first frames."""
-    calib = np.stack([f.image for f in _first_frames(video, 64)])
-    return DeployedModel("resae", SIZE, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
-                         Artifacts(net, SIZE, calib_images=calib, threads=threads, workdir=work),
+def _first_frames(video: Path, size: int, n: int):
+    reader = FrameReader(video, size, stride=1, realtime=False, queue_size=n + 1)
+    reader.start()
+    frames = []
+    for batch in reader.batches(n):
+        if isinstance(batch, End) or len(frames) >= n:
+            break
+        frames.extend(batch)
+    reader.stop()
+    return frames[:n]
+
+
+def bench_model(name: str, net, size: int, work: Path, video: Path, threads: int | None) -> DeployedModel:
+    """Random weights as a deployed model (score rmse, a dual band), int8 calibrated on the
+    clip's first frames."""
+    calib = np.stack([f.image for f in _first_frames(video, size, 64)])
+    return DeployedModel(name, size, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
+                         Artifacts(net, size, calib_images=calib, threads=threads, workdir=work),
                          origin=work, weights_from=work, precision="32-true")
 
 
@@ -126,29 +211,29 @@ LATENCY_CONFIGS = [("default wait, all cores", None, "all"),
                    ("PASSIVE, cores − 1 (stream default)", "PASSIVE", "budget")]
 
 
-def latency_child(path: str, threads: int, frames: int) -> None:
+def latency_child(args) -> None:
     """One realtime replay in this (fresh) process; prints its latency percentiles as JSON."""
     work = Path(tempfile.mkdtemp(prefix="anomalyzoo-bench-"))
-    video = work / "clip_854x480.mp4"
-    write_test_video(video, frames)
-    model = bench_model(paper_network(), work, video, threads)
-    _, predict = build_predictor(path, model.artifacts)
+    video = write_video(work / "clip.mp4", args.video_frames, args.video_size)
+    net, size = network(args.model)
+    model = bench_model(args.model, net, size, work, video, args.threads)
+    _, predict = build_predictor(args.latency_child, model.artifacts)
     for _ in range(3):  # compile / allocate before the clock
-        model.errors(predict, np.zeros((1, SIZE, SIZE, 3), np.uint8))
+        model.errors(predict, np.zeros((1, size, size, 3), np.uint8))
     lat, dropped = realtime_latencies(model, predict, video)
     print(json.dumps({"n": len(lat), "dropped": dropped, "threads": torch.get_num_threads(),
                       **{f"p{q}": float(np.percentile(lat, q)) for q in (50, 90, 99)}}))
 
 
-def latency_table(paths: list[str], frames: int) -> None:
+def latency_table(args) -> None:
     """Realtime (25 fps, batch 1) latency per path and thread/wait setting, each in a fresh
     process (libgomp reads OMP_WAIT_POLICY when it loads), alone and beside one busy process."""
-    from anomalyzoo.engine.hardware import cores
-
-    print(f"\nRealtime latency, 854×480 at 25 fps, batch 1, {frames} frames; one busy process = "
-          f"`python -c 'while True: pass'` on the same {cores()} cores. Load average before: "
-          f"{', '.join(f'{v:.1f}' for v in os.getloadavg())}\n")
-    print("| path | threads / OpenMP wait | load | p50 ms | p90 ms | p99 ms | dropped |")
+    paths = args.paths.split(",") if args.paths else ["eager", "bf16", "onnx"]
+    w, h = args.video_size
+    print(f"Realtime latency: {args.model}, {w}×{h} at 25 fps, batch 1, {args.video_frames} frames; "
+          f"one busy process = `python -c 'while True: pass'` on the same {cores()} cores. "
+          f"{cpu_name()}, torch {torch.__version__}. Load average before: {loadavg()}\n")
+    print("| path | threads / OpenMP wait | competing load | p50 ms | p90 ms | p99 ms | dropped |")
     print("|---|---|---|---|---|---|---|")
     for path in paths:
         for busy in (False, True):
@@ -156,11 +241,13 @@ def latency_table(paths: list[str], frames: int) -> None:
                 env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
                 if policy:
                     env["OMP_WAIT_POLICY"] = policy
-                n = cores() if threads == "all" else max(1, cores() - 1)
+                n = cores() if threads == "all" else stream_threads(None)
                 load = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
                 try:
                     out = subprocess.run([sys.executable, __file__, "--latency-child", path,
-                                          "--threads", str(n), "--video-frames", str(frames)],
+                                          "--threads", str(n), "--model", args.model,
+                                          "--video-frames", str(args.video_frames),
+                                          "--video-size", f"{w}x{h}"],
                                          env=env, capture_output=True, text=True, check=True).stdout
                 finally:
                     if load is not None:
@@ -169,7 +256,7 @@ def latency_table(paths: list[str], frames: int) -> None:
                 r = json.loads(out.strip().splitlines()[-1])
                 print(f"| {path} | {r['threads']} / {label} | {'1 busy process' if busy else 'none'} "
                       f"| {r['p50']:.1f} | {r['p90']:.1f} | {r['p99']:.1f} | {r['dropped']} |", flush=True)
-    print(f"\nLoad average after: {', '.join(f'{v:.1f}' for v in os.getloadavg())}")
+    print(f"\nLoad average after: {loadavg()}")
 
 
 def cpu_name() -> str:
@@ -181,116 +268,118 @@ def cpu_name() -> str:
         return platform.processor() or "unknown CPU"
 
 
+def loadavg() -> str:
+    return ", ".join(f"{v:.1f}" for v in os.getloadavg())
+
+
+def video_size(text: str) -> tuple[int, int]:
+    w, h = text.lower().split("x")
+    return int(w), int(h)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--threads", type=int, default=None, help="intra-op threads (default: torch's)")
-    ap.add_argument("--budget-s", type=float, default=8.0, help="timing budget per measurement")
+    ap.add_argument("--model", default="resae", help="resae (128 px, the paper's) or resae_lite (64 px)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="intra-op threads (default: the stream's, cores - 1)")
+    ap.add_argument("--budget-s", type=float, default=2.0, help="timing budget per measurement")
     ap.add_argument("--video-frames", type=int, default=150)
+    ap.add_argument("--video-size", type=video_size, default=(854, 480), help="WxH of the test clip")
     ap.add_argument("--paths", default=None, help="comma-separated subset of paths")
     ap.add_argument("--latency", action="store_true",
                     help="only the realtime latency table (fresh process per setting, ±1 busy process)")
     ap.add_argument("--latency-child", metavar="PATH", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.latency_child:
-        return latency_child(args.latency_child, args.threads, args.video_frames)
+        return latency_child(args)
     if args.latency:
-        return latency_table(args.paths.split(",") if args.paths else ["eager", "bf16", "onnx"],
-                             args.video_frames)
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    threads = torch.get_num_threads()
+        return latency_table(args)
+    threads = stream_threads(args.threads)
+    torch.set_num_threads(threads)
     paths = args.paths.split(",") if args.paths else CPU_PATHS + (GPU_PATHS if torch.cuda.is_available() else [])
     native_bf16 = cpu_has_bf16()
+    load_before = loadavg()
 
-    net = paper_network()
-    gflop = gflop_per_frame(net)
-    fp32_peak = matmul_gflops(2048, torch.float32, args.budget_s)
-    bf16_n = 2048 if native_bf16 else 512
-    bf16_peak = matmul_gflops(bf16_n, torch.bfloat16, args.budget_s)
-    fp32_same_n = fp32_peak if bf16_n == 2048 else matmul_gflops(bf16_n, torch.float32, args.budget_s)
-
+    net, size = network(args.model)
+    gflop = gflop_per_frame(net, size)
+    rates = matmul_rates(args.budget_s, native_bf16)
     work = Path(tempfile.mkdtemp(prefix="anomalyzoo-bench-"))
-    video = work / "clip_854x480.mp4"
-    write_test_video(video, args.video_frames)
-    calib = np.stack([f.image for f in _first_frames(video, 64)])
-    decode_fps = stream_fps(None, None, video)
-    model = DeployedModel("resae", SIZE, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
-                          Artifacts(net, SIZE, calib_images=calib, threads=threads, workdir=work),
-                          origin=work, weights_from=work, precision="32-true")
+    video = write_video(work / "clip.mp4", args.video_frames, args.video_size)
+    decode_fps, decode_cs = decode_cost(video, size)
+    model = bench_model(args.model, net, size, work, video, threads)
 
-    rows, base = [], {}
+    rows, base = [], None
     for name in paths:
         t_build = time.perf_counter()
-        net_copy = paper_network()  # each path may convert the module in place (NHWC, CUDA)
-        _, predict = build_predictor(name, replace(model.artifacts, net=net_copy))
-        model.errors(predict, calib[:1])  # first call: compiles / allocates
+        # each path may convert the module in place (NHWC, CUDA): a fresh copy each
+        _, predict = build_predictor(name, replace(model.artifacts, net=network(args.model)[0]))
+        model.errors(predict, model.artifacts.calib_images[:1])  # first call: compiles / allocates
         row = {"path": name, "setup_s": time.perf_counter() - t_build}
-        for batch in (1, 64):
-            if name == "bf16" and not native_bf16 and batch == 64:
+        emulated = name in BF16_PATHS and not native_bf16
+        for batch in BATCHES:
+            if emulated and batch > 1:
                 row[batch] = None
                 continue
-            images = np.random.default_rng(batch).integers(0, 256, (batch, SIZE, SIZE, 3), dtype=np.uint8)
-            budget = 0.0 if name == "bf16" and not native_bf16 else args.budget_s
-            min_calls = 1 if name == "bf16" and not native_bf16 else 3
-            row[batch] = median_time(lambda: model.errors(predict, images), budget,
-                                     min_calls=min_calls, warmup=1 if budget == 0 else 2) / batch
-        skip_stream = name == "bf16" and not native_bf16
-        row["stream"] = None if skip_stream else stream_fps(model, predict, video)
+            images = np.random.default_rng(batch).integers(0, 256, (batch, size, size, 3), dtype=np.uint8)
+            wall, cpu = timed(lambda: model.errors(predict, images), 0.0 if emulated else args.budget_s,
+                              min_calls=1 if emulated else 3, warmup=1 if emulated else 2)
+            row[batch] = (wall / batch, cpu / batch)
+        for batch in (1, OFFLINE_BATCH):
+            if emulated:
+                row[f"stream{batch}"] = None
+                continue
+            fps, _ = stream_fps(model, predict, video, batch)
+            row[f"stream{batch}"] = (fps, ceiling(decode_fps, decode_cs, row[batch][1]))
         rows.append(row)
-        if name == "eager":
-            base = row
-        print(f"# {name}: b1 {row[1] * 1e3:.2f} ms/frame, b64 {row[64]} s/frame, "
-              f"stream {row['stream']} fps, setup {row['setup_s']:.1f} s", file=sys.stderr)
-
-    print_table(rows, base, gflop, fp32_peak, bf16_peak, bf16_n, fp32_same_n, threads, native_bf16,
-                decode_fps)
+        base = row if name == "eager" else base
+        print(f"# {name}: {row}", file=sys.stderr, flush=True)
+    print_table(args, rows, base, gflop, rates, threads, native_bf16, decode_fps, decode_cs, size,
+                load_before)
 
 
-def _first_frames(video: Path, n: int):
-    reader = FrameReader(video, SIZE, stride=1, realtime=False, queue_size=n + 1)
-    reader.start()
-    frames = []
-    for batch in reader.batches(n):
-        if isinstance(batch, End) or len(frames) >= n:
-            break
-        frames.extend(batch)
-    reader.stop()
-    return frames[:n]
-
-
-def print_table(rows, base, gflop, fp32_peak, bf16_peak, bf16_n, fp32_same_n, threads, native_bf16,
-                decode_fps):
+def print_table(args, rows, base, gflop, rates, threads, native_bf16, decode_fps, decode_cs, size,
+                load_before):
     def fmt(v, spec):
         return "–" if v is None else format(v, spec)
 
-    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    print(f"Machine: {cpu_name()}, {os.cpu_count()} cores, {threads} intra-op threads, torch "
-          f"{torch.__version__}, native bf16: {native_bf16}, load average at the end {load} "
-          f"(other processes share these cores: timings are medians)")
-    print(f"resae 128x128: {gflop:.3f} GFLOP/frame (FlopCounterMode). Matmul ceiling in this run: "
-          f"fp32 2048^3 {fp32_peak:.1f} GFLOP/s; bf16 {bf16_n}^3 {bf16_peak:.2f} GFLOP/s "
-          f"(fp32 {bf16_n}^3 {fp32_same_n:.1f} GFLOP/s: bf16 is {fp32_same_n / bf16_peak:.0f}x slower)"
-          if not native_bf16 else
-          f"resae 128x128: {gflop:.3f} GFLOP/frame. Matmul: fp32 {fp32_peak:.1f}, bf16 {bf16_peak:.1f} GFLOP/s")
-    print(f"Decode + preprocess alone (reader thread, no model): {decode_fps:.1f} frames/s")
+    w, h = args.video_size
+    print(f"Machine: {cpu_name()}, {cores()} cores, {threads} intra-op threads, OMP_WAIT_POLICY="
+          f"{os.environ.get('OMP_WAIT_POLICY')}, torch {torch.__version__}, native bf16: {native_bf16}; "
+          f"load average before {load_before}, after {loadavg()} (other processes share these "
+          f"cores: timings are medians)")
+    print(f"{args.model} {size}x{size}: {gflop:.3f} GFLOP/frame (FlopCounterMode). Matmul rates in "
+          f"this run: fp32 2048^3 {rates['fp32']:.1f} GFLOP/s, bf16 {rates['bf16_n']}^3 "
+          f"{rates['bf16']:.1f} GFLOP/s" + ("" if native_bf16 else
+                                           f" (fp32 {rates['bf16_n']}^3 {rates['fp32_same_n']:.1f}: "
+                                           f"bf16 is emulated, {rates['fp32_same_n'] / rates['bf16']:.0f}x slower)"))
+    print(f"Decode + preprocess alone ({w}×{h} mp4 → {size}², reader thread, no model): "
+          f"{decode_fps:.1f} frames/s, {decode_cs * 1e3:.2f} core-ms/frame")
     print()
-    print("| path | b1 ms/frame | b1 frames/s | b64 ms/frame | b64 frames/s | b1 GFLOP/s (÷fp32 mm, ÷bf16 mm) "
-          "| b64 GFLOP/s (÷fp32 mm) | stream e2e fps (854×480 mp4, b1) | speed-up b1 / b64 / e2e vs eager "
-          "| setup s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| path | b1 ms/frame | b{OFFLINE_BATCH} ms/frame | b64 ms/frame | b64 frames/s | b64 GFLOP/s "
+          f"(÷fp32 mm, ÷bf16 mm) | model core-ms/frame b1 / b{OFFLINE_BATCH} | stream b1 fps "
+          f"(ceiling, %) | stream b{OFFLINE_BATCH} fps (ceiling, %) | e2e b{OFFLINE_BATCH} vs eager | setup s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        b1, b64 = r[1], r[64]
-        g1 = gflop / b1
-        g64 = None if b64 is None else gflop / b64
-        speed = (f"{base[1] / b1:.2f}× / {fmt(None if b64 is None else base[64] / b64, '.2f')}× / "
-                 f"{fmt(None if r['stream'] is None else r['stream'] / base['stream'], '.2f')}×")
-        print(f"| {r['path']} | {b1 * 1e3:.2f} | {1 / b1:.1f} | {fmt(None if b64 is None else b64 * 1e3, '.2f')} "
-              f"| {fmt(None if b64 is None else 1 / b64, '.1f')} | {g1:.1f} ({g1 / fp32_peak:.2f}, "
-              f"{g1 / bf16_peak:.2f}) | {fmt(g64, '.1f')} ({fmt(None if g64 is None else g64 / fp32_peak, '.2f')}) "
-              f"| {fmt(r['stream'], '.1f')} | {speed} | {r['setup_s']:.1f} |")
+        ms = {b: None if r[b] is None else r[b][0] * 1e3 for b in BATCHES}
+        g64 = None if r[64] is None else gflop / r[64][0]
+
+        def stream(key):
+            if r[key] is None:
+                return "–"
+            fps, ceil = r[key]
+            return f"{fps:.1f} ({ceil:.0f}, {100 * fps / ceil:.0f} %)"
+
+        speed = None if (r[f"stream{OFFLINE_BATCH}"] is None or base is None) else \
+            r[f"stream{OFFLINE_BATCH}"][0] / base[f"stream{OFFLINE_BATCH}"][0]
+        cs = " / ".join(fmt(None if r[b] is None else r[b][1] * 1e3, ".2f") for b in (1, OFFLINE_BATCH))
+        print(f"| {r['path']} | {fmt(ms[1], '.2f')} | {fmt(ms[OFFLINE_BATCH], '.2f')} | {fmt(ms[64], '.2f')} "
+              f"| {fmt(None if r[64] is None else 1 / r[64][0], '.1f')} | {fmt(g64, '.1f')} "
+              f"({fmt(None if g64 is None else g64 / rates['fp32'], '.2f')}, "
+              f"{fmt(None if g64 is None else g64 / rates['bf16'], '.2f')}) | {cs} | {stream('stream1')} "
+              f"| {stream(f'stream{OFFLINE_BATCH}')} | {fmt(speed, '.2f')}× | {r['setup_s']:.1f} |")
     if not native_bf16:
-        print("\nbf16: no native bf16 on this CPU (no AVX512-BF16/AMX); measured at batch 1 with one call "
-              "only, batch 64 and streaming skipped; infer.path=auto never picks it here.")
+        print("\nbf16 paths: no native bf16 on this CPU (no AVX512-BF16/AMX); measured at batch 1 with "
+              "one call only, larger batches and streaming skipped; infer.path=auto never picks them here.")
 
 
 if __name__ == "__main__":
