@@ -11,6 +11,7 @@ from __future__ import annotations
 import http.client
 import json
 import shutil
+import sys
 import threading
 import time
 from pathlib import Path
@@ -334,3 +335,9 @@ def test_a_taken_port_is_one_line_naming_the_key(tmp_path):
             live.LiveDashboard(port=port, run_dir=tmp_path)
     finally:
         first.close()
+
+
+def test_replay_without_the_extra_names_it(trained_run, monkeypatch):
+    monkeypatch.setitem(sys.modules, "anomalyzoo.dashboard.server", None)  # as if not installed
+    with pytest.raises(AnomalyzooError, match=r"anomalyzoo\[dashboard\]"):
+        serve_directory(trained_run, port=0)
