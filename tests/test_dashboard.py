@@ -272,15 +272,26 @@ def test_observer_calls_only_queue(tmp_path):
         img = np.full((16, 16, 3), 200, np.uint8)
         recon = np.zeros_like(img)
         asked = []
-        for i in range(12):
-            label, event = int(3 <= i < 8), (1 if 4 <= i < 10 else None)
-            step = Step(i, i / 25, 0.5, float(i) if label else -1.0, 0.0, label, event)
-            asked.append(dash.wants_images(step))
-            dash.frame(step, 1.0, img if asked[-1] else None, recon if asked[-1] else None)
-        assert len(dash.inbox) >= 12
+
+        def feed(frames):
+            # EventTracker(open_frames=2, close_frames=3): frames 3-7 anomalous, event 1 open
+            # from frame 4 and closed by frame 10
+            for i in frames:
+                label, event = int(3 <= i < 8), (1 if 4 <= i < 10 else None)
+                step = Step(i, i / 25, 0.5, float(i) if label else -1.0, 0.0, label, event)
+                asked.append(dash.wants_images(step))
+                dash.frame(step, 1.0, img if asked[-1] else None, recon if asked[-1] else None)
+
+        feed(range(10))
         # every rising score of the anomalous run asks for images (a candidate event peak)
         assert asked[3:8] == [True] * 5
+        wait_for(lambda: not dash.inbox, 5, "the loop to drain the inbox")
+        # the open event starts at its run's first anomalous frame, before it opened
+        opened = json.loads(get(dash.url, "/api/snapshot")[1])["open"]
+        assert (opened["event"], opened["start_frame"], opened["peak_frame"]) == (1, 3, 7)
+        assert get(dash.url, "/img/event/1/input.jpg")[0] == 200  # its peak so far
         dash.event(Event(1, 3, 7, 0.12, 0.28, 7, 7.0, 5, "normal frames"))
+        feed(range(10, 12))
         wait_for(lambda: not dash.inbox, 5, "the loop to drain the inbox")
         snap = json.loads(get(dash.url, "/api/snapshot")[1])
         assert snap["points"]["frame"] == list(range(12)) and snap["events"][0]["peak_frame"] == 7

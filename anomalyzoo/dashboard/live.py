@@ -70,7 +70,8 @@ class LiveBoard:
         self.summary: dict | None = None
         self.events: list[dict] = []
         self.open: dict | None = None
-        self.run_start: tuple[int, float] | None = None  # first frame of an anomalous run
+        self.run: dict | None = None  # start and peak of an anomalous run not yet an event
+        self.new: dict = {}  # the points of this tick
         self.thumb: dict | None = None
         self.candidate: tuple | None = None  # (frame, image, recon) of the current run's peak
         self.event_images: OrderedDict[int, tuple | dict] = OrderedDict()
@@ -83,31 +84,30 @@ class LiveBoard:
                 "summary": self.summary}
 
     def drain(self) -> list[tuple[str, dict]]:
-        new = {f: [] for f in POINT_FIELDS}
+        """The stream's calls since the last tick -> the page's messages, in order."""
+        self.new = {f: [] for f in POINT_FIELDS}
         out, thumb, status = [], None, None
         while self.inbox:
             kind, *item = self.inbox.popleft()
             if kind == "frame":
-                self._point(item[0], new)
+                self._point(item[0])
             elif kind == "thumb":
                 thumb = item
             elif kind == "peak":
                 self.candidate = tuple(item)
             elif kind == "event":
-                self._closed(item[0], out, new)
+                self._flush_points(out)  # the points first, so the page shades what it has drawn
+                out.append(("event", self._closed(item[0])))
             elif kind == "status":
                 status = item[0]
             elif kind == "started":
                 self.info = item[0]
                 out.append(("info", self.info))
             elif kind == "finished":
-                if new["frame"]:
-                    out.append(("points", {"points": new, "open": self.open}))
-                    new = {f: [] for f in POINT_FIELDS}
+                self._flush_points(out)
                 self.summary = item[0]
                 out.append(("finished", self.summary))
-        if new["frame"]:
-            out.append(("points", {"points": new, "open": self.open}))
+        self._flush_points(out)
         if thumb is not None:
             frame, image, recon = thumb
             self.thumb = {"frame": frame, **{k: data_url(v) for k, v in triptych(image, recon).items()}}
@@ -117,34 +117,37 @@ class LiveBoard:
             out.append(("status", status))
         return out
 
-    def _point(self, values: tuple, new: dict) -> None:
+    def _flush_points(self, out: list) -> None:
+        if self.new["frame"]:
+            out.append(("points", {"points": self.new, "open": self.open}))
+            self.new = {f: [] for f in POINT_FIELDS}
+
+    def _point(self, values: tuple) -> None:
         for f, v in zip(POINT_FIELDS, values):
             v = jsonable(v)
             self.points[f].append(v)
-            new[f].append(v)
+            self.new[f].append(v)
         frame, t, _, score, _, label, event, _ = values
-        if event is None:
+        if event is None:  # as EventTracker: an anomalous run opens an event at its first frame
             self.open = None
             if not label:
-                self.run_start = None
-            elif self.run_start is None:
-                self.run_start = (frame, t)
+                self.run = None
+            elif self.run is None:
+                self.run = {"start_frame": frame, "start_time": t, "peak_frame": frame,
+                            "peak_score": score}
+            elif score > self.run["peak_score"]:
+                self.run.update(peak_frame=frame, peak_score=score)
             return
         if self.open is None or self.open["event"] != event:
-            start = self.run_start or (frame, t)
-            self.open = {"event": event, "start_frame": start[0], "start_time": start[1],
-                         "peak_frame": frame, "peak_score": jsonable(score)}
+            self.open = {"event": event, **(self.run or {"start_frame": frame, "start_time": t,
+                                                         "peak_frame": frame, "peak_score": score})}
+            self.run = None
         self.open.update(end_frame=frame, end_time=t,
                          duration_s=round(t - self.open["start_time"], 4))
-        if label and score > (self.open["peak_score"] or -np.inf):
-            self.open.update(peak_frame=frame, peak_score=jsonable(score))
-        self.run_start = None
+        if label and score > self.open["peak_score"]:
+            self.open.update(peak_frame=frame, peak_score=score)
 
-    def _closed(self, event: Event, out: list, new: dict) -> None:
-        if new["frame"]:  # the points before it first, so the page shades what it has drawn
-            out.append(("points", {"points": {f: list(v) for f, v in new.items()}, "open": None}))
-            for v in new.values():
-                v.clear()
+    def _closed(self, event: Event) -> dict:
         row = event_row(event)
         self.events.append(row)
         if self.candidate is not None and self.candidate[0] == event.peak_frame:
@@ -154,7 +157,7 @@ class LiveBoard:
         self.candidate = None
         if self.open is not None and self.open["event"] == event.event:
             self.open = None
-        out.append(("event", row))
+        return row
 
     def image(self, event: int, kind: str) -> bytes | None:
         if self.open is not None and event == self.open["event"] and self.candidate is not None:
