@@ -3,7 +3,7 @@
     python benchmarks/inference_paths.py [--model resae|resae_lite] [--video-size 854x480]
                                          [--threads N] [--budget-s 2] [--video-frames 150]
                                          [--paths eager,channels_last,...]
-    python benchmarks/inference_paths.py --latency [--paths eager,bf16,onnx] [--video-frames 100]
+    python benchmarks/inference_paths.py --latency [--paths channels_last,bf16_weights,onnx] [--rounds 3]
 
 One markdown table from one run. Each path (anomalyzoo/engine/infer_paths.py) scores the
 random-weight network at batch 1, 16 and 64, timed as the median ms/frame over as many
@@ -227,35 +227,41 @@ def latency_child(args) -> None:
 
 def latency_table(args) -> None:
     """Realtime (25 fps, batch 1) latency per path and thread/wait setting, each in a fresh
-    process (libgomp reads OMP_WAIT_POLICY when it loads), alone and beside one busy process."""
-    paths = args.paths.split(",") if args.paths else ["eager", "bf16", "onnx"]
+    process (libgomp reads OMP_WAIT_POLICY when it loads), alone and beside one busy process;
+    --rounds interleaved rounds (the machine's other load drifts), medians over rounds."""
+    paths = args.paths.split(",") if args.paths else ["channels_last", "bf16_weights", "onnx"]
     w, h = args.video_size
     print(f"Realtime latency: {args.model}, {w}×{h} at 25 fps, batch 1, {args.video_frames} frames; "
           f"one busy process = `python -c 'while True: pass'` on the same {cores()} cores. "
-          f"{cpu_name()}, torch {torch.__version__}. Load average before: {loadavg()}\n")
+          f"{cpu_name()}, torch {torch.__version__}. Medians of {args.rounds} interleaved rounds. "
+          f"Load average before: {loadavg()}\n")
+    settings = [(path, busy, cfg) for path in paths for busy in (False, True) for cfg in LATENCY_CONFIGS]
+    results = {i: [] for i in range(len(settings))}
+    for _ in range(args.rounds):
+        for i, (path, busy, (label, policy, threads)) in enumerate(settings):
+            env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+            if policy:
+                env["OMP_WAIT_POLICY"] = policy
+            n = cores() if threads == "all" else stream_threads(None)
+            load = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
+            try:
+                out = subprocess.run([sys.executable, __file__, "--latency-child", path,
+                                      "--threads", str(n), "--model", args.model,
+                                      "--video-frames", str(args.video_frames),
+                                      "--video-size", f"{w}x{h}"],
+                                     env=env, capture_output=True, text=True, check=True).stdout
+            finally:
+                if load is not None:
+                    load.kill()
+                    load.wait()
+            results[i].append(json.loads(out.strip().splitlines()[-1]))
+            print(f"# {path} busy={busy} {label}: {results[i][-1]}", file=sys.stderr, flush=True)
     print("| path | threads / OpenMP wait | competing load | p50 ms | p90 ms | p99 ms | dropped |")
     print("|---|---|---|---|---|---|---|")
-    for path in paths:
-        for busy in (False, True):
-            for label, policy, threads in LATENCY_CONFIGS:
-                env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-                if policy:
-                    env["OMP_WAIT_POLICY"] = policy
-                n = cores() if threads == "all" else stream_threads(None)
-                load = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
-                try:
-                    out = subprocess.run([sys.executable, __file__, "--latency-child", path,
-                                          "--threads", str(n), "--model", args.model,
-                                          "--video-frames", str(args.video_frames),
-                                          "--video-size", f"{w}x{h}"],
-                                         env=env, capture_output=True, text=True, check=True).stdout
-                finally:
-                    if load is not None:
-                        load.kill()
-                        load.wait()
-                r = json.loads(out.strip().splitlines()[-1])
-                print(f"| {path} | {r['threads']} / {label} | {'1 busy process' if busy else 'none'} "
-                      f"| {r['p50']:.1f} | {r['p90']:.1f} | {r['p99']:.1f} | {r['dropped']} |", flush=True)
+    for i, (path, busy, (label, _, _)) in enumerate(settings):
+        med = {k: statistics.median(r[k] for r in results[i]) for k in ("p50", "p90", "p99", "dropped")}
+        print(f"| {path} | {results[i][0]['threads']} / {label} | {'1 busy process' if busy else 'none'} "
+              f"| {med['p50']:.1f} | {med['p90']:.1f} | {med['p99']:.1f} | {med['dropped']:.0f} |")
     print(f"\nLoad average after: {loadavg()}")
 
 
@@ -288,6 +294,7 @@ def main() -> None:
     ap.add_argument("--paths", default=None, help="comma-separated subset of paths")
     ap.add_argument("--latency", action="store_true",
                     help="only the realtime latency table (fresh process per setting, ±1 busy process)")
+    ap.add_argument("--rounds", type=int, default=3, help="--latency: interleaved rounds (medians)")
     ap.add_argument("--latency-child", metavar="PATH", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.latency_child:

@@ -54,6 +54,8 @@ def test_rules_prune_but_keep_the_runs_precision():
     assert paths == ["bf16"] and "native bf16" in pruned["bf16_weights"]  # the test stage's path
     paths, pruned = candidates("32-true", native_bf16=False, have_onnxruntime=False)
     assert "onnx" not in paths and "not installed" in pruned["onnx"]
+    paths, pruned = candidates("32-true", native_bf16=True, have_onnxruntime=True, from_export=True)
+    assert paths == ["onnx"] and "unpickled" in pruned["eager"]  # model.pt2 stays closed
 
 
 def test_the_cache_round_trips_and_a_corrupt_file_is_ignored_with_a_warning(tmp_path, monkeypatch,
@@ -101,3 +103,23 @@ def test_stream_summary_explains_a_measured_choice_then_a_cached_one(run_at_prec
     assert len(read_jsonl(tmp_path / "b" / "stream.jsonl")) == second["frames_scored"] > 0
     on_disk = json.loads((tmp_path / "b" / "stream_summary.json").read_text())
     assert on_disk["infer_auto"]["choice"] == auto["choice"]
+
+
+def test_auto_on_an_fp32_export_never_opens_its_torch_program(exported, tmp_path, monkeypatch):
+    import dataclasses
+
+    from anomalyzoo.engine.export import load_deployed
+
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path))
+    monkeypatch.setattr(auto_path, "PROBE_S", 0.2)
+    model = load_deployed(exported)
+
+    def refuse():
+        raise AssertionError("model.pt2 was opened")
+
+    model = dataclasses.replace(model, precision="32-true",
+                                artifacts=dataclasses.replace(model.artifacts, load_net=refuse))
+    path, predict, info = auto_path.auto_path(model, threads=1, batch_size=4, realtime=False, pace=25.0,
+                                              budget_ms=40.0, queue_size=8, frame_size=(64, 48))
+    assert path == "onnx" and list(info["candidates"]) == ["onnx"] and "unpickled" in info["pruned"]["eager"]
+    assert predict(auto_path.torch.rand(2, 3, model.image_size, model.image_size)).shape[0] == 2

@@ -49,6 +49,7 @@ PARITY_REL_TOL = 1e-3
 FP32_PATHS = ("onnx", "channels_last", "fused", "eager")
 BF16_PATHS = ("bf16", "bf16_weights")
 COMPILED = ("compile", "compile_bf16")
+ONNX_PATHS = ("onnx", "int8")
 
 
 def cache_path() -> Path:
@@ -74,8 +75,10 @@ def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch
             f"source {frame_size[0]}x{frame_size[1]}")
 
 
-def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool) -> tuple[list[str], dict]:
-    """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``."""
+def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
+               from_export: bool = False) -> tuple[list[str], dict]:
+    """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``;
+    ``from_export``: the network is an export's model.pt2, which torch paths unpickle."""
     bf16_run = precision.startswith("bf16")
     family = BF16_PATHS if bf16_run else FP32_PATHS
     pruned = {p: f"not the run's precision ({precision}): its labels would not be the test stage's"
@@ -90,6 +93,11 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool) -> tup
     if not have_onnxruntime and "onnx" in keep:
         pruned["onnx"] = "onnxruntime is not installed"
         keep.remove("onnx")
+    if from_export and "onnx" in keep:
+        # as before auto measured: an fp32 export streams without opening model.pt2 (docs/security.md)
+        for path in [p for p in keep if p != "onnx"]:
+            pruned[path] = "an export's model.pt2 is unpickled by torch paths; name the path to use it"
+            keep.remove(path)
     return keep, pruned
 
 
@@ -196,7 +204,8 @@ def auto_path(model, *, threads: int, batch_size: int, realtime: bool, pace: flo
     cached; the parity check (each path's errors within PARITY_REL_TOL of the test stage's
     path on a few frames) runs every time: it depends on the weights and the score."""
     paths, pruned = candidates(model.precision, cpu_has_bf16(),
-                               importlib.util.find_spec("onnxruntime") is not None)
+                               importlib.util.find_spec("onnxruntime") is not None,
+                               from_export=model.artifacts.net is None)
     mode = "realtime" if realtime else "offline"
     budget = budget_ms if realtime else None
     rank = "model_fps" if realtime else "fps"  # realtime fps is the source's pace for every path
@@ -208,19 +217,25 @@ def auto_path(model, *, threads: int, batch_size: int, realtime: bool, pace: flo
 
     def build(path: str) -> Predictor:
         if path not in predictors:
-            # a copy per path: channels_last and the ONNX export convert the module in place
-            art = model.artifacts_for(path)
-            art = replace(art, net=copy.deepcopy(art.network()), threads=threads)
+            # a copy per path: channels_last and the ONNX export convert the module in place;
+            # the ONNX paths of an export never load its network
+            art = replace(model.artifacts_for(path), threads=threads)
+            if art.net is not None or path not in ONNX_PATHS:
+                art = replace(art, net=copy.deepcopy(art.network()))
             predictors[path] = build_predictor(path, art)[1]
         return predictors[path]
 
     reference = precision_path(model.precision, "cpu")  # what the test stage ran
-    ref_errors = model.errors(build(reference), frames)
+    ref_errors: list[np.ndarray] = []
     parity: dict[str, float] = {}
 
     def agrees(path: str) -> bool:
+        if reference not in paths:  # pruned itself (an export's model.pt2 stays closed)
+            return True
+        if not ref_errors:
+            ref_errors.append(model.errors(build(reference), frames))
         if path not in parity:
-            parity[path] = deviation(model.errors(build(path), frames), ref_errors)
+            parity[path] = deviation(model.errors(build(path), frames), ref_errors[0])
         if parity[path] > PARITY_REL_TOL:
             pruned[path] = (f"its errors differ from the test stage's path ({reference}) by up to "
                             f"{parity[path]:.1e} (relative; more than {PARITY_REL_TOL:g})")
