@@ -161,11 +161,17 @@ def laplacian_variance(image: np.ndarray) -> float:
     return float(cv2.Laplacian(grey, cv2.CV_32F)[inside_circle(image)].var())
 
 
-def test_smoke_brightens_and_flattens_the_view():
+def saturation(image: np.ndarray) -> float:
+    return float(cv2.cvtColor(image, cv2.COLOR_BGR2HSV)[..., 1][inside_circle(image)].mean())
+
+
+def test_smoke_veil_lowers_saturation_contrast_and_detail_and_brightens():
     before, peak = render("smoke", [19, 35])
     mask = inside_circle(before)
-    assert before[mask].mean() + 8 < peak[mask].mean()
-    assert local_contrast(peak) < 0.8 * local_contrast(before)
+    assert saturation(peak) < 0.85 * saturation(before)
+    assert local_contrast(peak) < 0.7 * local_contrast(before)
+    assert laplacian_variance(peak) < laplacian_variance(before)
+    assert peak[mask].mean() > before[mask].mean()  # scattered light brightens the view
 
 
 def test_defocus_lowers_laplacian_variance():
@@ -173,13 +179,13 @@ def test_defocus_lowers_laplacian_variance():
     assert laplacian_variance(peak) < 0.5 * laplacian_variance(before)
 
 
-def test_bleeding_darkens_and_reddens_a_local_region():
+def test_bleeding_reddens_a_local_region_absorbing_green_and_blue():
     clean, bleeding = render(None, [42])[0], render("bleeding", [42])[0]
     changed = np.abs(clean.astype(int) - bleeding.astype(int)).max(-1) > 25
     assert 0.005 < changed.mean() < 0.3  # local, not the whole view
     b0, g0, r0 = clean[changed].astype(float).mean(0)
     b1, g1, r1 = bleeding[changed].astype(float).mean(0)
-    assert b1 + g1 + r1 < b0 + g0 + r0
+    assert b1 + g1 < b0 + g0  # blood absorbs green and blue (its thin rim can be brighter red)
     assert g1 / r1 < g0 / r0
 
 
@@ -189,8 +195,23 @@ def test_blocked_view_covers_most_of_the_view():
     assert changed[inside_circle(clean)].mean() > 0.5
 
 
-def test_camera_out_replaces_tissue_with_a_dark_blurred_tube():
-    before, out = render("camera_out", [19, 35])
+def test_camera_out_passes_a_dark_tube_then_shows_the_outside():
+    before, transit, outside = render("camera_out", [19, 26, 35])
     mask = inside_circle(before)
-    assert out[mask][:, 2].mean() < before[mask][:, 2].mean()  # the red of tissue is gone
-    assert laplacian_variance(out) < laplacian_variance(before)
+    assert transit[mask].mean() < before[mask].mean()  # inside the trocar: dark
+    b, g, r = before[mask].astype(float).mean(0)
+    b1, g1, r1 = outside[mask].astype(float).mean(0)
+    assert r1 / g1 < 0.7 * r / g  # drapes, gloves, lamp: the red of tissue is gone
+
+
+def test_a_new_generator_version_never_reuses_an_old_synthetic_copy(monkeypatch):
+    import anomalyzoo.data.synthetic as synthetic
+    from omegaconf import OmegaConf
+
+    from anomalyzoo.data.sources.roots import synthetic_root
+
+    cfg = OmegaConf.create({"cache_dir": "/cache", "synthetic": {"seed": 0}})
+    old = synthetic_root(cfg, "cholec80")
+    assert old == synthetic_root(cfg, "cholec80")
+    monkeypatch.setattr(synthetic, "GENERATOR_VERSION", synthetic.GENERATOR_VERSION + 1)
+    assert synthetic_root(cfg, "cholec80") != old

@@ -22,8 +22,14 @@ def synthetic_params(cfg: DictConfig) -> dict:
 
 
 def synthetic_root(cfg: DictConfig, layout: str) -> Path:
-    """``<cache_dir>/synthetic/<layout>-<hash of params>``: new params, new copy."""
-    key = json.dumps({"layout": layout, **synthetic_params(cfg)}, sort_keys=True)
+    """``<cache_dir>/synthetic/<layout>-<hash>``: new params or a new generator, new copy.
+
+    The hash covers the parameters and ``GENERATOR_VERSION``, so a copy rendered by an
+    older generator is never reused after its rendering changed."""
+    from anomalyzoo.data.synthetic import GENERATOR_VERSION  # light: no renderer import
+
+    key = json.dumps({"layout": layout, "generator": GENERATOR_VERSION, **synthetic_params(cfg)},
+                     sort_keys=True)
     digest = hashlib.sha1(key.encode()).hexdigest()[:12]
     return Path(str(cfg.cache_dir)).expanduser() / "synthetic" / f"{layout}-{digest}"
 

@@ -10,9 +10,15 @@ from __future__ import annotations
 from pathlib import Path
 
 from .params import DEFAULTS, SUPPORTED_TYPES, resolve
-from .writer import write_dataset
 
-__all__ = ["generate", "DEFAULTS", "SUPPORTED_TYPES"]
+__all__ = ["generate", "DEFAULTS", "SUPPORTED_TYPES", "GENERATOR_VERSION"]
+
+# Enters the cache key of a synthetic copy (data/sources/roots.py): bump it with every
+# change to what the generator renders, so an old copy is never mistaken for a new one.
+# 2: smoke is a veil of the scene's own scattered light (it was white compositing);
+#    camera_out shows the operating room between the two trocar transits; each anomaly
+#    span draws its randomness from its own stream.
+GENERATOR_VERSION = 2
 
 
 def generate(layout: str, root: str | Path, **params) -> Path:
@@ -25,4 +31,6 @@ def generate(layout: str, root: str | Path, **params) -> Path:
     Raises AnomalyzooError for an unknown layout or parameter, a bad value,
     or a non-empty ``root``. Same parameters give identical files.
     """
+    from .writer import write_dataset  # cv2 and the renderer: only when rendering
+
     return write_dataset(layout, Path(root), resolve(layout, params))

@@ -122,19 +122,32 @@ class Bleeding(Effect):
 
 
 class Smoke(Effect):
-    """Cautery smoke: a drifting multi-octave haze composited toward white."""
+    """Cautery haze: a smooth, low-contrast veil of scattered light, plus a local whiter plume.
+
+    Smoke attenuates the light from the tissue behind it and scatters the scope's light
+    back at the lens: out = scene·(1 − α) + airlight·α. Inside the closed, red-lit cavity
+    the scattered light carries the colour of the tissue around it, so the airlight is
+    the scene's own colour blurred over a large area, lifted only a little toward a warm
+    grey: the view loses contrast, saturation and (by forward scattering, a blur) detail,
+    and brightens mildly. The veil itself is smooth; only the plume near the cautery
+    source is denser and whiter.
+    """
+
+    LIFT = 0.25  # how far the airlight moves from the scene's colour toward the warm grey
 
     def __init__(self, span, rng, scene, intensity):
         super().__init__(span, rng, scene, intensity)
-        self.low = (max(8, self.h // 4), max(8, self.w // 4))
+        self.low = (max(8, self.h // 8), max(8, self.w // 8))
         lh, lw = self.low
-        self.field = fbm(rng, (lh * 2, lw * 2), 3, octaves=4, persistence=0.55)
-        self.detail = fbm(rng, (lh * 2, lw * 2), 8, octaves=3)
-        self.velocity = rng.uniform([-0.3, -0.8], [0.3, -0.3]) * lh / scene.fps  # rises
-        self.source = np.array(scene.optics.centre) / 4 + rng.normal(0, 0.12, 2) * [lw, lh]
-        self.alpha_max = min(0.95, 0.5 * intensity)
-        self.colour = np.empty((self.h, self.w, 3), np.uint8)
-        self.colour[:] = (210, 218, 224)  # BGR, warm white
+        self.field = fbm(rng, (lh * 2, lw * 2), 1.5, octaves=2)  # the veil thickens slowly
+        self.velocity = rng.uniform([-0.15, -0.4], [0.15, -0.15]) * lh / scene.fps  # rises
+        self.source = np.array(scene.optics.centre) / 8 + rng.normal(0, 0.15, 2) * [lw, lh]
+        self.veil_max = min(0.9, 0.45 * intensity)
+        self.plume_max = min(0.95, 0.4 * intensity)
+        self.plume_size = rng.uniform(0.1, 0.2) * lw
+        self.blur = 2.5 * self.scale  # forward scattering at full strength, px
+        self.grey = np.array([190, 196, 212], np.float32) * rng.uniform(0.95, 1.05)  # BGR
+        self.white = np.array([222, 226, 232], np.float32)
         self.yy, self.xx = np.mgrid[0:lh, 0:lw].astype(np.float32)
 
     def composite(self, frame, i):
@@ -144,26 +157,42 @@ class Smoke(Effect):
         lh, lw = self.low
         t = i - self.span.start
         oy, ox = (np.array([lh, lw]) / 2 + self.velocity[::-1] * t).astype(int) % [lh, lw]
-        billows = smoothstep(0.5 + 0.35 * self.field[oy:oy + lh, ox:ox + lw]
-                             + 0.2 * self.detail[(oy * 2) % lh:(oy * 2) % lh + lh, ox:ox + lw], 0.1, 1.0)
-        spread = (0.25 + 0.45 * e) * lw
-        sx, sy = self.source + self.velocity * t * 0.5
-        plume = np.exp(-((self.xx - sx) ** 2 + (self.yy - sy) ** 2) / (2 * spread ** 2))
-        # A veil that fills the cavity, thicker in billows and near the source.
-        alpha = self.alpha_max * e * (0.45 + 0.55 * billows) * (0.5 + 0.5 * plume)
-        alpha = cv2.resize(alpha, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
-        return _lerp_to(frame, self.colour, alpha)
+        veil = self.veil_max * e * np.clip(1.0 + 0.2 * self.field[oy:oy + lh, ox:ox + lw], 0.5, 1.5)
+        sx, sy = self.source + self.velocity * t
+        size = self.plume_size * (0.6 + 0.8 * e)
+        plume = self.plume_max * e * np.exp(-((self.xx - sx) ** 2 + (self.yy - sy) ** 2)
+                                            / (2 * size ** 2))
+        up = lambda a: cv2.resize(a, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
+        alpha = up(np.clip(veil + plume * (1 - veil), 0, 0.97))[..., None]
+        whiteness = up(plume / (veil + plume + 1e-6))[..., None]
+        # The scene's colour over about a fifth of the view, computed small.
+        small = cv2.resize(frame, (lw, lh), interpolation=cv2.INTER_AREA)
+        ambient = up(cv2.GaussianBlur(small.astype(np.float32), (0, 0), 0.1 * lw + 1))
+        airlight = ambient + (self.grey - ambient) * self.LIFT
+        airlight += (self.white - airlight) * whiteness
+        sigma = self.blur * e
+        seen = cv2.GaussianBlur(frame, (0, 0), sigma) if sigma > 0.3 else frame
+        out = seen.astype(np.float32) * (1 - alpha) + airlight * alpha
+        return np.clip(out, 0, 255).astype(np.uint8)
 
 
 CAMERA_OUT_PULL_BACK = 0.3  # how far the view zooms out while leaving the cavity
 
 
 class CameraOut(Effect):
-    """The scope is pulled back into the trocar: dark tube interior, motion blur."""
+    """The scope leaves the body through its trocar and looks at the operating room.
+
+    On the way out and back in the view passes the trocar tube (a dark centre inside a
+    bright lip ring, motion-blurred); in between it shows the outside: surgical drapes
+    with folds, a gloved hand, tubing, a bright lamp reflection, a printed label.
+    A short event may never get past the tube.
+    """
 
     def __init__(self, span, rng, scene, intensity):
         super().__init__(span, rng, scene, intensity)
-        self.ramp = int(np.clip(0.2 * (span.end - span.start + 1), 2, 0.6 * scene.fps))
+        length = span.end - span.start + 1
+        self.ramp = int(np.clip(0.2 * length, 2, 0.6 * scene.fps))
+        self.transit = int(np.clip(0.25 * length, 2, 0.8 * scene.fps))  # frames inside the tube
         self.depth = min(1.0, 0.55 + 0.45 * intensity)
         lh, lw = max(8, self.h // 2), max(8, self.w // 2)
         yy, xx = np.mgrid[0:lh, 0:lw].astype(np.float32)
@@ -175,8 +204,15 @@ class CameraOut(Effect):
         grain = 0.05 * fbm(rng, (lh, lw), 10, octaves=3)
         luma = np.clip(walls + ribs + ring + grain, 0, 1)
         tint = np.array([0.78, 0.85, 1.0], np.float32) * rng.uniform(0.9, 1.1, 3)  # brownish grey
-        self.tube = np.clip(luma[..., None] * tint * 170, 0, 255).astype(np.uint8)
+        self.tube = cv2.resize(np.clip(luma[..., None] * tint * 170, 0, 255).astype(np.uint8),
+                               (self.w, self.h), interpolation=cv2.INTER_LINEAR)
+        self.outside = _operating_room(rng, (int(1.4 * self.h), int(1.4 * self.w)), self.scale)
+        self.pan = rng.uniform(-1, 1, 2) * [0.35 * self.w, 0.35 * self.h] / max(1, length)
         self.blur_axis = int(rng.integers(2))
+
+    def outside_strength(self, i: int) -> float:
+        s = self.span
+        return envelope(i, s.start + self.transit, s.end - self.transit, self.ramp, self.ramp)
 
     def zoom_factor(self, i):
         return 1.0 - CAMERA_OUT_PULL_BACK * self.strength(i)
@@ -188,13 +224,59 @@ class CameraOut(Effect):
         e = self.strength(i)
         if e <= 0:
             return frame
-        tube = cv2.resize(self.tube, (self.w, self.h), interpolation=cv2.INTER_LINEAR)
-        out = cv2.addWeighted(frame, 1 - e * self.depth, tube, e * self.depth, 0)
-        speed = abs(e - self.strength(i - 1))  # fast while moving in or out
+        out = cv2.addWeighted(frame, 1 - e * self.depth, self.tube, e * self.depth, 0)
+        o = self.outside_strength(i) * self.depth
+        if o > 0:
+            t = i - self.span.start
+            oh, ow = self.outside.shape[:2]
+            x0 = int(np.clip((ow - self.w) / 2 + self.pan[0] * t, 0, ow - self.w))
+            y0 = int(np.clip((oh - self.h) / 2 + self.pan[1] * t, 0, oh - self.h))
+            view = self.outside[y0:y0 + self.h, x0:x0 + self.w]
+            out = cv2.addWeighted(out, 1 - o, view, o, 0)
+        speed = abs(e - self.strength(i - 1)) + abs(o - self.outside_strength(i - 1) * self.depth)
         k = int(min(60, 1 + 250 * speed * self.scale + 3 * e * self.scale))
         if k > 1:
             out = cv2.blur(out, (k, 1) if self.blur_axis else (1, k))
         return out
+
+
+def _operating_room(rng: np.random.Generator, shape: tuple[int, int], scale: float) -> np.ndarray:
+    """What a scope pulled out of the patient sees: drapes, a glove, tubing, a lamp, a label."""
+    h, w = shape
+    drape = np.array([[150, 120, 40], [120, 130, 60], [170, 150, 110]], np.float32)[rng.integers(3)]
+    folds = fbm(rng, shape, 2.5, octaves=3, stretch=2.5)
+    img = drape * (0.85 + 0.18 * folds)[..., None] * rng.uniform(0.9, 1.1, 3).astype(np.float32)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    # a gloved hand or a bright gown, out of focus
+    gx, gy = rng.uniform(0.2, 0.8) * w, rng.uniform(0.2, 0.8) * h
+    ga, gb, angle = rng.uniform(0.15, 0.3) * w, rng.uniform(0.1, 0.2) * h, rng.uniform(0, np.pi)
+    u = ((xx - gx) * np.cos(angle) + (yy - gy) * np.sin(angle)) / ga
+    v = (-(xx - gx) * np.sin(angle) + (yy - gy) * np.cos(angle)) / gb
+    glove = smoothstep(1.0 - (u * u + v * v) + 0.2 * fbm(rng, shape, 3, octaves=2), 0.0, 0.25)
+    glove_colour = np.array([[185, 205, 225], [120, 170, 190], [215, 220, 222]], np.float32)[rng.integers(3)]
+    img += (glove_colour * (0.9 + 0.1 * folds[..., None]) - img) * glove[..., None]
+    # tubing: a translucent bright curve
+    t = np.linspace(0, 1, 40)
+    x = w * (rng.uniform(-0.1, 0.3) + rng.uniform(0.6, 1.0) * t)
+    y = h * (rng.uniform(0.2, 0.8) + 0.25 * np.sin(t * rng.uniform(2, 5) + rng.uniform(0, 6)))
+    tube = np.zeros(shape, np.uint8)
+    cv2.polylines(tube, [np.stack([x, y], 1).astype(np.int32)], False, 255,
+                  max(2, int(0.04 * h)), cv2.LINE_AA)
+    tube_mask = cv2.GaussianBlur(tube, (0, 0), 1.5 * scale + 0.5).astype(np.float32)[..., None] / 255
+    img += (np.array([225, 230, 232], np.float32) - img) * 0.7 * tube_mask
+    # a printed label: dark text on white
+    label = np.full((max(8, int(0.12 * h)), max(16, int(0.3 * w)), 3), 235, np.uint8)
+    cv2.putText(label, "".join(rng.choice(list("ABCDEFGHKLMNPRSTUVXZ0123456789"), 6)),
+                (2, int(0.75 * label.shape[0])), cv2.FONT_HERSHEY_SIMPLEX,
+                label.shape[0] / 30.0, (30, 30, 30), max(1, int(label.shape[0] / 12)), cv2.LINE_AA)
+    ly, lx = int(rng.uniform(0.1, 0.8) * (h - label.shape[0])), int(rng.uniform(0.1, 0.8) * (w - label.shape[1]))
+    img[ly:ly + label.shape[0], lx:lx + label.shape[1]] = label
+    # the operating lamp's reflection: a saturated white spot with a halo
+    lx, ly = rng.uniform(0.1, 0.9) * w, rng.uniform(0.1, 0.9) * h
+    r = np.hypot(xx - lx, yy - ly) / (0.08 * h)
+    img += 255 * (np.exp(-r ** 2) + 0.25 * np.exp(-r / 3))[..., None]
+    img = cv2.GaussianBlur(img, (0, 0), 1.2 * scale + 0.3)  # a scope focused on the near field
+    return np.clip(img, 0, 255).astype(np.uint8)
 
 
 class BlockedView(Effect):

@@ -59,8 +59,12 @@ class Scene:
         palette = sample_palette(rng, style.palette_bias)
         self.base_map = build_tissue_map(rng, map_shape, palette, frame_size[1])
         self.light = rng.uniform(0.9, 1.1)
-        self.effects = sorted((EFFECTS[s.type](s, rng, self, intensity) for s in spans),
-                              key=lambda e: COMPOSITE_ORDER.index(e.span.type))
+        # Each span draws from its own stream, so changing how one effect is rendered
+        # leaves every other effect of the video exactly as it was.
+        self.effects = sorted(
+            (EFFECTS[s.type](s, np.random.default_rng(np.random.SeedSequence((*seed, 1, k))),
+                             self, intensity) for k, s in enumerate(spans)),
+            key=lambda e: COMPOSITE_ORDER.index(e.span.type))
 
     def frames(self) -> Iterator[Frame]:
         work_map = self.base_map.copy()
