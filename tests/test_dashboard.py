@@ -330,6 +330,25 @@ def test_replay_of_a_fit_run(trained_run):
         server.close()
 
 
+@needs_browser
+def test_replay_page_of_a_fit_run(trained_run):
+    server = serve_directory(trained_run, port=0)
+    driver = browser()
+    try:
+        driver.get(server.url)
+        wait_for(lambda: points(driver) == 30, 15, "test_1's 30 scored frames")  # 60 at stride 2
+        types = [td.text for td in driver.find_elements("css selector", "#metrics tr td:first-child")]
+        assert types == ["bleeding", "smoke"]
+        assert driver.find_element("css selector", "#event-rows tr").text.startswith("smoke 20 38")
+        driver.find_element("css selector", "#videos button[data-video='test_2']").click()
+        wait_for(lambda: driver.execute_script("return window.dashboard.video;") == "test_2", 5,
+                 "test_2")
+        assert driver.find_element("css selector", "#event-rows tr").text.startswith("bleeding 10 30")
+    finally:
+        driver.quit()
+        server.close()
+
+
 def test_task_dashboard_names_what_is_missing(tmp_path):
     cfg = compose_cfg(["task=fit"])
     with pytest.raises(AnomalyzooError, match="run=<run or stream directory>"):
