@@ -23,7 +23,7 @@ from anomalyzoo.stream.events import EVENT_FIELDS, Event
 from anomalyzoo.stream.observer import StreamObserver
 
 THUMBS_PER_S = 5.0
-MAX_POINTS = 200_000      # points kept for the page (a camera runs for hours): ~8 h at 5 fps
+MAX_POINTS = 200_000      # the last points the page keeps: 4.4 h of a camera at 12.5 scored fps
 MAX_EVENT_IMAGES = 500    # events whose peak frames stay clickable
 HEAT_GAIN = 4.0           # heat map colour scale: full red at |input - recon| = 64/255
 POINT_FIELDS = ("frame", "time", "error", "score", "smoothed", "label", "event", "latency_ms")
@@ -78,7 +78,7 @@ class LiveBoard:
 
     # -- the loop side ----------------------------------------------------------------------
     def snapshot(self) -> dict:
-        return {"kind": "live", "info": self.info, "status": self.status,
+        return {"kind": "live", "max_points": MAX_POINTS, "info": self.info, "status": self.status,
                 "points": {f: list(v) for f, v in self.points.items()},
                 "events": self.events, "open": self.open, "thumb": self.thumb,
                 "summary": self.summary}

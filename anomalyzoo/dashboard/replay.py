@@ -17,7 +17,7 @@ from itertools import groupby
 from pathlib import Path
 
 import numpy as np
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
@@ -124,8 +124,8 @@ def run_snapshot(path: Path) -> dict:
                      for i, j in _spans([bool(p) for p in v["prediction"]])]
         videos[name] = {"frame": v["frame"], "error": v["error"], "score": v["score"],
                         "spans": spans, "predicted": predicted}
-    model = cfg.get("model", {}).get("name", "?") if isinstance(cfg.get("model"), DictConfig) else "?"
-    data = cfg.get("data", {}).get("name", "?") if isinstance(cfg.get("data"), DictConfig) else "?"
+    model = OmegaConf.select(cfg, "model.name", default="?")
+    data = OmegaConf.select(cfg, "data.name", default="?")
     headline = {k: metrics.get(k) for k in ("auroc", "aupr", "precision", "recall", "f1", "frames")}
     return {"kind": "run", "title": f"{model} on {data} ({path.name})", "model": model,
             "threshold": metrics.get("threshold") or {},

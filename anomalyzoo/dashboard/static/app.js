@@ -241,7 +241,7 @@
       return;
     }
     S.info = snap.info || {}; S.status = snap.status || {}; S.summary = snap.summary;
-    S.points = snap.points; S.events = snap.events; S.open = snap.open;
+    S.points = snap.points; S.events = snap.events; S.open = snap.open; S.maxPoints = snap.max_points;
     $("title").textContent = snap.kind === "live" ? "· live" : "· stream " + (S.info.source || "");
     $("now").hidden = snap.kind !== "live";  // a stream directory keeps no frames
     makePlot(); renderStatus(); renderEvents(); renderThumb(snap.thumb);
@@ -250,6 +250,11 @@
     for (const f of POINT_FIELDS) {
       const src = msg.points[f], dst = S.points[f];
       for (let i = 0; i < src.length; i++) dst.push(src[i]);
+    }
+    // the server keeps the last max_points (live.py); so does the page, trimming in chunks
+    if (S.maxPoints && S.points.frame.length > S.maxPoints * 1.1) {
+      const cut = S.points.frame.length - S.maxPoints;
+      for (const f of POINT_FIELDS) S.points[f].splice(0, cut);
     }
     S.open = msg.open;
     touch();
