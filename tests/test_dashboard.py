@@ -135,11 +135,11 @@ def points(driver) -> int:
         "const d = window.dashboard; return d && d.plot ? d.plot.data[0].length : -1;")
 
 
-def get(url: str, path: str, method: str = "GET") -> tuple[int, bytes]:
+def get(url: str, path: str, method: str = "GET", headers: dict | None = None) -> tuple[int, bytes]:
     """A raw request: the path is sent exactly as written (no client-side normalising)."""
     host, port = url.split("//")[1].rstrip("/").rsplit(":", 1)
     conn = http.client.HTTPConnection(host, int(port), timeout=10)
-    conn.request(method, path)
+    conn.request(method, path, headers=headers or {})
     resp = conn.getresponse()
     body = resp.read()
     conn.close()
@@ -243,6 +243,10 @@ def test_only_its_own_assets_and_images_are_served_read_only(tmp_path):
             for path in ("/", "/api/snapshot", "/events", "/static/app.js"):
                 assert get(dash.url, path, method)[0] == 405, (method, path)
         assert "cdn" not in get(dash.url, "/")[1].decode().lower()
+        # a page elsewhere that resolves its own name to 127.0.0.1 (DNS rebinding) gets nothing
+        assert get(dash.url, "/api/snapshot", headers={"Host": "evil.example:8765"})[0] == 400
+        port = dash.url.rstrip("/").rsplit(":", 1)[1]
+        assert get(dash.url, "/", headers={"Host": f"localhost:{port}"})[0] == 200
     finally:
         dash.close()
 

@@ -28,6 +28,8 @@ from typing import Protocol
 
 import uvicorn  # uvicorn and starlette: the `dashboard` extra
 from starlette.applications import Starlette
+from starlette.middleware import Middleware
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.responses import JSONResponse, Response, StreamingResponse
 from starlette.routing import Route
 
@@ -39,6 +41,7 @@ TICK_S = 0.1          # how often new points reach the page: 10 updates/s whatev
 CLIENT_QUEUE = 256    # messages a browser may lag (~25 s of ticks) before it is resynced
 PING_S = 15.0         # an SSE comment on a quiet connection, so proxies and browsers keep it
 KINDS = ("input", "recon", "heat")
+LOOPBACK_NAMES = ["127.0.0.1", "localhost"]
 ASSET_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                ".css": "text/css; charset=utf-8", ".txt": "text/plain; charset=utf-8"}
 # the only files the server can send: name in the URL -> file in anomalyzoo/dashboard/static
@@ -145,7 +148,7 @@ class Hub:
             self.clients.discard(client)
 
 
-def build_app(hub: Hub) -> Starlette:
+def build_app(hub: Hub, trusted_hosts: list[str] | None = None) -> Starlette:
     assets = _read_assets()
 
     def asset(name: str) -> Response:
@@ -175,7 +178,11 @@ def build_app(hub: Hub) -> Starlette:
         return Response(body, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
 
     get = ["GET"]  # (and HEAD, which Starlette adds): every route is read-only
-    return Starlette(routes=[
+    # on loopback, only requests addressed to loopback: a web page that points its own host
+    # name at 127.0.0.1 (DNS rebinding) gets 400, not the video's frames
+    middleware = ([Middleware(TrustedHostMiddleware, allowed_hosts=trusted_hosts)]
+                  if trusted_hosts else [])
+    return Starlette(middleware=middleware, routes=[
         Route("/", index, methods=get), Route("/static/{name:path}", static, methods=get),
         Route("/api/snapshot", snapshot, methods=get), Route("/events", events, methods=get),
         Route("/img/event/{event:int}/{kind}.jpg", image, methods=get)])
@@ -183,9 +190,10 @@ def build_app(hub: Hub) -> Starlette:
 
 def _bind(host: str, port: int) -> socket.socket:
     try:
-        family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
-    except ValueError:  # a host name: let getaddrinfo pick
         family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+    except OSError as exc:
+        raise AnomalyzooError(f"the dashboard cannot resolve host {host!r} ({exc})",
+                              key="stream.dashboard_host") from None
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
@@ -214,7 +222,9 @@ class Server:
         self.sock = _bind(host, port)
         bound = self.sock.getsockname()[1]
         self.url = f"http://{f'[{host}]' if ':' in host else host}:{bound}/"
-        config = uvicorn.Config(build_app(self.hub), log_level="warning", lifespan="off",
+        # an IPv6 literal's Host header ([::1]:port) is not parsed by TrustedHostMiddleware
+        trusted = sorted({host, *LOOPBACK_NAMES}) if is_loopback(host) and ":" not in host else None
+        config = uvicorn.Config(build_app(self.hub, trusted), log_level="warning", lifespan="off",
                                 access_log=False, timeout_graceful_shutdown=1)
         self.server = uvicorn.Server(config)
         self.loop: asyncio.AbstractEventLoop | None = None
