@@ -89,6 +89,7 @@ _BUILTIN_MODULES = (
     "anomalyzoo.thresholds",
     "anomalyzoo.data",
     "anomalyzoo.engine",
+    "anomalyzoo.dashboard.replay",  # task=dashboard; the web server is imported only when it runs
 )
 _loaded = False
 

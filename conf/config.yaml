@@ -19,6 +19,7 @@ seed: 0            # seeds python/numpy/torch and dataloader workers; recorded i
 threads: null      # torch and ONNX Runtime intra-op threads, every task; null = all cores. 1 per job for parallel sweeps
 from_run: null     # task=test: the finished run directory to re-evaluate
 source: null       # task=stream: a video file, or a camera index (0, 1, ...)
+run: null          # task=dashboard: the run or stream directory to show
 run_dir: ${hydra:runtime.output_dir}
 resume: false      # task=fit: continue an interrupted run from run_dir's checkpoints/last.ckpt
                    # (without it, a run_dir that already holds checkpoints is refused)
