@@ -58,12 +58,25 @@ def test_cholec80_splits_labels_and_stride(cholec_root, tmp_path):
 
 
 def test_cholec80_default_yaml_splits(tmp_path):
-    root = write_cholec80(tmp_path / "c80", {f"video{i:02d}": 6 for i in range(1, 13)})
+    root = write_cholec80(tmp_path / "c80", {f"video{i:02d}": 6 for i in range(1, 41)})
     splits = build_splits(data_cfg("cholec80", tmp_path / "cache", root=str(root)))
-    assert sorted(set(splits["train"].videos)) == [f"video0{i}" for i in range(1, 7)]
-    assert sorted(set(splits["calib"].videos)) == ["video07", "video08"]
-    assert sorted(set(splits["test"].videos)) == ["video09", "video10", "video11", "video12"]
-    assert splits["test"].frame_index.tolist() == [0, 2, 4] * 4  # default stride 2
+    # the yaml's ranges: train video01..video18, calib video19..video24, test video25..video40
+    assert sorted(set(splits["train"].videos)) == [f"video{i:02d}" for i in range(1, 19)]
+    assert sorted(set(splits["calib"].videos)) == [f"video{i:02d}" for i in range(19, 25)]
+    assert sorted(set(splits["test"].videos)) == [f"video{i:02d}" for i in range(25, 41)]
+    assert splits["test"].frame_index.tolist() == [0, 2, 4] * 16  # default stride 2
+
+
+def test_id_ranges_expand_keep_padding_and_refuse_a_mixed_prefix():
+    from anomalyzoo.data.sources.base import id_list
+
+    assert id_list(["video08..video11", "extra"], "k") == ["video08", "video09", "video10",
+                                                           "video11", "extra"]
+    assert id_list("clip_1..clip_3", "k") == ["clip_1", "clip_2", "clip_3"]
+    assert id_list(["a.b", "v1.mp4"], "k") == ["a.b", "v1.mp4"]  # not ranges: kept as they are
+    for bad in ("video03..video01", "video01..clip03"):
+        with pytest.raises(AnomalyzooError, match=r"data.splits.train.*range"):
+            id_list([bad], "data.splits.train")
 
 
 def test_second_load_is_served_from_the_cache(cholec_root, tmp_path, monkeypatch):
@@ -142,10 +155,13 @@ def test_synthetic_copy_is_generated_on_first_use_and_reused(tmp_path, monkeypat
 
     def fake_generate(layout, root, **params):
         calls.append((layout, params))
-        return write_saras(root, {f"clip_0{i}": 6 for i in range(1, 5)}, {"test_01": 6})
+        return write_saras(root, {f"clip_0{i}": 6 for i in range(1, 9)}, {"test_01": 6})
+
+    from anomalyzoo.data.synthetic import GENERATOR_VERSION, params  # the key needs both
 
     monkeypatch.setitem(sys.modules, "anomalyzoo.data.synthetic",
-                        pytypes.SimpleNamespace(generate=fake_generate))
+                        pytypes.SimpleNamespace(generate=fake_generate,
+                                                GENERATOR_VERSION=GENERATOR_VERSION, params=params))
     cfg = data_cfg("saras", tmp_path)
     with caplog.at_level(logging.WARNING):
         first = build_splits(cfg)
@@ -153,6 +169,6 @@ def test_synthetic_copy_is_generated_on_first_use_and_reused(tmp_path, monkeypat
     assert calls == [("saras", {"seed": 0, "intensity": 1.0})]
     assert "data=saras: no data.root set -> using SYNTHETIC data generated at " + str(tmp_path / "synthetic") in caplog.text
     assert rows(first["test"]) == rows(second["test"])
-    assert sorted(set(first["calib"].videos)) == ["clip_02", "clip_03", "clip_04"]
+    assert sorted(set(first["calib"].videos)) == [f"clip_0{i}" for i in range(3, 9)]  # the last 6
     out = generate_dataset(cfg, tmp_path / "explicit")
     assert out == tmp_path / "explicit" and calls[-1][0] == "saras"

@@ -6,10 +6,10 @@ image_size: ${model.input_size}  # frames are resized (whole frame, INTER_AREA) 
 stride: 2                      # keep every 2nd native frame (the short synthetic videos need it); real Cholec80 is commonly used at 1 fps = stride 25
 cache_dir: ${oc.env:ANOMALYZOO_CACHE,${oc.env:HOME}/.cache/anomalyzoo}  # frame cache + synthetic copies
 num_workers: 0                 # DataLoader workers (frames come memory-mapped from the cache)
-splits:                        # video ids per split; no video may be in two splits
-  train: [video01, video02, video03, video04, video05, video06]  # normal frames only
-  calib: [video07, video08]    # held-out normal frames for threshold fitting
-  test: [video09, video10, video11, video12]  # every frame, labelled from anomalies.csv
+splits:                        # video ids per split; no video may be in two splits; a range a01..a09 expands
+  train: [video01..video18]    # normal frames only (real Cholec80: e.g. [video01..video65], the paper's 65 normal videos)
+  calib: [video19..video24]    # held-out normal frames for threshold fitting
+  test: [video25..video40]     # every frame, labelled from anomalies.csv
 synthetic:                     # passed to anomalyzoo.data.synthetic.generate when root is null
   seed: 0                      # same seed, same videos
   intensity: 1.0               # anomaly strength; lower is subtler

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import re
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -48,14 +49,32 @@ def int_setting(cfg: DictConfig, key: str, default: int | None = None, minimum: 
     return value
 
 
+_ID_RANGE = re.compile(r"^([^.\s]*?)(\d+)\.\.([^.\s]*?)(\d+)$")
+
+
+def expand_id_range(text: str, key: str) -> list[str]:
+    """``video01..video18`` -> video01, video02, ..., video18 (same prefix, zero padding kept);
+    any other string is one id."""
+    match = _ID_RANGE.match(text)
+    if match is None:
+        return [text]
+    prefix, first, prefix_to, last = match.groups()
+    if prefix != prefix_to or int(first) > int(last):
+        raise AnomalyzooError(f"a range of ids is PREFIXnn..PREFIXmm with nn <= mm, got {text!r}",
+                              key=key)
+    width = len(first)
+    return [f"{prefix}{i:0{width}d}" for i in range(int(first), int(last) + 1)]
+
+
 def id_list(value: Any, key: str) -> list[str] | None:
-    """A YAML list of video ids (or one id); ``None`` means 'use the default'."""
+    """A YAML list of video ids (or one id), where an entry may be a range
+    ``video01..video65``; ``None`` means 'use the default'."""
     if value is None:
         return None
     if isinstance(value, str):
-        return [value]
+        value = [value]
     if isinstance(value, (list, tuple, ListConfig)):
-        return [str(v) for v in value]
+        return [i for v in value for i in expand_id_range(str(v), key)]
     raise AnomalyzooError(f"expected a list of video ids, got {value!r}", key=key)
 
 

@@ -24,12 +24,16 @@ def synthetic_params(cfg: DictConfig) -> dict:
 def synthetic_root(cfg: DictConfig, layout: str) -> Path:
     """``<cache_dir>/synthetic/<layout>-<hash>``: new params or a new generator, new copy.
 
-    The hash covers the parameters and ``GENERATOR_VERSION``, so a copy rendered by an
-    older generator is never reused after its rendering changed."""
+    The hash covers every resolved parameter (the layout's defaults included, so a change
+    of the built-in protocol's sizes makes a new copy) and ``GENERATOR_VERSION``, so a copy
+    rendered by an older generator is never reused after its rendering changed."""
     from anomalyzoo.data.synthetic import GENERATOR_VERSION  # light: no renderer import
+    from anomalyzoo.data.synthetic.params import resolve
 
-    key = json.dumps({"layout": layout, "generator": GENERATOR_VERSION, **synthetic_params(cfg)},
-                     sort_keys=True)
+    params = resolve(layout, synthetic_params(cfg)) if layout in SYNTHETIC_LAYOUTS else {}
+    params.pop("workers", None)  # how many processes render it does not change the videos
+    key = json.dumps({"layout": layout, "generator": GENERATOR_VERSION, **params},
+                     sort_keys=True, default=list)
     digest = hashlib.sha1(key.encode()).hexdigest()[:12]
     return Path(str(cfg.cache_dir)).expanduser() / "synthetic" / f"{layout}-{digest}"
 
