@@ -18,7 +18,8 @@ calls as fit in --budget-s (at least 3), with the process's CPU time per frame b
     cores / (decode core-s/frame + the path's model core-s/frame at that batch), capped by
     the decode-only rate, both measured in this run;
   * the speed-up over eager fp32 measured in the same run.
-Threads default to the stream's: every core but the decoder's (hardware.stream_threads).
+Threads default to the stream's: torch paths every core but the decoder's, ONNX Runtime its
+own default (infer_paths.path_threads).
 OMP_WAIT_POLICY=PASSIVE as the CLI sets it, unless the environment has a value.
 bf16 paths run at batch 1 only (one call) without native bf16 (emulated: minutes otherwise).
 
@@ -51,7 +52,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from anomalyzoo.engine.build import build_network
 from anomalyzoo.engine.export import DeployedModel
 from anomalyzoo.engine.hardware import cores, cpu_has_bf16, stream_threads
-from anomalyzoo.engine.infer_paths import Artifacts, build_predictor
+from anomalyzoo.engine.infer_paths import Artifacts, build_predictor, path_threads
 from anomalyzoo.engine.stream import OFFLINE_BATCH
 from anomalyzoo.registry import load_all
 from anomalyzoo.stream.source import End, FrameReader
@@ -208,7 +209,7 @@ def bench_model(name: str, net, size: int, work: Path, video: Path, threads: int
 # (label, OMP_WAIT_POLICY or None for libgomp's default, intra-op threads: all cores or cores - 1)
 LATENCY_CONFIGS = [("default wait, all cores", None, "all"),
                    ("PASSIVE, all cores", "PASSIVE", "all"),
-                   ("PASSIVE, cores − 1 (stream default)", "PASSIVE", "budget")]
+                   ("PASSIVE, cores − 1 (stream default for torch paths)", "PASSIVE", "budget")]
 
 
 def latency_child(args) -> None:
@@ -245,20 +246,27 @@ def latency_table(args) -> None:
             n = cores() if threads == "all" else stream_threads(None)
             load = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
             try:
-                out = subprocess.run([sys.executable, __file__, "--latency-child", path,
-                                      "--threads", str(n), "--model", args.model,
-                                      "--video-frames", str(args.video_frames),
-                                      "--video-size", f"{w}x{h}"],
-                                     env=env, capture_output=True, text=True, check=True).stdout
+                done = subprocess.run([sys.executable, __file__, "--latency-child", path,
+                                       "--threads", str(n), "--model", args.model,
+                                       "--video-frames", str(args.video_frames),
+                                       "--video-size", f"{w}x{h}"],
+                                      env=env, capture_output=True, text=True)
             finally:
                 if load is not None:
                     load.kill()
                     load.wait()
-            results[i].append(json.loads(out.strip().splitlines()[-1]))
+            if done.returncode != 0:  # one crashed replay must not lose the table
+                print(f"# {path} busy={busy} {label}: failed ({done.returncode}): "
+                      f"{done.stderr.strip()[-300:]}", file=sys.stderr, flush=True)
+                continue
+            results[i].append(json.loads(done.stdout.strip().splitlines()[-1]))
             print(f"# {path} busy={busy} {label}: {results[i][-1]}", file=sys.stderr, flush=True)
     print("| path | threads / OpenMP wait | competing load | p50 ms | p90 ms | p99 ms | dropped |")
     print("|---|---|---|---|---|---|---|")
     for i, (path, busy, (label, _, _)) in enumerate(settings):
+        if not results[i]:
+            print(f"| {path} | {label} | {'1 busy process' if busy else 'none'} | failed | | | |")
+            continue
         med = {k: statistics.median(r[k] for r in results[i]) for k in ("p50", "p90", "p99", "dropped")}
         print(f"| {path} | {results[i][0]['threads']} / {label} | {'1 busy process' if busy else 'none'} "
               f"| {med['p50']:.1f} | {med['p90']:.1f} | {med['p99']:.1f} | {med['dropped']:.0f} |")
@@ -319,7 +327,8 @@ def main() -> None:
     for name in paths:
         t_build = time.perf_counter()
         # each path may convert the module in place (NHWC, CUDA): a fresh copy each
-        _, predict = build_predictor(name, replace(model.artifacts, net=network(args.model)[0]))
+        _, predict = build_predictor(name, replace(model.artifacts, net=network(args.model)[0],
+                                                   threads=path_threads(args.threads, name)))
         model.errors(predict, model.artifacts.calib_images[:1])  # first call: compiles / allocates
         row = {"path": name, "setup_s": time.perf_counter() - t_build}
         emulated = name in BF16_PATHS and not native_bf16
@@ -350,7 +359,8 @@ def print_table(args, rows, base, gflop, rates, threads, native_bf16, decode_fps
         return "–" if v is None else format(v, spec)
 
     w, h = args.video_size
-    print(f"Machine: {cpu_name()}, {cores()} cores, {threads} intra-op threads, OMP_WAIT_POLICY="
+    print(f"Machine: {cpu_name()}, {cores()} cores, {threads} intra-op threads for torch paths "
+          f"({'the same' if args.threads else 'its default'} for ONNX Runtime), OMP_WAIT_POLICY="
           f"{os.environ.get('OMP_WAIT_POLICY')}, torch {torch.__version__}, native bf16: {native_bf16}; "
           f"load average before {load_before}, after {loadavg()} (other processes share these "
           f"cores: timings are medians)")

@@ -33,7 +33,8 @@ import numpy as np
 import torch
 
 from anomalyzoo.engine.hardware import cores, cpu_has_bf16
-from anomalyzoo.engine.infer_paths import Predictor, build_predictor, precision_path
+from anomalyzoo.engine.infer_paths import (ONNX_PATHS, Predictor, build_predictor, path_threads,
+                                           precision_path)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.files import write_json
 from anomalyzoo.stream.source import End, SyntheticFeed
@@ -49,7 +50,6 @@ PARITY_REL_TOL = 1e-3
 FP32_PATHS = ("onnx", "channels_last", "fused", "eager")
 BF16_PATHS = ("bf16", "bf16_weights")
 COMPILED = ("compile", "compile_bf16")
-ONNX_PATHS = ("onnx", "int8")
 
 
 def cache_path() -> Path:
@@ -68,7 +68,7 @@ def cpu_model() -> str:
 
 
 def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch_size: int,
-              threads: int, frame_size: tuple[int, int]) -> str:
+              threads, frame_size: tuple[int, int]) -> str:
     """What the measured ranking depends on: the machine, the network and the workload."""
     return (f"{cpu_model()} | {cores()} cores | torch {torch.__version__} | {model_name} "
             f"{image_size}px | {precision} | {mode} b{batch_size} | {threads} threads | "
@@ -196,7 +196,7 @@ def deviation(errors: np.ndarray, reference: np.ndarray) -> float:
     return float(np.max(np.abs(errors - reference) / np.maximum(np.abs(reference), 1e-9)))
 
 
-def auto_path(model, *, threads: int, batch_size: int, realtime: bool, pace: float,
+def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
               budget_ms: float | None, queue_size: int,
               frame_size: tuple[int, int]) -> tuple[str, Predictor, dict]:
     """-> (path, its warmed predictor, what the summary records about the choice) for a
@@ -209,8 +209,8 @@ def auto_path(model, *, threads: int, batch_size: int, realtime: bool, pace: flo
     mode = "realtime" if realtime else "offline"
     budget = budget_ms if realtime else None
     rank = "model_fps" if realtime else "fps"  # realtime fps is the source's pace for every path
-    key = cache_key(model.model_name, model.image_size, model.precision, mode, batch_size, threads,
-                    frame_size)
+    key = cache_key(model.model_name, model.image_size, model.precision, mode, batch_size,
+                    threads or "default", frame_size)
     file = cache_path()
     frames = check_frames(model)
     predictors: dict[str, Predictor] = {}
@@ -219,7 +219,7 @@ def auto_path(model, *, threads: int, batch_size: int, realtime: bool, pace: flo
         if path not in predictors:
             # a copy per path: channels_last and the ONNX export convert the module in place;
             # the ONNX paths of an export never load its network
-            art = replace(model.artifacts_for(path), threads=threads)
+            art = replace(model.artifacts_for(path), threads=path_threads(threads, path))
             if art.net is not None or path not in ONNX_PATHS:
                 art = replace(art, net=copy.deepcopy(art.network()))
             predictors[path] = build_predictor(path, art)[1]

@@ -62,9 +62,10 @@ def cores() -> int:
 
 
 def stream_threads(setting) -> int:
-    """Intra-op threads of the stream's inference path: the ``threads`` setting when given,
+    """Intra-op threads of the stream's torch paths: the ``threads`` setting when given,
     else every core but the one the decode thread keeps (at least 1). More threads than
-    that make OpenMP workers and the decoder take turns on a core: the latency tail."""
+    that make OpenMP workers and the decoder take turns on a core: the latency tail.
+    (ONNX Runtime's own pool, which does not spin, keeps all cores: infer_paths.path_threads.)"""
     if setting:
         return int(setting)
     return max(1, cores() - 1)

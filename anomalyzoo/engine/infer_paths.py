@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from anomalyzoo.data.preprocess import to_input
-from anomalyzoo.engine.hardware import cpu_has_bf16
+from anomalyzoo.engine.hardware import cpu_has_bf16, stream_threads
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import Registry
 
@@ -283,6 +283,19 @@ def onnx_runtime(art: Artifacts) -> Predictor:
 def int8(art: Artifacts) -> Predictor:
     """ONNX Runtime on a static int8 model: check AUROC against eager before deploying it."""
     return _ort_predictor(int8_model(art), art.threads)
+
+
+ONNX_PATHS = ("onnx", "int8")
+
+
+def path_threads(setting, path: str) -> int | None:
+    """The stream's intra-op threads for ``path``: the ``threads`` setting when given; else
+    cores - 1 for torch paths (the decoder keeps a core: hardware.stream_threads) and
+    ONNX Runtime's default (all cores) for its paths, whose idle threads sleep: measured
+    lower latency with 2 threads than 1 beside the decoder on 2 cores (docs/benchmarks.md)."""
+    if setting or path not in ONNX_PATHS:
+        return stream_threads(setting)
+    return None
 
 
 def precision_path(precision: str, device_type: str) -> str:

@@ -24,9 +24,8 @@ from omegaconf import DictConfig
 
 from anomalyzoo.engine.auto_path import auto_path
 from anomalyzoo.engine.export import load_deployed
-from anomalyzoo.engine.hardware import stream_threads
 from anomalyzoo.data.preprocess import to_input
-from anomalyzoo.engine.infer_paths import build_predictor, resolve_path
+from anomalyzoo.engine.infer_paths import build_predictor, path_threads, resolve_path
 from anomalyzoo.engine.rundir import require_from_run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
@@ -99,7 +98,7 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
     how ``auto`` chose it or None). ``auto`` on a CPU measures (engine/auto_path.py)."""
     sc = cfg.stream
     # one `threads` setting for torch and ONNX Runtime; unset, the decode thread keeps a core
-    threads = stream_threads(cfg.get("threads"))
+    threads = cfg.get("threads")
     auto = None
     if str(cfg.infer.path) == "auto" and not torch.cuda.is_available():
         path_name, predict, auto = auto_path(
@@ -108,7 +107,7 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
             queue_size=int(sc.queue_size), frame_size=frame_size)
     else:
         path_name = resolve_path(str(cfg.infer.path), model.precision)
-        art = replace(model.artifacts_for(path_name), threads=threads)
+        art = replace(model.artifacts_for(path_name), threads=path_threads(threads, path_name))
         path_name, predict = build_predictor(path_name, art)
     for n in sorted({1, batch_size}):
         predict(to_input(np.zeros((n, model.image_size, model.image_size, 3), np.uint8)))
@@ -243,7 +242,7 @@ def stream(cfg: DictConfig) -> dict:
     summary = {
         "source": reader.name, "mode": mode, "infer_path": path_name, "model": model.model_name,
         "from": str(model.origin), "stride": stride, "batch_size": batch_size,
-        "mean_batch": tally.scored / max(tally.batches, 1), "threads": torch.get_num_threads(),
+        "mean_batch": tally.scored / max(tally.batches, 1), "threads": path_threads(cfg.get("threads"), path_name) or "onnxruntime default",
         "smoothing": str(sc.smoothing), "frames_read": reader.read, "frames_scored": tally.scored,
         "frames_dropped": reader.dropped, "anomalous_frames": tally.anomalous,
         "events": detector.events, "wall_s": wall, "fps": tally.scored / max(wall, 1e-9),
