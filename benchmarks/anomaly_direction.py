@@ -11,13 +11,16 @@ videos:
 - ``AUROC``: one-sided, P(error of a type frame > error of a normal frame); < 0.5 lowers it;
 - ``|AUROC|``: max(AUROC, 1 - AUROC), what a two-sided score could reach;
 - ``d in-video``: the same d against the normal frames of the same test videos only,
-  which removes the between-video offset of the normal error.
+  which removes the between-video offset of the normal error;
+- with ``--paired`` (or ``--paired-types T ...``), per type the mean relative change of the
+  error against the *same* frame re-rendered without the anomaly, and the share of frames
+  it raises: the effect itself, free of which videos the spans fell in.
 
 It also prints the between-video spread of the normal error (std of per-video
 means over the pooled within-video std) for the calibration and test normals.
 
-    python benchmarks/anomaly_direction.py --run RUN_DIR [--score rmse]
-    python benchmarks/anomaly_direction.py --out /tmp/dir [--model resae] [--epochs 6]
+    python benchmarks/anomaly_direction.py --run RUN_DIR [--score rmse] [--paired]
+    python benchmarks/anomaly_direction.py --out /tmp/dir [--model resae] [--epochs 12]
         [--seed 0] [--size 426x240] [--frames 150] [--test-frames 390]
         [--normal-videos 8] [--test-videos 4] [--stride 2] [--set OVERRIDE ...]
 
@@ -266,7 +269,7 @@ def main() -> None:
     ap.add_argument("--cache-dir", help="frame cache and synthetic copies; default: OUT/cache")
     ap.add_argument("--model", default="resae")
     ap.add_argument("--layout", default="cholec80", choices=("cholec80", "saras"))
-    ap.add_argument("--epochs", type=int, default=6)
+    ap.add_argument("--epochs", type=int, default=12, help="12: at 6 the model has not learned colour yet")
     ap.add_argument("--seed", type=int, default=0, help="dataset seed")
     ap.add_argument("--train-seed", type=int, default=0)
     ap.add_argument("--size", default="426x240", help="synthetic frame size WxH")
