@@ -181,3 +181,5 @@ def test_cli_runs_end_to_end_on_an_mvtec_tree(tmp_path):
     assert metrics["params"]["data"] == "folder"
     scores = (tmp_path / "run" / "scores.csv").read_text().splitlines()
     assert scores[1].startswith("test-good-000,0,") and len(scores) == 1 + 9
+    # one error-over-time figure per video: none for single images
+    assert not list((tmp_path / "run" / "figures").glob("error_*.png"))

@@ -97,6 +97,8 @@ def _error_figures(out_dir, videos, frames, err, types, threshold, key, writer) 
     fig_dir.mkdir(exist_ok=True)
     for v in dict.fromkeys(videos.tolist()):
         sel = videos == v
+        if sel.sum() < 2:  # an image set (data=folder, MVTec): each image is its own "video"
+            continue
         fig = error_over_time(v, frames[sel], err[sel], types[sel], threshold, key)
         if writer is not None:
             writer.add_figure(f"error_over_time/{v}", fig, 0, close=False)
