@@ -5,7 +5,8 @@
 
 One markdown table from one run: training frames/s of the model's ReconstructionSystem
 under a Lightning Trainer (build_system + the run's loss, exactly as task=fit builds
-them) at fp32, bf16-mixed and fp32 channels-last, each against a plain-torch loop over
+them) at fp32, bf16-mixed, fp32 channels-last and bf16-true (bf16 weights, no fp32 master
+copy), each against a plain-torch loop over
 the same network (seed-0 weights), loss, optimizer and batches (forward, loss, backward,
 Adam step: nothing else), so the framework's overhead is the ratio of the two. Steps
 are timed after --warmup steps (setup, first allocations and oneDNN kernel choice
@@ -47,7 +48,7 @@ from inference_paths import cpu_name, loadavg, matmul_rates  # noqa: E402
 CONF = str(Path(__file__).resolve().parent.parent / "conf")
 # (label, Lightning precision, fast.channels_last)
 CONFIGS = [("fp32", "32-true", False), ("bf16-mixed (channels-last)", "bf16-mixed", True),
-           ("fp32 channels-last", "32-true", True)]
+           ("fp32 channels-last", "32-true", True), ("bf16-true (channels-last)", "bf16-true", True)]
 
 
 class Frames(Dataset):
@@ -104,12 +105,14 @@ def plain(cfg, loader, steps: int, warmup: int, batch: int, channels_last: bool)
     net = net.to(memory_format=torch.channels_last) if channels_last else net
     loss_fn = build_loss(cfg.loss)
     optim = torch.optim.Adam(net.parameters(), lr=float(cfg.model.optim.lr))
-    bf16 = str(cfg.trainer.precision).startswith("bf16")
+    bf16 = str(cfg.trainer.precision) == "bf16-mixed"
+    if str(cfg.trainer.precision) == "bf16-true":  # what Lightning's bf16-true does: bf16 weights
+        net = net.to(torch.bfloat16)
     net.train()
     times = []
     while len(times) < warmup + steps + 1:
         for b in loader:
-            x = b["image"]
+            x = b["image"].to(next(net.parameters()).dtype)
             x = x.contiguous(memory_format=torch.channels_last) if channels_last else x
             with torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext():
                 recon, aux = net.reconstruct(x)
@@ -132,6 +135,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=None, help="intra-op threads (default: torch's)")
     ap.add_argument("--busy", action="store_true", help="run beside one busy process")
+    ap.add_argument("--configs", default=None,
+                    help="comma-separated subset of: " + ", ".join(c[0] for c in CONFIGS))
     args = ap.parse_args()
     logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)  # no per-fit banner
     if args.threads:
@@ -142,7 +147,8 @@ def main() -> None:
     try:
         rates = matmul_rates(2.0, native_bf16)
         rows = []
-        for label, precision, channels_last in CONFIGS:
+        chosen = [c for c in CONFIGS if args.configs is None or c[0] in args.configs.split(",")]
+        for label, precision, channels_last in chosen:
             cfg = config(args.model, precision, channels_last)
             size = int(cfg.model.input_size)
             loader = DataLoader(Frames(args.batch * 8, size), batch_size=args.batch, shuffle=True,
@@ -169,9 +175,10 @@ def main() -> None:
     print()
     print("| config | Lightning frames/s | plain-torch frames/s | Lightning slower by | vs fp32 (Lightning) |")
     print("|---|---|---|---|---|")
-    fp32 = rows[0][1]
+    fp32 = next((fw for label, fw, _ in rows if label == "fp32"), None)
     for label, fw, pl in rows:
-        print(f"| {label} | {fw:.1f} | {pl:.1f} | {100 * (pl / fw - 1):+.1f} % | {fw / fp32:.2f}× |")
+        vs = "–" if fp32 is None else f"{fw / fp32:.2f}×"
+        print(f"| {label} | {fw:.1f} | {pl:.1f} | {100 * (pl / fw - 1):+.1f} % | {vs} |")
 
 
 if __name__ == "__main__":

@@ -97,7 +97,8 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
     """-> (path name, its predictor warmed up (compile, ORT allocation) before the clock starts,
     how ``auto`` chose it or None). ``auto`` on a CPU measures (engine/auto_path.py)."""
     sc = cfg.stream
-    # one `threads` setting for torch and ONNX Runtime; unset, the decode thread keeps a core
+    # one `threads` setting for torch and ONNX Runtime; unset, torch paths leave the decode
+    # thread a core and ONNX Runtime keeps its own (non-spinning) pool: path_threads
     threads = cfg.get("threads")
     auto = None
     if str(cfg.infer.path) == "auto" and not torch.cuda.is_available():
@@ -242,7 +243,8 @@ def stream(cfg: DictConfig) -> dict:
     summary = {
         "source": reader.name, "mode": mode, "infer_path": path_name, "model": model.model_name,
         "from": str(model.origin), "stride": stride, "batch_size": batch_size,
-        "mean_batch": tally.scored / max(tally.batches, 1), "threads": path_threads(cfg.get("threads"), path_name) or "onnxruntime default",
+        "mean_batch": tally.scored / max(tally.batches, 1),
+        "threads": path_threads(cfg.get("threads"), path_name) or "onnxruntime default",
         "smoothing": str(sc.smoothing), "frames_read": reader.read, "frames_scored": tally.scored,
         "frames_dropped": reader.dropped, "anomalous_frames": tally.anomalous,
         "events": detector.events, "wall_s": wall, "fps": tally.scored / max(wall, 1e-9),
