@@ -48,6 +48,15 @@ def test_added_keys_are_errors_where_nothing_reads_them():
         with pytest.raises(AnomalyzooError, match="adds a key that no part of anomalyzoo reads"):
             check_added_keys([bad])
     check_added_keys(["+trainer.strategy=ddp_spawn", "model.width=3", "hydra/launcher=joblib"])
+    # the generator's sizes are not in data/*.yaml; its own resolve() names a misspelt one
+    check_added_keys(["+data.synthetic.normal_videos=4", "+data.synthetic.width=320"])
+
+
+def test_a_misspelt_generator_size_names_itself():
+    from anomalyzoo.data.synthetic.params import resolve
+
+    with pytest.raises(AnomalyzooError, match="unknown synthetic parameter 'normal_video'"):
+        resolve("saras", {"normal_video": 4})
 
 
 def test_a_rerun_into_a_run_directory_is_refused(trained_run):

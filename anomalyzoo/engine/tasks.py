@@ -234,6 +234,8 @@ def check_added_keys(overrides: list[str]) -> None:
         if not override.startswith("+"):
             continue
         key = override.lstrip("+").split("=", 1)[0]
+        if key.startswith("data.synthetic."):
+            continue  # generator sizes (width, normal_videos, ...): params.resolve names unknown ones
         if "." not in key or key.split(".", 1)[0] in STRICT_GROUPS:
             raise AnomalyzooError(f"'{override}' adds a key that no part of anomalyzoo reads "
                                   f"(a typo?); override an existing key without '+'", key=key)
