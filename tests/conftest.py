@@ -13,6 +13,15 @@ CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 load_all()
 
 
+@pytest.fixture(scope="session", autouse=True)
+def isolated_cache(tmp_path_factory):
+    """infer.path=auto caches its probe under $ANOMALYZOO_CACHE: never the user's real cache."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("ANOMALYZOO_CACHE", str(tmp_path_factory.mktemp("anomalyzoo_cache")))
+    yield
+    mp.undo()
+
+
 @pytest.fixture(scope="session")
 def tiny_saras(tmp_path_factory) -> Path:
     """4 normal train clips + 2 test clips with smoke / bleeding spans, 48x32 px."""

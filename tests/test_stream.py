@@ -81,7 +81,9 @@ def test_auto_streams_at_the_precision_the_run_was_evaluated_at(run_at_precision
                          "stream.smoothing=none", "infer.path=auto")
     threshold = json.loads((run_at_precision / "metrics.json").read_text())["threshold"]
     bf16 = precision == "bf16-mixed"
-    assert summary["infer_path"] == ("bf16" if bf16 else "onnx")
+    # auto measures the paths of the run's precision family and keeps one that agrees with it
+    family = ("bf16", "bf16_weights") if bf16 else ("onnx", "channels_last", "fused", "eager")
+    assert summary["infer_path"] == summary["infer_auto"]["choice"] in family
     assert_stream_matches_stage(read_jsonl(tmp_path / "stream.jsonl"),
                                 stage_rows(run_at_precision, "test_2"),
                                 BF16_REL_TOLERANCE if bf16 else 0.0, threshold)
