@@ -102,3 +102,10 @@ def test_bad_threshold_parameter_names_key():
     cfg = compose_cfg(["threshold=single", "+threshold.bogus=1"])
     with pytest.raises(AnomalyzooError, match="threshold 'single'"):
         build_threshold(cfg.threshold)
+
+
+def test_experiment_best_is_the_paper_network_with_the_detail_ratio_and_one_threshold():
+    cfg = compose_cfg(["experiment=best"])
+    assert (cfg.model.name, cfg.score.name, cfg.threshold.name) == ("resae", "detail_ratio", "single")
+    assert cfg.model.skip == "residual" and cfg.model.input_size == 128  # the paper's network
+    build_threshold(cfg.threshold).fit(np.linspace(0.5, 1.5, 50))  # percentile fit works
