@@ -11,8 +11,8 @@ defaults:
   - stream: default
   - infer: default
   - export: default
-  - optional experiment: null
   - _self_
+  - optional experiment: null  # last: an experiment overrides this file's own keys too (e.g. checkpoint)
 
 task: fit          # fit | test | generate (| stream | export): see anomalyzoo/engine/tasks.py
 seed: 0            # seeds python/numpy/torch and dataloader workers; recorded in metrics.json

@@ -15,3 +15,9 @@ defaults:
   - override /model: resae
   - override /score: detail_ratio
   - override /threshold: single
+
+# The best epoch is the paper's: the lowest training loss (RMSE). Monitoring the detail ratio
+# instead kept an early, blurry epoch (calibration RMSE 28 against 5): 0.849 [0.79, 0.91] on
+# data seed 0; with this line the run gives 0.906 [0.85, 0.95] (2 min 56 s, AMX, bf16).
+checkpoint:
+  monitor: train/loss_epoch
