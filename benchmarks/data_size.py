@@ -16,22 +16,13 @@ import sys
 import tempfile
 from pathlib import Path
 
-from omegaconf import OmegaConf
-
 from anomalyzoo.data.sources.base import id_list
 from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
+from select_detector import candidate_cfg  # benchmarks/: the same score/threshold swap
 
 DETECTORS = (("rmse", "dual"), ("detail_ratio", "single"))
-CONF = Path(__file__).resolve().parent.parent / "conf"
-
-
-def detector_cfg(run_cfg, score: str, threshold: str):
-    cfg = run_cfg.copy()
-    cfg.score = OmegaConf.load(CONF / "score" / f"{score}.yaml")
-    cfg.threshold = OmegaConf.load(CONF / "threshold" / f"{threshold}.yaml")
-    return cfg
 
 
 def interval(metrics: dict, key: str) -> str:
@@ -53,7 +44,7 @@ def rows(sweep: Path):
         store = run.errors()
         for score, threshold in DETECTORS:
             with tempfile.TemporaryDirectory() as out:
-                m = evaluate(detector_cfg(cfg, score, threshold), store, Path(out))
+                m = evaluate(candidate_cfg(cfg, f"{score}/{threshold}"), store, Path(out))
             budget = m["error_budget"]
             yield (len(train), str(cfg.model.name), f"{score}/{threshold}", interval(m, "auroc"),
                    f"{m['tpr_at_fpr']['0.05']:.3f}" if m.get("tpr_at_fpr") else "n/a",

@@ -31,7 +31,7 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
 from anomalyzoo.report.files import write_json
 from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.stream.events import DEFAULT_FPS, EventTracker
 from anomalyzoo.stream.observer import Guarded, StreamObserver
 from anomalyzoo.stream.smoothing import build_smoother
 from anomalyzoo.stream.source import End, FrameReader
@@ -93,7 +93,7 @@ def _batch_size(setting, mode: str) -> int:
 
 
 def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, int] = (854, 480),
-               fps: float = 25.0):
+               fps: float = DEFAULT_FPS):
     """-> (path name, its predictor warmed up (compile, ORT allocation) before the clock starts,
     how ``auto`` chose it or None). ``auto`` on a CPU measures (engine/auto_path.py)."""
     sc = cfg.stream

@@ -19,9 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from anomalyzoo.data.frameset import NORMAL
-from anomalyzoo.stream.events import Event, EventTracker
-
-DEFAULT_FPS = 25.0  # what the stream's reader assumes for a source that reports no fps
+from anomalyzoo.stream.events import DEFAULT_FPS, Event, EventTracker
 
 
 def video_alarms(frames, times, preds, scores, open_frames: int,

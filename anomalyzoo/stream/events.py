@@ -10,6 +10,10 @@ from dataclasses import dataclass
 
 from anomalyzoo.errors import AnomalyzooError
 
+# seconds of a frame = native index / fps; a source that reports no fps is taken to run at this
+# (the stream's reader and the offline event scoring assume the same)
+DEFAULT_FPS = 25.0
+
 EVENT_FIELDS = ["event", "start_frame", "end_frame", "start_time", "end_time",
                 "peak_frame", "peak_score", "frames", "closed_by"]
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from anomalyzoo.data.preprocess import preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.stream.events import DEFAULT_FPS
 
 
 @dataclass
@@ -77,7 +78,7 @@ class FrameReader(threading.Thread):
         self.frame_size = (int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or 854,
                            int(self.cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) or 480)  # native w, h
         self.is_camera = self.expected is None and camera_index(source) is not None
-        self.fps = fps or 25.0
+        self.fps = fps or DEFAULT_FPS
         self.image_size, self.stride, self.realtime = image_size, stride, realtime
         # a camera paces itself; a file replayed in realtime is paced to its fps (or pace_fps)
         self.pace = None if (not realtime or self.is_camera) else float(pace_fps or self.fps)
@@ -191,7 +192,7 @@ class SyntheticFeed(threading.Thread):
                 if delay > 0:
                     time.sleep(delay)
             image = preprocess_frame(cv2.imdecode(self.jpeg, cv2.IMREAD_COLOR), self.image_size)
-            frame = Frame(index, index / (self.pace or 25.0), time.perf_counter(), image)
+            frame = Frame(index, index / (self.pace or DEFAULT_FPS), time.perf_counter(), image)
             index += 1
             if self.pace is None:
                 self.queue.put(frame)
