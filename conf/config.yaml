@@ -3,10 +3,10 @@
 # anomalyzoo/models/zoo.py. Overrides: `python -m anomalyzoo model=unet_ae loss=ssim`.
 defaults:
   - data: saras
-  - model: resae_lite        # the quick default; `model=resae` is the paper's configuration
   - loss: rmse
-  - score: rmse
-  - threshold: dual
+  - score: rmse              # the paper's score and rule; a detector preset (model=best) overrides
+  - threshold: dual          # both, so these two come before the model
+  - model: best              # the default detector (conf/model/best.yaml); `model=resae` is the paper's
   - trainer: default
   - stream: default
   - infer: default
@@ -30,8 +30,9 @@ bootstrap:          # 95 % intervals on every metric, from resampling whole test
   level: 0.95
 checkpoint:
   # The paper keeps "the epoch delivering the lowest reconstruction error on
-  # average over the training samples"; val/error_mean uses calibration normals instead.
-  monitor: train/error_mean
+  # average over the training samples": the mean RMSE, whatever the score
+  # (train/error_mean is the score's mean; val/... use calibration normals instead).
+  monitor: train/rmse
 
 fast:
   channels_last: auto   # auto: on with bf16 or CUDA; true/false to force

@@ -27,11 +27,22 @@ def test_every_config_file_names_a_registered_component(group):
         assert cfg[group].name in GROUPS[group], f"conf/{group}/{stem}.yaml"
 
 
-def test_default_config_is_the_quick_paper_architecture():
+def test_default_config_is_the_best_detector_on_the_quick_paper_architecture():
     cfg = compose_cfg([])
     assert (cfg.model.name, cfg.data.name, cfg.threshold.name, cfg.score.name) == \
-        ("resae_lite", "saras", "dual", "rmse")
+        ("resae_lite", "saras", "single", "detail_ratio")
     assert cfg.data.image_size == cfg.model.input_size == 64
+    assert cfg.checkpoint.monitor == "train/rmse"  # the paper's best epoch, whatever the score
+
+
+def test_the_missions_command_stays_the_papers_model():
+    # model=best's score and threshold are a preset's: naming another model drops them
+    cfg = compose_cfg(["model=resae", "data=saras", "threshold=dual"])
+    assert (cfg.model.name, cfg.score.name, cfg.threshold.name) == ("resae", "rmse", "dual")
+    assert cfg.checkpoint.monitor == "train/rmse"
+    # and the command line still wins over the preset
+    cfg = compose_cfg(["score=ssim"])
+    assert (cfg.model.name, cfg.score.name, cfg.threshold.name) == ("resae_lite", "ssim", "single")
 
 
 def test_resae_is_the_papers_configuration():
@@ -104,8 +115,10 @@ def test_bad_threshold_parameter_names_key():
         build_threshold(cfg.threshold)
 
 
-def test_experiment_best_is_the_paper_network_with_the_detail_ratio_and_one_threshold():
+def test_experiment_best_is_the_default_detector():
     cfg = compose_cfg(["experiment=best"])
-    assert (cfg.model.name, cfg.score.name, cfg.threshold.name) == ("resae", "detail_ratio", "single")
-    assert cfg.model.skip == "residual" and cfg.model.input_size == 128  # the paper's network
+    assert cfg == compose_cfg([])
+    assert (cfg.model.name, cfg.score.name, cfg.threshold.name) == \
+        ("resae_lite", "detail_ratio", "single")
+    assert cfg.model.skip == "residual"  # the paper's network, at 64 px
     build_threshold(cfg.threshold).fit(np.linspace(0.5, 1.5, 50))  # percentile fit works

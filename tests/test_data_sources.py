@@ -58,13 +58,13 @@ def test_cholec80_splits_labels_and_stride(cholec_root, tmp_path):
 
 
 def test_cholec80_default_yaml_splits(tmp_path):
-    root = write_cholec80(tmp_path / "c80", {f"video{i:02d}": 6 for i in range(1, 41)})
+    root = write_cholec80(tmp_path / "c80", {f"video{i:02d}": 6 for i in range(1, 121)})
     splits = build_splits(data_cfg("cholec80", tmp_path / "cache", root=str(root)))
-    # the yaml's ranges: train video01..video18, calib video19..video24, test video25..video40
+    # the yaml's ranges: train video01..video18, calib video19..video24, test video25..video120
     assert sorted(set(splits["train"].videos)) == [f"video{i:02d}" for i in range(1, 19)]
     assert sorted(set(splits["calib"].videos)) == [f"video{i:02d}" for i in range(19, 25)]
-    assert sorted(set(splits["test"].videos)) == [f"video{i:02d}" for i in range(25, 41)]
-    assert splits["test"].frame_index.tolist() == [0, 2, 4] * 16  # default stride 2
+    assert sorted(set(splits["test"].videos)) == sorted(f"video{i:02d}" for i in range(25, 121))
+    assert splits["test"].frame_index.tolist() == [0, 2, 4] * 96  # default stride 2
 
 
 def test_id_ranges_expand_keep_padding_and_refuse_a_mixed_prefix():

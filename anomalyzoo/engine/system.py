@@ -21,6 +21,7 @@ import torch
 from anomalyzoo.engine.inference import score_batch
 from anomalyzoo.engine.infer_paths import Artifacts, Predictor, build_predictor, precision_path
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
+from anomalyzoo.scores import rmse_score
 
 BatchScorer = Callable[[torch.Tensor], dict[str, torch.Tensor]]
 
@@ -62,9 +63,13 @@ class ReconstructionSystem(L.LightningModule):
         for name, value in aux.items():  # e.g. a VAE's KL term, logged beside the total
             self.log(f"train/{name}", value, on_step=False, on_epoch=True, batch_size=n,
                      sync_dist=True)
-        # The paper picks the epoch with the lowest mean reconstruction error
-        # over the training samples; ModelCheckpoint monitors this.
-        self.log("train/error_mean", self.score_fn(recon.detach(), x).mean(),
+        # The paper keeps the epoch with the lowest mean reconstruction error (RMSE) over
+        # the training samples; ModelCheckpoint monitors train/rmse whatever the score, so
+        # re-scoring a run (task=test score=...) keeps the checkpoint a fresh run would keep.
+        detached = recon.detach()
+        self.log("train/rmse", rmse_score(detached, x).mean(),
+                 on_step=False, on_epoch=True, batch_size=n, sync_dist=True)
+        self.log("train/error_mean", self.score_fn(detached, x).mean(),
                  on_step=False, on_epoch=True, batch_size=n, sync_dist=True)
         return loss
 

@@ -9,7 +9,7 @@ num_workers: 0                 # DataLoader workers (frames come memory-mapped f
 splits:                        # video ids per split; no video may be in two splits; a range a01..a09 expands
   train: [video01..video18]    # normal frames only (real Cholec80: e.g. [video01..video65], the paper's 65 normal videos)
   calib: [video19..video24]    # held-out normal frames for threshold fitting
-  test: [video25..video40]     # every frame, labelled from anomalies.csv
+  test: [video25..video120]    # every frame, labelled from anomalies.csv
 synthetic:                     # passed to anomalyzoo.data.synthetic.generate when root is null
   seed: 0                      # same seed, same videos
   intensity: 1.0               # anomaly strength; lower is subtler

@@ -82,7 +82,12 @@ class Bleeding(Effect):
             margin = -np.max(np.hypot(*(seen - scene.optics.centre).T) / scene.optics.radius)
             if margin > best_margin:
                 best, best_margin = src[0], margin
-        self.radius = 0.13 * self.h * intensity / float(cam.zoom[span.start])  # map pixels
+        # How far the pool spreads, drawn per event: real bleeding ranges from a small ooze to
+        # a pool over a sizeable part of the view within seconds (../FIELD.md). Log-uniform
+        # reach: at its peak it covers about 3-40 % of the visible disk (median about 13 %);
+        # generator version 2 used one reach, 0.13, which covered 1-7 % (median 3 %).
+        reach = float(np.exp(rng.uniform(np.log(0.12), np.log(0.48))))
+        self.radius = reach * self.h * intensity / float(cam.zoom[span.start])  # map pixels
         flow = rng.uniform(0, 2 * np.pi)
         half = int(self.radius * 2.6) + 4
         cx, cy = np.round(best).astype(int)
@@ -112,8 +117,10 @@ class Bleeding(Effect):
         fade = envelope(i, s.start, s.end, 1, self.ramp)  # suction clears it at the end
         cover = smoothstep(radius - self.distance, -self.edge, self.edge)
         depth = np.clip(1 - self.distance / radius, 0, 1)
-        # Thin at the rim (translucent, brighter red), thick and near-black at the core.
-        alpha = cover * (0.5 + 0.45 * np.sqrt(depth)) * fade
+        # Thin at the rim (translucent, brighter red), thick and near-black at the core;
+        # pooled blood a few millimetres deep hides the tissue under it, so the pool is
+        # opaque past its outer quarter (version 2 stayed see-through up to the core).
+        alpha = cover * (0.5 + 0.48 * smoothstep(depth, 0.0, 0.25)) * fade
         thin, thick = np.array([22, 16, 150], np.float32), np.array([4, 3, 45], np.float32)
         blood = thin + (thick - thin) * np.sqrt(depth)[..., None]  # BGR
         blood += (255 * 0.9 * self.gloss * cover)[..., None]  # wet glints on the pool

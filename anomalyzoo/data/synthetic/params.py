@@ -6,19 +6,20 @@ from anomalyzoo.vocabulary import ANOMALY_TYPES as SUPPORTED_TYPES
 
 _COMMON = {"seed": 0, "fps": 25, "intensity": 1.0, "workers": None}
 # The powered protocol: many short normal videos (between-patient spread is what thresholds
-# must cover, so more patients beat longer clips at the same training frames) and 16 test
-# videos with 2 spans each (the bootstrap resamples videos: their number sets the interval
-# width). Training frames stay at the old sets' 900 so the mission's command keeps its time
+# must cover, so more patients beat longer clips at the same training frames) and 96 short
+# test videos with one span each: the bootstrap resamples videos, and their number, not their
+# length, sets the interval width (the paper model's AUROC: +-0.09 with 16 videos of 240
+# frames, +-0.066 with 48 of 160, +-0.053 with 80 of 120, same checkpoint). Training frames stay at the old sets' 900 so the mission's command keeps its time
 # budget: 18 x 100 native frames at stride 2 instead of 6 x 300 (Cholec80) / 9 x 200 (SARAS).
 DEFAULTS: dict[str, dict] = {
-    # Cholec80: video01-24 normal (18 train, 6 calib in conf/data/cholec80.yaml), video25-40
+    # Cholec80: video01-24 normal (18 train, 6 calib in conf/data/cholec80.yaml), video25-120
     # with the paper's three surgical anomalies.
-    "cholec80": {**_COMMON, "width": 854, "height": 480, "normal_videos": 24, "test_videos": 16,
-                 "frames": 100, "test_frames": 240, "types": ("bleeding", "smoke", "camera_out")},
+    "cholec80": {**_COMMON, "width": 854, "height": 480, "normal_videos": 24, "test_videos": 96,
+                 "frames": 100, "test_frames": 120, "types": ("bleeding", "smoke", "camera_out")},
     # SARAS: 24 normal clips (the last 6 calibrate: 18 train, the paper's count), test clips
     # with the technical anomalies.
-    "saras": {**_COMMON, "width": 720, "height": 480, "normal_videos": 24, "test_videos": 16,
-              "frames": 100, "test_frames": 240,
+    "saras": {**_COMMON, "width": 720, "height": 480, "normal_videos": 24, "test_videos": 96,
+              "frames": 100, "test_frames": 120,
               "types": ("blocked_view", "defocus", "camera_out", "smoke")},
 }
 
