@@ -262,3 +262,47 @@ def test_offline_events_equal_the_streams_on_one_video(run_at_precision, tiny_sa
     events_2, _ = video_alarms(frames_2, frames_2 / 25.0, [int(r["prediction"]) for r in other],
                                [float(r["score"]) for r in other], open_frames, close_frames)
     assert config["events"]["alarms"] == len(events) + len(events_2)
+
+
+def _fuse_module():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "fuse_scores.py"
+    spec = importlib.util.spec_from_file_location("fuse_scores", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_fused_score_is_the_max_of_z_scores_calibrated_on_calibration_frames_only():
+    fuse = _fuse_module()
+
+    def store(calib, test):
+        arrays = {}
+        for split, errs in (("calib", calib), ("test", test)):
+            n = len(errs)
+            arrays.update({f"{split}/labels": np.zeros(n, int), f"{split}/types": np.array(["normal"] * n),
+                           f"{split}/videos": np.array(["v"] * n), f"{split}/frames": np.arange(n),
+                           f"{split}/e": np.asarray(errs, float)})
+        return ErrorStore(arrays)
+
+    class Run:  # what fuse() reads of a RunDir
+        def __init__(self, s, name):
+            self.s, self.path = s, name
+
+        def errors(self):
+            return self.s
+
+    a = Run(store([1, 2, 3, 4, 5], [3, 9, 3]), "a")      # median 3, MAD 1 -> scale 1.4826
+    b = Run(store([10, 10, 12, 8, 10], [10, 10, 4]), "b")  # median 10, MAD 0 -> the std
+    fused = fuse.fuse([(a, "e", False), (b, "e", True)])
+    za = np.array([0, 6, 0]) / 1.4826
+    zb = np.abs(np.array([0, 0, -6]) / np.std([10, 10, 12, 8, 10]))
+    np.testing.assert_allclose(fused.errors("test", fuse.CARRIER), np.maximum(za, zb))
+    # the test frames never enter the calibration: changing them changes only their own scores
+    a2 = Run(store([1, 2, 3, 4, 5], [3, 90, 3]), "a")
+    assert fuse.fuse([(a2, "e", False), (b, "e", True)]).errors("test", fuse.CARRIER)[0] == 0
+    other = Run(store([1, 2, 3, 4], [3, 9, 3]), "c")  # other calibration frames: refused
+    with pytest.raises(AnomalyzooError, match="one data set"):
+        fuse.fuse([(a, "e", False), (other, "e", False)])

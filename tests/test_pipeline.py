@@ -135,3 +135,16 @@ def test_cli_missing_root_names_the_key_and_exits_2(tmp_path):
     assert res.returncode == 2
     assert "data.root" in res.stderr and "absent" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+
+def test_figures_are_capped_and_take_turns_over_the_anomaly_types():
+    from anomalyzoo.engine.evaluate import figure_videos
+
+    # 30 videos of 3 frames: 20 smoke, 8 bleeding, 2 normal-only, plus one single-image video
+    kinds = ["smoke"] * 20 + ["bleeding"] * 8 + ["normal"] * 2
+    videos = np.repeat([f"v{i:02d}" for i in range(30)], 3).tolist() + ["img"]
+    types = [t if j == 1 else "normal" for t in kinds for j in range(3)] + ["smoke"]
+    chosen = figure_videos(np.array(videos), np.array(types), limit=7)
+    assert chosen == ["v00", "v01", "v02", "v20", "v21", "v28", "v29"]  # in the videos' order
+    assert len(figure_videos(np.array(videos), np.array(types), limit=100)) == 30  # "img" skipped

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig
 
+from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
 from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.report.error_budget import error_budget
@@ -92,13 +93,38 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
     return metrics
 
 
+# Error-over-time figures are drawn for at most this many test videos (about 0.1 s each):
+# the powered synthetic protocol has 96, a real test set a handful. scores.csv has every frame.
+MAX_FIGURES = 24
+
+
+def figure_videos(videos: np.ndarray, types: np.ndarray, limit: int = MAX_FIGURES) -> list[str]:
+    """Test videos to draw, in order, taking turns over the anomaly types each video holds so
+    every type is shown; videos of a single frame (an image set: data=folder) are skipped."""
+    groups: dict[str, list[str]] = {}
+    for v in dict.fromkeys(videos.tolist()):
+        sel = videos == v
+        if sel.sum() >= 2:
+            kinds = "+".join(sorted(set(types[sel].tolist()) - {NORMAL}))
+            groups.setdefault(kinds, []).append(v)
+    chosen, queues = [], list(groups.values())
+    while len(chosen) < limit and any(queues):
+        for queue in queues:
+            if queue and len(chosen) < limit:
+                chosen.append(queue.pop(0))
+    order = {v: i for i, v in enumerate(dict.fromkeys(videos.tolist()))}
+    return sorted(chosen, key=order.get)
+
+
 def _error_figures(out_dir, videos, frames, err, types, threshold, key, writer) -> None:
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(exist_ok=True)
-    for v in dict.fromkeys(videos.tolist()):
+    chosen = figure_videos(videos, types)
+    if len(chosen) < len(set(videos.tolist())) and len(chosen) == MAX_FIGURES:
+        log.info("error-over-time figures for %d of %d test videos (every anomaly type); "
+                 "scores.csv has every frame", len(chosen), len(set(videos.tolist())))
+    for v in chosen:
         sel = videos == v
-        if sel.sum() < 2:  # an image set (data=folder, MVTec): each image is its own "video"
-            continue
         fig = error_over_time(v, frames[sel], err[sel], types[sel], threshold, key)
         if writer is not None:
             writer.add_figure(f"error_over_time/{v}", fig, 0, close=False)

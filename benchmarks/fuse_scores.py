@@ -1,0 +1,92 @@
+"""Fuse the stored errors of two or more finished runs on the same data into one score: the
+maximum of robust z-scores, each calibrated on that run's calibration normals only.
+
+    python benchmarks/fuse_scores.py RUN_A:detail_ratio RUN_B:rmse [--two-sided RUN_B] \
+        [--threshold single|adaptive]
+
+z = (error - median) / (1.4826 * MAD) over the calibration frames; a source named with
+--two-sided enters as |z| (RMSE, which smoke lowers and camera_out raises). No test label
+or test statistic is used. The fused score is thresholded by the named policy, fitted on
+the fused calibration scores, and evaluated like any run (bootstrap intervals over test
+videos, events), so it compares directly with benchmarks/select_detector.py's rows.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from anomalyzoo.engine.errors_store import META, ErrorStore
+from anomalyzoo.engine.evaluate import evaluate
+from anomalyzoo.engine.rundir import RunDir
+from anomalyzoo.errors import AnomalyzooError
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+CARRIER = "rmse"  # evaluate() reads a registered score's key; the fused values travel under it
+
+
+def robust_z(store: ErrorStore, key: str, two_sided: bool) -> dict[str, np.ndarray]:
+    calib = store.errors("calib", key)
+    med = float(np.median(calib))
+    mad = 1.4826 * float(np.median(np.abs(calib - med))) or float(np.std(calib)) or 1.0
+    out = {split: (store.errors(split, key) - med) / mad for split in ("calib", "test")}
+    return {k: np.abs(v) if two_sided else v for k, v in out.items()}
+
+
+def fuse(sources: list[tuple[RunDir, str, bool]]) -> ErrorStore:
+    stores = [run.errors() for run, _, _ in sources]
+    first = stores[0]
+    for (run, _, _), store in zip(sources[1:], stores[1:]):
+        for split in ("calib", "test"):
+            for m in ("videos", "frames"):
+                if not np.array_equal(first.meta(split)[m], store.meta(split)[m]):
+                    raise AnomalyzooError(f"{run.path} scored other {split} frames than "
+                                          f"{sources[0][0].path}: fusion needs one data set",
+                                          key=f"{split}/{m}")
+    arrays = {f"{split}/{m}": v for split in ("calib", "test")
+              for m, v in first.meta(split).items()}
+    zs = [robust_z(store, key, two) for store, (_, key, two) in zip(stores, sources)]
+    for split in ("calib", "test"):
+        arrays[f"{split}/{CARRIER}"] = np.max(np.stack([z[split] for z in zs]), axis=0)
+    return ErrorStore(arrays)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sources", nargs="+", help="RUN_DIR:score_key")
+    ap.add_argument("--two-sided", nargs="*", default=[], help="sources (RUN_DIR:score) entering as |z|")
+    ap.add_argument("--threshold", default="single")
+    ap.add_argument("--out", type=Path, help="keep the evaluation (metrics.json, figures) here")
+    args = ap.parse_args()
+    try:
+        sources = []
+        for text in args.sources:
+            path, _, key = text.rpartition(":")
+            if not path:
+                raise AnomalyzooError(f"a source is RUN_DIR:score_key, got {text!r}", key="sources")
+            sources.append((RunDir.open(Path(path)), key, text in args.two_sided))
+        store = fuse(sources)
+        cfg = sources[0][0].config().copy()
+        cfg.score = OmegaConf.create({"name": CARRIER})
+        cfg.threshold = OmegaConf.load(CONF / "threshold" / f"{args.threshold}.yaml")
+        with tempfile.TemporaryDirectory() as tmp:
+            out = args.out or Path(tmp)
+            out.mkdir(parents=True, exist_ok=True)
+            m = evaluate(cfg, store, out)
+    except AnomalyzooError as exc:
+        sys.exit(f"error: {exc}")
+    ev = m["events"]
+    print(f"fused max-z of {', '.join(args.sources)} / {args.threshold}: AUROC {m['auroc']:.3f} "
+          f"[{m['auroc_ci'][0]:.3f}, {m['auroc_ci'][1]:.3f}] TPR@5%FPR {m['tpr_at_fpr']['0.05']:.3f} "
+          f"FPR {m['false_positive_rate']:.3f} events {ev['detected']}/{ev['spans']} "
+          f"false alarms/h {ev['false_alarms_per_hour']:.1f}")
+    print(json.dumps({t: round(d["auroc"], 3) for t, d in m["per_type"].items()}))
+
+
+if __name__ == "__main__":
+    main()
