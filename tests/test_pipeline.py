@@ -65,7 +65,8 @@ def test_thresholds_are_fitted_on_calibration_errors_only(fitted):
 def test_reevaluation_needs_no_retraining(fitted, tmp_path):
     metrics, run_dir, _ = fitted
     ckpt_mtime = (run_dir / "checkpoints" / "best.ckpt").stat().st_mtime_ns
-    cfg = compose_cfg(["task=test", f"from_run={run_dir}", "threshold=single", f"run_dir={tmp_path}"])
+    cfg = compose_cfg(["task=test", f"from_run={run_dir}", "score=rmse", "threshold=single",
+                       f"run_dir={tmp_path}"])
     single = run(cfg)
     assert single["threshold"]["name"] == "single"
     assert single["threshold"]["high"] == pytest.approx(metrics["threshold"]["high"])
@@ -77,7 +78,8 @@ def test_reevaluation_needs_no_retraining(fitted, tmp_path):
 
 def test_reevaluation_takes_this_commands_event_and_bootstrap_settings(fitted, tmp_path):
     metrics, run_dir, _ = fitted
-    cfg = compose_cfg(["task=test", f"from_run={run_dir}", "stream.open_frames=1000",
+    cfg = compose_cfg(["task=test", f"from_run={run_dir}", "score=rmse", "threshold=dual",
+                       "stream.open_frames=1000",
                        "bootstrap.resamples=50", "bootstrap.seed=3", f"run_dir={tmp_path}"])
     again = run(cfg)
     assert again["events"]["open_frames"] == 1000 != metrics["events"]["open_frames"]
@@ -148,3 +150,11 @@ def test_figures_are_capped_and_take_turns_over_the_anomaly_types():
     chosen = figure_videos(np.array(videos), np.array(types), limit=7)
     assert chosen == ["v00", "v01", "v02", "v20", "v21", "v28", "v29"]  # in the videos' order
     assert len(figure_videos(np.array(videos), np.array(types), limit=100)) == 30  # "img" skipped
+
+
+def test_named_groups_are_the_top_level_keys_a_command_line_sets():
+    from anomalyzoo.engine.tasks import named_groups
+
+    assert named_groups(["task=test", "from_run=/r", "threshold=single", "score.patch=8",
+                         "+bootstrap.seed=1", "hydra.run.dir=x"]) == \
+        {"task", "from_run", "threshold", "score", "bootstrap", "hydra"}

@@ -122,6 +122,23 @@ def test_summary_command_rebuilds_the_same_table(sweep, tmp_path, capsys):
     assert (copy / "summary.csv").read_text() == (sweep / "summary.csv").read_text()
 
 
+def test_reevaluation_keeps_the_runs_score_and_threshold_unless_the_command_names_them(
+        sweep, tmp_path, monkeypatch):
+    # the default detector preset (model=best: detail_ratio, single) must not re-score a run
+    source = sweep / "0"
+    trained = json.loads((source / "metrics.json").read_text())
+    assert (trained["params"]["score"], trained["threshold"]["name"]) == ("rmse", "dual")
+    anomalyzoo_in_process(monkeypatch, tmp_path, "task=test", f"from_run={source}",
+                          "stream.open_frames=2", f"hydra.run.dir={tmp_path / 'kept'}")
+    kept = json.loads((tmp_path / "kept" / "metrics.json").read_text())
+    assert (kept["params"]["score"], kept["threshold"]["name"]) == ("rmse", "dual")
+    assert kept["auroc"] == pytest.approx(trained["auroc"])
+    anomalyzoo_in_process(monkeypatch, tmp_path, "task=test", f"from_run={source}", "score=ssim",
+                          f"hydra.run.dir={tmp_path / 'named'}")
+    named = json.loads((tmp_path / "named" / "metrics.json").read_text())
+    assert (named["params"]["score"], named["threshold"]["name"]) == ("ssim", "dual")
+
+
 def test_threshold_policies_compared_from_stored_errors(sweep, tmp_path, monkeypatch):
     source = sweep / "0"
     out = tmp_path / "thresholds"

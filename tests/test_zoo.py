@@ -19,7 +19,7 @@ from data_fixtures import write_saras
 load_all()
 CONF = Path(__file__).resolve().parent.parent / "conf"
 ZOO = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
-DEEP = [m for m in ZOO if m != "colorhist"]
+DEEP = [m for m in ZOO if m not in ("colorhist", "best")]  # best: resae_lite with a preset
 # Small enough to run in milliseconds, same architecture otherwise.
 TINY = ["model.input_size=32", "model.encoder.width=4", "model.encoder.depth=2"]
 
@@ -47,7 +47,8 @@ def build(model: str, *overrides: str):
 
 def test_every_model_config_is_registered():
     assert {"resae", "resae_noskip", "unet_ae", "conv_ae", "vae", "memae", "colorhist"} <= set(ZOO)
-    assert set(ZOO) <= set(MODELS.list())
+    # a preset (model=best) names a registered network, not a registry entry of its own
+    assert {compose_cfg(m).model.name for m in ZOO} <= set(MODELS.list())
 
 
 @pytest.mark.parametrize("model", DEEP)

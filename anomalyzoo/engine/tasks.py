@@ -173,10 +173,14 @@ def test(cfg: DictConfig) -> dict:
     run_cfg = source.config()
     store = source.errors()
     eval_cfg = run_cfg.copy()
-    # this command's evaluation settings replace (never merge with) the run's: score,
-    # threshold, the event hysteresis and the bootstrap
-    eval_cfg.score, eval_cfg.threshold, eval_cfg.stream = cfg.score, cfg.threshold, cfg.stream
-    eval_cfg.bootstrap = cfg.bootstrap
+    # this command's evaluation settings replace (never merge with) the run's: the score and
+    # threshold it names (unnamed, the run's own stay: the default detector's preset must
+    # not re-score a run behind the user's back), the event hysteresis and the bootstrap
+    named = command_line_groups()
+    for group in ("score", "threshold"):
+        if named is None or group in named:
+            eval_cfg[group] = cfg[group]
+    eval_cfg.stream, eval_cfg.bootstrap = cfg.stream, cfg.bootstrap
     key = score_key(eval_cfg.score)
     out = RunDir.create(cfg)
     if not store.has("test", key):
@@ -239,6 +243,21 @@ def check_added_keys(overrides: list[str]) -> None:
         if "." not in key or key.split(".", 1)[0] in STRICT_GROUPS:
             raise AnomalyzooError(f"'{override}' adds a key that no part of anomalyzoo reads "
                                   f"(a typo?); override an existing key without '+'", key=key)
+
+
+def named_groups(overrides: list[str]) -> set[str]:
+    """The top-level keys a command line sets: ``score=ssim`` and ``score.patch=8`` -> score."""
+    return {o.lstrip("+~").split("=", 1)[0].split(".", 1)[0].split("@", 1)[0] for o in overrides}
+
+
+def command_line_groups() -> set[str] | None:
+    """What the real command line named (None when composed in code, e.g. by tests: then
+    every setting counts as named)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return None
+    return named_groups(list(HydraConfig.get().overrides.task))
 
 
 def run(cfg: DictConfig) -> dict:
