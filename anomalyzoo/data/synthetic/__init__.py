@@ -18,7 +18,7 @@ __all__ = ["generate", "DEFAULTS", "SUPPORTED_TYPES", "GENERATOR_VERSION"]
 # 2: smoke is a veil of the scene's own scattered light (it was white compositing);
 #    camera_out shows the operating room between the two trocar transits; each anomaly
 #    span draws its randomness from its own stream.
-# 3: bleeding's pool size is drawn per event (2-42 % of the view at its peak, was
+# 3: bleeding's pool size is drawn per event (3-44 % of the view at its peak, was
 #    1-7 %) and the pool is opaque past its rim; the other types render as in 2.
 GENERATOR_VERSION = 3
 

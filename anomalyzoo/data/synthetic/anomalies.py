@@ -84,7 +84,7 @@ class Bleeding(Effect):
                 best, best_margin = src[0], margin
         # How far the pool spreads, drawn per event: real bleeding ranges from a small ooze to
         # a pool over a sizeable part of the view within seconds (../FIELD.md). Log-uniform
-        # reach: at its peak it covers 2-42 % of the visible disk (median 8 % over 16 events,
+        # reach: at its peak it covers 3-44 % of the visible disk (median 11 % over 16 events,
         # benchmarks/bleeding_extent.py); version 2's one reach, 0.13, covered 1-7 % (median 3 %).
         reach = float(np.exp(rng.uniform(np.log(0.12), np.log(0.48))))
         self.radius = reach * self.h * intensity / float(cam.zoom[span.start])  # map pixels
