@@ -1,7 +1,7 @@
 """Fuse the stored errors of two or more finished runs on the same data into one score: the
 maximum of robust z-scores, each calibrated on that run's calibration normals only.
 
-    python benchmarks/fuse_scores.py RUN_A:detail_ratio RUN_B:rmse [--two-sided RUN_B] \
+    python benchmarks/fuse_scores.py RUN_A:detail_ratio RUN_B:rmse [--two-sided RUN_B:rmse] \
         [--threshold single|adaptive]
 
 z = (error - median) / (1.4826 * MAD) over the calibration frames; a source named with
@@ -33,7 +33,9 @@ CARRIER = "rmse"  # evaluate() reads a registered score's key; the fused values 
 def robust_z(store: ErrorStore, key: str, two_sided: bool) -> dict[str, np.ndarray]:
     calib = store.errors("calib", key)
     med = float(np.median(calib))
-    mad = 1.4826 * float(np.median(np.abs(calib - med))) or float(np.std(calib)) or 1.0
+    mad = 1.4826 * float(np.median(np.abs(calib - med)))
+    floor = 1e-6 * max(1.0, abs(med))  # a (near-)constant calibration score: the std, then 1
+    mad = mad if mad > floor else (float(np.std(calib)) if np.std(calib) > floor else 1.0)
     out = {split: (store.errors(split, key) - med) / mad for split in ("calib", "test")}
     return {k: np.abs(v) if two_sided else v for k, v in out.items()}
 
@@ -64,6 +66,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, help="keep the evaluation (metrics.json, figures) here")
     args = ap.parse_args()
     try:
+        unknown = sorted(set(args.two_sided) - set(args.sources))
+        if unknown:
+            raise AnomalyzooError(f"--two-sided {unknown[0]!r} is not one of the sources "
+                                  f"{args.sources}", key="--two-sided")
         sources = []
         for text in args.sources:
             path, _, key = text.rpartition(":")

@@ -300,9 +300,11 @@ def test_fused_score_is_the_max_of_z_scores_calibrated_on_calibration_frames_onl
     za = np.array([0, 6, 0]) / 1.4826
     zb = np.abs(np.array([0, 0, -6]) / np.std([10, 10, 12, 8, 10]))
     np.testing.assert_allclose(fused.errors("test", fuse.CARRIER), np.maximum(za, zb))
-    # the test frames never enter the calibration: changing them changes only their own scores
-    a2 = Run(store([1, 2, 3, 4, 5], [3, 90, 3]), "a")
-    assert fuse.fuse([(a2, "e", False), (b, "e", True)]).errors("test", fuse.CARRIER)[0] == 0
+    # the test frames never enter the calibration: were they pooled in, the median and MAD
+    # of [1..5, 90, 90, 90] would move and the z-score would not be (90 - 3) / 1.4826
+    a2 = Run(store([1, 2, 3, 4, 5], [90, 90, 90]), "a")
+    fused2 = fuse.fuse([(a2, "e", False), (b, "e", True)]).errors("test", fuse.CARRIER)
+    np.testing.assert_allclose(fused2[:2], (90 - 3) / 1.4826)
     other = Run(store([1, 2, 3, 4], [3, 9, 3]), "c")  # other calibration frames: refused
     with pytest.raises(AnomalyzooError, match="one data set"):
         fuse.fuse([(a, "e", False), (other, "e", False)])

@@ -152,9 +152,22 @@ def test_figures_are_capped_and_take_turns_over_the_anomaly_types():
     assert len(figure_videos(np.array(videos), np.array(types), limit=100)) == 30  # "img" skipped
 
 
-def test_named_groups_are_the_top_level_keys_a_command_line_sets():
-    from anomalyzoo.engine.tasks import named_groups
+def test_named_settings_and_the_evaluation_group_they_select():
+    from omegaconf import OmegaConf
 
-    assert named_groups(["task=test", "from_run=/r", "threshold=single", "score.patch=8",
-                         "+bootstrap.seed=1", "hydra.run.dir=x"]) == \
-        {"task", "from_run", "threshold", "score", "bootstrap", "hydra"}
+    from anomalyzoo.engine.tasks import WHOLE, evaluation_group, named_settings
+
+    named = named_settings(["task=test", "from_run=/r", "threshold.high_percentile=99.5",
+                            "score=ssim", "+bootstrap.seed=1", "~stream", "score@other=rmse",
+                            "hydra.run.dir=x"])
+    assert named == {"task": WHOLE, "from_run": WHOLE, "threshold": {"high_percentile"},
+                     "score": WHOLE, "bootstrap": {"seed"}, "hydra": {"run.dir"}}
+    run_cfg = OmegaConf.create({"score": {"name": "rmse"}, "threshold": {
+        "name": "dual", "low": None, "high": None, "low_percentile": 1.0, "high_percentile": 99.0}})
+    cmd = OmegaConf.create({"score": {"name": "ssim"}, "threshold": {
+        "name": "dual", "low": None, "high": None, "low_percentile": 1.0, "high_percentile": 99.5}})
+    assert evaluation_group("score", cmd, run_cfg, named).name == "ssim"  # chosen: the command's
+    kept = evaluation_group("threshold", cmd, run_cfg, named)  # keys only: the run's, changed
+    assert (kept.name, kept.high_percentile, kept.low_percentile) == ("dual", 99.5, 1.0)
+    assert evaluation_group("threshold", cmd, run_cfg, {}).high_percentile == 99.0  # unnamed: the run's
+    assert evaluation_group("threshold", cmd, run_cfg, None) == cmd.threshold  # composed in code

@@ -122,7 +122,8 @@ def test_ddp_writes_one_run_directory_from_rank_zero(ddp_run):
 def test_ddp_metrics_agree_with_a_single_process_run(ddp_run, single_run):
     """Tolerance: the two runs differ only in which frames share a batch (DistributedSampler
     vs RandomSampler); weights, steps and effective batch are the same. Over seeds 0-2 the
-    measured gaps were at most 0.4 % in the checkpointed train/error_mean and in the
+    measured gaps were at most 0.4 % in the checkpointed training error (train/rmse; the same
+    value as train/error_mean for an RMSE-scored run) and in the
     calibration error mean, and 0.005 in AUROC, against a 12-20 % drop of train/error_mean
     from training and 8 % from changing the seed. 2 % relative is 5x the gap seen and
     still fails a run that took half the steps (batch 16 per rank: ~7 % higher error) or

@@ -131,8 +131,11 @@ def test_reevaluation_keeps_the_runs_score_and_threshold_unless_the_command_name
     anomalyzoo_in_process(monkeypatch, tmp_path, "task=test", f"from_run={source}",
                           "stream.open_frames=2", f"hydra.run.dir={tmp_path / 'kept'}")
     kept = json.loads((tmp_path / "kept" / "metrics.json").read_text())
-    assert (kept["params"]["score"], kept["threshold"]["name"]) == ("rmse", "dual")
+    assert (kept["params"]["score"], kept["params"]["threshold"], kept["threshold"]["name"]) == \
+        ("rmse", "dual", "dual")
     assert kept["auroc"] == pytest.approx(trained["auroc"])
+    saved = OmegaConf.load(tmp_path / "kept" / "config.yaml")  # what stream and export read
+    assert (saved.score.name, saved.threshold.name) == ("rmse", "dual")
     anomalyzoo_in_process(monkeypatch, tmp_path, "task=test", f"from_run={source}", "score=ssim",
                           f"hydra.run.dir={tmp_path / 'named'}")
     named = json.loads((tmp_path / "named" / "metrics.json").read_text())

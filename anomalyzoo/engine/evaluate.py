@@ -120,7 +120,7 @@ def _error_figures(out_dir, videos, frames, err, types, threshold, key, writer) 
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(exist_ok=True)
     chosen = figure_videos(videos, types)
-    if len(chosen) < len(set(videos.tolist())) and len(chosen) == MAX_FIGURES:
+    if len(chosen) == MAX_FIGURES < len(set(videos.tolist())):
         log.info("error-over-time figures for %d of %d test videos (every anomaly type); "
                  "scores.csv has every frame", len(chosen), len(set(videos.tolist())))
     for v in chosen:

@@ -13,7 +13,7 @@ import lightning as L
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import TensorBoardLogger
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.data import build_splits, generate_dataset
 from anomalyzoo.engine.build import build_system, count_parameters, runtime_precision, trainer_kwargs
@@ -176,10 +176,10 @@ def test(cfg: DictConfig) -> dict:
     # this command's evaluation settings replace (never merge with) the run's: the score and
     # threshold it names (unnamed, the run's own stay: the default detector's preset must
     # not re-score a run behind the user's back), the event hysteresis and the bootstrap
-    named = command_line_groups()
+    named = command_line_settings()
     for group in ("score", "threshold"):
-        if named is None or group in named:
-            eval_cfg[group] = cfg[group]
+        eval_cfg[group] = evaluation_group(group, cfg, run_cfg, named)
+        cfg[group] = eval_cfg[group]  # the saved config.yaml says what was evaluated (stream/export read it)
     eval_cfg.stream, eval_cfg.bootstrap = cfg.stream, cfg.bootstrap
     key = score_key(eval_cfg.score)
     out = RunDir.create(cfg)
@@ -191,7 +191,7 @@ def test(cfg: DictConfig) -> dict:
     if source.has_metrics():
         prev = source.metrics()
         previous = {k: prev[k] for k in ("params", "train_time_s", "infer_fps") if k in prev}
-        previous["params"] = {**previous.get("params", {}), "threshold": cfg.threshold.name,
+        previous["params"] = {**previous.get("params", {}), "threshold": eval_cfg.threshold.name,
                               "score": key, "from_run": str(source.path)}
     metrics = evaluate(eval_cfg, store, out.path, extra=previous)
     log.info("run dir: %s", out.path)
@@ -245,19 +245,48 @@ def check_added_keys(overrides: list[str]) -> None:
                                   f"(a typo?); override an existing key without '+'", key=key)
 
 
-def named_groups(overrides: list[str]) -> set[str]:
-    """The top-level keys a command line sets: ``score=ssim`` and ``score.patch=8`` -> score."""
-    return {o.lstrip("+~").split("=", 1)[0].split(".", 1)[0].split("@", 1)[0] for o in overrides}
+WHOLE = None  # named_settings' mark for a group chosen as a whole (``score=ssim``)
 
 
-def command_line_groups() -> set[str] | None:
+def named_settings(overrides: list[str]) -> dict[str, set[str] | None]:
+    """What a command line sets, per top-level key: ``score=ssim`` -> {score: WHOLE};
+    ``threshold.percentile=99.5`` -> {threshold: {"percentile"}}. Deletions (``~key``) and
+    package-retargeted choices (``key@pkg=``) set nothing at ``key`` and are left out."""
+    named: dict[str, set[str] | None] = {}
+    for override in overrides:
+        if override.startswith("~") or "=" not in override:
+            continue
+        path = override.lstrip("+").split("=", 1)[0]
+        if "@" in path:
+            continue
+        top, _, rest = path.partition(".")
+        if not rest:
+            named[top] = WHOLE
+        elif named.get(top, set()) is not WHOLE:
+            named.setdefault(top, set()).add(rest)
+    return named
+
+
+def command_line_settings() -> dict[str, set[str] | None] | None:
     """What the real command line named (None when composed in code, e.g. by tests: then
     every setting counts as named)."""
     from hydra.core.hydra_config import HydraConfig
 
     if not HydraConfig.initialized():
         return None
-    return named_groups(list(HydraConfig.get().overrides.task))
+    return named_settings(list(HydraConfig.get().overrides.task))
+
+
+def evaluation_group(group: str, cfg: DictConfig, run_cfg: DictConfig, named) -> DictConfig:
+    """task=test's ``score``/``threshold``: the command's when it chose the group
+    (``threshold=single``), the run's own when it said nothing, and the run's own with the
+    named keys changed when it set only keys (``threshold.high_percentile=99.5``)."""
+    if named is None or named.get(group, set()) is WHOLE:
+        return cfg[group]
+    out = run_cfg[group].copy()
+    for key in sorted(named.get(group) or ()):
+        OmegaConf.update(out, key, OmegaConf.select(cfg[group], key), force_add=True)
+    return out
 
 
 def run(cfg: DictConfig) -> dict:
