@@ -194,9 +194,12 @@ def test_unknown_mode_names_the_key(trained_run, tiny_saras, tmp_path):
         stream_run(trained_run, tiny_saras / "test" / "test_1.mp4", tmp_path, "stream.mode=live")
 
 
-def test_a_reevaluated_run_streams_with_its_own_score_and_threshold(trained_run, tiny_saras, tmp_path):
-    """task=test score=detail_ratio threshold=single, then stream that directory: the network
-    comes from the trained run, the score and threshold from the re-evaluation."""
+def test_a_reevaluated_run_streams_with_its_own_score_and_threshold(run_at_precision, tiny_saras,
+                                                                    tmp_path):
+    """task=test score=detail_ratio threshold=single (the default detector's score and rule),
+    then stream that directory: the network comes from the trained run, the score and threshold
+    from the re-evaluation. At both forced precisions, so a CPU of either kind is checked."""
+    trained_run = run_at_precision
     evaluated = tmp_path / "evaluated"
     metrics = run(compose_cfg(["task=test", f"from_run={trained_run}", "score=detail_ratio",
                                "threshold=single", f"run_dir={evaluated}"]))
