@@ -19,14 +19,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from omegaconf import OmegaConf
 
-from anomalyzoo.engine.errors_store import META, ErrorStore
+from anomalyzoo.engine.errors_store import ErrorStore
 from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
+from select_detector import candidate_cfg  # benchmarks/: the same score/threshold swap
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
 CARRIER = "rmse"  # evaluate() reads a registered score's key; the fused values travel under it
 
 
@@ -77,9 +76,7 @@ def main() -> None:
                 raise AnomalyzooError(f"a source is RUN_DIR:score_key, got {text!r}", key="sources")
             sources.append((RunDir.open(Path(path)), key, text in args.two_sided))
         store = fuse(sources)
-        cfg = sources[0][0].config().copy()
-        cfg.score = OmegaConf.create({"name": CARRIER})
-        cfg.threshold = OmegaConf.load(CONF / "threshold" / f"{args.threshold}.yaml")
+        cfg = candidate_cfg(sources[0][0].config(), f"{CARRIER}/{args.threshold}")
         with tempfile.TemporaryDirectory() as tmp:
             out = args.out or Path(tmp)
             out.mkdir(parents=True, exist_ok=True)

@@ -266,9 +266,12 @@ def test_offline_events_equal_the_streams_on_one_video(run_at_precision, tiny_sa
 
 def _fuse_module():
     import importlib.util
+    import sys
     from pathlib import Path
 
     path = Path(__file__).resolve().parent.parent / "benchmarks" / "fuse_scores.py"
+    if str(path.parent) not in sys.path:  # as when run as a script: it imports select_detector
+        sys.path.insert(0, str(path.parent))
     spec = importlib.util.spec_from_file_location("fuse_scores", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

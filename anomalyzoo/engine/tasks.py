@@ -252,14 +252,13 @@ def named_settings(overrides: list[str]) -> dict[str, set[str] | None]:
     """What a command line sets, per top-level key: ``score=ssim`` -> {score: WHOLE};
     ``threshold.percentile=99.5`` -> {threshold: {"percentile"}}. Deletions (``~key``) and
     package-retargeted choices (``key@pkg=``) set nothing at ``key`` and are left out."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
     named: dict[str, set[str] | None] = {}
-    for override in overrides:
-        if override.startswith("~") or "=" not in override:
+    for override in OverridesParser.create().parse_overrides(overrides):
+        if override.is_delete() or override.package is not None:
             continue
-        path = override.lstrip("+").split("=", 1)[0]
-        if "@" in path:
-            continue
-        top, _, rest = path.partition(".")
+        top, _, rest = override.key_or_group.partition(".")
         if not rest:
             named[top] = WHOLE
         elif named.get(top, set()) is not WHOLE:

@@ -3,7 +3,6 @@ null, a synthetic copy in the real layout generated on first use and reused."""
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 from pathlib import Path
 
@@ -27,13 +26,10 @@ def synthetic_root(cfg: DictConfig, layout: str) -> Path:
     The hash covers every resolved parameter (the layout's defaults included, so a change
     of the built-in protocol's sizes makes a new copy) and ``GENERATOR_VERSION``, so a copy
     rendered by an older generator is never reused after its rendering changed."""
-    from anomalyzoo.data.synthetic import GENERATOR_VERSION  # light: no renderer import
-    from anomalyzoo.data.synthetic.params import resolve
+    from anomalyzoo.data.synthetic.params import copy_identity, resolve  # light: no renderer
 
     params = resolve(layout, synthetic_params(cfg)) if layout in SYNTHETIC_LAYOUTS else {}
-    params.pop("workers", None)  # how many processes render it does not change the videos
-    key = json.dumps({"layout": layout, "generator": GENERATOR_VERSION, **params},
-                     sort_keys=True, default=list)
+    key = copy_identity(layout, params)
     digest = hashlib.sha1(key.encode()).hexdigest()[:12]
     return Path(str(cfg.cache_dir)).expanduser() / "synthetic" / f"{layout}-{digest}"
 

@@ -1,6 +1,8 @@
 """Per-layout defaults and validation of ``generate``'s keyword parameters."""
 from __future__ import annotations
 
+import json
+
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.vocabulary import ANOMALY_TYPES as SUPPORTED_TYPES
 
@@ -60,3 +62,15 @@ def resolve(layout: str, params: dict) -> dict:
                               key="types")
     cfg["types"] = tuple(dict.fromkeys(types))
     return cfg
+
+
+def copy_identity(layout: str, cfg: dict) -> str:
+    """What a synthetic copy holds, as JSON: its layout, ``GENERATOR_VERSION`` and every
+    resolved parameter but ``workers`` (how many processes render it does not change the
+    videos). Hashed into the copy's directory name (data/sources/roots.py) and written into
+    the copy as its marker (writer.py), so the two can never disagree."""
+    from anomalyzoo.data.synthetic import GENERATOR_VERSION
+
+    params = {k: v for k, v in cfg.items() if k != "workers"}
+    return json.dumps({"layout": layout, "generator": GENERATOR_VERSION, **params},
+                      sort_keys=True, default=list)

@@ -8,7 +8,6 @@ lock that makes concurrent first-use runs share one copy.
 from __future__ import annotations
 
 import csv
-import json
 import logging
 import os
 import pickle
@@ -26,6 +25,7 @@ from anomalyzoo.atomic import exclusive_lock
 from anomalyzoo.errors import AnomalyzooError
 
 from .anomalies import Span
+from .params import copy_identity
 from .render import STYLES, Scene
 from .schedule import assign_types, place_spans, spans_per_video
 from .workflow import TOOLS
@@ -153,18 +153,10 @@ def write_annotations(layout: str, root: Path, jobs: list[VideoJob], results: li
 MARKER = ".anomalyzoo-synthetic.json"  # what generated this copy; written last
 
 
-def _marker_text(layout: str, cfg: dict) -> str:
-    from . import GENERATOR_VERSION
-
-    params = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.items() if k != "workers"}
-    return json.dumps({"layout": layout, "generator": GENERATOR_VERSION, "params": params},
-                      sort_keys=True)
-
-
 def _is_copy_of(root: Path, layout: str, cfg: dict) -> bool:
     """``root`` is a complete copy with exactly these parameters (its marker says so)."""
     try:
-        return (root / MARKER).read_text() == _marker_text(layout, cfg)
+        return (root / MARKER).read_text() == copy_identity(layout, cfg)
     except (OSError, UnicodeDecodeError):
         return False
 
@@ -198,7 +190,7 @@ def write_dataset(layout: str, root: Path, cfg: dict) -> Path:
             jobs = plan_jobs(layout, cfg)
             results = render_all(jobs, staging, cfg["workers"])
             write_annotations(layout, staging, jobs, results, cfg["fps"])
-            (staging / MARKER).write_text(_marker_text(layout, cfg))  # last: the copy is complete
+            (staging / MARKER).write_text(copy_identity(layout, cfg))  # last: the copy is complete
             if root.exists():
                 root.rmdir()  # empty (checked above); os.replace needs it gone or empty
             os.replace(staging, root)
