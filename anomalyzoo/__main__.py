@@ -8,6 +8,7 @@ import os
 # they do not burn the cores other work needs; a user's own setting wins (docs/benchmarks.md).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import difflib
 import logging
 import sys
 from pathlib import Path
@@ -32,6 +33,11 @@ def main(cfg: DictConfig):
     try:
         load_all()  # launcher workers (joblib, submitit) are fresh processes
         return run(cfg)
+    except KeyboardInterrupt as exc:  # Ctrl-C; a task that stopped cleanly says how (stream)
+        text = str(exc) or "Ctrl-C"
+        log.warning("interrupted: %s", text)
+        print(f"interrupted: {text}", file=sys.stderr)
+        sys.exit(130)
     except Exception as exc:
         if HydraConfig.get().mode == RunMode.MULTIRUN:
             # One failed run must not abort the sweep: record it for the summary table.
@@ -63,11 +69,87 @@ def drop_cwd_from_sys_path() -> None:
     sys.path[:] = [p for p in sys.path if os.path.realpath(p or os.curdir) != cwd]
 
 
+def composition_error(exc: Exception) -> AnomalyzooError:
+    """Hydra's several-line composition error as one line naming the key (and, for a bad
+    choice of a config group, the valid options; for a typo'd key, the closest one)."""
+    from hydra.errors import MissingConfigException
+    from omegaconf import errors as oc
+
+    if isinstance(exc, MissingConfigException) and exc.options is not None and exc.missing_cfg_file:
+        group, _, name = exc.missing_cfg_file.rpartition("/")
+        return AnomalyzooError(f"no option {name!r}; available: {', '.join(exc.options)}",
+                               key=group)
+    cause = exc.__cause__
+    if isinstance(cause, (oc.ConfigAttributeError, oc.ConfigKeyError)) and cause.full_key:
+        parent, _, leaf = cause.full_key.rpartition(".")
+        node = cause.parent_node
+        known = [str(k) for k in node.keys() if k != "hydra"] if isinstance(node, DictConfig) else []
+        close = difflib.get_close_matches(leaf, known, n=1)
+        where = f"'{parent}'" if parent else "the config"
+        hint = (f"did you mean '{'.'.join(filter(None, (parent, close[0])))}'?" if close
+                else f"the settings of {where} are: {', '.join(known)}")
+        return AnomalyzooError(f"{where} has no setting {leaf!r} (a typo?); {hint}",
+                               key=cause.full_key)
+    text = " ".join(str(exc).split())  # Hydra's text, joined onto one line
+    if cause is not None and str(cause).strip():
+        text += ": " + str(cause).strip().splitlines()[0]
+    return AnomalyzooError(text)
+
+
+def check_command_line(argv: list[str]) -> None:
+    """Compose this command line's config once, as Hydra is about to, so a mistake in it
+    (``model=nope``, ``trainer.max_epoch=3``, an unparsable override) is one line and exit 2
+    rather than Hydra's several lines and exit 1, which its ``run_and_report`` prints and exits
+    with itself before any hook of ours runs. Help, --info and shell completion compose nothing
+    here; -m checks every override but the sweeps (``model=a,b``), which compose once per job;
+    a custom --config-path/-name/-dir and HYDRA_FULL_ERROR=1 leave Hydra's own reporting."""
+    from hydra import compose, initialize_config_dir
+    from hydra._internal.utils import get_args_parser
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.override_parser.types import ValueType
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        args = get_args_parser().parse_args(argv)
+    except SystemExit:  # argparse's own usage error: Hydra reports it the same way
+        return
+    if (os.environ.get("HYDRA_FULL_ERROR") == "1" or args.help or args.hydra_help
+            or args.info is not None or args.shell_completion or args.experimental_rerun
+            or args.config_path or args.config_name or args.config_dir):
+        return
+    if sum((args.run, args.multirun, args.cfg is not None)) > 1:
+        raise AnomalyzooError("give at most one of --run, --multirun (-m) and --cfg")
+    parser = OverridesParser.create()
+    fixed, sweeps = [], []
+    for text in args.overrides:
+        try:
+            (override,) = parser.parse_overrides([text])
+        except HydraException as exc:
+            raise AnomalyzooError(f"cannot parse the override {text!r}: "
+                                  f"{str(exc).splitlines()[0]}") from None
+        if not (args.multirun and override.is_sweep_override()):
+            fixed.append(text)
+        elif override.is_range_sweep():  # numbers: one value shows whether the key exists
+            sweeps.append(f"{override.get_key_element()}={next(override.sweep_string_iterator())}")
+        elif override.is_choice_sweep() and override.value_type != ValueType.GLOB_CHOICE_SWEEP:
+            # each value alone: a group choice (model=resae,nope) can fail for one value only
+            sweeps += [f"{override.get_key_element()}={v}" for v in override.sweep_string_iterator()]
+    try:
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            compose(config_name="config", overrides=fixed)
+            for one in sweeps:
+                compose(config_name="config", overrides=[*fixed, one])
+    except (HydraException, OmegaConfBaseException) as exc:
+        raise composition_error(exc) from None
+
+
 def cli() -> None:
     drop_cwd_from_sys_path()
     # Plugins register before Hydra composes, so their components are config choices.
     try:
         load_all()
+        check_command_line(sys.argv[1:])
     except AnomalyzooError as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)

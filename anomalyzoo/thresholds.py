@@ -7,6 +7,7 @@ policy, two-sided ones included. A fitted policy is a plain dict
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -15,8 +16,18 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import THRESHOLDS
 
 
-# one frame has no spread: a 1-frame split made a zero-width band that flagged every frame
-MIN_CALIBRATION_FRAMES = 2
+# How many calibration frames a fitted threshold needs. A new normal frame falls outside the
+# range [min, max] of n calibration frames with probability 2 / (n + 1) (1 / (n + 1) above the
+# max), whatever the distribution, and a percentile band lies inside that range: below n frames
+# the band itself flags more than MAX_FLOOR_FPR of normal frames, however extreme its
+# percentiles. So each fitted tail needs n with 1 / (n + 1) <= MAX_FLOOR_FPR / tails: 19 frames
+# for a two-sided band, 9 for one threshold. (2 frames for a dual band flagged 2 / 3 of them.)
+MAX_FLOOR_FPR = 0.1
+
+
+def min_calibration_frames(tails: int) -> int:
+    """Frames needed to fit ``tails`` percentile thresholds (0: nothing is fitted)."""
+    return 0 if tails == 0 else math.ceil(tails / MAX_FLOOR_FPR) - 1
 
 
 def check_percentile(q, key: str) -> float:
@@ -26,17 +37,30 @@ def check_percentile(q, key: str) -> float:
 
 
 def _percentile(errors: np.ndarray, q: float, key: str) -> float:
-    q = check_percentile(q, key)
-    if len(errors) < MIN_CALIBRATION_FRAMES:
-        raise AnomalyzooError(f"the calibration split has {len(errors)} frames; fitting a "
-                              f"percentile threshold needs at least {MIN_CALIBRATION_FRAMES} "
-                              f"(more data.calib_videos or a smaller data.stride)", key="data")
-    return float(np.percentile(errors, q))
+    return float(np.percentile(errors, check_percentile(q, key)))
 
 
 class ThresholdPolicy:
+    name = "?"           # the registered name, for messages; plugins may set theirs
     uses_labels = False  # True only for analysis policies fitted on labelled frames
     sequential = False   # True: a frame's score depends on the earlier frames of its video
+
+    def fitted_tails(self) -> int:
+        """How many thresholds ``fit`` takes from calibration percentiles (0, 1 or 2)."""
+        return 1
+
+    def min_calibration_frames(self) -> int:
+        return min_calibration_frames(self.fitted_tails())
+
+    def check_calibration(self, n_frames: int) -> None:
+        """Refuse a calibration split too small for this policy (see MAX_FLOOR_FPR)."""
+        need = self.min_calibration_frames()
+        if n_frames < need:
+            raise AnomalyzooError(
+                f"the calibration split has {n_frames} frames; threshold={self.name} fits "
+                f"{self.fitted_tails()} percentile threshold(s) and needs at least {need}, or "
+                f"more than {MAX_FLOOR_FPR:.0%} of normal frames would be flagged (more "
+                f"data.calib_videos or a smaller data.stride)", key="data")
 
     def fit(self, calib_errors: np.ndarray, val_errors=None, val_labels=None) -> "ThresholdPolicy":
         raise NotImplementedError
@@ -81,12 +105,18 @@ class ThresholdPolicy:
 class SingleThreshold(ThresholdPolicy):
     """Anomalous above theta. theta is given (``value``) or a calibration percentile."""
 
+    name = "single"  # as registered: the error messages say threshold=<name>
+
     def __init__(self, value: float | None = None, percentile: float = 99.0):
         check_percentile(percentile, "threshold.percentile")
         self.value, self.percentile = value, percentile
         self.high = None if value is None else float(value)
 
+    def fitted_tails(self):
+        return 0 if self.value is not None else 1
+
     def fit(self, calib_errors, val_errors=None, val_labels=None):
+        self.check_calibration(len(calib_errors))
         if self.value is None:
             self.high = _percentile(calib_errors, self.percentile, "threshold.percentile")
         return self
@@ -114,6 +144,8 @@ class DualThreshold(ThresholdPolicy):
     The score is the distance outside [low, high], normalised by the band width.
     """
 
+    name = "dual"  # as registered: the error messages say threshold=<name>
+
     def __init__(self, low: float | None = None, high: float | None = None,
                  low_percentile: float = 1.0, high_percentile: float = 99.0):
         # checked here, when the config is built, not after training
@@ -128,7 +160,11 @@ class DualThreshold(ThresholdPolicy):
         self.low = None if low is None else float(low)
         self.high = None if high is None else float(high)
 
+    def fitted_tails(self):
+        return (self.low_value is None) + (self.high_value is None)
+
     def fit(self, calib_errors, val_errors=None, val_labels=None):
+        self.check_calibration(len(calib_errors))
         if self.low_value is None:
             self.low = _percentile(calib_errors, self.low_percentile, "threshold.low_percentile")
         if self.high_value is None:
@@ -161,9 +197,14 @@ class DualThreshold(ThresholdPolicy):
 class PercentileThreshold(DualThreshold):
     """theta = the n-th percentile of calibration errors; ``low: null`` for one-sided."""
 
+    name = "percentile"  # as registered: the error messages say threshold=<name>
+
     def __init__(self, high: float = 99.0, low: float | None = None):
         super().__init__(low_percentile=low if low is not None else 0.0, high_percentile=high)
         self.one_sided = low is None
+
+    def fitted_tails(self):
+        return 1 if self.one_sided else 2
 
     def fit(self, calib_errors, val_errors=None, val_labels=None):
         super().fit(calib_errors)
@@ -206,6 +247,8 @@ class AdaptiveBand(ThresholdPolicy):
     anomaly takes it for that video's normal until the history rolls over.
     """
 
+    name = "adaptive"  # as registered: the error messages say threshold=<name>
+
     sequential = True
 
     def __init__(self, window: int = 50, warmup: int = 10, low_percentile: float | None = 1.0,
@@ -225,10 +268,12 @@ class AdaptiveBand(ThresholdPolicy):
         self.low_percentile, self.high_percentile = low_percentile, high_percentile
         self.median = self.scale = self.z_low = self.z_high = None
 
+    def fitted_tails(self):
+        return 1 if self.low_percentile is None else 2
+
     def fit(self, calib_errors, val_errors=None, val_labels=None, calib_videos=None):
         e = np.asarray(calib_errors, dtype=np.float64)
-        if len(e) < MIN_CALIBRATION_FRAMES:
-            _percentile(e, self.high_percentile, "threshold.high_percentile")  # names the problem
+        self.check_calibration(len(e))
         videos = np.zeros(len(e)) if calib_videos is None else np.asarray(calib_videos)
         self.median = float(np.median(e))
         # within-video robust spread: MAD around each video's own median, pooled
@@ -299,6 +344,10 @@ class F1OptimalThreshold(SingleThreshold):
     """
 
     uses_labels = True
+    name = "f1_optimal"  # as registered
+
+    def fitted_tails(self):
+        return 0  # fitted on the labelled validation videos, not on calibration percentiles
 
     def __init__(self, val_videos: int = 1):
         super().__init__(value=None)

@@ -54,8 +54,12 @@ def test_rules_prune_but_keep_the_runs_precision():
     assert paths == ["bf16"] and "native bf16" in pruned["bf16_weights"]  # the test stage's path
     paths, pruned = candidates("32-true", native_bf16=False, have_onnxruntime=False)
     assert "onnx" not in paths and "not installed" in pruned["onnx"]
-    paths, pruned = candidates("32-true", native_bf16=True, have_onnxruntime=True, from_export=True)
-    assert paths == ["onnx"] and "unpickled" in pruned["eager"]  # model.pt2 stays closed
+    for precision in ("32-true", "bf16-mixed"):  # a version-1 export: ONNX Runtime only
+        paths, pruned = candidates(precision, native_bf16=True, have_onnxruntime=True, onnx_only=True)
+        assert paths == ["onnx"] and "version-1 export" in pruned["eager"] and "int8" in pruned
+        assert set(pruned) == set(FP32_PATHS + BF16_PATHS + ("int8", "compile", "compile_bf16")) - {"onnx"}
+    with pytest.raises(AnomalyzooError, match="ONNX Runtime only"):
+        candidates("32-true", native_bf16=True, have_onnxruntime=False, onnx_only=True)
 
 
 def test_the_cache_round_trips_and_a_corrupt_file_is_ignored_with_a_warning(tmp_path, monkeypatch,
@@ -105,21 +109,29 @@ def test_stream_summary_explains_a_measured_choice_then_a_cached_one(run_at_prec
     assert on_disk["infer_auto"]["choice"] == auto["choice"]
 
 
-def test_auto_on_an_fp32_export_never_opens_its_torch_program(exported, tmp_path, monkeypatch):
+def test_auto_on_a_version_1_export_never_builds_a_torch_path(exported, tmp_path, monkeypatch):
     import dataclasses
 
     from anomalyzoo.engine.export import load_deployed
 
     monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path))
     monkeypatch.setattr(auto_path, "PROBE_S", 0.2)
-    model = load_deployed(exported)
+    model = dataclasses.replace(load_deployed(exported), precision="32-true")
 
     def refuse():
-        raise AssertionError("model.pt2 was opened")
+        raise AssertionError("a torch path was built")
 
-    model = dataclasses.replace(model, precision="32-true",
-                                artifacts=dataclasses.replace(model.artifacts, load_net=refuse))
-    path, predict, info = auto_path.auto_path(model, threads=1, batch_size=4, realtime=False, pace=25.0,
-                                              budget_ms=40.0, queue_size=8, frame_size=(64, 48))
-    assert path == "onnx" and list(info["candidates"]) == ["onnx"] and "unpickled" in info["pruned"]["eager"]
+    v1 = dataclasses.replace(model, artifacts=dataclasses.replace(model.artifacts, load_net=refuse,
+                                                                  onnx_only=True))
+    kw = dict(threads=1, batch_size=4, realtime=False, pace=25.0, budget_ms=40.0, queue_size=8,
+              frame_size=(64, 48))
+    path, predict, info = auto_path.auto_path(v1, **kw)
+    assert path == "onnx" and list(info["candidates"]) == ["onnx"] and info["cache"] == "fresh probe"
+    assert "version-1 export" in info["pruned"]["eager"]
     assert predict(auto_path.torch.rand(2, 3, model.image_size, model.image_size)).shape[0] == 2
+    # a version-2 export (torch paths load weights.pt, weights_only) measures them all; the
+    # version-1 entry under the same key probed other candidates, so it is no hit
+    path, _, info = auto_path.auto_path(model, **kw)
+    assert info["cache"] == "fresh probe" and set(info["candidates"]) == set(FP32_PATHS)
+    assert auto_path.auto_path(v1, **kw)[2]["cache"] == "fresh probe"  # and back
+    assert auto_path.auto_path(v1, **kw)[2]["cache"] == "hit"

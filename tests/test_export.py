@@ -4,10 +4,13 @@ import json
 import numpy as np
 import onnxruntime as ort
 import pytest
+import torch
+from omegaconf import OmegaConf
 from test_stream import read_jsonl, stream_run
 
 from anomalyzoo.engine.export import load_deployed
 from anomalyzoo.engine.infer_paths import build_predictor
+from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
 
 
@@ -16,12 +19,20 @@ def test_export_writes_models_and_metadata(exported, trained_run):
     run_metrics = json.loads((trained_run / "metrics.json").read_text())
     assert meta["threshold"] == run_metrics["threshold"]
     assert meta["threshold"]["name"] == "dual" and meta["threshold"]["low"] < meta["threshold"]["high"]
-    assert meta["score"] == {"name": "rmse"} and meta["model"] == "tiny_ae"
+    assert meta["score"] == {"name": "rmse"} and meta["format_version"] == 2
+    train_cfg = RunDir.open(trained_run).config()
+    assert meta["model"] == OmegaConf.to_container(train_cfg.model, resolve=True)
+    assert meta["model"]["name"] == "tiny_ae" and meta["model"]["encoder"]["width"] == 8
+    assert set(meta["files"]) == {"onnx", "weights", "onnx_int8"} and not (exported / "model.pt2").exists()
     assert meta["preprocessing"]["image_size"] == 32 and meta["preprocessing"]["stride"] == 2
     assert meta["preprocessing"]["colour_order"].startswith("RGB")
     assert meta["training_run"] == str(trained_run.resolve())
     for name in meta["files"].values():
         assert (exported / name).is_file(), name
+    state = torch.load(exported / meta["files"]["weights"], weights_only=True)["state_dict"]
+    net = RunDir.open(trained_run).load_system().net
+    assert state.keys() == net.state_dict().keys()
+    assert all(torch.equal(state[k], v) for k, v in net.state_dict().items())
     session = ort.InferenceSession(str(exported / meta["files"]["onnx"]))
     x = np.random.default_rng(0).random((3, 3, 32, 32), dtype=np.float32)
     (y,) = session.run(None, {"images": x})
@@ -32,7 +43,7 @@ def test_exported_programs_match_the_checkpoint(exported, trained_run):
     images = np.random.default_rng(1).integers(0, 256, (5, 32, 32, 3), dtype=np.uint8)
     from_run, from_export = load_deployed(trained_run), load_deployed(exported)
     reference = from_run.errors(build_predictor("eager", from_run.artifacts)[1], images)
-    for path in ("eager", "onnx"):
+    for path in ("eager", "fused", "onnx"):
         errors = from_export.errors(build_predictor(path, from_export.artifacts)[1], images)
         np.testing.assert_allclose(errors, reference, rtol=1e-4, err_msg=path)
     assert from_export.policy.state() == from_run.policy.state()

@@ -15,6 +15,7 @@ from conftest import compose_cfg, train_tiny
 from anomalyzoo.engine.rundir import load_checkpoint
 from anomalyzoo.engine.tasks import check_added_keys, run
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.runs.layout import LOCK
 from anomalyzoo.thresholds import DualThreshold, SingleThreshold
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -36,8 +37,8 @@ def test_config_is_checked_before_any_data_is_read(tmp_path, override, key):
 
 
 def test_a_one_frame_calibration_split_is_refused_with_the_minimum():
-    for policy in (DualThreshold(), SingleThreshold()):
-        with pytest.raises(AnomalyzooError, match="has 1 frames.*at least 2"):
+    for policy, need in ((DualThreshold(), 19), (SingleThreshold(), 9)):
+        with pytest.raises(AnomalyzooError, match=f"has 1 frames.*needs at least {need},"):
             policy.fit(np.array([3.0]))
     with pytest.raises(AnomalyzooError, match="zero-width band"):
         DualThreshold().fit(np.full(20, 3.0))
@@ -61,20 +62,21 @@ def test_a_misspelt_generator_size_names_itself():
 
 def test_a_rerun_into_a_run_directory_is_refused(trained_run):
     cfg = compose_cfg(["model=tiny_ae", f"run_dir={trained_run}"])
-    with pytest.raises(AnomalyzooError, match="already holds checkpoints; pass resume=true"):
+    with pytest.raises(AnomalyzooError, match="holds another run .*; pass resume=true"):
         run(cfg)
 
 
 def test_resume_needs_a_last_checkpoint(tmp_path):
     cfg = compose_cfg(["model=tiny_ae", f"run_dir={tmp_path}", "resume=true"])
-    with pytest.raises(AnomalyzooError, match="no last.ckpt to continue from"):
+    with pytest.raises(AnomalyzooError, match="resume=true but run_dir holds no run to continue"):
         run(cfg)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # not even a lock file
 
 
 def _cli(args, **kw):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     return subprocess.Popen([sys.executable, "-m", "anomalyzoo", *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
 def _tiny_args(tiny_saras, tmp: Path, epochs: int) -> list[str]:
@@ -95,37 +97,46 @@ def test_an_interrupted_fit_resumes_to_the_same_epochs(tiny_saras, tmp_path, sig
     assert proc.poll() is None, "the run ended before it could be interrupted"
     time.sleep(0.3)  # let the first checkpoint's rename settle
     proc.send_signal(sig)
-    out, _ = proc.communicate(timeout=60)
-    assert proc.returncode != 0
-    if sig == signal.SIGINT:  # Lightning >= 2.4 exits itself; older ones return to fit()
-        assert "KeyboardInterrupt" in out or "training was interrupted" in out
+    out, err = proc.communicate(timeout=60)
+    if sig == signal.SIGINT:
+        # one line that says how to go on, exit code 130, no traceback (Lightning's own
+        # "Detected KeyboardInterrupt" info line and its banners go to stderr too)
+        assert proc.returncode == 130, err
+        assert "Traceback" not in out + err
+        said = [line for line in err.splitlines() if line.startswith(("interrupted:", "error:"))]
+        assert len(said) == 1 and said[0].startswith("interrupted: fit stopped in epoch "), err
+        how = said[0].split("continue it with ", 1)[1].split()
+        assert how == ["resume=true", f"run_dir={(tmp_path / 'run').resolve()}"]
+    else:
+        assert proc.returncode == -signal.SIGKILL
+        assert (tmp_path / "run" / LOCK).is_file()  # left behind, held by nobody: no lock
+        how = ["resume=true"]
     assert not (tmp_path / "run" / "metrics.json").exists()  # nothing scored half-trained
     interrupted_at = load_checkpoint(last)["epoch"]
     assert interrupted_at < epochs - 1
 
-    resumed = _cli([*args, "resume=true"])
-    out, _ = resumed.communicate(timeout=240)
-    assert resumed.returncode == 0, out
+    resumed = _cli([*args, *how])  # the command the interrupted run printed
+    out, err = resumed.communicate(timeout=240)
+    assert resumed.returncode == 0, err
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["params"]["epochs"] == epochs
-    assert load_checkpoint(last)["epoch"] > interrupted_at  # training went on from there
+    assert load_checkpoint(last)["epoch"] == epochs - 1  # training went on to the end
     assert sorted(p.name for p in last.parent.iterdir()) == ["best.ckpt", "last.ckpt"]
 
 
 def test_resume_of_a_finished_stage_matches_an_uninterrupted_run(tiny_saras, tmp_path):
-    """1 epoch, then resume to 2, against 2 epochs straight. Lightning restores weights,
-    optimizer and loop state but not the global RNG, so the second epoch's shuffle differs:
-    the step count and epoch must agree exactly, the weights only to training noise."""
+    """1 epoch, then resume to 2, against 2 epochs straight, at the default settings: the
+    shuffle is a function of the epoch and the RNG states travel in last.ckpt, so the weights
+    agree, not only the epoch and step counts (tests/test_run_ownership.py compares more)."""
     straight = train_tiny(tiny_saras, tmp_path / "a", "trainer.max_epochs=2")
     split = train_tiny(tiny_saras, tmp_path / "b", "trainer.max_epochs=1")
     train_tiny(tiny_saras, tmp_path / "b", "trainer.max_epochs=2", "resume=true")
     a = load_checkpoint(straight / "checkpoints" / "last.ckpt")
     b = load_checkpoint(split / "checkpoints" / "last.ckpt")
-    assert (a["epoch"], a["global_step"]) == (b["epoch"], b["global_step"])
+    assert (a["epoch"], a["global_step"]) == (b["epoch"], b["global_step"]) == (1, 8)
     for name, wa in a["state_dict"].items():
-        wb = b["state_dict"][name]
-        if wa.is_floating_point():
-            assert torch.allclose(wa, wb, rtol=0.2, atol=0.05), name
+        torch.testing.assert_close(b["state_dict"][name], wa, rtol=0, atol=1e-6, msg=name)
+    assert torch.equal(a["callbacks"]["RngState"]["torch"], b["callbacks"]["RngState"]["torch"])
 
 
 def test_an_unknown_trainer_setting_is_one_line(tiny_overrides):

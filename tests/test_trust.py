@@ -1,13 +1,17 @@
 """Run and export directories are data: a crafted file is refused and never executed,
 an unreadable one is one line naming it, and a rerun never mixes checkpoints."""
+import contextlib
+import io
 import json
 import os
 import shutil
+import zipfile
 from pathlib import Path
 
 import pytest
 import torch
 from conftest import compose_cfg
+from test_infer_paths import SLOW
 
 from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.engine.tasks import run
@@ -50,22 +54,225 @@ def test_a_crafted_checkpoint_is_refused_and_runs_nothing(shared_run, tiny_saras
     assert not marker.exists()
 
 
-def test_a_crafted_pt2_is_never_loaded_by_the_onnx_path(exported, tiny_saras, tmp_path):
+def payload(marker: Path) -> bytes:
+    buf = io.BytesIO()
+    torch.save(RunsCode(marker), buf)
+    return buf.getvalue()
+
+
+PT2_CRAFTS = ("use_pickle", "sample_inputs")
+
+
+def craft_pt2(path: Path, marker: Path, kind: str) -> Path:
+    """A real torch.export archive of a tiny module, made to run ``touch marker`` when
+    torch.export.load opens it: ``use_pickle`` marks a weight as pickled in
+    model_weights_config.json and puts the payload in its place; ``sample_inputs`` replaces
+    data/sample_inputs/model.pt, which torch retries with weights_only=False."""
+    honest = path.with_suffix(".honest.pt2")
+    module = torch.nn.Linear(2, 2)
+    torch.export.save(torch.export.export(module, (torch.rand(1, 2),)), str(honest))
+    crafted = set()
+    with zipfile.ZipFile(honest) as src, zipfile.ZipFile(path, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info.filename)
+            if kind == "use_pickle" and info.filename.endswith("data/weights/model_weights_config.json"):
+                config = json.loads(data)
+                entry = config["config"]["weight"]
+                entry["use_pickle"] = True
+                data = json.dumps(config).encode()
+                crafted.add("config")
+            elif kind == "use_pickle" and info.filename.endswith("data/weights/weight_0"):
+                data = payload(marker)
+                crafted.add("weight")
+            elif kind == "sample_inputs" and info.filename.endswith("data/sample_inputs/model.pt"):
+                data = payload(marker)
+                crafted.add("sample_inputs")
+            dst.writestr(info, data)
+    honest.unlink()
+    assert crafted == ({"config", "weight"} if kind == "use_pickle" else {"sample_inputs"})
+    return path
+
+
+@pytest.mark.parametrize("kind", PT2_CRAFTS)
+def test_the_crafted_archives_run_code_when_torch_export_load_opens_them(tmp_path, kind):
+    """The control for every test below: the crafted archives are live, so that their
+    never running under anomalyzoo means something."""
+    marker = tmp_path / "pwned"
+    archive = craft_pt2(tmp_path / "model.pt2", marker, kind)
+    with contextlib.suppress(Exception):  # torch fails after the payload ran
+        torch.export.load(str(archive))
+    assert marker.exists()
+
+
+def _v1(export_dir: Path) -> None:
+    """What task=export wrote before format_version 2: a model name, model.pt2, no weights."""
+    def edit(meta):
+        meta.update(format_version=1, model=meta["model"]["name"])
+        meta["files"].pop("weights")
+        meta["files"]["torch_export"] = "model.pt2"
+    _rewrite_meta(export_dir, edit)
+    (export_dir / "weights.pt").unlink()
+
+
+@pytest.fixture
+def crafted_exports(exported, tmp_path):
+    """-> (make(kind, version, precision) -> a copy of the export with a crafted model.pt2
+    that export.json names, marker). Version 2 keeps its honest weights.pt."""
+    marker = tmp_path / "pwned"
+
+    def make(kind: str, version: int = 2, precision: str | None = None) -> Path:
+        shared = Path(shutil.copytree(exported, tmp_path / f"export-{kind}-v{version}-{precision}"))
+        craft_pt2(shared / "model.pt2", marker, kind)
+        if version == 1:
+            _v1(shared)
+        else:
+            _rewrite_meta(shared, lambda m: m["files"].update(torch_export="model.pt2"))
+        if precision:
+            _rewrite_meta(shared, lambda m: m.update(precision=precision))
+        return shared
+
+    return make, marker
+
+
+def _stream(from_dir: Path, path: str, tiny_saras: Path, out: Path) -> dict:
+    return run(compose_cfg(["task=stream", f"from_run={from_dir}", f"infer.path={path}",
+                            f"source={tiny_saras / 'test' / 'test_1.mp4'}", "stream.console=false",
+                            "threads=1", f"run_dir={out}"]))
+
+
+# every path a CPU runs; cuda* need a GPU. auto on an export whose export.json says 32-true
+# ("auto") and bf16-mixed ("auto-bf16", which used to open model.pt2), whatever this CPU trained at
+AUTO_PRECISION = {"auto": "32-true", "auto-bf16": "bf16-mixed"}
+CPU_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "onnx", "int8", "auto",
+             "auto-bf16", pytest.param("compile", marks=SLOW), pytest.param("compile_bf16", marks=SLOW)]
+TORCH_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights",
+               pytest.param("compile", marks=SLOW), pytest.param("compile_bf16", marks=SLOW)]
+
+
+@pytest.fixture(autouse=True)
+def short_auto_probe(monkeypatch):
+    from anomalyzoo.engine import auto_path
+
+    monkeypatch.setattr(auto_path, "PROBE_S", 0.2)
+
+
+@pytest.mark.parametrize("path", CPU_PATHS)
+def test_a_crafted_pt2_never_runs_under_any_infer_path(crafted_exports, tiny_saras, tmp_path, path):
+    make, marker = crafted_exports
+    for kind in PT2_CRAFTS:
+        shared = make(kind, precision=AUTO_PRECISION.get(path))
+        summary = _stream(shared, path.removesuffix("-bf16"), tiny_saras, tmp_path / f"out-{kind}")
+        assert summary["completed"] and summary["frames_scored"] == 30, kind
+        assert not marker.exists(), kind
+
+
+def test_a_crafted_pt2_is_never_loaded_by_the_onnx_path(crafted_exports, tiny_saras, tmp_path):
+    """A version-1 export (its network was model.pt2) still streams on ONNX Runtime."""
+    make, marker = crafted_exports
+    for kind in PT2_CRAFTS:
+        summary = _stream(make(kind, version=1), "onnx", tiny_saras, tmp_path / f"out-{kind}")
+        assert summary["completed"] and summary["frames_scored"] == 30 and not marker.exists()
+
+
+@pytest.mark.parametrize("path", TORCH_PATHS)
+def test_a_torch_path_on_a_version_1_export_says_to_re_export(crafted_exports, tiny_saras, tmp_path,
+                                                               trained_run, path):
+    make, marker = crafted_exports
+    for kind in PT2_CRAFTS:
+        with pytest.raises(AnomalyzooError) as err:
+            _stream(make(kind, version=1), path, tiny_saras, tmp_path / "out")
+        message = str(err.value)
+        assert "\n" not in message and "key 'format_version'" in message
+        assert f"re-export it: task=export from_run={trained_run.resolve()}" in message
+        assert not marker.exists()
+
+
+@pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])
+def test_auto_on_a_version_1_export_streams_on_onnx(crafted_exports, tiny_saras, tmp_path, precision):
+    make, marker = crafted_exports
+    summary = _stream(make("use_pickle", version=1, precision=precision), "auto", tiny_saras,
+                      tmp_path / "out")
+    assert summary["infer_path"] == "onnx" and summary["frames_scored"] == 30
+    assert list(summary["infer_auto"]["candidates"]) == ["onnx"]
+    assert "version-1 export" in summary["infer_auto"]["pruned"]["eager"]
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("path", CPU_PATHS)
+def test_a_crafted_weights_file_is_refused_by_every_torch_path(exported, tiny_saras, tmp_path, path):
+    """weights.pt with a pickle that calls os.system: torch paths (and auto, which measures
+    them) refuse it with one line; the ONNX paths never read it."""
     shared = Path(shutil.copytree(exported, tmp_path / "export"))
     marker = tmp_path / "pwned"
-    craft(shared / "model.pt2", marker)
-    summary = run(compose_cfg(["task=stream", f"from_run={shared}", "infer.path=onnx",
-                               f"source={tiny_saras / 'test' / 'test_1.mp4'}", "stream.console=false",
-                               f"run_dir={tmp_path / 'out'}"]))
-    assert summary["completed"] and summary["frames_scored"] > 0
+    craft(shared / "weights.pt", marker)
+    if path in AUTO_PRECISION:
+        _rewrite_meta(shared, lambda m: m.update(precision=AUTO_PRECISION[path]))
+    if path in ("onnx", "int8"):
+        assert _stream(shared, path, tiny_saras, tmp_path / "out")["frames_scored"] == 30
+    else:
+        with pytest.raises(AnomalyzooError) as err:
+            _stream(shared, path.removesuffix("-bf16"), tiny_saras, tmp_path / "out")
+        assert str(err.value).startswith(f"{shared / 'weights.pt'}: refused to load, it may be "
+                                         f"crafted: ") and "posix.system" in str(err.value)
+        assert "\n" not in str(err.value)
     assert not marker.exists()
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda m: m["model"]["encoder"].update(width=16), "weights.pt: the state dict does not fit "
+     "the model config of export.json .*of another shape"),
+    (lambda m: m["model"]["encoder"].update(depth=3), "weights.pt: the state dict does not fit"),
+    (lambda m: m["model"]["encoder"].update(bogus=1), "export.json, key 'model': the model config "
+     "does not build a network: TypeError"),
+    (lambda m: m["model"].update(skip="sideways"), "export.json, key 'model': .*skip style 'sideways'"),
+])
+def test_a_model_config_that_does_not_fit_its_weights_is_one_line(exported, tmp_path, edit, message):
+    from anomalyzoo.engine.export import load_deployed
+    from anomalyzoo.engine.infer_paths import build_predictor
+
+    shared = Path(shutil.copytree(exported, tmp_path / "export"))
+    _rewrite_meta(shared, edit)
+    model = load_deployed(shared)
+    assert build_predictor("onnx", model.artifacts)[0] == "onnx"  # the ONNX paths need no weights
+    with pytest.raises(AnomalyzooError, match=message) as err:
+        build_predictor("eager", model.artifacts)
+    assert "\n" not in str(err.value)
+
+
+def test_the_generator_hands_off_json_in_a_private_directory(tmp_path, monkeypatch):
+    """The synthetic generator's children: JSON both ways (no pickle to plant), the results in
+    a fresh directory only this user can enter, and the same results as rendering in-process."""
+    import subprocess
+
+    from anomalyzoo.data.synthetic import writer
+    from anomalyzoo.data.synthetic.anomalies import Span
+
+    jobs = [writer.VideoJob(f"clip_{i}", f"train/clip_{i}.mp4", (0, 5, i), "cholec80", (48, 32),
+                            25.0, 6, (Span("smoke", 2, 4),) if i else (), 1.0) for i in range(2)]
+    handoffs, real_run = [], subprocess.run
+
+    def spy(args, input, **kw):
+        sent = json.loads(input)  # not a pickle: JSON parses it
+        private = Path(sent["results"]).parent
+        handoffs.append((private, private.stat().st_mode & 0o777))
+        return real_run(args, input=input, **kw)
+
+    monkeypatch.setattr(writer.subprocess, "run", spy)
+    in_children = writer.render_all(jobs, tmp_path / "children", workers=2)
+    in_process = [writer.render_job(job, str(tmp_path / "here")) for job in jobs]
+    assert in_children == in_process and in_process[1].phases and in_process[1].tools
+    assert len(handoffs) == 2 and len({p for p, _ in handoffs}) == 2
+    for private, mode in handoffs:
+        assert mode == 0o700 and not private.is_relative_to(tmp_path) and not private.exists()
 
 
 def _rewrite_meta(export_dir: Path, edit) -> None:
     meta_path = export_dir / "export.json"
     meta = json.loads(meta_path.read_text())
     edit(meta)
-    meta_path.write_text(json.dumps(meta))
+    # NaN and Infinity are no JSON (the reader refuses them); an overflowing number still
+    # reads as an infinity, which the checks must catch
+    meta_path.write_text(json.dumps(meta).replace("Infinity", "1e999"))
 
 
 @pytest.mark.parametrize("edit,message", [
@@ -77,6 +284,8 @@ def _rewrite_meta(export_dir: Path, edit) -> None:
     (lambda m: m["threshold"].update(low=-2e9, high=-1e9), "high -1000000000.0 is negative"),
     (lambda m: m.clear(), "format_version None"),
     (lambda m: m["preprocessing"].update(image_size="big"), "preprocessing.image_size"),
+    (lambda m: m.update(format_version=True), "format_version True is not supported"),
+    (lambda m: m.pop("model"), "key 'model': model must be a dict, got None"),
 ])
 def test_export_json_is_validated(exported, tmp_path, edit, message):
     shared = Path(shutil.copytree(exported, tmp_path / "export"))
@@ -86,6 +295,41 @@ def test_export_json_is_validated(exported, tmp_path, edit, message):
     with pytest.raises(AnomalyzooError, match=message) as err:
         load_deployed(shared)
     assert "export.json" in str(err.value)
+
+
+@pytest.mark.parametrize("edit,message", [
+    # the probe that asked for 2.6 EiB: a frame buffer of a crafted size
+    (lambda m: m["preprocessing"].update(image_size=2 ** 31), r"key 'preprocessing.image_size': "
+     r"got 2147483648; allowed: an integer in \[1, 4096\]"),
+    (lambda m: m["preprocessing"].update(image_size=0), "key 'preprocessing.image_size': got 0"),
+    (lambda m: m["preprocessing"].update(image_size=True), "key 'preprocessing.image_size': got True"),
+    (lambda m: m["preprocessing"].update(image_size=64), "key 'model.input_size': model.input_size "
+     "32 is not preprocessing.image_size 64"),
+    (lambda m: (m["preprocessing"].update(image_size=64), m["model"].update(input_size=64)),
+     r"key 'preprocessing.image_size': preprocessing.image_size 64 does not fit the input of "
+     r"model.onnx: \[\('images', \['batch', 3, 32, 32\]\)\]"),
+    (lambda m: m["preprocessing"].update(stride=0), "key 'preprocessing.stride': got 0; allowed: "
+     r"an integer in \[1, 1000000\]"),
+    (lambda m: m["preprocessing"].update(stride=10 ** 9), "key 'preprocessing.stride': got 1000000000"),
+    (lambda m: m["preprocessing"].update(stride=2.5), "key 'preprocessing.stride': got 2.5"),
+    (lambda m: m["model"].update(name="nope"), "key 'model.name': unknown model 'nope'; available: "
+     ".*tiny_ae"),
+    (lambda m: m["model"]["encoder"].update(name="${oc.env:HOME}"), "key 'model.encoder.name': "
+     "holds an interpolation"),
+    (lambda m: m["model"]["encoder"].update(width=-3), "key 'model.encoder.width': got -3"),
+    (lambda m: m["model"].update(input_size=2 ** 40), "key 'model.input_size'"),
+    (lambda m: m.update(score={"name": "patch_max", "patch": 0}), "key 'score.patch': got 0"),
+    (lambda m: m["threshold"].update(high_percentile=float("inf")),
+     "key 'threshold.high_percentile': threshold high_percentile must be a finite number"),
+])
+def test_export_json_numbers_are_in_range(exported, tmp_path, edit, message):
+    from anomalyzoo.engine.export import load_deployed
+
+    shared = Path(shutil.copytree(exported, tmp_path / "export"))
+    _rewrite_meta(shared, edit)
+    with pytest.raises(AnomalyzooError, match=message) as err:
+        load_deployed(shared)
+    assert str(err.value).startswith(str(shared / "export.json")) and "\n" not in str(err.value)
 
 
 def test_invalid_export_json_is_one_line(exported, tmp_path):

@@ -7,11 +7,15 @@ spans shaded by type, the fitted band and the per-type metrics (metrics.json,
 scores.csv). A ``task=stream`` directory shows what the live page showed, read back
 from stream.jsonl, events.csv and stream_summary.json (no frames: a stream keeps none).
 The server binds ``stream.dashboard_host``:``stream.dashboard_port`` and runs until Ctrl-C.
+
+Every file is checked before the page is served: a malformed row, a wrong type, a
+NaN, a missing column or random bytes stop the command with one line naming the
+file, the line and the field. Only a cut-off last line of stream.jsonl or
+events.csv (a stream still writing it) is skipped, with a warning
+(stream/writers.py). A FIFO or device in place of any of them is refused, unread.
 """
 from __future__ import annotations
 
-import csv
-import json
 import logging
 from itertools import groupby
 from pathlib import Path
@@ -20,14 +24,26 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import cell, csv_rows, field, optional_file, read_text
 from anomalyzoo.registry import TASKS
 from anomalyzoo.report.files import read_json_object
+from anomalyzoo.stream.writers import read_events, read_frames
 
 log = logging.getLogger(__name__)
 
 STREAM_FRAMES, STREAM_EVENTS, STREAM_SUMMARY = "stream.jsonl", "events.csv", "stream_summary.json"
 SCORES = "scores.csv"
 NORMAL = "normal"
+# scores.csv's columns (engine/evaluate.py writes them) and what each holds
+SCORE_KINDS = {"video": "text", "frame": "index", "error": "number", "score": "number",
+               "label": "flag", "type": "text", "prediction": "flag"}
+# what the page shows of a summary, a threshold and a run's metrics, and what each must be
+SUMMARY_KINDS = {"fps": "number or null", "frames_dropped": "index or null",
+                 "wall_s": "number or null", "latency_ms_p50": "number or null"}
+THRESHOLD_KINDS = {"low": "number or null", "high": "number or null"}
+HEADLINE_KINDS = {"auroc": "number or null", "aupr": "number or null",
+                  "precision": "number or null", "recall": "number or null",
+                  "f1": "number or null", "frames": "index or null"}
 
 
 def _spans(flags: list[bool]) -> list[tuple[int, int]]:
@@ -42,15 +58,32 @@ def _spans(flags: list[bool]) -> list[tuple[int, int]]:
     return out
 
 
+def _checked(obj: dict, kinds: dict, path: Path) -> dict:
+    """``obj`` when each of ``kinds`` it holds is of its kind, else one line naming the key."""
+    for key, kind in kinds.items():
+        field(obj.get(key), kind, key, path)
+    return obj
+
+
+def _threshold(value, path: Path) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise AnomalyzooError(f"'threshold' must be an object, got {type(value).__name__}", path=path)
+    return _checked(value, THRESHOLD_KINDS, path)
+
+
 def _threshold_of(origin: str) -> dict:
-    """The fitted policy a stream used: from its run's metrics.json or its export.json."""
+    """The fitted policy a stream used: from its run's metrics.json or its export.json. That
+    run is not the directory shown: when it is gone or damaged, the page shows no band."""
     for name in ("metrics.json", "export.json"):
-        path = Path(origin) / name
-        if path.is_file():
-            try:
-                return dict(read_json_object(path).get("threshold") or {})
-            except AnomalyzooError:
-                return {}
+        try:
+            path = optional_file(Path(origin) / name, name)
+            if path is not None:
+                return _threshold(read_json_object(path).get("threshold"), path)
+        except AnomalyzooError as exc:
+            log.warning("no threshold band on the page: %s", exc)
+            return {}
     return {}
 
 
@@ -58,27 +91,18 @@ def stream_snapshot(path: Path) -> dict:
     """A ``task=stream`` directory as the live page's snapshot (kind ``stream``)."""
     from anomalyzoo.dashboard.live import POINT_FIELDS
 
-    points = {f: [] for f in POINT_FIELDS}
-    with open(path / STREAM_FRAMES) as f:
-        for n, line in enumerate(f, 1):
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                if n > 1:  # a stream cut mid-write leaves one partial last line
-                    break
-                raise AnomalyzooError("not a stream.jsonl", path=path / STREAM_FRAMES) from None
-            for k in POINT_FIELDS:
-                points[k].append(row.get(k))
+    frames = read_frames(path / STREAM_FRAMES)
+    points = {f: [row[f] for row in frames] for f in POINT_FIELDS}
     events = []
-    if (path / STREAM_EVENTS).is_file():
-        with open(path / STREAM_EVENTS, newline="") as f:
-            for row in csv.DictReader(f):
-                ev = {k: (row[k] if k == "closed_by" else float(row[k])) for k in row}
-                for k in ("event", "start_frame", "end_frame", "peak_frame", "frames"):
-                    ev[k] = int(ev[k])
-                ev["duration_s"] = round(ev["end_time"] - ev["start_time"], 4)
-                events.append(ev)
-    summary = read_json_object(path / STREAM_SUMMARY) if (path / STREAM_SUMMARY).is_file() else None
+    if optional_file(path / STREAM_EVENTS, STREAM_EVENTS) is not None:
+        for ev in read_events(path / STREAM_EVENTS):
+            ev["duration_s"] = round(ev["end_time"] - ev["start_time"], 4)
+            events.append(ev)
+    summary = None
+    if optional_file(path / STREAM_SUMMARY, STREAM_SUMMARY) is not None:
+        summary = _checked(read_json_object(path / STREAM_SUMMARY), SUMMARY_KINDS,
+                           path / STREAM_SUMMARY)
+        field(summary.get("from"), "text or null", "from", path / STREAM_SUMMARY)
     info = dict(summary or {})
     info["threshold"] = _threshold_of(info["from"]) if info.get("from") else {}
     status = {"fps": info.get("fps"), "frames_scored": len(points["frame"]),
@@ -94,19 +118,15 @@ def run_snapshot(path: Path) -> dict:
 
     run = RunDir.open(path)
     metrics, cfg = run.metrics(), run.config()
-    if not (path / SCORES).is_file():
+    _checked(metrics, HEADLINE_KINDS, run.metrics_path)
+    field(metrics.get("score"), "text or null", "score", run.metrics_path)
+    per_type = metrics.get("per_type") or {}
+    if not (isinstance(per_type, dict) and all(isinstance(v, dict) for v in per_type.values())):
+        raise AnomalyzooError("'per_type' must map each anomaly type to its metrics",
+                              path=run.metrics_path)
+    if optional_file(path / SCORES, SCORES) is None:
         raise AnomalyzooError(f"run has no {SCORES} (did its test stage finish?)", path=path)
-    rows: dict[str, dict[str, list]] = {}
-    with open(path / SCORES, newline="") as f:
-        for r in csv.DictReader(f):
-            v = rows.setdefault(r["video"], {k: [] for k in
-                                             ("frame", "error", "score", "label", "type", "prediction")})
-            v["frame"].append(int(r["frame"]))
-            v["error"].append(float(r["error"]))
-            v["score"].append(float(r["score"]))
-            v["label"].append(int(r["label"]))
-            v["type"].append(r["type"])
-            v["prediction"].append(int(r["prediction"]))
+    rows = read_scores(path / SCORES)
     videos = {}
     for name, v in rows.items():
         spans = []
@@ -128,18 +148,40 @@ def run_snapshot(path: Path) -> dict:
     data = OmegaConf.select(cfg, "data.name", default="?")
     headline = {k: metrics.get(k) for k in ("auroc", "aupr", "precision", "recall", "f1", "frames")}
     return {"kind": "run", "title": f"{model} on {data} ({path.name})", "model": model,
-            "threshold": metrics.get("threshold") or {},
-            "metrics": {**headline, "score": metrics.get("score"),
-                        "per_type": metrics.get("per_type") or {}},
+            "threshold": _threshold(metrics.get("threshold"), run.metrics_path),
+            "metrics": {**headline, "score": metrics.get("score"), "per_type": per_type},
             "videos": videos}
+
+
+def read_scores(path: Path) -> dict[str, dict[str, list]]:
+    """scores.csv by video: each column (SCORE_KINDS but ``video``) as a list, every cell
+    checked. Written atomically, so a cut-off row is damage, not a live write: refused."""
+    rows = csv_rows(read_text(path, SCORES), path)
+    header = rows[0][1] if rows else []
+    missing = [k for k in SCORE_KINDS if k not in header]
+    if missing:
+        raise AnomalyzooError(f"header has no {', '.join(missing)} column", path=path, line=1)
+    at = {k: header.index(k) for k in SCORE_KINDS}
+    videos: dict[str, dict[str, list]] = {}
+    for line, row in rows[1:]:
+        if len(row) != len(header):
+            raise AnomalyzooError(f"expected {len(header)} fields, got {len(row)}",
+                                  path=path, line=line)
+        values = {k: field(cell(row[at[k]], kind), kind, k, path, line)
+                  for k, kind in SCORE_KINDS.items()}
+        video = videos.setdefault(values.pop("video"), {k: [] for k in SCORE_KINDS if k != "video"})
+        for k, v in values.items():
+            video[k].append(v)
+    return videos
 
 
 def snapshot_of(path: Path) -> dict:
     if not path.is_dir():
         raise AnomalyzooError("directory does not exist", path=path, key="run")
-    if (path / STREAM_FRAMES).is_file():
+    if optional_file(path / STREAM_FRAMES, STREAM_FRAMES) is not None:
         return stream_snapshot(path)
-    if (path / "metrics.json").is_file() or (path / "config.yaml").is_file():
+    if (optional_file(path / "metrics.json", "metrics.json") is not None
+            or optional_file(path / "config.yaml", "config.yaml") is not None):
         return run_snapshot(path)
     raise AnomalyzooError(f"neither a run (metrics.json, {SCORES}) nor a stream directory "
                           f"({STREAM_FRAMES})", path=path, key="run")

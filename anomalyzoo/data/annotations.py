@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import io
 import itertools
+import logging
 import re
 import warnings
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.vocabulary import CHOLEC80_PHASES, CHOLEC80_TOOLS
 
 ANOMALIES_HEADER = ("video", "start_frame", "end_frame", "type")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,9 @@ def read_anomalies(path: Path) -> list[AnomalySpan]:
                                   f"start_frame must be >= 0, got {start}",
                                   path=path, line=line)
         spans.append(AnomalySpan(video, start, end, kind, path, line))
+    if not spans:
+        # a valid file, but every test frame becomes normal: AUROC and recall are undefined
+        log.warning("%s: holds the header but no span: every frame is labelled normal", path)
     _check_overlaps(spans)
     return spans
 
@@ -145,7 +150,10 @@ def check_spans(spans: list[AnomalySpan], known_videos: Iterable[str],
 
 def label_frames(spans: list[AnomalySpan], video: str,
                  frame_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame labels (int64 0/1) and types for one video's kept frames."""
+    """Per-frame labels (int64 0/1) and types for one video's kept frames.
+
+    A span no kept frame falls in (shorter than data.stride, between two kept frames) would
+    vanish from the evaluation without a trace: each is logged, naming its file and line."""
     labels = np.zeros(len(frame_index), dtype=np.int64)
     types = np.full(len(frame_index), NORMAL, dtype=object)
     for s in spans:
@@ -153,6 +161,12 @@ def label_frames(spans: list[AnomalySpan], video: str,
             inside = (frame_index >= s.start) & (frame_index <= s.end)
             labels[inside] = 1
             types[inside] = s.type
+            if not inside.any() and len(frame_index):
+                step = int(frame_index[1] - frame_index[0]) if len(frame_index) > 1 else 1
+                log.warning("%s:%d: the %s span %d-%d of '%s' holds no kept frame (every %d-th "
+                            "native frame is kept: data.stride), so it is not evaluated; lower "
+                            "data.stride or widen the span", s.path, s.line, s.type, s.start,
+                            s.end, video, step)
     return labels, types.astype(str)
 
 

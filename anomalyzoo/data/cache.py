@@ -9,10 +9,11 @@ stale entry.
 Writes are atomic: frames stream into a temp file in the cache dir, the json is
 written next, and only then is the temp file renamed onto ``<name>.npy``. A
 reader only ever opens ``<name>.npy``, so a crash mid-write leaves a stray temp
-file that is never read, never a half-written cache. An entry that is damaged
-anyway (truncated by a full disk, copied in part) is found on reading, logged
-as a warning naming the file, and rebuilt. Concurrent runs build an entry once:
-a lock beside it makes the others wait and read it.
+file that is never read, never a half-written cache; a full disk mid-write
+deletes the temp file and stops the run with one line naming the entry. An
+entry that is damaged anyway (copied in part, overwritten) is found on reading,
+logged as a warning naming the file, and rebuilt. Concurrent runs build an
+entry once: a lock beside it makes the others wait and read it.
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from anomalyzoo.atomic import atomic_file, atomic_write_bytes, exclusive_lock
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.preprocess import preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import writing
 
 log = logging.getLogger(__name__)
 
@@ -114,7 +116,10 @@ class FrameCache:
         if cached is not None:
             return cached
         # Concurrent runs on one cache decode an entry once: the others wait, then read it.
-        with exclusive_lock(npy.with_name(f".{npy.name}.lock")):
+        # A failed write (a full disk) is one line; atomic_file has deleted the partial entry.
+        with writing(npy, "no partial entry is kept (free space, or choose another "
+                          "data.cache_dir)", key="data.cache_dir"), \
+                exclusive_lock(npy.with_name(f".{npy.name}.lock")):
             try:
                 cached = self._read(npy)
             except _DAMAGE:  # as it was a moment ago, warned about above

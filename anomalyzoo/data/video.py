@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import require_regular_file
 
 
 @dataclass(frozen=True)
@@ -25,8 +26,7 @@ class VideoInfo:
 
 
 def _open(path: Path) -> cv2.VideoCapture:
-    if not path.is_file():
-        raise AnomalyzooError("video file does not exist", path=path)
+    require_regular_file(path, "video file")  # FFmpeg would wait forever on a FIFO
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise AnomalyzooError("cannot open video: the file is corrupt, truncated, "

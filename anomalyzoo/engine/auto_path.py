@@ -2,8 +2,10 @@
 
 Rules only remove paths that cannot be right here: those of another precision than
 the run was evaluated at (the stream's labels must equal its test stage), bf16 paths
-on a CPU without native bf16, paths whose library is missing, and torch.compile
-(compiling takes longer than the whole probe; name the path to use it). The probe
+on a CPU without native bf16, paths whose library is missing, torch.compile
+(compiling takes longer than the whole probe; name the path to use it), and every
+torch path on a version-1 export, which holds no weights they can load safely (it
+streams on ONNX Runtime; re-export it for the others). The probe
 then scores a synthetic decode-like feed (``SyntheticFeed``: the decode thread runs,
 as it does in the stream) through every remaining path for ``PROBE_S`` seconds each,
 and ``choose`` takes the fastest whose p90 latency fits ``stream.latency_budget_ms``
@@ -35,6 +37,7 @@ import torch
 from anomalyzoo.engine.hardware import cores, cpu_has_bf16
 from anomalyzoo.engine.infer_paths import (ONNX_PATHS, Predictor, build_predictor, path_threads,
                                            precision_path)
+from anomalyzoo.engine.rundir import RefusedCheckpoint
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.files import write_json
 from anomalyzoo.stream.source import End, SyntheticFeed
@@ -75,14 +78,28 @@ def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch
             f"source {frame_size[0]}x{frame_size[1]}")
 
 
+def _other_precision(precision: str) -> str:
+    return f"not the run's precision ({precision}): its labels would not be the test stage's"
+
+
 def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
-               from_export: bool = False) -> tuple[list[str], dict]:
+               onnx_only: bool = False) -> tuple[list[str], dict]:
     """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``;
-    ``from_export``: the network is an export's model.pt2, which torch paths unpickle."""
+    ``onnx_only``: a version-1 export, whose network only ONNX Runtime can run."""
+    if onnx_only:
+        if not have_onnxruntime:
+            raise AnomalyzooError("a version-1 export streams on ONNX Runtime only: `pip install "
+                                  "anomalyzoo[export]`, or re-export it", key="infer.path")
+        why = ("a version-1 export has no weights a torch path can load safely; re-export it "
+               "(task=export from_run=<training run>) to measure them")
+        if precision.startswith("bf16"):
+            why += f": its fp32 ONNX model runs instead of the run's {precision}"
+        pruned = {p: why for p in FP32_PATHS + BF16_PATHS + COMPILED if p != "onnx"}
+        pruned["int8"] = _other_precision(precision)
+        return ["onnx"], pruned
     bf16_run = precision.startswith("bf16")
     family = BF16_PATHS if bf16_run else FP32_PATHS
-    pruned = {p: f"not the run's precision ({precision}): its labels would not be the test stage's"
-              for p in (FP32_PATHS if bf16_run else BF16_PATHS) + ("int8",)}
+    pruned = {p: _other_precision(precision) for p in (FP32_PATHS if bf16_run else BF16_PATHS) + ("int8",)}
     pruned.update({p: "torch.compile takes longer than the probe (name the path to use it)"
                    for p in COMPILED})
     keep = list(family)
@@ -93,11 +110,6 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
     if not have_onnxruntime and "onnx" in keep:
         pruned["onnx"] = "onnxruntime is not installed"
         keep.remove("onnx")
-    if from_export and "onnx" in keep:
-        # as before auto measured: an fp32 export streams without opening model.pt2 (docs/security.md)
-        for path in [p for p in keep if p != "onnx"]:
-            pruned[path] = "an export's model.pt2 is unpickled by torch paths; name the path to use it"
-            keep.remove(path)
     return keep, pruned
 
 
@@ -205,7 +217,7 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     path on a few frames) runs every time: it depends on the weights and the score."""
     paths, pruned = candidates(model.precision, cpu_has_bf16(),
                                importlib.util.find_spec("onnxruntime") is not None,
-                               from_export=model.artifacts.net is None)
+                               onnx_only=model.artifacts.onnx_only)
     mode = "realtime" if realtime else "offline"
     budget = budget_ms if realtime else None
     rank = "model_fps" if realtime else "fps"  # realtime fps is the source's pace for every path
@@ -230,7 +242,7 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     parity: dict[str, float] = {}
 
     def agrees(path: str) -> bool:
-        if reference not in paths:  # pruned itself (an export's model.pt2 stays closed)
+        if reference not in paths:  # pruned itself (a version-1 export runs ONNX only)
             return True
         if not ref_errors:
             ref_errors.append(model.errors(build(reference), frames))
@@ -243,10 +255,13 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
 
     t0 = time.perf_counter()
     cached = read_cache(file).get(key)
+    # an entry that probed other candidates (a version-1 export's ONNX only, under the key of
+    # its re-export too) would choose among the wrong paths
     hit = isinstance(cached, dict) and isinstance(cached.get("candidates"), dict) and \
+        cached.get("paths") == paths and \
         all(isinstance(m, dict) and rank in m and "p90_ms" in m for m in cached["candidates"].values())
     if hit:
-        measured = {p: m for p, m in cached["candidates"].items() if p in paths}
+        measured = cached["candidates"]
     else:
         measured = {}
         for path in paths:
@@ -255,6 +270,8 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
                 predict = build(path)
                 for n in sorted({1, batch_size}):
                     model.errors(predict, np.zeros((n, model.image_size, model.image_size, 3), np.uint8))
+            except RefusedCheckpoint:
+                raise  # crafted weights stop the stream: they do not just lose a candidate
             except Exception as exc:  # noqa: BLE001 - a path that cannot run here is not a candidate
                 pruned[path] = f"failed to build: {exc}"
                 continue
@@ -265,7 +282,7 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
                 measured[path] = {**result, "setup_s": setup}
             else:
                 pruned[path] = f"scored no frame in {PROBE_S:g} s"
-        cached = {"candidates": measured, "key": key, "probe_s": time.perf_counter() - t0,
+        cached = {"candidates": measured, "paths": paths, "key": key, "probe_s": time.perf_counter() - t0,
                   "measured_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         write_cache(file, key, cached)
     choice, why = pick(measured, budget, rank, reference, agrees)

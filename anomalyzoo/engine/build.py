@@ -23,6 +23,7 @@ def runtime_precision(cfg: DictConfig) -> str:
 
 def build_system(cfg: DictConfig) -> ReconstructionSystem | FrameScorerSystem:
     """The one place where the model's kind picks how it is trained and scored."""
+    precision = runtime_precision(cfg)  # every kind: a machine that cannot run it stops here
     net = build_network(cfg.model)
     hparams = {"model": cfg.model.name, "loss": cfg.loss.name}
     if isinstance(net, FrameScorer):
@@ -31,7 +32,6 @@ def build_system(cfg: DictConfig) -> ReconstructionSystem | FrameScorerSystem:
         raise AnomalyzooError(f"model '{cfg.model.name}' built a {type(net).__name__}; a model "
                               f"builder must return a Reconstructor or a FrameScorer "
                               f"(anomalyzoo.models.protocols)", key="model.name")
-    precision = runtime_precision(cfg)
     optim = cfg.model.optim
     return ReconstructionSystem(
         net, build_loss(cfg.loss), build_score(cfg.score),

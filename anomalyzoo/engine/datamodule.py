@@ -2,9 +2,30 @@
 from __future__ import annotations
 
 import lightning as L
-from torch.utils.data import DataLoader
+import torch
+from torch.utils.data import DataLoader, RandomSampler
 
 from anomalyzoo.data.frameset import FrameSet
+
+
+class EpochShuffle(RandomSampler):
+    """A shuffle whose order in epoch ``e`` is a function of ``(seed, e)`` alone.
+
+    A plain shuffle draws its order from the global torch RNG, so it depends on
+    everything that drew before it; this one needs no state restored for a resumed run
+    to see the orders of an uninterrupted one. Lightning calls ``set_epoch`` before every
+    epoch, resumed or not; under DDP it swaps any RandomSampler for its
+    DistributedSampler, which is seeded by epoch the same way.
+    """
+
+    def __init__(self, data: FrameSet, seed: int):
+        super().__init__(data, generator=torch.Generator())
+        self.seed = seed
+        self.set_epoch(0)
+
+    def set_epoch(self, epoch: int) -> None:
+        # seed and epoch in separate halves of 64 bits: seed 0 epoch 1 is not seed 1 epoch 0
+        self.generator.manual_seed(((self.seed & 0xFFFFFFFF) << 32) | (epoch & 0xFFFFFFFF))
 
 
 class FrameDataModule(L.LightningDataModule):
@@ -15,7 +36,8 @@ class FrameDataModule(L.LightningDataModule):
         self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
-        return DataLoader(self.splits[split], batch_size=self.batch_size, shuffle=shuffle,
+        sampler = EpochShuffle(self.splits[split], self.seed) if shuffle else None
+        return DataLoader(self.splits[split], batch_size=self.batch_size, sampler=sampler,
                           num_workers=self.num_workers, drop_last=False,
                           persistent_workers=self.num_workers > 0)
 

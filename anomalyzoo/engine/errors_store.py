@@ -88,7 +88,46 @@ class ErrorStore:
             raise AnomalyzooError("run has no stored errors (did its test stage finish?)", path=path)
         try:
             with np.load(path, allow_pickle=False) as z:
-                return cls({k: z[k] for k in z.files})
+                arrays = {k: z[k] for k in z.files}
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise AnomalyzooError(f"cannot read the stored errors (truncated or corrupt?): {exc}",
                                   path=path) from None
+        check_arrays(arrays, path)
+        return cls(arrays)
+
+
+SPLITS = ("calib", "test")
+# what each array must hold (numpy dtype kinds: i/u integer, f float, U str); any other array
+# of a split is one score's errors
+_KINDS = {"labels": ("iu", "integer"), "types": ("U", "str"), "videos": ("U", "str"),
+          "frames": ("iu", "integer"), "fps": ("f", "float")}
+_ERRORS = ("f", "float")
+
+
+def check_arrays(arrays: dict[str, np.ndarray], path: Path) -> None:
+    """A readable errors.npz can still be wrong: every split's arrays present, one value per
+    frame, of their type, and every error finite. Checked on load, so re-scoring, export and
+    the stream never compute on a short or NaN array; one line naming the array."""
+    for split in SPLITS:
+        for m in META:
+            if f"{split}/{m}" not in arrays:
+                raise AnomalyzooError(f"array '{split}/{m}' is missing", path=path)
+        n = len(arrays[f"{split}/frames"]) if arrays[f"{split}/frames"].ndim == 1 else -1
+        keys = [k for k in arrays if k.startswith(f"{split}/")]
+        if not any(k.split("/", 1)[1] not in META + OPTIONAL_META for k in keys):
+            raise AnomalyzooError(f"split '{split}' holds no errors", path=path)
+        for key in keys:
+            a, name = arrays[key], key.split("/", 1)[1]
+            kinds, kind_name = _KINDS.get(name, _ERRORS)
+            if a.dtype.kind not in kinds:
+                raise AnomalyzooError(f"array '{key}' has dtype {a.dtype}; expected {kind_name}",
+                                      path=path)
+            if a.ndim != 1 or len(a) != n:
+                raise AnomalyzooError(f"array '{key}' has shape {a.shape}; the split has "
+                                      f"{max(n, 0)} frames ('{split}/frames')", path=path)
+            if name == "labels" and not np.isin(a, (0, 1)).all():
+                raise AnomalyzooError(f"array '{key}' holds labels other than 0 and 1", path=path)
+            if name not in _KINDS and not np.isfinite(a).all():  # fps may be NaN: none recorded
+                bad = int(np.flatnonzero(~np.isfinite(a))[0])
+                raise AnomalyzooError(f"array '{key}' holds a non-finite error ({a[bad]}) at "
+                                      f"row {bad}", path=path)

@@ -14,13 +14,14 @@ from omegaconf import DictConfig
 from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
 from anomalyzoo.engine.rundir import RunDir
+from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.error_budget import error_budget
 from anomalyzoo.report.figures import error_over_time, save
 from anomalyzoo.atomic import atomic_write_text
 from anomalyzoo.report.bootstrap import Bootstrap
 from anomalyzoo.report.events_eval import event_metrics
 from anomalyzoo.report.files import write_csv
-from anomalyzoo.report.metrics import detection_metrics
+from anomalyzoo.report.metrics import detection_metrics, undefined_metrics
 from anomalyzoo.report.paper_tables import render_report
 from anomalyzoo.thresholds import build_threshold
 
@@ -51,6 +52,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
     test_err = store.errors("test", key)
     meta = store.meta("test")
     policy = build_threshold(cfg.threshold)
+    policy.check_calibration(len(calib))  # a plugin's fit may not check its own minimum
     val_mask = np.zeros(len(test_err), dtype=bool)
     if policy.uses_labels:
         val_mask = split_validation(meta, int(cfg.threshold.val_videos))
@@ -63,6 +65,12 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
         policy.fit(calib)
     keep = ~val_mask
     err, labels = test_err[keep], meta["labels"][keep]
+    if not len(err):
+        raise AnomalyzooError("the test split has no frame left to evaluate: every metric would "
+                              "be meaningless", key="data.splits.test")
+    warnings = undefined_metrics(labels)
+    for text in warnings:
+        log.warning("%s", text)
     types, videos, frames = meta["types"][keep], meta["videos"][keep], meta["frames"][keep]
     # each video in frame order, as the stream feeds it (matters for sequential policies)
     scores = policy.score_videos(err, videos, frames)
@@ -74,6 +82,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
                                       int(cfg.stream.open_frames), int(cfg.stream.close_frames))
     metrics["threshold"] = policy.state()
     metrics["score"] = key
+    metrics["warnings"] = warnings
     metrics["calibration"] = {"frames": int(len(calib)), "error_mean": float(np.mean(calib)),
                               "error_p1": float(np.percentile(calib, 1)),
                               "error_p99": float(np.percentile(calib, 99))}

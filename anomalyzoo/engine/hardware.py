@@ -12,6 +12,8 @@ from pathlib import Path
 
 import torch
 
+from anomalyzoo.errors import AnomalyzooError
+
 
 @functools.cache
 def cpu_flags() -> frozenset[str]:
@@ -37,11 +39,41 @@ def cpu_has_bf16() -> bool:
     return bool({"amx_bf16", "avx512_bf16"} & cpu_flags())
 
 
+# The precisions the inference stack runs (infer_paths.precision_path): Lightning's others
+# (64-true, transformer-engine) would train at one precision and be scored at another.
+PRECISIONS = ("auto", "32-true", "bf16-mixed", "bf16-true", "16-mixed", "16-true")
+PRECISION_ALIASES = {"32": "32-true", "bf16": "bf16-mixed", "16": "16-mixed"}  # Lightning's
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda")  # the devices the inference paths know
+
+
+def check_accelerator(accelerator: str) -> str:
+    """``trainer.accelerator``, refused here when this machine cannot run it, before
+    Lightning would raise its own multi-line error."""
+    if accelerator not in ACCELERATORS:
+        raise AnomalyzooError(f"unknown accelerator {accelerator!r}; available: "
+                              f"{', '.join(ACCELERATORS)}", key="trainer.accelerator")
+    if accelerator in ("gpu", "cuda") and not torch.cuda.is_available():
+        raise AnomalyzooError(f"accelerator={accelerator} but torch sees no CUDA GPU on this "
+                              f"machine; use trainer.accelerator=cpu (or auto)",
+                              key="trainer.accelerator")
+    return accelerator
+
+
 def resolve_precision(precision: str, accelerator: str) -> str:
-    """Map ``auto`` to a Lightning precision string for this machine."""
+    """Map ``auto`` to a Lightning precision string for this machine; refuse one it cannot run."""
+    check_accelerator(accelerator)
+    precision = PRECISION_ALIASES.get(precision, precision)
+    if precision not in PRECISIONS:
+        raise AnomalyzooError(f"unknown precision {precision!r}; available: "
+                              f"{', '.join(PRECISIONS)}", key="trainer.precision")
+    gpu = accelerator != "cpu" and torch.cuda.is_available()
+    if precision.startswith("16") and not gpu:
+        # fp16 on a CPU: Lightning trains, then the test stage has no fp16 path to score with
+        raise AnomalyzooError(f"precision '{precision}' needs a CUDA GPU; on a CPU use "
+                              f"bf16-mixed or 32-true", key="trainer.precision")
     if precision != "auto":
         return precision
-    if accelerator in ("gpu", "cuda", "auto") and torch.cuda.is_available():
+    if gpu:
         return "bf16-mixed" if torch.cuda.is_bf16_supported() else "16-mixed"
     return "bf16-mixed" if cpu_has_bf16() else "32-true"
 

@@ -49,7 +49,10 @@ class Artifacts:
 
     net: nn.Module | None              # fp32, eval mode; None: an export's, loaded by load_net
     image_size: int | None = None      # needed only by the ONNX paths
-    load_net: Callable[[], nn.Module] | None = None  # an export's model.pt2, read only by torch paths
+    # an export's network, rebuilt from its config and weights_only state dict; called by torch
+    # paths only, so infer.path=onnx/int8 never read weights.pt
+    load_net: Callable[[], nn.Module] | None = None
+    onnx_only: bool = False            # a version-1 export: load_net refuses, auto runs ONNX
     onnx_file: Path | None = None      # fp32 ONNX (exported into scratch on demand when missing)
     int8_file: Path | None = None      # statically quantized ONNX (likewise)
     calib_images: np.ndarray | None = None  # uint8 [N, S, S, 3] normal frames, for int8
@@ -102,8 +105,7 @@ def channels_last(art: Artifacts) -> Predictor:
 
 def fold_batchnorm(net: nn.Module) -> nn.Module:
     """A copy of ``net`` with every eval-mode BatchNorm2d folded into the conv before it
-    (torch.fx); ``net`` itself is returned when it cannot be traced or has no BN module left
-    (a torch.export program keeps BN as functional ops: ONNX Runtime folds those itself)."""
+    (torch.fx); ``net`` itself is returned when it cannot be traced or has no BN module."""
     from torch.fx.experimental.optimization import fuse
 
     if not any(isinstance(m, nn.BatchNorm2d) for m in net.modules()):
@@ -310,12 +312,18 @@ def precision_path(precision: str, device_type: str) -> str:
     return "bf16" if bf16 else "eager"
 
 
-def resolve_path(name: str, precision: str) -> str:
+def resolve_path(name: str, precision: str, onnx_only: bool = False) -> str:
     """``auto`` -> the fastest path at the run's ``precision`` (a Lightning precision string,
-    as recorded in metrics.json); any other name is checked and kept."""
+    as recorded in metrics.json), ``onnx`` where only the ONNX paths can run (``onnx_only``: a
+    version-1 export); any other name is checked and kept."""
     if name != "auto":
         INFER_PATHS.get(name)  # unknown names fail with the list of paths
         return name
+    if onnx_only:
+        if importlib.util.find_spec("onnxruntime") is None:
+            raise AnomalyzooError("this export streams on ONNX Runtime only: `pip install "
+                                  "anomalyzoo[export]`, or re-export it", key="infer.path")
+        return "onnx"
     path = precision_path(precision, "cuda" if torch.cuda.is_available() else "cpu")
     if path != "eager":
         return path
@@ -324,7 +332,7 @@ def resolve_path(name: str, precision: str) -> str:
 
 def build_predictor(name: str, art: Artifacts, precision: str = "32-true") -> tuple[str, Predictor]:
     """-> (the concrete path name, its predictor)."""
-    name = resolve_path(name, precision)
+    name = resolve_path(name, precision, art.onnx_only)
     if art.threads:
         torch.set_num_threads(int(art.threads))
     return name, INFER_PATHS.get(name)(art)

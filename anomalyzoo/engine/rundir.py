@@ -8,7 +8,11 @@ line naming it. Layout::
     config.yaml          the resolved config (written first)
     metrics.json         metrics, the fitted threshold, params (best_checkpoint)
     errors.npz           every per-frame error of calib and test (training runs only)
-    checkpoints/         best.ckpt, last.ckpt (training runs only)
+    checkpoints/         best.ckpt, last.ckpt of the last epoch (training runs only)
+    .anomalyzoo.lock     flock of the task writing here (anomalyzoo/runs/owner.py)
+
+Before writing, a task claims the directory (``runs.owner.claim_run_dir``): one task at a
+time, and never into a directory that holds another run.
 
 A ``task=test`` directory re-evaluates another run: its ``config.yaml`` names
 that run in ``from_run``, which holds the network (``trained_from``).
@@ -31,14 +35,9 @@ from anomalyzoo.engine.errors_store import FILENAME as ERRORS
 from anomalyzoo.engine.errors_store import ErrorStore
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.files import read_json_object, write_json
+from anomalyzoo.runs.layout import BEST, CHECKPOINTS, CONFIG, FAILED, LAST, METRICS
 
 log = logging.getLogger(__name__)
-
-CONFIG = "config.yaml"
-METRICS = "metrics.json"
-FAILED = "failed.json"  # a sweep job that raised: the summary table shows it with its error
-CHECKPOINTS = "checkpoints"
-BEST, LAST = "best.ckpt", "last.ckpt"
 
 
 def require_from_run(cfg: DictConfig, task: str, what: str = "run directory") -> Path:
@@ -81,7 +80,8 @@ class RunDir:
     # -- creating ---------------------------------------------------------------------------
     @classmethod
     def create(cls, cfg: DictConfig) -> "RunDir":
-        """``cfg.run_dir``, with the resolved config saved for later re-evaluation."""
+        """``cfg.run_dir``, claimed by the task, with the resolved config saved for later
+        re-evaluation (and for ``resume=true`` to check against)."""
         run = cls(cfg.run_dir)
         run.path.mkdir(parents=True, exist_ok=True)
         atomic_write_text(run.path / CONFIG, OmegaConf.to_yaml(cfg, resolve=True))

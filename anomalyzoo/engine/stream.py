@@ -9,12 +9,19 @@ test-stage predictions on the same video. Outputs (in the hydra run dir):
 ``stream.jsonl`` (one line per scored frame), ``events.csv`` and
 ``stream_summary.json``; the first two are flushed after every batch and
 kept when the source breaks.
+
+Ctrl-C is how a camera stream ends: the batch being scored is finished and
+written, an open event closes as ``interrupted``, the summary says
+``"stopped_by": "interrupt"``, and the command exits 130 with one line.
 """
 from __future__ import annotations
 
 import logging
+import signal
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -30,8 +37,9 @@ from anomalyzoo.engine.rundir import require_from_run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
 from anomalyzoo.report.files import write_json
+from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
 from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import DEFAULT_FPS, EventTracker
+from anomalyzoo.stream.events import DEFAULT_FPS, END_OF_STREAM, INTERRUPTED, EventTracker
 from anomalyzoo.stream.observer import Guarded, StreamObserver
 from anomalyzoo.stream.smoothing import build_smoother
 from anomalyzoo.stream.source import End, FrameReader
@@ -40,6 +48,53 @@ from anomalyzoo.stream.writers import StreamWriter
 log = logging.getLogger(__name__)
 MODES = ("realtime", "offline")
 SUMMARY_FILE = "stream_summary.json"
+
+
+class StreamInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped the stream cleanly, its files complete; the message says where they are.
+
+    A KeyboardInterrupt, so that what catches errors (a sweep recording a failed run, an
+    observer's guard) lets it through, and the CLI prints it as one line with exit 130."""
+
+
+class _CtrlC:
+    """SIGINT as a clean stop. While a batch is scored and written, Ctrl-C only marks the
+    stop, taken after that batch: the files, the detector and the tally then end on one
+    frame. While the stream waits for a frame it stops at once. A second Ctrl-C changes
+    nothing. Installed only over Python's own handler in the main thread, so a caller's
+    handler, or SIGINT ignored by a shell, stays as it is."""
+
+    def __init__(self):
+        self.requested = self.deferring = self._installed = False
+
+    def __enter__(self) -> "_CtrlC":
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            signal.signal(signal.SIGINT, self._handle)
+            self._installed = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._installed:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            return
+        self.requested = True
+        if not self.deferring:
+            raise KeyboardInterrupt
+
+    @contextmanager
+    def batch(self):
+        """A batch that Ctrl-C does not cut in two."""
+        self.deferring = True
+        try:
+            yield
+        finally:
+            self.deferring = False
+        if self.requested:
+            raise KeyboardInterrupt
 
 
 class ConsoleLine:
@@ -159,45 +214,49 @@ def _to_uint8(recon) -> np.ndarray:
 
 def _score_stream(reader, model, predict, detector: Detector, writer: StreamWriter,
                   console: ConsoleLine, observer: StreamObserver, batch_size: int,
-                  tally: _Tally) -> AnomalyzooError | None:
-    """Score batches until the source ends; -> the source's error, or None at a clean end."""
+                  tally: _Tally, ctrl_c: _CtrlC) -> AnomalyzooError | None:
+    """Score batches until the source ends; -> the source's error, or None at a clean end.
+    Ctrl-C raises KeyboardInterrupt while waiting for a batch, or after the batch it came in."""
     t0 = time.perf_counter()
     for batch in reader.batches(batch_size):
         if isinstance(batch, End):
             return batch.error
-        images = np.stack([f.image for f in batch])
-        errors, recon = model.reconstruct_and_score(predict, images)
-        done = time.perf_counter()
-        recon_u8 = None
-        for i, (frame, err) in enumerate(zip(batch, errors.tolist())):
-            step = detector.step(frame.index, frame.timestamp, err)
-            if step.closed is not None:
-                writer.event(step.closed)
-                observer.event(step.closed)
-            latency = (done - frame.captured) * 1e3
-            tally.latencies.append(latency)
-            writer.frame({**step.record(), "latency_ms": round(latency, 3)})
-            tally.anomalous += step.label
-            if observer.wants_images(step):
-                recon_u8 = _to_uint8(recon) if recon_u8 is None else recon_u8
-                observer.frame(step, latency, images[i], recon_u8[i])
-            else:
-                observer.frame(step, latency, None, None)
-        tally.scored += len(batch)
-        tally.batches += 1
-        writer.flush()
-        elapsed = time.perf_counter() - t0
-        fps = tally.scored / max(elapsed, 1e-9)
-        state = f"ANOMALY (event {detector.events})" if detector.active else "normal"
-        observer.status({"fps": fps, "frames_scored": tally.scored, "frames_dropped": reader.dropped,
-                         "elapsed_s": elapsed, "latency_ms": tally.latencies[-1],
-                         "event": detector.events if detector.active else None})
-        console.update(f"frame {batch[-1].index} | {fps:6.1f} fps | latency "
-                       f"{tally.latencies[-1]:6.1f} ms | dropped {reader.dropped} | {state}")
+        with ctrl_c.batch():
+            images = np.stack([f.image for f in batch])
+            errors, recon = model.reconstruct_and_score(predict, images)
+            done = time.perf_counter()
+            recon_u8 = None
+            for i, (frame, err) in enumerate(zip(batch, errors.tolist())):
+                step = detector.step(frame.index, frame.timestamp, err)
+                if step.closed is not None:
+                    writer.event(step.closed)
+                    observer.event(step.closed)
+                latency = (done - frame.captured) * 1e3
+                tally.latencies.append(latency)
+                writer.frame({**step.record(), "latency_ms": round(latency, 3)})
+                tally.anomalous += step.label
+                if observer.wants_images(step):
+                    recon_u8 = _to_uint8(recon) if recon_u8 is None else recon_u8
+                    observer.frame(step, latency, images[i], recon_u8[i])
+                else:
+                    observer.frame(step, latency, None, None)
+            tally.scored += len(batch)
+            tally.batches += 1
+            writer.flush()
+            elapsed = time.perf_counter() - t0
+            fps = tally.scored / max(elapsed, 1e-9)
+            state = f"ANOMALY (event {detector.events})" if detector.active else "normal"
+            observer.status({"fps": fps, "frames_scored": tally.scored,
+                             "frames_dropped": reader.dropped, "elapsed_s": elapsed,
+                             "latency_ms": tally.latencies[-1],
+                             "event": detector.events if detector.active else None})
+            console.update(f"frame {batch[-1].index} | {fps:6.1f} fps | latency "
+                           f"{tally.latencies[-1]:6.1f} ms | dropped {reader.dropped} | {state}")
     return None
 
 
 @TASKS.register("stream")
+@owns_run_dir
 def stream(cfg: DictConfig) -> dict:
     """Stream ``source`` through the model of ``from_run`` (a run or an export directory)."""
     from_run = require_from_run(cfg, "stream", "run or export directory")
@@ -214,7 +273,7 @@ def stream(cfg: DictConfig) -> dict:
                          queue_size=queue_size, pace_fps=sc.pace_fps)
     path_name, predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
 
-    out = Path(cfg.run_dir)
+    out = claim_run_dir(cfg.run_dir, "stream")  # never into another run's or stream's directory
     writer = StreamWriter(out)
     console = ConsoleLine(bool(sc.console))
     observer = _observer(cfg, out)
@@ -226,42 +285,62 @@ def stream(cfg: DictConfig) -> dict:
                       "image_size": model.image_size})
     tally = _Tally()
     t0 = time.perf_counter()
-    reader.start()
-    try:
-        error = _score_stream(reader, model, predict, detector, writer, console, observer,
-                              batch_size, tally)
-    finally:  # Ctrl-C or a crash: the frames and events so far stay complete on disk
-        reader.stop()
-        last = detector.finish()
-        if last is not None:
-            writer.event(last)
-            observer.event(last)
-        writer.flush()
-        writer.close()
-    wall = time.perf_counter() - t0
-    lat = tally.latencies
-    summary = {
-        "source": reader.name, "mode": mode, "infer_path": path_name, "model": model.model_name,
-        "from": str(model.origin), "stride": stride, "batch_size": batch_size,
-        "mean_batch": tally.scored / max(tally.batches, 1),
-        "threads": path_threads(cfg.get("threads"), path_name) or "onnxruntime default",
-        "smoothing": str(sc.smoothing), "frames_read": reader.read, "frames_scored": tally.scored,
-        "frames_dropped": reader.dropped, "anomalous_frames": tally.anomalous,
-        "events": detector.events, "wall_s": wall, "fps": tally.scored / max(wall, 1e-9),
-        "latency_ms_p50": float(np.median(lat)) if lat else None,
-        "latency_ms_p90": float(np.percentile(lat, 90)) if lat else None,
-        "latency_ms_p95": float(np.percentile(lat, 95)) if lat else None,
-        "latency_ms_p99": float(np.percentile(lat, 99)) if lat else None,
-        "completed": error is None, "error": None if error is None else str(error),
-        "infer_auto": auto,  # infer.path=auto: the candidates measured, the prunes, the choice
-    }
-    write_json(out / SUMMARY_FILE, summary)
+    stopped_by, error = None, None
+    with _CtrlC() as ctrl_c:
+        reader.start()
+        try:
+            error = _score_stream(reader, model, predict, detector, writer, console, observer,
+                                  batch_size, tally, ctrl_c)
+            stopped_by = "end" if error is None else "error"
+        except KeyboardInterrupt:  # Ctrl-C: the way to stop a camera, a clean stop
+            stopped_by = "interrupt"
+            log.warning("stream interrupted (Ctrl-C) after %d frames", tally.scored)
+        finally:  # Ctrl-C, a broken source or a crash: the frames and events so far stay whole
+            reader.stop()
+            last = detector.finish(INTERRUPTED if stopped_by == "interrupt" else END_OF_STREAM)
+            if last is not None:
+                writer.event(last)
+                observer.event(last)
+            writer.flush()
+            writer.close()
+        summary = _summary(cfg, reader, mode, path_name, model, stride, batch_size, tally,
+                           detector, time.perf_counter() - t0, auto, stopped_by, error)
+        write_json(out / SUMMARY_FILE, summary)
     observer.finished(summary)
     console.update(f"{tally.scored} frames scored, {reader.dropped} dropped, "
                    f"{detector.events} events, {summary['fps']:.1f} fps", final=True)
+    if stopped_by == "interrupt":
+        raise StreamInterrupted(f"stream stopped by Ctrl-C after {tally.scored} frames; "
+                                f"{writer.frames_path.name}, {writer.events_path.name} and "
+                                f"{SUMMARY_FILE} are complete in {out}")
     if error is not None:
         log.error("stream stopped early; the %d frames scored so far are in %s",
                   tally.scored, writer.frames_path)
         raise error
     log.info("run dir: %s", out)
     return summary
+
+
+def _summary(cfg: DictConfig, reader, mode: str, path_name: str, model, stride: int,
+             batch_size: int, tally: _Tally, detector: Detector, wall: float, auto,
+             stopped_by: str, error: AnomalyzooError | None) -> dict:
+    """What stream_summary.json holds."""
+    lat = tally.latencies
+    return {
+        "source": reader.name, "mode": mode, "infer_path": path_name, "model": model.model_name,
+        "from": str(model.origin), "stride": stride, "batch_size": batch_size,
+        "mean_batch": tally.scored / max(tally.batches, 1),
+        "threads": path_threads(cfg.get("threads"), path_name) or "onnxruntime default",
+        "smoothing": str(cfg.stream.smoothing), "frames_read": reader.read,
+        "frames_scored": tally.scored, "frames_dropped": reader.dropped,
+        "anomalous_frames": tally.anomalous, "events": detector.events, "wall_s": wall,
+        "fps": tally.scored / max(wall, 1e-9),
+        "latency_ms_p50": float(np.median(lat)) if lat else None,
+        "latency_ms_p90": float(np.percentile(lat, 90)) if lat else None,
+        "latency_ms_p95": float(np.percentile(lat, 95)) if lat else None,
+        "latency_ms_p99": float(np.percentile(lat, 99)) if lat else None,
+        # the source's end, its error, or Ctrl-C ("interrupt"): only the first is complete
+        "completed": stopped_by == "end", "stopped_by": stopped_by,
+        "error": None if error is None else str(error),
+        "infer_auto": auto,  # infer.path=auto: the candidates measured, the prunes, the choice
+    }

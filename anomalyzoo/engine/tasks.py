@@ -11,20 +11,22 @@ from pathlib import Path
 
 import lightning as L
 import torch
-from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.data import build_splits, generate_dataset
 from anomalyzoo.engine.build import build_system, count_parameters, runtime_precision, trainer_kwargs
+from anomalyzoo.engine.checkpointing import checkpoint_callbacks
 from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
 from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.inference import compute_errors
 from anomalyzoo.engine.rundir import BEST, LAST, RunDir, load_checkpoint, require_from_run
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.ranges import check_ranges
 from anomalyzoo.registry import SCORES, TASKS
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
+from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
 from anomalyzoo.scores import build_score
 from anomalyzoo.thresholds import build_threshold
 from anomalyzoo.report.metrics import summary_line
@@ -72,32 +74,48 @@ def _check_training_config(cfg: DictConfig) -> None:
     build_threshold(cfg.threshold)  # percentiles and their order
 
 
-def _resume_checkpoint(cfg: DictConfig, run: RunDir) -> Path | None:
-    """``resume=true`` continues from last.ckpt; without it a run directory that already holds
-    checkpoints is refused, so a rerun never mixes its checkpoints with an earlier run's."""
-    last = run.checkpoint_dir / LAST
-    if cfg.get("resume"):
-        if not last.is_file():
-            raise AnomalyzooError(f"resume=true but there is no {LAST} to continue from",
-                                  path=run.checkpoint_dir, key="resume")
-        load_checkpoint(last)  # refuses a crafted or truncated file before Lightning unpickles it
-        return last
-    if run.checkpoint_dir.is_dir() and any(run.checkpoint_dir.iterdir()):
-        raise AnomalyzooError("run directory already holds checkpoints; pass resume=true to "
-                              "continue that run, or choose another run_dir", path=run.checkpoint_dir,
-                              key="run_dir")
-    return None
+def _resume_checkpoint(cfg: DictConfig) -> Path | None:
+    """``resume=true``: the run's last.ckpt, checked before Lightning unpickles it, or None
+    when the run stopped before its first epoch ended (it then starts again from epoch 0).
+    Whether run_dir holds this same run is the claim's question (runs/owner.py)."""
+    last = RunDir(cfg.run_dir).checkpoint_dir / LAST
+    if not cfg.get("resume") or not last.is_file():
+        return None
+    done = int(load_checkpoint(last).get("epoch", -1)) + 1  # refuses a crafted or truncated file
+    if done > cfg.trainer.max_epochs:
+        raise AnomalyzooError(f"resume=true with {cfg.trainer.max_epochs} epochs, but {LAST} has "
+                              f"finished {done}: resume with at least as many", key="model.epochs")
+    return last
+
+
+def _interrupted(out: Path, trainer: L.Trainer | None = None) -> KeyboardInterrupt:
+    """Ctrl-C of a fit, as the one line the CLI prints (with exit code 130)."""
+    where = f" in epoch {trainer.current_epoch}" if trainer is not None else ""
+    return KeyboardInterrupt(f"fit stopped{where}, before its metrics were written; continue it "
+                             f"with resume=true run_dir={out.resolve()}")
 
 
 @TASKS.register("fit")
+@owns_run_dir
 def fit(cfg: DictConfig) -> dict:
     """Train on normal frames, calibrate on held-out normals, evaluate on test videos."""
-    run = RunDir(cfg.run_dir)
-    resume_from = _resume_checkpoint(cfg, run)
     seed = L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     system = build_system(cfg)  # config mistakes surface before any decoding
     _check_training_config(cfg)
+    resume_from = _resume_checkpoint(cfg)
+    # the first write: refused in another run's directory, or on resume with another config
+    claim_run_dir(cfg.run_dir, "fit", resuming=cfg if cfg.get("resume") else None)
     run = RunDir.create(cfg)
+    try:
+        return _train_and_evaluate(cfg, run, system, seed, resume_from)
+    except KeyboardInterrupt as exc:
+        if exc.args:  # already says where it stopped
+            raise
+        raise _interrupted(run.path) from None
+
+
+def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
+                        resume_from: Path | None) -> dict:
     out = run.path
     splits = build_splits(cfg.data)  # validates every file before training starts
     _check_splits(splits)
@@ -106,14 +124,11 @@ def fit(cfg: DictConfig) -> dict:
              len(splits["train"]), len(splits["calib"]), len(splits["test"]), precision,
              system.channels_last)
     logger = TensorBoardLogger(save_dir=str(out), name="tb", version="", default_hp_metric=False)
-    # no best-v1.ckpt: a run directory holds one run's checkpoints (see _resume_checkpoint)
-    ckpt = ModelCheckpoint(dirpath=run.checkpoint_dir, filename=Path(BEST).stem,
-                           monitor=cfg.checkpoint.monitor, mode="min", save_last=True, save_top_k=1,
-                           enable_version_counter=False)
+    best, callbacks = checkpoint_callbacks(run.checkpoint_dir, cfg.checkpoint.monitor)
+    if not system.reconstructs:  # it makes no optimiser step, so ModelCheckpoint would never save it
+        best, callbacks = None, []
     try:
-        # a FrameScorer makes no optimiser step, so ModelCheckpoint would never save it
-        trainer = L.Trainer(**trainer_kwargs(cfg), logger=logger,
-                            callbacks=[ckpt] if system.reconstructs else [],
+        trainer = L.Trainer(**trainer_kwargs(cfg), logger=logger, callbacks=callbacks,
                             default_root_dir=str(out))
     except TypeError as exc:  # an unknown ++trainer.<key>: Trainer names it
         raise AnomalyzooError(f"not a Trainer setting: {exc}", key="trainer") from None
@@ -122,12 +137,14 @@ def fit(cfg: DictConfig) -> dict:
     t0 = time.perf_counter()
     if resume_from is not None:
         log.info("resuming from %s", resume_from)
-    trainer.fit(system, datamodule=dm, ckpt_path=resume_from)
-    # Ctrl-C: Lightning >= 2.4 exits; older releases return here. Never score half-trained weights
-    if trainer.interrupted:
-        raise AnomalyzooError(f"training was interrupted at epoch {trainer.current_epoch}; "
-                              f"continue it with resume=true run_dir={out}", key="resume")
-    best_path = ckpt.best_model_path
+    try:
+        trainer.fit(system, datamodule=dm, ckpt_path=resume_from)
+    except SystemExit:  # Lightning 2.6 turns Ctrl-C into sys.exit(1) after its own shutdown
+        if not trainer.interrupted:
+            raise
+    if trainer.interrupted:  # never score half-trained weights
+        raise _interrupted(out, trainer)
+    best_path = best.best_model_path if best is not None else ""
     if not system.reconstructs:  # its one epoch was its fit: that state is the best
         best_path = str(run.checkpoint_dir / BEST)
         trainer.save_checkpoint(best_path)
@@ -149,7 +166,8 @@ def fit(cfg: DictConfig) -> dict:
                    "parameters": count_parameters(system.net), "epochs": trainer.current_epoch,
                    "best_checkpoint": Path(best_path).name if best_path else None},
         "train_time_s": train_time, "infer_fps": fps,
-        "best_epoch_error": float(ckpt.best_model_score) if ckpt.best_model_score is not None else None,
+        "best_epoch_error": (float(best.best_model_score)
+                             if best is not None and best.best_model_score is not None else None),
     }
     writer = logger.experiment
     if system.reconstructs:  # only reconstructions make grids
@@ -163,6 +181,7 @@ def fit(cfg: DictConfig) -> dict:
 
 
 @TASKS.register("test")
+@owns_run_dir
 def test(cfg: DictConfig) -> dict:
     """Re-evaluate a finished run (``from_run=DIR``) with this command's score/threshold."""
     source = RunDir.open(require_from_run(cfg, "test").resolve())
@@ -182,6 +201,7 @@ def test(cfg: DictConfig) -> dict:
         cfg[group] = eval_cfg[group]  # the saved config.yaml says what was evaluated (stream/export read it)
     eval_cfg.stream, eval_cfg.bootstrap = cfg.stream, cfg.bootstrap
     key = score_key(eval_cfg.score)
+    claim_run_dir(cfg.run_dir, "test")  # the first write: never into another run's directory
     out = RunDir.create(cfg)
     if not store.has("test", key):
         # the new errors go into this directory: the source run is never written to
@@ -294,6 +314,7 @@ def run(cfg: DictConfig) -> dict:
 
     if HydraConfig.initialized():  # the real command line (tests compose configs directly)
         check_added_keys(list(HydraConfig.get().overrides.task))
+    check_ranges(cfg)  # every number in its range before any task does work (anomalyzoo/ranges.py)
     if cfg.get("threads"):
         # Parallel sweep jobs on few cores: one intra-op thread each avoids
         # OpenMP threads spin-waiting on each other (5x slower when oversubscribed).

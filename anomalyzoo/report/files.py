@@ -1,5 +1,5 @@
-"""Run output files: atomic writers (a crash never leaves a half-written result), and the
-checked JSON reader."""
+"""Run output files: atomic writers (a crash or a full disk never leaves a half-written
+result), and the checked JSON reader."""
 from __future__ import annotations
 
 import csv
@@ -10,6 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from anomalyzoo.atomic import atomic_file, atomic_write_text
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import parse_json, read_text, writing
+
+# an atomic write that fails leaves the file as it was: absent, or its earlier whole version
+KEPT = "the file is left as it was before this write"
 
 
 def _jsonable(o):
@@ -23,19 +28,24 @@ def _jsonable(o):
 
 
 def write_json(path, obj) -> Path:
-    return atomic_write_text(path, json.dumps(obj, indent=2, default=_jsonable, allow_nan=False) + "\n")
+    text = json.dumps(obj, indent=2, default=_jsonable, allow_nan=False) + "\n"
+    with writing(path, KEPT):
+        return atomic_write_text(path, text)
 
 
 def read_json_object(path: Path) -> dict:
-    """A JSON file that must hold an object; a cut, non-UTF-8 or non-object file names itself."""
-    from anomalyzoo.errors import AnomalyzooError
-
+    """A JSON file that must hold an object; a FIFO or device, a cut, non-UTF-8, NaN-holding
+    or non-object file names itself."""
+    path = Path(path)
+    text = read_text(path, path.name)
     try:
-        obj = json.loads(Path(path).read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise AnomalyzooError(f"corrupt {Path(path).name}: {exc}", path=path) from None
+        obj = parse_json(text)
+    except ValueError as exc:  # JSONDecodeError (it names the line and column) or a constant
+        raise AnomalyzooError(f"corrupt {path.name}: {exc}", path=path) from None
+    except RecursionError:
+        raise AnomalyzooError(f"corrupt {path.name}: nested too deeply", path=path) from None
     if not isinstance(obj, dict):
-        raise AnomalyzooError(f"{Path(path).name} is not a JSON object", path=path)
+        raise AnomalyzooError(f"{path.name} is not a JSON object", path=path)
     return obj
 
 
@@ -44,10 +54,11 @@ def write_csv(path, header: list[str], rows) -> Path:
     w = csv.writer(buf)
     w.writerow(header)
     w.writerows(rows)
-    return atomic_write_text(path, buf.getvalue())
+    with writing(path, KEPT):
+        return atomic_write_text(path, buf.getvalue())
 
 
 def save_npz(path, **arrays) -> Path:
-    with atomic_file(path, suffix=".npz") as tmp:  # the suffix stops np.savez appending one
-        np.savez(tmp, **arrays)
+    with writing(path, KEPT), atomic_file(path, suffix=".npz") as tmp:
+        np.savez(tmp, **arrays)  # the suffix stops np.savez appending one
     return Path(path)

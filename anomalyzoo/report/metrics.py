@@ -36,7 +36,9 @@ def _auroc(scores, labels) -> float | None:
 
 
 def _aupr(scores, labels) -> float | None:
-    if np.sum(labels) == 0:
+    labels = np.asarray(labels)
+    if labels.min(initial=1) == labels.max(initial=0):
+        # no anomaly: undefined; no normal frame: every threshold is precise, a trivial 1.0
         return None
     return float(binary_average_precision(_ranks(scores), _t(labels, torch.long)))
 
@@ -49,6 +51,22 @@ def _prf(labels, preds) -> dict:
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
     return {"precision": precision, "recall": recall, "f1": f1,
             "confusion": {"tp": tp, "fp": fp, "fn": fn, "tn": tn}}
+
+
+def undefined_metrics(labels) -> list[str]:
+    """What a test set cannot measure, each with its cause: the warnings metrics.json keeps.
+    An empty test set measures nothing and is an error (raised by the caller)."""
+    labels = np.asarray(labels)
+    out = []
+    if not labels.any():
+        out.append("the test set has no anomalous frame (an anomalies.csv with no span, spans "
+                   "only in videos outside the test split, or spans shorter than data.stride): "
+                   "auroc, aupr, recall and event recall are undefined; only the false-positive "
+                   "rate is measured")
+    if labels.all():
+        out.append("the test set has no normal frame: auroc and the false-positive rate are "
+                   "undefined and aupr would be a trivial 1.0, so both are reported as n/a")
+    return out
 
 
 def detection_metrics(labels, scores, preds, types, videos,
@@ -145,4 +163,6 @@ def summary_line(metrics: dict) -> str:
             f"aupr={f(metrics.get('aupr'))} precision={f(metrics.get('precision'))} "
             f"recall={f(metrics.get('recall'))} f1={f(metrics.get('f1'))}")
     events = metrics.get("events")
-    return line + (f" events={events['detected']}/{events['spans']}" if events else "")
+    line += f" events={events['detected']}/{events['spans']}" if events else ""
+    warned = len(metrics.get("warnings") or ())
+    return line + (f" warnings={warned} (metrics.json)" if warned else "")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from anomalyzoo.stream.events import Event, EventTracker
+from anomalyzoo.stream.events import END_OF_STREAM, Event, EventTracker
 from anomalyzoo.thresholds import ThresholdPolicy
 
 
@@ -46,9 +46,10 @@ class Detector:
         event = self.tracker.count if self.tracker.active else None
         return Step(frame, time, float(error), score, smoothed, label, event, closed)
 
-    def finish(self) -> Event | None:
-        """End of stream: closes the open event at its last anomalous frame."""
-        return self.tracker.finish()
+    def finish(self, closed_by: str = END_OF_STREAM) -> Event | None:
+        """The stream stopped, at its end or interrupted (``events.INTERRUPTED``): closes the
+        open event at its last anomalous frame."""
+        return self.tracker.finish(closed_by)
 
     @property
     def active(self) -> bool:

@@ -2,7 +2,9 @@
 
 An event opens after ``open_frames`` consecutive anomalous scored frames (it
 starts at the first of them) and closes after ``close_frames`` consecutive
-normal ones (it ends at the last anomalous frame before them).
+normal ones (it ends at the last anomalous frame before them). An event still
+open when the stream stops closes at its last anomalous frame too, and says why
+the stream stopped: the source ended, or the user interrupted it (Ctrl-C).
 """
 from __future__ import annotations
 
@@ -14,8 +16,14 @@ from anomalyzoo.errors import AnomalyzooError
 # (the stream's reader and the offline event scoring assume the same)
 DEFAULT_FPS = 25.0
 
-EVENT_FIELDS = ["event", "start_frame", "end_frame", "start_time", "end_time",
-                "peak_frame", "peak_score", "frames", "closed_by"]
+# events.csv's columns and what each holds (anomalyzoo.fileio.field's kinds)
+EVENT_KINDS = {"event": "index", "start_frame": "index", "end_frame": "index",
+               "start_time": "number", "end_time": "number", "peak_frame": "index",
+               "peak_score": "number", "frames": "index", "closed_by": "text"}
+EVENT_FIELDS = list(EVENT_KINDS)
+# why an event closed: its normal frames, or the stream stopping while it was open
+NORMAL_FRAMES, END_OF_STREAM, INTERRUPTED = "normal frames", "end of stream", "interrupted"
+CLOSED_BY = (NORMAL_FRAMES, END_OF_STREAM, INTERRUPTED)
 
 
 @dataclass
@@ -28,7 +36,7 @@ class Event:
     peak_frame: int
     peak_score: float
     frames: int = 0          # anomalous scored frames inside the event
-    closed_by: str = ""      # "normal frames" or "end of stream"
+    closed_by: str = ""      # one of CLOSED_BY
 
     def row(self) -> list:
         return [self.event, self.start_frame, self.end_frame, round(self.start_time, 4),
@@ -67,12 +75,16 @@ class EventTracker:
             return None
         self.normal_run += 1
         if self.normal_run >= self.close_frames:
-            return self._close("normal frames")
+            return self._close(NORMAL_FRAMES)
         return None
 
-    def finish(self) -> Event | None:
-        """End of stream: an open event closes at its last anomalous frame."""
-        return self._close("end of stream") if self.current is not None else None
+    def finish(self, closed_by: str = END_OF_STREAM) -> Event | None:
+        """The stream stopped (``END_OF_STREAM`` or ``INTERRUPTED``): an open event closes at
+        its last anomalous frame, saying so."""
+        if closed_by not in (END_OF_STREAM, INTERRUPTED):
+            raise ValueError(f"a stream stops by {END_OF_STREAM!r} or {INTERRUPTED!r}, "
+                             f"not {closed_by!r}")
+        return self._close(closed_by) if self.current is not None else None
 
     def _open(self) -> None:
         self.count += 1

@@ -19,6 +19,7 @@ import numpy as np
 
 from anomalyzoo.data.preprocess import preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import require_regular_file
 from anomalyzoo.stream.events import DEFAULT_FPS
 
 
@@ -55,8 +56,10 @@ def open_capture(source) -> tuple[cv2.VideoCapture, int | None, float | None, st
         fps = cap.get(cv2.CAP_PROP_FPS)
         return cap, None, fps if fps > 0 else None, f"camera {cam}"
     path = Path(str(source)).expanduser()
-    if not path.is_file():
-        raise AnomalyzooError("video file does not exist", path=path, key="source")
+    if path.is_char_device():  # /dev/video0: a camera is named by its index here
+        raise AnomalyzooError("a device, not a video file; for a camera pass its index, "
+                              "e.g. source=0", path=path, key="source")
+    require_regular_file(path, "video file", "source")  # a FIFO would block the reader forever
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise AnomalyzooError("cannot open video: corrupt, truncated or unsupported format",
@@ -87,8 +90,22 @@ class FrameReader(threading.Thread):
         self.read = 0               # native frames read, scored or not
         self._stop_event = threading.Event()
 
-    def stop(self) -> None:
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop reading and wait (up to ``timeout`` s, a camera's grab may hang) for the thread
+        to release the source: a thread still inside the decoder when the process exits can
+        abort it."""
         self._stop_event.set()
+        if self.is_alive():
+            self.join(timeout)
+
+    def _put(self, item) -> None:
+        """Wait for room in the queue, but never past stop(): nobody reads after it."""
+        while not self._stop_event.is_set():
+            try:
+                self.queue.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
 
     def run(self) -> None:
         start = time.perf_counter()
@@ -97,8 +114,8 @@ class FrameReader(threading.Thread):
             while not self._stop_event.is_set():
                 if self.pace is not None:
                     delay = start + index / self.pace - time.perf_counter()
-                    if delay > 0:
-                        time.sleep(delay)
+                    if delay > 0 and self._stop_event.wait(delay):
+                        break
                 if not self.cap.grab():
                     self._finish(index)
                     return
@@ -106,9 +123,8 @@ class FrameReader(threading.Thread):
                 if index % self.stride == 0:
                     self._emit(index, start)
                 index += 1
-            self.queue.put(End())
         except AnomalyzooError as exc:
-            self.queue.put(End(exc))
+            self._put(End(exc))
         finally:
             self.cap.release()
 
@@ -120,7 +136,7 @@ class FrameReader(threading.Thread):
         timestamp = now - start if self.is_camera else index / self.fps
         frame = Frame(index, timestamp, now, preprocess_frame(bgr, self.image_size))
         if not self.realtime:
-            self.queue.put(frame)  # offline: wait for the model, never drop
+            self._put(frame)  # offline: wait for the model, never drop
             return
         try:
             self.queue.put_nowait(frame)
@@ -129,16 +145,16 @@ class FrameReader(threading.Thread):
 
     def _finish(self, index: int) -> None:
         if self.is_camera:
-            self.queue.put(End(AnomalyzooError(f"{self.name} stopped delivering frames after "
-                                               f"{index}", key="source")))
+            self._put(End(AnomalyzooError(f"{self.name} stopped delivering frames after "
+                                          f"{index}", key="source")))
         elif index == 0:
-            self.queue.put(End(AnomalyzooError("video has no decodable frames", path=self.name)))
+            self._put(End(AnomalyzooError("video has no decodable frames", path=self.name)))
         elif self.expected is not None and index < self.expected:
-            self.queue.put(End(AnomalyzooError(f"video broke off at frame {index} of "
-                                               f"{self.expected}: truncated or corrupt",
-                                               path=self.name)))
+            self._put(End(AnomalyzooError(f"video broke off at frame {index} of "
+                                          f"{self.expected}: truncated or corrupt",
+                                          path=self.name)))
         else:
-            self.queue.put(End())
+            self._put(End())
 
     def batches(self, batch_size: int):
         """Yield lists of up to ``batch_size`` frames: the first waits, the rest are whatever is

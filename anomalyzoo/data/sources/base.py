@@ -24,6 +24,7 @@ from anomalyzoo.data.cache import FrameCache
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.data.video import VideoInfo
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import optional_file, require_regular_file
 
 log = logging.getLogger(__name__)
 
@@ -93,16 +94,18 @@ def declared_splits(cfg: DictConfig) -> dict[str, list[str] | None]:
 
 def read_anomalies_if_present(root: Path, name: str) -> list[AnomalySpan]:
     path = root / "anomalies.csv"
-    if not path.is_file():
+    # a FIFO or a directory there is refused, not taken for "no labels"
+    if optional_file(path, "anomaly label file") is None:
         log.warning("data=%s: %s not found -> every frame is labelled normal", name, path)
         return []
     return read_anomalies(path)
 
 
 def list_videos(folder: Path) -> dict[str, Path]:
+    """The ``*.mp4`` files of a layout folder by stem; a FIFO or device among them is refused."""
     if not folder.is_dir():
         raise AnomalyzooError("folder of the dataset layout is missing", path=folder)
-    return {p.stem: p for p in sorted(folder.glob("*.mp4"))}
+    return {p.stem: require_regular_file(p, "video file") for p in sorted(folder.glob("*.mp4"))}
 
 
 def check_splits(splits: dict[str, list[str]], known: Iterable[str], key: str) -> None:

@@ -15,6 +15,7 @@ from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, 
                                           list_videos, read_anomalies_if_present)
 from anomalyzoo.data.sources.roots import resolve_root
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import optional_file
 from anomalyzoo.registry import DATASETS
 
 @DATASETS.register("cholec80")
@@ -43,11 +44,11 @@ class Cholec80(VideoSource):
         """Validate the phase/tool files; returns the usable length (shorter of labels and video)."""
         length = frame_count
         phase_path = root / "phase_annotations" / f"{video_id}-phase.txt"
-        if phase_path.is_file():
+        if optional_file(phase_path, "phase file") is not None:
             phases = annotations.read_phases(phase_path)
             length = annotations.truncate_to_video(len(phases), frame_count, phase_path)
         tool_path = root / "tool_annotations" / f"{video_id}-tool.txt"
-        if tool_path.is_file():
+        if optional_file(tool_path, "tool file") is not None:
             frames, _ = annotations.read_tools(tool_path)
             past = int((frames >= length).sum())
             if past:

@@ -37,6 +37,7 @@ from anomalyzoo.data.frameset import NORMAL, FrameSet
 from anomalyzoo.data.sources.base import (SPLITS, config_value, empty_frameset, frame_cache,
                                           int_setting, join)
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import require_regular_file
 from anomalyzoo.registry import DATASETS
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -48,6 +49,8 @@ def list_images(folder: Path) -> list[Path]:
     images = sorted((p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_EXTENSIONS),
                     key=lambda p: p.relative_to(folder).as_posix())
     for p in images:
+        # before cv2 opens it: a FIFO would block it until some writer appears
+        require_regular_file(p, "image")
         if not cv2.haveImageReader(str(p)):  # header check only: cheap, decodes nothing
             raise AnomalyzooError("not a readable image (corrupt or unsupported)", path=p)
     return images

@@ -13,6 +13,7 @@ from anomalyzoo.data import annotations, video
 from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, config_value,
                                           declared_splits)
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import require_regular_file
 from anomalyzoo.registry import DATASETS
 
 
@@ -23,14 +24,13 @@ def expand_paths(value) -> dict[str, Path]:
     for entry in entries:
         pattern = str(Path(entry).expanduser())
         if glob.has_magic(pattern):
-            matches = sorted(Path(p) for p in glob.glob(pattern, recursive=True))
-            matches = [p for p in matches if p.is_file()]
+            # folders a pattern matches are passed over; a FIFO or device it matches is refused
+            matches = [require_regular_file(Path(p), "video file", "data.paths")
+                       for p in sorted(glob.glob(pattern, recursive=True)) if not Path(p).is_dir()]
             if not matches:
                 raise AnomalyzooError(f"pattern {entry!r} matches no files", key="data.paths")
         else:
-            matches = [Path(pattern)]
-            if not matches[0].is_file():
-                raise AnomalyzooError("video file does not exist", path=pattern, key="data.paths")
+            matches = [require_regular_file(Path(pattern), "video file", "data.paths")]
         for p in matches:
             if p.stem in found and found[p.stem] != p:
                 raise AnomalyzooError(f"two videos share the id '{p.stem}': {found[p.stem]} "

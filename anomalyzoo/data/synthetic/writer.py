@@ -3,19 +3,21 @@
 Each video is an independent job (its own seed), rendered in parallel child
 interpreters (see worker.py); the parent writes the annotation files from what the workers
 report, into a temporary sibling directory that is renamed into place last, under a
-lock that makes concurrent first-use runs share one copy.
+lock that makes concurrent first-use runs share one copy. Jobs and results cross the
+process boundary as JSON, never pickles (docs/security.md).
 """
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import os
-import pickle
 import shutil
 import subprocess
 import sys
+import tempfile
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
@@ -47,11 +49,24 @@ class VideoJob:
     spans: tuple[Span, ...]
     intensity: float
 
+    @classmethod
+    def from_json(cls, d: dict) -> "VideoJob":
+        return cls(**{**d, "seed": tuple(d["seed"]), "frame_size": tuple(d["frame_size"]),
+                      "spans": tuple(Span(**span) for span in d["spans"])})
+
 
 @dataclass(frozen=True)
 class VideoResult:
     phases: list[tuple[str, int, int]]
     tools: list[frozenset[str]]   # visible tools, one entry per frame
+
+    def to_json(self) -> dict:
+        return {"phases": [[str(p), int(a), int(b)] for p, a, b in self.phases],
+                "tools": [sorted(t) for t in self.tools]}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "VideoResult":
+        return cls([tuple(p) for p in d["phases"]], [frozenset(t) for t in d["tools"]])
 
 
 def render_job(job: VideoJob, root: str) -> VideoResult:
@@ -80,8 +95,8 @@ def render_all(jobs: list[VideoJob], root: Path, workers: int | None) -> list[Vi
     order = sorted(range(len(jobs)), key=lambda k: -jobs[k].n_frames)
     batches = [order[b::workers] for b in range(workers)]
     with ThreadPoolExecutor(workers) as pool:
-        done = list(pool.map(lambda t: _render_in_child([jobs[k] for k in batches[t]], root, t),
-                             range(workers)))
+        done = list(pool.map(lambda batch: _render_in_child([jobs[k] for k in batch], root),
+                             batches))
     results: list[VideoResult] = [None] * len(jobs)  # type: ignore[list-item]
     for batch, batch_results in zip(batches, done):
         for k, result in zip(batch, batch_results):
@@ -89,19 +104,21 @@ def render_all(jobs: list[VideoJob], root: Path, workers: int | None) -> list[Vi
     return results
 
 
-def _render_in_child(jobs: list[VideoJob], root: Path, tag: int) -> list[VideoResult]:
-    result_path = root / f".worker-{tag}.pkl"
+def _render_in_child(jobs: list[VideoJob], root: Path) -> list[VideoResult]:
+    # JSON, not pickle, both ways: the results file could then change at most some labels,
+    # never run code. It sits in a directory only this user can enter (mkdtemp: mode 0700,
+    # an unpredictable name), not in the shared data cache, so no one else can plant it.
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
-    child = subprocess.run([sys.executable, "-m", "anomalyzoo.data.synthetic.worker"],
-                           input=pickle.dumps((jobs, str(root), str(result_path))),
-                           env=env, capture_output=True)
-    if child.returncode != 0:
-        raise RuntimeError("synthetic video worker failed:\n"
-                           + child.stderr.decode(errors="replace")[-2000:])
-    with open(result_path, "rb") as f:
-        results = pickle.load(f)
-    result_path.unlink()
-    return results
+    with tempfile.TemporaryDirectory(prefix="anomalyzoo-worker-") as private:
+        result_path = Path(private) / "results.json"
+        payload = {"jobs": [asdict(job) for job in jobs], "root": str(root),
+                   "results": str(result_path)}
+        child = subprocess.run([sys.executable, "-m", "anomalyzoo.data.synthetic.worker"],
+                               input=json.dumps(payload).encode(), env=env, capture_output=True)
+        if child.returncode != 0:
+            raise RuntimeError("synthetic video worker failed:\n"
+                               + child.stderr.decode(errors="replace")[-2000:])
+        return [VideoResult.from_json(r) for r in json.loads(result_path.read_text())]
 
 
 def plan_jobs(layout: str, cfg: dict) -> list[VideoJob]:

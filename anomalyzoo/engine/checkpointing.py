@@ -1,0 +1,87 @@
+"""The checkpoints of a fit: best.ckpt, last.ckpt every epoch, and the state a resume needs.
+
+Lightning restores weights, optimizer, schedulers and loop progress from a checkpoint.
+Three things it leaves out, which a resumed run needs to equal an uninterrupted one:
+
+- ``last.ckpt`` every epoch: ``ModelCheckpoint(monitor=..., save_last=True)`` writes it only
+  in a step that also saved a top-k checkpoint, i.e. when the monitored value improved
+  (Lightning 2.6 ``on_train_epoch_end``), so after a plateau it held an old epoch;
+- the global RNG states (torch, CUDA, numpy, Python), which ``RngState`` carries;
+- the best score after the directory moved: ModelCheckpoint keeps absolute paths and drops
+  ``best_model_score`` when its ``dirpath`` changed, so the next epoch, however bad,
+  replaced best.ckpt. ``RunCheckpoint`` re-roots the saved paths instead.
+
+The shuffle needs nothing here: ``datamodule.EpochShuffle`` makes it a function of the epoch.
+"""
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+
+from anomalyzoo.runs.layout import BEST, LAST
+
+
+class RunCheckpoint(ModelCheckpoint):
+    """A ModelCheckpoint whose saved paths follow its run directory when it is moved or copied."""
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        old = state_dict.get("dirpath")
+        if old and self.dirpath and old != self.dirpath:
+            def moved(path):
+                # only paths inside the old directory: anything else is left as Lightning saved it
+                if isinstance(path, str) and path and Path(path).parent == Path(old):
+                    return str(Path(self.dirpath) / Path(path).name)
+                return path
+
+            state_dict = {**state_dict, "dirpath": self.dirpath,
+                          **{k: moved(state_dict.get(k)) for k in
+                             ("best_model_path", "kth_best_model_path", "last_model_path")},
+                          "best_k_models": {moved(p): v for p, v in
+                                            state_dict.get("best_k_models", {}).items()}}
+        super().load_state_dict(state_dict)
+
+
+class RngState(Callback):
+    """The global RNG states, saved into every checkpoint and set again on resume.
+
+    Saved as tensors, ints and lists, so a checkpoint still loads with ``weights_only=True``.
+    CUDA states are set again only on as many devices as were saved.
+    """
+
+    def state_dict(self) -> dict:
+        _, keys, pos, has_gauss, gauss = np.random.get_state(legacy=True)
+        return {"torch": torch.get_rng_state(), "python": random.getstate(),
+                "numpy": {"keys": keys.tolist(), "pos": int(pos), "has_gauss": int(has_gauss),
+                          "gauss": float(gauss)},
+                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}
+
+    def load_state_dict(self, state: dict) -> None:
+        torch.set_rng_state(state["torch"])
+        version, internal, gauss = state["python"]
+        random.setstate((version, tuple(internal), gauss))
+        n = state["numpy"]
+        np.random.set_state(("MT19937", np.array(n["keys"], dtype=np.uint32), n["pos"],
+                             n["has_gauss"], n["gauss"]))
+        if state["cuda"] and torch.cuda.is_available() and torch.cuda.device_count() == len(state["cuda"]):
+            torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def checkpoint_callbacks(dirpath: Path, monitor: str) -> tuple[ModelCheckpoint, list[Callback]]:
+    """The callback of best.ckpt (its score and path), and all the callbacks of a fit:
+    best.ckpt at the lowest ``monitor``, last.ckpt at the end of every epoch, RNG states in both.
+
+    ``last`` saves at the end of every training epoch, whatever ``trainer.check_val_every_n_epoch``
+    is; ``best`` where Lightning decides, never later in the epoch than that (validation runs
+    inside the epoch). ``last`` comes after ``best`` (Lightning keeps their order), so
+    last.ckpt holds the best score of its own epoch.
+    """
+    # enable_version_counter=False: a run directory holds one run's checkpoints, never best-v1.ckpt
+    best = RunCheckpoint(dirpath=dirpath, filename=Path(BEST).stem, monitor=monitor, mode="min",
+                         save_top_k=1, enable_version_counter=False)
+    last = RunCheckpoint(dirpath=dirpath, filename=Path(LAST).stem, monitor=None, save_top_k=1,
+                         save_on_train_epoch_end=True, enable_version_counter=False)
+    return best, [RngState(), best, last]

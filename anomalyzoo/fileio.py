@@ -1,0 +1,165 @@
+"""The edges where files meet the OS: special files refused, OS errors as one line.
+
+Every path the project reads from a user, a run or an export goes through
+``require_regular_file`` (or ``optional_file``) before it is opened: opening a named
+pipe blocks until some writer appears, and reading ``/dev/zero`` never ends, so a
+FIFO or a device is refused from its ``stat`` alone. ``writing`` turns the OS
+error of a write (a full disk above all) into one line naming the file, and
+``field`` checks one value of a row read back (a JSON line, a CSV cell), naming
+the file, the line and the field.
+
+The bottom layer, beside ``errors.py`` and ``atomic.py``: no torch, no cv2, so the
+data sources, the run files and the dashboard can all use it.
+"""
+from __future__ import annotations
+
+import csv
+import errno
+import io
+import json
+import math
+import os
+import re
+import stat
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from anomalyzoo.errors import AnomalyzooError
+
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+          (stat.S_ISSOCK, "a socket"))
+# what a write fails with when the space runs out: the disk, the user's quota, a size limit
+_FULL = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is used up",
+         errno.EFBIG: "the file size limit is reached"}
+
+
+def _kind(mode: int) -> str:
+    return next((name for test, name in _KINDS if test(mode)), "not a regular file")
+
+
+def optional_file(path: str | Path, what: str = "file", key: str | None = None) -> Path | None:
+    """``path`` when it names a regular file (a symlink to one counts), None when nothing is
+    there; a FIFO, a device, a directory or an unreadable parent is one line naming it."""
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    except OSError as exc:  # no permission on a parent, a symlink loop, a too-long name
+        raise AnomalyzooError(f"cannot read {what}: {exc.strerror}", path=path, key=key) from None
+    if not stat.S_ISREG(mode):
+        raise AnomalyzooError(f"{what} is {_kind(mode)}, not a regular file; refused "
+                              f"(reading it could block or never end)", path=path, key=key)
+    return path
+
+
+def require_regular_file(path: str | Path, what: str = "file", key: str | None = None) -> Path:
+    """``path`` when it names a regular file; missing or special, one line naming it."""
+    found = optional_file(path, what, key)
+    if found is None:
+        raise AnomalyzooError(f"{what} does not exist", path=path, key=key)
+    return found
+
+
+def read_bytes(path: str | Path, what: str = "file", key: str | None = None) -> bytes:
+    """A regular file's bytes; anything else (or an unreadable file) is one line naming it."""
+    path = require_regular_file(path, what, key)
+    try:
+        return path.read_bytes()
+    except OSError as exc:  # no permission, an I/O error on a failing disk
+        raise AnomalyzooError(f"cannot read {what}: {exc.strerror}", path=path, key=key) from None
+
+
+def read_text(path: str | Path, what: str = "file", key: str | None = None) -> str:
+    """A regular file as UTF-8 text (a leading BOM skipped); bytes that are not UTF-8 name
+    the line they are on."""
+    data = read_bytes(path, what, key)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise AnomalyzooError(f"{what} is not UTF-8 text (byte 0x{data[exc.start]:02x})",
+                              path=path, line=data.count(b"\n", 0, exc.start) + 1,
+                              key=key) from None
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not a JSON value")
+
+
+def parse_json(text: str):
+    """``json.loads`` without NaN and Infinity, which no writer here emits (allow_nan=False)
+    and no strict reader (a browser, the dashboard's server) accepts. Raises ValueError (a
+    JSONDecodeError names the line and column) or RecursionError (nested too deeply)."""
+    return json.loads(text, parse_constant=_no_constant)
+
+
+def write_failed(path: str | Path, exc: OSError, kept: str = "", key: str | None = None
+                 ) -> AnomalyzooError:
+    """The one-line error for a failed write of ``path``; ``kept`` says what is left of it."""
+    why = _FULL.get(exc.errno)
+    reason = f"{exc.strerror}: {why}" if why else (exc.strerror or str(exc))
+    return AnomalyzooError(f"cannot write ({reason})" + (f"; {kept}" if kept else ""),
+                           path=path, key=key)
+
+
+@contextmanager
+def writing(path: str | Path, kept: str = "", key: str | None = None) -> Iterator[None]:
+    """Inside, an OS error (a full disk, a quota, no permission) is one line naming ``path``."""
+    try:
+        yield
+    except OSError as exc:
+        raise write_failed(path, exc, kept, key) from None
+
+
+# what each kind of field holds, as said in the error; "<kind> or null" also takes None
+# (JSON null, an empty CSV cell)
+_WANTED = {"index": "an integer >= 0", "number": "a finite number", "flag": "0 or 1",
+           "text": "non-empty text"}
+_INDEX = re.compile(r"[0-9]{1,18}")  # ASCII digits that fit int64 (int() takes '1_0', '٣')
+_NUMBER = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?")  # no nan, inf, 1_0
+
+
+def cell(text: str, kind: str):
+    """A CSV cell's text as the JSON value ``field`` checks; text that is not a ``kind``
+    stays text, for ``field`` to refuse."""
+    base = kind.removesuffix(" or null")
+    if base != kind and text == "":
+        return None
+    if base in ("index", "flag") and _INDEX.fullmatch(text):
+        return int(text)
+    if base == "number" and _NUMBER.fullmatch(text):
+        return float(text)
+    return text
+
+
+def _is(value, kind: str) -> bool:
+    integer = isinstance(value, int) and not isinstance(value, bool)
+    if kind.endswith(" or null"):
+        return value is None or _is(value, kind.removesuffix(" or null"))
+    return {"index": integer and 0 <= value < 2**63,
+            "number": (integer and abs(value) < 2**63)
+                      or (isinstance(value, float) and math.isfinite(value)),
+            "flag": integer and value in (0, 1),
+            "text": isinstance(value, str) and value != ""}[kind]
+
+
+def field(value, kind: str, name: str, path: str | Path, line: int | None = None):
+    """``value`` when it is a ``kind`` (a key of _WANTED, maybe with " or null"; bools are
+    never numbers), else one line naming the file, the line and the field."""
+    if not _is(value, kind):
+        base = kind.removesuffix(" or null")
+        wanted = _WANTED[base] + (" or null" if base != kind else "")
+        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:40] + "..."
+        raise AnomalyzooError(f"'{name}' must be {wanted}, got {shown}", path=path, line=line)
+    return value
+
+
+def csv_rows(text: str, path: str | Path) -> list[tuple[int, list[str]]]:
+    """``(line, cells)`` of CSV text; csv's own errors (an overlong field) name the line."""
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        return [(reader.line_num, row) for row in reader]
+    except csv.Error as exc:
+        raise AnomalyzooError(f"not valid CSV: {exc}", path=path, line=reader.line_num + 1) from None

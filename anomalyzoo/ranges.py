@@ -1,0 +1,309 @@
+"""Every number a user can set in the config, with its allowed range: one table, checked once.
+
+``check_ranges(cfg)`` runs in ``engine.tasks.run`` before any task starts, so a value outside its
+range stops the command with one line naming the key, the value and the range, before a frame is
+decoded or a weight is trained. A number that only looks wrong later (``threshold.value=-5`` flags
+every frame; ``stream.queue_size=0`` became an unbounded queue) is a silent wrong answer, so
+every numeric key of every ``conf/`` group and every published plugin config is either in
+``RANGES`` or named in ``EXEMPT`` with a reason (tests/test_ranges.py holds both lists to the
+composed configs). docs/reliability.md shows ``markdown_table()``, checked against it by a test.
+
+Torch-free: it reads a config and nothing else.
+"""
+from __future__ import annotations
+
+import fnmatch
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from anomalyzoo.errors import AnomalyzooError
+
+SEED_MAX = 2 ** 32 - 1  # numpy's and Lightning's seeds are unsigned 32-bit
+MAX_IMAGE_SIZE = 4096   # a side above this is a typo: one 8192 px RGB frame batch fills a machine
+RANGE_TEST = "tests/test_ranges.py::test_every_range_refuses_a_value_outside_it"
+RELATION_TEST = "tests/test_ranges.py::test_every_relation_refuses_a_value_that_breaks_it"
+
+
+@dataclass(frozen=True)
+class Range:
+    """One numeric setting. ``key`` is dotted; ``*`` stands for one level (``loss.terms.*``)."""
+
+    key: str
+    kind: type                        # int or float (float accepts an int; neither accepts a bool)
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False            # low itself is outside the range
+    high_open: bool = False
+    also: tuple = ()                  # other accepted settings: None (null), "auto", -1 ...
+    lists: bool = False               # a list is accepted as the non-numeric form (calib_videos)
+    each: bool = False                # the value is a list of numbers, each in the range
+    when: tuple[str, ...] = ()        # only when the key's group is one of these names
+    unless: tuple[str, ...] = ()      # not when the key's group is one of these names
+    why: str = ""                     # the table's note: what the range protects against
+
+    def applies(self, cfg) -> bool:
+        name = _select(cfg, self.key.split(".", 1)[0] + ".name")
+        if self.when and name not in self.when:
+            return False
+        return name not in self.unless
+
+    def describe(self) -> str:
+        noun = "an integer" if self.kind is int else "a finite number"
+        if self.low is not None and self.high is not None:
+            text = (f"{noun} in {'(' if self.low_open else '['}{_num(self.low)}, "
+                    f"{_num(self.high)}{')' if self.high_open else ']'}")
+        elif self.low is not None:
+            text = f"{noun} {'>' if self.low_open else '>='} {_num(self.low)}"
+        elif self.high is not None:
+            text = f"{noun} {'<' if self.high_open else '<='} {_num(self.high)}"
+        else:
+            text = noun
+        if self.each:
+            text = f"a non-empty list, each {text}"
+        extras = ["null" if a is None else str(a) for a in self.also]
+        if self.lists:
+            extras.append("a list")
+        return ", or ".join([text, *extras])
+
+    def ok(self, value) -> bool:
+        if any(value == a and type(value) is type(a) for a in self.also):
+            return True
+        if self.lists and _is_list(value):
+            return True
+        if self.each:
+            return (_is_list(value) and len(value) > 0
+                    and all(self._number_ok(v) for v in value))
+        return self._number_ok(value)
+
+    def _number_ok(self, value) -> bool:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return False  # a string from the command line (model.optim.lr=fast) is no number
+        if self.kind is int and not isinstance(value, int):
+            return False
+        if not math.isfinite(value):
+            return False
+        if self.low is not None and (value < self.low or (self.low_open and value == self.low)):
+            return False
+        return not (self.high is not None
+                    and (value > self.high or (self.high_open and value == self.high)))
+
+
+@dataclass(frozen=True)
+class Relation:
+    """A rule between settings that each lie in their range. Skipped while any of them is unset
+    (null) or absent, or when the group of the first key is not in ``when``."""
+
+    keys: tuple[str, ...]
+    rule: str                               # the table's text, also the error's
+    holds: Callable[..., bool]
+    when: tuple[str, ...] = ()
+    why: str = ""
+
+    def applies(self, cfg) -> bool:
+        return not self.when or _select(cfg, self.keys[0].split(".", 1)[0] + ".name") in self.when
+
+
+_PERCENT = dict(kind=float, low=0.0, high=100.0)
+_BANDS = ("dual", "adaptive")
+
+RANGES: tuple[Range, ...] = (
+    # top level (conf/config.yaml)
+    Range("seed", int, 0, SEED_MAX, why="seeds python, numpy and torch"),
+    Range("threads", int, 1, also=(None,), why="0 was read as 'all cores'"),
+    Range("bootstrap.resamples", int, 0, why="0 = no intervals"),
+    Range("bootstrap.seed", int, 0, SEED_MAX),
+    Range("bootstrap.level", float, 0.0, 1.0, low_open=True, high_open=True,
+          why="an interval's coverage"),
+    # model (conf/model/*.yaml and published plugin configs)
+    Range("model.input_size", int, 1, MAX_IMAGE_SIZE,
+          why="must also divide by 2**model.encoder.depth (checked where the model is built)"),
+    Range("model.batch_size", int, 1),
+    Range("model.epochs", int, 1, why="0 epochs reported untrained weights"),
+    Range("model.optim.lr", float, 0.0, low_open=True, unless=("colorhist",),
+          why="a negative or zero rate does not train; colorhist fits in closed form"),
+    Range("model.optim.weight_decay", float, 0.0),
+    Range("model.encoder.width", int, 1),
+    Range("model.encoder.depth", int, 1),
+    Range("model.encoder.units", int, 1),
+    Range("model.encoder.latent_channels", int, 1),
+    Range("model.decoder.skip_levels", int, 0, also=(None,), why="null = depth - 1"),
+    Range("model.kl_weight", float, 0.0),
+    Range("model.memory.slots", int, 1),
+    Range("model.memory.shrink_threshold", float, 0.0, 1.0, high_open=True,
+          why="0 disables shrinkage; addressing weights sum to 1"),
+    Range("model.memory.temperature", float, 0.0, low_open=True),
+    Range("model.memory.entropy_weight", float, 0.0),
+    Range("model.bins", int, 1, each=True, when=("colorhist",)),
+    Range("model.shrinkage", float, 0.0, 1.0, when=("colorhist",)),
+    # trainer (conf/trainer/default.yaml; max_epochs follows model.epochs)
+    Range("trainer.max_epochs", int, 1),
+    Range("trainer.devices", int, 1, also=("auto", -1), lists=True,
+          why="-1 = every device; a list names them"),
+    Range("trainer.num_nodes", int, 1),
+    Range("trainer.log_every_n_steps", int, 1),
+    Range("trainer.num_sanity_val_steps", int, -1, why="-1 = every validation batch"),
+    # data (conf/data/*.yaml; data.synthetic.* is EXEMPT: its generator checks it)
+    Range("data.image_size", int, 1, MAX_IMAGE_SIZE),
+    Range("data.stride", int, 1),
+    Range("data.num_workers", int, 0),
+    Range("data.calib_videos", int, 0, lists=True,
+          why="N = the last N train clips; below the number of train clips (checked with them)"),
+    Range("data.calib_fraction", float, 0.0, 1.0, low_open=True, high_open=True),
+    Range("data.split_fractions.*", float, 0.0, 1.0, why="they sum to 1 (checked with the images)"),
+    Range("data.seed", int, 0, SEED_MAX),
+    # loss, score
+    Range("loss.terms.*", float, 0.0, why="weight of each term of loss=weighted"),
+    Range("score.patch", int, 1, when=("patch_max",)),
+    Range("score.eps", float, 0.0, low_open=True, when=("detail_ratio",),
+          why="keeps a flat frame's ratio finite"),
+    # threshold (conf/threshold/*.yaml): the same key means different things per policy
+    Range("threshold.value", float, 0.0, also=(None,), when=("single",),
+          why="errors are >= 0: a negative theta flags every frame"),
+    Range("threshold.percentile", when=("single",), **_PERCENT),
+    Range("threshold.low", float, 0.0, also=(None,), when=("dual",),
+          why="explicit theta_low; null = fit"),
+    Range("threshold.high", float, 0.0, also=(None,), when=("dual",),
+          why="explicit theta_high; a negative one flags every frame"),
+    Range("threshold.low_percentile", when=("dual",), **_PERCENT),
+    Range("threshold.low_percentile", also=(None,), when=("adaptive",),
+          why="null = one-sided", **_PERCENT),
+    Range("threshold.high_percentile", when=_BANDS, **_PERCENT),
+    Range("threshold.high", when=("percentile",), **_PERCENT),
+    Range("threshold.low", also=(None,), when=("percentile",), why="null = one-sided", **_PERCENT),
+    Range("threshold.window", int, 1, when=("adaptive",)),
+    Range("threshold.warmup", int, 1, when=("adaptive",)),
+    Range("threshold.val_videos", int, 1, when=("f1_optimal",)),
+    # stream (conf/stream/default.yaml)
+    Range("stream.stride", int, 1, also=(None,), why="null = the run's data.stride"),
+    Range("stream.batch_size", int, 1, also=("auto",)),
+    Range("stream.latency_budget_ms", float, 0.0, low_open=True, also=(None,)),
+    Range("stream.queue_size", int, 1, why="0 made the realtime queue unbounded: it never dropped"),
+    Range("stream.pace_fps", float, 0.0, low_open=True, also=(None,),
+          why="null = the file's fps"),
+    Range("stream.window", int, 1),
+    Range("stream.alpha", float, 0.0, 1.0, low_open=True),
+    Range("stream.open_frames", int, 1),
+    Range("stream.close_frames", int, 1),
+    Range("stream.dashboard_port", int, 0, 65535, why="0 = any free port"),
+)
+
+RELATIONS: tuple[Relation, ...] = (
+    Relation(("data.image_size", "model.input_size"), "must be equal",
+             lambda size, input_size: size == input_size,
+             why="the test stage scored at one size while export and the stream resized to the "
+                 "other; leave data.image_size to follow model.input_size"),
+    Relation(("score.patch", "model.input_size"), "patch <= input size", lambda p, s: p <= s,
+             when=("patch_max",), why="a larger patch was silently clipped to the frame"),
+    Relation(("threshold.low_percentile", "threshold.high_percentile"), "low < high",
+             lambda lo, hi: lo < hi, when=_BANDS, why="an empty or zero-width band"),
+    Relation(("threshold.low", "threshold.high"), "low < high", lambda lo, hi: lo < hi,
+             when=("dual", "percentile"), why="an empty or zero-width band"),
+    Relation(("threshold.warmup", "threshold.window"), "warmup <= window", lambda w, n: w <= n,
+             when=("adaptive",), why="a history never long enough to be used"),
+)
+
+# Numeric-looking settings with no range here, and why: tests/test_ranges.py fails on any
+# numeric (or null, or interpolated) key of a composed config that is in neither table.
+EXEMPT: dict[str, str] = {
+    "data.synthetic.*": "the generator's own parameters: data/synthetic/params.py resolve() "
+                        "checks each (type, minimum, maximum) before anything is written",
+    "data.root": "a path (null = the synthetic copy)",
+    "data.anomalies": "a path (null = no annotations)",
+    "data.paths": "a video file, a glob or a list of them",
+    "data.cache_dir": "a path",
+    "data.splits.*": "lists of video ids (null = the source's default)",
+    "run_dir": "a path",
+    "from_run": "a path",
+    "source": "a video path or a camera index: the stream's reader checks it when it opens",
+    "run": "a path",
+    "hydra.*": "Hydra's own settings (conf/hydra/launcher/): the launcher plugin checks them",
+}
+
+
+def _is_list(value) -> bool:
+    return isinstance(value, Sequence) and not isinstance(value, str)  # ListConfig too
+
+
+def _num(x: float) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+_MISSING = object()
+
+
+def _select(cfg, key: str, default=None):
+    """A dotted key of a DictConfig or plain mapping; ``default`` when absent."""
+    node: Any = cfg
+    for part in key.split("."):
+        try:
+            if part not in node:
+                return default
+            node = node[part]
+        except TypeError:  # a scalar where the key expects a mapping
+            return default
+    return node
+
+
+def _matches(cfg, pattern: str) -> list[tuple[str, Any]]:
+    """(key, value) for every key of ``cfg`` that ``pattern`` names (``*`` = one level)."""
+    head, star, _ = pattern.partition(".*")
+    if not star:
+        value = _select(cfg, pattern, _MISSING)
+        return [] if value is _MISSING else [(pattern, value)]
+    node = _select(cfg, head)
+    if not hasattr(node, "items"):
+        return []
+    return [(f"{head}.{k}", v) for k, v in node.items()]
+
+
+def check_ranges(cfg) -> None:
+    """Raise one AnomalyzooError for the first setting outside its range (``RANGES``), then
+    for the first broken rule between settings (``RELATIONS``)."""
+    for r in RANGES:
+        if not r.applies(cfg):
+            continue
+        for key, value in _matches(cfg, r.key):
+            if not r.ok(value):
+                raise AnomalyzooError(f"got {value!r}; allowed: {r.describe()}", key=key)
+    for rel in RELATIONS:
+        if not rel.applies(cfg):
+            continue
+        values = [_select(cfg, k) for k in rel.keys]
+        if any(v is None for v in values) or rel.holds(*values):
+            continue
+        shown = ", ".join(f"{k}={v!r}" for k, v in zip(rel.keys, values))
+        note = f" ({rel.why})" if rel.why else ""
+        raise AnomalyzooError(f"{shown}: {rel.rule}{note}", key=rel.keys[0])
+
+
+def covered(key: str) -> str | None:
+    """Which table covers a config key: 'range', 'exempt' or None."""
+    if any(fnmatch.fnmatchcase(key, r.key) for r in RANGES):
+        return "range"
+    if any(key == p or fnmatch.fnmatchcase(key, p) for p in EXEMPT):
+        return "exempt"
+    return None
+
+
+def _where(group: str, when: tuple[str, ...], unless: tuple[str, ...] = ()) -> str:
+    """``threshold=dual \\| adaptive``: the pipe escaped, the text sits in a table cell."""
+    if when:
+        return f"{group}=" + " \\| ".join(when)
+    return f"not {group}=" + " \\| ".join(unless) if unless else "every"
+
+
+def markdown_table() -> str:
+    """The ranges as docs/reliability.md shows them (a test keeps the two identical)."""
+    rows = ["| key | allowed | applies to | note | test |", "|---|---|---|---|---|"]
+    for r in RANGES:
+        where = _where(r.key.split(".")[0], r.when, r.unless)
+        rows.append(f"| `{r.key}` | {r.describe()} | {where} | {r.why} | `{RANGE_TEST}` |")
+    for rel in RELATIONS:
+        keys = " and ".join(f"`{k}`" for k in rel.keys)
+        where = _where(rel.keys[0].split(".")[0], rel.when)
+        rows.append(f"| {keys} | {rel.rule} | {where} | {rel.why} | `{RELATION_TEST}` |")
+    rows += ["", "Not ranged here, and why:", "", "| key | reason |", "|---|---|"]
+    rows += [f"| `{k}` | {why} |" for k, why in EXEMPT.items()]
+    return "\n".join(rows)

@@ -1,0 +1,206 @@
+"""One owner per run directory: a task writes only into a directory it has claimed.
+
+``claim_run_dir`` is the one way in, called by every task that writes into
+``run_dir`` (fit, test, export, stream) before its first write. It refuses
+
+- a directory that holds another run (``layout.RUN_ENTRIES``), unless the task is a
+  fit with ``resume=true`` whose config matches the saved one (``check_same_run``);
+- a directory another process is writing into: the claim holds an ``flock`` on
+  ``.anomalyzoo.lock`` until the task returns.
+
+Every refusal happens before anything is written, so the refused directory is left
+byte for byte as it was. The lock file stays behind when the task ends, and after a
+``kill -9``: the kernel drops an flock with its process, so a lock file that nobody
+holds is no lock, and ``resume=true`` of a killed run goes ahead.
+"""
+from __future__ import annotations
+
+import fcntl
+import functools
+import os
+import stat
+from contextlib import ExitStack
+from contextvars import ContextVar
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import yaml
+from omegaconf import DictConfig, OmegaConf
+
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.runs.layout import CONFIG, LOCK, RUN_ENTRIES
+
+
+# The claims of the task now running; released when it returns (see owns_run_dir).
+_claims: ContextVar[ExitStack | None] = ContextVar("anomalyzoo_run_dir_claims", default=None)
+
+
+def owns_run_dir(task: Callable[[DictConfig], Any]) -> Callable[[DictConfig], Any]:
+    """Decorate a task that writes into ``run_dir``: what it claims is held until it returns.
+
+    A task claims at its first write, after its own checks (a config mistake must not
+    leave a new directory behind), so the claim cannot be a ``with`` around the task.
+    """
+    @functools.wraps(task)
+    def run_owning(cfg: DictConfig) -> Any:
+        with ExitStack() as held:
+            token = _claims.set(held)
+            try:
+                return task(cfg)
+            finally:
+                _claims.reset(token)
+
+    return run_owning
+
+
+def claim_run_dir(path: str | Path, task: str, *, resuming: DictConfig | None = None) -> Path:
+    """Make ``path`` (created if missing) this task's directory until the task returns.
+
+    ``resuming``: the new config of a ``fit`` with ``resume=true``; the directory must then
+    hold the run of that same config. Without it, the directory must hold no run.
+    """
+    held = _claims.get()
+    if held is None:
+        raise RuntimeError(f"task={task}: claim_run_dir outside an @owns_run_dir task")
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise AnomalyzooError("run_dir is not a directory", path=path, key="run_dir")
+    fd = _hold(path / LOCK, create=False)  # None: no lock file yet
+    try:
+        _check_owner(path, task, resuming)
+        if fd is None:
+            try:
+                path.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise AnomalyzooError(f"cannot create run_dir: {exc.strerror}", path=path,
+                                      key="run_dir") from None
+            fd = _hold(path / LOCK, create=True)
+            _check_owner(path, task, resuming)  # a run that ended between the check and the lock
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} task={task}\n".encode(), 0)  # names us to a refused process
+    except BaseException:
+        if fd is not None:
+            os.close(fd)
+        raise
+    held.callback(os.close, fd)  # closing the descriptor releases the flock
+    return path
+
+
+def _hold(lock: Path, *, create: bool) -> int | None:
+    """An flock held on ``lock``, or None when it does not exist and ``create`` is false."""
+    # O_NOFOLLOW: a shared run directory could hold a lock "file" linked to one of the
+    # user's files, which the holder note below would truncate
+    flags = os.O_RDWR | os.O_NOFOLLOW | (os.O_CREAT if create else 0)
+    try:
+        fd = os.open(lock, flags, 0o644)
+    except FileNotFoundError:
+        if create:
+            raise
+        return None
+    except OSError as exc:
+        raise AnomalyzooError(f"cannot open the run directory's lock file: {exc.strerror}",
+                          path=lock, key="run_dir") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise AnomalyzooError("the run directory's lock file is not a regular file", path=lock,
+                              key="run_dir")
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise AnomalyzooError(f"run_dir is in use by another anomalyzoo process ({_holder(fd)}); "
+                              f"wait for it to end or choose another run_dir", path=lock.parent,
+                              key="run_dir") from None
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
+def _holder(fd: int) -> str:
+    """The holder's own note (``pid 123 task=fit``), as one short line."""
+    note = os.pread(fd, 200, 0).decode(errors="replace").strip().splitlines()
+    return note[0][:80] if note else "starting"
+
+
+def run_entries(path: Path) -> list[str]:
+    """What in ``path`` says it holds a run, sorted; [] for a missing or empty directory."""
+    try:
+        return sorted(name for name in os.listdir(path) if name in RUN_ENTRIES)
+    except FileNotFoundError:
+        return []
+    except OSError as exc:
+        raise AnomalyzooError(f"cannot list run_dir: {exc.strerror}", path=path,
+                              key="run_dir") from None
+
+
+def _check_owner(path: Path, task: str, resuming: DictConfig | None) -> None:
+    if resuming is not None:
+        check_same_run(path / CONFIG, resuming)
+        return
+    found = run_entries(path)
+    if found:
+        hint = "pass resume=true to continue it, or " if task == "fit" else ""
+        raise AnomalyzooError(f"holds another run ({', '.join(found)}), so task={task} writes "
+                              f"nothing here; {hint}choose a new or empty run_dir", path=path,
+                              key="run_dir")
+
+
+# What a resumed run may change: where it writes and reads its cache, how fast, how long
+# it trains (``trainer.max_epochs`` interpolates ``model.epochs``; fit refuses fewer epochs
+# than last.ckpt has done). Every other key defines the run and must match config.yaml.
+RESUME_MAY_DIFFER = ("run_dir", "resume", "threads", "model.epochs", "trainer.max_epochs",
+                     "trainer.enable_progress_bar", "data.cache_dir", "data.num_workers")
+# Compared first, so a different model is named as ``model.name`` rather than through a
+# key it interpolates (``data.image_size: ${model.input_size}``).
+_DEFINING = ("task", "model", "data", "loss", "score", "threshold", "seed")
+
+
+def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
+    """Refuse ``resume=true`` unless ``cfg`` is the config saved at ``saved_path``, up to
+    ``RESUME_MAY_DIFFER``; the one line names the first key that differs."""
+    if not saved_path.is_file():
+        raise AnomalyzooError(f"resume=true but run_dir holds no run to continue (no {CONFIG})",
+                          path=saved_path.parent, key="resume")
+    try:
+        saved = OmegaConf.to_container(OmegaConf.load(saved_path), resolve=True)
+    except (yaml.YAMLError, ValueError, UnicodeDecodeError, OSError) as exc:
+        raise AnomalyzooError(f"cannot parse the run's config: {str(exc).splitlines()[0]}",
+                              path=saved_path) from None
+    if not isinstance(saved, dict):
+        raise AnomalyzooError("the run's config is not a mapping", path=saved_path)
+    old, new = dict(_flat(saved)), dict(_flat(OmegaConf.to_container(cfg, resolve=True)))
+    keys = sorted(old.keys() | new.keys(), key=_order(list(old) + list(new)))
+    for key in keys:
+        if any(key == k or key.startswith(k + ".") for k in RESUME_MAY_DIFFER):
+            continue
+        if old.get(key, _ABSENT) != new.get(key, _ABSENT):
+            raise AnomalyzooError(f"resume=true with a config that differs from the run's: saved "
+                              f"{_show(old.get(key, _ABSENT))}, now {_show(new.get(key, _ABSENT))}; "
+                              f"resume with the run's settings, or start a new run_dir",
+                              path=saved_path, key=key)
+
+
+_ABSENT = object()
+
+
+def _flat(node: Any, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    if isinstance(node, dict) and node:
+        for k, v in node.items():
+            yield from _flat(v, f"{prefix}{k}.")
+    else:
+        yield prefix[:-1], node
+
+
+def _order(keys: list[str]) -> Callable[[str], tuple]:
+    first = {k: i for i, k in reversed(list(enumerate(keys)))}
+
+    def rank(key: str) -> tuple:
+        top = key.split(".", 1)[0]
+        return (_DEFINING.index(top) if top in _DEFINING else len(_DEFINING), first[key])
+
+    return rank
+
+
+def _show(value: Any) -> str:
+    text = "(absent)" if value is _ABSENT else repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."

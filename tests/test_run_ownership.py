@@ -1,0 +1,307 @@
+"""A run directory has one owner, and its checkpoints mean what they say.
+
+Every task refuses another run's directory and leaves it byte for byte as it was; a second
+process is turned away by the first one's flock; last.ckpt is the last epoch; a resumed run,
+in place or in a copied directory, ends where an uninterrupted run ends.
+"""
+import fcntl
+import hashlib
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import compose_cfg, train_tiny
+
+from anomalyzoo.engine.checkpointing import RngState
+from anomalyzoo.engine.datamodule import EpochShuffle
+from anomalyzoo.engine.rundir import load_checkpoint
+from anomalyzoo.engine.tasks import run
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.runs.layout import LOCK, RUN_ENTRIES
+from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
+
+ROOT = Path(__file__).resolve().parent.parent
+HYDRA_OWN = {".hydra", "__main__.log"}  # what Hydra writes into its output dir before a task runs
+
+
+def snapshot(root: Path) -> dict[str, str]:
+    """Every file and directory under ``root``, with each file's sha256."""
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            if p.is_file() else "dir" for p in sorted(root.rglob("*"))}
+
+
+def tiny(tiny_saras, tmp: Path, *overrides: str) -> list[str]:
+    """train_tiny's overrides (its run in ``tmp / 'run'``), less run_dir."""
+    return ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",
+            f"data.cache_dir={tmp / 'cache'}", "trainer.max_epochs=1",
+            "trainer.enable_progress_bar=false", *overrides]
+
+
+# -- what "holds a run" means -------------------------------------------------------------
+
+@owns_run_dir
+def _claim(cfg):
+    return claim_run_dir(cfg["path"], cfg["task"], resuming=cfg.get("resuming"))
+
+
+def test_only_a_run_s_own_files_make_a_directory_taken(tmp_path):
+    fresh = tmp_path / "new" / "run"
+    assert _claim({"path": fresh, "task": "fit"}) == fresh and (fresh / LOCK).is_file()
+    hydra = tmp_path / "hydra"
+    (hydra / ".hydra").mkdir(parents=True)
+    (hydra / "__main__.log").write_text("Hydra's log\n")
+    (hydra / "notes.txt").write_text("not ours\n")
+    _claim({"path": hydra, "task": "export"})  # Hydra's files and a stranger's are no run
+    for entry in sorted(RUN_ENTRIES):
+        taken = tmp_path / f"taken_{entry}"
+        taken.mkdir()
+        (taken / entry).write_text("")
+        before = snapshot(taken)
+        with pytest.raises(AnomalyzooError, match=rf"key 'run_dir': holds another run \({entry}\)"):
+            _claim({"path": taken, "task": "stream"})
+        assert snapshot(taken) == before, entry  # not even a lock file
+
+
+def test_a_lock_file_that_is_a_link_is_refused_and_its_target_untouched(tmp_path):
+    target = tmp_path / "precious.txt"
+    target.write_text("the user's file\n")
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / LOCK).symlink_to(target)
+    with pytest.raises(AnomalyzooError, match="cannot open the run directory's lock file"):
+        _claim({"path": run_dir, "task": "fit"})
+    assert target.read_text() == "the user's file\n"
+
+
+def test_the_run_layer_imports_no_torch():
+    code = ("import sys, anomalyzoo.runs.owner, anomalyzoo.runs.layout; "
+            "sys.exit('torch' in sys.modules or 'lightning' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
+
+
+# -- every task refuses another run's directory --------------------------------------------
+
+@pytest.fixture(scope="module")
+def written(trained_run, exported, tiny_saras, tmp_path_factory) -> dict[str, Path]:
+    """One directory of each kind a task writes: fit, test, export, stream."""
+    tmp = tmp_path_factory.mktemp("written")
+    run(compose_cfg(["task=test", f"from_run={trained_run}", f"run_dir={tmp / 'test'}"]))
+    run(compose_cfg(["task=stream", f"from_run={trained_run}", f"run_dir={tmp / 'stream'}",
+                     f"source={tiny_saras / 'test' / 'test_1.mp4'}", "infer.path=eager",
+                     "stream.console=false", "threads=1"]))
+    return {"fit": trained_run, "test": tmp / "test", "export": exported, "stream": tmp / "stream"}
+
+
+def test_every_file_a_task_writes_marks_its_directory_as_a_run(written):
+    for task, path in written.items():
+        unnamed = {p.name for p in path.iterdir()} - RUN_ENTRIES - HYDRA_OWN - {LOCK}
+        assert not unnamed, f"task={task} writes {unnamed}, which runs/layout.py does not name"
+
+
+@pytest.mark.parametrize("victim", ["fit", "test", "export", "stream"])
+@pytest.mark.parametrize("task", ["fit", "test", "export", "stream"])
+def test_a_task_refuses_another_run_s_directory_and_leaves_it_byte_identical(
+        task, victim, written, trained_run, tiny_saras, tmp_path):
+    target = Path(shutil.copytree(written[victim], tmp_path / victim))
+    before = snapshot(target)
+    overrides = {"fit": tiny(tiny_saras, tmp_path),
+                 "test": [f"from_run={trained_run}", "score=patch_max"],  # would recompute errors
+                 "export": [f"from_run={trained_run}"],
+                 "stream": [f"from_run={trained_run}", "infer.path=eager", "stream.console=false",
+                            f"source={tiny_saras / 'test' / 'test_1.mp4'}"]}[task]
+    with pytest.raises(AnomalyzooError, match=f"{target}, key 'run_dir': holds another run"):
+        run(compose_cfg([f"task={task}", *overrides, f"run_dir={target}"]))
+    assert snapshot(target) == before
+
+
+@pytest.mark.parametrize("override,key", [
+    ("model=conv_ae", "model.name"),
+    ("seed=1", "seed"),
+    ("data.stride=1", "data.stride"),
+    ("threshold=single", "threshold.name"),
+])
+def test_resume_with_another_config_is_refused_before_anything_is_written(
+        override, key, trained_run, tiny_saras, tmp_path):
+    """The match names the key: had the test's own overrides differed elsewhere from
+    trained_run's, the message would name that key instead."""
+    target = Path(shutil.copytree(trained_run, tmp_path / "run"))
+    before = snapshot(target)
+    cfg = compose_cfg([*tiny(tiny_saras, trained_run.parent), f"run_dir={target}", "resume=true",
+                       "trainer.max_epochs=2", override])
+    with pytest.raises(AnomalyzooError, match=f"key '{key}': resume=true with a config that "
+                                              f"differs from the run's"):
+        run(cfg)
+    assert snapshot(target) == before
+
+
+def test_resume_with_fewer_epochs_than_last_ckpt_has_done_is_refused(resumed, tiny_saras):
+    target = resumed["straight"]
+    before = snapshot(target)
+    with pytest.raises(AnomalyzooError, match="key 'model.epochs'.*last.ckpt has finished 3"):
+        run(compose_cfg([*tiny(tiny_saras, target.parent), *DETERMINISTIC, f"run_dir={target}",
+                         "resume=true", "trainer.max_epochs=2"]))
+    assert snapshot(target) == before
+
+
+# -- a second process -----------------------------------------------------------------------
+
+def _cli(args: list[str]) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen([sys.executable, "-m", "anomalyzoo", *args], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_a_second_fit_into_a_running_fit_s_directory_fails_at_once(tiny_saras, tmp_path):
+    run_dir = tmp_path / "run"
+    args = ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",
+            f"data.cache_dir={tmp_path / 'cache'}", f"run_dir={run_dir}", "model.epochs=40",
+            "trainer.enable_progress_bar=false", "threads=1"]
+    first = _cli([*args, f"hydra.run.dir={tmp_path / 'hydra_first'}"])
+    try:
+        deadline = time.monotonic() + 120
+        last = run_dir / "checkpoints" / "last.ckpt"
+        while not last.is_file() and first.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert first.poll() is None, "the first run ended before the second could start"
+        first.send_signal(signal.SIGSTOP)  # holds its lock, writes nothing while we look
+        time.sleep(0.3)
+        before = snapshot(run_dir)
+        # a plain second fit, and a resume=true of that same run, started together
+        second = [_cli([*args, *extra, f"hydra.run.dir={tmp_path / f'hydra_{i}'}"])
+                  for i, extra in enumerate([[], ["resume=true"]])]
+        for proc in second:
+            _, err = proc.communicate(timeout=120)
+            assert proc.returncode == 2, err
+            errors = [line for line in err.splitlines() if line.startswith("error:")]
+            assert errors == [f"error: {run_dir}, key 'run_dir': run_dir is in use by another "
+                              f"anomalyzoo process (pid {first.pid} task=fit); wait for it to end "
+                              f"or choose another run_dir"], err
+            assert "Traceback" not in err
+        assert snapshot(run_dir) == before
+    finally:
+        first.kill()  # SIGKILL, even while stopped: its lock file stays, with nobody holding it
+        first.communicate(timeout=60)
+    with open(run_dir / LOCK, "rb") as stale:
+        fcntl.flock(stale, fcntl.LOCK_EX | fcntl.LOCK_NB)  # a file left behind is no lock
+
+
+# -- checkpoints that mean what they say -----------------------------------------------------
+
+DETERMINISTIC = ["trainer.deterministic=true", "bootstrap.resamples=50"]
+
+
+@pytest.fixture(scope="module")
+def resumed(tiny_saras, tmp_path_factory) -> dict[str, Path]:
+    """3 epochs straight; 2 epochs then resume=true to 3 in place; the same 2-epoch run
+    copied to another directory and resumed there."""
+    tmp = tmp_path_factory.mktemp("resumed")
+    straight = train_tiny(tiny_saras, tmp / "straight", *DETERMINISTIC, "trainer.max_epochs=3")
+    split = train_tiny(tiny_saras, tmp / "split", *DETERMINISTIC, "trainer.max_epochs=2")
+    copy = Path(shutil.copytree(split, tmp / "copy" / "run"))
+    shutil.copytree(tmp / "split" / "cache", tmp / "copy" / "cache")
+    for resume in (tmp / "split", tmp / "copy"):
+        train_tiny(tiny_saras, resume, *DETERMINISTIC, "trainer.max_epochs=3", "resume=true")
+    return {"straight": straight, "split": split, "copy": copy}
+
+
+def _checkpoint_state(ckpt: dict, key: str) -> dict:
+    return next(v for k, v in ckpt["callbacks"].items() if k.startswith(key))
+
+
+@pytest.mark.parametrize("which", ["split", "copy"])
+def test_a_resumed_run_ends_where_an_uninterrupted_run_ends(resumed, which):
+    """Weights, optimizer moments, RNG states, the best checkpoint and every metric agree."""
+    straight, other = resumed["straight"], resumed[which]
+    for name in ("last.ckpt", "best.ckpt"):
+        a, b = (load_checkpoint(r / "checkpoints" / name) for r in (straight, other))
+        assert (a["epoch"], a["global_step"]) == (b["epoch"], b["global_step"]), name
+        for param, wa in a["state_dict"].items():
+            torch.testing.assert_close(b["state_dict"][param], wa, rtol=0, atol=1e-6, msg=param)
+        moments_a, moments_b = (c["optimizer_states"][0]["state"] for c in (a, b))
+        for i, state in moments_a.items():
+            for k in ("exp_avg", "exp_avg_sq", "step"):
+                torch.testing.assert_close(moments_b[i][k], state[k], rtol=0, atol=1e-6)
+    last_a, last_b = (load_checkpoint(r / "checkpoints" / "last.ckpt") for r in (straight, other))
+    assert last_a["epoch"] == 2  # max_epochs - 1: last.ckpt is the last epoch
+    rng_a, rng_b = last_a["callbacks"]["RngState"], last_b["callbacks"]["RngState"]
+    assert torch.equal(rng_a["torch"], rng_b["torch"])
+    assert rng_a["numpy"] == rng_b["numpy"] and rng_a["python"] == rng_b["python"]
+    best_a, best_b = (_checkpoint_state(c, "RunCheckpoint{'monitor': 'train/rmse'")
+                      for c in (last_a, last_b))
+    assert float(best_b["best_model_score"]) == pytest.approx(float(best_a["best_model_score"]),
+                                                              abs=1e-6)
+    assert Path(best_b["best_model_path"]).parent == other / "checkpoints"  # re-rooted in a copy
+
+    ma, mb = (json.loads((r / "metrics.json").read_text()) for r in (straight, other))
+    assert ma["params"]["epochs"] == mb["params"]["epochs"] == 3
+    for key in ("auroc", "aupr", "precision", "recall", "f1", "auroc_video_mean", "best_epoch_error"):
+        assert isinstance(ma[key], float) and mb[key] == pytest.approx(ma[key], abs=1e-6), key
+    assert mb["tpr_at_fpr"] == pytest.approx(ma["tpr_at_fpr"], abs=1e-6)
+    assert mb["confusion"] == ma["confusion"]
+    errors_a, errors_b = (np.load(r / "errors.npz", allow_pickle=False) for r in (straight, other))
+    assert sorted(errors_a.files) == sorted(errors_b.files)
+    for name in errors_a.files:
+        a, b = errors_a[name], errors_b[name]
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-6, err_msg=name)
+        else:  # video names, frame indices, labels
+            np.testing.assert_array_equal(b, a, err_msg=name)
+    for key, value in ma["threshold"].items():
+        assert mb["threshold"][key] == pytest.approx(value, abs=1e-6) if isinstance(
+            value, float) else mb["threshold"][key] == value, key
+
+
+def test_last_ckpt_is_the_last_epoch_and_a_moved_run_keeps_its_best(tiny_saras, tmp_path):
+    """checkpoint.monitor=epoch (mode min) is never bettered after epoch 0, so best.ckpt
+    stays at epoch 0 while last.ckpt must follow every epoch, also once the run has moved.
+    (With train/rmse, which falls every epoch on this tiny run, last and best coincide.)"""
+    monitor = "checkpoint.monitor=epoch"
+    run_dir = train_tiny(tiny_saras, tmp_path / "a", monitor, "trainer.max_epochs=2")
+    epochs = {name: load_checkpoint(run_dir / "checkpoints" / name)["epoch"]
+              for name in ("best.ckpt", "last.ckpt")}
+    assert epochs == {"best.ckpt": 0, "last.ckpt": 1}
+    moved = Path(shutil.move(tmp_path / "a", tmp_path / "b")) / "run"
+    train_tiny(tiny_saras, tmp_path / "b", monitor, "trainer.max_epochs=3", "resume=true")
+    last = load_checkpoint(moved / "checkpoints" / "last.ckpt")
+    assert last["epoch"] == 2  # max_epochs - 1
+    assert load_checkpoint(moved / "checkpoints" / "best.ckpt")["epoch"] == 0  # not the worse epoch 2
+    state = _checkpoint_state(last, "RunCheckpoint{'monitor': 'epoch'")
+    assert (state["dirpath"], state["best_model_path"]) == (
+        str(moved.resolve() / "checkpoints"), str(moved.resolve() / "checkpoints" / "best.ckpt"))
+    assert float(state["best_model_score"]) == 0.0
+    metrics = json.loads((moved / "metrics.json").read_text())
+    assert metrics["params"]["best_checkpoint"] == "best.ckpt" and metrics["best_epoch_error"] == 0.0
+
+
+def test_rng_states_survive_a_weights_only_checkpoint(tmp_path):
+    torch.manual_seed(3), np.random.seed(3), random.seed(3)
+    torch.save({"rng": RngState().state_dict()}, tmp_path / "c.ckpt")
+    expected = (torch.rand(4), np.random.rand(4), [random.random() for _ in range(4)])
+    torch.manual_seed(9), np.random.seed(9), random.seed(9)
+    RngState().load_state_dict(torch.load(tmp_path / "c.ckpt", weights_only=True)["rng"])
+    got = (torch.rand(4), np.random.rand(4), [random.random() for _ in range(4)])
+    assert torch.equal(got[0], expected[0]) and np.array_equal(got[1], expected[1])
+    assert got[2] == expected[2]
+
+
+def test_the_shuffle_is_a_function_of_the_seed_and_the_epoch():
+    data = list(range(50))
+
+    def order(seed, epoch):
+        sampler = EpochShuffle(data, seed)
+        torch.manual_seed(random.randrange(1000))  # the global RNG plays no part
+        sampler.set_epoch(epoch)
+        return list(sampler)
+
+    assert order(0, 3) == order(0, 3) and sorted(order(0, 3)) == data
+    assert order(0, 3) != order(0, 4)
+    assert order(0, 1) != order(1, 0)
