@@ -9,6 +9,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import difflib
+import itertools
 import logging
 import sys
 from pathlib import Path
@@ -101,8 +102,9 @@ def check_command_line(argv: list[str]) -> None:
     (``model=nope``, ``trainer.max_epoch=3``, an unparsable override) is one line and exit 2
     rather than Hydra's several lines and exit 1, which its ``run_and_report`` prints and exits
     with itself before any hook of ours runs. Help, --info and shell completion compose nothing
-    here; -m checks every override but the sweeps (``model=a,b``), which compose once per job;
-    a custom --config-path/-name/-dir and HYDRA_FULL_ERROR=1 leave Hydra's own reporting."""
+    here; under -m each value of a choice sweep (``model=resae,nope``) and the first of a range
+    is composed alone with the fixed overrides; a custom --config-path/-name/-dir and
+    HYDRA_FULL_ERROR=1 leave Hydra's own reporting."""
     from hydra import compose, initialize_config_dir
     from hydra._internal.utils import get_args_parser
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -120,6 +122,7 @@ def check_command_line(argv: list[str]) -> None:
         return
     if sum((args.run, args.multirun, args.cfg is not None)) > 1:
         raise AnomalyzooError("give at most one of --run, --multirun (-m) and --cfg")
+    multirun = args.multirun or "hydra.mode=MULTIRUN" in args.overrides
     parser = OverridesParser.create()
     fixed, sweeps = [], []
     for text in args.overrides:
@@ -128,10 +131,11 @@ def check_command_line(argv: list[str]) -> None:
         except HydraException as exc:
             raise AnomalyzooError(f"cannot parse the override {text!r}: "
                                   f"{str(exc).splitlines()[0]}") from None
-        if not (args.multirun and override.is_sweep_override()):
+        if not (multirun and override.is_sweep_override()):
             fixed.append(text)
         elif override.is_range_sweep():  # numbers: one value shows whether the key exists
-            sweeps.append(f"{override.get_key_element()}={next(override.sweep_string_iterator())}")
+            sweeps += [f"{override.get_key_element()}={v}"
+                       for v in itertools.islice(override.sweep_string_iterator(), 1)]
         elif override.is_choice_sweep() and override.value_type != ValueType.GLOB_CHOICE_SWEEP:
             # each value alone: a group choice (model=resae,nope) can fail for one value only
             sweeps += [f"{override.get_key_element()}={v}" for v in override.sweep_string_iterator()]

@@ -49,6 +49,9 @@ def optional_file(path: str | Path, what: str = "file", key: str | None = None) 
         return None
     except OSError as exc:  # no permission on a parent, a symlink loop, a too-long name
         raise AnomalyzooError(f"cannot read {what}: {exc.strerror}", path=path, key=key) from None
+    except ValueError:  # a NUL byte: no file can have that name
+        raise AnomalyzooError(f"{what}: not a path (it holds a NUL byte)", path=repr(str(path)),
+                              key=key) from None
     if not stat.S_ISREG(mode):
         raise AnomalyzooError(f"{what} is {_kind(mode)}, not a regular file; refused "
                               f"(reading it could block or never end)", path=path, key=key)

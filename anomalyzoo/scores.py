@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from omegaconf import OmegaConf
 from torchmetrics.functional.image import structural_similarity_index_measure as ssim_fn
 
+from anomalyzoo.ranges import check_ranges
 from anomalyzoo.registry import SCORES
 
 GREY = 255.0
@@ -94,5 +95,7 @@ def build_score(cfg):
     """
     fn = SCORES.get(cfg.name)
     node = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
+    # the score settings of a stored run or export come from a file, not through tasks.run
+    check_ranges({"score": node})
     kwargs = {k: v for k, v in node.items() if k != "name"}
     return functools.partial(fn, **kwargs)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from fractions import Fraction
 
 import numpy as np
 
@@ -18,16 +19,19 @@ from anomalyzoo.registry import THRESHOLDS
 
 # How many calibration frames a fitted threshold needs. A new normal frame falls outside the
 # range [min, max] of n calibration frames with probability 2 / (n + 1) (1 / (n + 1) above the
-# max), whatever the distribution, and a percentile band lies inside that range: below n frames
-# the band itself flags more than MAX_FLOOR_FPR of normal frames, however extreme its
-# percentiles. So each fitted tail needs n with 1 / (n + 1) <= MAX_FLOOR_FPR / tails: 19 frames
-# for a two-sided band, 9 for one threshold. (2 frames for a dual band flagged 2 / 3 of them.)
-MAX_FLOOR_FPR = 0.1
+# max) whatever the distribution, and a percentile band lies inside that range: with n frames
+# the band flags at least tails / (n + 1) of normal frames, however extreme its percentiles.
+# Above MAX_FLOOR_FPR that floor makes the threshold meaningless and the fit is refused (a
+# dual band on 2 frames flagged 2 / 3 of them); above WARN_FLOOR_FPR the run goes on with a
+# warning in metrics.json, since a 99th percentile meant to flag 1 % flags at least 5 %.
+MAX_FLOOR_FPR = Fraction(1, 4)   # refused below: 7 frames for a two-sided band, 3 for one side
+WARN_FLOOR_FPR = Fraction(1, 20)  # warned below: 39 frames for a two-sided band, 19 for one side
 
 
-def min_calibration_frames(tails: int) -> int:
-    """Frames needed to fit ``tails`` percentile thresholds (0: nothing is fitted)."""
-    return 0 if tails == 0 else math.ceil(tails / MAX_FLOOR_FPR) - 1
+def min_calibration_frames(tails: int, floor: Fraction = MAX_FLOOR_FPR) -> int:
+    """Frames with which ``tails`` fitted thresholds flag at most ``floor`` of normal frames
+    by the sample size alone (0 tails: nothing is fitted)."""
+    return 0 if tails == 0 else math.ceil(tails / floor) - 1
 
 
 def check_percentile(q, key: str) -> float:
@@ -49,18 +53,24 @@ class ThresholdPolicy:
         """How many thresholds ``fit`` takes from calibration percentiles (0, 1 or 2)."""
         return 1
 
-    def min_calibration_frames(self) -> int:
-        return min_calibration_frames(self.fitted_tails())
+    def min_calibration_frames(self, floor: Fraction = MAX_FLOOR_FPR) -> int:
+        return min_calibration_frames(self.fitted_tails(), floor)
 
-    def check_calibration(self, n_frames: int) -> None:
-        """Refuse a calibration split too small for this policy (see MAX_FLOOR_FPR)."""
-        need = self.min_calibration_frames()
+    def check_calibration(self, n_frames: int) -> str | None:
+        """Refuse a calibration split too small for this policy (MAX_FLOOR_FPR); -> a warning
+        when it is merely small (WARN_FLOOR_FPR), else None."""
+        need, enough = self.min_calibration_frames(), self.min_calibration_frames(WARN_FLOOR_FPR)
         if n_frames < need:
             raise AnomalyzooError(
                 f"the calibration split has {n_frames} frames; threshold={self.name} fits "
                 f"{self.fitted_tails()} percentile threshold(s) and needs at least {need}, or "
-                f"more than {MAX_FLOOR_FPR:.0%} of normal frames would be flagged (more "
+                f"more than {float(MAX_FLOOR_FPR):.0%} of normal frames would be flagged (more "
                 f"data.calib_videos or a smaller data.stride)", key="data")
+        if n_frames < enough:
+            return (f"the calibration split has {n_frames} frames; below {enough}, "
+                    f"threshold={self.name} flags more than {float(WARN_FLOOR_FPR):.0%} of normal "
+                    f"frames by the sample size alone")
+        return None
 
     def fit(self, calib_errors: np.ndarray, val_errors=None, val_labels=None) -> "ThresholdPolicy":
         raise NotImplementedError

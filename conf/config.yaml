@@ -1,6 +1,7 @@
 # anomalyzoo's root config. Every group below selects one registered component
 # by name: `model=resae` -> conf/model/resae.yaml -> MODELS['resae'] in
 # anomalyzoo/models/zoo.py. Overrides: `python -m anomalyzoo model=unet_ae loss=ssim`.
+# Every number's allowed range: anomalyzoo/ranges.py (the table in docs/reliability.md).
 defaults:
   - data: saras
   - loss: rmse

@@ -1,9 +1,18 @@
 """Property-based fuzzing of everything that parses user files: anomalies.csv, the
-Cholec80 phase / tool files and the folder source. Random bytes, truncation, huge
-numbers and unicode may only ever end in success or one AnomalyzooError line."""
+Cholec80 phase / tool files and the folder source; and of the files a run, an export or
+a stream leaves for others to read, as their consumers read them: export.json, errors.npz
+(re-scoring), stream.jsonl, events.csv and scores.csv (the replay dashboard). Random bytes,
+truncation, huge numbers, unicode, NaN and random JSON trees may only ever end in success
+or one AnomalyzooError line."""
 from __future__ import annotations
 
+import io
+import json
+import math
+import shutil
 import tempfile
+import zipfile
+from functools import lru_cache
 from pathlib import Path
 
 import cv2
@@ -12,13 +21,21 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from anomalyzoo.dashboard.replay import snapshot_of
 from anomalyzoo.data import annotations, build_splits
 from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.data.sources.folder import IMAGE_EXTENSIONS
+from anomalyzoo.engine.errors_store import ErrorStore
+from anomalyzoo.engine.evaluate import evaluate
+from anomalyzoo.engine.export import read_export_meta
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.stream.events import CLOSED_BY, EVENT_FIELDS
+from conftest import compose_cfg
 from data_fixtures import data_cfg
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# the run, export and stream files: a consumer per example is slower than a parser
+FUZZ_FILES = settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 NUMBERS = st.one_of(st.integers(-3, 60), st.integers(), st.sampled_from([2**63, 2**64, 10**30])).map(str)
 ODD_NUMBERS = st.sampled_from(["", " 3 ", "+4", "1e3", "0x10", "1_0", "\u0663", "3.0", "nan", "-0", "9" * 5000])
@@ -163,3 +180,252 @@ def test_bad_folder_settings_name_the_key(tmp_path, overrides, key):
     cv2.imwrite(str(tmp_path / "imgs" / "normal" / "a.png"), np.zeros((4, 4, 3), np.uint8))
     with pytest.raises(AnomalyzooError, match=key):
         build_splits(data_cfg("folder", tmp_path / "cache", root=str(tmp_path / "imgs"), **overrides))
+
+
+# -- files a run, an export or a stream leaves for others --------------------------------------
+
+JSON_LEAVES = st.one_of(
+    st.none(), st.booleans(), st.integers(-3, 300), st.sampled_from([2**63, -2**63 - 1, 10**30]),
+    st.floats(allow_nan=False, allow_infinity=False), st.text(max_size=8),
+    st.sampled_from(["", "../model.onnx", "/etc/passwd", "${oc.env:HOME}", "bf16-mixed", "rmse",
+                     "dual", "model.onnx", "nan", "1e999", "\x00"]))
+JSON_TREES = st.recursive(JSON_LEAVES, lambda kids: st.one_of(
+    st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=6), kids, max_size=4)), max_leaves=12)
+# text-level damage JSON values cannot express: constants, deep nesting, cuts
+RAW_JSON = st.sampled_from(["NaN", "Infinity", "-Infinity", "1e999", "[" * 5000, '"\\ud800"', "\ud800", "{"])
+
+
+def key_paths(tree, prefix=()):
+    """Every (path of keys/indices) in a JSON tree, the root included."""
+    yield prefix
+    items = tree.items() if isinstance(tree, dict) else enumerate(tree) if isinstance(tree, list) else ()
+    for k, v in items:
+        yield from key_paths(v, prefix + (k,))
+
+
+@st.composite
+def mutated(draw, template):
+    """``template`` with up to three of its values replaced by random JSON, or deleted."""
+    tree = json.loads(json.dumps(template))
+    for _ in range(draw(st.integers(1, 3))):
+        paths = [p for p in key_paths(tree) if p]
+        if not paths:
+            break
+        path = draw(st.sampled_from(paths))
+        parent = tree
+        for k in path[:-1]:
+            parent = parent[k]
+        if isinstance(parent, dict) and draw(st.booleans()):
+            del parent[path[-1]]
+        else:
+            parent[path[-1]] = draw(JSON_TREES)
+    return tree
+
+
+def json_documents(template) -> st.SearchStrategy[bytes]:
+    """Mostly ``template`` mutated, sometimes raw damage, random trees, bytes or a cut."""
+    text = often(mutated(template).map(json.dumps),
+                 st.one_of(JSON_TREES.map(json.dumps),
+                           st.tuples(st.just(json.dumps(template)), RAW_JSON, st.integers(0, 400)).map(
+                               lambda t: t[0][:t[2]] + t[1] + t[0][t[2]:])), times=4)
+    return often(text.map(lambda t: t.encode("utf-8", "surrogatepass")), st.one_of(
+        st.binary(max_size=200),
+        st.tuples(st.just(json.dumps(template).encode()), st.integers(0, 400)).map(lambda t: t[0][:t[1]])),
+        times=6)
+
+
+def consume(read, *args):
+    """``read(*args)``: its result, or the one-line AnomalyzooError it raised; nothing else."""
+    try:
+        return read(*args)
+    except AnomalyzooError as err:
+        assert "\n" not in str(err), str(err)
+        return err
+
+
+@FUZZ_FILES
+@given(data=st.data())
+def test_fuzz_export_json(exported, data):
+    template = json.loads((exported / "export.json").read_text())
+    document = data.draw(json_documents(template))
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "export.json").write_bytes(document)
+        meta = consume(read_export_meta, Path(tmp))
+    if not isinstance(meta, AnomalyzooError):
+        assert isinstance(meta, dict) and isinstance(meta.get("files"), dict)
+
+
+@lru_cache(maxsize=1)
+def eval_cfg():
+    """The config re-scoring evaluates with (no bootstrap: one example, one evaluation)."""
+    return compose_cfg(["model=tiny_ae", "bootstrap.resamples=0"])
+
+
+SPLIT_ARRAYS = {"labels": "int", "types": "str", "videos": "str", "frames": "int", "fps": "float",
+                "rmse": "float"}
+
+
+@st.composite
+def split_arrays(draw, split: str):
+    """One split's arrays as a run writes them (1 or 2 videos; calib long enough for a band
+    more often than not), then, now and then, one or two of them broken: cut short, 2-D,
+    text, another dtype, empty, absent, labels other than 0/1, a NaN or infinite error."""
+    n = draw(often(st.integers(20, 40), st.integers(1, 19)) if split == "calib" else st.integers(1, 12))
+    videos = np.array([draw(st.sampled_from(["v1", "v2"])) for _ in range(n)])
+    labels = np.array(draw(st.lists(st.sampled_from([0, 1]), min_size=n, max_size=n)), np.int64)
+    if split == "calib":
+        labels[:] = 0
+    errors = np.array(draw(st.lists(st.floats(0, 200), min_size=n, max_size=n)))
+    arrays = {"labels": labels, "types": np.where(labels == 1, "smoke", NORMAL), "videos": videos,
+              "frames": np.arange(n, dtype=np.int64) * 2, "fps": np.full(n, 25.0), "rmse": errors}
+    broken = draw(often(st.just([]), st.lists(st.sampled_from(sorted(SPLIT_ARRAYS)), min_size=1,
+                                              max_size=2), times=2))
+    for name in broken:
+        a = arrays[name]
+        numeric = a.dtype.kind != "U"
+        arrays[name] = draw(st.sampled_from([
+            a[:-1], a.reshape(1, -1), a.astype(str), a.astype(np.float32) if numeric else a[::-1],
+            np.zeros(0), None, a - 3 if numeric else a,
+            np.where(np.arange(n) == 0, draw(st.sampled_from([np.nan, np.inf])), a) if numeric else a]))
+    return {f"{split}/{k}": v for k, v in arrays.items() if v is not None}
+
+
+def npz_bytes(arrays: dict) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+ERROR_FILES = often(st.tuples(split_arrays("calib"), split_arrays("test")).map(
+    lambda t: npz_bytes({**t[0], **t[1]})), st.one_of(
+    st.binary(max_size=300),
+    st.tuples(st.tuples(split_arrays("calib"), split_arrays("test")).map(
+        lambda t: npz_bytes({**t[0], **t[1]})), st.integers(0, 2000)).map(lambda t: t[0][:t[1]])),
+    times=5)
+
+
+@FUZZ_FILES
+@given(ERROR_FILES)
+def test_fuzz_errors_npz(data):
+    """errors.npz as re-scoring reads it: loaded, then evaluated (threshold fit, metrics)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = Path(tmp)
+        (run_dir / "errors.npz").write_bytes(data)
+        store = consume(ErrorStore.load, run_dir)
+        if isinstance(store, AnomalyzooError):
+            return
+        metrics = consume(evaluate, eval_cfg(), store, run_dir / "out")
+    if not isinstance(metrics, AnomalyzooError):
+        assert metrics["frames"] == len(store.errors("test", "rmse"))
+
+
+FRAME = {"frame": 0, "time": 0.0, "error": 1.5, "score": 0.2, "smoothed": 0.2, "label": 1,
+         "event": None, "latency_ms": 2.0}
+FRAME_LINES = often(mutated(FRAME).map(lambda r: json.dumps(r)),
+                    st.one_of(JSON_TREES.map(json.dumps), RAW_JSON, st.text(max_size=20)), times=8)
+EVENT_ROW = ["1", "2", "4", "0.08", "0.16", "3", "0.9", "3", "end of stream"]
+EVENT_CELLS = st.one_of(CELLS, st.sampled_from([*CLOSED_BY, "nan", "inf", "-1", "1e3"]))
+EVENT_LINES = often(st.tuples(st.integers(0, 8), EVENT_CELLS).map(
+    lambda t: ",".join(EVENT_ROW[:t[0]] + [t[1]] + EVENT_ROW[t[0] + 1:])),
+    st.lists(EVENT_CELLS, max_size=11).map(",".join), times=4)
+
+
+def lines_file(header: list[str], lines: st.SearchStrategy[str]) -> st.SearchStrategy[bytes]:
+    """Lines joined with newlines, maybe cut anywhere; or random bytes."""
+    text = st.lists(lines, max_size=8).map(lambda rows: "".join(r + "\n" for r in header + rows))
+    cut = often(st.none(), st.integers(0, 600), times=3)
+    return often(st.builds(lambda t, n: t.encode("utf-8", "surrogatepass")[:n], text, cut),
+                 st.binary(max_size=200), times=8)
+
+
+def write_stream(directory: Path, frames: bytes, events: bytes) -> Path:
+    directory.mkdir()
+    (directory / "stream.jsonl").write_bytes(frames)
+    (directory / "events.csv").write_bytes(events)
+    return directory
+
+
+def served(snapshot: dict) -> None:
+    """What the dashboard's server does with a snapshot: strict JSON, no NaN."""
+    json.dumps(snapshot, allow_nan=False)
+
+
+GOOD_FRAMES = "".join(json.dumps({**FRAME, "frame": i}) + "\n" for i in range(3)).encode()
+GOOD_EVENTS = (",".join(EVENT_FIELDS) + "\n" + ",".join(EVENT_ROW) + "\n").encode()
+
+
+@FUZZ_FILES
+@given(lines_file([], FRAME_LINES))
+def test_fuzz_stream_jsonl(frames):
+    with tempfile.TemporaryDirectory() as tmp:
+        snap = consume(snapshot_of, write_stream(Path(tmp) / "s", frames, GOOD_EVENTS))
+    if not isinstance(snap, AnomalyzooError):
+        served(snap)
+        assert all(len(v) == len(snap["points"]["frame"]) for v in snap["points"].values())
+        assert all(isinstance(f, int) and f >= 0 for f in snap["points"]["frame"])
+
+
+@FUZZ_FILES
+@given(lines_file([",".join(EVENT_FIELDS)], EVENT_LINES))
+def test_fuzz_events_csv(events):
+    with tempfile.TemporaryDirectory() as tmp:
+        snap = consume(snapshot_of, write_stream(Path(tmp) / "s", GOOD_FRAMES, events))
+    if not isinstance(snap, AnomalyzooError):
+        served(snap)
+        assert all(e["closed_by"] in CLOSED_BY and math.isfinite(e["duration_s"]) for e in snap["events"])
+
+
+SCORE_HEADER = "video,frame,error,score,label,type,prediction"
+SCORE_ROW = ["test_1", "0", "121.7", "0.03", "0", "normal", "1"]
+SCORE_LINES = often(st.tuples(st.integers(0, 6), CELLS).map(
+    lambda t: ",".join(SCORE_ROW[:t[0]] + [t[1]] + SCORE_ROW[t[0] + 1:])),
+    st.lists(CELLS, max_size=9).map(",".join), times=4)
+
+
+@FUZZ_FILES
+@given(scores=lines_file([SCORE_HEADER], SCORE_LINES))
+def test_fuzz_scores_csv(trained_run, scores):
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = Path(tmp) / "run"
+        run_dir.mkdir()
+        for name in ("config.yaml", "metrics.json"):
+            shutil.copy(trained_run / name, run_dir / name)
+        (run_dir / "scores.csv").write_bytes(scores)
+        snap = consume(snapshot_of, run_dir)
+    if not isinstance(snap, AnomalyzooError):
+        served(snap)
+        for video in snap["videos"].values():
+            assert len(video["frame"]) == len(video["error"]) == len(video["score"])
+
+
+SUMMARY = {"source": "clip.mp4", "mode": "realtime", "from": "/nonexistent/run", "fps": 30.0,
+           "frames_scored": 3, "frames_dropped": 0, "wall_s": 0.1, "latency_ms_p50": 2.0,
+           "completed": False, "stopped_by": "interrupt"}
+
+
+@FUZZ_FILES
+@given(json_documents(SUMMARY))
+def test_fuzz_stream_summary_json(summary):
+    with tempfile.TemporaryDirectory() as tmp:
+        directory = write_stream(Path(tmp) / "s", GOOD_FRAMES, GOOD_EVENTS)
+        (directory / "stream_summary.json").write_bytes(summary)
+        snap = consume(snapshot_of, directory)
+    if not isinstance(snap, AnomalyzooError):
+        served(snap)
+
+
+@FUZZ_FILES
+@given(data=st.data())
+def test_fuzz_replayed_metrics_json(trained_run, data):
+    template = json.loads((trained_run / "metrics.json").read_text())
+    metrics = data.draw(json_documents({k: template[k] for k in (
+        "auroc", "aupr", "precision", "recall", "f1", "frames", "score", "threshold", "per_type")}))
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = Path(tmp) / "run"
+        run_dir.mkdir()
+        for name in ("config.yaml", "scores.csv"):
+            shutil.copy(trained_run / name, run_dir / name)
+        (run_dir / "metrics.json").write_bytes(metrics)
+        snap = consume(snapshot_of, run_dir)
+    if not isinstance(snap, AnomalyzooError):
+        served(snap)

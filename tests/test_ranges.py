@@ -31,8 +31,9 @@ from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.metrics import summary_line
-from anomalyzoo.thresholds import (AdaptiveBand, DualThreshold, F1OptimalThreshold,
-                                   PercentileThreshold, SingleThreshold)
+from anomalyzoo.scores import build_score
+from anomalyzoo.thresholds import (MAX_FLOOR_FPR, WARN_FLOOR_FPR, AdaptiveBand, DualThreshold,
+                                   F1OptimalThreshold, PercentileThreshold, SingleThreshold)
 
 ROOT = Path(__file__).resolve().parent.parent
 CONF = ROOT / "conf"
@@ -224,14 +225,24 @@ def test_every_numeric_option_is_ranged_or_exempt():
     assert not dead, f"ranges for keys no config has (a renamed option?): {dead}"
 
 
+def test_a_stored_score_setting_outside_its_range_is_refused_when_built():
+    # a run's config.yaml or an export.json reaches build_score without passing tasks.run
+    for node, key in (({"name": "patch_max", "patch": 0}, "score.patch"),
+                      ({"name": "detail_ratio", "eps": -1.0}, "score.eps")):
+        with pytest.raises(AnomalyzooError) as err:
+            build_score(OmegaConf.create(node))
+        assert err.value.key == key
+    assert build_score(OmegaConf.create({"name": "patch_max", "patch": 4})).keywords == {"patch": 4}
+
+
 # ---------------------------------------------------------------- calibration size
 
 @pytest.mark.parametrize("policy, need", [
-    (SingleThreshold(), 9), (SingleThreshold(value=50.0), 0),
-    (DualThreshold(), 19), (DualThreshold(low=0.5, high=60.0), 0), (DualThreshold(low=0.5), 9),
-    (PercentileThreshold(), 9), (PercentileThreshold(low=1.0), 19),
-    (AdaptiveBand(window=5, warmup=2), 19),
-    (AdaptiveBand(window=5, warmup=2, low_percentile=None), 9),
+    (SingleThreshold(), 3), (SingleThreshold(value=50.0), 0),
+    (DualThreshold(), 7), (DualThreshold(low=0.5, high=60.0), 0), (DualThreshold(low=0.5), 3),
+    (PercentileThreshold(), 3), (PercentileThreshold(low=1.0), 7),
+    (AdaptiveBand(window=5, warmup=2), 7),
+    (AdaptiveBand(window=5, warmup=2, low_percentile=None), 3),
     (F1OptimalThreshold(), 0),
 ], ids=lambda p: type(p).__name__ if not isinstance(p, int) else str(p))
 def test_each_policy_states_the_calibration_size_it_needs(policy, need):
@@ -246,13 +257,26 @@ def test_each_policy_states_the_calibration_size_it_needs(policy, need):
 def test_a_dual_band_on_two_calibration_frames_is_refused_with_the_minimum():
     with pytest.raises(AnomalyzooError) as err:
         DualThreshold().fit(np.array([40.0, 60.0]))
-    assert "has 2 frames" in str(err.value) and "at least 19" in str(err.value)
+    assert "has 2 frames" in str(err.value) and "at least 7" in str(err.value)
     assert err.value.key == "data" and "\n" not in str(err.value)
-    # the rule's reason: a band of so few frames flags far more than 10 % of normal frames
+    # the rule: n frames put at least 2 / (n + 1) of normal frames outside a two-sided band
+    need = DualThreshold().min_calibration_frames()
+    assert 2 / need > MAX_FLOOR_FPR >= 2 / (need + 1)
     rng = np.random.default_rng(0)
-    rates = [DualThreshold().fit(rng.normal(size=n)).predict(rng.normal(size=20000)).mean()
-             for n in (19, 200)]
-    assert rates[0] > 0.1 > rates[1]
+
+    def flagged(n: int) -> float:
+        return float(np.mean([DualThreshold().fit(rng.normal(size=n)).predict(
+            rng.normal(size=2000)).mean() for _ in range(100)]))
+
+    assert flagged(need) >= 2 / (need + 1) - 0.02 and flagged(400) < WARN_FLOOR_FPR
+
+
+def test_a_small_calibration_split_is_a_warning_in_metrics(tmp_path, caplog):
+    with caplog.at_level(logging.WARNING):
+        metrics = evaluate(_eval_cfg(), _store(np.r_[np.zeros(30), np.ones(10)], calib=10),
+                           tmp_path)  # threshold=single: refused below 3, warned below 19
+    assert len(metrics["warnings"]) == 1 and "has 10 frames" in metrics["warnings"][0]
+    assert "below 19" in caplog.text
 
 
 # ---------------------------------------------------------------- evaluation that cannot be computed

@@ -37,7 +37,7 @@ def test_config_is_checked_before_any_data_is_read(tmp_path, override, key):
 
 
 def test_a_one_frame_calibration_split_is_refused_with_the_minimum():
-    for policy, need in ((DualThreshold(), 19), (SingleThreshold(), 9)):
+    for policy, need in ((DualThreshold(), 7), (SingleThreshold(), 3)):
         with pytest.raises(AnomalyzooError, match=f"has 1 frames.*needs at least {need},"):
             policy.fit(np.array([3.0]))
     with pytest.raises(AnomalyzooError, match="zero-width band"):

@@ -143,6 +143,21 @@ def test_resume_with_another_config_is_refused_before_anything_is_written(
     assert snapshot(target) == before
 
 
+def test_resume_of_a_run_stopped_before_its_first_epoch_ended_starts_it_over(
+        trained_run, tiny_saras, tmp_path):
+    """Ctrl-C while the frames decode leaves config.yaml and no last.ckpt: the printed
+    ``resume=true run_dir=...`` trains that run from epoch 0, to what it would have been."""
+    target = tmp_path / "run"
+    target.mkdir()
+    shutil.copy(trained_run / "config.yaml", target / "config.yaml")
+    metrics = run(compose_cfg([*tiny(tiny_saras, trained_run.parent), f"run_dir={target}",
+                               "resume=true", "threads=1"]))  # train_tiny's thread count
+    assert load_checkpoint(target / "checkpoints" / "last.ckpt")["epoch"] == 0
+    expected = json.loads((trained_run / "metrics.json").read_text())
+    assert metrics["auroc"] == pytest.approx(expected["auroc"], abs=1e-6)
+    assert metrics["threshold"] == pytest.approx(expected["threshold"], abs=1e-6)
+
+
 def test_resume_with_fewer_epochs_than_last_ckpt_has_done_is_refused(resumed, tiny_saras):
     target = resumed["straight"]
     before = snapshot(target)

@@ -77,8 +77,7 @@ def craft_pt2(path: Path, marker: Path, kind: str) -> Path:
             data = src.read(info.filename)
             if kind == "use_pickle" and info.filename.endswith("data/weights/model_weights_config.json"):
                 config = json.loads(data)
-                entry = config["config"]["weight"]
-                entry["use_pickle"] = True
+                config["config"]["weight"]["use_pickle"] = True
                 data = json.dumps(config).encode()
                 crafted.add("config")
             elif kind == "use_pickle" and info.filename.endswith("data/weights/weight_0"):
@@ -180,7 +179,7 @@ def test_a_torch_path_on_a_version_1_export_says_to_re_export(crafted_exports, t
     make, marker = crafted_exports
     for kind in PT2_CRAFTS:
         with pytest.raises(AnomalyzooError) as err:
-            _stream(make(kind, version=1), path, tiny_saras, tmp_path / "out")
+            _stream(make(kind, version=1), path, tiny_saras, tmp_path / f"out-{kind}")
         message = str(err.value)
         assert "\n" not in message and "key 'format_version'" in message
         assert f"re-export it: task=export from_run={trained_run.resolve()}" in message
@@ -330,6 +329,15 @@ def test_export_json_numbers_are_in_range(exported, tmp_path, edit, message):
     with pytest.raises(AnomalyzooError, match=message) as err:
         load_deployed(shared)
     assert str(err.value).startswith(str(shared / "export.json")) and "\n" not in str(err.value)
+
+
+def test_the_export_ranges_docs_list_are_the_codes():
+    from anomalyzoo.engine.export import EXPORT_RANGES
+
+    docs = (Path(__file__).resolve().parent.parent / "docs" / "reliability.md").read_text()
+    assert EXPORT_RANGES
+    for r in EXPORT_RANGES:
+        assert f"`{r.key}`: {r.describe()}" in docs, r.key
 
 
 def test_invalid_export_json_is_one_line(exported, tmp_path):

@@ -117,8 +117,7 @@ class FrameCache:
             return cached
         # Concurrent runs on one cache decode an entry once: the others wait, then read it.
         # A failed write (a full disk) is one line; atomic_file has deleted the partial entry.
-        with writing(npy, "no partial entry is kept (free space, or choose another "
-                          "data.cache_dir)", key="data.cache_dir"), \
+        with writing(npy, "no partial entry is kept", key="data.cache_dir"), \
                 exclusive_lock(npy.with_name(f".{npy.name}.lock")):
             try:
                 cached = self._read(npy)

@@ -52,7 +52,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
     test_err = store.errors("test", key)
     meta = store.meta("test")
     policy = build_threshold(cfg.threshold)
-    policy.check_calibration(len(calib))  # a plugin's fit may not check its own minimum
+    small_calibration = policy.check_calibration(len(calib))  # also for a plugin's own fit
     val_mask = np.zeros(len(test_err), dtype=bool)
     if policy.uses_labels:
         val_mask = split_validation(meta, int(cfg.threshold.val_videos))
@@ -68,7 +68,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
     if not len(err):
         raise AnomalyzooError("the test split has no frame left to evaluate: every metric would "
                               "be meaningless", key="data.splits.test")
-    warnings = undefined_metrics(labels)
+    warnings = [w for w in (small_calibration,) if w] + undefined_metrics(labels)
     for text in warnings:
         log.warning("%s", text)
     types, videos, frames = meta["types"][keep], meta["videos"][keep], meta["frames"][keep]

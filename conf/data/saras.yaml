@@ -1,7 +1,7 @@
 # data=saras: train/*.mp4 (normal clips), test/*.mp4, anomalies.csv (video = clip stem).
 name: saras                    # registered source (anomalyzoo/data/sources/saras.py)
 root: null                     # your clip folder; null = synthetic copy generated on first use
-image_size: ${model.input_size}  # frames are resized (whole frame, INTER_AREA) to image_size^2
+image_size: ${model.input_size}  # frames are resized (whole frame, INTER_AREA) to image_size^2; must equal model.input_size
 stride: 2                      # keep every 2nd native frame (25 fps -> 12.5 fps; the short synthetic clips need it); 25 = 1 fps
 cache_dir: ${oc.env:ANOMALYZOO_CACHE,${oc.env:HOME}/.cache/anomalyzoo}  # frame cache + synthetic copies
 num_workers: 0                 # DataLoader workers (frames come memory-mapped from the cache)
