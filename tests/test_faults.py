@@ -491,6 +491,12 @@ def test_a_special_file_as_a_json_file_is_refused_at_once(tmp_path, special):
     assert err.path == str(path) and "not a regular file" in err.message
 
 
+def test_a_path_holding_a_nul_byte_is_one_line(tmp_path):
+    # os.stat raises ValueError for it: a stream summary's "from" can hold one
+    with pytest.raises(AnomalyzooError, match="holds a NUL byte"):
+        read_json_object(tmp_path / "metrics\x00.json")
+
+
 @pytest.mark.parametrize("name", ["metrics.json", "scores.csv", "stream.jsonl", "events.csv",
                                   "stream_summary.json"])
 def test_a_fifo_in_a_directory_the_dashboard_replays_is_refused_at_once(trained_run, tmp_path, name):

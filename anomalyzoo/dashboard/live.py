@@ -21,12 +21,13 @@ from anomalyzoo.dashboard.server import Server, jsonable
 from anomalyzoo.stream.detector import Step
 from anomalyzoo.stream.events import EVENT_FIELDS, Event
 from anomalyzoo.stream.observer import StreamObserver
+from anomalyzoo.stream.writers import FRAME_KINDS
 
 THUMBS_PER_S = 5.0
 MAX_POINTS = 200_000      # the last points the page keeps: 4.4 h of a camera at 12.5 scored fps
 MAX_EVENT_IMAGES = 500    # events whose peak frames stay clickable
 HEAT_GAIN = 4.0           # heat map colour scale: full red at |input - recon| = 64/255
-POINT_FIELDS = ("frame", "time", "error", "score", "smoothed", "label", "event", "latency_ms")
+POINT_FIELDS = tuple(FRAME_KINDS)  # a point is a stream.jsonl record, live or replayed
 
 
 def heat_map(image: np.ndarray, recon: np.ndarray) -> np.ndarray:

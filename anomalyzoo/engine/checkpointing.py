@@ -1,7 +1,7 @@
 """The checkpoints of a fit: best.ckpt, last.ckpt every epoch, and the state a resume needs.
 
 Lightning restores weights, optimizer, schedulers and loop progress from a checkpoint.
-Three things it leaves out, which a resumed run needs to equal an uninterrupted one:
+For a resumed run to equal an uninterrupted one, three more things are needed:
 
 - ``last.ckpt`` every epoch: ``ModelCheckpoint(monitor=..., save_last=True)`` writes it only
   in a step that also saved a top-k checkpoint, i.e. when the monitored value improved
@@ -66,17 +66,18 @@ class RngState(Callback):
         n = state["numpy"]
         np.random.set_state(("MT19937", np.array(n["keys"], dtype=np.uint32), n["pos"],
                              n["has_gauss"], n["gauss"]))
-        if state["cuda"] and torch.cuda.is_available() and torch.cuda.device_count() == len(state["cuda"]):
-            torch.cuda.set_rng_state_all(state["cuda"])
+        cuda = state["cuda"]
+        if cuda and torch.cuda.is_available() and torch.cuda.device_count() == len(cuda):
+            torch.cuda.set_rng_state_all(cuda)
 
 
 def checkpoint_callbacks(dirpath: Path, monitor: str) -> tuple[ModelCheckpoint, list[Callback]]:
     """The callback of best.ckpt (its score and path), and all the callbacks of a fit:
     best.ckpt at the lowest ``monitor``, last.ckpt at the end of every epoch, RNG states in both.
 
-    ``last`` saves at the end of every training epoch, whatever ``trainer.check_val_every_n_epoch``
-    is; ``best`` where Lightning decides, never later in the epoch than that (validation runs
-    inside the epoch). ``last`` comes after ``best`` (Lightning keeps their order), so
+    ``last`` saves at the end of every training epoch, whatever
+    ``trainer.check_val_every_n_epoch`` is; ``best`` where Lightning decides, never later in
+    the epoch than that (validation runs inside the epoch). ``last`` comes after ``best`` (Lightning keeps their order), so
     last.ckpt holds the best score of its own epoch.
     """
     # enable_version_counter=False: a run directory holds one run's checkpoints, never best-v1.ckpt

@@ -67,7 +67,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
     err, labels = test_err[keep], meta["labels"][keep]
     if not len(err):
         raise AnomalyzooError("the test split has no frame left to evaluate: every metric would "
-                              "be meaningless", key="data.splits.test")
+                              "be meaningless", key="data")
     warnings = [w for w in (small_calibration,) if w] + undefined_metrics(labels)
     for text in warnings:
         log.warning("%s", text)

@@ -99,17 +99,17 @@ def _hold(lock: Path, *, create: bool) -> int | None:
         return None
     except OSError as exc:
         raise AnomalyzooError(f"cannot open the run directory's lock file: {exc.strerror}",
-                          path=lock, key="run_dir") from None
+                              path=lock, key="run_dir") from None
     try:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise AnomalyzooError("the run directory's lock file is not a regular file", path=lock,
-                              key="run_dir")
+            raise AnomalyzooError("the run directory's lock file is not a regular file",
+                                  path=lock, key="run_dir")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise AnomalyzooError(f"run_dir is in use by another anomalyzoo process ({_holder(fd)}); "
-                              f"wait for it to end or choose another run_dir", path=lock.parent,
-                              key="run_dir") from None
+            raise AnomalyzooError(f"run_dir is in use by another anomalyzoo process "
+                                  f"({_holder(fd)}); wait for it to end or choose another run_dir",
+                                  path=lock.parent, key="run_dir") from None
     except BaseException:
         os.close(fd)
         raise
@@ -145,9 +145,7 @@ def _check_owner(path: Path, task: str, resuming: DictConfig | None) -> None:
                               key="run_dir")
 
 
-# What a resumed run may change: where it writes and reads its cache, how fast, how long
-# it trains (``trainer.max_epochs`` interpolates ``model.epochs``; fit refuses fewer epochs
-# than last.ckpt has done). Every other key defines the run and must match config.yaml.
+# What a resumed run may change (check_same_run says why)
 RESUME_MAY_DIFFER = ("run_dir", "resume", "threads", "model.epochs", "trainer.max_epochs",
                      "trainer.enable_progress_bar", "data.cache_dir", "data.num_workers")
 # Compared first, so a different model is named as ``model.name`` rather than through a
@@ -156,13 +154,23 @@ _DEFINING = ("task", "model", "data", "loss", "score", "threshold", "seed")
 
 
 def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
-    """Refuse ``resume=true`` unless ``cfg`` is the config saved at ``saved_path``, up to
-    ``RESUME_MAY_DIFFER``; the one line names the first key that differs."""
+    """Refuse ``resume=true`` unless ``cfg`` is the config saved at ``saved_path``; the one
+    line names the first key that differs, model, data, loss, score, threshold and seed first.
+
+    Only ``RESUME_MAY_DIFFER`` may differ, as none changes what is trained or how it is
+    scored: where the run is (``run_dir``: a moved or copied run), ``resume`` itself, the
+    thread count, the epoch count (``model.epochs``, which ``trainer.max_epochs``
+    interpolates: a finished run may train on; fit refuses fewer epochs than last.ckpt has
+    done), the progress bar, and where and how frames are cached and loaded
+    (``data.cache_dir``, ``data.num_workers``). A key only one side has differs too.
+    """
     if not saved_path.is_file():
         raise AnomalyzooError(f"resume=true but run_dir holds no run to continue (no {CONFIG})",
-                          path=saved_path.parent, key="resume")
+                              path=saved_path.parent, key="resume")
     try:
-        saved = OmegaConf.to_container(OmegaConf.load(saved_path), resolve=True)
+        # as saved (resolved when written): an interpolation planted in a shared run's file
+        # is compared as text, never resolved
+        saved = OmegaConf.to_container(OmegaConf.load(saved_path), resolve=False)
     except (yaml.YAMLError, ValueError, UnicodeDecodeError, OSError) as exc:
         raise AnomalyzooError(f"cannot parse the run's config: {str(exc).splitlines()[0]}",
                               path=saved_path) from None
@@ -174,10 +182,10 @@ def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
         if any(key == k or key.startswith(k + ".") for k in RESUME_MAY_DIFFER):
             continue
         if old.get(key, _ABSENT) != new.get(key, _ABSENT):
-            raise AnomalyzooError(f"resume=true with a config that differs from the run's: saved "
-                              f"{_show(old.get(key, _ABSENT))}, now {_show(new.get(key, _ABSENT))}; "
-                              f"resume with the run's settings, or start a new run_dir",
-                              path=saved_path, key=key)
+            raise AnomalyzooError(f"resume=true with a config that differs from the run's: "
+                                  f"saved {_show(old.get(key, _ABSENT))}, now "
+                                  f"{_show(new.get(key, _ABSENT))}; resume with the run's "
+                                  f"settings, or start a new run_dir", path=saved_path, key=key)
 
 
 _ABSENT = object()

@@ -53,7 +53,10 @@ class _WholeLines:
             while done < len(data):
                 done += os.write(self._fd, data[done:])
         except OSError as exc:
-            os.ftruncate(self._fd, self._size)  # frees, so it works on a full disk too
+            try:
+                os.ftruncate(self._fd, self._size)  # frees, so it works on a full disk too
+            except OSError:  # the disk failing outright: a reader skips a cut-off last line
+                pass
             raise write_failed(self.path, exc, f"cut back to its last whole line "
                                                f"({self._size} bytes)") from None
         self._size += done
