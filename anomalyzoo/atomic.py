@@ -1,8 +1,10 @@
 """Atomic file writes: write a temporary file beside the target, then rename.
 
-A crash never leaves a half-written cache entry, metrics.json or report. And
-``exclusive_lock`` lets concurrent processes (a sweep's first runs on a fresh
-cache) build a shared artefact once instead of racing to write it.
+A crash never leaves a half-written cache entry, metrics.json or report, and a
+failed write (a full disk above all) is one line naming the file
+(``fileio.writing``), whoever wrote it. And ``exclusive_lock`` lets concurrent
+processes (a sweep's first runs on a fresh cache) build a shared artefact once
+instead of racing to write it.
 """
 from __future__ import annotations
 
@@ -12,25 +14,37 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+from anomalyzoo.fileio import writing
+
+# what a failed atomic write leaves: the file as it was, absent or its earlier whole version
+KEPT = "the file is left as it was before this write"
+
 
 @contextmanager
-def atomic_file(path: str | Path, suffix: str = ".tmp") -> Iterator[Path]:
+def atomic_file(path: str | Path, suffix: str = ".tmp", *, kept: str = KEPT,
+                key: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it replaces ``path``, on any
-    error it is deleted. Every result, cache entry and figure is written through this."""
+    error it is deleted. Every result, cache entry and checkpoint is written through this.
+
+    An OS error here or in the caller's block (a full disk, a quota, no permission) is one
+    AnomalyzooError naming ``path``, saying ``kept`` (what is left of it) and ``key``.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with writing(path, kept, key):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+        os.close(fd)
+        try:
+            yield Path(tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    with atomic_file(path) as tmp:
+def atomic_write_bytes(path: str | Path, data: bytes, *, kept: str = KEPT,
+                       key: str | None = None) -> Path:
+    with atomic_file(path, kept=kept, key=key) as tmp:
         tmp.write_bytes(data)
     return Path(path)
 

@@ -124,9 +124,11 @@ RANGES: tuple[Range, ...] = (
     Range("model.optim.lr", float, 0.0, low_open=True, unless=("colorhist",),
           why="a negative or zero rate does not train; colorhist fits in closed form"),
     Range("model.optim.weight_decay", float, 0.0),
-    Range("model.encoder.width", int, 1),
-    Range("model.encoder.depth", int, 1),
-    Range("model.encoder.units", int, 1),
+    # upper bounds far above any useful net: a crafted export config cannot make the
+    # build itself the attack (millions of modules before the weights' shape check)
+    Range("model.encoder.width", int, 1, 4096),
+    Range("model.encoder.depth", int, 1, 16),
+    Range("model.encoder.units", int, 1, 64),
     Range("model.encoder.latent_channels", int, 1),
     Range("model.decoder.skip_levels", int, 0, also=(None,), why="null = depth - 1"),
     Range("model.kl_weight", float, 0.0),

@@ -22,8 +22,8 @@ from_run: null     # task=test: the finished run directory to re-evaluate
 source: null       # task=stream: a video file, or a camera index (0, 1, ...)
 run: null          # task=dashboard: the run or stream directory to show
 run_dir: ${hydra:runtime.output_dir}
-resume: false      # task=fit: continue an interrupted run from run_dir's checkpoints/last.ckpt
-                   # (without it, a run_dir that already holds checkpoints is refused)
+resume: false      # task=fit: continue the run in run_dir from checkpoints/last.ckpt (same config;
+                   # max_epochs may grow). Without it, every task refuses a run_dir holding a run
 
 bootstrap:          # 95 % intervals on every metric, from resampling whole test videos (anomalyzoo/report/bootstrap.py)
   resamples: 1000   # 0 = no intervals

@@ -375,3 +375,26 @@ def test_replay_without_the_extra_names_it(trained_run, monkeypatch):
     monkeypatch.setitem(sys.modules, "anomalyzoo.dashboard.server", None)  # as if not installed
     with pytest.raises(AnomalyzooError, match=r"anomalyzoo\[dashboard\]"):
         serve_directory(trained_run, port=0)
+
+
+@needs_browser
+def test_type_names_from_a_shared_run_are_shown_as_text_never_markup(trained_run, tmp_path):
+    """A crafted anomaly type name (it comes from anomalies.csv via metrics.json) cannot run
+    script in the page: the per-type table is built from text nodes."""
+    shared = Path(shutil.copytree(trained_run, tmp_path / "shared"))
+    crafted = '<img src=x onerror="window.pwned=1">'
+    metrics = json.loads((shared / "metrics.json").read_text())
+    metrics["per_type"][crafted] = metrics["per_type"]["smoke"]
+    (shared / "metrics.json").write_text(json.dumps(metrics))
+    server = serve_directory(shared, port=0)
+    driver = browser()
+    try:
+        driver.get(server.url)
+        wait_for(lambda: points(driver) == 30, 15, "test_1's 30 scored frames")
+        types = [td.text for td in driver.find_elements("css selector", "#metrics tr td:first-child")]
+        assert crafted in types
+        assert not driver.find_elements("css selector", "#metrics img")
+        assert driver.execute_script("return window.pwned === undefined;")
+    finally:
+        driver.quit()
+        server.close()

@@ -373,7 +373,7 @@ def test_a_failed_result_write_keeps_the_earlier_file(tmp_path, monkeypatch, wri
 
 
 def test_a_failed_checkpoint_write_keeps_the_earlier_checkpoint(tmp_path, monkeypatch):
-    from anomalyzoo.engine.checkpoint_io import AtomicCheckpointIO
+    from anomalyzoo.engine.checkpointing import AtomicCheckpointIO
 
     io = AtomicCheckpointIO()
     path = tmp_path / "checkpoints" / "last.ckpt"

@@ -163,8 +163,9 @@ def test_a_broken_tree_names_the_folder_or_file(tmp_path, how):
 
 
 def test_cli_runs_end_to_end_on_an_mvtec_tree(tmp_path):
-    """The real entry point: data=folder on an MVTec tree, with the closed-form colorhist model."""
-    root = write_mvtec(tmp_path / "bottle", n_train=10, n_good=4, defects={"crack": 3, "scratch": 2})
+    """The real entry point: data=folder on an MVTec tree, with the closed-form colorhist model
+    (8 calibration images: a dual band on fewer than 7 is refused)."""
+    root = write_mvtec(tmp_path / "bottle", n_train=40, n_good=4, defects={"crack": 3, "scratch": 2})
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     res = subprocess.run([sys.executable, "-m", "anomalyzoo", "data=folder", "model=colorhist",
                           f"data.root={root}", f"data.cache_dir={tmp_path / 'cache'}",
@@ -177,7 +178,7 @@ def test_cli_runs_end_to_end_on_an_mvtec_tree(tmp_path):
     assert (metrics["frames"], metrics["anomalous_frames"]) == (9, 5)
     assert set(metrics["per_type"]) == {"crack", "scratch"}
     assert metrics["per_type"]["crack"]["frames"] == 3
-    assert metrics["calibration"]["frames"] == 2
+    assert metrics["calibration"]["frames"] == 8
     assert metrics["params"]["data"] == "folder"
     scores = (tmp_path / "run" / "scores.csv").read_text().splitlines()
     assert scores[1].startswith("test-good-000,0,") and len(scores) == 1 + 9

@@ -126,9 +126,10 @@ def test_cli_smoke_run_with_the_plugin_model(tiny_saras, tmp_path):
 
 def test_cli_bad_override_lists_choices(tmp_path):
     res = _cli(["model=nope"], cwd=tmp_path)
-    assert res.returncode != 0
-    assert "Could not find 'model/nope'" in res.stderr
+    assert res.returncode == 2
+    assert "key 'model': no option 'nope'" in res.stderr
     assert "resae" in res.stderr and "tiny_ae" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
 
 
 def test_cli_missing_root_names_the_key_and_exits_2(tmp_path):

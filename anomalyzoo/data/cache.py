@@ -42,6 +42,9 @@ _HEADER_BYTES = 128  # fixed .npy header length: rewritable in place once N is k
 # What reading a damaged entry raises: np.load on a truncated file or a bad header,
 # json on a cut or non-UTF-8 index, a missing key or a wrong type in it.
 _DAMAGE = (OSError, ValueError, EOFError, KeyError, TypeError)
+# A failed write (a full disk) is one line naming the entry; atomic_file has deleted its temp
+# file, and a reader needs both files of an entry, so nothing partial is ever read.
+_KEPT, _KEY = "no partial entry is kept", "data.cache_dir"
 
 
 @dataclass(frozen=True)
@@ -116,8 +119,8 @@ class FrameCache:
         if cached is not None:
             return cached
         # Concurrent runs on one cache decode an entry once: the others wait, then read it.
-        # A failed write (a full disk) is one line; atomic_file has deleted the partial entry.
-        with writing(npy, "no partial entry is kept", key="data.cache_dir"), \
+        # Creating the lock file or the cache directory on a full disk is the entry's one line too.
+        with writing(npy, _KEPT, key=_KEY), \
                 exclusive_lock(npy.with_name(f".{npy.name}.lock")):
             try:
                 cached = self._read(npy)
@@ -156,7 +159,7 @@ class FrameCache:
 
     def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray]]) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
-        with atomic_file(npy) as tmp:
+        with atomic_file(npy, kept=_KEPT, key=_KEY) as tmp:
             indices: list[int] = []
             with open(tmp, "wb") as f:
                 f.write(_npy_header(0, self.image_size))
@@ -167,4 +170,5 @@ class FrameCache:
                 f.write(_npy_header(len(indices), self.image_size))
                 f.flush()
                 os.fsync(f.fileno())
-            atomic_write_bytes(npy.with_suffix(".json"), json.dumps({"frame_index": indices}).encode())
+            atomic_write_bytes(npy.with_suffix(".json"), json.dumps({"frame_index": indices}).encode(),
+                               kept=_KEPT, key=_KEY)

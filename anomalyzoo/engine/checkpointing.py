@@ -1,4 +1,5 @@
-"""The checkpoints of a fit: best.ckpt, last.ckpt every epoch, and the state a resume needs.
+"""The checkpoints of a fit: best.ckpt, last.ckpt every epoch, the state a resume needs, and
+how each is written.
 
 Lightning restores weights, optimizer, schedulers and loop progress from a checkpoint.
 For a resumed run to equal an uninterrupted one, three more things are needed:
@@ -12,17 +13,44 @@ For a resumed run to equal an uninterrupted one, three more things are needed:
   replaced best.ckpt. ``RunCheckpoint`` re-roots the saved paths instead.
 
 The shuffle needs nothing here: ``datamodule.EpochShuffle`` makes it a function of the epoch.
+
+Checkpoints are written like every other result, whole or not at all (``AtomicCheckpointIO``).
 """
 from __future__ import annotations
 
+import io
 import random
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
+from lightning.fabric.plugins import TorchCheckpointIO
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
+from anomalyzoo.atomic import atomic_write_bytes
 from anomalyzoo.runs.layout import BEST, LAST
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """``Trainer(plugins=[AtomicCheckpointIO()])``: a checkpoint lands whole, or the earlier
+    checkpoint of that name stays as it was; loading is Lightning's own.
+
+    Lightning's TorchCheckpointIO stages a checkpoint in the system temp directory and then
+    moves it into place: across filesystems that move is a copy, so a full disk left a cut-off
+    ``last.ckpt`` and a traceback. Here the bytes go to a temp file beside the checkpoint,
+    renamed once whole, and a failed write is one line naming the checkpoint
+    (anomalyzoo.atomic). torch.save runs into memory first (as Lightning's does): writing to a
+    file, its zip writer reports a full disk as a RuntimeError about stream positions, not as
+    the OSError it is.
+    """
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any = None) -> None:
+        if storage_options is not None:  # as TorchCheckpointIO: there is nothing to pass them to
+            raise TypeError(f"storage_options are not supported by {type(self).__name__}")
+        buf = io.BytesIO()
+        torch.save(checkpoint, buf)
+        atomic_write_bytes(Path(path), buf.getvalue())
 
 
 class RunCheckpoint(ModelCheckpoint):

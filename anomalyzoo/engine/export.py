@@ -44,11 +44,10 @@ from anomalyzoo.engine.infer_paths import (ONNX_INPUT, ONNX_OUTPUT, Artifacts, P
                                            export_onnx, quantize_int8)
 from anomalyzoo.engine.rundir import RunDir, load_checkpoint, require_from_run
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import writing
 from anomalyzoo.models.protocols import Reconstructor
 from anomalyzoo.ranges import MAX_IMAGE_SIZE, Range, check_ranges
 from anomalyzoo.registry import MODELS, TASKS, load_all
-from anomalyzoo.report.files import KEPT, read_json_object, write_json
+from anomalyzoo.report.files import read_json_object, write_json
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
 from anomalyzoo.scores import build_score
 from anomalyzoo.thresholds import ThresholdPolicy, policy_from_state
@@ -407,11 +406,11 @@ def export(cfg: DictConfig) -> dict:
     net, size = model.artifacts.net, model.image_size
     files = {"onnx": "model.onnx", "weights": WEIGHTS}
     # checkpoint-shaped, so that one loader (rundir.load_checkpoint, weights_only) reads both;
-    # into memory first, as engine/checkpoint_io.py: to a file, torch.save hides a full disk
+    # into memory first, as engine/checkpointing.AtomicCheckpointIO: to a file, torch.save
+    # hides a full disk
     buf = io.BytesIO()
     torch.save({"state_dict": net.state_dict()}, buf)
-    with writing(out / files["weights"], KEPT):
-        atomic_write_bytes(out / files["weights"], buf.getvalue())
+    atomic_write_bytes(out / files["weights"], buf.getvalue())
     export_onnx(net, size, out / files["onnx"])
     if cfg.export.int8:
         files["onnx_int8"] = "model_int8.onnx"

@@ -162,7 +162,7 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
             pace=float(sc.pace_fps or fps), budget_ms=_budget(sc.get("latency_budget_ms")),
             queue_size=int(sc.queue_size), frame_size=frame_size)
     else:
-        path_name = resolve_path(str(cfg.infer.path), model.precision)
+        path_name = resolve_path(str(cfg.infer.path), model.precision, model.artifacts.onnx_only)
         art = replace(model.artifacts_for(path_name), threads=path_threads(threads, path_name))
         path_name, predict = build_predictor(path_name, art)
     for n in sorted({1, batch_size}):
@@ -271,9 +271,10 @@ def stream(cfg: DictConfig) -> dict:
     queue_size = int(sc.queue_size) if mode == "realtime" else max(int(sc.queue_size), 2 * batch_size)
     reader = FrameReader(cfg.source, model.image_size, stride=stride, realtime=mode == "realtime",
                          queue_size=queue_size, pace_fps=sc.pace_fps)
+    # never into another run's or stream's directory; claimed before auto's timing probe
+    out = claim_run_dir(cfg.run_dir, "stream")
     path_name, predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
 
-    out = claim_run_dir(cfg.run_dir, "stream")  # never into another run's or stream's directory
     writer = StreamWriter(out)
     console = ConsoleLine(bool(sc.console))
     observer = _observer(cfg, out)

@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.data import build_splits, generate_dataset
 from anomalyzoo.engine.build import build_system, count_parameters, runtime_precision, trainer_kwargs
-from anomalyzoo.engine.checkpointing import checkpoint_callbacks
+from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callbacks
 from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
 from anomalyzoo.engine.evaluate import evaluate
@@ -128,8 +128,9 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     if not system.reconstructs:  # it makes no optimiser step, so ModelCheckpoint would never save it
         best, callbacks = None, []
     try:
+        # AtomicCheckpointIO: a full disk leaves whole checkpoints and one line, not a cut-off one
         trainer = L.Trainer(**trainer_kwargs(cfg), logger=logger, callbacks=callbacks,
-                            default_root_dir=str(out))
+                            plugins=[AtomicCheckpointIO()], default_root_dir=str(out))
     except TypeError as exc:  # an unknown ++trainer.<key>: Trainer names it
         raise AnomalyzooError(f"not a Trainer setting: {exc}", key="trainer") from None
     dm = FrameDataModule(splits, batch_size=int(cfg.model.batch_size),

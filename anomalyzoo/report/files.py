@@ -11,10 +11,7 @@ import numpy as np
 
 from anomalyzoo.atomic import atomic_file, atomic_write_text
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import parse_json, read_text, writing
-
-# an atomic write that fails leaves the file as it was: absent, or its earlier whole version
-KEPT = "the file is left as it was before this write"
+from anomalyzoo.fileio import parse_json, read_text
 
 
 def _jsonable(o):
@@ -29,8 +26,7 @@ def _jsonable(o):
 
 def write_json(path, obj) -> Path:
     text = json.dumps(obj, indent=2, default=_jsonable, allow_nan=False) + "\n"
-    with writing(path, KEPT):
-        return atomic_write_text(path, text)
+    return atomic_write_text(path, text)
 
 
 def read_json_object(path: Path) -> dict:
@@ -54,11 +50,10 @@ def write_csv(path, header: list[str], rows) -> Path:
     w = csv.writer(buf)
     w.writerow(header)
     w.writerows(rows)
-    with writing(path, KEPT):
-        return atomic_write_text(path, buf.getvalue())
+    return atomic_write_text(path, buf.getvalue())
 
 
 def save_npz(path, **arrays) -> Path:
-    with writing(path, KEPT), atomic_file(path, suffix=".npz") as tmp:
+    with atomic_file(path, suffix=".npz") as tmp:
         np.savez(tmp, **arrays)  # the suffix stops np.savez appending one
     return Path(path)

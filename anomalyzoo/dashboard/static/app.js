@@ -222,11 +222,23 @@
     const m = $("metrics");
     m.hidden = false;
     const types = S.run.metrics.per_type || {};
-    let html = "<h2>Per-type metrics (each type against all normal test frames)</h2><table class='metrics'><tr><th>type</th><th>frames</th><th>AUROC</th><th>AUPR</th><th>precision</th><th>recall</th><th>F1</th></tr>";
+    // type names come from the run's files: text nodes only, never markup
+    const h2 = document.createElement("h2");
+    h2.textContent = "Per-type metrics (each type against all normal test frames)";
+    const table = document.createElement("table");
+    table.className = "metrics";
+    const row = (cells, tag) => {
+      const tr = table.insertRow();
+      for (const c of cells) { const td = document.createElement(tag); td.textContent = c; tr.append(td); }
+      return tr;
+    };
+    row(["type", "frames", "AUROC", "AUPR", "precision", "recall", "F1"], "th");
     for (const [t, v] of Object.entries(types)) {
-      html += `<tr><td style="color:${typeColour(t)}">${t}</td><td>${v.frames}</td><td>${fmt(v.auroc, 3)}</td><td>${fmt(v.aupr, 3)}</td><td>${fmt(v.precision, 3)}</td><td>${fmt(v.recall, 3)}</td><td>${fmt(v.f1, 3)}</td></tr>`;
+      const tr = row([t, v.frames, fmt(v.auroc, 3), fmt(v.aupr, 3), fmt(v.precision, 3),
+                      fmt(v.recall, 3), fmt(v.f1, 3)], "td");
+      tr.cells[0].style.color = typeColour(t);
     }
-    m.innerHTML = html + "</table>";
+    m.replaceChildren(h2, table);
     renderStatus(); renderEvents();
   }
 
