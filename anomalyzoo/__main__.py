@@ -29,7 +29,6 @@ log = logging.getLogger("anomalyzoo")
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig):
     from anomalyzoo.engine.tasks import run
-    from anomalyzoo.engine.rundir import RunDir
 
     try:
         load_all()  # launcher workers (joblib, submitit) are fresh processes
@@ -41,16 +40,31 @@ def main(cfg: DictConfig):
         sys.exit(130)
     except Exception as exc:
         if HydraConfig.get().mode == RunMode.MULTIRUN:
-            # One failed run must not abort the sweep: record it for the summary table.
-            log.error("run failed (recorded in failed.json; the sweep goes on): %s", exc,
-                      exc_info=not isinstance(exc, AnomalyzooError))  # user mistakes: one line
-            RunDir(HydraConfig.get().runtime.output_dir).write_failure(exc)
-            return {"status": "failed", "error": str(exc)}
+            return sweep_job_failed(exc, Path(HydraConfig.get().runtime.output_dir))
         if isinstance(exc, AnomalyzooError):
             log.error("error: %s", exc)  # into the run's log file
             print(f"error: {exc}", file=sys.stderr)
             sys.exit(2)
         raise
+
+
+def sweep_job_failed(exc: Exception, job_dir: Path) -> dict:
+    """One failed sweep job must not abort the sweep: logged, and recorded in ``job_dir``'s
+    failed.json for the summary table, unless ``job_dir`` is not this job's to write (its
+    claim was refused, or it holds another run: a sweep rerun into the same sweep dir), where
+    failed.json would mark another run as failed; the log line then says why."""
+    from anomalyzoo.engine.rundir import RunDir
+    from anomalyzoo.runs.owner import RunDirRefused, may_record_failure
+
+    trace = not isinstance(exc, AnomalyzooError)  # user mistakes: one line
+    if isinstance(exc, RunDirRefused) or not may_record_failure(job_dir):
+        log.error("run failed (not recorded: %s is not this job's directory; the sweep goes on): "
+                  "%s", job_dir, exc, exc_info=trace)
+    else:
+        log.error("run failed (recorded in failed.json; the sweep goes on): %s", exc,
+                  exc_info=trace)
+        RunDir(job_dir).write_failure(exc)
+    return {"status": "failed", "error": str(exc)}
 
 
 def drop_cwd_from_sys_path() -> None:

@@ -482,6 +482,37 @@ def test_a_special_file_as_a_stream_source_is_refused_at_once(trained_run, tmp_p
     assert ("named pipe" if source == "fifo" else "for a camera pass its index") in err.message
 
 
+@pytest.mark.parametrize("name, task", [("errors.npz", "test"), ("config.yaml", "test"),
+                                        ("config.yaml", "stream"), ("export.json", "stream")])
+def test_a_fifo_in_a_run_or_export_directory_is_refused_at_once(trained_run, exported, tiny_saras,
+                                                                tmp_path, name, task):
+    # a FIFO export.json must not be taken for "no export.json" (a run directory) either
+    directory = Path(shutil.copytree(exported if name == "export.json" else trained_run,
+                                     tmp_path / "from", ignore=shutil.ignore_patterns("tb", "figures")))
+    (directory / name).unlink()
+    os.mkfifo(directory / name)
+    out = tmp_path / "out"
+    cfg = (compose_cfg(["task=test", f"from_run={directory}", f"run_dir={out}"]) if task == "test"
+           else stream_cfg(directory, tiny_saras / "test" / "test_1.mp4", out))
+    err = fails_fast(lambda: run(cfg), directory / name)
+    assert err.path == str(directory / name) and "named pipe" in err.message
+    assert not out.exists()  # refused before the task claimed a directory
+
+
+def test_a_fifo_as_last_ckpt_is_refused_on_resume_not_taken_for_a_fresh_start(trained_run,
+                                                                             tiny_saras, tmp_path):
+    run_dir = Path(shutil.copytree(trained_run, tmp_path / "run"))
+    last = run_dir / "checkpoints" / "last.ckpt"
+    last.unlink()
+    os.mkfifo(last)
+    cfg = compose_cfg(["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2",
+                       "data.calib_videos=1", f"data.cache_dir={tmp_path / 'cache'}",
+                       f"run_dir={run_dir}", "trainer.max_epochs=1",
+                       "trainer.enable_progress_bar=false", "resume=true"])
+    err = fails_fast(lambda: run(cfg), last)
+    assert err.path == str(last) and err.key == "resume" and "named pipe" in err.message
+
+
 @pytest.mark.parametrize("special", ["fifo", "/dev/zero", "/dev/null"])
 def test_a_special_file_as_a_json_file_is_refused_at_once(tmp_path, special):
     fifo = tmp_path / "metrics.json"

@@ -279,6 +279,25 @@ def test_a_small_calibration_split_is_a_warning_in_metrics(tmp_path, caplog):
     assert "below 19" in caplog.text
 
 
+def test_a_calibration_split_below_the_policy_s_minimum_stops_fit_before_training(
+        tiny_saras, tmp_path, monkeypatch):
+    import lightning as L
+
+    def never(*args, **kwargs):
+        raise AssertionError("trained on a calibration split the threshold refuses")
+
+    monkeypatch.setattr(L.Trainer, "fit", never)
+    run_dir = tmp_path / "run"
+    # a 40-frame calibration clip at stride 8 is 5 frames; a dual band needs 7
+    with pytest.raises(AnomalyzooError, match="has 5 frames; threshold=dual.*needs at least 7") as err:
+        run(compose_cfg(["model=tiny_ae", "threshold=dual", f"data.root={tiny_saras}",
+                         "data.stride=8", "data.calib_videos=1", f"data.cache_dir={tmp_path / 'cache'}",
+                         f"run_dir={run_dir}", "trainer.max_epochs=1",
+                         "trainer.enable_progress_bar=false"]))
+    assert err.value.key == "data" and "\n" not in str(err.value)
+    assert not (run_dir / "checkpoints").exists() and not (run_dir / "metrics.json").exists()
+
+
 # ---------------------------------------------------------------- evaluation that cannot be computed
 
 def _store(test_labels, calib=30) -> ErrorStore:

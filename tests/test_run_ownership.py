@@ -27,7 +27,7 @@ from anomalyzoo.engine.rundir import load_checkpoint
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.layout import LOCK, RUN_ENTRIES
-from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
+from anomalyzoo.runs.owner import RunDirRefused, claim_run_dir, owns_run_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 HYDRA_OWN = {".hydra", "__main__.log"}  # what Hydra writes into its output dir before a task runs
@@ -207,6 +207,39 @@ def test_a_second_fit_into_a_running_fit_s_directory_fails_at_once(tiny_saras, t
         first.communicate(timeout=60)
     with open(run_dir / LOCK, "rb") as stale:
         fcntl.flock(stale, fcntl.LOCK_EX | fcntl.LOCK_NB)  # a file left behind is no lock
+
+
+# -- a failed sweep job ---------------------------------------------------------------------
+
+def test_a_failed_sweep_job_records_failed_json_only_in_its_own_directory(trained_run, tiny_saras,
+                                                                         tmp_path, caplog):
+    """A sweep rerun into the same sweep dir: each job's directory holds the earlier sweep's
+    run, which a failed.json would mark as failed in the summary table."""
+    from anomalyzoo.__main__ import sweep_job_failed
+
+    job = Path(shutil.copytree(trained_run, tmp_path / "0"))
+    before = snapshot(job)
+    with pytest.raises(RunDirRefused) as refused:
+        run(compose_cfg([*tiny(tiny_saras, tmp_path), f"run_dir={job}"]))
+    assert sweep_job_failed(refused.value, job) == {"status": "failed", "error": str(refused.value)}
+    sweep_job_failed(AnomalyzooError("a mistake found before the claim"), job)  # not a refusal
+    assert snapshot(job) == before
+    assert caplog.text.count(f"not recorded: {job} is not this job's directory") == 2
+    busy = tmp_path / "busy"  # another process writes here, and has not written a run file yet
+    busy.mkdir()
+    with open(busy / LOCK, "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        sweep_job_failed(AnomalyzooError("a mistake"), busy)
+    assert not (busy / "failed.json").exists()
+    # the job's own directory: new, or claimed by the job before it failed
+    fresh = tmp_path / "1"
+    sweep_job_failed(AnomalyzooError("a mistake"), fresh)
+    assert json.loads((fresh / "failed.json").read_text())["error"] == "AnomalyzooError: a mistake"
+    claimed = tmp_path / "2"
+    _claim({"path": claimed, "task": "fit"})
+    (claimed / "config.yaml").write_text("task: fit\n")
+    sweep_job_failed(RuntimeError("a crash in training"), claimed)
+    assert "a crash in training" in json.loads((claimed / "failed.json").read_text())["error"]
 
 
 # -- checkpoints that mean what they say -----------------------------------------------------

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from conftest import compose_cfg
 from test_infer_paths import SLOW
 
@@ -349,15 +350,33 @@ def test_invalid_export_json_is_one_line(exported, tmp_path):
         load_deployed(shared)
 
 
+def _without_model(text: str) -> str:
+    saved = yaml.safe_load(text)
+    del saved["model"]
+    return yaml.safe_dump(saved)
+
+
 @pytest.mark.parametrize("name,content,message", [
     ("metrics.json", "{trunc", "corrupt metrics.json"),
     ("errors.npz", "not a zip", "errors.npz.*cannot read"),
     ("config.yaml", "a: [unclosed", "cannot parse the run's config"),
-])
+    ("config.yaml", "", r"config.yaml: the run's config is empty"),
+    ("config.yaml", "42\n", "config.yaml: cannot parse the run's config"),
+    ("config.yaml", _without_model, r"config.yaml, key 'model': the run's config has no 'model' group"),
+    ("config.yaml", lambda text: text.replace("high_percentile: 99.0", "high_percentile: 150.0"),
+     r"config.yaml, key 'threshold.high_percentile': got 150.0; allowed"),
+    ("config.yaml", lambda text: text.replace("name: tiny_ae", "name: ${oc.env:HOME}"),
+     r"config.yaml, key 'model.name': holds an interpolation"),
+], ids=["metrics", "errors", "config-unparsable", "config-empty", "config-scalar",
+        "config-no-model", "config-out-of-range", "config-interpolation"])
 def test_corrupt_run_files_are_one_line_errors(shared_run, tmp_path, name, content, message):
-    (shared_run / name).write_text(content)
-    with pytest.raises(AnomalyzooError, match=message):
+    """Each one line naming the file: a stored config that parses but lacks what task=test,
+    export and the stream read never reaches them as an omegaconf traceback."""
+    path = shared_run / name
+    path.write_text(content(path.read_text()) if callable(content) else content)
+    with pytest.raises(AnomalyzooError, match=message) as err:
         run(compose_cfg(["task=test", f"from_run={shared_run}", f"run_dir={tmp_path / 'out'}"]))
+    assert err.value.path == str(path) and "\n" not in str(err.value)
 
 
 def test_a_truncated_best_checkpoint_falls_back_to_last(shared_run, caplog):

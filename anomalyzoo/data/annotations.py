@@ -19,6 +19,7 @@ import numpy as np
 
 from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import read_text
 from anomalyzoo.vocabulary import CHOLEC80_PHASES, CHOLEC80_TOOLS
 
 ANOMALIES_HEADER = ("video", "start_frame", "end_frame", "type")
@@ -52,23 +53,11 @@ def _int(text: str, what: str, path: Path, line: int) -> int:
     return int(text)
 
 
-def _read_text(path: Path) -> str:
-    """The file as text: UTF-8, with the BOM that Excel and Notepad write skipped."""
-    try:
-        data = path.read_bytes()
-    except OSError as exc:  # a directory, no permission: still one line naming the file
-        raise AnomalyzooError(f"cannot read: {exc.strerror}", path=path) from None
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise AnomalyzooError(f"not UTF-8 text (byte 0x{data[exc.start]:02x}); save the file "
-                              f"as UTF-8", path=path,
-                              line=data.count(b"\n", 0, exc.start) + 1) from None
-
-
-def _csv_rows(path: Path) -> Iterator[tuple[int, list[str]]]:
+def _csv_rows(path: Path, what: str) -> Iterator[tuple[int, list[str]]]:
     """``(line, row)`` of a CSV file; csv's own errors (an overlong field) name the line."""
-    reader = csv.reader(io.StringIO(_read_text(path), newline=""))
+    # fileio.read_text: UTF-8 with the BOM that Excel and Notepad write skipped, and a FIFO
+    # or a device refused from its stat (reading one blocks or never ends)
+    reader = csv.reader(io.StringIO(read_text(path, what), newline=""))
     try:
         for row in reader:
             yield reader.line_num, row
@@ -79,10 +68,8 @@ def _csv_rows(path: Path) -> Iterator[tuple[int, list[str]]]:
 def read_anomalies(path: Path) -> list[AnomalySpan]:
     """Parse ``video,start_frame,end_frame,type`` rows (inclusive intervals)."""
     path = Path(path)
-    if not path.is_file():
-        raise AnomalyzooError("anomaly label file does not exist", path=path)
     spans = []
-    rows = _csv_rows(path)
+    rows = _csv_rows(path, "anomaly label file")  # missing or special: one line naming it
     _, header = next(rows, (1, None))
     if header is None or tuple(h.strip() for h in header) != ANOMALIES_HEADER:
         raise AnomalyzooError(f"header must be exactly '{','.join(ANOMALIES_HEADER)}', "
@@ -173,7 +160,7 @@ def label_frames(spans: list[AnomalySpan], video: str,
 def _read_table(path: Path, header: tuple[str, ...]) -> list[tuple[int, list[str]]]:
     """Whitespace-separated rows of a Cholec80 label file, header checked."""
     path = Path(path)
-    lines = _read_text(path).splitlines()
+    lines = read_text(path, "label file").splitlines()
     if not lines or tuple(lines[0].split()) != header:
         raise AnomalyzooError(f"header must be {'<TAB>'.join(header)!r}, got "
                               f"{_shown(lines[0] if lines else '')}", path=path, line=1)

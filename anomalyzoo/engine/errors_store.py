@@ -14,6 +14,7 @@ import numpy as np
 
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import optional_file
 from anomalyzoo.registry import SCORES
 from anomalyzoo.report.files import save_npz
 
@@ -84,7 +85,7 @@ class ErrorStore:
     @classmethod
     def load(cls, run_dir: Path) -> "ErrorStore":
         path = Path(run_dir) / FILENAME
-        if not path.is_file():
+        if optional_file(path, FILENAME) is None:  # np.load would block on a FIFO
             raise AnomalyzooError("run has no stored errors (did its test stage finish?)", path=path)
         try:
             with np.load(path, allow_pickle=False) as z:

@@ -42,8 +42,9 @@ from anomalyzoo.engine.hardware import resolve_precision
 from anomalyzoo.engine.inference import score_reconstruction
 from anomalyzoo.engine.infer_paths import (ONNX_INPUT, ONNX_OUTPUT, Artifacts, Predictor,
                                            export_onnx, quantize_int8)
-from anomalyzoo.engine.rundir import RunDir, load_checkpoint, require_from_run
+from anomalyzoo.engine.rundir import RunDir, interpolations, load_checkpoint, require_from_run
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import optional_file
 from anomalyzoo.models.protocols import Reconstructor
 from anomalyzoo.ranges import MAX_IMAGE_SIZE, Range, check_ranges
 from anomalyzoo.registry import MODELS, TASKS, load_all
@@ -184,7 +185,7 @@ def _export_file(export_dir: Path, meta_path: Path, files: dict, key: str, requi
     if not path.resolve().is_relative_to(export_dir.resolve()):
         raise AnomalyzooError(f"files.{key} leads outside the export directory", path=meta_path,
                               key=f"files.{key}")
-    if not path.is_file():
+    if optional_file(path, name, key=f"files.{key}") is None:  # a FIFO is refused, not "missing"
         raise AnomalyzooError(f"files.{key} names a file that does not exist", path=path)
     return path
 
@@ -214,18 +215,6 @@ def _in_ranges(tree: dict, meta_path: Path, ranges: tuple[Range, ...] | None = N
         raise AnomalyzooError(exc.message, path=meta_path, key=exc.key) from None
 
 
-def _interpolations(node, key: str):
-    """Keys of ``node`` whose string holds an OmegaConf interpolation (``${oc.env:...}``)."""
-    if isinstance(node, dict):
-        for k, v in node.items():
-            yield from _interpolations(v, f"{key}.{k}")
-    elif isinstance(node, list):
-        for i, v in enumerate(node):
-            yield from _interpolations(v, f"{key}.{i}")
-    elif isinstance(node, str) and "${" in node:
-        yield key
-
-
 def _check_model_config(meta: dict, meta_path: Path) -> None:
     """Version 2's ``model``: the training run's resolved model group, naming a registered model
     whose input size is the preprocessing size, every number in its config range."""
@@ -236,7 +225,7 @@ def _check_model_config(meta: dict, meta_path: Path) -> None:
                               path=meta_path, key="model.name")
     # the config was resolved when exported: an interpolation is crafted, and resolving it
     # would read the environment (oc.env) into the network's arguments and their errors
-    interpolated = next(_interpolations(model, "model"), None)
+    interpolated = next(interpolations(model, "model"), None)
     if interpolated is not None:
         raise AnomalyzooError("holds an interpolation ('${'); an export's config is resolved",
                               path=meta_path, key=interpolated)
@@ -383,11 +372,14 @@ def load_export(export_dir: Path) -> DeployedModel:
 
 
 def load_deployed(directory) -> DeployedModel:
-    """A run directory or an export directory (one holding export.json)."""
+    """A run directory or an export directory (one holding export.json: a FIFO or a device
+    there is refused, never taken for a run directory without one)."""
     path = Path(directory)
     if not path.is_dir():
         raise AnomalyzooError("run or export directory does not exist", path=path, key="from_run")
-    return load_export(path) if (path / EXPORT_META).is_file() else load_run(path)
+    if optional_file(path / EXPORT_META, EXPORT_META) is not None:
+        return load_export(path)
+    return load_run(path)
 
 
 def preprocessing(image_size: int, stride: int) -> dict:

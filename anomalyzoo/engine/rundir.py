@@ -19,6 +19,7 @@ that run in ``from_run``, which holds the network (``trained_from``).
 """
 from __future__ import annotations
 
+import io
 import logging
 import pickle
 import traceback
@@ -34,10 +35,18 @@ from anomalyzoo.engine.build import build_system
 from anomalyzoo.engine.errors_store import FILENAME as ERRORS
 from anomalyzoo.engine.errors_store import ErrorStore
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import optional_file, read_text
+from anomalyzoo.ranges import check_ranges
 from anomalyzoo.report.files import read_json_object, write_json
 from anomalyzoo.runs.layout import BEST, CHECKPOINTS, CONFIG, FAILED, LAST, METRICS
 
 log = logging.getLogger(__name__)
+
+# What the readers of a stored config (task=test, export, stream, the dashboard) take from it,
+# each a mapping: a run saves its whole composed config, so a missing one is a damaged file.
+# The registry groups also name their part.
+CONFIG_GROUPS = ("model", "data", "loss", "score", "threshold", "trainer", "fast")
+NAMED_GROUPS = ("model", "data", "loss", "score", "threshold")
 
 
 def require_from_run(cfg: DictConfig, task: str, what: str = "run directory") -> Path:
@@ -92,7 +101,7 @@ class RunDir:
         run = cls(path)
         if not run.path.is_dir():
             raise AnomalyzooError("run directory does not exist", path=run.path, key="from_run")
-        if not (run.path / CONFIG).is_file():
+        if optional_file(run.path / CONFIG, CONFIG) is None:  # a FIFO is refused, not "missing"
             raise AnomalyzooError(f"not an anomalyzoo run directory (no {CONFIG})", path=run.path)
         return run
 
@@ -106,25 +115,28 @@ class RunDir:
         return self.path / METRICS
 
     def config(self) -> DictConfig:
+        """The run's saved config, checked as far as its readers go: every group of
+        CONFIG_GROUPS a mapping, no interpolation, every number in its range (ranges.py);
+        one line naming config.yaml and the key, never an omegaconf traceback later."""
         path = self.path / CONFIG
+        if optional_file(path, CONFIG) is None:
+            raise AnomalyzooError(f"not an anomalyzoo run directory (no {CONFIG})", path=self.path)
         try:
-            cfg = OmegaConf.load(path)
-        except FileNotFoundError:
-            raise AnomalyzooError(f"not an anomalyzoo run directory (no {CONFIG})",
-                                  path=self.path) from None
-        except (yaml.YAMLError, ValueError, UnicodeDecodeError) as exc:
+            cfg = OmegaConf.load(io.StringIO(read_text(path, CONFIG)))
+        except (yaml.YAMLError, ValueError, OSError) as exc:  # OSError: OmegaConf on a scalar file
             raise AnomalyzooError(f"cannot parse the run's config: {str(exc).splitlines()[0]}",
                                   path=path) from None
         if not isinstance(cfg, DictConfig):
             raise AnomalyzooError("the run's config is not a mapping", path=path)
+        check_stored_config(OmegaConf.to_container(cfg, resolve=False), path)
         return cfg
 
     def has_metrics(self) -> bool:
-        return self.metrics_path.is_file()
+        return optional_file(self.metrics_path, METRICS) is not None
 
     def metrics(self) -> dict:
         path = self.metrics_path
-        if not path.is_file():
+        if not self.has_metrics():
             raise AnomalyzooError(f"run has no {METRICS} (did its test stage finish?)", path=path)
         return read_json_object(path)
 
@@ -141,7 +153,7 @@ class RunDir:
     def errors(self) -> ErrorStore:
         """This run's errors.npz; a ``task=test`` directory that recomputed nothing keeps none,
         and reads those of the run it re-evaluated."""
-        if not (self.path / ERRORS).is_file():
+        if optional_file(self.path / ERRORS, ERRORS) is None:
             trained = self.trained_from()
             if trained is not self:
                 return trained.errors()
@@ -168,7 +180,7 @@ class RunDir:
                 names.append(named)
         names += [BEST, LAST]
         paths = [self.checkpoint_dir / n for n in dict.fromkeys(names)]
-        found = [p for p in paths if p.is_file()]
+        found = [p for p in paths if optional_file(p, p.name) is not None]
         if not found:
             raise AnomalyzooError(f"run has no {CHECKPOINTS}/{BEST} or {LAST}", path=self.path)
         return found
@@ -198,3 +210,41 @@ class RunDir:
             raise AnomalyzooError(f"checkpoint does not fit the run's model: "
                                   f"{str(exc).splitlines()[0]}", path=trained.checkpoint_dir) from None
         return system
+
+
+def interpolations(node, key: str = ""):
+    """Keys of a plain config tree whose string holds an OmegaConf interpolation (``${...}``)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from interpolations(v, f"{key}.{k}" if key else str(k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from interpolations(v, f"{key}.{i}")
+    elif isinstance(node, str) and "${" in node:
+        yield key
+
+
+def check_stored_config(tree: dict, path: Path) -> None:
+    """A saved config, as a plain tree (unresolved): what RunDir.config promises its readers."""
+    if not tree:
+        raise AnomalyzooError("the run's config is empty", path=path)
+    # saved resolved: an interpolation is crafted or hand-edited, and resolving it would read
+    # the environment (oc.env) into the readers' values and their errors
+    interpolated = next(interpolations(tree), None)
+    if interpolated is not None:
+        raise AnomalyzooError("holds an interpolation ('${'); a run's config is saved resolved",
+                              path=path, key=interpolated)
+    for group in CONFIG_GROUPS:
+        if not isinstance(tree.get(group), dict):
+            raise AnomalyzooError(f"the run's config has no '{group}' group (a mapping); a run "
+                                  f"saves its whole config, so the file is damaged", path=path,
+                                  key=group)
+    for group in NAMED_GROUPS:
+        name = tree[group].get("name")
+        if not isinstance(name, str) or not name:
+            raise AnomalyzooError(f"'{group}' names no {group} (its 'name' must be text, got "
+                                  f"{name!r})", path=path, key=f"{group}.name")
+    try:
+        check_ranges(tree)
+    except AnomalyzooError as exc:
+        raise AnomalyzooError(exc.message, path=path, key=exc.key) from None

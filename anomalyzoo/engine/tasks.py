@@ -23,6 +23,7 @@ from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.inference import compute_errors
 from anomalyzoo.engine.rundir import BEST, LAST, RunDir, load_checkpoint, require_from_run
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import optional_file
 from anomalyzoo.ranges import check_ranges
 from anomalyzoo.registry import SCORES, TASKS
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
@@ -79,7 +80,8 @@ def _resume_checkpoint(cfg: DictConfig) -> Path | None:
     when the run stopped before its first epoch ended (it then starts again from epoch 0).
     Whether run_dir holds this same run is the claim's question (runs/owner.py)."""
     last = RunDir(cfg.run_dir).checkpoint_dir / LAST
-    if not cfg.get("resume") or not last.is_file():
+    # a FIFO or a device is refused: taken for "no last.ckpt", the run would start over
+    if not cfg.get("resume") or optional_file(last, LAST, key="resume") is None:
         return None
     done = int(load_checkpoint(last).get("epoch", -1)) + 1  # refuses a crafted or truncated file
     if done > cfg.trainer.max_epochs:
@@ -119,6 +121,9 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     out = run.path
     splits = build_splits(cfg.data)  # validates every file before training starts
     _check_splits(splits)
+    # the threshold's calibration minimum, before the training it would otherwise follow;
+    # the "merely small" warning is evaluate's, which records it in metrics.json
+    build_threshold(cfg.threshold).check_calibration(len(splits["calib"]))
     precision = runtime_precision(cfg)
     log.info("train %d / calib %d / test %d frames; precision=%s channels_last=%s",
              len(splits["train"]), len(splits["calib"]), len(splits["test"]), precision,

@@ -8,10 +8,11 @@
 - a directory another process is writing into: the claim holds an ``flock`` on
   ``.anomalyzoo.lock`` until the task returns.
 
-Every refusal happens before anything is written, so the refused directory is left
-byte for byte as it was. The lock file stays behind when the task ends, and after a
-``kill -9``: the kernel drops an flock with its process, so a lock file that nobody
-holds is no lock, and ``resume=true`` of a killed run goes ahead.
+Every refusal (``RunDirRefused``) happens before anything is written, so the refused
+directory is left byte for byte as it was; ``may_record_failure`` keeps a failed sweep
+job's ``failed.json`` out of it too. The lock file stays behind when the task ends, and
+after a ``kill -9``: the kernel drops an flock with its process, so a lock file that
+nobody holds is no lock, and ``resume=true`` of a killed run goes ahead.
 """
 from __future__ import annotations
 
@@ -28,11 +29,20 @@ import yaml
 from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.fileio import optional_file
 from anomalyzoo.runs.layout import CONFIG, LOCK, RUN_ENTRIES
+
+
+class RunDirRefused(AnomalyzooError):
+    """run_dir is not this task's to write: it holds another run, another process writes
+    into it, or resume=true met another config. Nothing was written there."""
 
 
 # The claims of the task now running; released when it returns (see owns_run_dir).
 _claims: ContextVar[ExitStack | None] = ContextVar("anomalyzoo_run_dir_claims", default=None)
+# Every directory this process has claimed (resolved): a task that failed after its claim
+# failed in its own directory (may_record_failure).
+_claimed: set[Path] = set()
 
 
 def owns_run_dir(task: Callable[[DictConfig], Any]) -> Callable[[DictConfig], Any]:
@@ -64,7 +74,7 @@ def claim_run_dir(path: str | Path, task: str, *, resuming: DictConfig | None = 
         raise RuntimeError(f"task={task}: claim_run_dir outside an @owns_run_dir task")
     path = Path(path)
     if path.exists() and not path.is_dir():
-        raise AnomalyzooError("run_dir is not a directory", path=path, key="run_dir")
+        raise RunDirRefused("run_dir is not a directory", path=path, key="run_dir")
     fd = _hold(path / LOCK, create=False)  # None: no lock file yet
     try:
         _check_owner(path, task, resuming)
@@ -72,7 +82,7 @@ def claim_run_dir(path: str | Path, task: str, *, resuming: DictConfig | None = 
             try:
                 path.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
-                raise AnomalyzooError(f"cannot create run_dir: {exc.strerror}", path=path,
+                raise RunDirRefused(f"cannot create run_dir: {exc.strerror}", path=path,
                                       key="run_dir") from None
             fd = _hold(path / LOCK, create=True)
             _check_owner(path, task, resuming)  # a run that ended between the check and the lock
@@ -83,7 +93,26 @@ def claim_run_dir(path: str | Path, task: str, *, resuming: DictConfig | None = 
             os.close(fd)
         raise
     held.callback(os.close, fd)  # closing the descriptor releases the flock
+    _claimed.add(path.resolve())
     return path
+
+
+def may_record_failure(path: str | Path) -> bool:
+    """Whether a task that failed may write its failure (failed.json) into ``path``: a
+    directory this process claimed, or one that holds no run and no other process writes
+    into. Never another run's directory, whatever the error was."""
+    path = Path(path)
+    if path.resolve() in _claimed:
+        return True
+    try:
+        if run_entries(path):
+            return False
+        fd = _hold(path / LOCK, create=False)  # refused while another process holds it
+    except AnomalyzooError:  # unlistable, in use, or a lock that is no file: not ours to write
+        return False
+    if fd is not None:
+        os.close(fd)
+    return True
 
 
 def _hold(lock: Path, *, create: bool) -> int | None:
@@ -98,16 +127,16 @@ def _hold(lock: Path, *, create: bool) -> int | None:
             raise
         return None
     except OSError as exc:
-        raise AnomalyzooError(f"cannot open the run directory's lock file: {exc.strerror}",
+        raise RunDirRefused(f"cannot open the run directory's lock file: {exc.strerror}",
                               path=lock, key="run_dir") from None
     try:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise AnomalyzooError("the run directory's lock file is not a regular file",
+            raise RunDirRefused("the run directory's lock file is not a regular file",
                                   path=lock, key="run_dir")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise AnomalyzooError(f"run_dir is in use by another anomalyzoo process "
+            raise RunDirRefused(f"run_dir is in use by another anomalyzoo process "
                                   f"({_holder(fd)}); wait for it to end or choose another run_dir",
                                   path=lock.parent, key="run_dir") from None
     except BaseException:
@@ -129,7 +158,7 @@ def run_entries(path: Path) -> list[str]:
     except FileNotFoundError:
         return []
     except OSError as exc:
-        raise AnomalyzooError(f"cannot list run_dir: {exc.strerror}", path=path,
+        raise RunDirRefused(f"cannot list run_dir: {exc.strerror}", path=path,
                               key="run_dir") from None
 
 
@@ -140,7 +169,7 @@ def _check_owner(path: Path, task: str, resuming: DictConfig | None) -> None:
     found = run_entries(path)
     if found:
         hint = "pass resume=true to continue it, or " if task == "fit" else ""
-        raise AnomalyzooError(f"holds another run ({', '.join(found)}), so task={task} writes "
+        raise RunDirRefused(f"holds another run ({', '.join(found)}), so task={task} writes "
                               f"nothing here; {hint}choose a new or empty run_dir", path=path,
                               key="run_dir")
 
@@ -164,25 +193,25 @@ def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
     done), the progress bar, and where and how frames are cached and loaded
     (``data.cache_dir``, ``data.num_workers``). A key only one side has differs too.
     """
-    if not saved_path.is_file():
-        raise AnomalyzooError(f"resume=true but run_dir holds no run to continue (no {CONFIG})",
+    if optional_file(saved_path, CONFIG, key="resume") is None:  # a FIFO is refused, not "missing"
+        raise RunDirRefused(f"resume=true but run_dir holds no run to continue (no {CONFIG})",
                               path=saved_path.parent, key="resume")
     try:
         # as saved (resolved when written): an interpolation planted in a shared run's file
         # is compared as text, never resolved
         saved = OmegaConf.to_container(OmegaConf.load(saved_path), resolve=False)
     except (yaml.YAMLError, ValueError, UnicodeDecodeError, OSError) as exc:
-        raise AnomalyzooError(f"cannot parse the run's config: {str(exc).splitlines()[0]}",
+        raise RunDirRefused(f"cannot parse the run's config: {str(exc).splitlines()[0]}",
                               path=saved_path) from None
     if not isinstance(saved, dict):
-        raise AnomalyzooError("the run's config is not a mapping", path=saved_path)
+        raise RunDirRefused("the run's config is not a mapping", path=saved_path)
     old, new = dict(_flat(saved)), dict(_flat(OmegaConf.to_container(cfg, resolve=True)))
     keys = sorted(old.keys() | new.keys(), key=_order(list(old) + list(new)))
     for key in keys:
         if any(key == k or key.startswith(k + ".") for k in RESUME_MAY_DIFFER):
             continue
         if old.get(key, _ABSENT) != new.get(key, _ABSENT):
-            raise AnomalyzooError(f"resume=true with a config that differs from the run's: "
+            raise RunDirRefused(f"resume=true with a config that differs from the run's: "
                                   f"saved {_show(old.get(key, _ABSENT))}, now "
                                   f"{_show(new.get(key, _ABSENT))}; resume with the run's "
                                   f"settings, or start a new run_dir", path=saved_path, key=key)
