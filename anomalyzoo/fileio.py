@@ -91,11 +91,19 @@ def _no_constant(name: str):
     raise ValueError(f"{name} is not a JSON value")
 
 
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):  # 1e999 overflows to inf without being an Infinity literal
+        raise ValueError(f"number {text[:40]} is out of the finite float range")
+    return value
+
+
 def parse_json(text: str):
     """``json.loads`` without NaN and Infinity, which no writer here emits (allow_nan=False)
-    and no strict reader (a browser, the dashboard's server) accepts. Raises ValueError (a
-    JSONDecodeError names the line and column) or RecursionError (nested too deeply)."""
-    return json.loads(text, parse_constant=_no_constant)
+    and no strict reader (a browser, the dashboard's server) accepts, whether spelt as a
+    constant or as a number that overflows (``1e999``). Raises ValueError (a JSONDecodeError
+    names the line and column) or RecursionError (nested too deeply)."""
+    return json.loads(text, parse_constant=_no_constant, parse_float=_finite_float)
 
 
 def write_failed(path: str | Path, exc: OSError, kept: str = "", key: str | None = None

@@ -128,5 +128,5 @@ def test_bytes_that_are_not_utf8_name_their_line(tmp_path, read):
 
 def test_an_unreadable_label_file_is_one_line(tmp_path):
     (tmp_path / "phase.txt").mkdir()
-    with pytest.raises(AnomalyzooError, match="cannot read"):
+    with pytest.raises(AnomalyzooError, match="phase.txt.*a directory, not a regular file"):
         annotations.read_phases(tmp_path / "phase.txt")

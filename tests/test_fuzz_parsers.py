@@ -280,7 +280,7 @@ def split_arrays(draw, split: str):
               "frames": np.arange(n, dtype=np.int64) * 2, "fps": np.full(n, 25.0), "rmse": errors}
     broken = draw(often(st.just([]), st.lists(st.sampled_from(sorted(SPLIT_ARRAYS)), min_size=1,
                                               max_size=2), times=2))
-    for name in broken:
+    for name in dict.fromkeys(broken):  # each array broken at most once, from its whole form
         a = arrays[name]
         numeric = a.dtype.kind != "U"
         arrays[name] = draw(st.sampled_from([

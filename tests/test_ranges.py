@@ -296,6 +296,10 @@ def test_a_calibration_split_below_the_policy_s_minimum_stops_fit_before_trainin
                          "trainer.enable_progress_bar=false"]))
     assert err.value.key == "data" and "\n" not in str(err.value)
     assert not (run_dir / "checkpoints").exists() and not (run_dir / "metrics.json").exists()
+    # no config.yaml either: the mended command may be retried into the same run_dir
+    assert not (run_dir / "config.yaml").exists()
+    from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
+    assert owns_run_dir(lambda cfg: claim_run_dir(run_dir, "fit"))(None) == run_dir
 
 
 # ---------------------------------------------------------------- evaluation that cannot be computed

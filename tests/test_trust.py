@@ -270,8 +270,8 @@ def _rewrite_meta(export_dir: Path, edit) -> None:
     meta_path = export_dir / "export.json"
     meta = json.loads(meta_path.read_text())
     edit(meta)
-    # NaN and Infinity are no JSON (the reader refuses them); an overflowing number still
-    # reads as an infinity, which the checks must catch
+    # NaN and Infinity are no JSON; an overflowing number (1e999) would read as an infinity,
+    # so the reader refuses it too
     meta_path.write_text(json.dumps(meta).replace("Infinity", "1e999"))
 
 
@@ -279,7 +279,7 @@ def _rewrite_meta(export_dir: Path, edit) -> None:
     (lambda m: m["files"].update(onnx="/etc/passwd"), "files.onnx.*file name inside"),
     (lambda m: m["files"].update(onnx="../model.onnx"), "files.onnx.*file name inside"),
     (lambda m: m.update(format_version=99), "format_version 99 is not supported"),
-    (lambda m: m["threshold"].update(high=float("inf")), "threshold high must be a finite number"),
+    (lambda m: m["threshold"].update(high=float("inf")), "export.json: .*1e999 is out of the finite float range"),
     (lambda m: m["threshold"].update(low=1e9, high=1.0), "low 1000000000.0 is above high 1.0"),
     (lambda m: m["threshold"].update(low=-2e9, high=-1e9), "high -1000000000.0 is negative"),
     (lambda m: m.clear(), "format_version None"),
@@ -320,7 +320,7 @@ def test_export_json_is_validated(exported, tmp_path, edit, message):
     (lambda m: m["model"].update(input_size=2 ** 40), "key 'model.input_size'"),
     (lambda m: m.update(score={"name": "patch_max", "patch": 0}), "key 'score.patch': got 0"),
     (lambda m: m["threshold"].update(high_percentile=float("inf")),
-     "key 'threshold.high_percentile': threshold high_percentile must be a finite number"),
+     "export.json: .*1e999 is out of the finite float range"),
 ])
 def test_export_json_numbers_are_in_range(exported, tmp_path, edit, message):
     from anomalyzoo.engine.export import load_deployed

@@ -107,7 +107,7 @@ def fit(cfg: DictConfig) -> dict:
     resume_from = _resume_checkpoint(cfg)
     # the first write: refused in another run's directory, or on resume with another config
     claim_run_dir(cfg.run_dir, "fit", resuming=cfg if cfg.get("resume") else None)
-    run = RunDir.create(cfg)
+    run = RunDir(cfg.run_dir)
     try:
         return _train_and_evaluate(cfg, run, system, seed, resume_from)
     except KeyboardInterrupt as exc:
@@ -124,6 +124,9 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     # the threshold's calibration minimum, before the training it would otherwise follow;
     # the "merely small" warning is evaluate's, which records it in metrics.json
     build_threshold(cfg.threshold).check_calibration(len(splits["calib"]))
+    # config.yaml only now: a run refused for its data leaves no run behind, so the same
+    # command can be retried into the same run_dir once the data is mended
+    RunDir.create(cfg)
     precision = runtime_precision(cfg)
     log.info("train %d / calib %d / test %d frames; precision=%s channels_last=%s",
              len(splits["train"]), len(splits["calib"]), len(splits["test"]), precision,
