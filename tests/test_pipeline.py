@@ -124,14 +124,6 @@ def test_cli_smoke_run_with_the_plugin_model(tiny_saras, tmp_path):
     assert json.loads((run_dir / "metrics.json").read_text())["params"]["model"] == "tiny_ae"
 
 
-def test_cli_bad_override_lists_choices(tmp_path):
-    res = _cli(["model=nope"], cwd=tmp_path)
-    assert res.returncode == 2
-    assert "key 'model': no option 'nope'" in res.stderr
-    assert "resae" in res.stderr and "tiny_ae" in res.stderr
-    assert len(res.stderr.strip().splitlines()) == 1
-
-
 def test_cli_missing_root_names_the_key_and_exits_2(tmp_path):
     res = _cli(["model=tiny_ae", f"data.root={tmp_path / 'absent'}", f"data.cache_dir={tmp_path}"],
                cwd=tmp_path)

@@ -115,12 +115,15 @@ def test_an_interrupted_fit_resumes_to_the_same_epochs(tiny_saras, tmp_path, sig
     interrupted_at = load_checkpoint(last)["epoch"]
     assert interrupted_at < epochs - 1
 
-    resumed = _cli([*args, *how])  # the command the interrupted run printed
+    # the command the interrupted run printed; to a nearer end than 40 epochs, which only had
+    # to outlast the signal (a resume may change max_epochs, never below what last.ckpt did)
+    end = interrupted_at + 3
+    resumed = _cli([*args, *how, f"model.epochs={end}"])
     out, err = resumed.communicate(timeout=240)
     assert resumed.returncode == 0, err
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert metrics["params"]["epochs"] == epochs
-    assert load_checkpoint(last)["epoch"] == epochs - 1  # training went on to the end
+    assert metrics["params"]["epochs"] == end
+    assert load_checkpoint(last)["epoch"] == end - 1  # training went on to the end
     assert sorted(p.name for p in last.parent.iterdir()) == ["best.ckpt", "last.ckpt"]
 
 
