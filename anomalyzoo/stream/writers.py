@@ -117,16 +117,22 @@ def _skip_cut_line(path: Path, line: int, exc: AnomalyzooError) -> None:
 def read_frames(path: Path) -> list[dict]:
     """stream.jsonl's records, each checked (FRAME_KINDS); other keys are dropped."""
     lines, complete = _lines(path)
-    rows = []
-    for n, text in enumerate(lines, 1):
+    return _parsed(list(enumerate(lines, 1)), _frame, path, complete)
+
+
+def _parsed(numbered: list[tuple[int, object]], parse, path: Path, complete: bool) -> list[dict]:
+    """``parse(item, path, line)`` of each (line, item); a bad last item of a file that does
+    not end in a newline (a live stream writing it) is skipped with a warning, any other fails."""
+    out = []
+    for i, (line, item) in enumerate(numbered, 1):
         try:
-            rows.append(_frame(text, path, n))
+            out.append(parse(item, path, line))
         except AnomalyzooError as exc:
-            if n == len(lines) and not complete:
-                _skip_cut_line(path, n, exc)
+            if i == len(numbered) and not complete:
+                _skip_cut_line(path, line, exc)
                 break
             raise
-    return rows
+    return out
 
 
 def _frame(text: str, path: Path, line: int) -> dict:
@@ -148,16 +154,7 @@ def read_events(path: Path) -> list[dict]:
     rows = csv_rows("\n".join(lines), path)
     if not rows or rows[0][1] != EVENT_FIELDS:
         raise AnomalyzooError(f"header must be {','.join(EVENT_FIELDS)}", path=path, line=1)
-    events = []
-    for i, (line, row) in enumerate(rows[1:], 2):
-        try:
-            events.append(_event(row, path, line))
-        except AnomalyzooError as exc:
-            if i == len(rows) and not complete:
-                _skip_cut_line(path, line, exc)
-                break
-            raise
-    return events
+    return _parsed(rows[1:], _event, path, complete)
 
 
 def _event(row: list[str], path: Path, line: int) -> dict:
