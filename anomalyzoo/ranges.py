@@ -22,6 +22,8 @@ from anomalyzoo.errors import AnomalyzooError
 
 SEED_MAX = 2 ** 32 - 1  # numpy's and Lightning's seeds are unsigned 32-bit
 MAX_IMAGE_SIZE = 4096   # a side above this is a typo: one 8192 px RGB frame batch fills a machine
+MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording
+MAX_WINDOW = 10 ** 6    # frames of history a threshold policy keeps: 11 hours at 25 fps
 RANGE_TEST = "tests/test_ranges.py::test_every_range_refuses_a_value_outside_it"
 RELATION_TEST = "tests/test_ranges.py::test_every_relation_refuses_a_value_that_breaks_it"
 
@@ -148,7 +150,7 @@ RANGES: tuple[Range, ...] = (
     Range("trainer.num_sanity_val_steps", int, -1, why="-1 = every validation batch"),
     # data (conf/data/*.yaml; data.synthetic.* is EXEMPT: its generator checks it)
     Range("data.image_size", int, 1, MAX_IMAGE_SIZE),
-    Range("data.stride", int, 1),
+    Range("data.stride", int, 1, MAX_STRIDE),
     Range("data.num_workers", int, 0),
     Range("data.calib_videos", int, 0, lists=True,
           why="N = the last N train clips; below the number of train clips (checked with them)"),
@@ -174,11 +176,11 @@ RANGES: tuple[Range, ...] = (
     Range("threshold.high_percentile", when=_BANDS, **_PERCENT),
     Range("threshold.high", when=("percentile",), **_PERCENT),
     Range("threshold.low", also=(None,), when=("percentile",), why="null = one-sided", **_PERCENT),
-    Range("threshold.window", int, 1, when=("adaptive",)),
-    Range("threshold.warmup", int, 1, when=("adaptive",)),
+    Range("threshold.window", int, 1, MAX_WINDOW, when=("adaptive",)),
+    Range("threshold.warmup", int, 1, MAX_WINDOW, when=("adaptive",)),
     Range("threshold.val_videos", int, 1, when=("f1_optimal",)),
     # stream (conf/stream/default.yaml)
-    Range("stream.stride", int, 1, also=(None,), why="null = the run's data.stride"),
+    Range("stream.stride", int, 1, MAX_STRIDE, also=(None,), why="null = the run's data.stride"),
     Range("stream.batch_size", int, 1, also=("auto",)),
     Range("stream.latency_budget_ms", float, 0.0, low_open=True, also=(None,)),
     Range("stream.queue_size", int, 1, why="0 made the realtime queue unbounded: it never dropped"),

@@ -14,6 +14,7 @@ from fractions import Fraction
 import numpy as np
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.ranges import MAX_WINDOW
 from anomalyzoo.registry import THRESHOLDS
 
 
@@ -42,6 +43,19 @@ def check_percentile(q, key: str) -> float:
 
 def _percentile(errors: np.ndarray, q: float, key: str) -> float:
     return float(np.percentile(errors, check_percentile(q, key)))
+
+
+def _stored(state: dict, key: str, *, optional: bool = False, positive: bool = False) -> float | None:
+    """One number of a stored state (metrics.json, export.json: crafted or hand-edited), so a
+    restored policy never divides by zero or scores against a NaN."""
+    value = state[key]
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or (positive and value <= 0):
+        raise AnomalyzooError(f"stored {key} must be a finite {'positive ' if positive else ''}"
+                              f"number, got {value!r}", key=f"threshold.{key}")
+    return float(value)
 
 
 class ThresholdPolicy:
@@ -139,7 +153,7 @@ class SingleThreshold(ThresholdPolicy):
 
     @classmethod
     def from_state(cls, state):
-        return SingleThreshold(value=state["high"])
+        return SingleThreshold(value=_stored(state, "high"))
 
     def _source(self):
         return "value" if self.value is not None else f"p{self.percentile:g} of calibration"
@@ -200,7 +214,10 @@ class DualThreshold(ThresholdPolicy):
 
     @classmethod
     def from_state(cls, state):
-        return DualThreshold(low=state["low"], high=state["high"])
+        low, high = _stored(state, "low"), _stored(state, "high")
+        if low > high:
+            raise AnomalyzooError(f"stored low {low:g} is above high {high:g}", key="threshold")
+        return DualThreshold(low=low, high=high)
 
 
 @THRESHOLDS.register("percentile")
@@ -236,8 +253,11 @@ class PercentileThreshold(DualThreshold):
     @classmethod
     def from_state(cls, state):
         policy = PercentileThreshold(high=state["high_percentile"], low=state["low_percentile"])
-        policy.high = state["high"]
-        policy.low = -np.inf if state["low"] is None else state["low"]
+        policy.high = _stored(state, "high")
+        low = _stored(state, "low", optional=True)
+        if low is not None and low > policy.high:
+            raise AnomalyzooError(f"stored low {low:g} is above high {policy.high:g}", key="threshold")
+        policy.low = -np.inf if low is None else low
         return policy
 
 
@@ -263,9 +283,11 @@ class AdaptiveBand(ThresholdPolicy):
 
     def __init__(self, window: int = 50, warmup: int = 10, low_percentile: float | None = 1.0,
                  high_percentile: float = 99.0):
-        for key, value, lowest in (("threshold.window", window, 1), ("threshold.warmup", warmup, 1)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
-                raise AnomalyzooError(f"must be an integer >= {lowest}, got {value!r}", key=key)
+        # bounded: the history is a deque of `window` frames (10**20 overflowed it)
+        for key, value in (("threshold.window", window), ("threshold.warmup", warmup)):
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_WINDOW:
+                raise AnomalyzooError(f"must be an integer in [1, {MAX_WINDOW}], got {value!r}",
+                                      key=key)
         if warmup > window:
             raise AnomalyzooError(f"warmup {warmup} is longer than the window {window}",
                                   key="threshold.warmup")
@@ -337,11 +359,17 @@ class AdaptiveBand(ThresholdPolicy):
 
     @classmethod
     def from_state(cls, state):
-        policy = AdaptiveBand(int(state["window"]), int(state["warmup"]),
+        # window and warmup as stored: __init__ refuses a float (int() would truncate 2.5)
+        policy = AdaptiveBand(state["window"], state["warmup"],
                               state["low_percentile"], state["high_percentile"])
-        policy.median, policy.scale = float(state["median"]), float(state["scale"])
-        policy.z_high = float(state["z_high"])
-        policy.z_low = -np.inf if state["z_low"] is None else float(state["z_low"])
+        policy.median = _stored(state, "median")
+        policy.scale = _stored(state, "scale", positive=True)  # every z-score divides by it
+        policy.z_high = _stored(state, "z_high")
+        z_low = _stored(state, "z_low", optional=True)
+        if z_low is not None and not z_low < policy.z_high:  # the band's width divides the score
+            raise AnomalyzooError(f"stored z_low {z_low:g} is not below z_high {policy.z_high:g}",
+                                  key="threshold.z_low")
+        policy.z_low = -np.inf if z_low is None else z_low
         return policy
 
 

@@ -135,3 +135,38 @@ def test_auto_on_a_version_1_export_never_builds_a_torch_path(exported, tmp_path
     assert info["cache"] == "fresh probe" and set(info["candidates"]) == set(FP32_PATHS)
     assert auto_path.auto_path(v1, **kw)[2]["cache"] == "fresh probe"  # and back
     assert auto_path.auto_path(v1, **kw)[2]["cache"] == "hit"
+
+
+def _version_1(exported):
+    """The export as a version-1 one at fp32: only ONNX Runtime runs it, quick to probe."""
+    import dataclasses
+
+    from anomalyzoo.engine.export import load_deployed
+
+    model = dataclasses.replace(load_deployed(exported), precision="32-true")
+    return dataclasses.replace(model, artifacts=dataclasses.replace(model.artifacts, onnx_only=True))
+
+
+AUTO_KW = dict(threads=1, batch_size=4, realtime=False, pace=25.0, budget_ms=40.0, queue_size=8,
+               frame_size=(64, 48))
+
+
+def test_an_unwritable_cache_is_a_warning_not_a_stop(exported, tmp_path, monkeypatch, caplog):
+    (tmp_path / "a_file").write_text("")
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "a_file" / "cache"))  # mkdir fails
+    monkeypatch.setattr(auto_path, "PROBE_S", 0.2)
+    path, _, info = auto_path.auto_path(_version_1(exported), **AUTO_KW)
+    assert path == "onnx" and info["cache"] == "fresh probe"
+    assert "cannot write the infer.path=auto cache" in caplog.text
+
+
+def test_a_cached_entry_chooses_among_this_runs_candidates_only(exported, tmp_path, monkeypatch):
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path))
+    model = _version_1(exported)
+    key = auto_path.cache_key(model.model_name, model.image_size, model.precision, "offline", 4, 1,
+                              (64, 48))
+    # an edited entry: the right paths, but a pruned path (int8) listed as the fastest
+    auto_path.write_cache(auto_path.cache_path(), key, {
+        "paths": ["onnx"], "candidates": {"onnx": timing(10, 5), "int8": timing(1000, 1)}})
+    path, _, info = auto_path.auto_path(model, **AUTO_KW)
+    assert info["cache"] == "hit" and path == "onnx" and list(info["candidates"]) == ["onnx"]

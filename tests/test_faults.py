@@ -679,3 +679,30 @@ def test_nan_in_metrics_json_is_one_line(run_copy):
     with pytest.raises(AnomalyzooError, match="NaN is not a JSON value") as err:
         snapshot_of(run_copy)
     assert err.value.path == str(run_copy / "metrics.json")
+
+
+def test_a_refused_dashboard_leaves_no_stream_files(trained_run, tmp_path, monkeypatch):
+    def refused(cfg, out):
+        raise AnomalyzooError("the dashboard needs `pip install anomalyzoo[dashboard]`",
+                              key="stream.dashboard")
+
+    monkeypatch.setattr(engine_stream, "_observer", refused)
+    out = tmp_path / "stream"
+    with pytest.raises(AnomalyzooError, match="dashboard"):
+        run(stream_cfg(trained_run, write_noise_video(tmp_path / "clip.mp4", 8), out))
+    assert sorted(p.name for p in out.iterdir()) == [".anomalyzoo.lock"]
+
+
+def test_ctrl_c_after_the_last_frame_still_writes_the_summary(trained_run, tmp_path, monkeypatch):
+    summary = engine_stream._summary
+
+    def interrupted_summary(*args):
+        signal.raise_signal(signal.SIGINT)  # Ctrl-C once the scoring loop has ended
+        return summary(*args)
+
+    monkeypatch.setattr(engine_stream, "_summary", interrupted_summary)
+    out = tmp_path / "stream"
+    result = run(stream_cfg(trained_run, write_noise_video(tmp_path / "clip.mp4", 8), out))
+    assert json.loads((out / "stream_summary.json").read_text()) == result
+    assert result["stopped_by"] == "end"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -27,9 +27,10 @@ from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.data.sources.folder import IMAGE_EXTENSIONS
 from anomalyzoo.engine.errors_store import ErrorStore
 from anomalyzoo.engine.evaluate import evaluate
-from anomalyzoo.engine.export import read_export_meta
+from anomalyzoo.engine.export import check_threshold, read_export_meta
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.stream.events import CLOSED_BY, EVENT_FIELDS
+from anomalyzoo.thresholds import policy_from_state
 from conftest import compose_cfg
 from data_fixtures import data_cfg
 
@@ -253,6 +254,39 @@ def test_fuzz_export_json(exported, data):
         meta = consume(read_export_meta, Path(tmp))
     if not isinstance(meta, AnomalyzooError):
         assert isinstance(meta, dict) and isinstance(meta.get("files"), dict)
+        # a threshold that passed the reader scores frames as the stream feeds them
+        score_frames(meta["threshold"])
+
+
+def score_frames(state: dict) -> None:
+    """A stored policy that loaded scores frames as the stream feeds them, without a crash."""
+    score = policy_from_state(state).scorer()
+    for error in (0.0, 0.05, 1e3, 0.01, 0.0):
+        assert not math.isnan(score(error))
+
+
+STATE_VALUES = st.one_of(st.sampled_from([0.0, -0.0, -1.0, 0.5, 2.5, 1e20, 10 ** 20, 10 ** 6 + 1, 1, 3,
+                                          50, 99.0, None, True, "3", float("nan"), float("inf")]),
+                         st.floats(-1e6, 1e6), st.integers(-5, 100))
+POLICY_STATES = {  # a valid stored state of each policy, as its state() writes it
+    "single": {"high": 0.2}, "dual": {"low": 0.01, "high": 0.2}, "f1_optimal": {"high": 0.2},
+    "percentile": {"high": 0.2, "low": 0.01, "high_percentile": 99.0, "low_percentile": 1.0},
+    "adaptive": {"median": 0.1, "scale": 0.02, "z_low": -3.0, "z_high": 3.0, "window": 50,
+                 "warmup": 10, "low_percentile": 1.0, "high_percentile": 99.0}}
+
+
+@FUZZ
+@given(name=st.sampled_from(sorted(POLICY_STATES)), data=st.data())
+def test_fuzz_stored_threshold_states(name, data):
+    """metrics.json's and export.json's ``threshold`` with one to three numbers changed: refused
+    at load in one line, or it scores (a zero scale divided by zero, a window of 1e20
+    overflowed the history, both at the stream's first frame)."""
+    state = {"name": name, **POLICY_STATES[name]}
+    for key in data.draw(st.lists(st.sampled_from(sorted(state.keys() - {"name"})), min_size=1,
+                                  max_size=3)):
+        state[key] = data.draw(STATE_VALUES)
+    if not isinstance(consume(check_threshold, state, Path("metrics.json")), AnomalyzooError):
+        score_frames(state)
 
 
 @lru_cache(maxsize=1)

@@ -396,6 +396,9 @@ def _valid_arrays() -> dict:
     (lambda a: a.update({"test/labels": a["test/labels"].astype(float)}), "'test/labels' has dtype"),
     (lambda a: a.update({"test/labels": a["test/labels"] * 2}), "labels other than 0 and 1"),
     (lambda a: [a.pop(k) for k in list(a) if k == "calib/rmse"], "split 'calib' holds no errors"),
+    # a percentile of no calibration frames was an IndexError in evaluate
+    (lambda a: a.update({k: v[:0] for k, v in a.items() if k.startswith("calib/")}),
+     "split 'calib' has no frames"),
 ])
 def test_a_damaged_errors_npz_is_one_line_naming_the_array(tmp_path, damage, named):
     arrays = _valid_arrays()

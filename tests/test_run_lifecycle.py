@@ -146,3 +146,13 @@ def test_an_unknown_trainer_setting_is_one_line(tiny_overrides):
     # Lightning's Trainer has no ckpt_path argument: a TypeError traceback before
     with pytest.raises(AnomalyzooError, match="key 'trainer': not a Trainer setting.*ckpt_path"):
         run(compose_cfg([*tiny_overrides, "++trainer.ckpt_path=last.ckpt"]))
+
+
+def test_ctrl_c_before_config_yaml_says_to_rerun_not_to_resume(tmp_path):
+    """A fit stopped in its data checks (decoding, caching) wrote no config.yaml, so
+    resume=true would find no run: the line says to run the same command again."""
+    from anomalyzoo.engine.tasks import _interrupted
+
+    assert "rerun the same command" in str(_interrupted(tmp_path))
+    (tmp_path / "config.yaml").write_text("task: fit\n")
+    assert f"resume=true run_dir={tmp_path.resolve()}" in str(_interrupted(tmp_path))

@@ -283,7 +283,7 @@ def test_a_resumed_run_ends_where_an_uninterrupted_run_ends(resumed, which):
     rng_a, rng_b = last_a["callbacks"]["RngState"], last_b["callbacks"]["RngState"]
     assert torch.equal(rng_a["torch"], rng_b["torch"])
     assert rng_a["numpy"] == rng_b["numpy"] and rng_a["python"] == rng_b["python"]
-    best_a, best_b = (_checkpoint_state(c, "RunCheckpoint{'monitor': 'train/rmse'")
+    best_a, best_b = (_checkpoint_state(c, "ModelCheckpoint{'monitor': 'train/rmse'")
                       for c in (last_a, last_b))
     assert float(best_b["best_model_score"]) == pytest.approx(float(best_a["best_model_score"]),
                                                               abs=1e-6)
@@ -322,7 +322,7 @@ def test_last_ckpt_is_the_last_epoch_and_a_moved_run_keeps_its_best(tiny_saras, 
     last = load_checkpoint(moved / "checkpoints" / "last.ckpt")
     assert last["epoch"] == 2  # max_epochs - 1
     assert load_checkpoint(moved / "checkpoints" / "best.ckpt")["epoch"] == 0  # not the worse epoch 2
-    state = _checkpoint_state(last, "RunCheckpoint{'monitor': 'epoch'")
+    state = _checkpoint_state(last, "ModelCheckpoint{'monitor': 'epoch'")
     assert (state["dirpath"], state["best_model_path"]) == (
         str(moved.resolve() / "checkpoints"), str(moved.resolve() / "checkpoints" / "best.ckpt"))
     assert float(state["best_model_score"]) == 0.0
@@ -353,3 +353,66 @@ def test_the_shuffle_is_a_function_of_the_seed_and_the_epoch():
     assert order(0, 3) == order(0, 3) and sorted(order(0, 3)) == data
     assert order(0, 3) != order(0, 4)
     assert order(0, 1) != order(1, 0)
+
+
+# -- review of the ownership change ---------------------------------------------------------
+
+@pytest.mark.parametrize("variable", ["RANK", "LOCAL_RANK", "NODE_RANK", "SLURM_PROCID"])
+def test_a_rank_other_than_0_leaves_the_claim_to_rank_0(tmp_path, monkeypatch, variable):
+    """`ddp` without spawn and SLURM tasks run the whole command per rank: rank 0 holds the
+    lock and has written config.yaml, and must not turn its own ranks away."""
+    for name in ("RANK", "LOCAL_RANK", "NODE_RANK", "SLURM_PROCID"):
+        monkeypatch.delenv(name, raising=False)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "config.yaml").write_text("task: fit\n")
+    held = os.open(run_dir / LOCK, os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # rank 0's claim
+        monkeypatch.setenv(variable, "0")
+        with pytest.raises(RunDirRefused):
+            _claim({"path": run_dir, "task": "fit"})
+        monkeypatch.setenv(variable, "1")
+        before = snapshot(run_dir)
+        assert _claim({"path": run_dir, "task": "fit"}) == run_dir
+        assert snapshot(run_dir) == before
+    finally:
+        os.close(held)
+
+
+def test_a_full_disk_under_the_lock_note_is_one_line(tmp_path, monkeypatch):
+    def full(fd, length):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "ftruncate", full)
+    with pytest.raises(AnomalyzooError, match=r"key 'run_dir': cannot write \(No space left"):
+        _claim({"path": tmp_path / "run", "task": "fit"})
+
+
+def test_a_checkpoint_saved_under_model_checkpoint_s_key_keeps_its_best_score(tmp_path):
+    """Runs from before RunCheckpoint saved its state under ModelCheckpoint's key; Lightning
+    matches a callback's state by key, so another key dropped the best score on resume."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.trainer import call
+
+    from anomalyzoo.engine.checkpointing import RunCheckpoint
+
+    args = dict(dirpath=str(tmp_path), filename="best", monitor="train/rmse", mode="min",
+                save_top_k=1)
+    legacy = ModelCheckpoint(**args)
+    legacy.best_model_score = torch.tensor(0.25)
+    legacy.best_model_path = str(tmp_path / "best.ckpt")
+    restored = RunCheckpoint(**args, enable_version_counter=False)
+    call._call_callbacks_load_state_dict(
+        type("Trainer", (), {"callbacks": [restored]})(),
+        {"callbacks": {legacy.state_key: legacy.state_dict()}})
+    assert restored.best_model_score is not None and float(restored.best_model_score) == 0.25
+    assert restored.best_model_path == str(tmp_path / "best.ckpt")
+
+
+def test_an_export_without_the_onnx_package_writes_nothing(trained_run, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "onnx", None)  # `import onnx` raises ImportError
+    out = tmp_path / "export"
+    with pytest.raises(AnomalyzooError, match=r"anomalyzoo\[export\]"):
+        run(compose_cfg(["task=export", f"from_run={trained_run}", f"run_dir={out}"]))
+    assert sorted(p.name for p in out.iterdir()) == [LOCK]

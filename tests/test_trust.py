@@ -266,6 +266,10 @@ def test_the_generator_hands_off_json_in_a_private_directory(tmp_path, monkeypat
         assert mode == 0o700 and not private.is_relative_to(tmp_path) and not private.exists()
 
 
+ADAPTIVE = {"name": "adaptive", "median": 0.1, "scale": 0.02, "z_low": None, "z_high": 3.0,
+            "window": 50, "warmup": 10, "low_percentile": None, "high_percentile": 99.0}
+
+
 def _rewrite_meta(export_dir: Path, edit) -> None:
     meta_path = export_dir / "export.json"
     meta = json.loads(meta_path.read_text())
@@ -321,6 +325,19 @@ def test_export_json_is_validated(exported, tmp_path, edit, message):
     (lambda m: m.update(score={"name": "patch_max", "patch": 0}), "key 'score.patch': got 0"),
     (lambda m: m["threshold"].update(high_percentile=float("inf")),
      "export.json: .*1e999 is out of the finite float range"),
+    # build_score resolved the score config: HOME leaked into kwargs, ${nope} was a traceback
+    (lambda m: m.update(score={"name": "rmse", "x": "${oc.env:HOME}"}),
+     "key 'score.x': holds an interpolation"),
+    (lambda m: m.update(score={"name": "rmse", "x": "${nope}"}), "key 'score.x': holds an interpolation"),
+    (lambda m: m["threshold"].update(fitted_from="${oc.env:HOME}"),
+     "key 'threshold.fitted_from': holds an interpolation"),
+    # each policy checks its own numbers at load: these crashed the stream at its first frame
+    (lambda m: m.update(threshold=dict(ADAPTIVE, scale=0.0)),
+     "key 'threshold.scale': stored scale must be a finite positive number, got 0.0"),
+    (lambda m: m.update(threshold=dict(ADAPTIVE, window=1e20)),
+     r"key 'threshold.window': must be an integer in \[1, 1000000\], got 1e\+20"),
+    (lambda m: m.update(threshold=dict(ADAPTIVE, z_low=3.0)), "key 'threshold.z_low': stored z_low 3"),
+    (lambda m: m.update(threshold={"name": "single", "high": None}), "key 'threshold.high': stored high"),
 ])
 def test_export_json_numbers_are_in_range(exported, tmp_path, edit, message):
     from anomalyzoo.engine.export import load_deployed
@@ -395,3 +412,59 @@ def test_every_consumer_loads_the_checkpoint_metrics_json_names(shared_run):
     metrics["params"]["best_checkpoint"] = "../../elsewhere.ckpt"
     (shared_run / "metrics.json").write_text(json.dumps(metrics))
     assert [p.name for p in run_dir.checkpoints()] == ["best.ckpt", "last.ckpt"]
+
+
+def test_lightning_s_resume_load_refuses_a_pickle_even_when_torch_is_told_to_unpickle(
+        tmp_path, monkeypatch):
+    """trainer.fit(ckpt_path=last) loads through the checkpoint plugin with weights_only=None,
+    which TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD=1 would make a full unpickle."""
+    from anomalyzoo.engine.checkpointing import AtomicCheckpointIO
+
+    marker = tmp_path / "pwned"
+    craft(tmp_path / "last.ckpt", marker)
+    monkeypatch.setenv("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
+    with pytest.raises(AnomalyzooError, match="refused to load, it may be crafted"):
+        AtomicCheckpointIO().load_checkpoint(tmp_path / "last.ckpt", weights_only=None)
+    assert not marker.exists()
+
+
+def test_re_evaluations_naming_each_other_are_one_line_not_a_recursion(trained_run, tmp_path):
+    saved = yaml.safe_load((trained_run / "config.yaml").read_text())
+    a, b = tmp_path / "a", tmp_path / "b"
+    for here, there in ((a, b), (b, a), (tmp_path / "self", tmp_path / "self")):
+        here.mkdir(exist_ok=True)
+        (here / "config.yaml").write_text(yaml.safe_dump({**saved, "task": "test",
+                                                          "from_run": str(there)}))
+    for here in (a, tmp_path / "self"):
+        with pytest.raises(AnomalyzooError, match="errors.npz"):
+            RunDir(here).errors()
+
+
+def _moved(trained_run, tmp_path, **data) -> Path:
+    """A copy of the trained run whose config.yaml names other ``data`` paths."""
+    moved = Path(shutil.copytree(trained_run, tmp_path / "moved"))
+    saved = yaml.safe_load((moved / "config.yaml").read_text())
+    saved["data"].update({k: str(v) for k, v in data.items()})
+    (moved / "config.yaml").write_text(yaml.safe_dump(saved))
+    return moved
+
+
+def test_a_failed_re_evaluation_leaves_no_run_so_the_corrected_retry_goes_ahead(trained_run,
+                                                                                 tmp_path):
+    moved = _moved(trained_run, tmp_path, root=tmp_path / "gone")
+    out = tmp_path / "out"
+    with pytest.raises(AnomalyzooError, match="gone"):  # patch_max is not stored: re-scored
+        run(compose_cfg(["task=test", f"from_run={moved}", f"run_dir={out}", "score=patch_max",
+                         "score.patch=4"]))
+    assert sorted(p.name for p in out.iterdir()) == [".anomalyzoo.lock"]
+    metrics = run(compose_cfg(["task=test", f"from_run={moved}", f"run_dir={out}"]))
+    assert "auroc" in metrics and (out / "config.yaml").is_file()
+
+
+def test_re_scoring_a_shared_run_caches_frames_where_the_command_says(trained_run, tiny_saras,
+                                                                       tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    moved = _moved(trained_run, tmp_path, cache_dir=elsewhere)
+    run(compose_cfg(["task=test", f"from_run={moved}", f"run_dir={tmp_path / 'out'}",
+                     "score=patch_max", "score.patch=4", f"data.cache_dir={tmp_path / 'mine'}"]))
+    assert not elsewhere.exists() and (tmp_path / "mine").is_dir()

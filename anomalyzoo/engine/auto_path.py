@@ -163,7 +163,9 @@ def read_cache(path: Path) -> dict:
 def write_cache(path: Path, key: str, entry: dict) -> None:
     try:
         write_json(path, {**read_cache(path), key: entry})
-    except OSError as exc:  # a read-only home: the choice is still made, only not kept
+    # a read-only home: the choice is still made, only not kept (atomic writes raise the
+    # project's error for an OSError, naming the file)
+    except (OSError, AnomalyzooError) as exc:
         log.warning("cannot write the infer.path=auto cache %s (%s)", path, exc)
 
 
@@ -261,7 +263,9 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
         cached.get("paths") == paths and \
         all(isinstance(m, dict) and rank in m and "p90_ms" in m for m in cached["candidates"].values())
     if hit:
-        measured = cached["candidates"]
+        # only this run's candidates: an edited entry could list a pruned path (int8, another
+        # precision), which would then be chosen
+        measured = {p: m for p, m in cached["candidates"].items() if p in paths}
     else:
         measured = {}
         for path in paths:

@@ -29,12 +29,14 @@ from lightning.fabric.plugins import TorchCheckpointIO
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
 from anomalyzoo.atomic import atomic_write_bytes
+from anomalyzoo.engine.rundir import load_checkpoint
 from anomalyzoo.runs.layout import BEST, LAST
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
     """``Trainer(plugins=[AtomicCheckpointIO()])``: a checkpoint lands whole, or the earlier
-    checkpoint of that name stays as it was; loading is Lightning's own.
+    checkpoint of that name stays as it was; one is loaded as every checkpoint here is, with
+    ``weights_only=True`` (rundir.load_checkpoint).
 
     Lightning's TorchCheckpointIO stages a checkpoint in the system temp directory and then
     moves it into place: across filesystems that move is a copy, so a full disk left a cut-off
@@ -52,9 +54,22 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         torch.save(checkpoint, buf)
         atomic_write_bytes(Path(path), buf.getvalue())
 
+    def load_checkpoint(self, path, map_location: Any = None, weights_only: bool | None = None
+                        ) -> dict[str, Any]:
+        # Lightning's resume passes weights_only=None, which TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD=1
+        # turns into a full unpickle of a file a shared run directory holds; on the CPU, as
+        # Lightning's default map_location leaves it
+        return load_checkpoint(Path(path))
+
 
 class RunCheckpoint(ModelCheckpoint):
     """A ModelCheckpoint whose saved paths follow its run directory when it is moved or copied."""
+
+    @property
+    def state_key(self) -> str:
+        # ModelCheckpoint's own key (its class name, not this one's): runs saved before
+        # RunCheckpoint keep their best score on resume, as Lightning matches callbacks by key
+        return "ModelCheckpoint" + super().state_key.removeprefix(type(self).__qualname__)
 
     def load_state_dict(self, state_dict: dict) -> None:
         old = state_dict.get("dirpath")

@@ -132,3 +132,6 @@ def check_arrays(arrays: dict[str, np.ndarray], path: Path) -> None:
                 bad = int(np.flatnonzero(~np.isfinite(a))[0])
                 raise AnomalyzooError(f"array '{key}' holds a non-finite error ({a[bad]}) at "
                                       f"row {bad}", path=path)
+        if split == "calib" and n == 0:  # the threshold is fitted on them: a percentile of nothing
+            raise AnomalyzooError("split 'calib' has no frames; the threshold is fitted on them",
+                                  path=path)

@@ -46,7 +46,7 @@ from anomalyzoo.engine.rundir import RunDir, interpolations, load_checkpoint, re
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.fileio import optional_file
 from anomalyzoo.models.protocols import Reconstructor
-from anomalyzoo.ranges import MAX_IMAGE_SIZE, Range, check_ranges
+from anomalyzoo.ranges import MAX_IMAGE_SIZE, MAX_STRIDE, Range, check_ranges
 from anomalyzoo.registry import MODELS, TASKS, load_all
 from anomalyzoo.report.files import read_json_object, write_json
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
@@ -59,7 +59,6 @@ WEIGHTS = "weights.pt"
 FORMAT_VERSION = 2
 ONNX_ONLY_VERSION = 1  # before weights.pt: streams on the ONNX paths only
 CALIB_FRAMES_FOR_INT8 = 256  # enough for stable activation ranges, quick to calibrate
-MAX_STRIDE = 10 ** 6  # native frames: 11 hours at 25 fps, longer than any recording
 
 # The ranges of export.json's own numbers, beside the config's (anomalyzoo/ranges.py, which
 # read_export_meta also applies to the stored model and score configs). A crafted size must
@@ -149,7 +148,8 @@ def load_run(run: Path) -> DeployedModel:
 
 
 def check_threshold(state, path: Path) -> dict:
-    """A stored threshold policy: a mapping with a name, finite bounds, low <= high."""
+    """A stored threshold policy: a mapping with a name, finite bounds, low <= high, that its
+    policy restores (each policy's ``from_state`` checks its own numbers: scale, window ...)."""
     if not isinstance(state, dict) or not isinstance(state.get("name"), str):
         raise AnomalyzooError("no fitted threshold policy (a mapping with a 'name')", path=path,
                               key="threshold")
@@ -169,6 +169,10 @@ def check_threshold(state, path: Path) -> dict:
         if isinstance(v, float) and not math.isfinite(v):
             raise AnomalyzooError(f"threshold {k} must be a finite number, got {v!r}", path=path,
                                   key=f"threshold.{k}")
+    try:  # at load, not at the first frame: scale 0 divided by zero mid-stream
+        policy_from_state(state)
+    except AnomalyzooError as exc:
+        raise AnomalyzooError(exc.message, path=path, key=exc.key) from None
     return state
 
 
@@ -215,6 +219,15 @@ def _in_ranges(tree: dict, meta_path: Path, ranges: tuple[Range, ...] | None = N
         raise AnomalyzooError(exc.message, path=meta_path, key=exc.key) from None
 
 
+def _refuse_interpolations(tree: dict, key: str, meta_path: Path) -> None:
+    """An export's configs were resolved when exported: an interpolation is crafted, and
+    resolving it would read the environment (oc.env) into the values and their errors."""
+    interpolated = next(interpolations(tree, key), None)
+    if interpolated is not None:
+        raise AnomalyzooError("holds an interpolation ('${'); an export's config is resolved",
+                              path=meta_path, key=interpolated)
+
+
 def _check_model_config(meta: dict, meta_path: Path) -> None:
     """Version 2's ``model``: the training run's resolved model group, naming a registered model
     whose input size is the preprocessing size, every number in its config range."""
@@ -223,12 +236,7 @@ def _check_model_config(meta: dict, meta_path: Path) -> None:
     if not isinstance(name, str) or name not in MODELS:
         raise AnomalyzooError(f"unknown model {name!r}; available: {', '.join(MODELS.list())}",
                               path=meta_path, key="model.name")
-    # the config was resolved when exported: an interpolation is crafted, and resolving it
-    # would read the environment (oc.env) into the network's arguments and their errors
-    interpolated = next(interpolations(model, "model"), None)
-    if interpolated is not None:
-        raise AnomalyzooError("holds an interpolation ('${'); an export's config is resolved",
-                              path=meta_path, key=interpolated)
+    _refuse_interpolations(model, "model", meta_path)
     size = meta["preprocessing"]["image_size"]
     if model.get("input_size") != size:
         raise AnomalyzooError(f"model.input_size {model.get('input_size')!r} is not "
@@ -251,6 +259,9 @@ def read_export_meta(export_dir: Path) -> dict:
     score = _meta_field(meta, meta_path, "score", dict)
     if not isinstance(score.get("name"), str):
         raise AnomalyzooError("score must name a registered score", path=meta_path, key="score.name")
+    _refuse_interpolations(score, "score", meta_path)  # build_score resolves its config
+    if isinstance(meta.get("threshold"), dict):
+        _refuse_interpolations(meta["threshold"], "threshold", meta_path)
     if version == ONNX_ONLY_VERSION:
         _meta_field(meta, meta_path, "model", str)
         _in_ranges({"score": score}, meta_path)
@@ -397,16 +408,21 @@ def export(cfg: DictConfig) -> dict:
     out = claim_run_dir(cfg.run_dir, "export")  # never into another run's or export's directory
     net, size = model.artifacts.net, model.image_size
     files = {"onnx": "model.onnx", "weights": WEIGHTS}
+    # ONNX first: without the onnx package it refuses before writing, so a retry once it is
+    # installed finds run_dir holding no export
+    export_onnx(net, size, out / files["onnx"])
     # checkpoint-shaped, so that one loader (rundir.load_checkpoint, weights_only) reads both;
     # into memory first, as engine/checkpointing.AtomicCheckpointIO: to a file, torch.save
     # hides a full disk
     buf = io.BytesIO()
     torch.save({"state_dict": net.state_dict()}, buf)
     atomic_write_bytes(out / files["weights"], buf.getvalue())
-    export_onnx(net, size, out / files["onnx"])
     if cfg.export.int8:
         files["onnx_int8"] = "model_int8.onnx"
-        quantize_int8(out / files["onnx"], calibration_frames(model.calib_source), out / files["onnx_int8"])
+        # frames are cached where this command caches them, never where the run's file says
+        calib_source = model.calib_source.copy()
+        calib_source.cache_dir = cfg.data.cache_dir
+        quantize_int8(out / files["onnx"], calibration_frames(calib_source), out / files["onnx_int8"])
     meta = {
         "format_version": FORMAT_VERSION,
         "model": model.model_config,  # what rebuilds the network that weights.pt fits

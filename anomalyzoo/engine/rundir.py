@@ -5,7 +5,7 @@ treated as untrusted: checkpoints load with ``torch.load(weights_only=True)``
 (a crafted pickle is refused, never executed), and every unreadable file is one
 line naming it. Layout::
 
-    config.yaml          the resolved config (written first)
+    config.yaml          the resolved config (written once the task's checks passed)
     metrics.json         metrics, the fitted threshold, params (best_checkpoint)
     errors.npz           every per-frame error of calib and test (training runs only)
     checkpoints/         best.ckpt, last.ckpt of the last epoch (training runs only)
@@ -153,11 +153,12 @@ class RunDir:
     def errors(self) -> ErrorStore:
         """This run's errors.npz; a ``task=test`` directory that recomputed nothing keeps none,
         and reads those of the run it re-evaluated."""
+        source = self
         if optional_file(self.path / ERRORS, ERRORS) is None:
-            trained = self.trained_from()
-            if trained is not self:
-                return trained.errors()
-        return ErrorStore.load(self.path)
+            # one hop, never the source's own from_run: a run naming itself, or two naming each
+            # other, would recurse forever
+            source = self.trained_from()
+        return ErrorStore.load(source.path)
 
     def save_errors(self, store: ErrorStore) -> Path:
         return store.save(self.path)

@@ -85,6 +85,11 @@ class _CtrlC:
         if not self.deferring:
             raise KeyboardInterrupt
 
+    def hold(self) -> None:
+        """Ctrl-C changes nothing from here on: the scoring loop has ended, and closing the
+        files and writing the summary is what a stop would do anyway."""
+        self.deferring = True
+
     @contextmanager
     def batch(self):
         """A batch that Ctrl-C does not cut in two."""
@@ -275,9 +280,10 @@ def stream(cfg: DictConfig) -> dict:
     out = claim_run_dir(cfg.run_dir, "stream")
     path_name, predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
 
+    # the dashboard (its extra, its port) before the first file: a refused one leaves no run
+    observer = _observer(cfg, out)
     writer = StreamWriter(out)
     console = ConsoleLine(bool(sc.console))
-    observer = _observer(cfg, out)
     log.info("streaming %s (%s, stride %d) with %s from %s via infer.path=%s",
              reader.name, mode, stride, model.model_name, model.origin, path_name)
     observer.started({"source": reader.name, "mode": mode, "infer_path": path_name,
@@ -297,6 +303,7 @@ def stream(cfg: DictConfig) -> dict:
             stopped_by = "interrupt"
             log.warning("stream interrupted (Ctrl-C) after %d frames", tally.scored)
         finally:  # Ctrl-C, a broken source or a crash: the frames and events so far stay whole
+            ctrl_c.hold()  # until the summary is written
             reader.stop()
             last = detector.finish(INTERRUPTED if stopped_by == "interrupt" else END_OF_STREAM)
             if last is not None:

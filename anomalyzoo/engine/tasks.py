@@ -21,7 +21,7 @@ from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.engine.errors_store import ErrorStore, score_key
 from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.inference import compute_errors
-from anomalyzoo.engine.rundir import BEST, LAST, RunDir, load_checkpoint, require_from_run
+from anomalyzoo.engine.rundir import BEST, CONFIG, LAST, RunDir, load_checkpoint, require_from_run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.fileio import optional_file
 from anomalyzoo.ranges import check_ranges
@@ -92,6 +92,9 @@ def _resume_checkpoint(cfg: DictConfig) -> Path | None:
 
 def _interrupted(out: Path, trainer: L.Trainer | None = None) -> KeyboardInterrupt:
     """Ctrl-C of a fit, as the one line the CLI prints (with exit code 130)."""
+    if not (out / CONFIG).exists():  # stopped in its data checks: there is no run to resume
+        return KeyboardInterrupt("fit stopped before its run began (no config.yaml yet); "
+                                 "rerun the same command to start it")
     where = f" in epoch {trainer.current_epoch}" if trainer is not None else ""
     return KeyboardInterrupt(f"fit stopped{where}, before its metrics were written; continue it "
                              f"with resume=true run_dir={out.resolve()}")
@@ -209,12 +212,18 @@ def test(cfg: DictConfig) -> dict:
         eval_cfg[group] = evaluation_group(group, cfg, run_cfg, named)
         cfg[group] = eval_cfg[group]  # the saved config.yaml says what was evaluated (stream/export read it)
     eval_cfg.stream, eval_cfg.bootstrap = cfg.stream, cfg.bootstrap
+    # frames are cached where this command caches them, never where a shared run's file says
+    eval_cfg.data.cache_dir = cfg.data.cache_dir
     key = score_key(eval_cfg.score)
     claim_run_dir(cfg.run_dir, "test")  # the first write: never into another run's directory
-    out = RunDir.create(cfg)
-    if not store.has("test", key):
-        # the new errors go into this directory: the source run is never written to
+    rescored = not store.has("test", key)
+    if rescored:
         store = _rescore(eval_cfg, source, store)
+    build_threshold(eval_cfg.threshold).check_calibration(len(store.errors("calib", key)))
+    # config.yaml only now: a re-evaluation refused for its data or threshold leaves no run
+    # behind, so the corrected command can be retried into the same run_dir
+    out = RunDir.create(cfg)
+    if rescored:  # the new errors go into this directory: the source run is never written to
         out.save_errors(store)
     previous = {}
     if source.has_metrics():

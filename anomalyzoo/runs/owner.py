@@ -29,7 +29,7 @@ import yaml
 from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import optional_file
+from anomalyzoo.fileio import optional_file, writing
 from anomalyzoo.runs.layout import CONFIG, LOCK, RUN_ENTRIES
 
 
@@ -73,6 +73,10 @@ def claim_run_dir(path: str | Path, task: str, *, resuming: DictConfig | None = 
     if held is None:
         raise RuntimeError(f"task={task}: claim_run_dir outside an @owns_run_dir task")
     path = Path(path)
+    if not_rank_zero():
+        # `ddp` and SLURM with tasks_per_node > 1 run the whole command once per rank: rank 0
+        # claimed the directory, and would refuse this rank's claim as another process's
+        return path
     if path.exists() and not path.is_dir():
         raise RunDirRefused("run_dir is not a directory", path=path, key="run_dir")
     fd = _hold(path / LOCK, create=False)  # None: no lock file yet
@@ -86,8 +90,9 @@ def claim_run_dir(path: str | Path, task: str, *, resuming: DictConfig | None = 
                                       key="run_dir") from None
             fd = _hold(path / LOCK, create=True)
             _check_owner(path, task, resuming)  # a run that ended between the check and the lock
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} task={task}\n".encode(), 0)  # names us to a refused process
+        with writing(path / LOCK, key="run_dir"):  # a full disk or quota: one line
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"pid {os.getpid()} task={task}\n".encode(), 0)  # names us to a refused process
     except BaseException:
         if fd is not None:
             os.close(fd)
@@ -95,6 +100,20 @@ def claim_run_dir(path: str | Path, task: str, *, resuming: DictConfig | None = 
     held.callback(os.close, fd)  # closing the descriptor releases the flock
     _claimed.add(path.resolve())
     return path
+
+
+# What launchers set in each rank's environment: torchrun (RANK), Lightning's `ddp` for the
+# processes it starts (LOCAL_RANK, NODE_RANK), SLURM for each task (SLURM_PROCID)
+_RANK_VARIABLES = ("RANK", "LOCAL_RANK", "NODE_RANK", "SLURM_PROCID")
+
+
+def not_rank_zero() -> bool:
+    """Whether this process is a rank other than 0 of a multi-process run."""
+    for name in _RANK_VARIABLES:
+        value = os.environ.get(name, "")
+        if value.isdigit() and int(value) > 0:
+            return True
+    return False
 
 
 def may_record_failure(path: str | Path) -> bool:
