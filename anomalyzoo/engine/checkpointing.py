@@ -29,14 +29,14 @@ from lightning.fabric.plugins import TorchCheckpointIO
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
 from anomalyzoo.atomic import atomic_write_bytes
-from anomalyzoo.engine.rundir import load_checkpoint
+from anomalyzoo.engine.rundir import load_weights_only
 from anomalyzoo.runs.layout import BEST, LAST
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
     """``Trainer(plugins=[AtomicCheckpointIO()])``: a checkpoint lands whole, or the earlier
     checkpoint of that name stays as it was; one is loaded as every checkpoint here is, with
-    ``weights_only=True`` (rundir.load_checkpoint).
+    ``weights_only=True`` (rundir.load_weights_only).
 
     Lightning's TorchCheckpointIO stages a checkpoint in the system temp directory and then
     moves it into place: across filesystems that move is a copy, so a full disk left a cut-off
@@ -58,8 +58,9 @@ class AtomicCheckpointIO(TorchCheckpointIO):
                         ) -> dict[str, Any]:
         # Lightning's resume passes weights_only=None, which TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD=1
         # turns into a full unpickle of a file a shared run directory holds; on the CPU, as
-        # Lightning's default map_location leaves it
-        return load_checkpoint(Path(path))
+        # Lightning's default map_location leaves it. Not only checkpoints: the spawn launcher
+        # hands rank 0's bare weights back through here too
+        return load_weights_only(Path(path))
 
 
 class RunCheckpoint(ModelCheckpoint):

@@ -62,8 +62,17 @@ class RefusedCheckpoint(AnomalyzooError):
 
 def load_checkpoint(path: Path) -> dict:
     """A Lightning checkpoint's dict, loaded without executing anything it contains."""
+    ckpt = load_weights_only(path)
+    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("state_dict"), dict):
+        raise AnomalyzooError("not a Lightning checkpoint (no state_dict)", path=path)
+    return ckpt
+
+
+def load_weights_only(path: Path):
+    """What ``path`` holds (a checkpoint, or the bare weights Lightning's spawn launcher hands
+    back), on the CPU, loaded with ``weights_only=True``; refused or unreadable: one line."""
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         # weights_only refuses any pickle that would call code (os.system, eval, ...); name what
         # it wanted to call, not torch's advice to retry with weights_only=False
@@ -74,9 +83,6 @@ def load_checkpoint(path: Path) -> dict:
         raise AnomalyzooError(f"cannot read the checkpoint (truncated or corrupt?): "
                               f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
                               path=path) from None
-    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("state_dict"), dict):
-        raise AnomalyzooError("not a Lightning checkpoint (no state_dict)", path=path)
-    return ckpt
 
 
 class RunDir:
