@@ -416,16 +416,21 @@ SCORE_LINES = often(st.tuples(st.integers(0, 6), CELLS).map(
     st.lists(CELLS, max_size=9).map(",".join), times=4)
 
 
-@FUZZ_FILES
-@given(scores=lines_file([SCORE_HEADER], SCORE_LINES))
-def test_fuzz_scores_csv(trained_run, scores):
+def replayed_with(trained_run: Path, name: str, data: bytes):
+    """The replay snapshot of a copy of the run's page files with ``name`` replaced by ``data``."""
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
         run_dir.mkdir()
-        for name in ("config.yaml", "metrics.json"):
-            shutil.copy(trained_run / name, run_dir / name)
-        (run_dir / "scores.csv").write_bytes(scores)
-        snap = consume(snapshot_of, run_dir)
+        for other in ("config.yaml", "metrics.json", "scores.csv"):
+            shutil.copy(trained_run / other, run_dir / other)
+        (run_dir / name).write_bytes(data)
+        return consume(snapshot_of, run_dir)
+
+
+@FUZZ_FILES
+@given(scores=lines_file([SCORE_HEADER], SCORE_LINES))
+def test_fuzz_scores_csv(trained_run, scores):
+    snap = replayed_with(trained_run, "scores.csv", scores)
     if not isinstance(snap, AnomalyzooError):
         served(snap)
         for video in snap["videos"].values():
@@ -454,12 +459,6 @@ def test_fuzz_replayed_metrics_json(trained_run, data):
     template = json.loads((trained_run / "metrics.json").read_text())
     metrics = data.draw(json_documents({k: template[k] for k in (
         "auroc", "aupr", "precision", "recall", "f1", "frames", "score", "threshold", "per_type")}))
-    with tempfile.TemporaryDirectory() as tmp:
-        run_dir = Path(tmp) / "run"
-        run_dir.mkdir()
-        for name in ("config.yaml", "scores.csv"):
-            shutil.copy(trained_run / name, run_dir / name)
-        (run_dir / "metrics.json").write_bytes(metrics)
-        snap = consume(snapshot_of, run_dir)
+    snap = replayed_with(trained_run, "metrics.json", metrics)
     if not isinstance(snap, AnomalyzooError):
         served(snap)
