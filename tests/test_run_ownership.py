@@ -247,17 +247,19 @@ def test_a_failed_sweep_job_records_failed_json_only_in_its_own_directory(traine
 DETERMINISTIC = ["trainer.deterministic=true", "bootstrap.resamples=50"]
 
 
-@pytest.fixture(scope="module")
-def resumed(tiny_saras, tmp_path_factory) -> dict[str, Path]:
+@pytest.fixture(scope="module", params=["32-true", "bf16-mixed"])
+def resumed(request, tiny_saras, tmp_path_factory) -> dict[str, Path]:
     """3 epochs straight; 2 epochs then resume=true to 3 in place; the same 2-epoch run
-    copied to another directory and resumed there."""
-    tmp = tmp_path_factory.mktemp("resumed")
-    straight = train_tiny(tiny_saras, tmp / "straight", *DETERMINISTIC, "trainer.max_epochs=3")
-    split = train_tiny(tiny_saras, tmp / "split", *DETERMINISTIC, "trainer.max_epochs=2")
+    copied to another directory and resumed there. At each forced precision, so each CPU
+    kind checks the one precision=auto would pick on the other (bf16 is emulated, tiny)."""
+    tmp = tmp_path_factory.mktemp("resumed_" + request.param)
+    at = [*DETERMINISTIC, f"trainer.precision={request.param}"]
+    straight = train_tiny(tiny_saras, tmp / "straight", *at, "trainer.max_epochs=3")
+    split = train_tiny(tiny_saras, tmp / "split", *at, "trainer.max_epochs=2")
     copy = Path(shutil.copytree(split, tmp / "copy" / "run"))
     shutil.copytree(tmp / "split" / "cache", tmp / "copy" / "cache")
     for resume in (tmp / "split", tmp / "copy"):
-        train_tiny(tiny_saras, resume, *DETERMINISTIC, "trainer.max_epochs=3", "resume=true")
+        train_tiny(tiny_saras, resume, *at, "trainer.max_epochs=3", "resume=true")
     return {"straight": straight, "split": split, "copy": copy}
 
 
