@@ -36,7 +36,7 @@ import torch
 
 from anomalyzoo.engine.hardware import cores, cpu_has_bf16
 from anomalyzoo.engine.infer_paths import (ONNX_PATHS, Predictor, build_predictor, path_threads,
-                                           precision_path)
+                                           precision_path, require_onnxruntime_for_v1)
 from anomalyzoo.engine.rundir import RefusedCheckpoint
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.files import write_json
@@ -87,9 +87,7 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
     """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``;
     ``onnx_only``: a version-1 export, whose network only ONNX Runtime can run."""
     if onnx_only:
-        if not have_onnxruntime:
-            raise AnomalyzooError("a version-1 export streams on ONNX Runtime only: `pip install "
-                                  "anomalyzoo[export]`, or re-export it", key="infer.path")
+        require_onnxruntime_for_v1(have_onnxruntime)
         why = ("a version-1 export has no weights a torch path can load safely; re-export it "
                "(task=export from_run=<training run>) to measure them")
         if precision.startswith("bf16"):

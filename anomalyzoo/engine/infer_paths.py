@@ -312,6 +312,13 @@ def precision_path(precision: str, device_type: str) -> str:
     return "bf16" if bf16 else "eager"
 
 
+def require_onnxruntime_for_v1(have_onnxruntime: bool) -> None:
+    """A version-1 export's network runs on ONNX Runtime only: one line when it is missing."""
+    if not have_onnxruntime:
+        raise AnomalyzooError("a version-1 export streams on ONNX Runtime only: `pip install "
+                              "anomalyzoo[export]`, or re-export it", key="infer.path")
+
+
 def resolve_path(name: str, precision: str, onnx_only: bool = False) -> str:
     """``auto`` -> the fastest path at the run's ``precision`` (a Lightning precision string,
     as recorded in metrics.json), ``onnx`` where only the ONNX paths can run (``onnx_only``: a
@@ -320,9 +327,7 @@ def resolve_path(name: str, precision: str, onnx_only: bool = False) -> str:
         INFER_PATHS.get(name)  # unknown names fail with the list of paths
         return name
     if onnx_only:
-        if importlib.util.find_spec("onnxruntime") is None:
-            raise AnomalyzooError("this export streams on ONNX Runtime only: `pip install "
-                                  "anomalyzoo[export]`, or re-export it", key="infer.path")
+        require_onnxruntime_for_v1(importlib.util.find_spec("onnxruntime") is not None)
         return "onnx"
     path = precision_path(precision, "cuda" if torch.cuda.is_available() else "cpu")
     if path != "eager":

@@ -63,15 +63,10 @@ def measure_errors(cfg, system, splits, precision) -> tuple[ErrorStore, float]:
 
 
 def _check_training_config(cfg: DictConfig) -> None:
-    """What can be checked without data, before anything is decoded or trained."""
-    batch = cfg.model.get("batch_size")
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise AnomalyzooError(f"batch size must be an integer >= 1, got {batch!r}",
-                              key="model.batch_size")
-    epochs = cfg.trainer.get("max_epochs")
-    if not isinstance(epochs, int) or epochs < 1:
-        # 0 epochs would report the metrics of untrained weights (or an unfitted colorhist)
-        raise AnomalyzooError(f"a model needs epochs >= 1, got {epochs!r}", key="model.epochs")
+    """What can be checked without data, before anything is decoded or trained. ``run``
+    checks the ranges for every task; ``fit`` is also called directly (the quickstart
+    notebook), so it checks them itself (batch size, epochs, ... : a few dict lookups)."""
+    check_ranges(cfg)
     build_threshold(cfg.threshold)  # percentiles and their order
 
 

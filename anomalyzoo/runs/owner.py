@@ -87,7 +87,7 @@ def claim_run_dir(path: str | Path, task: str, *, resuming: DictConfig | None = 
                 path.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
                 raise RunDirRefused(f"cannot create run_dir: {exc.strerror}", path=path,
-                                      key="run_dir") from None
+                                    key="run_dir") from None
             fd = _hold(path / LOCK, create=True)
             _check_owner(path, task, resuming)  # a run that ended between the check and the lock
         with writing(path / LOCK, key="run_dir"):  # a full disk or quota: one line
@@ -147,17 +147,17 @@ def _hold(lock: Path, *, create: bool) -> int | None:
         return None
     except OSError as exc:
         raise RunDirRefused(f"cannot open the run directory's lock file: {exc.strerror}",
-                              path=lock, key="run_dir") from None
+                            path=lock, key="run_dir") from None
     try:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
             raise RunDirRefused("the run directory's lock file is not a regular file",
-                                  path=lock, key="run_dir")
+                                path=lock, key="run_dir")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise RunDirRefused(f"run_dir is in use by another anomalyzoo process "
-                                  f"({_holder(fd)}); wait for it to end or choose another run_dir",
-                                  path=lock.parent, key="run_dir") from None
+                                f"({_holder(fd)}); wait for it to end or choose another run_dir",
+                                path=lock.parent, key="run_dir") from None
     except BaseException:
         os.close(fd)
         raise
@@ -178,7 +178,7 @@ def run_entries(path: Path) -> list[str]:
         return []
     except OSError as exc:
         raise RunDirRefused(f"cannot list run_dir: {exc.strerror}", path=path,
-                              key="run_dir") from None
+                            key="run_dir") from None
 
 
 def _check_owner(path: Path, task: str, resuming: DictConfig | None) -> None:
@@ -189,8 +189,8 @@ def _check_owner(path: Path, task: str, resuming: DictConfig | None) -> None:
     if found:
         hint = "pass resume=true to continue it, or " if task == "fit" else ""
         raise RunDirRefused(f"holds another run ({', '.join(found)}), so task={task} writes "
-                              f"nothing here; {hint}choose a new or empty run_dir", path=path,
-                              key="run_dir")
+                            f"nothing here; {hint}choose a new or empty run_dir", path=path,
+                            key="run_dir")
 
 
 # What a resumed run may change (check_same_run says why)
@@ -214,14 +214,14 @@ def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
     """
     if optional_file(saved_path, CONFIG, key="resume") is None:  # a FIFO is refused, not "missing"
         raise RunDirRefused(f"resume=true but run_dir holds no run to continue (no {CONFIG})",
-                              path=saved_path.parent, key="resume")
+                            path=saved_path.parent, key="resume")
     try:
         # as saved (resolved when written): an interpolation planted in a shared run's file
         # is compared as text, never resolved
         saved = OmegaConf.to_container(OmegaConf.load(saved_path), resolve=False)
     except (yaml.YAMLError, ValueError, UnicodeDecodeError, OSError) as exc:
         raise RunDirRefused(f"cannot parse the run's config: {str(exc).splitlines()[0]}",
-                              path=saved_path) from None
+                            path=saved_path) from None
     if not isinstance(saved, dict):
         raise RunDirRefused("the run's config is not a mapping", path=saved_path)
     old, new = dict(_flat(saved)), dict(_flat(OmegaConf.to_container(cfg, resolve=True)))
@@ -231,9 +231,9 @@ def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
             continue
         if old.get(key, _ABSENT) != new.get(key, _ABSENT):
             raise RunDirRefused(f"resume=true with a config that differs from the run's: "
-                                  f"saved {_show(old.get(key, _ABSENT))}, now "
-                                  f"{_show(new.get(key, _ABSENT))}; resume with the run's "
-                                  f"settings, or start a new run_dir", path=saved_path, key=key)
+                                f"saved {_show(old.get(key, _ABSENT))}, now "
+                                f"{_show(new.get(key, _ABSENT))}; resume with the run's "
+                                f"settings, or start a new run_dir", path=saved_path, key=key)
 
 
 _ABSENT = object()
