@@ -19,14 +19,14 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from anomalyzoo.config import CONFIG_NAME, CONF_DIR, VERSION_BASE, composing
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import load_all
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 log = logging.getLogger("anomalyzoo")
 
 
-@hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
+@hydra.main(config_path=CONF_DIR, config_name=CONFIG_NAME, version_base=VERSION_BASE)
 def main(cfg: DictConfig):
     from anomalyzoo.engine.tasks import run
 
@@ -53,7 +53,7 @@ def sweep_job_failed(exc: Exception, job_dir: Path) -> dict:
     failed.json for the summary table, unless ``job_dir`` is not this job's to write (its
     claim was refused, or it holds another run: a sweep rerun into the same sweep dir), where
     failed.json would mark another run as failed; the log line then says why."""
-    from anomalyzoo.engine.rundir import RunDir
+    from anomalyzoo.runs.rundir import RunDir
     from anomalyzoo.runs.owner import RunDirRefused, may_record_failure
 
     trace = not isinstance(exc, AnomalyzooError)  # user mistakes: one line
@@ -119,7 +119,6 @@ def check_command_line(argv: list[str]) -> None:
     here; under -m each value of a choice sweep (``model=resae,nope``) and the first of a range
     is composed alone with the fixed overrides; a custom --config-path/-name/-dir and
     HYDRA_FULL_ERROR=1 leave Hydra's own reporting."""
-    from hydra import compose, initialize_config_dir
     from hydra._internal.utils import get_args_parser
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.core.override_parser.types import ValueType
@@ -154,10 +153,10 @@ def check_command_line(argv: list[str]) -> None:
             # each value alone: a group choice (model=resae,nope) can fail for one value only
             sweeps += [f"{override.get_key_element()}={v}" for v in override.sweep_string_iterator()]
     try:
-        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-            compose(config_name="config", overrides=fixed)
+        with composing() as compose:
+            compose(fixed)
             for one in sweeps:
-                compose(config_name="config", overrides=[*fixed, one])
+                compose([*fixed, one])
     except (HydraException, OmegaConfBaseException) as exc:
         raise composition_error(exc) from None
 

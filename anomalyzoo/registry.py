@@ -89,6 +89,8 @@ _BUILTIN_MODULES = (
     "anomalyzoo.thresholds",
     "anomalyzoo.data",
     "anomalyzoo.engine",
+    "anomalyzoo.deploy",
+    "anomalyzoo.stream.task",
     "anomalyzoo.dashboard.replay",  # task=dashboard; the web server is imported only when it runs
 )
 _loaded = False

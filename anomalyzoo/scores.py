@@ -7,6 +7,7 @@ normalised number.
 from __future__ import annotations
 
 import functools
+import inspect
 
 import torch
 import torch.nn.functional as F
@@ -99,3 +100,25 @@ def build_score(cfg):
     check_ranges({"score": node})
     kwargs = {k: v for k, v in node.items() if k != "name"}
     return functools.partial(fn, **kwargs)
+
+
+def _same(default, value) -> bool:
+    """``eps=1`` and ``eps=1.0`` are the same setting; bools are not numbers here."""
+    numbers = (int, float)
+    if (isinstance(default, numbers) and isinstance(value, numbers)
+            and not isinstance(default, bool) and not isinstance(value, bool)):
+        return float(default) == float(value)
+    return default is not inspect.Parameter.empty and default == value
+
+
+def score_key(score_cfg) -> str:
+    """``rmse`` or ``patch_max[patch=8]``: the score name plus the kwargs that differ from the
+    function's defaults, so ``score=patch_max`` finds the stored default ``patch_max`` errors."""
+    defaults = {name: p.default for name, p in
+                inspect.signature(SCORES.get(score_cfg.name)).parameters.items()}
+    extra = {k: v for k, v in score_cfg.items() if k != "name" and not _same(defaults.get(k), v)}
+    if not extra:
+        return str(score_cfg.name)
+    settings = ",".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                        for k, v in sorted(extra.items()))
+    return f"{score_cfg.name}[{settings}]"

@@ -6,6 +6,7 @@ files use; phases are matched by name because loaders disagree on their order.
 """
 from __future__ import annotations
 
+NORMAL = "normal"  # the anomaly type of a normal frame
 ANOMALY_TYPES = ("bleeding", "smoke", "camera_out", "blocked_view", "defocus")
 CHOLEC80_PHASES = ("Preparation", "CalotTriangleDissection", "ClippingCutting",
                    "GallbladderDissection", "GallbladderPackaging", "CleaningCoagulation",

@@ -44,8 +44,8 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from anomalyzoo.data.frameset import NORMAL
-from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.runs.rundir import RunDir
 
 REPO = Path(__file__).resolve().parent.parent
 

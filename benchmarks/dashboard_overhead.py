@@ -130,7 +130,7 @@ def main() -> None:
     if not (shutil.which("chromium") and shutil.which("chromedriver")):
         sys.exit("needs Debian's chromium and chromium-driver (apt-get install chromium chromium-driver)")
     load_all()
-    live.LiveDashboard = Watched  # engine/stream.py imports the class when the stream starts
+    live.LiveDashboard = Watched  # stream/task.py imports the class when the stream starts
     torch.set_num_threads(args.threads)
     tmp = Path(tempfile.mkdtemp(prefix="dashboard_overhead_"))
     data = write_saras(tmp / "saras", {f"clip_{i}": 40 for i in range(4)}, {"test_1": 40},

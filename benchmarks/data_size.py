@@ -17,9 +17,9 @@ import tempfile
 from pathlib import Path
 
 from anomalyzoo.data.sources.base import id_list
-from anomalyzoo.engine.evaluate import evaluate
-from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.evaluate import evaluate
+from anomalyzoo.runs.rundir import RunDir
 from select_detector import candidate_cfg  # benchmarks/: the same score/threshold swap
 
 DETECTORS = (("rmse", "dual"), ("detail_ratio", "single"))

@@ -21,9 +21,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.error_budget import error_budget, render_budget
+from anomalyzoo.runs.rundir import RunDir
 
 
 def main() -> None:

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from anomalyzoo.engine.errors_store import ErrorStore
-from anomalyzoo.engine.evaluate import evaluate
-from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.evaluate import evaluate
+from anomalyzoo.runs.errors_store import ErrorStore
+from anomalyzoo.runs.rundir import RunDir
 from select_detector import candidate_cfg  # benchmarks/: the same score/threshold swap
 
 CARRIER = "rmse"  # evaluate() reads a registered score's key; the fused values travel under it

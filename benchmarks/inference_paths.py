@@ -49,13 +49,13 @@ import torch
 from hydra import compose, initialize_config_dir
 from torch.utils.flop_counter import FlopCounterMode
 
+from anomalyzoo.deploy.model import DeployedModel
+from anomalyzoo.deploy.paths import Artifacts, build_predictor, path_threads
 from anomalyzoo.engine.build import build_network
-from anomalyzoo.engine.export import DeployedModel
-from anomalyzoo.engine.hardware import cores, cpu_has_bf16, stream_threads
-from anomalyzoo.engine.infer_paths import Artifacts, build_predictor, path_threads
-from anomalyzoo.engine.stream import OFFLINE_BATCH
+from anomalyzoo.hardware import cores, cpu_has_bf16, stream_threads
 from anomalyzoo.registry import load_all
 from anomalyzoo.stream.source import End, FrameReader
+from anomalyzoo.stream.task import OFFLINE_BATCH
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from decode_cache import write_test_video  # noqa: E402  (the shared 854x480 test clip)

@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from anomalyzoo.data import build_splits
-from anomalyzoo.engine.hardware import cpu_has_bf16
-from anomalyzoo.engine.inference import compute_errors
-from anomalyzoo.engine.rundir import RunDir
+from anomalyzoo.deploy.predictor import compute_errors
+from anomalyzoo.hardware import cpu_has_bf16
 from anomalyzoo.registry import load_all
 from anomalyzoo.report.metrics import detection_metrics
+from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import build_score
 from anomalyzoo.thresholds import build_threshold
 

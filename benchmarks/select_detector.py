@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
-from anomalyzoo.engine.errors_store import score_key
-from anomalyzoo.engine.evaluate import evaluate
-from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.evaluate import evaluate
+from anomalyzoo.runs.rundir import RunDir
+from anomalyzoo.scores import score_key
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 DEFAULT_CANDIDATES = ("rmse/dual", "rmse/adaptive", "detail_ratio/single", "detail_ratio/adaptive",

@@ -38,7 +38,7 @@ from hydra import compose, initialize_config_dir
 from torch.utils.data import DataLoader, Dataset
 
 from anomalyzoo.engine.build import build_system
-from anomalyzoo.engine.hardware import cores, cpu_has_bf16
+from anomalyzoo.hardware import cores, cpu_has_bf16
 from anomalyzoo.losses import build_loss
 from anomalyzoo.registry import load_all
 

@@ -48,4 +48,4 @@ hydra:
     subdir: ${hydra:job.num}
   callbacks:
     sweep_summary:  # summary.csv/.md/.png in the sweep dir when a multirun ends
-      _target_: anomalyzoo.engine.sweep_callback.SweepSummary
+      _target_: anomalyzoo.sweep.callback.SweepSummary

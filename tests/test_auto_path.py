@@ -4,8 +4,8 @@ import json
 import pytest
 
 from anomalyzoo.engine import auto_path
-from anomalyzoo.engine.auto_path import BF16_PATHS, FP32_PATHS, candidates, choose
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.stream.auto_path import BF16_PATHS, FP32_PATHS, candidates, choose
 
 
 def timing(fps, p90, model_fps=None):
@@ -112,7 +112,7 @@ def test_stream_summary_explains_a_measured_choice_then_a_cached_one(run_at_prec
 def test_auto_on_a_version_1_export_never_builds_a_torch_path(exported, tmp_path, monkeypatch):
     import dataclasses
 
-    from anomalyzoo.engine.export import load_deployed
+    from anomalyzoo.deploy.model import load_deployed
 
     monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path))
     monkeypatch.setattr(auto_path, "PROBE_S", 0.2)
@@ -141,7 +141,7 @@ def _version_1(exported):
     """The export as a version-1 one at fp32: only ONNX Runtime runs it, quick to probe."""
     import dataclasses
 
-    from anomalyzoo.engine.export import load_deployed
+    from anomalyzoo.deploy.model import load_deployed
 
     model = dataclasses.replace(load_deployed(exported), precision="32-true")
     return dataclasses.replace(model, artifacts=dataclasses.replace(model.artifacts, onnx_only=True))

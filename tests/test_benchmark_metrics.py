@@ -11,13 +11,13 @@ from conftest import compose_cfg
 from torchmetrics.functional.classification import (binary_auroc, binary_average_precision,
                                                     binary_roc)
 
-from anomalyzoo.engine.errors_store import ErrorStore
-from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.bootstrap import CI_METRICS, Bootstrap, weighted_metrics
+from anomalyzoo.report.bootstrap import Bootstrap, CI_METRICS, weighted_metrics
+from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.report.events_eval import event_metrics, video_alarms
 from anomalyzoo.report.metrics import detection_metrics, summary_line
 from anomalyzoo.report.paper_tables import render_report
+from anomalyzoo.runs.errors_store import ErrorStore
 
 
 def one_video(seed: int, n: int = 40):

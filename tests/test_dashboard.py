@@ -25,10 +25,9 @@ from data_fixtures import SIZE, encode_frame
 pytest.importorskip("starlette", reason="the dashboard extra is not installed")
 pytest.importorskip("uvicorn", reason="the dashboard extra is not installed")
 
-from anomalyzoo.dashboard import live  # noqa: E402
-from anomalyzoo.dashboard import server as dash_server  # noqa: E402
-from anomalyzoo.dashboard.replay import dashboard as dashboard_task  # noqa: E402
-from anomalyzoo.dashboard.replay import serve_directory, snapshot_of  # noqa: E402
+from anomalyzoo.dashboard import live, server as dash_server  # noqa: E402
+from anomalyzoo.dashboard.replay import (dashboard as dashboard_task, serve_directory,
+                                         snapshot_of)  # noqa: E402
 from anomalyzoo.engine.tasks import run  # noqa: E402
 from anomalyzoo.errors import AnomalyzooError  # noqa: E402
 
@@ -59,7 +58,7 @@ def clip(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def dashboards(monkeypatch):
-    """Every LiveDashboard the stream creates (engine/stream.py imports the class when it starts)."""
+    """Every LiveDashboard the stream creates (stream/task.py imports the class when it starts)."""
     made = []
 
     class Recorded(live.LiveDashboard):

@@ -8,10 +8,10 @@ import torch
 from omegaconf import OmegaConf
 from test_stream import read_jsonl, stream_run
 
-from anomalyzoo.engine.export import load_deployed
-from anomalyzoo.engine.infer_paths import build_predictor
-from anomalyzoo.engine.rundir import RunDir
+from anomalyzoo.deploy.model import load_deployed
+from anomalyzoo.deploy.paths import build_predictor
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.runs.rundir import RunDir
 
 
 def test_export_writes_models_and_metadata(exported, trained_run):

@@ -26,17 +26,18 @@ import pytest
 from conftest import compose_cfg
 from data_fixtures import SIZE, data_cfg, write_folder, write_saras, write_video
 
+from anomalyzoo.dashboard.replay import snapshot_of
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.cache import FrameCache
-from anomalyzoo.dashboard.replay import snapshot_of
 from anomalyzoo.engine import stream as engine_stream
-from anomalyzoo.engine.rundir import load_checkpoint
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.files import read_json_object, save_npz, write_csv, write_json
+from anomalyzoo.models.weights import load_checkpoint
+from anomalyzoo.runs.reading import read_json_object
+from anomalyzoo.runs.writing import save_npz, write_csv, write_json
 from anomalyzoo.stream import writers
 from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import END_OF_STREAM, INTERRUPTED, EventTracker
+from anomalyzoo.stream.events import END_OF_STREAM, EventTracker, INTERRUPTED
 from anomalyzoo.stream.observer import StreamObserver
 from anomalyzoo.stream.smoothing import build_smoother
 

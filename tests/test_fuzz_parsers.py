@@ -25,10 +25,10 @@ from anomalyzoo.dashboard.replay import snapshot_of
 from anomalyzoo.data import annotations, build_splits
 from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.data.sources.folder import IMAGE_EXTENSIONS
-from anomalyzoo.engine.errors_store import ErrorStore
-from anomalyzoo.engine.evaluate import evaluate
-from anomalyzoo.engine.export import check_threshold, read_export_meta
+from anomalyzoo.deploy.export_meta import check_threshold, read_export_meta
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.evaluate import evaluate
+from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.stream.events import CLOSED_BY, EVENT_FIELDS
 from anomalyzoo.thresholds import policy_from_state
 from conftest import compose_cfg

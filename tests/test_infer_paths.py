@@ -8,12 +8,12 @@ import torch
 from torchmetrics.functional.classification import binary_auroc
 
 from anomalyzoo.data import build_splits
+from anomalyzoo.deploy.model import load_deployed
+from anomalyzoo.deploy.paths import build_predictor, int8_model, resolve_path
 from anomalyzoo.engine import infer_paths
-from anomalyzoo.engine.export import load_deployed
-from anomalyzoo.engine.hardware import cpu_has_bf16
-from anomalyzoo.engine.infer_paths import build_predictor, int8_model, resolve_path
-from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.hardware import cpu_has_bf16
+from anomalyzoo.runs.rundir import RunDir
 
 SLOW = pytest.mark.skipif(not os.environ.get("ANOMALYZOO_SLOW_TESTS"),
                           reason="torch.compile takes ~1 min on a 2-core CPU; ANOMALYZOO_SLOW_TESTS=1 runs it")
@@ -107,7 +107,7 @@ def test_fused_path_folds_every_batchnorm_and_keeps_the_reconstruction(trained_r
 
 
 def test_native_bf16_can_be_forced_either_way(monkeypatch):
-    from anomalyzoo.engine.hardware import resolve_precision
+    from anomalyzoo.hardware import resolve_precision
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     monkeypatch.setenv("ANOMALYZOO_NATIVE_BF16", "0")

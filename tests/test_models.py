@@ -121,7 +121,7 @@ def test_detail_ratio_drops_when_texture_is_blurred_and_rises_to_one_for_smooth_
 
 
 def test_score_key_names_only_settings_that_differ_from_the_defaults():
-    from anomalyzoo.engine.errors_store import score_key
+    from anomalyzoo.scores import score_key
 
     assert score_key(OmegaConf.create({"name": "patch_max", "patch": 16})) == "patch_max"
     assert score_key(OmegaConf.create({"name": "patch_max", "patch": 4})) == "patch_max[patch=4]"

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import compose_cfg
 
-from anomalyzoo.engine.errors_store import ErrorStore
 from anomalyzoo.engine.tasks import run
+from anomalyzoo.runs.errors_store import ErrorStore
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -134,7 +134,7 @@ def test_cli_missing_root_names_the_key_and_exits_2(tmp_path):
 
 
 def test_figures_are_capped_and_take_turns_over_the_anomaly_types():
-    from anomalyzoo.engine.evaluate import figure_videos
+    from anomalyzoo.report.evaluate import figure_videos
 
     # 30 videos of 3 frames: 20 smoke, 8 bleeding, 2 normal-only, plus one single-image video
     kinds = ["smoke"] * 20 + ["bleeding"] * 8 + ["normal"] * 2

@@ -26,14 +26,14 @@ from anomalyzoo import ranges
 from anomalyzoo.__main__ import check_command_line
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.annotations import AnomalySpan, label_frames, read_anomalies
-from anomalyzoo.engine.errors_store import ErrorStore
-from anomalyzoo.engine.evaluate import evaluate
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.report.metrics import summary_line
+from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.scores import build_score
-from anomalyzoo.thresholds import (MAX_FLOOR_FPR, WARN_FLOOR_FPR, AdaptiveBand, DualThreshold,
-                                   F1OptimalThreshold, PercentileThreshold, SingleThreshold)
+from anomalyzoo.thresholds import (AdaptiveBand, DualThreshold, F1OptimalThreshold, MAX_FLOOR_FPR,
+                                   PercentileThreshold, SingleThreshold, WARN_FLOOR_FPR)
 
 ROOT = Path(__file__).resolve().parent.parent
 CONF = ROOT / "conf"
@@ -476,7 +476,7 @@ def test_trainer_and_model_mistakes_are_one_line_before_any_data_is_read(tmp_pat
 
 
 def test_lightning_precision_aliases_are_accepted():
-    from anomalyzoo.engine.hardware import resolve_precision
+    from anomalyzoo.hardware import resolve_precision
 
     assert resolve_precision("32", "cpu") == "32-true"
     assert resolve_precision("bf16", "cpu") == "bf16-mixed"

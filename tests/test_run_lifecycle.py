@@ -12,9 +12,9 @@ import pytest
 import torch
 from conftest import compose_cfg, train_tiny
 
-from anomalyzoo.engine.rundir import load_checkpoint
 from anomalyzoo.engine.tasks import check_added_keys, run
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.runs.layout import LOCK
 from anomalyzoo.thresholds import DualThreshold, SingleThreshold
 

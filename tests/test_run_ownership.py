@@ -23,9 +23,9 @@ from conftest import compose_cfg, train_tiny
 
 from anomalyzoo.engine.checkpointing import RngState
 from anomalyzoo.engine.datamodule import EpochShuffle
-from anomalyzoo.engine.rundir import load_checkpoint
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.runs.layout import LOCK, RUN_ENTRIES
 from anomalyzoo.runs.owner import RunDirRefused, claim_run_dir, owns_run_dir
 

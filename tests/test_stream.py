@@ -292,7 +292,7 @@ def test_dashboard_without_its_extra_names_the_extra(trained_run, tiny_saras, tm
 def test_the_stream_leaves_the_decode_thread_a_core_unless_threads_is_set(monkeypatch):
     from anomalyzoo.engine import hardware
 
-    from anomalyzoo.engine.infer_paths import path_threads
+    from anomalyzoo.deploy.paths import path_threads
 
     monkeypatch.setattr(hardware, "cores", lambda: 8)
     assert hardware.stream_threads(None) == 7 and hardware.stream_threads(3) == 3

@@ -14,9 +14,9 @@ import yaml
 from conftest import compose_cfg
 from test_infer_paths import SLOW
 
-from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.runs.rundir import RunDir
 
 
 class RunsCode:
@@ -227,8 +227,8 @@ def test_a_crafted_weights_file_is_refused_by_every_torch_path(exported, tiny_sa
     (lambda m: m["model"].update(skip="sideways"), "export.json, key 'model': .*skip style 'sideways'"),
 ])
 def test_a_model_config_that_does_not_fit_its_weights_is_one_line(exported, tmp_path, edit, message):
-    from anomalyzoo.engine.export import load_deployed
-    from anomalyzoo.engine.infer_paths import build_predictor
+    from anomalyzoo.deploy.model import load_deployed
+    from anomalyzoo.deploy.paths import build_predictor
 
     shared = Path(shutil.copytree(exported, tmp_path / "export"))
     _rewrite_meta(shared, edit)
@@ -294,7 +294,7 @@ def _rewrite_meta(export_dir: Path, edit) -> None:
 def test_export_json_is_validated(exported, tmp_path, edit, message):
     shared = Path(shutil.copytree(exported, tmp_path / "export"))
     _rewrite_meta(shared, edit)
-    from anomalyzoo.engine.export import load_deployed
+    from anomalyzoo.deploy.model import load_deployed
 
     with pytest.raises(AnomalyzooError, match=message) as err:
         load_deployed(shared)
@@ -340,7 +340,7 @@ def test_export_json_is_validated(exported, tmp_path, edit, message):
     (lambda m: m.update(threshold={"name": "single", "high": None}), "key 'threshold.high': stored high"),
 ])
 def test_export_json_numbers_are_in_range(exported, tmp_path, edit, message):
-    from anomalyzoo.engine.export import load_deployed
+    from anomalyzoo.deploy.model import load_deployed
 
     shared = Path(shutil.copytree(exported, tmp_path / "export"))
     _rewrite_meta(shared, edit)
@@ -350,7 +350,7 @@ def test_export_json_numbers_are_in_range(exported, tmp_path, edit, message):
 
 
 def test_the_export_ranges_docs_list_are_the_codes():
-    from anomalyzoo.engine.export import EXPORT_RANGES
+    from anomalyzoo.deploy.export_meta import EXPORT_RANGES
 
     docs = (Path(__file__).resolve().parent.parent / "docs" / "reliability.md").read_text()
     assert EXPORT_RANGES
@@ -359,7 +359,7 @@ def test_the_export_ranges_docs_list_are_the_codes():
 
 
 def test_invalid_export_json_is_one_line(exported, tmp_path):
-    from anomalyzoo.engine.export import load_deployed
+    from anomalyzoo.deploy.model import load_deployed
 
     shared = Path(shutil.copytree(exported, tmp_path / "export"))
     (shared / "export.json").write_text("{not json")

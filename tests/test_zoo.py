@@ -200,7 +200,7 @@ def test_colorhist_is_fitted_by_a_lightning_epoch_equal_to_the_closed_form(saras
     """FrameScorerSystem: one Lightning epoch of summed statistics = fit() in one pass, and
     Lightning (not hand-made code) writes the checkpoint the other tasks load."""
     from anomalyzoo.data import build_splits
-    from anomalyzoo.engine.rundir import RunDir
+    from anomalyzoo.runs.rundir import RunDir
 
     root, cache = saras_root
     cfg = compose_cfg("colorhist", f"data.root={root}", f"data.cache_dir={cache}", "data.stride=1",

@@ -18,10 +18,7 @@ import cv2
 import numpy as np
 
 from anomalyzoo.dashboard.server import Server, jsonable
-from anomalyzoo.stream.detector import Step
-from anomalyzoo.stream.events import EVENT_FIELDS, Event
-from anomalyzoo.stream.observer import StreamObserver
-from anomalyzoo.stream.writers import FRAME_KINDS
+from anomalyzoo.runs.stream_files import EVENT_FIELDS, FRAME_KINDS
 
 THUMBS_PER_S = 5.0
 MAX_POINTS = 200_000      # the last points the page keeps: 4.4 h of a camera at 12.5 scored fps
@@ -53,7 +50,8 @@ def data_url(body: bytes) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(body).decode("ascii")
 
 
-def event_row(event: Event) -> dict:
+def event_row(event) -> dict:
+    """A closed event (stream/events.Event) as the page's row."""
     row = dict(zip(EVENT_FIELDS, event.row()))
     row["duration_s"] = round(event.end_time - event.start_time, 4)
     return row
@@ -148,7 +146,7 @@ class LiveBoard:
         if label and score > self.open["peak_score"]:
             self.open.update(peak_frame=frame, peak_score=score)
 
-    def _closed(self, event: Event) -> dict:
+    def _closed(self, event) -> dict:
         row = event_row(event)
         self.events.append(row)
         if self.candidate is not None and self.candidate[0] == event.peak_frame:
@@ -171,8 +169,10 @@ class LiveBoard:
         return stored[kind]
 
 
-class LiveDashboard(StreamObserver):
-    """Serves the live page while ``task=stream`` runs (``stream.dashboard=true``)."""
+class LiveDashboard:
+    """Serves the live page while ``task=stream`` runs (``stream.dashboard=true``): a stream
+    observer (stream/observer.StreamObserver's methods; the dashboard imports nothing of
+    stream/, which is above it)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8765, run_dir: Path | None = None):
         self.board = LiveBoard()
@@ -188,7 +188,7 @@ class LiveDashboard(StreamObserver):
         self.inbox.append(("started", {**info, "run_dir": str(self.run_dir or "")}))
         self.server.announce("live dashboard")
 
-    def wants_images(self, step: Step) -> bool:
+    def wants_images(self, step) -> bool:
         if not step.label and step.event is None:
             self.best = -np.inf  # a new anomalous run starts its own peak
         now = time.monotonic()
@@ -197,7 +197,7 @@ class LiveDashboard(StreamObserver):
         self.want_peak = bool(step.label) and step.score > self.best
         return self.want_thumb or self.want_peak
 
-    def frame(self, step: Step, latency_ms: float, image, recon) -> None:
+    def frame(self, step, latency_ms: float, image, recon) -> None:
         self.inbox.append(("frame", (step.frame, step.time, step.error, step.score, step.smoothed,
                                      step.label, step.event, round(latency_ms, 3))))
         if image is None:
@@ -209,7 +209,7 @@ class LiveDashboard(StreamObserver):
             self.best = step.score
             self.inbox.append(("peak", step.frame, image, recon))
 
-    def event(self, event: Event) -> None:
+    def event(self, event) -> None:
         self.inbox.append(("event", event))
         self.best = -np.inf
 

@@ -24,19 +24,20 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import cell, csv_rows, field, optional_file, read_text
 from anomalyzoo.registry import TASKS
-from anomalyzoo.report.files import read_json_object
-from anomalyzoo.stream.writers import read_events, read_frames
+from anomalyzoo.runs.layout import (CONFIG, EXPORT_META, METRICS, SCORES_COLUMNS, SCORES_CSV,
+                                    STREAM_EVENTS, STREAM_FRAMES, STREAM_SUMMARY)
+from anomalyzoo.runs.reading import (cell, csv_rows, field, optional_file, read_json_object,
+                                     read_text)
+from anomalyzoo.runs.rundir import RunDir
+from anomalyzoo.runs.stream_files import FRAME_KINDS, read_events, read_frames
+from anomalyzoo.vocabulary import NORMAL
 
 log = logging.getLogger(__name__)
 
-STREAM_FRAMES, STREAM_EVENTS, STREAM_SUMMARY = "stream.jsonl", "events.csv", "stream_summary.json"
-SCORES = "scores.csv"
-NORMAL = "normal"
-# scores.csv's columns (engine/evaluate.py writes them) and what each holds
-SCORE_KINDS = {"video": "text", "frame": "index", "error": "number", "score": "number",
-               "label": "flag", "type": "text", "prediction": "flag"}
+# scores.csv's columns (report/evaluate.py writes them) and what each holds
+SCORE_KINDS = dict(zip(SCORES_COLUMNS, ("text", "index", "number", "number", "flag", "text",
+                                        "flag"), strict=True))
 # what the page shows of a summary, a threshold and a run's metrics, and what each must be
 SUMMARY_KINDS = {"fps": "number or null", "frames_dropped": "index or null",
                  "wall_s": "number or null", "latency_ms_p50": "number or null"}
@@ -76,7 +77,7 @@ def _threshold(value, path: Path) -> dict:
 def _threshold_of(origin: str) -> dict:
     """The fitted policy a stream used: from its run's metrics.json or its export.json. That
     run is not the directory shown: when it is gone or damaged, the page shows no band."""
-    for name in ("metrics.json", "export.json"):
+    for name in (METRICS, EXPORT_META):
         try:
             path = optional_file(Path(origin) / name, name)
             if path is not None:
@@ -89,10 +90,8 @@ def _threshold_of(origin: str) -> dict:
 
 def stream_snapshot(path: Path) -> dict:
     """A ``task=stream`` directory as the live page's snapshot (kind ``stream``)."""
-    from anomalyzoo.dashboard.live import POINT_FIELDS
-
     frames = read_frames(path / STREAM_FRAMES)
-    points = {f: [row[f] for row in frames] for f in POINT_FIELDS}
+    points = {f: [row[f] for row in frames] for f in FRAME_KINDS}
     events = []
     if optional_file(path / STREAM_EVENTS, STREAM_EVENTS) is not None:
         for ev in read_events(path / STREAM_EVENTS):
@@ -114,8 +113,6 @@ def stream_snapshot(path: Path) -> dict:
 
 def run_snapshot(path: Path) -> dict:
     """A ``fit``/``test`` run: per test video, its curve, ground-truth and predicted spans."""
-    from anomalyzoo.engine.rundir import RunDir
-
     run = RunDir.open(path)
     metrics, cfg = run.metrics(), run.config()
     _checked(metrics, HEADLINE_KINDS, run.metrics_path)
@@ -124,9 +121,9 @@ def run_snapshot(path: Path) -> dict:
     if not (isinstance(per_type, dict) and all(isinstance(v, dict) for v in per_type.values())):
         raise AnomalyzooError("'per_type' must map each anomaly type to its metrics",
                               path=run.metrics_path)
-    if optional_file(path / SCORES, SCORES) is None:
-        raise AnomalyzooError(f"run has no {SCORES} (did its test stage finish?)", path=path)
-    rows = read_scores(path / SCORES)
+    if optional_file(path / SCORES_CSV, SCORES_CSV) is None:
+        raise AnomalyzooError(f"run has no {SCORES_CSV} (did its test stage finish?)", path=path)
+    rows = read_scores(path / SCORES_CSV)
     videos = {}
     for name, v in rows.items():
         spans = []
@@ -156,7 +153,7 @@ def run_snapshot(path: Path) -> dict:
 def read_scores(path: Path) -> dict[str, dict[str, list]]:
     """scores.csv by video: each column (SCORE_KINDS but ``video``) as a list, every cell
     checked. Written atomically, so a cut-off row is damage, not a live write: refused."""
-    rows = csv_rows(read_text(path, SCORES), path)
+    rows = csv_rows(read_text(path, SCORES_CSV), path)
     header = rows[0][1] if rows else []
     missing = [k for k in SCORE_KINDS if k not in header]
     if missing:
@@ -180,10 +177,10 @@ def snapshot_of(path: Path) -> dict:
         raise AnomalyzooError("directory does not exist", path=path, key="run")
     if optional_file(path / STREAM_FRAMES, STREAM_FRAMES) is not None:
         return stream_snapshot(path)
-    if (optional_file(path / "metrics.json", "metrics.json") is not None
-            or optional_file(path / "config.yaml", "config.yaml") is not None):
+    if (optional_file(path / METRICS, METRICS) is not None
+            or optional_file(path / CONFIG, CONFIG) is not None):
         return run_snapshot(path)
-    raise AnomalyzooError(f"neither a run (metrics.json, {SCORES}) nor a stream directory "
+    raise AnomalyzooError(f"neither a run ({METRICS}, {SCORES_CSV}) nor a stream directory "
                           f"({STREAM_FRAMES})", path=path, key="run")
 
 

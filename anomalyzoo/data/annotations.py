@@ -19,7 +19,7 @@ import numpy as np
 
 from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import read_text
+from anomalyzoo.runs.reading import read_text
 from anomalyzoo.vocabulary import CHOLEC80_PHASES, CHOLEC80_TOOLS
 
 ANOMALIES_HEADER = ("video", "start_frame", "end_frame", "type")

@@ -29,11 +29,10 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
-from anomalyzoo.atomic import atomic_file, atomic_write_bytes, exclusive_lock
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.preprocess import preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import writing
+from anomalyzoo.runs.writing import atomic_file, atomic_write_bytes, exclusive_lock, writing
 
 log = logging.getLogger(__name__)
 

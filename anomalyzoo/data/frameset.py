@@ -14,8 +14,8 @@ from torch.utils.data import Dataset
 
 from .framestack import FrameStack
 from .preprocess import to_input
+from anomalyzoo.vocabulary import NORMAL  # noqa: F401  (the type of a normal frame)
 
-NORMAL = "normal"  # the anomaly type of a normal frame
 
 
 @dataclass

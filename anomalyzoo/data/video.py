@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import require_regular_file
+from anomalyzoo.runs.reading import require_regular_file
 
 
 @dataclass(frozen=True)

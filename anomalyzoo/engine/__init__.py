@@ -1,3 +1,2 @@
-"""Lightning system, data module, inference and the fit/test/... tasks."""
+"""Training: the Lightning systems, the data module, DDP, and the fit/test/generate tasks."""
 from anomalyzoo.engine import tasks  # noqa: F401  (registers TASKS)
-from anomalyzoo.engine import export, stream  # noqa: F401  (registers task=export, task=stream)

@@ -1,20 +1,18 @@
-"""Build the pieces of a run from its config: network, system, trainer settings."""
+"""Build the pieces of a run from its config: system, trainer settings; and a trained system back."""
 from __future__ import annotations
 
 from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.engine.ddp import resolve_strategy
-from anomalyzoo.engine.hardware import resolve_channels_last, resolve_precision
 from anomalyzoo.engine.system import FrameScorerSystem, ReconstructionSystem
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.hardware import resolve_channels_last, resolve_precision
 from anomalyzoo.losses import build_loss
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
-from anomalyzoo.registry import MODELS
+from anomalyzoo.models.weights import run_state_dict
+from anomalyzoo.models.zoo import build_network
+from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import build_score
-
-
-def build_network(model_cfg: DictConfig):
-    return MODELS.get(model_cfg.name)(model_cfg)
 
 
 def runtime_precision(cfg: DictConfig) -> str:
@@ -48,3 +46,15 @@ def trainer_kwargs(cfg: DictConfig) -> dict:
 
 def count_parameters(module) -> int:
     return sum(p.numel() for p in module.parameters())
+
+
+def load_system(run: RunDir, cfg: DictConfig | None = None):
+    """The trained system of ``run`` (or of the run it re-evaluates), weights loaded, on the CPU."""
+    trained = run.trained_from()
+    system = build_system(cfg if cfg is not None else trained.config())
+    try:
+        system.load_state_dict(run_state_dict(trained))
+    except RuntimeError as exc:
+        raise AnomalyzooError(f"checkpoint does not fit the run's model: "
+                              f"{str(exc).splitlines()[0]}", path=trained.checkpoint_dir) from None
+    return system

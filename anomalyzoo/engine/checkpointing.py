@@ -28,9 +28,9 @@ import torch
 from lightning.fabric.plugins import TorchCheckpointIO
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
-from anomalyzoo.atomic import atomic_write_bytes
-from anomalyzoo.engine.rundir import load_weights_only
+from anomalyzoo.models.weights import load_weights_only
 from anomalyzoo.runs.layout import BEST, LAST
+from anomalyzoo.runs.writing import atomic_write_bytes
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -42,7 +42,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     moves it into place: across filesystems that move is a copy, so a full disk left a cut-off
     ``last.ckpt`` and a traceback. Here the bytes go to a temp file beside the checkpoint,
     renamed once whole, and a failed write is one line naming the checkpoint
-    (anomalyzoo.atomic). torch.save runs into memory first (as Lightning's does): writing to a
+    (anomalyzoo.runs.writing). torch.save runs into memory first (as Lightning's does): writing to a
     file, its zip writer reports a full disk as a RuntimeError about stream positions, not as
     the OSError it is.
     """

@@ -1,10 +1,10 @@
 """The LightningModules: one per model protocol (``models/protocols.py``).
 
-``build.build_system`` picks the system from the network's kind, once; every
-task then asks the system, not the network, how to train and how to score:
+``build.build_system`` picks the system from the network's kind, once; the system
+says how to train it, and deploy/predictor.py how to score it:
 
 - ``ReconstructionSystem`` trains a ``Reconstructor`` by gradient on
-  loss(reconstruction, input) + its auxiliary losses; errors come from score functions.
+  loss(reconstruction, input) + its auxiliary losses.
 - ``FrameScorerSystem`` fits a ``FrameScorer`` in one Lightning epoch (statistics
   accumulated per batch, the closed-form fit at the epoch's end), so Lightning writes
   its checkpoint like any other run's.
@@ -13,21 +13,15 @@ Method order follows Lightning's style guide. ``forward`` is inference only.
 """
 from __future__ import annotations
 
-from typing import Callable
-
 import lightning as L
 import torch
 
-from anomalyzoo.engine.inference import score_batch
-from anomalyzoo.engine.infer_paths import Artifacts, Predictor, build_predictor, precision_path
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.scores import rmse_score
 
-BatchScorer = Callable[[torch.Tensor], dict[str, torch.Tensor]]
-
 
 class ReconstructionSystem(L.LightningModule):
-    reconstructs = True  # gradient training, reconstruction grids, export and streaming apply
+    reconstructs = True  # gradient training, reconstruction grids and export apply
 
     def __init__(self, net: Reconstructor, loss_fn, score_fn, lr: float = 1e-3,
                  weight_decay: float = 0.0, channels_last: bool = False,
@@ -84,15 +78,6 @@ class ReconstructionSystem(L.LightningModule):
     def configure_optimizers(self):
         return torch.optim.Adam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
 
-    def predictor(self, precision: str) -> Predictor:
-        """The inference path that runs this network at ``precision`` on its device."""
-        device = next(self.parameters()).device
-        return build_predictor(precision_path(precision, device.type), Artifacts(self.net))[1]
-
-    def batch_scorer(self, precision: str, score_fns: dict) -> BatchScorer:
-        predict = self.predictor(precision)
-        return lambda x: score_batch(predict, x, score_fns)
-
 
 class FrameScorerSystem(L.LightningModule):
     reconstructs = False  # no grids, no export: the model gives errors, not images
@@ -115,10 +100,3 @@ class FrameScorerSystem(L.LightningModule):
 
     def configure_optimizers(self):
         return None
-
-    def batch_scorer(self, precision: str, score_fns: dict) -> BatchScorer:
-        """Every score key holds the model's own per-frame error (``precision`` does not apply)."""
-        def score(x: torch.Tensor) -> dict[str, torch.Tensor]:
-            err = self.net.frame_errors(x.to(self.device)).double().cpu()
-            return {name: err for name in score_fns}
-        return score

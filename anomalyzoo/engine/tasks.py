@@ -12,25 +12,29 @@ from pathlib import Path
 import lightning as L
 import torch
 from lightning.pytorch.loggers import TensorBoardLogger
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from anomalyzoo.data import build_splits, generate_dataset
-from anomalyzoo.engine.build import build_system, count_parameters, runtime_precision, trainer_kwargs
+from anomalyzoo.deploy.predictor import Predictor, compute_errors, predictor
+from anomalyzoo.engine.build import (build_system, count_parameters, load_system,
+                                     runtime_precision, trainer_kwargs)
 from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callbacks
 from anomalyzoo.engine.datamodule import FrameDataModule
-from anomalyzoo.engine.errors_store import ErrorStore, score_key
-from anomalyzoo.engine.evaluate import evaluate
-from anomalyzoo.engine.inference import compute_errors
-from anomalyzoo.engine.rundir import BEST, CONFIG, LAST, RunDir, load_checkpoint, require_from_run
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import optional_file
+from anomalyzoo.models.weights import load_checkpoint
+from anomalyzoo.overrides import check_added_keys, command_line_settings, evaluation_group
 from anomalyzoo.ranges import check_ranges
 from anomalyzoo.registry import SCORES, TASKS
-from anomalyzoo.report.tensorboard import log_grids, log_hparams
-from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
-from anomalyzoo.scores import build_score
-from anomalyzoo.thresholds import build_threshold
+from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluation
 from anomalyzoo.report.metrics import summary_line
+from anomalyzoo.report.tensorboard import log_grids, log_hparams
+from anomalyzoo.runs.errors_store import ErrorStore
+from anomalyzoo.runs.layout import BEST, CONFIG, LAST
+from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
+from anomalyzoo.runs.reading import optional_file
+from anomalyzoo.runs.rundir import RunDir, require_from_run
+from anomalyzoo.scores import build_score, score_key
+from anomalyzoo.thresholds import build_threshold
 
 log = logging.getLogger(__name__)
 
@@ -49,17 +53,21 @@ def score_functions(cfg: DictConfig) -> dict:
     return fns
 
 
-def measure_errors(cfg, system, splits, precision) -> tuple[ErrorStore, float]:
+def measure_errors(cfg, predict: Predictor, splits) -> tuple[ErrorStore, float]:
     store = ErrorStore()
-    fns = score_functions(cfg)
     bs = int(cfg.model.batch_size)
-    store.add_split("calib", splits["calib"], compute_errors(system, splits["calib"], batch_size=bs,
-                                                             precision=precision, score_fns=fns))
+    store.add_split("calib", splits["calib"], compute_errors(predict, splits["calib"], batch_size=bs))
     t0 = time.perf_counter()
-    store.add_split("test", splits["test"], compute_errors(system, splits["test"], batch_size=bs,
-                                                           precision=precision, score_fns=fns))
+    store.add_split("test", splits["test"], compute_errors(predict, splits["test"], batch_size=bs))
     fps = len(splits["test"]) / max(time.perf_counter() - t0, 1e-9)
     return store, fps
+
+
+def test_stage_predictor(cfg: DictConfig, system, precision: str, score_fns: dict) -> Predictor:
+    """The test stage's Predictor: the system's network on ``infer.path`` (auto: the
+    precision's reference path), as the stream runs it (deploy/predictor.py)."""
+    system.eval()
+    return predictor(system.net, precision, str(cfg.infer.path), score_fns)
 
 
 def _check_training_config(cfg: DictConfig) -> None:
@@ -164,12 +172,14 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
         system.load_state_dict(load_checkpoint(Path(best_path))["state_dict"])
     system.to(trainer.strategy.root_device)
 
-    store, fps = measure_errors(cfg, system, splits, precision)
+    predict = test_stage_predictor(cfg, system, precision, score_functions(cfg))
+    store, fps = measure_errors(cfg, predict, splits)
     run.save_errors(store)
     extra = {
         "params": {"model": cfg.model.name, "data": cfg.data.name, "loss": cfg.loss.name,
                    "score": score_key(cfg.score), "threshold": cfg.threshold.name, "seed": seed,
                    "input_size": int(cfg.model.input_size), "precision": precision,
+                   "infer_path": predict.path,
                    "parameters": count_parameters(system.net), "epochs": trainer.current_epoch,
                    "best_checkpoint": Path(best_path).name if best_path else None},
         "train_time_s": train_time, "infer_fps": fps,
@@ -178,8 +188,9 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     }
     writer = logger.experiment
     if system.reconstructs:  # only reconstructions make grids
-        log_grids(writer, system.predictor(precision), splits["test"])
-    metrics = evaluate(cfg, store, out, writer=writer, extra=extra)
+        log_grids(writer, lambda x: predict(x).recon, splits["test"])
+    metrics = write_evaluation(evaluate(cfg, store, extra=extra), out, evaluation_title(cfg),
+                               writer=writer)
     log_hparams(logger, extra["params"], metrics)
     writer.flush()
     log.info("run dir: %s", out)
@@ -226,7 +237,8 @@ def test(cfg: DictConfig) -> dict:
         previous = {k: prev[k] for k in ("params", "train_time_s", "infer_fps") if k in prev}
         previous["params"] = {**previous.get("params", {}), "threshold": eval_cfg.threshold.name,
                               "score": key, "from_run": str(source.path)}
-    metrics = evaluate(eval_cfg, store, out.path, extra=previous)
+    metrics = write_evaluation(evaluate(eval_cfg, store, extra=previous), out.path,
+                               evaluation_title(eval_cfg))
     log.info("run dir: %s", out.path)
     log.info("%s", summary_line(metrics))
     return metrics
@@ -236,14 +248,13 @@ def _rescore(cfg: DictConfig, source: RunDir, store: ErrorStore) -> ErrorStore:
     """The requested score was not stored: reload the checkpoint and recompute it."""
     log.info("score %s not stored in %s: recomputing from its checkpoint", score_key(cfg.score),
              source.path)
-    system = source.load_system(cfg)
+    system = load_system(source, cfg)
     splits = build_splits(cfg.data)
-    precision = runtime_precision(cfg)
-    fns = {score_key(cfg.score): build_score(cfg.score)}
+    predict = test_stage_predictor(cfg, system, runtime_precision(cfg),
+                                   {score_key(cfg.score): build_score(cfg.score)})
     store = ErrorStore(store.arrays)
     for split in ("calib", "test"):
-        errs = compute_errors(system, splits[split], batch_size=int(cfg.model.batch_size),
-                              precision=precision, score_fns=fns)
+        errs = compute_errors(predict, splits[split], batch_size=int(cfg.model.batch_size))
         for k, v in errs.items():
             store.arrays[f"{split}/{k}"] = v
     return store
@@ -258,67 +269,6 @@ def generate(cfg: DictConfig) -> dict:
     root = generate_dataset(cfg.data, Path(cfg.data.root))
     log.info("wrote synthetic %s dataset to %s in %.1f s", cfg.data.name, root, time.perf_counter() - t0)
     return {"root": str(root)}
-
-
-# groups whose components read only the keys their config declares: an added key is a typo
-# (``+model.widht=3``) or a setting no code reads (``+ckpt_path=...``), never a new option
-STRICT_GROUPS = ("model", "data", "threshold", "score")
-
-
-def check_added_keys(overrides: list[str]) -> None:
-    """Refuse ``+key=`` / ``++key=`` overrides at the top level or under STRICT_GROUPS."""
-    for override in overrides:
-        if not override.startswith("+"):
-            continue
-        key = override.lstrip("+").split("=", 1)[0]
-        if key.startswith("data.synthetic."):
-            continue  # generator sizes (width, normal_videos, ...): params.resolve names unknown ones
-        if "." not in key or key.split(".", 1)[0] in STRICT_GROUPS:
-            raise AnomalyzooError(f"'{override}' adds a key that no part of anomalyzoo reads "
-                                  f"(a typo?); override an existing key without '+'", key=key)
-
-
-WHOLE = None  # named_settings' mark for a group chosen as a whole (``score=ssim``)
-
-
-def named_settings(overrides: list[str]) -> dict[str, set[str] | None]:
-    """What a command line sets, per top-level key: ``score=ssim`` -> {score: WHOLE};
-    ``threshold.percentile=99.5`` -> {threshold: {"percentile"}}. Deletions (``~key``) and
-    package-retargeted choices (``key@pkg=``) set nothing at ``key`` and are left out."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    named: dict[str, set[str] | None] = {}
-    for override in OverridesParser.create().parse_overrides(overrides):
-        if override.is_delete() or override.package is not None:
-            continue
-        top, _, rest = override.key_or_group.partition(".")
-        if not rest:
-            named[top] = WHOLE
-        elif named.get(top, set()) is not WHOLE:
-            named.setdefault(top, set()).add(rest)
-    return named
-
-
-def command_line_settings() -> dict[str, set[str] | None] | None:
-    """What the real command line named (None when composed in code, e.g. by tests: then
-    every setting counts as named)."""
-    from hydra.core.hydra_config import HydraConfig
-
-    if not HydraConfig.initialized():
-        return None
-    return named_settings(list(HydraConfig.get().overrides.task))
-
-
-def evaluation_group(group: str, cfg: DictConfig, run_cfg: DictConfig, named) -> DictConfig:
-    """task=test's ``score``/``threshold``: the command's when it chose the group
-    (``threshold=single``), the run's own when it said nothing, and the run's own with the
-    named keys changed when it set only keys (``threshold.high_percentile=99.5``)."""
-    if named is None or named.get(group, set()) is WHOLE:
-        return cfg[group]
-    out = run_cfg[group].copy()
-    for key in sorted(named.get(group) or ()):
-        OmegaConf.update(out, key, OmegaConf.select(cfg[group], key), force_add=True)
-    return out
 
 
 def run(cfg: DictConfig) -> dict:

@@ -1,6 +1,8 @@
 """The model zoo: every ``model=<name>`` maps to one builder registered here."""
 from __future__ import annotations
 
+from omegaconf import DictConfig
+
 from anomalyzoo.models.autoencoder import build_autoencoder
 from anomalyzoo.registry import MODELS
 
@@ -9,3 +11,8 @@ from anomalyzoo.registry import MODELS
 # parts; their YAML files say which.
 for _name in ("resae", "resae_lite", "resae_noskip", "unet_ae", "conv_ae"):
     MODELS.register(_name)(build_autoencoder)
+
+
+def build_network(model_cfg: DictConfig):
+    """The network ``model_cfg`` names, built by its registered builder."""
+    return MODELS.get(model_cfg.name)(model_cfg)

@@ -2,16 +2,14 @@
 (the paper's Figure 4), and reconstruction grids."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from anomalyzoo.atomic import atomic_file  # noqa: E402
 from anomalyzoo.data.frameset import NORMAL  # noqa: E402
+from anomalyzoo.runs.writing import save_figure  # noqa: E402
 from anomalyzoo.vocabulary import ANOMALY_TYPES  # noqa: E402
 
 # strict: a new anomaly type must get its own colour here
@@ -57,7 +55,6 @@ def error_over_time(video: str, frames, errors, types, threshold: dict, score_na
 def save(fig, path) -> None:
     """Atomically, as every result file: a full disk is one line and leaves no cut-off image."""
     try:
-        with atomic_file(path, suffix=Path(path).suffix) as tmp:  # matplotlib picks the format by suffix
-            fig.savefig(tmp)
+        save_figure(fig, path)
     finally:
         plt.close(fig)

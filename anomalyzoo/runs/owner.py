@@ -29,8 +29,9 @@ import yaml
 from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import optional_file, writing
 from anomalyzoo.runs.layout import CONFIG, LOCK, RUN_ENTRIES
+from anomalyzoo.runs.reading import optional_file
+from anomalyzoo.runs.writing import writing
 
 
 class RunDirRefused(AnomalyzooError):

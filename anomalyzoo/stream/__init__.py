@@ -1,1 +1,2 @@
-"""Live and offline streaming detection: frame source, smoothing, events, deployed models."""
+"""``task=stream`` and its parts: frame source, scoring loop, detector step, smoothing,
+events, writers, and the measuring ``infer.path=auto``."""

@@ -2,7 +2,7 @@
 
 ``Detector.step(frame, time, error)`` is pure of I/O and clocks: the same errors
 give the same records and events, which is what the unit tests and the offline
-event scoring rely on. ``engine/stream.py`` is the wiring around it (source,
+event scoring rely on. ``stream/task.py`` is the wiring around it (source,
 inference path, writers, console).
 """
 from __future__ import annotations

@@ -11,19 +11,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from anomalyzoo.errors import AnomalyzooError
+# why an event closes: events.csv's closed_by (runs/stream_files.py owns that file's format)
+from anomalyzoo.runs.stream_files import END_OF_STREAM, INTERRUPTED, NORMAL_FRAMES
 
 # seconds of a frame = native index / fps; a source that reports no fps is taken to run at this
 # (the stream's reader and the offline event scoring assume the same)
 DEFAULT_FPS = 25.0
-
-# events.csv's columns and what each holds (anomalyzoo.fileio.field's kinds)
-EVENT_KINDS = {"event": "index", "start_frame": "index", "end_frame": "index",
-               "start_time": "number", "end_time": "number", "peak_frame": "index",
-               "peak_score": "number", "frames": "index", "closed_by": "text"}
-EVENT_FIELDS = list(EVENT_KINDS)
-# why an event closed: its normal frames, or the stream stopping while it was open
-NORMAL_FRAMES, END_OF_STREAM, INTERRUPTED = "normal frames", "end of stream", "interrupted"
-CLOSED_BY = (NORMAL_FRAMES, END_OF_STREAM, INTERRUPTED)
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """Watching a stream without steering it: what the live dashboard (and any other view) gets.
 
-``engine/stream.py`` calls these as frames are scored. An observer must return at
+``stream/task.py`` calls these as frames are scored. An observer must return at
 once (queue, drop, never block): the stream's pace is the model's, not the viewer's.
 An observer that raises is switched off with one warning; scoring and the output
 files go on.

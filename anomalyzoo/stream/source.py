@@ -19,7 +19,7 @@ import numpy as np
 
 from anomalyzoo.data.preprocess import preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import require_regular_file
+from anomalyzoo.runs.reading import require_regular_file
 from anomalyzoo.stream.events import DEFAULT_FPS
 
 

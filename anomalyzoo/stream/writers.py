@@ -1,15 +1,10 @@
-"""Append-only stream outputs, flushed after every batch, and their checked readers.
+"""Append-only stream outputs, flushed after every batch (their readers: runs/stream_files.py).
 
 Unlike run results (written atomically once), a stream's outputs grow while
 it runs: whatever was scored before a crash or a broken source stays on disk.
 Each flush is one write of whole lines, and a write that fails part-way (a full
 disk) is cut back to the last whole line before the error is raised, so neither
 file ends in a cut-off record that a reader would have to guess about.
-
-The readers (the replay dashboard's) check every line and name the file, the
-line and the field of a bad one. One exception: a last line without its newline
-is a record still being written (the stream is live) or cut by a kill, so it is
-skipped with a warning rather than refused.
 """
 from __future__ import annotations
 
@@ -21,16 +16,13 @@ import os
 from pathlib import Path
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import cell, csv_rows, field, parse_json, read_text, write_failed
-from anomalyzoo.stream.events import CLOSED_BY, EVENT_FIELDS, EVENT_KINDS, Event
+from anomalyzoo.runs.layout import STREAM_EVENTS, STREAM_FRAMES
+from anomalyzoo.runs.stream_files import EVENT_FIELDS
+from anomalyzoo.runs.writing import make_dir, write_failed
+from anomalyzoo.stream.events import Event
 
 log = logging.getLogger(__name__)
 
-FRAMES_FILE, EVENTS_FILE = "stream.jsonl", "events.csv"
-# stream.jsonl's fields, Step.record() and the frame's latency, and what each holds
-FRAME_KINDS = {"frame": "index", "time": "number", "error": "number", "score": "number",
-               "smoothed": "number", "label": "flag", "event": "index or null",
-               "latency_ms": "number"}
 
 
 class _WholeLines:
@@ -67,8 +59,8 @@ class _WholeLines:
 
 class StreamWriter:
     def __init__(self, out_dir: Path):
-        out_dir.mkdir(parents=True, exist_ok=True)
-        self.frames_path, self.events_path = out_dir / FRAMES_FILE, out_dir / EVENTS_FILE
+        make_dir(out_dir)
+        self.frames_path, self.events_path = out_dir / STREAM_FRAMES, out_dir / STREAM_EVENTS
         self._frames, self._events = _WholeLines(self.frames_path), _WholeLines(self.events_path)
         self.failed = False  # a write failed: the files end where they were whole, no more
         self._event_row(EVENT_FIELDS)
@@ -99,71 +91,3 @@ class StreamWriter:
     def close(self) -> None:
         self._frames.close()
         self._events.close()
-
-
-def _lines(path: Path) -> tuple[list[str], bool]:
-    """The file's lines (split at the writer's newlines only), and whether the last is
-    complete (ends in a newline)."""
-    lines = read_text(path, path.name).split("\n")
-    complete = lines[-1] == ""
-    return lines[:-1] if complete else lines, complete
-
-
-def _skip_cut_line(path: Path, line: int, exc: AnomalyzooError) -> None:
-    log.warning("%s:%d: skipped the cut-off last line (a live stream writing it, or a kill "
-                "mid-write): %s", path, line, exc.message)
-
-
-def read_frames(path: Path) -> list[dict]:
-    """stream.jsonl's records, each checked (FRAME_KINDS); other keys are dropped."""
-    lines, complete = _lines(path)
-    return _parsed(list(enumerate(lines, 1)), _frame, path, complete)
-
-
-def _parsed(numbered: list[tuple[int, object]], parse, path: Path, complete: bool) -> list[dict]:
-    """``parse(item, path, line)`` of each (line, item); a bad last item of a file that does
-    not end in a newline (a live stream writing it) is skipped with a warning, any other fails."""
-    out = []
-    for i, (line, item) in enumerate(numbered, 1):
-        try:
-            out.append(parse(item, path, line))
-        except AnomalyzooError as exc:
-            if i == len(numbered) and not complete:
-                _skip_cut_line(path, line, exc)
-                break
-            raise
-    return out
-
-
-def _frame(text: str, path: Path, line: int) -> dict:
-    try:
-        row = parse_json(text)
-    except (ValueError, RecursionError) as exc:  # JSONDecodeError, NaN or a too-deep nesting
-        raise AnomalyzooError(f"not a JSON record: {exc}", path=path, line=line) from None
-    if not isinstance(row, dict):
-        raise AnomalyzooError(f"not a JSON object: {text[:40]!r}", path=path, line=line)
-    missing = [k for k in FRAME_KINDS if k not in row]
-    if missing:
-        raise AnomalyzooError(f"record has no {', '.join(missing)}", path=path, line=line)
-    return {k: field(row[k], kind, k, path, line) for k, kind in FRAME_KINDS.items()}
-
-
-def read_events(path: Path) -> list[dict]:
-    """events.csv's events, each checked (EVENT_KINDS, closed_by one of CLOSED_BY)."""
-    lines, complete = _lines(path)
-    rows = csv_rows("\n".join(lines), path)
-    if not rows or rows[0][1] != EVENT_FIELDS:
-        raise AnomalyzooError(f"header must be {','.join(EVENT_FIELDS)}", path=path, line=1)
-    return _parsed(rows[1:], _event, path, complete)
-
-
-def _event(row: list[str], path: Path, line: int) -> dict:
-    if len(row) != len(EVENT_FIELDS):
-        raise AnomalyzooError(f"expected {len(EVENT_FIELDS)} fields, got {len(row)}",
-                              path=path, line=line)
-    event = {k: field(cell(text, kind), kind, k, path, line)
-             for (k, kind), text in zip(EVENT_KINDS.items(), row)}
-    if event["closed_by"] not in CLOSED_BY:
-        raise AnomalyzooError(f"'closed_by' must be one of {', '.join(CLOSED_BY)}, got "
-                              f"{event['closed_by'][:40]!r}", path=path, line=line)
-    return event

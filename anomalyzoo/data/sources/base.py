@@ -24,7 +24,7 @@ from anomalyzoo.data.cache import FrameCache
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.data.video import VideoInfo
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import optional_file, require_regular_file
+from anomalyzoo.runs.reading import optional_file, require_regular_file
 
 log = logging.getLogger(__name__)
 

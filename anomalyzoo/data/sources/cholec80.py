@@ -15,8 +15,8 @@ from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, 
                                           list_videos, read_anomalies_if_present)
 from anomalyzoo.data.sources.roots import resolve_root
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import optional_file
 from anomalyzoo.registry import DATASETS
+from anomalyzoo.runs.reading import optional_file
 
 @DATASETS.register("cholec80")
 class Cholec80(VideoSource):

@@ -13,8 +13,8 @@ from anomalyzoo.data import annotations, video
 from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, config_value,
                                           declared_splits)
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import require_regular_file
 from anomalyzoo.registry import DATASETS
+from anomalyzoo.runs.reading import require_regular_file
 
 
 def expand_paths(value) -> dict[str, Path]:

@@ -9,13 +9,12 @@ intensity, and the same frame at intensity 0.5 and 2.0.
 from __future__ import annotations
 
 import argparse
-import io
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from anomalyzoo.atomic import atomic_write_bytes
+from anomalyzoo.runs.writing import save_figure
 
 from .anomalies import Span
 from .params import DEFAULTS, SUPPORTED_TYPES
@@ -92,10 +91,10 @@ def main(argv=None) -> None:
                 ax.set_ylabel(row_names[r], fontsize=9)
     fig.suptitle(f"synthetic {args.layout} (seed {args.seed}, {w}x{h})", fontsize=10)
     fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, dpi=110, format="png")
-    plt.close(fig)
-    atomic_write_bytes(args.out, png.getvalue())
+    try:
+        save_figure(fig, args.out, dpi=110, format="png")
+    finally:
+        plt.close(fig)
     print(f"wrote {args.out}")
 
 

@@ -23,8 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from anomalyzoo.atomic import exclusive_lock
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.runs.writing import exclusive_lock
 
 from .anomalies import Span
 from .params import copy_identity

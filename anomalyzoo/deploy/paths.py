@@ -1,20 +1,17 @@
 """Inference paths (``infer.path=<name>``): one trained network, several ways to run it.
 
 Every path turns a float batch ``[B, 3, S, S]`` in [0, 1] into a float32
-reconstruction on the CPU, so scores and thresholds downstream never know
-which path ran. ``auto`` runs the precision the run was evaluated at
-(``precision_path``). The stream measures which path of that precision is fastest
-on this machine (engine/auto_path.py); ``resolve_path`` is the rule without a
-measurement, used on a GPU and by callers that do not stream: bf16 runs on the
-``bf16`` path, fp32 runs on ONNX Runtime where it is installed (measured fastest on
-AVX2 CPUs: benchmarks/NOTES.md).
+reconstruction on the CPU, so scores and thresholds downstream never know which
+path ran. ``precision_path`` names the reference path of a precision: what the test
+stage runs for ``infer.path=auto``, and what the stream's measuring ``auto``
+(stream/auto_path.py) checks every other path against. deploy/predictor.py is the
+one entry that builds a path and scores frames with it.
 """
 from __future__ import annotations
 
 import contextlib
 import copy
 import functools
-import importlib.util
 import logging
 import tempfile
 from dataclasses import dataclass
@@ -25,16 +22,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from anomalyzoo.data.preprocess import to_input
-from anomalyzoo.engine.hardware import cpu_has_bf16, stream_threads
+from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_OUTPUT, export_onnx, quantize_int8
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.hardware import cpu_has_bf16, stream_threads
 from anomalyzoo.registry import Registry
 
 log = logging.getLogger(__name__)
 
 INFER_PATHS = Registry("inference path")
-ONNX_INPUT, ONNX_OUTPUT = "images", "recon"
-Predictor = Callable[[torch.Tensor], torch.Tensor]
+# a path: float [B, 3, S, S] in [0, 1] -> float32 reconstruction [B, 3, S, S] on the CPU
+Reconstruct = Callable[[torch.Tensor], torch.Tensor]
 
 
 @dataclass(frozen=True)
@@ -76,29 +73,29 @@ class Artifacts:
         return self._scratch_dir / name
 
 
-def _torch_predictor(net: nn.Module, channels_last: bool, autocast) -> Predictor:
+def _torch_predictor(net: nn.Module, channels_last: bool, autocast) -> Reconstruct:
     if channels_last:
         net = net.to(memory_format=torch.channels_last)
     fmt = torch.channels_last if channels_last else torch.contiguous_format
     device = next(net.parameters()).device
 
     @torch.inference_mode()
-    def predict(x: torch.Tensor) -> torch.Tensor:
+    def reconstruct(x: torch.Tensor) -> torch.Tensor:
         x = x.to(device, non_blocking=True).contiguous(memory_format=fmt)
         with autocast():
             return net(x).float().cpu()
 
-    return predict
+    return reconstruct
 
 
 @INFER_PATHS.register("eager")
-def eager(art: Artifacts) -> Predictor:
+def eager(art: Artifacts) -> Reconstruct:
     """fp32 PyTorch, NCHW: the reference every other path is checked against."""
     return _torch_predictor(art.network(), False, contextlib.nullcontext)
 
 
 @INFER_PATHS.register("channels_last")
-def channels_last(art: Artifacts) -> Predictor:
+def channels_last(art: Artifacts) -> Reconstruct:
     """fp32 PyTorch, NHWC: oneDNN's blocked conv kernels instead of the slow NCHW ones at batch 1."""
     return _torch_predictor(art.network(), True, contextlib.nullcontext)
 
@@ -120,13 +117,13 @@ def fold_batchnorm(net: nn.Module) -> nn.Module:
 
 
 @INFER_PATHS.register("fused")
-def fused(art: Artifacts) -> Predictor:
+def fused(art: Artifacts) -> Reconstruct:
     """channels_last with BatchNorm folded into the convolutions: one op fewer per conv."""
     return _torch_predictor(fold_batchnorm(art.network()), True, contextlib.nullcontext)
 
 
 @INFER_PATHS.register("bf16")
-def bf16(art: Artifacts) -> Predictor:
+def bf16(art: Artifacts) -> Reconstruct:
     """NHWC + bf16 autocast: a win only with AMX / AVX512-BF16."""
     _warn_emulated_bf16("bf16")
     return _torch_predictor(art.network(), True, lambda: torch.autocast("cpu", dtype=torch.bfloat16))
@@ -143,41 +140,41 @@ def _bf16_network(art: Artifacts) -> nn.Module:
     return copy.deepcopy(art.network()).to(dtype=torch.bfloat16, memory_format=torch.channels_last)
 
 
-def _bf16_predictor(net: nn.Module) -> Predictor:
+def _bf16_predictor(net: nn.Module) -> Reconstruct:
     device = next(net.parameters()).device
 
     @torch.inference_mode()
-    def predict(x: torch.Tensor) -> torch.Tensor:
+    def reconstruct(x: torch.Tensor) -> torch.Tensor:
         x = x.to(device, torch.bfloat16).contiguous(memory_format=torch.channels_last)
         return net(x).float().cpu()
 
-    return predict
+    return reconstruct
 
 
 @INFER_PATHS.register("bf16_weights")
-def bf16_weights(art: Artifacts) -> Predictor:
+def bf16_weights(art: Artifacts) -> Reconstruct:
     """bf16 weights and activations throughout, NHWC (no autocast casts per op): AMX only."""
     _warn_emulated_bf16("bf16_weights")
     return _bf16_predictor(_bf16_network(art))
 
 
 @INFER_PATHS.register("compile_bf16")
-def compile_bf16(art: Artifacts) -> Predictor:
+def compile_bf16(art: Artifacts) -> Reconstruct:
     """torch.compile (Inductor) of bf16_weights: fused bf16 kernels around oneDNN's AMX convs."""
     _warn_emulated_bf16("compile_bf16")
     return _bf16_predictor(torch.compile(_bf16_network(art)))
 
 
 @INFER_PATHS.register("compile")
-def compiled(art: Artifacts) -> Predictor:
+def compiled(art: Artifacts) -> Reconstruct:
     """torch.compile (Inductor) of the NHWC fp32 network: fuses BN+ReLU+add around the convs."""
     # default dynamic=None: a second batch size recompiles once with a symbolic batch, not per size
     net = torch.compile(art.network().to(memory_format=torch.channels_last))
     return _torch_predictor(net, True, contextlib.nullcontext)
 
 
-def _cuda_path(dtype: torch.dtype | None) -> Callable[[Artifacts], Predictor]:
-    def build(art: Artifacts) -> Predictor:
+def _cuda_path(dtype: torch.dtype | None) -> Callable[[Artifacts], Reconstruct]:
+    def build(art: Artifacts) -> Reconstruct:
         if not torch.cuda.is_available():
             raise AnomalyzooError("no CUDA device is available on this machine", key="infer.path")
         if dtype is torch.bfloat16 and not torch.cuda.is_bf16_supported():
@@ -194,50 +191,7 @@ INFER_PATHS.register("cuda_fp16")(_cuda_path(torch.float16))
 INFER_PATHS.register("cuda_bf16")(_cuda_path(torch.bfloat16))
 
 
-def export_onnx(net: nn.Module, image_size: int | None, path: Path) -> Path:
-    """Write ``net`` as ONNX with a dynamic batch axis (input ``images``, output ``recon``)."""
-    if image_size is None:
-        raise AnomalyzooError("ONNX export needs the model's input size", key="model.input_size")
-    try:
-        import onnx  # noqa: F401  (torch.onnx needs it; fail with a clear message)
-    except ImportError:
-        raise AnomalyzooError("ONNX export needs `pip install anomalyzoo[export]`",
-                              key="infer.path") from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    example = torch.rand(2, 3, image_size, image_size)  # batch 2: batch 1 would be specialised
-    net = net.to(memory_format=torch.contiguous_format)
-    torch.onnx.export(net, (example,), str(path), input_names=[ONNX_INPUT], output_names=[ONNX_OUTPUT],
-                      dynamic_shapes=({0: torch.export.Dim("batch")},), dynamo=True,
-                      external_data=False, verbose=False)  # one self-contained file
-    return path
-
-
-def quantize_int8(onnx_file: Path, calib_images: np.ndarray, path: Path) -> Path:
-    """Static QDQ int8 quantization calibrated on normal frames (activations uint8, weights int8)."""
-    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
-                                          quantize_static)
-
-    if calib_images is None or len(calib_images) == 0:
-        raise AnomalyzooError("int8 quantization needs calibration frames", key="infer.path")
-
-    class Frames(CalibrationDataReader):
-        def __init__(self):
-            self.batches = iter(to_input(calib_images[i:i + 16]).numpy()
-                                for i in range(0, len(calib_images), 16))
-
-        def get_next(self):
-            batch = next(self.batches, None)
-            return None if batch is None else {ONNX_INPUT: batch}
-
-    # per-channel weights keep the thin first/last convs accurate; reduce_range avoids the
-    # u8*s8 saturation of AVX2 kernels without VNNI
-    quantize_static(str(onnx_file), str(path), Frames(), quant_format=QuantFormat.QDQ,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                    per_channel=True, reduce_range=True)
-    return path
-
-
-def _ort_predictor(model_file: Path, threads: int | None) -> Predictor:
+def _ort_predictor(model_file: Path, threads: int | None) -> Reconstruct:
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -250,11 +204,11 @@ def _ort_predictor(model_file: Path, threads: int | None) -> Predictor:
                  if p in ort.get_available_providers()]
     session = ort.InferenceSession(str(model_file), opts, providers=providers)
 
-    def predict(x: torch.Tensor) -> torch.Tensor:
+    def reconstruct(x: torch.Tensor) -> torch.Tensor:
         out = session.run([ONNX_OUTPUT], {ONNX_INPUT: x.numpy()})[0]
         return torch.from_numpy(out)
 
-    return predict
+    return reconstruct
 
 
 def _made_once(given: Path | None, scratch: Path, make: Callable[[Path], Path]) -> Path:
@@ -276,13 +230,13 @@ def int8_model(art: Artifacts) -> Path:
 
 
 @INFER_PATHS.register("onnx")
-def onnx_runtime(art: Artifacts) -> Predictor:
+def onnx_runtime(art: Artifacts) -> Reconstruct:
     """ONNX Runtime on the fp32 export (CUDA provider when installed, else CPU)."""
     return _ort_predictor(_fp32_onnx(art), art.threads)
 
 
 @INFER_PATHS.register("int8")
-def int8(art: Artifacts) -> Predictor:
+def int8(art: Artifacts) -> Reconstruct:
     """ONNX Runtime on a static int8 model: check AUROC against eager before deploying it."""
     return _ort_predictor(int8_model(art), art.threads)
 
@@ -317,27 +271,3 @@ def require_onnxruntime_for_v1(have_onnxruntime: bool) -> None:
     if not have_onnxruntime:
         raise AnomalyzooError("a version-1 export streams on ONNX Runtime only: `pip install "
                               "anomalyzoo[export]`, or re-export it", key="infer.path")
-
-
-def resolve_path(name: str, precision: str, onnx_only: bool = False) -> str:
-    """``auto`` -> the fastest path at the run's ``precision`` (a Lightning precision string,
-    as recorded in metrics.json), ``onnx`` where only the ONNX paths can run (``onnx_only``: a
-    version-1 export); any other name is checked and kept."""
-    if name != "auto":
-        INFER_PATHS.get(name)  # unknown names fail with the list of paths
-        return name
-    if onnx_only:
-        require_onnxruntime_for_v1(importlib.util.find_spec("onnxruntime") is not None)
-        return "onnx"
-    path = precision_path(precision, "cuda" if torch.cuda.is_available() else "cpu")
-    if path != "eager":
-        return path
-    return "onnx" if importlib.util.find_spec("onnxruntime") else "channels_last"
-
-
-def build_predictor(name: str, art: Artifacts, precision: str = "32-true") -> tuple[str, Predictor]:
-    """-> (the concrete path name, its predictor)."""
-    name = resolve_path(name, precision, art.onnx_only)
-    if art.threads:
-        torch.set_num_threads(int(art.threads))
-    return name, INFER_PATHS.get(name)(art)

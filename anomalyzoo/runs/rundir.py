@@ -1,9 +1,10 @@
 """RunDir: the one owner of a run directory's files.
 
 A run directory is data that researchers share, so everything read from it is
-treated as untrusted: checkpoints load with ``torch.load(weights_only=True)``
-(a crafted pickle is refused, never executed), and every unreadable file is one
-line naming it. Layout::
+treated as untrusted: every unreadable file is one line naming it, and its
+checkpoints are loaded by ``models/weights.py`` with ``weights_only=True`` (a
+crafted pickle is refused, never executed). No torch here: the dashboard and the
+report scripts read runs without a deep-learning stack. Layout::
 
     config.yaml          the resolved config (written once the task's checks passed)
     metrics.json         metrics, the fitted threshold, params (best_checkpoint)
@@ -21,24 +22,18 @@ from __future__ import annotations
 
 import io
 import logging
-import pickle
 import traceback
-import zipfile
 from pathlib import Path
 
-import torch
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
-from anomalyzoo.atomic import atomic_write_text
-from anomalyzoo.engine.build import build_system
-from anomalyzoo.engine.errors_store import FILENAME as ERRORS
-from anomalyzoo.engine.errors_store import ErrorStore
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import optional_file, read_text
 from anomalyzoo.ranges import check_ranges
-from anomalyzoo.report.files import read_json_object, write_json
-from anomalyzoo.runs.layout import BEST, CHECKPOINTS, CONFIG, FAILED, LAST, METRICS
+from anomalyzoo.runs.errors_store import ErrorStore
+from anomalyzoo.runs.layout import BEST, CHECKPOINTS, CONFIG, ERRORS, FAILED, LAST, METRICS
+from anomalyzoo.runs.reading import optional_file, read_json_object, read_text
+from anomalyzoo.runs.writing import atomic_write_text, make_dir, write_json
 
 log = logging.getLogger(__name__)
 
@@ -56,35 +51,6 @@ def require_from_run(cfg: DictConfig, task: str, what: str = "run directory") ->
     return Path(cfg.from_run)
 
 
-class RefusedCheckpoint(AnomalyzooError):
-    """A checkpoint that would run code when unpickled: never fall back past it."""
-
-
-def load_checkpoint(path: Path) -> dict:
-    """A Lightning checkpoint's dict, loaded without executing anything it contains."""
-    ckpt = load_weights_only(path)
-    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("state_dict"), dict):
-        raise AnomalyzooError("not a Lightning checkpoint (no state_dict)", path=path)
-    return ckpt
-
-
-def load_weights_only(path: Path):
-    """What ``path`` holds (a checkpoint, or the bare weights Lightning's spawn launcher hands
-    back), on the CPU, loaded with ``weights_only=True``; refused or unreadable: one line."""
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        # weights_only refuses any pickle that would call code (os.system, eval, ...); name what
-        # it wanted to call, not torch's advice to retry with weights_only=False
-        culprit = next((line.strip() for line in str(exc).splitlines() if "GLOBAL" in line),
-                       "objects other than tensors and plain data")
-        raise RefusedCheckpoint(f"refused to load, it may be crafted: {culprit}", path=path) from None
-    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as exc:
-        raise AnomalyzooError(f"cannot read the checkpoint (truncated or corrupt?): "
-                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}",
-                              path=path) from None
-
-
 class RunDir:
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -98,7 +64,7 @@ class RunDir:
         """``cfg.run_dir``, claimed by the task, with the resolved config saved for later
         re-evaluation (and for ``resume=true`` to check against)."""
         run = cls(cfg.run_dir)
-        run.path.mkdir(parents=True, exist_ok=True)
+        make_dir(run.path)
         atomic_write_text(run.path / CONFIG, OmegaConf.to_yaml(cfg, resolve=True))
         return run
 
@@ -191,32 +157,6 @@ class RunDir:
         if not found:
             raise AnomalyzooError(f"run has no {CHECKPOINTS}/{BEST} or {LAST}", path=self.path)
         return found
-
-    def state_dict(self) -> dict:
-        """The network weights of the best readable checkpoint: a truncated best.ckpt falls back
-        to last.ckpt with a warning; a refused (crafted) one stops everything."""
-        candidates = self.checkpoints()
-        for i, path in enumerate(candidates):
-            try:
-                return load_checkpoint(path)["state_dict"]
-            except RefusedCheckpoint:
-                raise
-            except AnomalyzooError as exc:
-                if i == len(candidates) - 1:
-                    raise
-                log.warning("%s; using %s instead", exc, candidates[i + 1].name)
-        raise AssertionError("unreachable")
-
-    def load_system(self, cfg: DictConfig | None = None):
-        """The trained system of this run (or of the run it re-evaluates), weights loaded, on the CPU."""
-        trained = self.trained_from()
-        system = build_system(cfg if cfg is not None else trained.config())
-        try:
-            system.load_state_dict(trained.state_dict())
-        except RuntimeError as exc:
-            raise AnomalyzooError(f"checkpoint does not fit the run's model: "
-                                  f"{str(exc).splitlines()[0]}", path=trained.checkpoint_dir) from None
-        return system
 
 
 def interpolations(node, key: str = ""):

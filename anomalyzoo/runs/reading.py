@@ -1,38 +1,31 @@
-"""The edges where files meet the OS: special files refused, OS errors as one line.
+"""The checked readers: every file the project reads from a user, a run or an export.
 
-Every path the project reads from a user, a run or an export goes through
-``require_regular_file`` (or ``optional_file``) before it is opened: opening a named
-pipe blocks until some writer appears, and reading ``/dev/zero`` never ends, so a
-FIFO or a device is refused from its ``stat`` alone. ``writing`` turns the OS
-error of a write (a full disk above all) into one line naming the file, and
-``field`` checks one value of a row read back (a JSON line, a CSV cell), naming
-the file, the line and the field.
+Every path goes through ``require_regular_file`` (or ``optional_file``) before it is
+opened: opening a named pipe blocks until some writer appears, and reading
+``/dev/zero`` never ends, so a FIFO or a device is refused from its ``stat`` alone.
+Text must be UTF-8, JSON holds no NaN or Infinity, and ``field`` checks one value of
+a row read back (a JSON line, a CSV cell), naming the file, the line and the field.
 
-The bottom layer, beside ``errors.py`` and ``atomic.py``: no torch, no cv2, so the
-data sources, the run files and the dashboard can all use it.
+The bottom layer (no torch, no cv2), so the data sources, the run files and the
+dashboard all read through it; its writing twin is ``runs/writing.py``.
 """
 from __future__ import annotations
 
 import csv
-import errno
 import io
 import json
 import math
 import os
 import re
 import stat
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 from anomalyzoo.errors import AnomalyzooError
 
 _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
           (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
           (stat.S_ISSOCK, "a socket"))
-# what a write fails with when the space runs out: the disk, the user's quota, a size limit
-_FULL = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is used up",
-         errno.EFBIG: "the file size limit is reached"}
+
 
 
 def _kind(mode: int) -> str:
@@ -105,23 +98,22 @@ def parse_json(text: str):
     names the line and column) or RecursionError (nested too deeply)."""
     return json.loads(text, parse_constant=_no_constant, parse_float=_finite_float)
 
-
-def write_failed(path: str | Path, exc: OSError, kept: str = "", key: str | None = None
-                 ) -> AnomalyzooError:
-    """The one-line error for a failed write of ``path``; ``kept`` says what is left of it."""
-    why = _FULL.get(exc.errno)
-    reason = f"{exc.strerror}: {why}" if why else (exc.strerror or str(exc))
-    return AnomalyzooError(f"cannot write ({reason})" + (f"; {kept}" if kept else ""),
-                           path=path, key=key)
-
-
-@contextmanager
-def writing(path: str | Path, kept: str = "", key: str | None = None) -> Iterator[None]:
-    """Inside, an OS error (a full disk, a quota, no permission) is one line naming ``path``."""
+def read_json_object(path: str | Path, what: str | None = None) -> dict:
+    """A JSON file that must hold an object; a FIFO or device, a cut, non-UTF-8, NaN-holding
+    or non-object file names itself."""
+    path = Path(path)
+    what = what or path.name
+    text = read_text(path, what)
     try:
-        yield
-    except OSError as exc:
-        raise write_failed(path, exc, kept, key) from None
+        obj = parse_json(text)
+    except ValueError as exc:  # JSONDecodeError (it names the line and column) or a constant
+        raise AnomalyzooError(f"corrupt {what}: {exc}", path=path) from None
+    except RecursionError:
+        raise AnomalyzooError(f"corrupt {what}: nested too deeply", path=path) from None
+    if not isinstance(obj, dict):
+        raise AnomalyzooError(f"{what} is not a JSON object", path=path)
+    return obj
+
 
 
 # what each kind of field holds, as said in the error; "<kind> or null" also takes None

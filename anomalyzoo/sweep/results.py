@@ -1,9 +1,9 @@
-"""A sweep's job results, read from its run directories for report/summary.py to render.
+"""A sweep's job results, read from its run directories for sweep/summary.py to render.
 
 A sweep directory holds one job directory per run (``<sweep>/<n>/`` with Hydra's
 ``.hydra/overrides.yaml``), each ending with ``metrics.json`` (read through RunDir) or
 ``failed.json``. Rebuild the table of any sweep, also a partial or interrupted one, with
-``python -m anomalyzoo.engine.sweep_results SWEEP_DIR``.
+``python -m anomalyzoo.sweep.results SWEEP_DIR``.
 """
 from __future__ import annotations
 
@@ -12,33 +12,15 @@ import json
 import sys
 from pathlib import Path
 
-from hydra.core.override_parser.overrides_parser import OverridesParser
-from hydra.errors import OverrideParseException
 from omegaconf import OmegaConf
 
-from anomalyzoo.engine.rundir import FAILED, METRICS, RunDir
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.summary import NOT_A_CELL, Run, write_summary
+from anomalyzoo.overrides import parse_overrides
+from anomalyzoo.runs.layout import FAILED, METRICS
+from anomalyzoo.runs.rundir import RunDir
+from anomalyzoo.sweep.summary import NOT_A_CELL, Run, write_summary
 
 OVERRIDES = Path(".hydra") / "overrides.yaml"
-
-
-def parse_overrides(lines: list[str], path: Path | None = None) -> dict[str, str]:
-    """``key -> value`` of Hydra override lines, parsed by Hydra's own grammar (so a quoted
-    value may hold '=' or ','); deletions (``~key``) name no value and are left out."""
-    try:
-        overrides = OverridesParser.create().parse_overrides([str(line) for line in lines])
-    except OverrideParseException as exc:
-        raise AnomalyzooError(f"cannot parse the overrides: {str(exc).splitlines()[0]}",
-                              path=path) from None
-    out = {}
-    for o in overrides:
-        if o.is_delete():
-            continue
-        key = o.key_or_group + (f"@{o.package}" if o.package else "")
-        value = o.value()
-        out[key] = value if isinstance(value, str) else o.get_value_element_as_str()
-    return out
 
 
 def _read_overrides(job_dir: Path) -> dict[str, str]:
@@ -87,7 +69,7 @@ def summarize(sweep_dir: str | Path) -> dict[str, Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m anomalyzoo.engine.sweep_results",
+    parser = argparse.ArgumentParser(prog="python -m anomalyzoo.sweep.results",
                                      description="Rebuild the results table of a sweep directory.")
     parser.add_argument("sweep_dir", type=Path)
     args = parser.parse_args(argv)

@@ -1,28 +1,31 @@
 """Calibrate a threshold policy on normal errors and evaluate it on the test errors.
 
-Works purely from an ErrorStore, so ``task=test from_run=DIR threshold=...``
-re-evaluates a finished run without retraining.
+``evaluate`` works purely from an ErrorStore and writes nothing, so ``task=test
+from_run=DIR threshold=...`` and the benchmark scripts re-evaluate a finished run
+without retraining, with the same computation; ``write_evaluation`` stores the result.
 """
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from omegaconf import DictConfig
 
 from anomalyzoo.data.frameset import NORMAL
-from anomalyzoo.engine.errors_store import ErrorStore, score_key
-from anomalyzoo.engine.rundir import RunDir
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.error_budget import error_budget
-from anomalyzoo.report.figures import error_over_time, save
-from anomalyzoo.atomic import atomic_write_text
 from anomalyzoo.report.bootstrap import Bootstrap
+from anomalyzoo.report.error_budget import error_budget
 from anomalyzoo.report.events_eval import event_metrics
-from anomalyzoo.report.files import write_csv
+from anomalyzoo.report.figures import error_over_time, save
 from anomalyzoo.report.metrics import detection_metrics, undefined_metrics
 from anomalyzoo.report.paper_tables import render_report
+from anomalyzoo.runs.errors_store import ErrorStore
+from anomalyzoo.runs.layout import FIGURES, REPORT, SCORES_COLUMNS, SCORES_CSV
+from anomalyzoo.runs.rundir import RunDir
+from anomalyzoo.runs.writing import atomic_write_text, make_dir, write_csv
+from anomalyzoo.scores import score_key
 from anomalyzoo.thresholds import build_threshold
 
 log = logging.getLogger(__name__)
@@ -37,15 +40,34 @@ def split_validation(meta: dict, n_videos: int) -> np.ndarray:
     return np.isin(meta["videos"], list(held))
 
 
-def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
-             extra: dict | None = None) -> dict:
-    """Fit ``cfg.threshold`` on calib errors, score test, write scores/metrics/report.
+@dataclass(frozen=True)
+class Evaluation:
+    """What evaluating one score and threshold policy on a run's stored errors gives: the
+    metrics (what metrics.json holds) and the per-frame table behind them (scores.csv)."""
+
+    metrics: dict
+    score_key: str
+    videos: np.ndarray
+    frames: np.ndarray
+    errors: np.ndarray
+    scores: np.ndarray       # the policy's signed score: > 0 is anomalous
+    labels: np.ndarray
+    types: np.ndarray
+
+    @property
+    def predictions(self) -> np.ndarray:
+        return (self.scores > 0).astype(np.int64)
+
+
+def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> Evaluation:
+    """Fit ``cfg.threshold`` on the calib errors of ``cfg.score`` and score the test frames.
+    Pure: nothing is written (``write_evaluation`` stores it), so benchmarks re-score runs
+    in memory with exactly what ``task=test`` computes.
 
     Intervals come from the optional ``bootstrap:`` config section (resamples, seed,
     level; defaults in report.bootstrap.Bootstrap); events use ``stream.open_frames`` and
     ``stream.close_frames``, the hysteresis ``task=stream`` applies.
     """
-    out_dir = Path(out_dir)
     bootstrap = Bootstrap.from_cfg(cfg.get("bootstrap"))
     key = score_key(cfg.score)
     calib = store.errors("calib", key)
@@ -90,16 +112,27 @@ def evaluate(cfg: DictConfig, store: ErrorStore, out_dir: Path, writer=None,
     metrics["error_budget"] = error_budget(calib, store.meta("calib")["videos"], err, labels,
                                            types, videos)
     metrics.update(extra or {})
+    return Evaluation(metrics, key, videos, frames, err, scores, labels, types)
 
-    write_csv(out_dir / "scores.csv",
-              ["video", "frame", "error", "score", "label", "type", "prediction"],
-              zip(videos, frames.tolist(), err.round(6).tolist(), scores.round(6).tolist(),
-                  labels.tolist(), types, preds.tolist()))
-    RunDir(out_dir).write_metrics(metrics)
-    title = f"{cfg.model.name} on {cfg.data.name}: score={key}, threshold={cfg.threshold.name}"
-    atomic_write_text(out_dir / "report.md", render_report(metrics, title))
-    _error_figures(out_dir, videos, frames, err, types, metrics["threshold"], key, writer)
-    return metrics
+
+def write_evaluation(result: Evaluation, out_dir: Path, title: str, writer=None) -> dict:
+    """Store an Evaluation in a run directory: scores.csv, metrics.json, report.md and the
+    error-over-time figures (also to TensorBoard's ``writer``); -> its metrics."""
+    out_dir = Path(out_dir)
+    write_csv(out_dir / SCORES_CSV, list(SCORES_COLUMNS),
+              zip(result.videos, result.frames.tolist(), result.errors.round(6).tolist(),
+                  result.scores.round(6).tolist(), result.labels.tolist(), result.types,
+                  result.predictions.tolist()))
+    RunDir(out_dir).write_metrics(result.metrics)
+    atomic_write_text(out_dir / REPORT, render_report(result.metrics, title))
+    _error_figures(out_dir, result.videos, result.frames, result.errors, result.types,
+                   result.metrics["threshold"], result.score_key, writer)
+    return result.metrics
+
+
+def evaluation_title(cfg: DictConfig) -> str:
+    return (f"{cfg.model.name} on {cfg.data.name}: score={score_key(cfg.score)}, "
+            f"threshold={cfg.threshold.name}")
 
 
 # Error-over-time figures are drawn for at most this many test videos (about 0.1 s each):
@@ -126,8 +159,7 @@ def figure_videos(videos: np.ndarray, types: np.ndarray, limit: int = MAX_FIGURE
 
 
 def _error_figures(out_dir, videos, frames, err, types, threshold, key, writer) -> None:
-    fig_dir = out_dir / "figures"
-    fig_dir.mkdir(exist_ok=True)
+    fig_dir = make_dir(out_dir / FIGURES)
     chosen = figure_videos(videos, types)
     if len(chosen) == MAX_FIGURES < len(set(videos.tolist())):
         log.info("error-over-time figures for %d of %d test videos (every anomaly type); "

@@ -11,8 +11,8 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from anomalyzoo.engine.sweep_results import find_runs
-from anomalyzoo.report.summary import write_summary
+from anomalyzoo.sweep.results import find_runs
+from anomalyzoo.sweep.summary import write_summary
 
 log = logging.getLogger(__name__)
 

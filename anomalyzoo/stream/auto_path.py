@@ -6,8 +6,9 @@ on a CPU without native bf16, paths whose library is missing, torch.compile
 (compiling takes longer than the whole probe; name the path to use it), and every
 torch path on a version-1 export, which holds no weights they can load safely (it
 streams on ONNX Runtime; re-export it for the others). The probe
-then scores a synthetic decode-like feed (``SyntheticFeed``: the decode thread runs,
-as it does in the stream) through every remaining path for ``PROBE_S`` seconds each,
+then runs the stream's own loop (stream/loop.py) on a synthetic decode-like feed
+(``SyntheticFeed``: the decode thread runs, as it does in the stream) through every
+remaining path for ``PROBE_S`` seconds each,
 and ``choose`` takes the fastest whose p90 latency fits ``stream.latency_budget_ms``
 (realtime; a recorded file has no latency budget), among the paths whose errors on a
 few frames agree with the test stage's path (``pick``: pure bf16 weights can drift
@@ -21,7 +22,6 @@ from __future__ import annotations
 
 import copy
 import importlib.util
-import json
 import logging
 import os
 import platform
@@ -34,13 +34,20 @@ import cv2
 import numpy as np
 import torch
 
-from anomalyzoo.engine.hardware import cores, cpu_has_bf16
-from anomalyzoo.engine.infer_paths import (ONNX_PATHS, Predictor, build_predictor, path_threads,
-                                           precision_path, require_onnxruntime_for_v1)
-from anomalyzoo.engine.rundir import RefusedCheckpoint
+from anomalyzoo.deploy.model import ERROR
+from anomalyzoo.deploy.paths import (ONNX_PATHS, path_threads, precision_path,
+                                     require_onnxruntime_for_v1)
+from anomalyzoo.deploy.predictor import Predictor, predictor
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.files import write_json
-from anomalyzoo.stream.source import End, SyntheticFeed
+from anomalyzoo.hardware import cores, cpu_has_bf16
+from anomalyzoo.models.weights import RefusedCheckpoint
+from anomalyzoo.runs.reading import read_json_object
+from anomalyzoo.runs.writing import write_json
+from anomalyzoo.stream.detector import Detector
+from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.stream.loop import Tally, score_stream
+from anomalyzoo.stream.smoothing import build_smoother
+from anomalyzoo.stream.source import SyntheticFeed
 
 log = logging.getLogger(__name__)
 
@@ -149,11 +156,8 @@ def read_cache(path: Path) -> dict:
     if not path.is_file():
         return {}
     try:
-        entries = json.loads(path.read_text())
-        if not isinstance(entries, dict):
-            raise ValueError("not a JSON object")
-        return entries
-    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        return read_json_object(path, "the infer.path=auto cache")
+    except AnomalyzooError as exc:
         log.warning("ignoring the corrupt infer.path=auto cache %s (%s); measuring again", path, exc)
         return {}
 
@@ -167,29 +171,16 @@ def write_cache(path: Path, key: str, entry: dict) -> None:
         log.warning("cannot write the infer.path=auto cache %s (%s)", path, exc)
 
 
-def measure(predict: Predictor, score: Callable, image_size: int, frame_size: tuple[int, int],
-            batch_size: int, pace: float | None, queue_size: int, seconds: float) -> dict:
-    """One path end to end beside a decoding thread: fps, model fps (frames per second of
-    scoring time), latency p50/p90 in ms."""
-    feed = SyntheticFeed(image_size, frame_size, seconds, pace=pace, queue_size=queue_size)
-    latencies, busy = [], 0.0
-    start = time.perf_counter()
+def measure(predict: Predictor, model, frame_size: tuple[int, int], batch_size: int,
+            pace: float | None, queue_size: int, seconds: float) -> dict:
+    """One path end to end through the stream's own loop (stream/loop.py), beside a decoding
+    thread: fps, model fps (frames per second of scoring time), latency p50/p90 in ms."""
+    feed = SyntheticFeed(model.image_size, frame_size, seconds, pace=pace, queue_size=queue_size)
+    detector = Detector(model.policy, build_smoother("none", 1, 0.0), EventTracker(1, 1))
+    tally = Tally()
     feed.start()
-    for batch in feed.batches(batch_size):
-        if isinstance(batch, End):
-            break
-        t = time.perf_counter()
-        score(predict, np.stack([f.image for f in batch]))
-        done = time.perf_counter()
-        busy += done - t
-        latencies += [(done - f.captured) * 1e3 for f in batch]
-    wall = time.perf_counter() - start
-    if not latencies:
-        return {"frames": 0}
-    return {"fps": len(latencies) / wall, "model_fps": len(latencies) / max(busy, 1e-9),
-            "p50_ms": float(np.percentile(latencies, 50)),
-            "p90_ms": float(np.percentile(latencies, 90)),
-            "frames": len(latencies), "dropped": feed.dropped}
+    score_stream(feed, predict, detector, batch_size, tally)
+    return {**tally.timings(), "dropped": feed.dropped}
 
 
 def check_frames(model, n: int = 8) -> np.ndarray:
@@ -234,8 +225,11 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
             art = replace(model.artifacts_for(path), threads=path_threads(threads, path))
             if art.net is not None or path not in ONNX_PATHS:
                 art = replace(art, net=copy.deepcopy(art.network()))
-            predictors[path] = build_predictor(path, art)[1]
+            predictors[path] = predictor(art, model.precision, path, {ERROR: model.score_fn})
         return predictors[path]
+
+    def errors(path: str) -> np.ndarray:
+        return build(path).images(frames).errors[ERROR]
 
     reference = precision_path(model.precision, "cpu")  # what the test stage ran
     ref_errors: list[np.ndarray] = []
@@ -245,9 +239,9 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
         if reference not in paths:  # pruned itself (a version-1 export runs ONNX only)
             return True
         if not ref_errors:
-            ref_errors.append(model.errors(build(reference), frames))
+            ref_errors.append(errors(reference))
         if path not in parity:
-            parity[path] = deviation(model.errors(build(path), frames), ref_errors[0])
+            parity[path] = deviation(errors(path), ref_errors[0])
         if parity[path] > PARITY_REL_TOL:
             pruned[path] = (f"its errors differ from the test stage's path ({reference}) by up to "
                             f"{parity[path]:.1e} (relative; more than {PARITY_REL_TOL:g})")
@@ -270,16 +264,15 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
             t = time.perf_counter()
             try:
                 predict = build(path)
-                for n in sorted({1, batch_size}):
-                    model.errors(predict, np.zeros((n, model.image_size, model.image_size, 3), np.uint8))
+                predict.warm_up(model.image_size, (1, batch_size))
             except RefusedCheckpoint:
                 raise  # crafted weights stop the stream: they do not just lose a candidate
             except Exception as exc:  # noqa: BLE001 - a path that cannot run here is not a candidate
                 pruned[path] = f"failed to build: {exc}"
                 continue
             setup = time.perf_counter() - t
-            result = measure(predict, model.errors, model.image_size, frame_size, batch_size,
-                             pace if realtime else None, queue_size, PROBE_S)
+            result = measure(predict, model, frame_size, batch_size, pace if realtime else None,
+                             queue_size, PROBE_S)
             if result["frames"]:
                 measured[path] = {**result, "setup_s": setup}
             else:

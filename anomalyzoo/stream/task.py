@@ -22,32 +22,32 @@ import sys
 import threading
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from anomalyzoo.engine.auto_path import auto_path
-from anomalyzoo.engine.export import load_deployed
-from anomalyzoo.data.preprocess import to_input
-from anomalyzoo.engine.infer_paths import build_predictor, path_threads, resolve_path
-from anomalyzoo.engine.rundir import require_from_run
+from anomalyzoo.deploy.model import load_deployed
+from anomalyzoo.deploy.paths import path_threads
+from anomalyzoo.deploy.predictor import AUTO, concrete_path
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
-from anomalyzoo.report.files import write_json
+from anomalyzoo.runs.layout import STREAM_SUMMARY as SUMMARY_FILE
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
+from anomalyzoo.runs.rundir import require_from_run
+from anomalyzoo.runs.writing import write_json
+from anomalyzoo.stream.auto_path import auto_path
 from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import DEFAULT_FPS, END_OF_STREAM, INTERRUPTED, EventTracker
+from anomalyzoo.stream.events import DEFAULT_FPS, END_OF_STREAM, EventTracker, INTERRUPTED
+from anomalyzoo.stream.loop import Tally, score_stream
 from anomalyzoo.stream.observer import Guarded, StreamObserver
 from anomalyzoo.stream.smoothing import build_smoother
-from anomalyzoo.stream.source import End, FrameReader
+from anomalyzoo.stream.source import FrameReader
 from anomalyzoo.stream.writers import StreamWriter
 
 log = logging.getLogger(__name__)
 MODES = ("realtime", "offline")
-SUMMARY_FILE = "stream_summary.json"
 
 
 class StreamInterrupted(KeyboardInterrupt):
@@ -154,25 +154,24 @@ def _batch_size(setting, mode: str) -> int:
 
 def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, int] = (854, 480),
                fps: float = DEFAULT_FPS):
-    """-> (path name, its predictor warmed up (compile, ORT allocation) before the clock starts,
-    how ``auto`` chose it or None). ``auto`` on a CPU measures (engine/auto_path.py)."""
+    """-> (its Predictor, warmed up (compile, ORT allocation) before the clock starts, how
+    ``auto`` chose its path or None). ``auto`` on a CPU measures (stream/auto_path.py);
+    elsewhere, and for a model that scores frames directly, it is the reference path."""
     sc = cfg.stream
     # one `threads` setting for torch and ONNX Runtime; unset, torch paths leave the decode
     # thread a core and ONNX Runtime keeps its own (non-spinning) pool: path_threads
     threads = cfg.get("threads")
-    auto = None
-    if str(cfg.infer.path) == "auto" and not torch.cuda.is_available():
-        path_name, predict, auto = auto_path(
+    path, auto = str(cfg.infer.path), None
+    if path == AUTO and not torch.cuda.is_available() and not model.scores_frames:
+        path, predict, auto = auto_path(
             model, threads=threads, batch_size=batch_size, realtime=str(sc.mode) == "realtime",
             pace=float(sc.pace_fps or fps), budget_ms=_budget(sc.get("latency_budget_ms")),
             queue_size=int(sc.queue_size), frame_size=frame_size)
     else:
-        path_name = resolve_path(str(cfg.infer.path), model.precision, model.artifacts.onnx_only)
-        art = replace(model.artifacts_for(path_name), threads=path_threads(threads, path_name))
-        path_name, predict = build_predictor(path_name, art)
-    for n in sorted({1, batch_size}):
-        predict(to_input(np.zeros((n, model.image_size, model.image_size, 3), np.uint8)))
-    return path_name, predict, auto
+        path = concrete_path(path, model.precision, onnx_only=model.artifacts.onnx_only)
+        predict = model.predictor(path, path_threads(threads, path))
+    predict.warm_up(model.image_size, (1, batch_size))
+    return predict, auto
 
 
 def _budget(setting) -> float | None:
@@ -188,16 +187,6 @@ def _budget(setting) -> float | None:
     return value
 
 
-@dataclass
-class _Tally:
-    """What the summary reports, counted as frames go by."""
-
-    scored: int = 0
-    anomalous: int = 0
-    batches: int = 0
-    latencies: list = field(default_factory=list)
-
-
 def _observer(cfg: DictConfig, out: Path) -> StreamObserver:
     """The live dashboard when ``stream.dashboard=true``, else a silent observer."""
     sc = cfg.stream
@@ -210,54 +199,6 @@ def _observer(cfg: DictConfig, out: Path) -> StreamObserver:
                               f"({exc})", key="stream.dashboard") from None
     return Guarded(LiveDashboard(host=str(sc.dashboard_host), port=int(sc.dashboard_port),
                                  run_dir=out), log)
-
-
-def _to_uint8(recon) -> np.ndarray:
-    """float ``[B, 3, S, S]`` in [0, 1] -> uint8 ``[B, S, S, 3]``."""
-    return (recon.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()
-
-
-def _score_stream(reader, model, predict, detector: Detector, writer: StreamWriter,
-                  console: ConsoleLine, observer: StreamObserver, batch_size: int,
-                  tally: _Tally, ctrl_c: _CtrlC) -> AnomalyzooError | None:
-    """Score batches until the source ends; -> the source's error, or None at a clean end.
-    Ctrl-C raises KeyboardInterrupt while waiting for a batch, or after the batch it came in."""
-    t0 = time.perf_counter()
-    for batch in reader.batches(batch_size):
-        if isinstance(batch, End):
-            return batch.error
-        with ctrl_c.batch():
-            images = np.stack([f.image for f in batch])
-            errors, recon = model.reconstruct_and_score(predict, images)
-            done = time.perf_counter()
-            recon_u8 = None
-            for i, (frame, err) in enumerate(zip(batch, errors.tolist())):
-                step = detector.step(frame.index, frame.timestamp, err)
-                if step.closed is not None:
-                    writer.event(step.closed)
-                    observer.event(step.closed)
-                latency = (done - frame.captured) * 1e3
-                tally.latencies.append(latency)
-                writer.frame({**step.record(), "latency_ms": round(latency, 3)})
-                tally.anomalous += step.label
-                if observer.wants_images(step):
-                    recon_u8 = _to_uint8(recon) if recon_u8 is None else recon_u8
-                    observer.frame(step, latency, images[i], recon_u8[i])
-                else:
-                    observer.frame(step, latency, None, None)
-            tally.scored += len(batch)
-            tally.batches += 1
-            writer.flush()
-            elapsed = time.perf_counter() - t0
-            fps = tally.scored / max(elapsed, 1e-9)
-            state = f"ANOMALY (event {detector.events})" if detector.active else "normal"
-            observer.status({"fps": fps, "frames_scored": tally.scored,
-                             "frames_dropped": reader.dropped, "elapsed_s": elapsed,
-                             "latency_ms": tally.latencies[-1],
-                             "event": detector.events if detector.active else None})
-            console.update(f"frame {batch[-1].index} | {fps:6.1f} fps | latency "
-                           f"{tally.latencies[-1]:6.1f} ms | dropped {reader.dropped} | {state}")
-    return None
 
 
 @TASKS.register("stream")
@@ -278,7 +219,8 @@ def stream(cfg: DictConfig) -> dict:
                          queue_size=queue_size, pace_fps=sc.pace_fps)
     # never into another run's or stream's directory; claimed before auto's timing probe
     out = claim_run_dir(cfg.run_dir, "stream")
-    path_name, predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
+    predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
+    path_name = predict.path
 
     # the dashboard (its extra, its port) before the first file: a refused one leaves no run
     observer = _observer(cfg, out)
@@ -290,14 +232,19 @@ def stream(cfg: DictConfig) -> dict:
                       "model": model.model_name, "from": str(model.origin), "stride": stride,
                       "score": model.score_cfg.get("name"), "threshold": model.threshold,
                       "image_size": model.image_size})
-    tally = _Tally()
-    t0 = time.perf_counter()
     stopped_by, error = None, None
     with _CtrlC() as ctrl_c:
+        tally = Tally()
         reader.start()
+
+        def status(status: dict, state: str, frame: int) -> None:
+            observer.status(status)
+            console.update(f"frame {frame} | {status['fps']:6.1f} fps | latency "
+                           f"{status['latency_ms']:6.1f} ms | dropped {reader.dropped} | {state}")
+
         try:
-            error = _score_stream(reader, model, predict, detector, writer, console, observer,
-                                  batch_size, tally, ctrl_c)
+            error = score_stream(reader, predict, detector, batch_size, tally, writer=writer,
+                                 observer=observer, status=status, batch_guard=ctrl_c.batch)
             stopped_by = "end" if error is None else "error"
         except KeyboardInterrupt:  # Ctrl-C: the way to stop a camera, a clean stop
             stopped_by = "interrupt"
@@ -312,7 +259,7 @@ def stream(cfg: DictConfig) -> dict:
             writer.flush()
             writer.close()
         summary = _summary(cfg, reader, mode, path_name, model, stride, batch_size, tally,
-                           detector, time.perf_counter() - t0, auto, stopped_by, error)
+                           detector, time.perf_counter() - tally.started, auto, stopped_by, error)
         write_json(out / SUMMARY_FILE, summary)
     observer.finished(summary)
     console.update(f"{tally.scored} frames scored, {reader.dropped} dropped, "
@@ -330,7 +277,7 @@ def stream(cfg: DictConfig) -> dict:
 
 
 def _summary(cfg: DictConfig, reader, mode: str, path_name: str, model, stride: int,
-             batch_size: int, tally: _Tally, detector: Detector, wall: float, auto,
+             batch_size: int, tally: Tally, detector: Detector, wall: float, auto,
              stopped_by: str, error: AnomalyzooError | None) -> dict:
     """What stream_summary.json holds."""
     lat = tally.latencies

@@ -6,50 +6,36 @@ source has none), which stores written before it was added lack.
 """
 from __future__ import annotations
 
-import inspect
 import zipfile
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
-from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.fileio import optional_file
-from anomalyzoo.registry import SCORES
-from anomalyzoo.report.files import save_npz
+from anomalyzoo.runs.layout import ERRORS as FILENAME
+from anomalyzoo.runs.reading import optional_file
+from anomalyzoo.runs.writing import save_npz
 
-FILENAME = "errors.npz"
 META = ("labels", "types", "videos", "frames")
 OPTIONAL_META = ("fps",)  # absent from older errors.npz: meta() leaves it out
 
 
-def _same(default, value) -> bool:
-    """``eps=1`` and ``eps=1.0`` are the same setting; bools are not numbers here."""
-    numbers = (int, float)
-    if (isinstance(default, numbers) and isinstance(value, numbers)
-            and not isinstance(default, bool) and not isinstance(value, bool)):
-        return float(default) == float(value)
-    return default is not inspect.Parameter.empty and default == value
+class Frames(Protocol):
+    """What a split must say about its frames (data/frameset.FrameSet does)."""
 
-
-def score_key(score_cfg) -> str:
-    """``rmse`` or ``patch_max[patch=8]``: the score name plus the kwargs that differ from the
-    function's defaults, so ``score=patch_max`` finds the stored default ``patch_max`` errors."""
-    defaults = {name: p.default for name, p in
-                inspect.signature(SCORES.get(score_cfg.name)).parameters.items()}
-    extra = {k: v for k, v in score_cfg.items() if k != "name" and not _same(defaults.get(k), v)}
-    if not extra:
-        return str(score_cfg.name)
-    settings = ",".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-                        for k, v in sorted(extra.items()))
-    return f"{score_cfg.name}[{settings}]"
+    labels: np.ndarray
+    types: np.ndarray
+    videos: np.ndarray
+    frame_index: np.ndarray
+    fps: dict
 
 
 class ErrorStore:
     def __init__(self, arrays: dict[str, np.ndarray] | None = None):
         self.arrays = dict(arrays or {})
 
-    def add_split(self, split: str, frames: FrameSet, errors: dict[str, np.ndarray]) -> None:
+    def add_split(self, split: str, frames: Frames, errors: dict[str, np.ndarray]) -> None:
         self.arrays[f"{split}/labels"] = frames.labels
         self.arrays[f"{split}/types"] = frames.types.astype(str)
         self.arrays[f"{split}/videos"] = frames.videos.astype(str)

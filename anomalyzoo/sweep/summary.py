@@ -1,6 +1,6 @@
 """The results table of a multirun sweep, rendered from its runs: summary.csv, .md and .png.
 
-engine/sweep_results.py finds the job directories and reads them into
+sweep/results.py finds the job directories and reads them into
 ``Run`` records; this module only turns those records into rows, cells and files:
 
 - ``summary.csv``: one row per run -- the overrides that vary across the sweep
@@ -21,9 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from anomalyzoo.atomic import atomic_file, atomic_write_text
 from anomalyzoo.report.bootstrap import CI_METRICS
-from anomalyzoo.report.files import write_csv, write_json
+from anomalyzoo.runs.writing import atomic_write_text, save_figure, write_csv
 
 # Both seeds repeat a cell rather than define one: training (init, batches) and the synthetic data.
 SEEDS = ("seed", "data.synthetic.seed")
@@ -259,9 +258,10 @@ def plot_cells(groups: list[dict], cell_keys: list[str], path: Path,
         ax.set_title(f"{m.upper()} (mean ± std over seeds)")
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    with atomic_file(path, suffix=".png") as tmp:  # matplotlib picks the format by suffix
-        fig.savefig(tmp)
-    plt.close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
     return path
 
 

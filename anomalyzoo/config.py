@@ -1,0 +1,36 @@
+"""Composing a config the way the command line does: one conf directory, one helper.
+
+``python -m anomalyzoo`` (Hydra's main), the tests, the benchmarks and the notebooks
+all compose through here, so each sees the defaults lists, the experiment presets and
+the configs that plugins publish (registry.load_all runs first).
+"""
+from __future__ import annotations
+
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
+
+from omegaconf import DictConfig
+
+from anomalyzoo.registry import load_all
+
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+CONFIG_NAME = "config"
+VERSION_BASE = "1.3"
+
+
+@contextmanager
+def composing() -> Iterator[Callable[[Iterable[str]], DictConfig]]:
+    """Inside, ``compose(overrides)`` composes as many configs as asked, initialising Hydra once."""
+    from hydra import compose, initialize_config_dir
+
+    load_all()  # plugins register (and publish their configs) before Hydra composes
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=VERSION_BASE):
+        yield lambda overrides=(): compose(config_name=CONFIG_NAME, overrides=list(overrides))
+
+
+def compose(overrides: Iterable[str] = ()) -> DictConfig:
+    """The config that ``python -m anomalyzoo <overrides>`` would run with (``hydra``'s own
+    node left out)."""
+    with composing() as one:
+        return one(overrides)

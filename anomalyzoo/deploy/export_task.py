@@ -1,0 +1,71 @@
+"""``task=export from_run=DIR``: a training run's network, preprocessing, score and fitted
+threshold as files that stream without the run (deploy/model.py loads them back).
+
+Written into the hydra run dir: ``model.onnx`` (fp32, dynamic batch, input ``images``
+[B, 3, S, S] RGB in [0, 1], output ``recon``), ``weights.pt`` (the network's state dict,
+loaded ``weights_only``), ``model_int8.onnx`` with ``export.int8=true``, and
+``export.json`` (format_version 2, deploy/export_meta.py).
+"""
+from __future__ import annotations
+
+import io
+import logging
+
+import torch
+from omegaconf import DictConfig
+
+from anomalyzoo.deploy.export_meta import FORMAT_VERSION, preprocessing
+from anomalyzoo.deploy.model import calibration_frames, load_run
+from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_OUTPUT, export_onnx, quantize_int8
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.registry import TASKS
+from anomalyzoo.runs.layout import EXPORT_META, ONNX_INT8, ONNX_MODEL, WEIGHTS
+from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
+from anomalyzoo.runs.rundir import require_from_run
+from anomalyzoo.runs.writing import atomic_write_bytes, write_json
+
+log = logging.getLogger(__name__)
+
+
+@TASKS.register("export")
+@owns_run_dir
+def export(cfg: DictConfig) -> dict:
+    model = load_run(require_from_run(cfg, "export"))
+    if model.scores_frames:
+        raise AnomalyzooError(f"model '{model.model_name}' scores frames directly; exports hold "
+                              f"reconstruction models only (stream it from its run directory)",
+                              key="model.name")
+    out = claim_run_dir(cfg.run_dir, "export")  # never into another run's or export's directory
+    net, size = model.artifacts.net, model.image_size
+    files = {"onnx": ONNX_MODEL, "weights": WEIGHTS}
+    # ONNX first: without the onnx package it refuses before writing, so a retry once it is
+    # installed finds run_dir holding no export
+    export_onnx(net, size, out / files["onnx"])
+    # checkpoint-shaped, so that one loader (rundir.load_checkpoint, weights_only) reads both;
+    # into memory first, as engine/checkpointing.AtomicCheckpointIO: to a file, torch.save
+    # hides a full disk
+    buf = io.BytesIO()
+    torch.save({"state_dict": net.state_dict()}, buf)
+    atomic_write_bytes(out / files["weights"], buf.getvalue())
+    if cfg.export.int8:
+        files["onnx_int8"] = ONNX_INT8
+        # frames are cached where this command caches them, never where the run's file says
+        calib_source = model.calib_source.copy()
+        calib_source.cache_dir = cfg.data.cache_dir
+        quantize_int8(out / files["onnx"], calibration_frames(calib_source), out / files["onnx_int8"])
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "model": model.model_config,  # what rebuilds the network that weights.pt fits
+        "training_run": str(model.weights_from.resolve()),
+        "threshold_run": str(model.origin.resolve()),  # differs after task=test re-evaluation
+        "preprocessing": preprocessing(size, model.stride),
+        "io": {"input": ONNX_INPUT, "output": ONNX_OUTPUT},
+        "precision": model.precision,  # what the threshold was fitted at; infer.path=auto keeps it
+        "score": model.score_cfg,
+        "threshold": model.threshold,
+        "label_rule": "anomalous when the threshold policy's score(error) > 0",
+        "files": files,
+    }
+    write_json(out / EXPORT_META, meta)
+    log.info("exported %s to %s (%s)", model.model_name, out, ", ".join(files.values()))
+    return {"export_dir": str(out), **meta}

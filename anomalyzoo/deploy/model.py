@@ -1,0 +1,222 @@
+"""Deployable models: load one from a training run or from an export directory.
+
+A DeployedModel is the network plus everything needed to label frames like the
+run's test stage: preprocessing size, the run's score and its fitted threshold.
+``task=export from_run=DIR`` writes, in the hydra run dir:
+
+- ``model.onnx``: fp32, dynamic batch, input ``images`` [B, 3, S, S] RGB in [0, 1],
+  output ``recon`` (same shape);
+- ``weights.pt``: the network's state dict, which torch paths load with
+  ``weights_only=True`` into a network rebuilt from ``export.json``'s model config;
+- ``model_int8.onnx`` with ``export.int8=true``: static int8, calibrated on the run's
+  calibration normals;
+- ``export.json`` (format_version 2): preprocessing, score, fitted threshold policy, the
+  training run's model config, and the runs the export came from.
+
+``task=stream from_run=<export dir>`` then runs from these files alone, with the same
+labels as from the checkpoint: the threshold travels with the model. An export is data:
+nothing in it is unpickled or otherwise run (docs/security.md). A version-1 export (its
+torch network was a ``torch.export`` archive, ``model.pt2``, which unpickles) still
+streams on the ONNX paths; its ``model.pt2`` is never opened.
+"""
+from __future__ import annotations
+
+import functools
+import logging
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch import nn
+
+from anomalyzoo.data import build_splits
+from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, check_threshold,
+                                           export_file, read_export_meta)
+from anomalyzoo.deploy.paths import Artifacts
+from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.hardware import resolve_precision
+from anomalyzoo.models.protocols import FrameScorer, Reconstructor
+from anomalyzoo.models.weights import load_checkpoint, network_state
+from anomalyzoo.models.zoo import build_network
+from anomalyzoo.registry import load_all
+from anomalyzoo.runs.layout import EXPORT_META
+from anomalyzoo.runs.reading import optional_file
+from anomalyzoo.runs.rundir import RunDir
+from anomalyzoo.scores import build_score
+from anomalyzoo.thresholds import ThresholdPolicy, policy_from_state
+
+log = logging.getLogger(__name__)
+ERROR = "error"  # the key of the run's own score in a deployed model's Predictor
+CALIB_FRAMES_FOR_INT8 = 256  # enough for stable activation ranges, quick to calibrate
+
+
+@dataclass
+class DeployedModel:
+    model_name: str
+    image_size: int
+    stride: int                 # the training run's data.stride
+    score_cfg: dict             # {name, **kwargs}, the run's ``score``
+    threshold: dict             # the fitted policy state
+    artifacts: Artifacts
+    origin: Path                # the run or export directory it came from
+    weights_from: Path          # where the network came from (the training run, or the export)
+    precision: str              # Lightning precision the run was evaluated at: infer.path=auto keeps it
+    calib_source: DictConfig | None = None  # data config whose calib split feeds int8 quantization
+    model_config: dict | None = None  # the training run's resolved model group (runs only): export keeps it
+
+    def __post_init__(self):
+        self.score_fn = build_score(OmegaConf.create(self.score_cfg))
+        self.policy: ThresholdPolicy = policy_from_state(self.threshold)
+
+    @property
+    def scores_frames(self) -> bool:
+        """A FrameScorer (from a run): it has no other inference path than its own."""
+        return isinstance(self.artifacts.net, FrameScorer)
+
+    def predictor(self, infer_path: str = AUTO, threads: int | None = None) -> Predictor:
+        """A Predictor on ``infer_path`` (deploy/predictor.py) whose one score, ERROR, is the
+        run's; ``threads`` intra-op threads (None: the library's default)."""
+        art = replace(self.artifacts_for(infer_path), threads=threads)
+        return predictor(art, self.precision, infer_path, {ERROR: self.score_fn})
+
+    def artifacts_for(self, path: str) -> Artifacts:
+        """The artifacts, with calibration frames loaded when int8 has to be quantized here."""
+        art = self.artifacts
+        if path == "int8" and art.int8_file is None and art.calib_images is None:
+            if self.calib_source is None:
+                raise AnomalyzooError("this export has no int8 model; re-export with "
+                                      "export.int8=true", path=self.origin, key="infer.path")
+            art = replace(art, calib_images=calibration_frames(self.calib_source))
+        return art
+
+
+def calibration_frames(data_cfg) -> np.ndarray:
+    """Evenly spaced normal frames of the run's calibration split (from the frame cache)."""
+    frames = build_splits(data_cfg)["calib"].frames
+    take = np.linspace(0, len(frames) - 1, min(len(frames), CALIB_FRAMES_FOR_INT8)).astype(int)
+    return np.asarray(frames[take])
+
+
+def load_run(run: Path) -> DeployedModel:
+    """A training run, or a ``task=test`` re-evaluation of one: the score and fitted threshold
+    come from ``run``, the network and preprocessing from the run that trained it."""
+    load_all()  # plugin models (e.g. tiny_ae) must be registered before the build
+    run_dir = RunDir.open(run)
+    cfg = run_dir.config()
+    metrics = run_dir.metrics()
+    threshold = check_threshold(metrics.get("threshold"), run_dir.metrics_path)
+    # runs from before precision was recorded were evaluated at this machine's auto choice
+    precision = (metrics.get("params") or {}).get("precision") or resolve_precision("auto", "cpu")
+    trained = run_dir.trained_from()
+    train_cfg = trained.config()
+    net = build_network(train_cfg.model)
+    try:
+        net.load_state_dict(network_state(trained))
+    except RuntimeError as exc:
+        raise AnomalyzooError(f"checkpoint does not fit the run's model: "
+                              f"{str(exc).splitlines()[0]}", path=trained.checkpoint_dir) from None
+    net = net.float().eval().to(memory_format=torch.contiguous_format)
+    size = int(train_cfg.model.input_size)
+    return DeployedModel(
+        model_name=str(train_cfg.model.name), image_size=size, stride=int(train_cfg.data.stride),
+        score_cfg=OmegaConf.to_container(cfg.score, resolve=True),
+        threshold=threshold, artifacts=Artifacts(net, size),
+        origin=run_dir.path, weights_from=trained.path, precision=str(precision),
+        calib_source=train_cfg.data, model_config=OmegaConf.to_container(train_cfg.model, resolve=True))
+
+
+def _build(model_cfg: DictConfig, meta_path: Path) -> nn.Module:
+    try:
+        net = build_network(model_cfg)
+    except AnomalyzooError as exc:
+        raise AnomalyzooError(exc.message, path=meta_path, key=exc.key or "model") from None
+    except Exception as exc:  # noqa: BLE001 - a builder given a crafted config fails in its own ways
+        raise AnomalyzooError(f"the model config does not build a network: "
+                              f"{type(exc).__name__}: {exc}", path=meta_path, key="model") from None
+    if not isinstance(net, Reconstructor):
+        raise AnomalyzooError(f"model '{model_cfg.name}' scores frames directly; exports hold "
+                              f"reconstruction models only", path=meta_path, key="model.name")
+    return net
+
+
+def load_network(model: dict, weights: Path, meta_path: Path) -> nn.Module:
+    """A version-2 export's network: built from export.json's model config, its weights from
+    ``weights.pt`` loaded ``weights_only`` (a pickle that would call code is refused). The
+    network is first built on the meta device, so a config that does not fit the weights is
+    one line before any memory is allocated for it."""
+    state = load_checkpoint(weights)["state_dict"]
+    cfg = OmegaConf.create(model)
+    with torch.device("meta"):
+        expected = {k: tuple(v.shape) for k, v in _build(cfg, meta_path).state_dict().items()}
+    got = {k: tuple(v.shape) if torch.is_tensor(v) else type(v).__name__ for k, v in state.items()}
+    if got != expected:
+        missing, extra = sorted(expected.keys() - got.keys()), sorted(got.keys() - expected.keys())
+        wrong = sorted(k for k in expected.keys() & got.keys() if expected[k] != got[k])
+        what = (f"missing {missing[0]!r}" if missing else f"unexpected {extra[0]!r}" if extra
+                else f"{wrong[0]!r} is {got[wrong[0]]}, the model config builds {expected[wrong[0]]}")
+        raise AnomalyzooError(f"the state dict does not fit the model config of {EXPORT_META} "
+                              f"({what}; {len(missing)} missing, {len(extra)} unexpected, "
+                              f"{len(wrong)} of another shape)", path=weights)
+    net = _build(cfg, meta_path)
+    net.load_state_dict(state)
+    return net.float().eval()
+
+
+def _refuse_torch_paths(meta: dict, meta_path: Path) -> nn.Module:
+    run = meta.get("training_run")
+    run = run if isinstance(run, str) and run.isprintable() else "<training run>"
+    raise AnomalyzooError(f"a version-{ONNX_ONLY_VERSION} export has no weights a torch "
+                          f"inference path can load safely (its model.pt2 is never opened): "
+                          f"use infer.path=onnx, or re-export it: task=export from_run={run}",
+                          path=meta_path, key="format_version")
+
+
+def load_export(export_dir: Path) -> DeployedModel:
+    export_dir = Path(export_dir)
+    load_all()  # plugin models (e.g. tiny_ae) must be registered before the model name is checked
+    meta = read_export_meta(export_dir)
+    meta_path = export_dir / EXPORT_META
+    files = meta["files"]
+    onnx_file = export_file(export_dir, meta_path, files, "onnx")
+    int8 = export_file(export_dir, meta_path, files, "onnx_int8", required=False)
+    size = meta["preprocessing"]["image_size"]
+    for model_file in filter(None, (onnx_file, int8)):
+        check_onnx_input(model_file, size, meta_path)
+    # Which loader runs is never decided by export.json alone: every loader here is safe (ONNX
+    # Runtime parses a graph; weights.pt loads weights_only into a network the registry builds),
+    # so format_version and precision only choose among safe loaders. model.pt2, which
+    # torch.export.load would unpickle, is never opened, whatever the file says.
+    if meta["format_version"] == ONNX_ONLY_VERSION:
+        name, onnx_only = meta["model"], True
+        load_net = functools.partial(_refuse_torch_paths, meta, meta_path)
+    else:
+        name, onnx_only = meta["model"]["name"], False
+        load_net = functools.partial(load_network, meta["model"],
+                                     export_file(export_dir, meta_path, files, "weights"), meta_path)
+    precision = meta.get("precision")
+    try:
+        return DeployedModel(
+            model_name=name, image_size=size, stride=meta["preprocessing"]["stride"],
+            score_cfg=meta["score"], threshold=meta["threshold"],
+            artifacts=Artifacts(None, size, load_net=load_net, onnx_only=onnx_only,
+                                onnx_file=onnx_file, int8_file=int8),
+            origin=export_dir, weights_from=export_dir,
+            precision=str(precision) if isinstance(precision, str) else resolve_precision("auto", "cpu"))
+    except AnomalyzooError as exc:  # the score or threshold policy refused its stored settings
+        if exc.path is not None:
+            raise
+        raise AnomalyzooError(exc.message, path=meta_path, key=exc.key) from None
+
+
+def load_deployed(directory) -> DeployedModel:
+    """A run directory or an export directory (one holding export.json: a FIFO or a device
+    there is refused, never taken for a run directory without one)."""
+    path = Path(directory)
+    if not path.is_dir():
+        raise AnomalyzooError("run or export directory does not exist", path=path, key="from_run")
+    if optional_file(path / EXPORT_META, EXPORT_META) is not None:
+        return load_export(path)
+    return load_run(path)

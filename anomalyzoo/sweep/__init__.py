@@ -1,0 +1,1 @@
+"""Sweeps: reading a multirun's job directories, the callback that ends one, its summary table."""
