@@ -5,11 +5,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
+from anomalyzoo.config import CONF_DIR, compose  # noqa: F401  (CONF_DIR: tests that read conf/)
 from anomalyzoo.registry import load_all
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 load_all()
 
 
@@ -33,8 +32,7 @@ def tiny_saras(tmp_path_factory) -> Path:
 
 
 def compose_cfg(overrides: list[str]):
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose("config", overrides=overrides)
+    return compose(overrides)
 
 
 @pytest.fixture

@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from anomalyzoo.engine import auto_path
+from anomalyzoo.stream import auto_path
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.stream.auto_path import BF16_PATHS, FP32_PATHS, candidates, choose
 

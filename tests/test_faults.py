@@ -29,7 +29,7 @@ from data_fixtures import SIZE, data_cfg, write_folder, write_saras, write_video
 from anomalyzoo.dashboard.replay import snapshot_of
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.cache import FrameCache
-from anomalyzoo.engine import stream as engine_stream
+from anomalyzoo.stream import task as stream_task
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
@@ -121,10 +121,10 @@ class _CtrlCAt(StreamObserver):
 def test_ctrl_c_mid_batch_finishes_the_batch_and_closes_the_event_as_interrupted(
         trained_run, tmp_path, monkeypatch):
     seen = _CtrlCAt(at=9)
-    monkeypatch.setattr(engine_stream, "_observer", lambda cfg, out: seen)
+    monkeypatch.setattr(stream_task, "_observer", lambda cfg, out: seen)
     video = write_noise_video(tmp_path / "clip.mp4", 60)
     out = tmp_path / "stream"
-    with pytest.raises(engine_stream.StreamInterrupted, match="stopped by Ctrl-C") as err:
+    with pytest.raises(stream_task.StreamInterrupted, match="stopped by Ctrl-C") as err:
         run(stream_cfg(trained_run, video, out, "stream.batch_size=4", "stream.stride=1",
                        "stream.open_frames=1", "stream.close_frames=100"))
     rows = jsonl(out / "stream.jsonl")
@@ -687,7 +687,7 @@ def test_a_refused_dashboard_leaves_no_stream_files(trained_run, tmp_path, monke
         raise AnomalyzooError("the dashboard needs `pip install anomalyzoo[dashboard]`",
                               key="stream.dashboard")
 
-    monkeypatch.setattr(engine_stream, "_observer", refused)
+    monkeypatch.setattr(stream_task, "_observer", refused)
     out = tmp_path / "stream"
     with pytest.raises(AnomalyzooError, match="dashboard"):
         run(stream_cfg(trained_run, write_noise_video(tmp_path / "clip.mp4", 8), out))
@@ -695,13 +695,13 @@ def test_a_refused_dashboard_leaves_no_stream_files(trained_run, tmp_path, monke
 
 
 def test_ctrl_c_after_the_last_frame_still_writes_the_summary(trained_run, tmp_path, monkeypatch):
-    summary = engine_stream._summary
+    summary = stream_task._summary
 
     def interrupted_summary(*args):
         signal.raise_signal(signal.SIGINT)  # Ctrl-C once the scoring loop has ended
         return summary(*args)
 
-    monkeypatch.setattr(engine_stream, "_summary", interrupted_summary)
+    monkeypatch.setattr(stream_task, "_summary", interrupted_summary)
     out = tmp_path / "stream"
     result = run(stream_cfg(trained_run, write_noise_video(tmp_path / "clip.mp4", 8), out))
     assert json.loads((out / "stream_summary.json").read_text()) == result

@@ -10,7 +10,7 @@ from torchmetrics.functional.classification import binary_auroc
 from anomalyzoo.data import build_splits
 from anomalyzoo.deploy.model import load_deployed
 from anomalyzoo.deploy.paths import build_predictor, int8_model, resolve_path
-from anomalyzoo.engine import infer_paths
+from anomalyzoo.deploy import paths as infer_paths
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cpu_has_bf16
 from anomalyzoo.runs.rundir import RunDir

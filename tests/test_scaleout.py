@@ -16,7 +16,7 @@ from omegaconf import OmegaConf
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.engine.ddp import SpawnDDPStrategy, resolve_strategy
 from anomalyzoo.losses import build_loss
-from anomalyzoo.report import summary
+from anomalyzoo.sweep import summary
 from anomalyzoo.scores import build_score
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -11,7 +11,7 @@ import pytest
 from conftest import compose_cfg
 from data_fixtures import write_video
 
-from anomalyzoo.engine import stream as engine_stream
+from anomalyzoo.stream import task as stream_task
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.stream.events import EventTracker
@@ -250,7 +250,7 @@ class _Recorder(StreamObserver):
 def test_an_observer_sees_every_frame_and_event_the_files_hold(trained_run, tiny_saras, tmp_path,
                                                                monkeypatch):
     seen = _Recorder()
-    monkeypatch.setattr(engine_stream, "_observer", lambda cfg, out: Guarded(seen, engine_stream.log))
+    monkeypatch.setattr(stream_task, "_observer", lambda cfg, out: Guarded(seen, stream_task.log))
     stream_run(trained_run, tiny_saras / "test" / "test_2.mp4", tmp_path, "stream.open_frames=1",
                "stream.close_frames=1")
     rows = read_jsonl(tmp_path / "stream.jsonl")
@@ -266,7 +266,7 @@ def test_an_observer_sees_every_frame_and_event_the_files_hold(trained_run, tiny
 def test_an_observer_that_fails_is_switched_off_and_the_stream_goes_on(trained_run, tiny_saras,
                                                                        tmp_path, monkeypatch):
     seen = _Recorder(fail_on_frame=4)
-    monkeypatch.setattr(engine_stream, "_observer", lambda cfg, out: Guarded(seen, engine_stream.log))
+    monkeypatch.setattr(stream_task, "_observer", lambda cfg, out: Guarded(seen, stream_task.log))
     summary = stream_run(trained_run, tiny_saras / "test" / "test_2.mp4", tmp_path)
     rows = read_jsonl(tmp_path / "stream.jsonl")
     assert summary["completed"] and len(rows) == summary["frames_scored"] > 3
@@ -290,7 +290,7 @@ def test_dashboard_without_its_extra_names_the_extra(trained_run, tiny_saras, tm
 
 
 def test_the_stream_leaves_the_decode_thread_a_core_unless_threads_is_set(monkeypatch):
-    from anomalyzoo.engine import hardware
+    from anomalyzoo import hardware
 
     from anomalyzoo.deploy.paths import path_threads
 
@@ -304,11 +304,11 @@ def test_the_stream_leaves_the_decode_thread_a_core_unless_threads_is_set(monkey
 
 
 def test_batch_size_auto_is_1_in_realtime_and_a_micro_batch_offline():
-    assert engine_stream._batch_size("auto", "realtime") == 1
-    assert engine_stream._batch_size("auto", "offline") == engine_stream.OFFLINE_BATCH > 1
-    assert engine_stream._batch_size(4, "realtime") == 4
+    assert stream_task._batch_size("auto", "realtime") == 1
+    assert stream_task._batch_size("auto", "offline") == stream_task.OFFLINE_BATCH > 1
+    assert stream_task._batch_size(4, "realtime") == 4
     with pytest.raises(AnomalyzooError, match="stream.batch_size"):
-        engine_stream._batch_size(0, "offline")
+        stream_task._batch_size(0, "offline")
 
 
 def test_offline_micro_batches_give_the_frames_labels_and_events_of_batch_1(trained_run, tiny_saras,
@@ -318,15 +318,15 @@ def test_offline_micro_batches_give_the_frames_labels_and_events_of_batch_1(trai
     video = tiny_saras / "test" / "test_2.mp4"
     hysteresis = ("stream.open_frames=1", "stream.close_frames=1")
     single = stream_run(trained_run, video, tmp_path / "b1", "stream.batch_size=1", *hysteresis)
-    build = engine_stream._predictor
+    build = stream_task._predictor
 
     def slow_predictor(cfg, model, batch_size, *source):  # slower than the decoder: batches fill
         name, predict, auto = build(cfg, model, batch_size, *source)
         return name, lambda x: (time.sleep(0.05), predict(x))[1], auto
 
-    monkeypatch.setattr(engine_stream, "_predictor", slow_predictor)
+    monkeypatch.setattr(stream_task, "_predictor", slow_predictor)
     batched = stream_run(trained_run, video, tmp_path / "b16", "stream.batch_size=auto", *hysteresis)
-    assert batched["batch_size"] == engine_stream.OFFLINE_BATCH and batched["mean_batch"] > 1.5
+    assert batched["batch_size"] == stream_task.OFFLINE_BATCH and batched["mean_batch"] > 1.5
     assert single["mean_batch"] == 1 and batched["frames_scored"] == single["frames_scored"]
     rows1, rows16 = read_jsonl(tmp_path / "b1" / "stream.jsonl"), read_jsonl(tmp_path / "b16" / "stream.jsonl")
     drop = ("latency_ms", "error", "score")

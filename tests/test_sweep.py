@@ -9,10 +9,10 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from anomalyzoo.engine import sweep_results
+from anomalyzoo.sweep import results as sweep_results
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import SKIPS, load_all
-from anomalyzoo.report import summary
+from anomalyzoo.sweep import summary
 from anomalyzoo.runs.layout import FAILED
 from data_fixtures import write_saras
 

@@ -151,7 +151,7 @@ TORCH_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights",
 
 @pytest.fixture(autouse=True)
 def short_auto_probe(monkeypatch):
-    from anomalyzoo.engine import auto_path
+    from anomalyzoo.stream import auto_path
 
     monkeypatch.setattr(auto_path, "PROBE_S", 0.2)
 
