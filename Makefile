@@ -13,13 +13,18 @@ ARGS   ?=
 PY    := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test install clean-venv
+.PHONY: run test test-quick install clean-venv
 
 run: $(STAMP)
 	$(PY) -m anomalyzoo $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest $(ARGS)
+
+# everything but the tests marked slow (multirun, DDP, kill-and-resume, notebooks,
+# browser, torch.compile): for the edit-test loop; CI runs `make test`
+test-quick: $(STAMP)
+	$(PY) -m pytest -m "not slow" $(ARGS)
 
 install: $(STAMP)
 

@@ -20,17 +20,19 @@ VERSION_BASE = "1.3"
 
 
 @contextmanager
-def composing() -> Iterator[Callable[[Iterable[str]], DictConfig]]:
-    """Inside, ``compose(overrides)`` composes as many configs as asked, initialising Hydra once."""
+def composing(hydra_config: bool = False) -> Iterator[Callable[[Iterable[str]], DictConfig]]:
+    """Inside, ``compose(overrides)`` composes as many configs as asked, initialising Hydra
+    once; ``hydra_config`` keeps Hydra's own node (its sweeper, callbacks, run dirs)."""
     from hydra import compose, initialize_config_dir
 
     load_all()  # plugins register (and publish their configs) before Hydra composes
     with initialize_config_dir(config_dir=CONF_DIR, version_base=VERSION_BASE):
-        yield lambda overrides=(): compose(config_name=CONFIG_NAME, overrides=list(overrides))
+        yield lambda overrides=(): compose(config_name=CONFIG_NAME, overrides=list(overrides),
+                                           return_hydra_config=hydra_config)
 
 
-def compose(overrides: Iterable[str] = ()) -> DictConfig:
-    """The config that ``python -m anomalyzoo <overrides>`` would run with (``hydra``'s own
-    node left out)."""
-    with composing() as one:
+def compose(overrides: Iterable[str] = (), hydra_config: bool = False) -> DictConfig:
+    """The config that ``python -m anomalyzoo <overrides>`` would run with (Hydra's own
+    ``hydra`` node only with ``hydra_config``)."""
+    with composing(hydra_config) as one:
         return one(overrides)

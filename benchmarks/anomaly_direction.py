@@ -41,13 +41,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from omegaconf import OmegaConf
 
-from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.rundir import RunDir
-
-REPO = Path(__file__).resolve().parent.parent
+from anomalyzoo.vocabulary import NORMAL
 
 
 def cpu_name() -> str:
@@ -129,27 +126,30 @@ def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> l
     parameters, with ``types`` instead of the run's anomaly types if given, by the
     generator as it is now: only synthetic runs, and the model is the run's.
     """
-    import torch
-
-    from anomalyzoo.data.preprocess import preprocess_frame, to_input
+    from anomalyzoo.data.preprocess import preprocess_frame
     from anomalyzoo.data.sources.roots import synthetic_params
     from anomalyzoo.data.synthetic.params import resolve
     from anomalyzoo.data.synthetic.render import STYLES, Scene
     from anomalyzoo.data.synthetic.writer import plan_jobs
-    from anomalyzoo.registry import load_all
-    from anomalyzoo.scores import build_score
+    from anomalyzoo.deploy.predictor import predictor
+    from anomalyzoo.engine.build import load_system
+    from anomalyzoo.engine.tasks import score_functions
 
-    load_all()
-    cfg = run.config()
+    trained = run.trained_from()  # a task=test directory: the run that holds the network
+    cfg = trained.config()
     layout = str(cfg.data.name)
     params = synthetic_params(cfg.data)
     if types:
         params["types"] = list(types)
     jobs = [j for j in plan_jobs(layout, resolve(layout, params)) if j.spans]
     stride, size = int(cfg.data.stride), int(cfg.model.input_size)
-    system = run.load_system()
-    system.eval()
-    scorer = system.batch_scorer("32-true", {score: build_score(cfg.score)})
+    # the stored scores: every built-in one, and the run's own under its key (errors.npz's keys)
+    fns = {**score_functions(cfg), **score_functions(run.config())}
+    if score not in fns:
+        raise AnomalyzooError(f"no score '{score}' to recompute; stored ones: {', '.join(fns)}",
+                              key="--score")
+    system = load_system(run).eval()  # weights_only: a shared run directory cannot run code
+    predict = predictor(system.net, "32-true", "auto", {score: fns[score]})  # fp32, eager
 
     def errors(scene: Scene, path: Path) -> np.ndarray:
         writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), scene.fps,
@@ -157,9 +157,9 @@ def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> l
         for frame in scene.frames():
             writer.write(frame.image)
         writer.release()
-        x = to_input(np.stack([preprocess_frame(f, size) for f in decode(path, stride)]))
-        with torch.no_grad():
-            return torch.cat([scorer(x[i:i + 64])[score] for i in range(0, len(x), 64)]).numpy()
+        images = np.stack([preprocess_frame(f, size) for f in decode(path, stride)])
+        return np.concatenate([predict.images(images[i:i + 64]).errors[score]
+                               for i in range(0, len(images), 64)])
 
     diffs: dict[str, list[np.ndarray]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -221,17 +221,16 @@ def train(args) -> Path:
 
     In-process because the command line refuses ``+data.synthetic.width=...``
     (tasks.check_added_keys treats every added data key as a typo), and the
-    generator's size parameters are not listed in conf/data/*.yaml.
+    generator's size parameters are not all listed in the data configs.
     """
-    from hydra import compose, initialize_config_dir
-
+    from anomalyzoo.config import compose
     from anomalyzoo.engine.tasks import run
-    from anomalyzoo.registry import load_all
 
     out = Path(args.out)
     run_dir = out / f"{args.model}-seed{args.seed}-e{args.epochs}"
     w, h = (int(v) for v in args.size.split("x"))
-    listed = OmegaConf.load(REPO / "conf" / "data" / f"{args.layout}.yaml").get("synthetic") or {}
+    # the generator keys the layout's data config lists (set) and those it does not (added: +)
+    listed = compose([f"data={args.layout}"]).data.get("synthetic") or {}
     # Every size is pinned here, so a change of the layout's defaults elsewhere does not
     # move this benchmark's numbers: the last 2 normal videos calibrate.
     n, t = args.normal_videos, args.test_videos
@@ -245,16 +244,14 @@ def train(args) -> Path:
                  + [f"test_{k:02d}" for k in range(1, t + 1)])
     splits = {"train": names[:n - 2], "calib": names[n - 2:n], "test": names[n:]}
     split_overrides = ([f"data.splits.{k}=[{','.join(v)}]" for k, v in splits.items()]
-                       if args.layout == "cholec80" else [f"data.calib_videos=2"])
+                       if args.layout == "cholec80" else ["data.calib_videos=2"])
     overrides = [f"model={args.model}", f"data={args.layout}", f"model.epochs={args.epochs}",
                  *(f"{'' if k in listed else '+'}data.synthetic.{k}={v}" for k, v in synthetic.items()),
                  *split_overrides, f"data.stride={args.stride}",
                  f"data.cache_dir={args.cache_dir or out / 'cache'}", f"seed={args.train_seed}",
                  "trainer.enable_progress_bar=false", f"run_dir={run_dir}", *args.set]
     print("overrides: " + " ".join(overrides))
-    load_all()
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=overrides)
+    cfg = compose(overrides)
     start = time.perf_counter()
     run(cfg)
     print(f"generated, trained and evaluated in {time.perf_counter() - start:.0f} s\n")

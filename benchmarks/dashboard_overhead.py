@@ -28,7 +28,6 @@ import time
 from pathlib import Path
 
 import torch
-from hydra import compose, initialize_config_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -37,23 +36,17 @@ from data_fixtures import write_saras  # noqa: E402  (the tests' tiny SARAS layo
 from decode_cache import write_test_video  # noqa: E402  (the shared 854x480 clip)
 from inference_paths import cpu_name  # noqa: E402
 
+from anomalyzoo.config import compose  # noqa: E402
 from anomalyzoo.dashboard import live  # noqa: E402
 from anomalyzoo.engine.tasks import run  # noqa: E402
-from anomalyzoo.registry import load_all  # noqa: E402
 
-CONF = str(ROOT / "conf")
 WAYS = ("off", "on, no browser", "on + browser")
 
 
-def cfg(overrides: list[str]):
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose("config", overrides=overrides)
-
-
 def train(model: str, data: Path, out: Path) -> Path:
-    run(cfg([f"model={model}", f"data.root={data}", "data.stride=2", "data.calib_videos=1",
-             f"data.cache_dir={out / 'cache'}", f"run_dir={out / 'run'}", "trainer.max_epochs=1",
-             "trainer.enable_progress_bar=false"]))
+    run(compose([f"model={model}", f"data.root={data}", "data.stride=2", "data.calib_videos=1",
+                 f"data.cache_dir={out / 'cache'}", f"run_dir={out / 'run'}",
+                 "trainer.max_epochs=1", "trainer.enable_progress_bar=false"]))
     return out / "run"
 
 
@@ -111,7 +104,7 @@ def stream_fps(from_run: Path, clip: Path, out: Path, way: str, threads: int, dr
                  "stream.stride=1", "stream.mode=offline", "stream.batch_size=1",
                  f"stream.dashboard={way != 'off'}", "stream.dashboard_port=0"]
     cpu, browser_cpu = time.process_time(), browser_cpu_s()
-    summary = run(cfg(overrides))
+    summary = run(compose(overrides))
     cpu, browser_cpu = time.process_time() - cpu, browser_cpu_s() - browser_cpu
     if way == "on + browser":
         driver.get("about:blank")
@@ -129,7 +122,6 @@ def main() -> None:
     args = ap.parse_args()
     if not (shutil.which("chromium") and shutil.which("chromedriver")):
         sys.exit("needs Debian's chromium and chromium-driver (apt-get install chromium chromium-driver)")
-    load_all()
     live.LiveDashboard = Watched  # stream/task.py imports the class when the stream starts
     torch.set_num_threads(args.threads)
     tmp = Path(tempfile.mkdtemp(prefix="dashboard_overhead_"))

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import platform
 import sys
-import tempfile
 from pathlib import Path
 
 from anomalyzoo.data.sources.base import id_list
@@ -43,8 +42,7 @@ def rows(sweep: Path):
         train = id_list(cfg.data.splits.train, "data.splits.train")
         store = run.errors()
         for score, threshold in DETECTORS:
-            with tempfile.TemporaryDirectory() as out:
-                m = evaluate(candidate_cfg(cfg, f"{score}/{threshold}"), store, Path(out))
+            m = evaluate(candidate_cfg(cfg, f"{score}/{threshold}"), store).metrics
             budget = m["error_budget"]
             yield (len(train), str(cfg.model.name), f"{score}/{threshold}", interval(m, "auroc"),
                    f"{m['tpr_at_fpr']['0.05']:.3f}" if m.get("tpr_at_fpr") else "n/a",

@@ -1,6 +1,7 @@
 """Why does a run's threshold miss? Where the normal error varies, against how far anomalies move it.
 
-Reads a finished run's errors.npz (no model, no data) and prints, for one stored
+Reads a finished run's errors.npz (no model, no data, no torch: the run through
+anomalyzoo.runs, the budget from anomalyzoo.report.error_budget) and prints, for one stored
 score (default: the run's own), the error budget that report.md also carries:
 
 - the normal error's spread split into *between videos* (std of per-video means)

@@ -15,13 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.evaluate import evaluate
+from anomalyzoo.report.evaluate import evaluate, write_evaluation
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.runs.rundir import RunDir
 from select_detector import candidate_cfg  # benchmarks/: the same score/threshold swap
@@ -62,7 +61,8 @@ def main() -> None:
     ap.add_argument("sources", nargs="+", help="RUN_DIR:score_key")
     ap.add_argument("--two-sided", nargs="*", default=[], help="sources (RUN_DIR:score) entering as |z|")
     ap.add_argument("--threshold", default="single")
-    ap.add_argument("--out", type=Path, help="keep the evaluation (metrics.json, figures) here")
+    ap.add_argument("--out", type=Path,
+                    help="also write the evaluation (metrics.json, scores.csv, report.md, figures) here")
     args = ap.parse_args()
     try:
         unknown = sorted(set(args.two_sided) - set(args.sources))
@@ -77,10 +77,11 @@ def main() -> None:
             sources.append((RunDir.open(Path(path)), key, text in args.two_sided))
         store = fuse(sources)
         cfg = candidate_cfg(sources[0][0].config(), f"{CARRIER}/{args.threshold}")
-        with tempfile.TemporaryDirectory() as tmp:
-            out = args.out or Path(tmp)
-            out.mkdir(parents=True, exist_ok=True)
-            m = evaluate(cfg, store, out)
+        result = evaluate(cfg, store)
+        if args.out is not None:
+            write_evaluation(result, args.out, f"fused max-z of {', '.join(args.sources)}, "
+                                               f"threshold={args.threshold}")
+        m = result.metrics
     except AnomalyzooError as exc:
         sys.exit(f"error: {exc}")
     ev = m["events"]

@@ -5,26 +5,30 @@
                                          [--paths eager,channels_last,...]
     python benchmarks/inference_paths.py --latency [--paths channels_last,bf16_weights,onnx] [--rounds 3]
 
-One markdown table from one run. Each path (anomalyzoo/engine/infer_paths.py) scores the
-random-weight network at batch 1, 16 and 64, timed as the median ms/frame over as many
+One markdown table from one run. Each path (anomalyzoo/deploy/paths.py, built through the
+one inference entry, DeployedModel.predictor) scores the random-weight network at batch 1,
+16 and 64, timed as the median ms/frame over as many
 calls as fit in --budget-s (at least 3), with the process's CPU time per frame beside it
 (core-seconds: what the path takes from the cores the decoder also needs). Alongside:
   * GFLOP/frame from torch.utils.flop_counter.FlopCounterMode (a conv's MACs x 2);
   * the matmul rates measured in this run: fp32 2048^3 and bf16 (bf16 at 512^3 where the
     CPU has no native bf16: emulated, a 2048^3 takes minutes);
-  * end-to-end stream fps: a cv2-drawn 25 fps mp4 through the stream task's reader thread
-    (decode + preprocess_frame) and scoring, offline, at batch 1 and at the stream's
-    offline micro-batch (stream.batch_size=auto), each beside its pipeline ceiling:
+  * end-to-end stream fps: a cv2-drawn 25 fps mp4 through the stream's own loop
+    (stream/loop.score_stream: the reader thread's decode + preprocess_frame, the Predictor
+    and a Detector on the model's policy, nothing attached: no writer, no dashboard),
+    offline, at batch 1 and at the stream's offline micro-batch (stream.batch_size=auto),
+    each beside its pipeline ceiling:
     cores / (decode core-s/frame + the path's model core-s/frame at that batch), capped by
     the decode-only rate, both measured in this run;
   * the speed-up over eager fp32 measured in the same run.
 Threads default to the stream's: torch paths every core but the decoder's, ONNX Runtime its
-own default (infer_paths.path_threads).
+own default (deploy/paths.path_threads).
 OMP_WAIT_POLICY=PASSIVE as the CLI sets it, unless the environment has a value.
 bf16 paths run at batch 1 only (one call) without native bf16 (emulated: minutes otherwise).
 
 --latency: the realtime (25 fps, batch 1) latency p50/p90/p99 per path, per OpenMP wait
-policy and thread count, alone and beside one busy process, each in a fresh process.
+policy and thread count, alone and beside one busy process, each in a fresh process; the
+latency is the stream's own (decoded -> scored, per frame, from the same loop).
 """
 from __future__ import annotations
 
@@ -33,6 +37,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as `python -m anomalyzoo` does, before torch
 
 import argparse
+import functools
 import json
 import platform
 import statistics
@@ -46,21 +51,25 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig
 from torch.utils.flop_counter import FlopCounterMode
 
+from anomalyzoo.config import compose
 from anomalyzoo.deploy.model import DeployedModel
-from anomalyzoo.deploy.paths import Artifacts, build_predictor, path_threads
-from anomalyzoo.engine.build import build_network
+from anomalyzoo.deploy.paths import Artifacts, path_threads
+from anomalyzoo.deploy.predictor import Predictor
 from anomalyzoo.hardware import cores, cpu_has_bf16, stream_threads
-from anomalyzoo.registry import load_all
+from anomalyzoo.models.zoo import build_network
+from anomalyzoo.stream.detector import Detector
+from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.stream.loop import Tally, score_stream
+from anomalyzoo.stream.smoothing import build_smoother
 from anomalyzoo.stream.source import End, FrameReader
 from anomalyzoo.stream.task import OFFLINE_BATCH
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from decode_cache import write_test_video  # noqa: E402  (the shared 854x480 test clip)
 
-CONF = str(Path(__file__).resolve().parent.parent / "conf")
 CPU_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "compile", "compile_bf16",
              "onnx", "int8"]
 GPU_PATHS = ["cuda", "cuda_fp16", "cuda_bf16"]
@@ -68,13 +77,17 @@ BF16_PATHS = ("bf16", "bf16_weights", "compile_bf16")
 BATCHES = (1, OFFLINE_BATCH, 64)
 
 
+@functools.lru_cache(maxsize=None)
+def model_config(model: str) -> DictConfig:
+    """``model=<model>`` as the command line composes it (plugin models included)."""
+    return compose([f"model={model}"]).model
+
+
 def network(model: str = "resae") -> tuple[torch.nn.Module, int]:
     """The model's network with seed-0 random weights, and its input size."""
-    load_all()
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        cfg = compose("config", overrides=[f"model={model}"])
+    cfg = model_config(model)
     torch.manual_seed(0)
-    return build_network(cfg.model).eval(), int(cfg.model.input_size)
+    return build_network(cfg).eval(), int(cfg.input_size)
 
 
 def gflop_per_frame(net, size: int) -> float:
@@ -133,21 +146,30 @@ def write_video(path: Path, frames: int, size: tuple[int, int]) -> Path:
     return path
 
 
-def stream_fps(model: DeployedModel | None, predict, video: Path, batch: int = 1) -> tuple[float, float]:
-    """(frames/s, process CPU s/frame) through the stream task's reader thread and scoring,
-    offline, at ``batch`` (as stream.batch_size: only frames already decoded join a batch).
-    ``model=None`` times decode + preprocessing alone: the ceiling for any path."""
-    size = 128 if model is None else model.image_size
-    reader = FrameReader(video, size, stride=1, realtime=False, queue_size=max(8, 2 * batch))
-    start, cpu, scored = time.perf_counter(), time.process_time(), 0
+def streamed(model: DeployedModel, predict: Predictor, reader: FrameReader, batch: int) -> Tally:
+    """``reader`` scored to its end by the stream's own loop (stream/loop.py), with a Detector
+    on the model's policy and nothing attached: what task=stream runs, without its files."""
+    detector = Detector(model.policy, build_smoother("none", 1, 0.0), EventTracker(1, 1))
+    tally = Tally()  # its clock starts here, before the reader's first decode
     reader.start()
-    for frames in reader.batches(batch):
-        if isinstance(frames, End):
-            break
-        if model is not None:
-            model.policy.score(model.errors(predict, np.stack([f.image for f in frames])))
-        scored += len(frames)
-    return scored / (time.perf_counter() - start), (time.process_time() - cpu) / max(scored, 1)
+    try:
+        error = score_stream(reader, predict, detector, batch, tally)
+    finally:
+        reader.stop()
+    if error is not None:
+        raise error
+    return tally
+
+
+def stream_fps(model: DeployedModel, predict: Predictor, video: Path, batch: int = 1
+               ) -> tuple[float, float]:
+    """(frames/s, process CPU s/frame) of the stream, offline, at ``batch`` (as
+    stream.batch_size: only frames already decoded join a batch)."""
+    reader = FrameReader(video, model.image_size, stride=1, realtime=False,
+                         queue_size=max(8, 2 * batch))
+    cpu = time.process_time()
+    tally = streamed(model, predict, reader, batch)
+    return tally.timings().get("fps", 0.0), (time.process_time() - cpu) / max(tally.scored, 1)
 
 
 def decode_cost(video: Path, size: int) -> tuple[float, float]:
@@ -170,19 +192,11 @@ def ceiling(decode_fps: float, decode_cs: float, model_cs: float) -> float:
     return min(decode_fps, cores() / (decode_cs + model_cs))
 
 
-def realtime_latencies(model: DeployedModel, predict, video: Path, fps: float = 25.0):
+def realtime_latencies(model: DeployedModel, predict: Predictor, video: Path, fps: float = 25.0):
     """Per-frame latency (decoded -> scored, ms) of a realtime replay at ``fps``, batch 1, as the
-    stream task measures it; -> (latencies, frames dropped)."""
+    stream measures it (the same loop); -> (latencies, frames dropped)."""
     reader = FrameReader(video, model.image_size, stride=1, realtime=True, queue_size=8, pace_fps=fps)
-    latencies = []
-    reader.start()
-    for batch in reader.batches(1):
-        if isinstance(batch, End):
-            break
-        model.errors(predict, np.stack([f.image for f in batch]))
-        done = time.perf_counter()
-        latencies += [(done - f.captured) * 1e3 for f in batch]
-    return latencies, reader.dropped
+    return streamed(model, predict, reader, 1).latencies, reader.dropped
 
 
 def _first_frames(video: Path, size: int, n: int):
@@ -206,6 +220,15 @@ def bench_model(name: str, net, size: int, work: Path, video: Path, threads: int
                          origin=work, weights_from=work, precision="32-true")
 
 
+def path_predictor(model: DeployedModel, path: str, threads: int | None,
+                   net: torch.nn.Module | None = None) -> Predictor:
+    """The model's Predictor on ``path`` (DeployedModel.predictor: the stream's entry), on a
+    fresh copy of the network when given (channels_last and CUDA convert it in place)."""
+    if net is not None:
+        model = replace(model, artifacts=replace(model.artifacts, net=net))
+    return model.predictor(path, threads)
+
+
 # (label, OMP_WAIT_POLICY or None for libgomp's default, intra-op threads: all cores or cores - 1)
 LATENCY_CONFIGS = [("default wait, all cores", None, "all"),
                    ("PASSIVE, all cores", "PASSIVE", "all"),
@@ -218,9 +241,9 @@ def latency_child(args) -> None:
     video = write_video(work / "clip.mp4", args.video_frames, args.video_size)
     net, size = network(args.model)
     model = bench_model(args.model, net, size, work, video, args.threads)
-    _, predict = build_predictor(args.latency_child, model.artifacts)
+    predict = path_predictor(model, args.latency_child, args.threads)
     for _ in range(3):  # compile / allocate before the clock
-        model.errors(predict, np.zeros((1, size, size, 3), np.uint8))
+        predict.images(np.zeros((1, size, size, 3), np.uint8))
     lat, dropped = realtime_latencies(model, predict, video)
     print(json.dumps({"n": len(lat), "dropped": dropped, "threads": torch.get_num_threads(),
                       **{f"p{q}": float(np.percentile(lat, q)) for q in (50, 90, 99)}}))
@@ -327,9 +350,9 @@ def main() -> None:
     for name in paths:
         t_build = time.perf_counter()
         # each path may convert the module in place (NHWC, CUDA): a fresh copy each
-        _, predict = build_predictor(name, replace(model.artifacts, net=network(args.model)[0],
-                                                   threads=path_threads(args.threads, name)))
-        model.errors(predict, model.artifacts.calib_images[:1])  # first call: compiles / allocates
+        predict = path_predictor(model, name, path_threads(args.threads, name),
+                                 net=network(args.model)[0])
+        predict.images(model.artifacts.calib_images[:1])  # first call: compiles / allocates
         row = {"path": name, "setup_s": time.perf_counter() - t_build}
         emulated = name in BF16_PATHS and not native_bf16
         for batch in BATCHES:
@@ -337,7 +360,7 @@ def main() -> None:
                 row[batch] = None
                 continue
             images = np.random.default_rng(batch).integers(0, 256, (batch, size, size, 3), dtype=np.uint8)
-            wall, cpu = timed(lambda: model.errors(predict, images), 0.0 if emulated else args.budget_s,
+            wall, cpu = timed(lambda: predict.images(images), 0.0 if emulated else args.budget_s,
                               min_calls=1 if emulated else 3, warmup=1 if emulated else 2)
             row[batch] = (wall / batch, cpu / batch)
         for batch in (1, OFFLINE_BATCH):

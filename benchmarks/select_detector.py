@@ -2,9 +2,11 @@
 of finished runs, on development data-set seeds; the chosen one is then confirmed once on
 held-out seeds that played no part in the choice.
 
-Every candidate is evaluated from a run's errors.npz (no retraining), with the bootstrap
-interval over test videos, TPR at 5 % FPR, the FPR at the fitted threshold, event recall
-and false alarms per hour. The table is sorted by mean AUROC over the given runs; cells
+Every candidate is evaluated in memory from a run's errors.npz (no retraining, nothing
+written), by the same ``evaluate`` and with the config that ``task=test from_run=RUN
+score=<score> threshold=<threshold>`` would compose: the bootstrap interval over test
+videos, TPR at 5 % FPR, the FPR at the fitted threshold, event recall and false alarms per
+hour. The table is sorted by mean AUROC over the given runs; cells
 whose intervals overlap the best one are marked "not separable".
 
     python benchmarks/select_detector.py RUN_DIR [RUN_DIR ...] [--candidates rmse/dual ...]
@@ -12,28 +14,44 @@ whose intervals overlap the best one are marked "not separable".
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
-from omegaconf import OmegaConf
+from omegaconf import DictConfig
 
+from anomalyzoo.config import compose
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import score_key
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
+# what ``task=test from_run=RUN score=... threshold=...`` takes from its own command rather
+# than from the run (engine/tasks.test): the detector, the event hysteresis and the bootstrap
+EVALUATION_GROUPS = ("score", "threshold", "stream", "bootstrap")
 DEFAULT_CANDIDATES = ("rmse/dual", "rmse/adaptive", "detail_ratio/single", "detail_ratio/adaptive",
                       "ssim/dual", "patch_max/single")
 
 
-def candidate_cfg(run_cfg, candidate: str):
-    score, threshold = candidate.split("/")
+@functools.lru_cache(maxsize=None)
+def _composed(score: str, threshold: str) -> DictConfig:
+    """``score=<score> threshold=<threshold>`` composed as the command line composes it: the
+    defaults lists apply and plugin-published configs are found (anomalyzoo.config)."""
+    return compose(["task=test", f"score={score}", f"threshold={threshold}"])
+
+
+def candidate_cfg(run_cfg: DictConfig, candidate: str) -> DictConfig:
+    """The run's config evaluated with ``candidate`` ("score/threshold"), as
+    ``task=test from_run=RUN score=<score> threshold=<threshold>`` evaluates it."""
+    score, _, threshold = candidate.partition("/")
+    if not score or not threshold:
+        raise AnomalyzooError(f"a candidate is score/threshold, got {candidate!r}",
+                              key="--candidates")
+    composed = _composed(score, threshold)
     cfg = run_cfg.copy()
-    cfg.score = OmegaConf.load(CONF / "score" / f"{score}.yaml")
-    cfg.threshold = OmegaConf.load(CONF / "threshold" / f"{threshold}.yaml")
+    for group in EVALUATION_GROUPS:
+        cfg[group] = composed[group].copy()
     return cfg
 
 
@@ -42,8 +60,7 @@ def evaluate_candidate(run: RunDir, candidate: str) -> dict | None:
     store = run.errors()
     if not store.has("test", score_key(cfg.score)):
         return None  # e.g. colorhist stores one error under every key: skip the duplicates
-    with tempfile.TemporaryDirectory() as out:
-        return evaluate(cfg, store, Path(out))
+    return evaluate(cfg, store).metrics
 
 
 def main() -> None:

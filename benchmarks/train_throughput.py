@@ -34,18 +34,16 @@ from pathlib import Path
 
 import lightning as L
 import torch
-from hydra import compose, initialize_config_dir
 from torch.utils.data import DataLoader, Dataset
 
+from anomalyzoo.config import compose
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.hardware import cores, cpu_has_bf16
 from anomalyzoo.losses import build_loss
-from anomalyzoo.registry import load_all
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from inference_paths import cpu_name, loadavg, matmul_rates  # noqa: E402
 
-CONF = str(Path(__file__).resolve().parent.parent / "conf")
 # (label, Lightning precision, fast.channels_last)
 CONFIGS = [("fp32", "32-true", False), ("bf16-mixed (channels-last)", "bf16-mixed", True),
            ("fp32 channels-last", "32-true", True), ("bf16-true (channels-last)", "bf16-true", True)]
@@ -65,11 +63,8 @@ class Frames(Dataset):
 
 
 def config(model: str, precision: str, channels_last: bool):
-    load_all()
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose("config", overrides=[f"model={model}", f"trainer.precision={precision}",
-                                            f"fast.channels_last={channels_last}",
-                                            "trainer.accelerator=cpu"])
+    return compose([f"model={model}", f"trainer.precision={precision}",
+                    f"fast.channels_last={channels_last}", "trainer.accelerator=cpu"])
 
 
 class StepClock(L.Callback):

@@ -3,8 +3,9 @@ import json
 
 import pytest
 
-from anomalyzoo.stream import auto_path
+from anomalyzoo.deploy.model import ERROR
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.stream import auto_path
 from anomalyzoo.stream.auto_path import BF16_PATHS, FP32_PATHS, candidates, choose
 
 
@@ -128,7 +129,8 @@ def test_auto_on_a_version_1_export_never_builds_a_torch_path(exported, tmp_path
     path, predict, info = auto_path.auto_path(v1, **kw)
     assert path == "onnx" and list(info["candidates"]) == ["onnx"] and info["cache"] == "fresh probe"
     assert "version-1 export" in info["pruned"]["eager"]
-    assert predict(auto_path.torch.rand(2, 3, model.image_size, model.image_size)).shape[0] == 2
+    scored = predict(auto_path.torch.rand(2, 3, model.image_size, model.image_size))
+    assert predict.path == "onnx" and scored.errors[ERROR].shape == (2,) and scored.recon.shape[0] == 2
     # a version-2 export (torch paths load weights.pt, weights_only) measures them all; the
     # version-1 entry under the same key probed other candidates, so it is no hit
     path, _, info = auto_path.auto_path(model, **kw)

@@ -1,8 +1,13 @@
 """Benchmark metrics: the bootstrap over test videos, TPR at a fixed FPR, the flag-all
 baseline, event-level scoring with the stream's hysteresis, and its agreement with
-``task=stream`` on one video."""
+``task=stream`` on one video; and the benchmark scripts' use of the package: candidates
+composed as the command line composes them, evaluated in memory, streams timed through the
+stream's own loop."""
 import csv
+import importlib.util
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,11 +18,14 @@ from torchmetrics.functional.classification import (binary_auroc, binary_average
 
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.bootstrap import Bootstrap, CI_METRICS, weighted_metrics
-from anomalyzoo.report.evaluate import evaluate
+from anomalyzoo.report.evaluate import evaluate, write_evaluation
 from anomalyzoo.report.events_eval import event_metrics, video_alarms
 from anomalyzoo.report.metrics import detection_metrics, summary_line
 from anomalyzoo.report.paper_tables import render_report
 from anomalyzoo.runs.errors_store import ErrorStore
+from anomalyzoo.runs.rundir import RunDir
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 
 
 def one_video(seed: int, n: int = 40):
@@ -215,18 +223,35 @@ def test_summary_line_and_report_show_intervals_and_events():
     assert summary_line({"auroc": None}).startswith("auroc=n/a tpr@5%fpr=n/a")
 
 
-def test_an_errors_file_without_fps_still_evaluates(tmp_path):
+def small_store() -> ErrorStore:
+    """Stored rmse errors of one calibration and one test video, without fps (an older file)."""
     rng = np.random.default_rng(0)
     _, labels, _, types = one_video(0)
-    store = ErrorStore({"calib/rmse": rng.uniform(0.9, 1.1, 40), "calib/labels": np.zeros(40, int),
-                        "calib/types": np.full(40, "normal"), "calib/videos": np.full(40, "c"),
-                        "calib/frames": np.arange(40), "test/rmse": 1 + labels * rng.uniform(0, 1, 40),
-                        "test/labels": labels, "test/types": types, "test/videos": np.full(40, "t"),
-                        "test/frames": 2 * np.arange(40)})
+    return ErrorStore({"calib/rmse": rng.uniform(0.9, 1.1, 40), "calib/labels": np.zeros(40, int),
+                       "calib/types": np.full(40, "normal"), "calib/videos": np.full(40, "c"),
+                       "calib/frames": np.arange(40), "test/rmse": 1 + labels * rng.uniform(0, 1, 40),
+                       "test/labels": labels, "test/types": types.astype(str),
+                       "test/videos": np.full(40, "t"), "test/frames": 2 * np.arange(40)})
+
+
+def stored_run(path: Path, *overrides: str) -> Path:
+    """A finished run's files without training: config.yaml (tiny_ae, composed), errors.npz
+    (small_store) and a metrics.json naming its score."""
+    run = RunDir.create(compose_cfg(["model=tiny_ae", f"run_dir={path}", *overrides]))
+    run.save_errors(small_store())
+    run.write_metrics({"score": "rmse", "threshold": {"name": "dual"}})
+    return path
+
+
+def test_an_errors_file_without_fps_still_evaluates(tmp_path):
+    store = small_store()
     assert "fps" not in store.meta("test") and store.score_keys("test") == ["rmse"]
     cfg = compose_cfg(["threshold=single", "model=tiny_ae", "bootstrap.resamples=20"])
-    m = evaluate(cfg, store, tmp_path)
+    result = evaluate(cfg, store)
+    m = result.metrics
     assert "assumed" in m["events"]["time_basis"] and m["bootstrap"]["resamples"] == 20
+    assert not list(tmp_path.iterdir())  # evaluate is pure: write_evaluation stores it
+    write_evaluation(result, tmp_path, "t")
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     assert on_disk["events"]["spans"] == 2 and "auroc_ci" in on_disk
 
@@ -264,22 +289,67 @@ def test_offline_events_equal_the_streams_on_one_video(run_at_precision, tiny_sa
     assert config["events"]["alarms"] == len(events) + len(events_2)
 
 
-def _fuse_module():
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parent.parent / "benchmarks" / "fuse_scores.py"
-    if str(path.parent) not in sys.path:  # as when run as a script: it imports select_detector
-        sys.path.insert(0, str(path.parent))
-    spec = importlib.util.spec_from_file_location("fuse_scores", path)
+def benchmark(name: str):
+    """benchmarks/<name>.py as a module, importable as when run as a script (the scripts
+    import each other: fuse_scores and data_size take select_detector's candidate_cfg)."""
+    if str(BENCHMARKS) not in sys.path:
+        sys.path.insert(0, str(BENCHMARKS))
+    spec = importlib.util.spec_from_file_location(f"benchmark_{name}", BENCHMARKS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
+def test_a_candidate_is_composed_as_task_test_composes_score_and_threshold(tmp_path):
+    select = benchmark("select_detector")
+    run_cfg = compose_cfg(["model=tiny_ae", "score=rmse", "threshold=dual", "stream.open_frames=5",
+                           f"run_dir={tmp_path}"])
+    cfg = select.candidate_cfg(run_cfg, "patch_max/adaptive")
+    # through the defaults lists, as `task=test score=patch_max threshold=adaptive` composes it
+    cli = compose_cfg(["task=test", "score=patch_max", "threshold=adaptive"])
+    for group in ("score", "threshold", "stream", "bootstrap"):
+        assert cfg[group] == cli[group], group
+    assert cfg.score.patch == 16 and cfg.threshold.window == 50  # the configs' own keys
+    assert cfg.model == run_cfg.model and cfg.data == run_cfg.data  # the run's, untouched
+    assert run_cfg.score.name == "rmse" and run_cfg.stream.open_frames == 5
+    with pytest.raises(AnomalyzooError, match="score/threshold"):
+        select.candidate_cfg(run_cfg, "rmse")
+
+
+def test_candidates_are_evaluated_in_memory_from_the_stored_errors(tmp_path):
+    select = benchmark("select_detector")
+    run = RunDir.open(stored_run(tmp_path / "run"))
+    before = sorted(p.name for p in run.path.iterdir())
+    m = select.evaluate_candidate(run, "rmse/single")
+    expected = evaluate(select.candidate_cfg(run.config(), "rmse/single"), run.errors()).metrics
+    assert m == expected and m["threshold"]["name"] == "single" and "auroc_ci" in m
+    assert select.evaluate_candidate(run, "ssim/single") is None  # not stored: skipped
+    assert sorted(p.name for p in run.path.iterdir()) == before  # nothing written
+
+
+def test_inference_paths_times_the_stream_through_its_own_loop(tmp_path, monkeypatch):
+    monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")  # what importing the script sets by default
+    paths = benchmark("inference_paths")
+    loops = []
+
+    def spy(*args, **kwargs):
+        loops.append(kwargs)
+        return score_stream(*args, **kwargs)
+
+    from anomalyzoo.stream.loop import score_stream
+    monkeypatch.setattr(paths, "score_stream", spy)
+    video = paths.write_video(tmp_path / "clip.mp4", 12, (160, 120))
+    net, size = paths.network("tiny_ae")
+    model = paths.bench_model("tiny_ae", net, size, tmp_path, video, threads=1)
+    predict = paths.path_predictor(model, "eager", 1)
+    fps, core_s = paths.stream_fps(model, predict, video, batch=4)
+    latencies, dropped = paths.realtime_latencies(model, predict, video, fps=200.0)
+    assert fps > 0 and core_s > 0 and len(latencies) + dropped == 12
+    assert len(loops) == 2 and loops == [{}, {}]  # the stream's loop, nothing attached
+
+
 def test_fused_score_is_the_max_of_z_scores_calibrated_on_calibration_frames_only():
-    fuse = _fuse_module()
+    fuse = benchmark("fuse_scores")
 
     def store(calib, test):
         arrays = {}

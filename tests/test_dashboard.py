@@ -145,6 +145,7 @@ def get(url: str, path: str, method: str = "GET", headers: dict | None = None) -
     return resp.status, body
 
 
+@pytest.mark.slow
 @needs_browser
 def test_live_page_shows_the_stream_as_it_runs(trained_run, clip, tmp_path, dashboards):
     threshold = json.loads((trained_run / "metrics.json").read_text())["threshold"]
@@ -190,6 +191,7 @@ def test_live_page_shows_the_stream_as_it_runs(trained_run, clip, tmp_path, dash
     assert noisy, "the first noise burst opened an event"
 
 
+@pytest.mark.slow
 @needs_browser
 def test_a_browser_leaving_mid_stream_costs_no_frame(trained_run, clip, tmp_path, dashboards):
     stream = Stream(trained_run, clip, tmp_path / "stream", dashboards, pace_fps=40)
@@ -333,6 +335,7 @@ def test_replay_of_a_fit_run(trained_run):
         server.close()
 
 
+@pytest.mark.slow
 @needs_browser
 def test_replay_page_of_a_fit_run(trained_run):
     server = serve_directory(trained_run, port=0)
@@ -376,6 +379,7 @@ def test_replay_without_the_extra_names_it(trained_run, monkeypatch):
         serve_directory(trained_run, port=0)
 
 
+@pytest.mark.slow
 @needs_browser
 def test_type_names_from_a_shared_run_are_shown_as_text_never_markup(trained_run, tmp_path):
     """A crafted anomaly type name (it comes from anomalies.csv via metrics.json) cannot run

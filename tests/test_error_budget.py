@@ -49,3 +49,22 @@ def test_one_video_has_no_between_video_spread_and_non_finite_errors_are_left_ou
     assert budget["calibration"]["frames"] == 3 and budget["test_normal"]["frames"] == 2
     assert budget["calibration"]["between_video_std"] is None  # one video: undefined, not 0
     assert budget["calibration"]["within_video_std"] == pytest.approx(np.std([1.0, 2.0, 3.0]))
+
+
+def test_the_benchmark_reads_a_run_without_torch(tmp_path):
+    """benchmarks/error_budget.py reads the run through anomalyzoo.runs: it runs in a process
+    where importing torch fails."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from test_benchmark_metrics import BENCHMARKS, stored_run
+
+    run = stored_run(tmp_path / "run")
+    blocked = ("import runpy, sys; sys.modules['torch'] = None; sys.argv = sys.argv[1:]; "
+               "runpy.run_path(sys.argv[0], run_name='__main__')")
+    done = subprocess.run([sys.executable, "-c", blocked, str(BENCHMARKS / "error_budget.py"),
+                           str(run)], capture_output=True, text=True, cwd=Path(__file__).parent,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert f"run {run}, score rmse" in done.stdout and "between" in done.stdout

@@ -8,8 +8,8 @@ import torch
 from omegaconf import OmegaConf
 from test_stream import read_jsonl, stream_run
 
-from anomalyzoo.deploy.model import load_deployed
-from anomalyzoo.deploy.paths import build_predictor
+from anomalyzoo.deploy.model import ERROR, load_deployed
+from anomalyzoo.engine.build import load_system
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.rundir import RunDir
 
@@ -30,7 +30,7 @@ def test_export_writes_models_and_metadata(exported, trained_run):
     for name in meta["files"].values():
         assert (exported / name).is_file(), name
     state = torch.load(exported / meta["files"]["weights"], weights_only=True)["state_dict"]
-    net = RunDir.open(trained_run).load_system().net
+    net = load_system(RunDir.open(trained_run)).net
     assert state.keys() == net.state_dict().keys()
     assert all(torch.equal(state[k], v) for k, v in net.state_dict().items())
     session = ort.InferenceSession(str(exported / meta["files"]["onnx"]))
@@ -42,9 +42,9 @@ def test_export_writes_models_and_metadata(exported, trained_run):
 def test_exported_programs_match_the_checkpoint(exported, trained_run):
     images = np.random.default_rng(1).integers(0, 256, (5, 32, 32, 3), dtype=np.uint8)
     from_run, from_export = load_deployed(trained_run), load_deployed(exported)
-    reference = from_run.errors(build_predictor("eager", from_run.artifacts)[1], images)
+    reference = from_run.predictor("eager").images(images).errors[ERROR]
     for path in ("eager", "fused", "onnx"):
-        errors = from_export.errors(build_predictor(path, from_export.artifacts)[1], images)
+        errors = from_export.predictor(path).images(images).errors[ERROR]
         np.testing.assert_allclose(errors, reference, rtol=1e-4, err_msg=path)
     assert from_export.policy.state() == from_run.policy.state()
 

@@ -29,12 +29,13 @@ from data_fixtures import SIZE, data_cfg, write_folder, write_saras, write_video
 from anomalyzoo.dashboard.replay import snapshot_of
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.cache import FrameCache
-from anomalyzoo.stream import task as stream_task
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
+from anomalyzoo.runs import stream_files
 from anomalyzoo.runs.reading import read_json_object
 from anomalyzoo.runs.writing import save_npz, write_csv, write_json
+from anomalyzoo.stream import task as stream_task
 from anomalyzoo.stream import writers
 from anomalyzoo.stream.detector import Detector
 from anomalyzoo.stream.events import END_OF_STREAM, EventTracker, INTERRUPTED
@@ -186,9 +187,9 @@ def assert_whole_stream_files(out: Path) -> list[dict]:
     for name in ("stream.jsonl", "events.csv"):
         data = (out / name).read_bytes()
         assert data == b"" or data.endswith(b"\n"), f"{name} ends in a cut-off record"
-    events = writers.read_events(out / "events.csv")
+    events = stream_files.read_events(out / "events.csv")
     assert all(e["closed_by"] for e in events)
-    return writers.read_frames(out / "stream.jsonl")
+    return stream_files.read_frames(out / "stream.jsonl")
 
 
 def test_a_full_disk_under_the_stream_leaves_whole_lines(trained_run, tmp_path, monkeypatch, caplog):

@@ -29,7 +29,7 @@ from anomalyzoo.deploy.export_meta import check_threshold, read_export_meta
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.runs.errors_store import ErrorStore
-from anomalyzoo.stream.events import CLOSED_BY, EVENT_FIELDS
+from anomalyzoo.runs.stream_files import CLOSED_BY, EVENT_FIELDS
 from anomalyzoo.thresholds import policy_from_state
 from conftest import compose_cfg
 from data_fixtures import data_cfg

@@ -1,5 +1,4 @@
 """Inference-path parity: every path's AUROC within 0.005 of fp32 eager on the same frames."""
-import os
 from dataclasses import replace
 
 import numpy as np
@@ -7,16 +6,15 @@ import pytest
 import torch
 from torchmetrics.functional.classification import binary_auroc
 
+import anomalyzoo.deploy.predictor as predictor_module
 from anomalyzoo.data import build_splits
-from anomalyzoo.deploy.model import load_deployed
-from anomalyzoo.deploy.paths import build_predictor, int8_model, resolve_path
 from anomalyzoo.deploy import paths as infer_paths
+from anomalyzoo.deploy.model import ERROR, load_deployed
+from anomalyzoo.deploy.paths import int8_model
+from anomalyzoo.deploy.predictor import concrete_path, predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cpu_has_bf16
 from anomalyzoo.runs.rundir import RunDir
-
-SLOW = pytest.mark.skipif(not os.environ.get("ANOMALYZOO_SLOW_TESTS"),
-                          reason="torch.compile takes ~1 min on a 2-core CPU; ANOMALYZOO_SLOW_TESTS=1 runs it")
 
 NATIVE_BF16 = pytest.mark.skipif(not cpu_has_bf16(), reason="no native bf16 (AVX512-BF16/AMX) on "
                                                            "this CPU: emulated, ~400x slower")
@@ -29,7 +27,7 @@ def test_frames(trained_run):
 
 
 def auroc(model, path, frames, labels):
-    errors = model.errors(build_predictor(path, model.artifacts)[1], frames)
+    errors = model.predictor(path).images(frames).errors[ERROR]
     scores = model.policy.score(errors)
     return float(binary_auroc(torch.as_tensor(scores), torch.as_tensor(labels))), errors
 
@@ -39,8 +37,9 @@ def auroc(model, path, frames, labels):
     pytest.param("bf16", marks=NATIVE_BF16),
     pytest.param("bf16_weights", marks=NATIVE_BF16),
     pytest.param("cuda_fp16", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no GPU")),
-    pytest.param("compile", marks=SLOW),
-    pytest.param("compile_bf16", marks=[SLOW, NATIVE_BF16]),
+    # torch.compile takes ~1 min on a 2-core CPU: the one test of each compiled path
+    pytest.param("compile", marks=pytest.mark.slow),
+    pytest.param("compile_bf16", marks=[pytest.mark.slow, NATIVE_BF16]),
 ])
 def test_path_auroc_matches_eager(exported, test_frames, path):
     model = load_deployed(exported)  # the export carries the int8 model quantized on calib frames
@@ -59,25 +58,33 @@ def test_int8_is_quantized_from_a_run_on_its_calibration_frames(trained_run, exp
     art = replace(model.artifacts_for("int8"), onnx_file=exported / "model.onnx")
     assert art.calib_images.shape[1:] == (32, 32, 3) and len(art.calib_images) > 0
     frames, _ = test_frames
-    eager = model.errors(build_predictor("eager", art)[1], frames[:8])
-    int8 = model.errors(build_predictor("int8", art)[1], frames[:8])
+    eager = predictor(art, model.precision, "eager", {ERROR: model.score_fn}).images(frames[:8])
+    int8 = predictor(art, model.precision, "int8", {ERROR: model.score_fn}).images(frames[:8])
+    eager, int8 = eager.errors[ERROR], int8.errors[ERROR]
     assert art.int8_file is None and int8_model(art).is_file()  # quantized into scratch once
     assert np.max(np.abs(int8 - eager)) <= 0.05 * float(np.mean(eager))
 
 
-def test_auto_keeps_the_precision_the_run_was_evaluated_at(monkeypatch):
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    assert resolve_path("auto", "32-true") == "onnx"  # fp32, like the fp32 test stage
-    assert resolve_path("auto", "bf16-mixed") == "bf16"  # whatever this CPU has: parity first
-    assert resolve_path("onnx", "bf16-mixed") == "onnx"  # a named path is kept
+def test_auto_is_the_reference_path_of_the_runs_precision(monkeypatch):
+    # what the test stage runs at that precision (measuring is the stream's auto, auto_path.py)
+    assert concrete_path("auto", "32-true") == "eager"  # fp32, the fp32 test stage's own path
+    assert concrete_path("auto", "bf16-mixed") == "bf16"  # whatever this CPU has: parity first
+    assert concrete_path("onnx", "bf16-mixed") == "onnx"  # a named path is kept
     with pytest.raises(AnomalyzooError, match="key 'trainer.precision'.*needs a GPU"):
-        resolve_path("auto", "16-mixed")
-    monkeypatch.setattr(infer_paths.importlib.util, "find_spec", lambda name: None)
-    assert resolve_path("auto", "32-true") == "channels_last"  # without onnxruntime
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    assert resolve_path("auto", "bf16-mixed") == "cuda_bf16"
-    assert resolve_path("auto", "16-mixed") == "cuda_fp16"
-    assert resolve_path("auto", "32-true") == "cuda"
+        concrete_path("auto", "16-mixed")
+    # a version-1 export's network runs on ONNX Runtime only, at any precision
+    assert concrete_path("auto", "bf16-mixed", onnx_only=True) == "onnx"
+    assert concrete_path("auto", "32-true", "cuda", onnx_only=True) == "onnx"
+    assert concrete_path("auto", "bf16-mixed", "cuda") == "cuda_bf16"
+    assert concrete_path("auto", "16-mixed", "cuda") == "cuda_fp16"
+    assert concrete_path("auto", "32-true", "cuda") == "cuda"
+    net = torch.nn.Conv2d(3, 3, 1)  # a network on the CPU: the CPU's reference path
+    assert predictor(net, "32-true").path == "eager" and predictor(net, "bf16-mixed").path == "bf16"
+    # auto never depends on onnxruntime being installed, except for a version-1 export
+    monkeypatch.setattr(predictor_module.importlib.util, "find_spec", lambda name: None)
+    assert concrete_path("auto", "32-true") == "eager"
+    with pytest.raises(AnomalyzooError, match="ONNX Runtime only"):
+        concrete_path("auto", "32-true", onnx_only=True)
 
 
 def test_the_test_stage_runs_the_path_of_its_precision():
@@ -88,10 +95,13 @@ def test_the_test_stage_runs_the_path_of_its_precision():
 
 def test_unknown_or_unavailable_path_is_a_clear_error(trained_run, monkeypatch):
     with pytest.raises(AnomalyzooError, match="unknown inference path 'fast'; available: .*onnx"):
-        resolve_path("fast", "32-true")
+        concrete_path("fast", "32-true")
+    model = load_deployed(trained_run)
+    with pytest.raises(AnomalyzooError, match="unknown inference path 'fast'; available: .*onnx"):
+        model.predictor("fast")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     with pytest.raises(AnomalyzooError, match="no CUDA device"):
-        build_predictor("cuda", load_deployed(trained_run).artifacts)
+        model.predictor("cuda")
 
 
 def test_fused_path_folds_every_batchnorm_and_keeps_the_reconstruction(trained_run, test_frames):
@@ -101,8 +111,8 @@ def test_fused_path_folds_every_batchnorm_and_keeps_the_reconstruction(trained_r
     assert any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
     frames, _ = test_frames
-    eager = model.errors(build_predictor("eager", model.artifacts)[1], frames[:8])
-    fused = model.errors(build_predictor("fused", model.artifacts)[1], frames[:8])
+    eager = model.predictor("eager").images(frames[:8]).errors[ERROR]
+    fused = model.predictor("fused").images(frames[:8]).errors[ERROR]
     assert np.max(np.abs(fused - eager)) <= 1e-3
 
 
@@ -121,6 +131,8 @@ def test_bf16_paths_forced_without_native_bf16_warn(trained_run, monkeypatch, ca
     monkeypatch.setenv("ANOMALYZOO_NATIVE_BF16", "0")
     model = load_deployed(trained_run)
     frames = np.zeros((2, model.image_size, model.image_size, 3), np.uint8)
-    errors = model.errors(build_predictor(path, model.artifacts)[1], frames)
+    scored = model.predictor(path).images(frames)
+    errors = scored.errors[ERROR]
     assert errors.dtype == np.float64 and errors.shape == (2,)
+    assert tuple(scored.recon.shape) == (2, 3, model.image_size, model.image_size)
     assert f"infer.path={path} on a CPU without native bf16" in caplog.text

@@ -8,6 +8,7 @@ from nbclient import NotebookClient
 from test_sweep import run_tiny_sweep, tiny_data_overrides
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
+pytestmark = pytest.mark.slow  # each notebook runs in a fresh kernel; the second needs the sweep
 
 
 def execute(name: str, cwd: Path, monkeypatch, **env: str) -> nbformat.NotebookNode:

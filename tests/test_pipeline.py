@@ -148,7 +148,7 @@ def test_figures_are_capped_and_take_turns_over_the_anomaly_types():
 def test_named_settings_and_the_evaluation_group_they_select():
     from omegaconf import OmegaConf
 
-    from anomalyzoo.engine.tasks import WHOLE, evaluation_group, named_settings
+    from anomalyzoo.overrides import WHOLE, evaluation_group, named_settings
 
     named = named_settings(["task=test", "from_run=/r", "threshold.high_percentile=99.5",
                             "score=ssim", "+bootstrap.seed=1", "~stream", "score@other=rmse",

@@ -28,7 +28,7 @@ from anomalyzoo.data import build_splits
 from anomalyzoo.data.annotations import AnomalySpan, label_frames, read_anomalies
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.evaluate import evaluate
+from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluation
 from anomalyzoo.report.metrics import summary_line
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.scores import build_score
@@ -273,8 +273,8 @@ def test_a_dual_band_on_two_calibration_frames_is_refused_with_the_minimum():
 
 def test_a_small_calibration_split_is_a_warning_in_metrics(tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
-        metrics = evaluate(_eval_cfg(), _store(np.r_[np.zeros(30), np.ones(10)], calib=10),
-                           tmp_path)  # threshold=single: refused below 3, warned below 19
+        metrics = evaluate(_eval_cfg(), _store(np.r_[np.zeros(30), np.ones(10)], calib=10)
+                           ).metrics  # threshold=single: refused below 3, warned below 19
     assert len(metrics["warnings"]) == 1 and "has 10 frames" in metrics["warnings"][0]
     assert "below 19" in caplog.text
 
@@ -324,19 +324,21 @@ def _eval_cfg():
 
 def test_a_test_set_with_no_anomalous_frame_warns_and_records_it(tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
-        metrics = evaluate(_eval_cfg(), _store(np.zeros(40)), tmp_path)
+        cfg = _eval_cfg()
+        metrics = write_evaluation(evaluate(cfg, _store(np.zeros(40))), tmp_path,
+                                   evaluation_title(cfg))
     assert metrics["auroc"] is None and metrics["aupr"] is None
     assert len(metrics["warnings"]) == 1 and "no anomalous frame" in metrics["warnings"][0]
     assert "no anomalous frame" in caplog.text
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
     assert on_disk["warnings"] == metrics["warnings"]
     # a test set with both classes warns of nothing
-    assert evaluate(_eval_cfg(), _store(np.r_[np.zeros(30), np.ones(10)]), tmp_path)["warnings"] == []
+    assert evaluate(_eval_cfg(), _store(np.r_[np.zeros(30), np.ones(10)])).metrics["warnings"] == []
 
 
 def test_a_test_set_with_no_normal_frame_reports_aupr_as_na_and_warns(tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
-        metrics = evaluate(_eval_cfg(), _store(np.ones(40)), tmp_path)
+        metrics = evaluate(_eval_cfg(), _store(np.ones(40))).metrics
     assert metrics["auroc"] is None
     assert metrics["aupr"] is None  # was a "perfect" 1.0: every threshold is precise
     assert any("no normal frame" in w for w in metrics["warnings"])
@@ -346,8 +348,7 @@ def test_a_test_set_with_no_normal_frame_reports_aupr_as_na_and_warns(tmp_path, 
 
 def test_an_empty_test_set_is_an_error(tmp_path):
     with pytest.raises(AnomalyzooError, match="no frame left to evaluate"):
-        evaluate(_eval_cfg(), _store(np.zeros(0)), tmp_path)
-    assert not (tmp_path / "metrics.json").exists()
+        evaluate(_eval_cfg(), _store(np.zeros(0)))
 
 
 def test_a_header_only_anomalies_csv_warns_naming_the_file(tmp_path, caplog):

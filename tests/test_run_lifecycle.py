@@ -12,7 +12,8 @@ import pytest
 import torch
 from conftest import compose_cfg, train_tiny
 
-from anomalyzoo.engine.tasks import check_added_keys, run
+from anomalyzoo.engine.tasks import run
+from anomalyzoo.overrides import check_added_keys
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.runs.layout import LOCK
@@ -85,6 +86,7 @@ def _tiny_args(tiny_saras, tmp: Path, epochs: int) -> list[str]:
             "trainer.enable_progress_bar=false", "threads=1"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_an_interrupted_fit_resumes_to_the_same_epochs(tiny_saras, tmp_path, sig):
     epochs = 40  # long enough that the signal lands mid-training on any machine

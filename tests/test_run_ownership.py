@@ -158,6 +158,7 @@ def test_resume_of_a_run_stopped_before_its_first_epoch_ended_starts_it_over(
     assert metrics["threshold"] == pytest.approx(expected["threshold"], abs=1e-6)
 
 
+@pytest.mark.slow  # builds the resumed fixture: 5 tiny trainings per precision
 def test_resume_with_fewer_epochs_than_last_ckpt_has_done_is_refused(resumed, tiny_saras):
     target = resumed["straight"]
     before = snapshot(target)
@@ -175,6 +176,7 @@ def _cli(args: list[str]) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow
 def test_a_second_fit_into_a_running_fit_s_directory_fails_at_once(tiny_saras, tmp_path):
     run_dir = tmp_path / "run"
     args = ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",
@@ -267,6 +269,7 @@ def _checkpoint_state(ckpt: dict, key: str) -> dict:
     return next(v for k, v in ckpt["callbacks"].items() if k.startswith(key))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["split", "copy"])
 def test_a_resumed_run_ends_where_an_uninterrupted_run_ends(resumed, which):
     """Weights, optimizer moments, RNG states, the best checkpoint and every metric agree."""

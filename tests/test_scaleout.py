@@ -100,6 +100,7 @@ def test_ddp_spawn_inside_a_one_task_slurm_job_uses_its_own_ranks(monkeypatch):
     assert plain.world_size == 1 and plain.strategy.num_processes == 2
 
 
+@pytest.mark.slow
 def test_ddp_writes_one_run_directory_from_rank_zero(ddp_run):
     cwd = ddp_run.parent
     assert sorted(p.name for p in cwd.iterdir()) == ["run"]  # no lightning_logs/, outputs/, rank dirs
@@ -119,6 +120,7 @@ def test_ddp_writes_one_run_directory_from_rank_zero(ddp_run):
     assert m["best_epoch_error"] is not None
 
 
+@pytest.mark.slow
 def test_ddp_metrics_agree_with_a_single_process_run(ddp_run, single_run):
     """Tolerance: the two runs differ only in which frames share a batch (DistributedSampler
     vs RandomSampler); weights, steps and effective batch are the same. Over seeds 0-2 the
@@ -138,6 +140,7 @@ def test_ddp_metrics_agree_with_a_single_process_run(ddp_run, single_run):
     assert ddp["frames"] == ref["frames"] == 60
 
 
+@pytest.mark.slow
 def test_submitit_local_sweep_writes_the_summary(tiny_saras, base, ddp_run):
     """Two cells through hydra/launcher=submitit_local, the local executor of the plugin
     that hydra/launcher=slurm uses: each run is a pickled job in its own process."""

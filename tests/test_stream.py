@@ -321,8 +321,10 @@ def test_offline_micro_batches_give_the_frames_labels_and_events_of_batch_1(trai
     build = stream_task._predictor
 
     def slow_predictor(cfg, model, batch_size, *source):  # slower than the decoder: batches fill
-        name, predict, auto = build(cfg, model, batch_size, *source)
-        return name, lambda x: (time.sleep(0.05), predict(x))[1], auto
+        predict, auto = build(cfg, model, batch_size, *source)
+        images = predict.images
+        predict.images = lambda frames: (time.sleep(0.05), images(frames))[1]
+        return predict, auto
 
     monkeypatch.setattr(stream_task, "_predictor", slow_predictor)
     batched = stream_run(trained_run, video, tmp_path / "b16", "stream.batch_size=auto", *hysteresis)
@@ -338,8 +340,9 @@ def test_offline_micro_batches_give_the_frames_labels_and_events_of_batch_1(trai
     assert single["events"] == batched["events"] > 0
 
 
-@pytest.mark.parametrize("path", ["bf16_weights", pytest.param("compile_bf16", marks=pytest.mark.skipif(
-    not __import__("os").environ.get("ANOMALYZOO_SLOW_TESTS"), reason="torch.compile: ANOMALYZOO_SLOW_TESTS=1"))])
+# compile_bf16 (bf16_weights compiled) is checked against eager in test_infer_paths.py, its one
+# torch.compile test
+@pytest.mark.parametrize("path", ["bf16_weights"])
 def test_pure_bf16_paths_give_the_labels_of_a_bf16_test_stage(run_at_precision, tiny_saras, tmp_path, path):
     """bf16 weights (not autocast) on a bf16 run: within the bf16 tolerance of its test stage
     (tiny, so it runs on CPUs that emulate bf16 too)."""

@@ -6,11 +6,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from anomalyzoo.sweep import results as sweep_results
+from anomalyzoo.config import compose
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.sweep import results as sweep_results
 from anomalyzoo.registry import SKIPS, load_all
 from anomalyzoo.sweep import summary
 from anomalyzoo.runs.layout import FAILED
@@ -70,6 +70,7 @@ def rows(sweep) -> list[dict]:
     return summary.read_summary_csv(sweep / "summary.csv")
 
 
+@pytest.mark.slow
 def test_summary_has_one_row_per_run_with_values(sweep, rows):
     assert len(rows) == 8 == len([p for p in sweep.iterdir() if p.name.isdigit()])
     assert {r["model.skip"] for r in rows} == {"residual", "bogus"}
@@ -82,6 +83,7 @@ def test_summary_has_one_row_per_run_with_values(sweep, rows):
         assert r["error"] is None
 
 
+@pytest.mark.slow
 def test_failed_runs_are_in_the_table_with_their_error(sweep, rows):
     failed = [r for r in rows if r["status"] == "failed"]
     assert len(failed) == 6
@@ -97,6 +99,7 @@ def test_failed_runs_are_in_the_table_with_their_error(sweep, rows):
     assert "8 runs: 2 ok, 6 failed" in md and "unknown skip style" in md
 
 
+@pytest.mark.slow
 def test_cells_average_over_seeds(sweep, rows):
     cols = ["auroc", "f1"]
     cells = summary.group_rows(rows, ["model.skip", "model.optim.lr"], cols)
@@ -112,6 +115,7 @@ def test_cells_average_over_seeds(sweep, rows):
     assert (sweep / "summary.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_summary_command_rebuilds_the_same_table(sweep, tmp_path, capsys):
     copy = tmp_path / "sweep"
     subprocess.run(["cp", "-r", str(sweep), str(copy)], check=True)
@@ -122,6 +126,7 @@ def test_summary_command_rebuilds_the_same_table(sweep, tmp_path, capsys):
     assert (copy / "summary.csv").read_text() == (sweep / "summary.csv").read_text()
 
 
+@pytest.mark.slow
 def test_reevaluation_keeps_the_runs_score_and_threshold_unless_the_command_names_them(
         sweep, tmp_path, monkeypatch):
     # the default detector preset (model=best: detail_ratio, single) must not re-score a run
@@ -142,6 +147,7 @@ def test_reevaluation_keeps_the_runs_score_and_threshold_unless_the_command_name
     assert (named["params"]["score"], named["threshold"]["name"]) == ("ssim", "dual")
 
 
+@pytest.mark.slow
 def test_threshold_policies_compared_from_stored_errors(sweep, tmp_path, monkeypatch):
     source = sweep / "0"
     out = tmp_path / "thresholds"
@@ -285,8 +291,7 @@ def test_hparams_go_through_lightnings_logger(tmp_path):
 
 
 def compose_hydra(*overrides: str):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose("config", overrides=list(overrides), return_hydra_config=True)
+    return compose(list(overrides), hydra_config=True)
 
 
 def test_experiments_sweep_the_documented_grids():

@@ -12,10 +12,10 @@ import pytest
 import torch
 import yaml
 from conftest import compose_cfg
-from test_infer_paths import SLOW
 
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.weights import run_state_dict
 from anomalyzoo.runs.rundir import RunDir
 
 
@@ -143,10 +143,13 @@ def _stream(from_dir: Path, path: str, tiny_saras: Path, out: Path) -> dict:
 # every path a CPU runs; cuda* need a GPU. auto on an export whose export.json says 32-true
 # ("auto") and bf16-mixed ("auto-bf16", which used to open model.pt2), whatever this CPU trained at
 AUTO_PRECISION = {"auto": "32-true", "auto-bf16": "bf16-mixed"}
-CPU_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "onnx", "int8", "auto",
-             "auto-bf16", pytest.param("compile", marks=SLOW), pytest.param("compile_bf16", marks=SLOW)]
-TORCH_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights",
-               pytest.param("compile", marks=SLOW), pytest.param("compile_bf16", marks=SLOW)]
+# the torch.compile paths stream only in test_infer_paths.py (compiling takes ~1 min there); here
+# they are named where they are refused before anything is compiled (weights.pt, a version-1 export)
+COMPILED = ["compile", "compile_bf16"]
+STREAMED_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "onnx", "int8", "auto",
+                  "auto-bf16"]
+CPU_PATHS = STREAMED_PATHS + COMPILED
+TORCH_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", *COMPILED]
 
 
 @pytest.fixture(autouse=True)
@@ -156,7 +159,7 @@ def short_auto_probe(monkeypatch):
     monkeypatch.setattr(auto_path, "PROBE_S", 0.2)
 
 
-@pytest.mark.parametrize("path", CPU_PATHS)
+@pytest.mark.parametrize("path", STREAMED_PATHS)
 def test_a_crafted_pt2_never_runs_under_any_infer_path(crafted_exports, tiny_saras, tmp_path, path):
     make, marker = crafted_exports
     for kind in PT2_CRAFTS:
@@ -228,14 +231,13 @@ def test_a_crafted_weights_file_is_refused_by_every_torch_path(exported, tiny_sa
 ])
 def test_a_model_config_that_does_not_fit_its_weights_is_one_line(exported, tmp_path, edit, message):
     from anomalyzoo.deploy.model import load_deployed
-    from anomalyzoo.deploy.paths import build_predictor
 
     shared = Path(shutil.copytree(exported, tmp_path / "export"))
     _rewrite_meta(shared, edit)
     model = load_deployed(shared)
-    assert build_predictor("onnx", model.artifacts)[0] == "onnx"  # the ONNX paths need no weights
+    assert model.predictor("onnx").path == "onnx"  # the ONNX paths need no weights
     with pytest.raises(AnomalyzooError, match=message) as err:
-        build_predictor("eager", model.artifacts)
+        model.predictor("eager")
     assert "\n" not in str(err.value)
 
 
@@ -399,7 +401,7 @@ def test_corrupt_run_files_are_one_line_errors(shared_run, tmp_path, name, conte
 def test_a_truncated_best_checkpoint_falls_back_to_last(shared_run, caplog):
     best = shared_run / "checkpoints" / "best.ckpt"
     best.write_bytes(best.read_bytes()[:100])
-    state = RunDir.open(shared_run).state_dict()
+    state = run_state_dict(RunDir.open(shared_run))
     assert state and all(torch.is_tensor(v) for v in state.values())
     assert "using last.ckpt instead" in caplog.text
 

@@ -6,9 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
+from anomalyzoo.config import CONF_DIR, compose
 from anomalyzoo.data.frameset import FrameSet
+from anomalyzoo.engine.build import load_system
 from anomalyzoo.engine.tasks import fit
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.colorhist import rgb_to_hsv
@@ -17,7 +18,7 @@ from anomalyzoo.registry import MODELS, load_all
 from data_fixtures import write_saras
 
 load_all()
-CONF = Path(__file__).resolve().parent.parent / "conf"
+CONF = Path(CONF_DIR)
 ZOO = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
 DEEP = [m for m in ZOO if m not in ("colorhist", "best")]  # best: resae_lite with a preset
 # Small enough to run in milliseconds, same architecture otherwise.
@@ -36,8 +37,7 @@ def one_torch_thread():
 
 def compose_cfg(model: str, *overrides: str):
     extra = TINY if model in DEEP else ["model.input_size=32"]
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose("config", overrides=[f"model={model}", *extra, *overrides])
+    return compose([f"model={model}", *extra, *overrides])
 
 
 def build(model: str, *overrides: str):
@@ -209,7 +209,7 @@ def test_colorhist_is_fitted_by_a_lightning_epoch_equal_to_the_closed_form(saras
     fit(cfg)
     ckpt = torch.load(tmp_path / "checkpoints" / "best.ckpt", weights_only=True)
     assert "pytorch-lightning_version" in ckpt and ckpt["hyper_parameters"]["model"] == "colorhist"
-    system = RunDir(tmp_path).load_system()
+    system = load_system(RunDir(tmp_path))
     reference = build("colorhist")
     reference.fit(build_splits(cfg.data)["train"])
     torch.testing.assert_close(system.net.mean, reference.mean, rtol=1e-5, atol=1e-6)

@@ -95,7 +95,11 @@ class DeployedModel:
 
 def calibration_frames(data_cfg) -> np.ndarray:
     """Evenly spaced normal frames of the run's calibration split (from the frame cache)."""
-    frames = build_splits(data_cfg)["calib"].frames
+    return calibration_sample(build_splits(data_cfg)["calib"].frames)
+
+
+def calibration_sample(frames) -> np.ndarray:
+    """At most CALIB_FRAMES_FOR_INT8 evenly spaced of ``frames`` (uint8 ``[N, S, S, 3]``)."""
     take = np.linspace(0, len(frames) - 1, min(len(frames), CALIB_FRAMES_FOR_INT8)).astype(int)
     return np.asarray(frames[take])
 

@@ -77,10 +77,15 @@ class Predictor:
 
 
 def _device_type(net: nn.Module | None) -> str:
-    tensor = next(iter(net.parameters()), None) if net is not None else None
-    if tensor is None and net is not None:
-        tensor = next(iter(net.buffers()), None)
-    return tensor.device.type if tensor is not None else "cpu"
+    """Where a path would run the network: its own device when it sits on an accelerator (a
+    system after training on a GPU), else a GPU when there is one (a loaded run or export)."""
+    tensor = None
+    if net is not None:
+        tensor = next(iter(net.parameters()), None)
+        tensor = tensor if tensor is not None else next(iter(net.buffers()), None)
+    if tensor is not None and tensor.device.type != "cpu":
+        return tensor.device.type
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def concrete_path(infer_path: str, precision: str, device_type: str = "cpu",
@@ -97,22 +102,25 @@ def concrete_path(infer_path: str, precision: str, device_type: str = "cpu",
 
 
 def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AUTO,
-              score_fns: ScoreFns | None = None) -> Predictor:
-    """A Predictor for a network (its own device) or an export's Artifacts, at the Lightning
-    ``precision`` the run was evaluated at; ``score_fns`` defaults to every registered score."""
+              score_fns: ScoreFns | None = None, device_type: str | None = None) -> Predictor:
+    """A Predictor for a network or an export's Artifacts, at the Lightning ``precision`` the
+    run was evaluated at; ``score_fns`` defaults to every registered score. ``device_type``
+    ("cpu", "cuda") is where ``auto``'s reference path runs; None: see ``_device_type``."""
     art = model if isinstance(model, Artifacts) else Artifacts(model)
     score_fns = score_fns or {name: SCORES.get(name) for name in SCORES.list()}
+    device_type = device_type or _device_type(art.net)
     if isinstance(art.net, FrameScorer):
-        return _frame_scorer(art.net, precision, infer_path, score_fns)
-    path = concrete_path(infer_path, precision, _device_type(art.net), art.onnx_only)
+        return _frame_scorer(art.net, precision, infer_path, score_fns, device_type)
+    path = concrete_path(infer_path, precision, device_type, art.onnx_only)
     if art.threads:
         torch.set_num_threads(int(art.threads))
     return Predictor(path, score_fns, reconstruct=INFER_PATHS.get(path)(art))
 
 
-def _frame_scorer(net, precision: str, infer_path: str, score_fns: ScoreFns) -> Predictor:
-    device = _device_type(net)
+def _frame_scorer(net, precision: str, infer_path: str, score_fns: ScoreFns,
+                  device: str) -> Predictor:
     reference = precision_path("32-true", device)
+    net = net.to(device)
     if infer_path not in (AUTO, reference):
         raise AnomalyzooError(f"a model that scores frames directly runs on its own fp32 path "
                               f"({reference}, or auto), not infer.path={infer_path}",

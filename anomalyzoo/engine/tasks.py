@@ -15,7 +15,9 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig
 
 from anomalyzoo.data import build_splits, generate_dataset
-from anomalyzoo.deploy.predictor import Predictor, compute_errors, predictor
+from anomalyzoo.deploy.model import calibration_sample
+from anomalyzoo.deploy.paths import Artifacts
+from anomalyzoo.deploy.predictor import AUTO, Predictor, compute_errors, concrete_path, predictor
 from anomalyzoo.engine.build import (build_system, count_parameters, load_system,
                                      runtime_precision, trainer_kwargs)
 from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callbacks
@@ -63,11 +65,15 @@ def measure_errors(cfg, predict: Predictor, splits) -> tuple[ErrorStore, float]:
     return store, fps
 
 
-def test_stage_predictor(cfg: DictConfig, system, precision: str, score_fns: dict) -> Predictor:
-    """The test stage's Predictor: the system's network on ``infer.path`` (auto: the
-    precision's reference path), as the stream runs it (deploy/predictor.py)."""
+def test_stage_predictor(cfg: DictConfig, system, precision: str, path: str, score_fns: dict,
+                         calib) -> Predictor:
+    """The test stage's Predictor: the system's network on ``path`` (``infer.path``; auto: the
+    precision's reference path), as the stream runs it (deploy/predictor.py). ``calib``, the
+    calibration FrameSet, is what int8 quantizes on when that path is named."""
     system.eval()
-    return predictor(system.net, precision, str(cfg.infer.path), score_fns)
+    calib_images = calibration_sample(calib.frames) if path == "int8" else None
+    art = Artifacts(system.net, int(cfg.model.input_size), calib_images=calib_images)
+    return predictor(art, precision, path, score_fns, device_type=system.device.type)
 
 
 def _check_training_config(cfg: DictConfig) -> None:
@@ -172,7 +178,8 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
         system.load_state_dict(load_checkpoint(Path(best_path))["state_dict"])
     system.to(trainer.strategy.root_device)
 
-    predict = test_stage_predictor(cfg, system, precision, score_functions(cfg))
+    predict = test_stage_predictor(cfg, system, precision, str(cfg.infer.path),
+                                   score_functions(cfg), splits["calib"])
     store, fps = measure_errors(cfg, predict, splits)
     run.save_errors(store)
     extra = {
@@ -221,22 +228,27 @@ def test(cfg: DictConfig) -> dict:
     # frames are cached where this command caches them, never where a shared run's file says
     eval_cfg.data.cache_dir = cfg.data.cache_dir
     key = score_key(eval_cfg.score)
+    prev = source.metrics() if source.has_metrics() else {}
+    params = prev.get("params") if isinstance(prev.get("params"), dict) else {}
+    precision = str(params.get("precision") or runtime_precision(eval_cfg))
+    # the stored errors ran on the run's own path (a run that does not say: the reference);
+    # a named infer.path runs as named, as in the stream, so its errors are computed anew
+    stored_path = str(params.get("infer_path") or concrete_path(AUTO, precision))
+    path = concrete_path(str(cfg.infer.path), precision)
     claim_run_dir(cfg.run_dir, "test")  # the first write: never into another run's directory
-    rescored = not store.has("test", key)
+    rescored = path != stored_path or not store.has("test", key)
     if rescored:
-        store = _rescore(eval_cfg, source, store)
+        store = _rescore(eval_cfg, source, store, precision, path, every_score=path != stored_path)
     build_threshold(eval_cfg.threshold).check_calibration(len(store.errors("calib", key)))
     # config.yaml only now: a re-evaluation refused for its data or threshold leaves no run
     # behind, so the corrected command can be retried into the same run_dir
     out = RunDir.create(cfg)
     if rescored:  # the new errors go into this directory: the source run is never written to
         out.save_errors(store)
-    previous = {}
-    if source.has_metrics():
-        prev = source.metrics()
-        previous = {k: prev[k] for k in ("params", "train_time_s", "infer_fps") if k in prev}
-        previous["params"] = {**previous.get("params", {}), "threshold": eval_cfg.threshold.name,
-                              "score": key, "from_run": str(source.path)}
+    previous = {k: prev[k] for k in ("params", "train_time_s", "infer_fps") if k in prev}
+    if prev:
+        previous["params"] = {**params, "threshold": eval_cfg.threshold.name, "score": key,
+                              "from_run": str(source.path), "infer_path": path}
     metrics = write_evaluation(evaluate(eval_cfg, store, extra=previous), out.path,
                                evaluation_title(eval_cfg))
     log.info("run dir: %s", out.path)
@@ -244,14 +256,17 @@ def test(cfg: DictConfig) -> dict:
     return metrics
 
 
-def _rescore(cfg: DictConfig, source: RunDir, store: ErrorStore) -> ErrorStore:
-    """The requested score was not stored: reload the checkpoint and recompute it."""
-    log.info("score %s not stored in %s: recomputing from its checkpoint", score_key(cfg.score),
-             source.path)
+def _rescore(cfg: DictConfig, source: RunDir, store: ErrorStore, precision: str, path: str,
+             every_score: bool) -> ErrorStore:
+    """Reload the checkpoint and compute the requested score on ``path`` (``every_score``:
+    every stored score too, so that no error in the store comes from another path)."""
+    log.info("computing score %s on infer.path=%s from the checkpoint of %s",
+             "and every stored score" if every_score else score_key(cfg.score), path, source.path)
     system = load_system(source, cfg)
     splits = build_splits(cfg.data)
-    predict = test_stage_predictor(cfg, system, runtime_precision(cfg),
-                                   {score_key(cfg.score): build_score(cfg.score)})
+    fns = (score_functions(cfg) if every_score
+           else {score_key(cfg.score): build_score(cfg.score)})
+    predict = test_stage_predictor(cfg, system, precision, path, fns, splits["calib"])
     store = ErrorStore(store.arrays)
     for split in ("calib", "test"):
         errs = compute_errors(predict, splits[split], batch_size=int(cfg.model.batch_size))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from anomalyzoo.data.frameset import NORMAL
+from anomalyzoo.vocabulary import NORMAL
 
 
 def video_spread(errors: np.ndarray, videos: np.ndarray) -> tuple[float, float]:

@@ -167,9 +167,9 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
             model, threads=threads, batch_size=batch_size, realtime=str(sc.mode) == "realtime",
             pace=float(sc.pace_fps or fps), budget_ms=_budget(sc.get("latency_budget_ms")),
             queue_size=int(sc.queue_size), frame_size=frame_size)
-    else:
-        path = concrete_path(path, model.precision, onnx_only=model.artifacts.onnx_only)
-        predict = model.predictor(path, path_threads(threads, path))
+    else:  # the predictor resolves auto (deploy/predictor.py); threads follow the path's library
+        named = concrete_path(path, model.precision, onnx_only=model.artifacts.onnx_only)
+        predict = model.predictor(path, path_threads(threads, named))
     predict.warm_up(model.image_size, (1, batch_size))
     return predict, auto
 

@@ -1,8 +1,11 @@
-# How the network runs in task=stream (anomalyzoo/engine/infer_paths.py, INFER_PATHS).
-# auto, on a CPU: measured (anomalyzoo/engine/auto_path.py). Paths of the precision the run was
-# evaluated at (metrics.json params.precision: bf16 | bf16_weights for a bf16 run, onnx |
-# channels_last | fused | eager for fp32; no bf16_weights without native bf16; compile/int8 only
-# by name) are timed for a second each beside a decoding thread, once per machine and model
+# How the network runs (anomalyzoo/deploy/paths.py, INFER_PATHS), in the test stage (fit,
+# task=test) and task=stream alike (anomalyzoo/deploy/predictor.py). A named path runs as named
+# in both. auto in the test stage: the reference path of the run's precision (32-true: eager,
+# bf16-*: bf16, cuda* on a GPU).
+# auto in task=stream, on a CPU: measured (anomalyzoo/stream/auto_path.py). Paths of the precision
+# the run was evaluated at (metrics.json params.precision: bf16 | bf16_weights for a bf16 run,
+# onnx | channels_last | fused | eager for fp32; no bf16_weights without native bf16;
+# compile/int8 only by name) are timed for a second each beside a decoding thread, once per machine and model
 # (cached in $ANOMALYZOO_CACHE or ~/.cache/anomalyzoo/infer_auto.json); the fastest whose p90
 # latency fits stream.latency_budget_ms (realtime) and whose errors agree with the test stage's
 # path is run. stream_summary.json (infer_auto) says what was measured and why it won.

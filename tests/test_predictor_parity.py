@@ -1,0 +1,76 @@
+"""One predictor: the test stage and the stream give the same per-frame errors on each path.
+
+For ``auto`` and the named paths eager, channels_last and onnx, at both forced
+precisions: ``task=test infer.path=P`` computes the run's errors on P (the test stage), and
+``task=stream infer.path=P`` streams a test video on P. A named path runs as named in
+both; ``auto`` is the reference path in the test stage and the measured choice in the
+stream, which must agree with the reference within the stream's parity rule.
+"""
+import csv
+import json
+
+import numpy as np
+import pytest
+from conftest import compose_cfg
+
+from anomalyzoo.engine.tasks import run
+from anomalyzoo.stream import auto_path
+
+# auto's measured choice agrees with the reference within auto_path.PARITY_REL_TOL per frame;
+# the stream's batch (16) differs from the test stage's (the model's batch size), which moves
+# bf16 errors by up to 2e-4 relative and fp32 ones by float rounding only
+TOLERANCE = {"auto": 2e-3, "eager": 1e-5, "channels_last": 1e-5, "onnx": 1e-5}
+VIDEO = "test_2"
+
+
+def _test_stage(run_dir, out, path) -> dict[int, float]:
+    # composed in code, every group counts as named: the fit's own model preset (its score)
+    metrics = run(compose_cfg(["task=test", "model=tiny_ae", f"from_run={run_dir}", f"run_dir={out}",
+                               f"infer.path={path}", "threads=1", "bootstrap.resamples=0"]))
+    with open(out / "scores.csv") as f:
+        rows = {int(r["frame"]): float(r["error"]) for r in csv.DictReader(f) if r["video"] == VIDEO}
+    return metrics["params"]["infer_path"], rows
+
+
+def _stream(run_dir, source, out, path) -> tuple[str, dict[int, float]]:
+    summary = run(compose_cfg(["task=stream", f"from_run={run_dir}", f"source={source}",
+                               f"run_dir={out}", f"infer.path={path}", "stream.console=false",
+                               "threads=1"]))
+    rows = [json.loads(line) for line in (out / "stream.jsonl").read_text().splitlines()]
+    return summary["infer_path"], {r["frame"]: r["error"] for r in rows}
+
+
+@pytest.mark.parametrize("path", ["auto", "eager", "channels_last", "onnx"])
+def test_test_stage_and_stream_score_alike(run_at_precision, tiny_saras, tmp_path, monkeypatch,
+                                           path):
+    monkeypatch.setattr(auto_path, "PROBE_S", 0.2)  # the choice, not its timing, is tested here
+    precision = json.loads((run_at_precision / "metrics.json").read_text())["params"]["precision"]
+    stage_path, stage = _test_stage(run_at_precision, tmp_path / "test", path)
+    stream_path, streamed = _stream(run_at_precision, tiny_saras / "test" / f"{VIDEO}.mp4",
+                                    tmp_path / "stream", path)
+    reference = "bf16" if precision.startswith("bf16") else "eager"
+    assert stage_path == (reference if path == "auto" else path)
+    if path != "auto":
+        assert stream_path == path
+    assert sorted(streamed) == sorted(stage) and len(stage) > 0
+    expected = np.array([stage[f] for f in sorted(stage)])
+    got = np.array([streamed[f] for f in sorted(stage)])
+    assert np.max(np.abs(got - expected) / np.abs(expected)) <= TOLERANCE[path], (stream_path, precision)
+
+
+def test_a_model_that_scores_frames_streams_as_its_test_stage_scored(tiny_saras, tmp_path):
+    """The predictor is not reconstruction-only: a FrameScorer (the colour histogram) streams
+    from its run directory on its own fp32 path, with the test stage's errors."""
+    from conftest import train_tiny
+
+    trained = train_tiny(tiny_saras, tmp_path / "fit", "model=colorhist", "model.input_size=32")
+    stage = {}
+    with open(trained / "scores.csv") as f:
+        for r in csv.DictReader(f):
+            if r["video"] == VIDEO:
+                stage[int(r["frame"])] = float(r["error"])
+    path, streamed = _stream(trained, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "stream",
+                             "auto")
+    assert path == "eager" and sorted(streamed) == sorted(stage)
+    np.testing.assert_allclose([streamed[f] for f in sorted(stage)],
+                               [stage[f] for f in sorted(stage)], rtol=1e-5)
