@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from anomalyzoo.data import build_splits
-from anomalyzoo.deploy.predictor import predictor
 from anomalyzoo.engine.build import load_system
-from anomalyzoo.engine.tasks import measure_errors
+from anomalyzoo.engine.tasks import measure_errors, test_stage_predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cpu_has_bf16
 from anomalyzoo.report.evaluate import evaluate
@@ -43,13 +42,14 @@ def main() -> None:
         trained = run.trained_from()  # a task=test directory: the run that holds the network
         train_cfg = trained.config()
         splits = build_splits(train_cfg.data)
-        system = load_system(run).eval()  # weights_only: a shared run directory cannot run code
+        system = load_system(run)  # weights_only: a shared run directory cannot run code
         key = score_key(cfg.score)
         fns = {key: build_score(cfg.score)}
         rows, errors = [], {}
-        # each precision runs the inference path the test stage would (paths.precision_path)
+        # each precision on the path the test stage runs it on (auto: paths.precision_path)
         for label, precision in PRECISIONS:
-            predict = predictor(system.net, precision, "auto", fns)
+            predict = test_stage_predictor(train_cfg, system, precision, "auto", fns,
+                                           splits["calib"])
             t0 = time.perf_counter()
             store, _ = measure_errors(train_cfg, predict, splits)  # as the test stage measures
             fps = (len(splits["calib"]) + len(splits["test"])) / (time.perf_counter() - t0)

@@ -27,7 +27,7 @@ from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.data.sources.folder import IMAGE_EXTENSIONS
 from anomalyzoo.deploy.export_meta import check_threshold, read_export_meta
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.evaluate import evaluate
+from anomalyzoo.report.evaluate import evaluate, write_evaluation
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.runs.stream_files import CLOSED_BY, EVENT_FIELDS
 from anomalyzoo.thresholds import policy_from_state
@@ -341,14 +341,19 @@ ERROR_FILES = often(st.tuples(split_arrays("calib"), split_arrays("test")).map(
 @FUZZ_FILES
 @given(ERROR_FILES)
 def test_fuzz_errors_npz(data):
-    """errors.npz as re-scoring reads it: loaded, then evaluated (threshold fit, metrics)."""
+    """errors.npz as re-scoring reads it: loaded, then evaluated (threshold fit, metrics) and
+    the evaluation written."""
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp)
         (run_dir / "errors.npz").write_bytes(data)
         store = consume(ErrorStore.load, run_dir)
         if isinstance(store, AnomalyzooError):
             return
-        metrics = consume(evaluate, eval_cfg(), store, run_dir / "out")
+        result = consume(evaluate, eval_cfg(), store)
+        if isinstance(result, AnomalyzooError):
+            return
+        # and stored, as task=test writes it: scores.csv, metrics.json, report.md, figures
+        metrics = consume(write_evaluation, result, run_dir / "out", "fuzz")
     if not isinstance(metrics, AnomalyzooError):
         assert metrics["frames"] == len(store.errors("test", "rmse"))
 

@@ -1,4 +1,4 @@
-# task=stream (anomalyzoo/engine/stream.py): how a video file or camera is scored live.
+# task=stream (anomalyzoo/stream/task.py): how a video file or camera is scored live.
 mode: offline          # offline: every frame, as fast as possible | realtime: keep the source's pace, drop (and count) frames when behind
 stride: null           # score every k-th native frame; null = the run's data.stride, so labels line up with its test stage
 batch_size: auto       # frames per forward pass; auto = 1 realtime, 16 offline. The first waits, the rest are only those already decoded (never adds latency)
