@@ -78,7 +78,9 @@ def test_auto_is_the_reference_path_of_the_runs_precision(monkeypatch):
     assert concrete_path("auto", "bf16-mixed", "cuda") == "cuda_bf16"
     assert concrete_path("auto", "16-mixed", "cuda") == "cuda_fp16"
     assert concrete_path("auto", "32-true", "cuda") == "cuda"
-    net = torch.nn.Conv2d(3, 3, 1)  # a network on the CPU: the CPU's reference path
+    net = torch.nn.Conv2d(3, 3, 1)
+    assert predictor(net, "32-true", device_type="cpu").path == "eager"
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # a network on a CPU-only machine
     assert predictor(net, "32-true").path == "eager" and predictor(net, "bf16-mixed").path == "bf16"
     # auto never depends on onnxruntime being installed, except for a version-1 export
     monkeypatch.setattr(predictor_module.importlib.util, "find_spec", lambda name: None)

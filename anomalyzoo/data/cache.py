@@ -32,7 +32,9 @@ import numpy as np
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.preprocess import preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.runs.writing import atomic_file, atomic_write_bytes, exclusive_lock, writing
+from anomalyzoo.runs.reading import parse_json
+from anomalyzoo.runs.writing import (atomic_file, atomic_write_bytes, exclusive_lock, make_dir,
+                                     writing)
 
 log = logging.getLogger(__name__)
 
@@ -147,7 +149,7 @@ class FrameCache:
             return None
         # .npy only (np.load would also take a zip as an .npz); checks that all the data is there
         frames = np.lib.format.open_memmap(npy, mode="r")
-        frame_index = np.asarray(json.loads(meta.read_text())["frame_index"], dtype=np.int64)
+        frame_index = np.asarray(parse_json(meta.read_text())["frame_index"], dtype=np.int64)
         expected = (self.image_size, self.image_size, 3)
         if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != expected:
             raise ValueError(f"holds {frames.dtype} {list(frames.shape)}, "
@@ -157,7 +159,7 @@ class FrameCache:
         return CachedFrames(frames, frame_index)
 
     def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray]]) -> None:
-        self.dir.mkdir(parents=True, exist_ok=True)
+        make_dir(self.dir)
         with atomic_file(npy, kept=_KEPT, key=_KEY) as tmp:
             indices: list[int] = []
             with open(tmp, "wb") as f:

@@ -8,7 +8,6 @@ A sweep directory holds one job directory per run (``<sweep>/<n>/`` with Hydra's
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from omegaconf import OmegaConf
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.overrides import parse_overrides
 from anomalyzoo.runs.layout import FAILED, METRICS
+from anomalyzoo.runs.reading import read_json_object
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.sweep.summary import NOT_A_CELL, Run, write_summary
 
@@ -49,8 +49,8 @@ def read_run(job_dir: Path) -> Run:
             return Run(job_dir.name, overrides, "incomplete", str(exc), {})
     if (job_dir / FAILED).is_file():
         try:
-            error = json.loads((job_dir / FAILED).read_text())["error"]
-        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+            error = read_json_object(job_dir / FAILED)["error"]
+        except (AnomalyzooError, KeyError) as exc:
             error = f"unreadable {FAILED}: {exc}"
         return Run(job_dir.name, overrides, "failed", error, {})
     return Run(job_dir.name, overrides, "incomplete", f"no {METRICS} or {FAILED}", {})

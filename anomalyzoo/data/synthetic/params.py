@@ -11,9 +11,9 @@ _COMMON = {"seed": 0, "fps": 25, "intensity": 1.0, "workers": None}
 # must cover, so more patients beat longer clips at the same training frames) and 96 short
 # test videos with one span each: the bootstrap resamples videos, and their number, not their
 # length, sets the interval width (the paper model's AUROC: +-0.09 with 16 videos of 240
-# frames, +-0.066 with 48 of 160, +-0.053 with 80 of 120, same checkpoint). Training frames
-# stay at the old sets' 900 so the mission's command keeps its time budget: 18 x 100 native
-# frames at stride 2 instead of 6 x 300 (Cholec80) / 9 x 200 (SARAS).
+# frames, +-0.066 with 48 of 160, +-0.053 with 80 of 120, same checkpoint). Training takes
+# 900 frames (18 videos x 100 native frames at stride 2), which keeps the mission's command
+# within its time budget.
 DEFAULTS: dict[str, dict] = {
     # Cholec80: video01-24 normal (18 train, 6 calib in conf/data/cholec80.yaml), video25-120
     # with the paper's three surgical anomalies.
