@@ -134,7 +134,9 @@ def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> l
     from anomalyzoo.deploy.predictor import predictor
     from anomalyzoo.engine.build import load_system
     from anomalyzoo.engine.tasks import score_functions
+    from anomalyzoo.registry import load_all
 
+    load_all()  # plugin models and scores register before the run's network is built
     trained = run.trained_from()  # a task=test directory: the run that holds the network
     cfg = trained.config()
     layout = str(cfg.data.name)

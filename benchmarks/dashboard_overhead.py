@@ -136,8 +136,8 @@ def main() -> None:
             from_run = train(model, data, tmp / model)
             fps = {way: [] for way in WAYS}
             for r in range(args.repeats):
-                for way in WAYS:
-                    fps[way].append(stream_fps(from_run, clip, tmp / model / f"s{r}", way,
+                for i, way in enumerate(WAYS):  # a stream directory each: one run per directory
+                    fps[way].append(stream_fps(from_run, clip, tmp / model / f"s{r}-{i}", way,
                                                args.threads, driver))
             rows.append((model, {way: {k: statistics.median(m[k] for m in v) for k in v[0]}
                                  for way, v in fps.items()}, fps))

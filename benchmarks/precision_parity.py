@@ -25,17 +25,19 @@ from anomalyzoo.engine.build import load_system
 from anomalyzoo.engine.tasks import measure_errors, test_stage_predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cpu_has_bf16
+from anomalyzoo.registry import load_all
 from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import build_score, score_key
 
-PRECISIONS = (("fp32 eager", "32-true"), ("bf16 autocast, channels-last", "bf16-mixed"))
+PRECISIONS = (("fp32", "32-true"), ("bf16 autocast", "bf16-mixed"))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
     args = ap.parse_args()
+    load_all()  # plugin models (tiny_ae) register before the run's network is built
     try:
         run = RunDir.open(args.run_dir)
         cfg = run.config()  # the score and threshold policy the run was evaluated with
@@ -54,7 +56,7 @@ def main() -> None:
             store, _ = measure_errors(train_cfg, predict, splits)  # as the test stage measures
             fps = (len(splits["calib"]) + len(splits["test"])) / (time.perf_counter() - t0)
             errors[label] = store.errors("test", key)
-            rows.append((f"{label} ({predict.path})", evaluate(cfg, store).metrics, fps))
+            rows.append((f"{label}, infer.path={predict.path}", evaluate(cfg, store).metrics, fps))
     except AnomalyzooError as exc:
         sys.exit(f"error: {exc}")
     print(f"run: {args.run_dir}  model={train_cfg.model.name} data={train_cfg.data.name} "

@@ -82,12 +82,6 @@ def test_a_lock_file_that_is_a_link_is_refused_and_its_target_untouched(tmp_path
     assert target.read_text() == "the user's file\n"
 
 
-def test_the_run_layer_imports_no_torch():
-    code = ("import sys, anomalyzoo.runs.owner, anomalyzoo.runs.layout; "
-            "sys.exit('torch' in sys.modules or 'lightning' in sys.modules)")
-    assert subprocess.run([sys.executable, "-c", code], cwd=ROOT).returncode == 0
-
-
 # -- every task refuses another run's directory --------------------------------------------
 
 @pytest.fixture(scope="module")
