@@ -94,3 +94,16 @@ def evaluation_group(group: str, cfg: DictConfig, run_cfg: DictConfig, named) ->
     for key in sorted(named.get(group) or ()):
         OmegaConf.update(out, key, OmegaConf.select(cfg[group], key), force_add=True)
     return out
+
+
+def evaluation_config(cfg: DictConfig, run_cfg: DictConfig, named) -> DictConfig:
+    """What ``task=test`` evaluates a run with: the run's config, with this command's score and
+    threshold (``evaluation_group``), event hysteresis and bootstrap, and frames cached where
+    this command caches them (never where a shared run's file says). ``named``: what the
+    command line named (None: everything, as for a config composed in code)."""
+    eval_cfg = run_cfg.copy()
+    for group in ("score", "threshold"):
+        eval_cfg[group] = evaluation_group(group, cfg, run_cfg, named)
+    eval_cfg.stream, eval_cfg.bootstrap = cfg.stream, cfg.bootstrap
+    eval_cfg.data.cache_dir = cfg.data.cache_dir
+    return eval_cfg

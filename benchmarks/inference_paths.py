@@ -7,9 +7,9 @@
 
 One markdown table from one run. Each path (anomalyzoo/deploy/paths.py, built through the
 one inference entry, DeployedModel.predictor) scores the random-weight network at batch 1,
-16 and 64, timed as the median ms/frame over as many
-calls as fit in --budget-s (at least 3), with the process's CPU time per frame beside it
-(core-seconds: what the path takes from the cores the decoder also needs). Alongside:
+16 and 64, timed as the median ms/frame over as many calls as fit in --budget-s (at least
+3), with the process's CPU time per frame beside it (core-seconds: what the path takes from
+the cores the decoder also needs). Alongside:
   * GFLOP/frame from torch.utils.flop_counter.FlopCounterMode (a conv's MACs x 2);
   * the matmul rates measured in this run: fp32 2048^3 and bf16 (bf16 at 512^3 where the
     CPU has no native bf16: emulated, a 2048^3 takes minutes);

@@ -6,8 +6,8 @@ Every candidate is evaluated in memory from a run's errors.npz (no retraining, n
 written), by the same ``evaluate`` and with the config that ``task=test from_run=RUN
 score=<score> threshold=<threshold>`` would compose: the bootstrap interval over test
 videos, TPR at 5 % FPR, the FPR at the fitted threshold, event recall and false alarms per
-hour. The table is sorted by mean AUROC over the given runs; cells
-whose intervals overlap the best one are marked "not separable".
+hour. The table is sorted by mean AUROC over the given runs; cells whose intervals overlap
+the best one are marked "not separable".
 
     python benchmarks/select_detector.py RUN_DIR [RUN_DIR ...] [--candidates rmse/dual ...]
 """
@@ -23,13 +23,11 @@ from omegaconf import DictConfig
 
 from anomalyzoo.config import compose
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.overrides import evaluation_config
 from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import score_key
 
-# what ``task=test from_run=RUN score=... threshold=...`` takes from its own command rather
-# than from the run (engine/tasks.test): the detector, the event hysteresis and the bootstrap
-EVALUATION_GROUPS = ("score", "threshold", "stream", "bootstrap")
 DEFAULT_CANDIDATES = ("rmse/dual", "rmse/adaptive", "detail_ratio/single", "detail_ratio/adaptive",
                       "ssim/dual", "patch_max/single")
 
@@ -48,11 +46,7 @@ def candidate_cfg(run_cfg: DictConfig, candidate: str) -> DictConfig:
     if not score or not threshold:
         raise AnomalyzooError(f"a candidate is score/threshold, got {candidate!r}",
                               key="--candidates")
-    composed = _composed(score, threshold)
-    cfg = run_cfg.copy()
-    for group in EVALUATION_GROUPS:
-        cfg[group] = composed[group].copy()
-    return cfg
+    return evaluation_config(_composed(score, threshold), run_cfg, named=None)
 
 
 def evaluate_candidate(run: RunDir, candidate: str) -> dict | None:

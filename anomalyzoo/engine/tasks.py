@@ -24,7 +24,7 @@ from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callb
 from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
-from anomalyzoo.overrides import check_added_keys, command_line_settings, evaluation_group
+from anomalyzoo.overrides import check_added_keys, command_line_settings, evaluation_config
 from anomalyzoo.ranges import check_ranges
 from anomalyzoo.registry import SCORES, TASKS
 from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluation
@@ -216,17 +216,12 @@ def test(cfg: DictConfig) -> dict:
     cfg.from_run = str(source.path)  # absolute in the saved config, so stream/export work from anywhere
     run_cfg = source.config()
     store = source.errors()
-    eval_cfg = run_cfg.copy()
     # this command's evaluation settings replace (never merge with) the run's: the score and
     # threshold it names (unnamed, the run's own stay: the default detector's preset must
     # not re-score a run behind the user's back), the event hysteresis and the bootstrap
-    named = command_line_settings()
+    eval_cfg = evaluation_config(cfg, run_cfg, command_line_settings())
     for group in ("score", "threshold"):
-        eval_cfg[group] = evaluation_group(group, cfg, run_cfg, named)
         cfg[group] = eval_cfg[group]  # the saved config.yaml says what was evaluated (stream/export read it)
-    eval_cfg.stream, eval_cfg.bootstrap = cfg.stream, cfg.bootstrap
-    # frames are cached where this command caches them, never where a shared run's file says
-    eval_cfg.data.cache_dir = cfg.data.cache_dir
     key = score_key(eval_cfg.score)
     prev = source.metrics() if source.has_metrics() else {}
     params = prev.get("params") if isinstance(prev.get("params"), dict) else {}
