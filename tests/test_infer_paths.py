@@ -37,7 +37,8 @@ def auroc(model, path, frames, labels):
     pytest.param("bf16", marks=NATIVE_BF16),
     pytest.param("bf16_weights", marks=NATIVE_BF16),
     pytest.param("cuda_fp16", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no GPU")),
-    # torch.compile takes ~1 min on a 2-core CPU: the one test of each compiled path
+    # the one test of each compiled path: 10-25 s of torch.compile each on a 2-core CPU
+    # with a cold Inductor cache (a few s warm)
     pytest.param("compile", marks=pytest.mark.slow),
     pytest.param("compile_bf16", marks=[pytest.mark.slow, NATIVE_BF16]),
 ])
