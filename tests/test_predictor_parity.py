@@ -23,21 +23,24 @@ TOLERANCE = {"auto": 2e-3, "eager": 1e-5, "channels_last": 1e-5, "onnx": 1e-5}
 VIDEO = "test_2"
 
 
-def _test_stage(run_dir, out, path) -> dict[int, float]:
+def _test_stage(run_dir, out, path) -> tuple[str, dict[int, float], dict[int, int]]:
     # composed in code, every group counts as named: the fit's own model preset (its score)
     metrics = run(compose_cfg(["task=test", "model=tiny_ae", f"from_run={run_dir}", f"run_dir={out}",
                                f"infer.path={path}", "threads=1", "bootstrap.resamples=0"]))
     with open(out / "scores.csv") as f:
-        rows = {int(r["frame"]): float(r["error"]) for r in csv.DictReader(f) if r["video"] == VIDEO}
-    return metrics["params"]["infer_path"], rows
+        rows = [r for r in csv.DictReader(f) if r["video"] == VIDEO]
+    return (metrics["params"]["infer_path"], {int(r["frame"]): float(r["error"]) for r in rows},
+            {int(r["frame"]): int(r["prediction"]) for r in rows})
 
 
-def _stream(run_dir, source, out, path) -> tuple[str, dict[int, float]]:
+def _stream(run_dir, source, out, path) -> tuple[str, dict[int, float], dict[int, int]]:
     summary = run(compose_cfg(["task=stream", f"from_run={run_dir}", f"source={source}",
                                f"run_dir={out}", f"infer.path={path}", "stream.console=false",
-                               "threads=1"]))
+                               "stream.smoothing=none", "threads=1"]))
     rows = [json.loads(line) for line in (out / "stream.jsonl").read_text().splitlines()]
-    return summary["infer_path"], {r["frame"]: r["error"] for r in rows}
+    assert summary["completed"] and summary["frames_dropped"] == 0
+    return (summary["infer_path"], {r["frame"]: r["error"] for r in rows},
+            {r["frame"]: r["label"] for r in rows})
 
 
 @pytest.mark.parametrize("path", ["auto", "eager", "channels_last", "onnx"])
@@ -45,9 +48,9 @@ def test_test_stage_and_stream_score_alike(run_at_precision, tiny_saras, tmp_pat
                                            path):
     monkeypatch.setattr(auto_path, "PROBE_S", 0.2)  # the choice, not its timing, is tested here
     precision = json.loads((run_at_precision / "metrics.json").read_text())["params"]["precision"]
-    stage_path, stage = _test_stage(run_at_precision, tmp_path / "test", path)
-    stream_path, streamed = _stream(run_at_precision, tiny_saras / "test" / f"{VIDEO}.mp4",
-                                    tmp_path / "stream", path)
+    stage_path, stage, stage_labels = _test_stage(run_at_precision, tmp_path / "test", path)
+    stream_path, streamed, labels = _stream(run_at_precision, tiny_saras / "test" / f"{VIDEO}.mp4",
+                                            tmp_path / "stream", path)
     reference = "bf16" if precision.startswith("bf16") else "eager"
     assert stage_path == (reference if path == "auto" else path)
     if path != "auto":
@@ -56,6 +59,12 @@ def test_test_stage_and_stream_score_alike(run_at_precision, tiny_saras, tmp_pat
     expected = np.array([stage[f] for f in sorted(stage)])
     got = np.array([streamed[f] for f in sorted(stage)])
     assert np.max(np.abs(got - expected) / np.abs(expected)) <= TOLERANCE[path], (stream_path, precision)
+    # the same labels, but for a frame closer to a threshold than the errors' tolerance
+    threshold = json.loads((tmp_path / "test" / "metrics.json").read_text())["threshold"]
+    bounds = [threshold[k] for k in ("low", "high") if threshold.get(k) is not None]
+    for frame, error in stage.items():
+        if all(abs(error - b) > TOLERANCE[path] * abs(error) for b in bounds):
+            assert labels[frame] == stage_labels[frame], (frame, error, bounds)
 
 
 def test_a_model_that_scores_frames_streams_as_its_test_stage_scored(tiny_saras, tmp_path):
@@ -69,8 +78,8 @@ def test_a_model_that_scores_frames_streams_as_its_test_stage_scored(tiny_saras,
         for r in csv.DictReader(f):
             if r["video"] == VIDEO:
                 stage[int(r["frame"])] = float(r["error"])
-    path, streamed = _stream(trained, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "stream",
-                             "auto")
+    path, streamed, _ = _stream(trained, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "stream",
+                                "auto")
     assert path == "eager" and sorted(streamed) == sorted(stage)
     np.testing.assert_allclose([streamed[f] for f in sorted(stage)],
                                [stage[f] for f in sorted(stage)], rtol=1e-5)

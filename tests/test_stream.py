@@ -59,22 +59,6 @@ def assert_stream_matches_stage(rows, expected, rel_tol: float, threshold: dict)
             assert r["label"] == int(e["prediction"])
 
 
-@pytest.mark.parametrize("video,path", [("test_1", "eager"), ("test_2", "eager"), ("test_2", "channels_last")])
-def test_fp32_paths_give_the_labels_of_an_fp32_test_stage(run_at_precision, tiny_saras, tmp_path,
-                                                         video, path):
-    if run_precision(run_at_precision) != "32-true":
-        pytest.skip("fp32 paths against an fp32 test stage")
-    summary = stream_run(run_at_precision, tiny_saras / "test" / f"{video}.mp4", tmp_path,
-                         "stream.smoothing=none", f"infer.path={path}")
-    rows = read_jsonl(tmp_path / "stream.jsonl")
-    expected = stage_rows(run_at_precision, video)
-    assert summary["stride"] == 2 and summary["completed"] and summary["frames_dropped"] == 0
-    assert [r["label"] for r in rows] == [int(e["prediction"]) for e in expected]
-    for r, e in zip(rows, expected):
-        assert r["error"] == pytest.approx(float(e["error"]), abs=1e-3)
-        assert r["score"] == pytest.approx(float(e["score"]), abs=1e-4)
-
-
 def test_auto_streams_at_the_precision_the_run_was_evaluated_at(run_at_precision, tiny_saras, tmp_path):
     precision = run_precision(run_at_precision)
     summary = stream_run(run_at_precision, tiny_saras / "test" / "test_2.mp4", tmp_path,

@@ -1,23 +1,15 @@
 """Deployable models: load one from a training run or from an export directory.
 
-A DeployedModel is the network plus everything needed to label frames like the
-run's test stage: preprocessing size, the run's score and its fitted threshold.
-``task=export from_run=DIR`` writes, in the hydra run dir:
-
-- ``model.onnx``: fp32, dynamic batch, input ``images`` [B, 3, S, S] RGB in [0, 1],
-  output ``recon`` (same shape);
-- ``weights.pt``: the network's state dict, which torch paths load with
-  ``weights_only=True`` into a network rebuilt from ``export.json``'s model config;
-- ``model_int8.onnx`` with ``export.int8=true``: static int8, calibrated on the run's
-  calibration normals;
-- ``export.json`` (format_version 2): preprocessing, score, fitted threshold policy, the
-  training run's model config, and the runs the export came from.
-
-``task=stream from_run=<export dir>`` then runs from these files alone, with the same
-labels as from the checkpoint: the threshold travels with the model. An export is data:
-nothing in it is unpickled or otherwise run (docs/security.md). A version-1 export (its
-torch network was a ``torch.export`` archive, ``model.pt2``, which unpickles) still
-streams on the ONNX paths; its ``model.pt2`` is never opened.
+A DeployedModel is the network plus everything needed to label frames like the run's
+test stage: preprocessing size, the run's score, its fitted threshold and the precision
+it was evaluated at; ``DeployedModel.predictor(path)`` scores frames on an inference
+path (deploy/predictor.py). From a run directory the network is the trained one (either
+model kind, models/protocols.py); from an export (deploy/export_task.py writes it) the
+stream runs on its files alone, with the same labels as from the checkpoint: the
+threshold travels with the model. An export is data: nothing in it is unpickled or
+otherwise run (docs/security.md). A version-1 export (its torch network was a
+``torch.export`` archive, ``model.pt2``, which unpickles) still streams on the ONNX
+paths; its ``model.pt2`` is never opened.
 """
 from __future__ import annotations
 

@@ -26,6 +26,7 @@ from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_OUTPUT, export_onnx, quantiz
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cpu_has_bf16, stream_threads
 from anomalyzoo.registry import Registry
+from anomalyzoo.runs.layout import ONNX_INT8, ONNX_MODEL
 
 log = logging.getLogger(__name__)
 
@@ -219,13 +220,13 @@ def _made_once(given: Path | None, scratch: Path, make: Callable[[Path], Path]) 
 
 
 def _fp32_onnx(art: Artifacts) -> Path:
-    return _made_once(art.onnx_file, art.scratch("model.onnx"),
+    return _made_once(art.onnx_file, art.scratch(ONNX_MODEL),
                       lambda path: export_onnx(art.network(), art.image_size, path))
 
 
 def int8_model(art: Artifacts) -> Path:
     """The static int8 ONNX file: the export's, or one quantized on the calibration frames."""
-    return _made_once(art.int8_file, art.scratch("model_int8.onnx"),
+    return _made_once(art.int8_file, art.scratch(ONNX_INT8),
                       lambda path: quantize_int8(_fp32_onnx(art), art.calib_images, path))
 
 

@@ -31,7 +31,7 @@ from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluat
 from anomalyzoo.report.metrics import summary_line
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
 from anomalyzoo.runs.errors_store import ErrorStore
-from anomalyzoo.runs.layout import BEST, CONFIG, LAST
+from anomalyzoo.runs.layout import BEST, CONFIG, LAST, TENSORBOARD
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
 from anomalyzoo.runs.reading import optional_file
 from anomalyzoo.runs.rundir import RunDir, require_from_run
@@ -143,7 +143,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     log.info("train %d / calib %d / test %d frames; precision=%s channels_last=%s",
              len(splits["train"]), len(splits["calib"]), len(splits["test"]), precision,
              system.channels_last)
-    logger = TensorBoardLogger(save_dir=str(out), name="tb", version="", default_hp_metric=False)
+    logger = TensorBoardLogger(save_dir=str(out), name=TENSORBOARD, version="", default_hp_metric=False)
     best, callbacks = checkpoint_callbacks(run.checkpoint_dir, cfg.checkpoint.monitor)
     if not system.reconstructs:  # it makes no optimiser step, so ModelCheckpoint would never save it
         best, callbacks = None, []
