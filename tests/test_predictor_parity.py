@@ -83,3 +83,14 @@ def test_a_model_that_scores_frames_streams_as_its_test_stage_scored(tiny_saras,
     assert path == "eager" and sorted(streamed) == sorted(stage)
     np.testing.assert_allclose([streamed[f] for f in sorted(stage)],
                                [stage[f] for f in sorted(stage)], rtol=1e-5)
+
+
+def test_an_unknown_infer_path_stops_fit_before_training(tiny_overrides, tmp_path, monkeypatch):
+    import lightning as L
+
+    from anomalyzoo.errors import AnomalyzooError
+
+    monkeypatch.setattr(L.Trainer, "fit", lambda *a, **k: pytest.fail("trained with a bad path"))
+    with pytest.raises(AnomalyzooError, match="unknown inference path 'fast'") as err:
+        run(compose_cfg([*tiny_overrides, "infer.path=fast"]))
+    assert err.value.key == "infer.path" and not (tmp_path / "run" / "config.yaml").exists()

@@ -93,7 +93,9 @@ def concrete_path(infer_path: str, precision: str, device_type: str = "cpu",
     """The path ``infer_path`` names: ``auto`` -> the precision's reference path (``onnx`` for a
     version-1 export); any other name checked against the registered paths and kept."""
     if infer_path != AUTO:
-        INFER_PATHS.get(infer_path)  # an unknown name fails with the list of paths
+        if infer_path not in INFER_PATHS:
+            raise AnomalyzooError(f"unknown inference path {infer_path!r}; available: auto, "
+                                  f"{', '.join(INFER_PATHS.list())}", key="infer.path")
         return infer_path
     if onnx_only:
         require_onnxruntime_for_v1(importlib.util.find_spec("onnxruntime") is not None)

@@ -82,6 +82,7 @@ def _check_training_config(cfg: DictConfig) -> None:
     notebook), so it checks them itself (batch size, epochs, ... : a few dict lookups)."""
     check_ranges(cfg)
     build_threshold(cfg.threshold)  # percentiles and their order
+    concrete_path(str(cfg.infer.path), "32-true")  # the test stage's path: a known name
 
 
 def _resume_checkpoint(cfg: DictConfig) -> Path | None:
@@ -255,8 +256,8 @@ def _rescore(cfg: DictConfig, source: RunDir, store: ErrorStore, precision: str,
              every_score: bool) -> ErrorStore:
     """Reload the checkpoint and compute the requested score on ``path`` (``every_score``:
     every stored score too, so that no error in the store comes from another path)."""
-    log.info("computing score %s on infer.path=%s from the checkpoint of %s",
-             "and every stored score" if every_score else score_key(cfg.score), path, source.path)
+    log.info("computing %s on infer.path=%s from the checkpoint of %s",
+             "every score" if every_score else f"score {score_key(cfg.score)}", path, source.path)
     system = load_system(source, cfg)
     splits = build_splits(cfg.data)
     fns = (score_functions(cfg) if every_score
