@@ -39,7 +39,7 @@ def cpu_has_bf16() -> bool:
     return bool({"amx_bf16", "avx512_bf16"} & cpu_flags())
 
 
-# The precisions the inference stack runs (infer_paths.precision_path): Lightning's others
+# The precisions the inference paths run (deploy/paths.precision_path): Lightning's others
 # (64-true, transformer-engine) would train at one precision and be scored at another.
 PRECISIONS = ("auto", "32-true", "bf16-mixed", "bf16-true", "16-mixed", "16-true")
 PRECISION_ALIASES = {"32": "32-true", "bf16": "bf16-mixed", "16": "16-mixed"}  # Lightning's
@@ -97,7 +97,7 @@ def stream_threads(setting) -> int:
     """Intra-op threads of the stream's torch paths: the ``threads`` setting when given,
     else every core but the one the decode thread keeps (at least 1). More threads than
     that make OpenMP workers and the decoder take turns on a core: the latency tail.
-    (ONNX Runtime's own pool, which does not spin, keeps all cores: infer_paths.path_threads.)"""
+    (ONNX Runtime's own pool, which does not spin, keeps all cores: deploy/paths.path_threads.)"""
     if setting:
         return int(setting)
     return max(1, cores() - 1)

@@ -15,7 +15,7 @@ defaults:
   - _self_
   - optional experiment: null  # last: an experiment overrides this file's own keys too (e.g. checkpoint)
 
-task: fit          # fit | test | generate (| stream | export): see anomalyzoo/engine/tasks.py
+task: fit          # fit | test | generate (anomalyzoo/engine/tasks.py) | stream (anomalyzoo/stream/task.py) | export (anomalyzoo/deploy/export_task.py) | dashboard (anomalyzoo/dashboard/replay.py)
 seed: 0            # seeds python/numpy/torch and dataloader workers; recorded in metrics.json
 threads: null      # torch and ONNX Runtime intra-op threads, every task; null = all cores (task=stream: torch paths all but the decoder's core, ONNX Runtime its own pool; the CLI sets OMP_WAIT_POLICY=PASSIVE unless set). 1 per job for parallel sweeps
 from_run: null     # task=test: the finished run directory to re-evaluate

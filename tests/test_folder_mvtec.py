@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from anomalyzoo.data import build_splits
-from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.vocabulary import NORMAL
 from data_fixtures import data_cfg, encode_frame, frame_ids
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -23,7 +23,6 @@ from hypothesis import strategies as st
 
 from anomalyzoo.dashboard.replay import snapshot_of
 from anomalyzoo.data import annotations, build_splits
-from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.data.sources.folder import IMAGE_EXTENSIONS
 from anomalyzoo.deploy.export_meta import check_threshold, read_export_meta
 from anomalyzoo.errors import AnomalyzooError
@@ -31,6 +30,7 @@ from anomalyzoo.report.evaluate import evaluate, write_evaluation
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.runs.stream_files import CLOSED_BY, EVENT_FIELDS
 from anomalyzoo.thresholds import policy_from_state
+from anomalyzoo.vocabulary import NORMAL
 from conftest import compose_cfg
 from data_fixtures import data_cfg
 

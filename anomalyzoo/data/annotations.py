@@ -17,10 +17,9 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.reading import read_text
-from anomalyzoo.vocabulary import CHOLEC80_PHASES, CHOLEC80_TOOLS
+from anomalyzoo.vocabulary import CHOLEC80_PHASES, CHOLEC80_TOOLS, NORMAL
 
 ANOMALIES_HEADER = ("video", "start_frame", "end_frame", "type")
 log = logging.getLogger(__name__)
@@ -55,7 +54,7 @@ def _int(text: str, what: str, path: Path, line: int) -> int:
 
 def _csv_rows(path: Path, what: str) -> Iterator[tuple[int, list[str]]]:
     """``(line, row)`` of a CSV file; csv's own errors (an overlong field) name the line."""
-    # fileio.read_text: UTF-8 with the BOM that Excel and Notepad write skipped, and a FIFO
+    # runs/reading.read_text: UTF-8 with the BOM that Excel and Notepad write skipped, and a FIFO
     # or a device refused from its stat (reading one blocks or never ends)
     reader = csv.reader(io.StringIO(read_text(path, what), newline=""))
     try:

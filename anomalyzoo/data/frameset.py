@@ -14,8 +14,6 @@ from torch.utils.data import Dataset
 
 from .framestack import FrameStack
 from .preprocess import to_input
-from anomalyzoo.vocabulary import NORMAL  # noqa: F401  (the type of a normal frame)
-
 
 
 @dataclass

@@ -41,8 +41,8 @@ def export(cfg: DictConfig) -> dict:
     # ONNX first: without the onnx package it refuses before writing, so a retry once it is
     # installed finds run_dir holding no export
     export_onnx(net, size, out / files["onnx"])
-    # checkpoint-shaped, so that one loader (rundir.load_checkpoint, weights_only) reads both;
-    # into memory first, as engine/checkpointing.AtomicCheckpointIO: to a file, torch.save
+    # checkpoint-shaped, so that one loader (models/weights.load_checkpoint, weights_only) reads
+    # both; into memory first, as engine/checkpointing.AtomicCheckpointIO: to a file, torch.save
     # hides a full disk
     buf = io.BytesIO()
     torch.save({"state_dict": net.state_dict()}, buf)
@@ -61,6 +61,7 @@ def export(cfg: DictConfig) -> dict:
         "preprocessing": preprocessing(size, model.stride),
         "io": {"input": ONNX_INPUT, "output": ONNX_OUTPUT},
         "precision": model.precision,  # what the threshold was fitted at; infer.path=auto keeps it
+        "infer_path": model.reference_path,  # the CPU path auto's candidates must agree with
         "score": model.score_cfg,
         "threshold": model.threshold,
         "label_rule": "anomalous when the threshold policy's score(error) > 0",

@@ -26,7 +26,7 @@ from torch import nn
 from anomalyzoo.data import build_splits
 from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, check_threshold,
                                            export_file, read_export_meta)
-from anomalyzoo.deploy.paths import Artifacts
+from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, precision_path
 from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import resolve_precision
@@ -58,10 +58,18 @@ class DeployedModel:
     precision: str              # Lightning precision the run was evaluated at: infer.path=auto keeps it
     calib_source: DictConfig | None = None  # data config whose calib split feeds int8 quantization
     model_config: dict | None = None  # the training run's resolved model group (runs only): export keeps it
+    # the CPU path the test stage ran (its threshold was fitted on that path's errors): what the
+    # stream's measuring auto checks each candidate against; None: the precision's reference
+    test_path: str | None = None
 
     def __post_init__(self):
         self.score_fn = build_score(OmegaConf.create(self.score_cfg))
         self.policy: ThresholdPolicy = policy_from_state(self.threshold)
+
+    @property
+    def reference_path(self) -> str:
+        """What ``auto``'s candidates must agree with on a CPU (stream/auto_path.py)."""
+        return self.test_path or precision_path(self.precision, "cpu")
 
     @property
     def scores_frames(self) -> bool:
@@ -83,6 +91,18 @@ class DeployedModel:
                                       "export.int8=true", path=self.origin, key="infer.path")
             art = replace(art, calib_images=calibration_frames(self.calib_source))
         return art
+
+
+def cpu_test_path(recorded, path: Path) -> str | None:
+    """The inference path a run's test stage recorded, when it is one a CPU runs (a GPU run's
+    cuda path is not: its CPU stream checks against the precision's reference); refused when
+    it names no path (one line naming the file)."""
+    if recorded is None:
+        return None
+    if not isinstance(recorded, str) or recorded not in INFER_PATHS:
+        raise AnomalyzooError(f"infer_path {recorded!r} names no inference path; available: "
+                              f"{', '.join(INFER_PATHS.list())}", path=path, key="infer_path")
+    return None if recorded.startswith("cuda") else recorded
 
 
 def calibration_frames(data_cfg) -> np.ndarray:
@@ -121,6 +141,7 @@ def load_run(run: Path) -> DeployedModel:
         score_cfg=OmegaConf.to_container(cfg.score, resolve=True),
         threshold=threshold, artifacts=Artifacts(net, size),
         origin=run_dir.path, weights_from=trained.path, precision=str(precision),
+        test_path=cpu_test_path((metrics.get("params") or {}).get("infer_path"), run_dir.metrics_path),
         calib_source=train_cfg.data, model_config=OmegaConf.to_container(train_cfg.model, resolve=True))
 
 
@@ -200,7 +221,8 @@ def load_export(export_dir: Path) -> DeployedModel:
             artifacts=Artifacts(None, size, load_net=load_net, onnx_only=onnx_only,
                                 onnx_file=onnx_file, int8_file=int8),
             origin=export_dir, weights_from=export_dir,
-            precision=str(precision) if isinstance(precision, str) else resolve_precision("auto", "cpu"))
+            precision=str(precision) if isinstance(precision, str) else resolve_precision("auto", "cpu"),
+            test_path=cpu_test_path(meta.get("infer_path"), meta_path))
     except AnomalyzooError as exc:  # the score or threshold policy refused its stored settings
         if exc.path is not None:
             raise

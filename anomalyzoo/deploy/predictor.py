@@ -1,4 +1,4 @@
-"""The one entry to inference: ``predictor(model, precision, infer_path, scores)``.
+"""The one entry to inference: ``predictor(model, precision, infer_path, score_fns)``.
 
 The test stage (engine/tasks.py), re-scoring, TensorBoard grids, the stream
 (stream/task.py) and its measuring ``auto`` (stream/auto_path.py) all score frames
@@ -76,16 +76,21 @@ class Predictor:
             self.images(np.zeros((n, image_size, image_size, 3), np.uint8))
 
 
+def machine_device() -> str:
+    """Where a loaded run or export runs when nothing says otherwise: a GPU when there is one."""
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
 def _device_type(net: nn.Module | None) -> str:
     """Where a path would run the network: its own device when it sits on an accelerator (a
-    system after training on a GPU), else a GPU when there is one (a loaded run or export)."""
+    system after training on a GPU), else ``machine_device``."""
     tensor = None
     if net is not None:
         tensor = next(iter(net.parameters()), None)
         tensor = tensor if tensor is not None else next(iter(net.buffers()), None)
     if tensor is not None and tensor.device.type != "cpu":
         return tensor.device.type
-    return "cuda" if torch.cuda.is_available() else "cpu"
+    return machine_device()
 
 
 def concrete_path(infer_path: str, precision: str, device_type: str = "cpu",
@@ -111,11 +116,11 @@ def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AU
     art = model if isinstance(model, Artifacts) else Artifacts(model)
     score_fns = score_fns or {name: SCORES.get(name) for name in SCORES.list()}
     device_type = device_type or _device_type(art.net)
+    if art.threads:
+        torch.set_num_threads(int(art.threads))
     if isinstance(art.net, FrameScorer):
         return _frame_scorer(art.net, precision, infer_path, score_fns, device_type)
     path = concrete_path(infer_path, precision, device_type, art.onnx_only)
-    if art.threads:
-        torch.set_num_threads(int(art.threads))
     return Predictor(path, score_fns, reconstruct=INFER_PATHS.get(path)(art))
 
 

@@ -26,7 +26,7 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.overrides import check_added_keys, command_line_settings, evaluation_config
 from anomalyzoo.ranges import check_ranges
-from anomalyzoo.registry import SCORES, TASKS
+from anomalyzoo.registry import SCORES, TASKS, load_all
 from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluation
 from anomalyzoo.report.metrics import summary_line
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
@@ -227,14 +227,19 @@ def test(cfg: DictConfig) -> dict:
     prev = source.metrics() if source.has_metrics() else {}
     params = prev.get("params") if isinstance(prev.get("params"), dict) else {}
     precision = str(params.get("precision") or runtime_precision(eval_cfg))
-    # the stored errors ran on the run's own path (a run that does not say: the reference);
-    # a named infer.path runs as named, as in the stream, so its errors are computed anew
-    stored_path = str(params.get("infer_path") or concrete_path(AUTO, precision))
-    path = concrete_path(str(cfg.infer.path), precision)
+    # The stored errors ran on the path the run records (a run that records none: its own
+    # reference path). auto keeps them; a named infer.path runs as named, as in the stream, so
+    # on another path than the stored one every score is computed anew.
+    stored_path = params.get("infer_path")
+    named = str(cfg.infer.path)
+    if named != AUTO:
+        concrete_path(named, precision)  # a known name, before anything is written
+    other_path = named not in (AUTO, stored_path)
     claim_run_dir(cfg.run_dir, "test")  # the first write: never into another run's directory
-    rescored = path != stored_path or not store.has("test", key)
+    rescored = other_path or not store.has("test", key)
+    path = stored_path
     if rescored:
-        store = _rescore(eval_cfg, source, store, precision, path, every_score=path != stored_path)
+        store, path = _rescore(eval_cfg, source, store, precision, named, every_score=other_path)
     build_threshold(eval_cfg.threshold).check_calibration(len(store.errors("calib", key)))
     # config.yaml only now: a re-evaluation refused for its data or threshold leaves no run
     # behind, so the corrected command can be retried into the same run_dir
@@ -245,6 +250,8 @@ def test(cfg: DictConfig) -> dict:
     if prev:
         previous["params"] = {**params, "threshold": eval_cfg.threshold.name, "score": key,
                               "from_run": str(source.path), "infer_path": path}
+        if path is None:  # a run that recorded no path, re-evaluated from its stored errors
+            del previous["params"]["infer_path"]
     metrics = write_evaluation(evaluate(eval_cfg, store, extra=previous), out.path,
                                evaluation_title(eval_cfg))
     log.info("run dir: %s", out.path)
@@ -253,9 +260,11 @@ def test(cfg: DictConfig) -> dict:
 
 
 def _rescore(cfg: DictConfig, source: RunDir, store: ErrorStore, precision: str, path: str,
-             every_score: bool) -> ErrorStore:
-    """Reload the checkpoint and compute the requested score on ``path`` (``every_score``:
-    every stored score too, so that no error in the store comes from another path)."""
+             every_score: bool) -> tuple[ErrorStore, str]:
+    """Reload the checkpoint and compute the requested score on ``path`` (``auto``: the
+    precision's reference path where the system is loaded, the CPU). ``every_score``: every
+    built-in score too, and no other stored score kept, so every error in the store comes
+    from one path. -> (the store, the concrete path that ran)."""
     log.info("computing %s on infer.path=%s from the checkpoint of %s",
              "every score" if every_score else f"score {score_key(cfg.score)}", path, source.path)
     system = load_system(source, cfg)
@@ -263,12 +272,12 @@ def _rescore(cfg: DictConfig, source: RunDir, store: ErrorStore, precision: str,
     fns = (score_functions(cfg) if every_score
            else {score_key(cfg.score): build_score(cfg.score)})
     predict = test_stage_predictor(cfg, system, precision, path, fns, splits["calib"])
-    store = ErrorStore(store.arrays)
+    kept = store.frames_only() if every_score else ErrorStore(store.arrays)
     for split in ("calib", "test"):
         errs = compute_errors(predict, splits[split], batch_size=int(cfg.model.batch_size))
         for k, v in errs.items():
-            store.arrays[f"{split}/{k}"] = v
-    return store
+            kept.arrays[f"{split}/{k}"] = v
+    return kept, predict.path
 
 
 @TASKS.register("generate")
@@ -285,6 +294,8 @@ def generate(cfg: DictConfig) -> dict:
 def run(cfg: DictConfig) -> dict:
     """Dispatch on ``cfg.task``."""
     from hydra.core.hydra_config import HydraConfig
+
+    load_all()  # every task is registered (stream, export, plugins), whoever calls run
 
     if HydraConfig.initialized():  # the real command line (tests compose configs directly)
         check_added_keys(list(HydraConfig.get().overrides.task))

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig
 
-from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.bootstrap import Bootstrap
 from anomalyzoo.report.error_budget import error_budget
@@ -27,6 +26,7 @@ from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.runs.writing import atomic_write_text, make_dir, write_csv
 from anomalyzoo.scores import score_key
 from anomalyzoo.thresholds import build_threshold
+from anomalyzoo.vocabulary import NORMAL
 
 log = logging.getLogger(__name__)
 

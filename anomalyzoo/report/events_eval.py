@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from anomalyzoo.data.frameset import NORMAL
 from anomalyzoo.stream.events import DEFAULT_FPS, Event, EventTracker
+from anomalyzoo.vocabulary import NORMAL
 
 
 def video_alarms(frames, times, preds, scores, open_frames: int,

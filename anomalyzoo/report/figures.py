@@ -8,9 +8,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from anomalyzoo.data.frameset import NORMAL  # noqa: E402
 from anomalyzoo.runs.writing import save_figure  # noqa: E402
-from anomalyzoo.vocabulary import ANOMALY_TYPES  # noqa: E402
+from anomalyzoo.vocabulary import ANOMALY_TYPES, NORMAL  # noqa: E402
 
 # strict: a new anomaly type must get its own colour here
 TYPE_COLOURS = dict(zip(ANOMALY_TYPES, ("tab:red", "tab:grey", "tab:brown", "tab:purple", "tab:cyan"),

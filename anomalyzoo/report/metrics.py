@@ -11,8 +11,8 @@ from torchmetrics.functional.classification import (
     binary_confusion_matrix,
 )
 
-from anomalyzoo.data.frameset import NORMAL
-from anomalyzoo.report.bootstrap import FPR_LEVELS, Bootstrap, fpr_key, intervals, weighted_metrics
+from anomalyzoo.report.bootstrap import Bootstrap, FPR_LEVELS, fpr_key, intervals, weighted_metrics
+from anomalyzoo.vocabulary import NORMAL
 
 
 def _t(a, dtype=torch.float64):

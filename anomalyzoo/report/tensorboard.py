@@ -6,9 +6,10 @@ import numpy as np
 import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 
-from anomalyzoo.data.frameset import NORMAL, FrameSet
+from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.report.bootstrap import CI_METRICS
 from anomalyzoo.scores import error_map
+from anomalyzoo.vocabulary import NORMAL
 
 
 def sample_indices(frames: FrameSet, per_type: int = 4) -> dict[str, np.ndarray]:

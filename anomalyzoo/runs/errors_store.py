@@ -65,6 +65,11 @@ class ErrorStore:
         return sorted(k[len(pre):] for k in self.arrays
                       if k.startswith(pre) and k[len(pre):] not in META + OPTIONAL_META)
 
+    def frames_only(self) -> "ErrorStore":
+        """The same frames without any errors: the start of a store computed anew."""
+        return ErrorStore({k: v for k, v in self.arrays.items()
+                           if k.split("/", 1)[1] in META + OPTIONAL_META})
+
     def save(self, run_dir: Path) -> Path:
         return save_npz(Path(run_dir) / FILENAME, **self.arrays)
 

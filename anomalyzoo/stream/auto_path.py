@@ -35,8 +35,7 @@ import numpy as np
 import torch
 
 from anomalyzoo.deploy.model import ERROR
-from anomalyzoo.deploy.paths import (ONNX_PATHS, path_threads, precision_path,
-                                     require_onnxruntime_for_v1)
+from anomalyzoo.deploy.paths import ONNX_PATHS, path_threads, require_onnxruntime_for_v1
 from anomalyzoo.deploy.predictor import Predictor, predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cores, cpu_has_bf16
@@ -231,12 +230,12 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     def errors(path: str) -> np.ndarray:
         return build(path).images(frames).errors[ERROR]
 
-    reference = precision_path(model.precision, "cpu")  # what the test stage ran
+    reference = model.reference_path  # what the test stage ran
     ref_errors: list[np.ndarray] = []
     parity: dict[str, float] = {}
 
     def agrees(path: str) -> bool:
-        if reference not in paths:  # pruned itself (a version-1 export runs ONNX only)
+        if model.artifacts.onnx_only:  # a version-1 export: no torch path to compare with
             return True
         if not ref_errors:
             ref_errors.append(errors(reference))

@@ -30,7 +30,7 @@ from omegaconf import DictConfig
 
 from anomalyzoo.deploy.model import load_deployed
 from anomalyzoo.deploy.paths import path_threads
-from anomalyzoo.deploy.predictor import AUTO, concrete_path
+from anomalyzoo.deploy.predictor import AUTO, concrete_path, machine_device
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
 from anomalyzoo.runs.layout import STREAM_SUMMARY as SUMMARY_FILE
@@ -168,7 +168,7 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
             pace=float(sc.pace_fps or fps), budget_ms=_budget(sc.get("latency_budget_ms")),
             queue_size=int(sc.queue_size), frame_size=frame_size)
     else:  # the predictor resolves auto (deploy/predictor.py); threads follow the path's library
-        named = concrete_path(path, model.precision, onnx_only=model.artifacts.onnx_only)
+        named = concrete_path(path, model.precision, machine_device(), model.artifacts.onnx_only)
         predict = model.predictor(path, path_threads(threads, named))
     predict.warm_up(model.image_size, (1, batch_size))
     return predict, auto

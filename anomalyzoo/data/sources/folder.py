@@ -33,12 +33,13 @@ import cv2
 import numpy as np
 from omegaconf import DictConfig
 
-from anomalyzoo.data.frameset import FrameSet, NORMAL
+from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.data.sources.base import (SPLITS, config_value, empty_frameset, frame_cache,
                                           int_setting, join)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import DATASETS
 from anomalyzoo.runs.reading import require_regular_file
+from anomalyzoo.vocabulary import NORMAL
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 LAYOUTS = ("auto", "normal_anomalous", "mvtec")
