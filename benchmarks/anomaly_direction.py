@@ -151,7 +151,7 @@ def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> l
         raise AnomalyzooError(f"no score '{score}' to recompute; stored ones: {', '.join(fns)}",
                               key="--score")
     system = load_system(run).eval()  # weights_only: a shared run directory cannot run code
-    predict = predictor(system.net, "32-true", "auto", {score: fns[score]})  # fp32, eager
+    predict = predictor(system.net, "32-true", "eager", {score: fns[score]})  # fp32, on the CPU
 
     def errors(scene: Scene, path: Path) -> np.ndarray:
         writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), scene.fps,

@@ -13,7 +13,9 @@ import cv2
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-CONF_DATA = Path(__file__).resolve().parent.parent / "conf" / "data"
+from anomalyzoo.config import CONF_DIR
+
+CONF_DATA = Path(CONF_DIR) / "data"
 SIZE = (48, 32)  # width, height: not square, so the resize is exercised
 
 

@@ -11,9 +11,9 @@ Relative imports are resolved against the importing module's package.
 ``importlib.import_module``: that is plugin discovery, not an import edge, and
 this test (which reads only Import/ImportFrom nodes) does not see it.
 
-Bottom to top: base modules (errors, vocabulary, ranges, registry, hardware,
-overrides, config) < runs < data < models, losses, scores, thresholds <
-dashboard < deploy, stream, report, engine, sweep < __main__.
+Bottom to top, as README's package table says (``MAY_IMPORT`` below is that table):
+errors, vocabulary < ranges, registry, hardware, overrides < runs < data < models, losses,
+scores, thresholds < dashboard < deploy < stream < report < engine < sweep < config, __main__.
 """
 from __future__ import annotations
 
@@ -41,7 +41,29 @@ RUNS_MAY_IMPORT = ("errors", "ranges", "vocabulary", "runs")
 HEAVY = ("torch", "torchvision", "torchmetrics", "lightning", "lightning_fabric",
          "pytorch_lightning", "cv2")
 DASHBOARD_NEVER = ("stream", "engine", "deploy", "report", "sweep")
-DEPLOY_NEVER = ("engine", "stream", "report", "sweep")
+DEPLOY_NEVER = ("engine", "stream", "report", "sweep", "dashboard")
+
+# README's package table: what each unit may import from anomalyzoo (besides itself)
+BASE = {"errors", "vocabulary"}
+CORE = BASE | {"ranges", "registry", "hardware", "overrides"}
+SCORING = {"models", "losses", "scores", "thresholds"}
+BELOW_DEPLOY = CORE | {"runs", "data"} | SCORING
+MAY_IMPORT = {
+    "errors": set(), "vocabulary": set(),
+    "ranges": BASE, "registry": BASE, "hardware": BASE, "overrides": BASE,
+    "runs": {"errors", "ranges", "vocabulary"},
+    "data": CORE | {"runs"},
+    **{u: CORE | {"runs", "data"} | SCORING for u in SCORING},
+    "dashboard": CORE | {"runs"},
+    "deploy": BELOW_DEPLOY,
+    "stream": BELOW_DEPLOY | {"deploy", "dashboard"},
+    "report": BELOW_DEPLOY | {"stream"},
+    "engine": BELOW_DEPLOY | {"deploy", "report"},
+    "sweep": CORE | {"runs", "report"},
+    # the top: config composes (registry.load_all imports every package to register it)
+    "config": CORE, "__main__": CORE | {"config", "runs", "engine"},
+    PKG: set(),
+}
 
 
 # --- reading the source ---------------------------------------------------------------
@@ -141,6 +163,14 @@ def _fail(title: str, bad: list[Edge]) -> None:
 
 
 # --- the reader itself ----------------------------------------------------------------
+
+def test_every_unit_imports_only_what_the_package_table_allows():
+    units = {unit(m) for m in _modules()}
+    assert units == set(MAY_IMPORT), f"units without a row in MAY_IMPORT: {units ^ set(MAY_IMPORT)}"
+    _fail("imports the README's package table does not allow",
+          [e for e in _unit_edges() if unit(e.dst) != unit(e.src)
+           and unit(e.dst) not in MAY_IMPORT[unit(e.src)]])
+
 
 def test_reader_sees_the_package():
     mods = _modules()

@@ -23,6 +23,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
 from anomalyzoo import ranges
+from anomalyzoo.config import CONF_DIR
 from anomalyzoo.__main__ import check_command_line
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.annotations import AnomalySpan, label_frames, read_anomalies
@@ -36,7 +37,7 @@ from anomalyzoo.thresholds import (AdaptiveBand, DualThreshold, F1OptimalThresho
                                    PercentileThreshold, SingleThreshold, WARN_FLOOR_FPR)
 
 ROOT = Path(__file__).resolve().parent.parent
-CONF = ROOT / "conf"
+CONF = Path(CONF_DIR)
 
 
 # ---------------------------------------------------------------- the range table

@@ -13,6 +13,7 @@ import pytest
 from conftest import compose_cfg, train_tiny
 from omegaconf import OmegaConf
 
+from anomalyzoo.config import CONF_DIR
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.engine.ddp import SpawnDDPStrategy, resolve_strategy
 from anomalyzoo.losses import build_loss
@@ -66,7 +67,7 @@ def single_run(tiny_saras, base) -> Path:
 
 def test_every_system_pickles_for_spawned_ranks():
     """ddp_spawn pickles the system to each rank: every model, loss and score must survive."""
-    conf = ROOT / "conf"
+    conf = Path(CONF_DIR)
     for path in sorted((conf / "model").glob("*.yaml")):
         pickle.loads(pickle.dumps(build_system(compose_cfg([f"model={path.stem}"]))))
     for path in sorted((conf / "loss").glob("*.yaml")):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from anomalyzoo.config import compose
+from anomalyzoo.config import CONF_DIR, compose
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.sweep import results as sweep_results
 from anomalyzoo.registry import SKIPS, load_all
@@ -18,7 +18,7 @@ from data_fixtures import write_saras
 
 load_all()
 REPO = Path(__file__).resolve().parent.parent
-CONF = REPO / "conf"
+CONF = Path(CONF_DIR)
 # Tiny tensors: one thread each, so a busy 2-core machine does not stall on spin-waits.
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
 

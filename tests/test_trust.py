@@ -141,7 +141,7 @@ def _stream(from_dir: Path, path: str, tiny_saras: Path, out: Path) -> dict:
 
 
 # every path a CPU runs; cuda* need a GPU. auto on an export whose export.json says 32-true
-# ("auto") and bf16-mixed ("auto-bf16", which used to open model.pt2), whatever this CPU trained at
+# ("auto") and bf16-mixed ("auto-bf16"), whatever this CPU trained at
 AUTO_PRECISION = {"auto": "32-true", "auto-bf16": "bf16-mixed"}
 # the torch.compile paths run only in test_infer_paths.py (compiling takes 10-25 s per path); here
 # they are named where they are refused before anything is compiled (weights.pt, a version-1 export)

@@ -1,9 +1,9 @@
 """The stream's scoring loop: batches from a source, through a Predictor and the Detector.
 
 One loop for every stream: ``task=stream`` runs it with its writer, dashboard and
-console; the measuring ``auto`` (stream/auto_path.py) and benchmarks/inference_paths.py
-run the same loop on a SyntheticFeed with nothing attached, so what they time is
-what the stream does.
+console; the measuring ``auto`` (stream/auto_path.py, on a SyntheticFeed) and
+benchmarks/inference_paths.py (on a real clip's FrameReader) run it with nothing
+attached, so what they time is what the stream does.
 """
 from __future__ import annotations
 
