@@ -27,6 +27,8 @@ def test_export_writes_models_and_metadata(exported, trained_run):
     assert meta["preprocessing"]["image_size"] == 32 and meta["preprocessing"]["stride"] == 2
     assert meta["preprocessing"]["colour_order"].startswith("RGB")
     assert meta["training_run"] == str(trained_run.resolve())
+    # the path the test stage ran: what the stream's auto checks its candidates against
+    assert meta["infer_path"] == run_metrics["params"]["infer_path"]
     for name in meta["files"].values():
         assert (exported / name).is_file(), name
     state = torch.load(exported / meta["files"]["weights"], weights_only=True)["state_dict"]
@@ -70,3 +72,16 @@ def test_export_needs_a_run(tmp_path):
         run(compose_cfg(["task=export", f"run_dir={tmp_path}"]))
     with pytest.raises(AnomalyzooError, match="not an anomalyzoo run directory"):
         run(compose_cfg(["task=export", f"from_run={tmp_path}", f"run_dir={tmp_path / 'o'}"]))
+
+
+def test_an_export_naming_no_inference_path_is_refused(exported, tmp_path):
+    import shutil
+
+    crafted = tmp_path / "export"
+    shutil.copytree(exported, crafted)
+    meta = json.loads((crafted / "export.json").read_text())
+    meta["infer_path"] = "$(rm -rf ~)"
+    (crafted / "export.json").write_text(json.dumps(meta))
+    with pytest.raises(AnomalyzooError, match="names no inference path") as err:
+        load_deployed(crafted)
+    assert err.value.key == "infer_path" and str(err.value.path) == str(crafted / "export.json")

@@ -49,7 +49,8 @@ def test_test_stage_and_stream_score_alike(run_at_precision, tiny_saras, tmp_pat
     monkeypatch.setattr(auto_path, "PROBE_S", 0.2)  # the choice, not its timing, is tested here
     precision = json.loads((run_at_precision / "metrics.json").read_text())["params"]["precision"]
     stage_path, stage, stage_labels = _test_stage(run_at_precision, tmp_path / "test", path)
-    stream_path, streamed, labels = _stream(run_at_precision, tiny_saras / "test" / f"{VIDEO}.mp4",
+    # from the re-evaluation: its threshold, fitted on P's errors, labels the stream's frames
+    stream_path, streamed, labels = _stream(tmp_path / "test", tiny_saras / "test" / f"{VIDEO}.mp4",
                                             tmp_path / "stream", path)
     reference = "bf16" if precision.startswith("bf16") else "eager"
     assert stage_path == (reference if path == "auto" else path)
@@ -68,11 +69,18 @@ def test_test_stage_and_stream_score_alike(run_at_precision, tiny_saras, tmp_pat
 
 
 def test_a_model_that_scores_frames_streams_as_its_test_stage_scored(tiny_saras, tmp_path):
-    """The predictor is not reconstruction-only: a FrameScorer (the colour histogram) streams
-    from its run directory on its own fp32 path, with the test stage's errors."""
+    """The predictor is not reconstruction-only: a FrameScorer (the colour histogram), fitted
+    at bf16-mixed, is re-evaluated from its stored errors and streams from its run directory
+    on its own fp32 path, with the test stage's errors."""
     from conftest import train_tiny
 
-    trained = train_tiny(tiny_saras, tmp_path / "fit", "model=colorhist", "model.input_size=32")
+    trained = train_tiny(tiny_saras, tmp_path / "fit", "model=colorhist", "model.input_size=32",
+                         "trainer.precision=bf16-mixed")
+    assert json.loads((trained / "metrics.json").read_text())["params"]["infer_path"] == "eager"
+    retested = run(compose_cfg(["task=test", "model=colorhist", f"from_run={trained}",
+                                f"run_dir={tmp_path / 'test'}", "bootstrap.resamples=0"]))
+    assert retested["params"]["infer_path"] == "eager"
+    assert not (tmp_path / "test" / "errors.npz").exists()  # nothing recomputed
     stage = {}
     with open(trained / "scores.csv") as f:
         for r in csv.DictReader(f):
@@ -83,6 +91,23 @@ def test_a_model_that_scores_frames_streams_as_its_test_stage_scored(tiny_saras,
     assert path == "eager" and sorted(streamed) == sorted(stage)
     np.testing.assert_allclose([streamed[f] for f in sorted(stage)],
                                [stage[f] for f in sorted(stage)], rtol=1e-5)
+
+
+def test_a_fit_on_a_named_path_scores_on_it_and_auto_keeps_its_errors(tiny_saras, tmp_path):
+    """fit with infer.path=channels_last runs its test stage there and records it; task=test
+    with auto then re-evaluates from those stored errors, and the stream's auto checks its
+    candidates against that path."""
+    from conftest import train_tiny
+
+    trained = train_tiny(tiny_saras, tmp_path / "fit", "infer.path=channels_last",
+                         "trainer.precision=32-true")
+    assert json.loads((trained / "metrics.json").read_text())["params"]["infer_path"] == "channels_last"
+    retested = run(compose_cfg(["task=test", "model=tiny_ae", f"from_run={trained}",
+                                f"run_dir={tmp_path / 'test'}", "bootstrap.resamples=0"]))
+    assert retested["params"]["infer_path"] == "channels_last"
+    assert not (tmp_path / "test" / "errors.npz").exists()
+    from anomalyzoo.deploy.model import load_deployed
+    assert load_deployed(trained).reference_path == "channels_last"
 
 
 def test_an_unknown_infer_path_stops_fit_before_training(tiny_overrides, tmp_path, monkeypatch):
