@@ -123,8 +123,9 @@ RANGES: tuple[Range, ...] = (
           why="must also divide by 2**model.encoder.depth (checked where the model is built)"),
     Range("model.batch_size", int, 1),
     Range("model.epochs", int, 1, why="0 epochs reported untrained weights"),
-    Range("model.optim.lr", float, 0.0, low_open=True, unless=("colorhist",),
-          why="a negative or zero rate does not train; colorhist fits in closed form"),
+    Range("model.optim.lr", float, 0.0, low_open=True, unless=("colorhist", "feature_gauss"),
+          why="a negative or zero rate does not train; colorhist and feature_gauss fit in "
+              "closed form"),
     Range("model.optim.weight_decay", float, 0.0),
     # upper bounds far above any useful net: a crafted export config cannot make the
     # build itself the attack (millions of modules before the weights' shape check)

@@ -80,6 +80,7 @@ SCORES = Registry("score", group="score")
 THRESHOLDS = Registry("threshold policy", group="threshold")
 DATASETS = Registry("dataset", group="data")
 MODELS = Registry("model", group="model")
+BACKBONES = Registry("backbone")  # pretrained feature extractors (models/backbones.py)
 TASKS = Registry("task")
 
 _BUILTIN_MODULES = (

@@ -20,7 +20,7 @@ from data_fixtures import write_saras
 load_all()
 CONF = Path(CONF_DIR)
 ZOO = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
-DEEP = [m for m in ZOO if m not in ("colorhist", "best")]  # best: resae_lite with a preset
+DEEP = [m for m in ZOO if m not in ("colorhist", "feature_gauss", "best")]  # frame scorers; best: a preset
 # Small enough to run in milliseconds, same architecture otherwise.
 TINY = ["model.input_size=32", "model.encoder.width=4", "model.encoder.depth=2"]
 
