@@ -13,7 +13,7 @@ from conftest import compose_cfg, train_tiny
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.backbones import LITE0_STAGES
-from anomalyzoo.models.feature_gauss import oas_shrinkage
+from anomalyzoo.models.gaussian import oas_shrinkage
 from anomalyzoo.registry import BACKBONES, MODELS
 
 

@@ -14,10 +14,9 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig
-from torch import nn
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.models.protocols import FrameScorer
+from anomalyzoo.models.gaussian import GaussianOneClass
 from anomalyzoo.registry import MODELS
 
 SPACES = ("hsv", "rgb")
@@ -57,66 +56,19 @@ def texture_stats(x: torch.Tensor) -> torch.Tensor:
     return torch.stack([grad, lap], 1)
 
 
-class ColourHistogramModel(FrameScorer):
-    def __init__(self, space: str, bins: list[int], shrinkage: float):
-        super().__init__()
-        self.space, self.bins = space, list(bins)
-        self.shrinkage = shrinkage
-        dim = sum(self.bins) + 2
-        # The fitted Gaussian is held as frozen Parameters rather than buffers: they
-        # are the model's parameters (counted in metrics.json), round-trip through
-        # state_dict, and give the inference code a device to read.
-        self.mean = nn.Parameter(torch.zeros(dim), requires_grad=False)
-        self.precision = nn.Parameter(torch.eye(dim), requires_grad=False)
-        self.register_buffer("fitted", torch.tensor(False))
-        self._reset_statistics()
+class ColourHistogramModel(GaussianOneClass):
+    name = "colorhist"
 
-    def _reset_statistics(self) -> None:
-        # float64 running sums (count, sum, sum of outer products): the fit needs one pass,
-        # in any batch order, and sums add across DDP ranks. Not state_dict entries.
-        dim = len(self.mean)
-        self._count = torch.zeros((), dtype=torch.float64)
-        self._sum = torch.zeros(dim, dtype=torch.float64)
-        self._outer = torch.zeros(dim, dim, dtype=torch.float64)
+    def __init__(self, space: str, bins: list[int], shrinkage: float):
+        # sqrt-histogram and texture features both lie in [0, 1], so no standardising; the
+        # shrinkage keeps the covariance invertible with few frames, with histogram bins that
+        # sum to one, and with bins no normal frame uses (whose variance would otherwise be 0)
+        super().__init__(sum(bins) + 2, shrinkage)
+        self.space, self.bins = space, list(bins)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         colour = rgb_to_hsv(x) if self.space == "hsv" else x
         return torch.cat([channel_histograms(colour, self.bins).sqrt(), texture_stats(x)], 1)
-
-    @torch.no_grad()
-    def observe(self, x: torch.Tensor) -> None:
-        feats = self.features(x.float()).double()
-        device = feats.device
-        self._count = self._count.to(device) + len(feats)
-        self._sum = self._sum.to(device) + feats.sum(0)
-        self._outer = self._outer.to(device) + feats.t() @ feats
-
-    @torch.no_grad()
-    def fit_observed(self, sync=lambda t: t) -> None:
-        """Fit the Gaussian to the features of every frame observed since the last fit."""
-        n, total, outer = sync(self._count), sync(self._sum), sync(self._outer)
-        if n < 2:
-            raise AnomalyzooError(f"colorhist needs at least 2 normal training frames, got {int(n)}",
-                                  key="data")
-        mean = total / n
-        cov = (outer - n * torch.outer(mean, mean)) / (n - 1)
-        # Shrinking toward the mean variance (Ledoit & Wolf's target) keeps the
-        # covariance invertible with few frames, with histogram bins that sum to one,
-        # and with bins no normal frame uses -- whose variance would otherwise be 0.
-        # sqrt-histogram and texture features both lie in [0, 1], so no standardising.
-        target = torch.eye(len(mean), dtype=cov.dtype, device=cov.device) * cov.diagonal().mean()
-        cov = (1 - self.shrinkage) * cov + self.shrinkage * target
-        self.mean.copy_(mean)
-        self.precision.copy_(torch.linalg.inv(cov))
-        self.fitted.fill_(True)
-        self._reset_statistics()
-
-    def frame_errors(self, x: torch.Tensor) -> torch.Tensor:
-        """[B, 3, H, W] -> [B] Mahalanobis distance of each frame to the normal Gaussian."""
-        if not self.fitted:
-            raise AnomalyzooError("colorhist has not been fitted; call fit(frames) first")
-        d = self.features(x.float()) - self.mean
-        return ((d @ self.precision) * d).sum(1).clamp_min(0).sqrt()
 
 
 @MODELS.register("colorhist")
