@@ -56,6 +56,10 @@ def test_test_stage_and_stream_score_alike(run_at_precision, tiny_saras, tmp_pat
     assert stage_path == (reference if path == "auto" else path)
     if path != "auto":
         assert stream_path == path
+    else:  # auto measures the paths of the run's precision family and keeps one that agrees
+        family = ("bf16", "bf16_weights") if precision.startswith("bf16") else (
+            "onnx", "channels_last", "fused", "eager")
+        assert stream_path in family
     assert sorted(streamed) == sorted(stage) and len(stage) > 0
     expected = np.array([stage[f] for f in sorted(stage)])
     got = np.array([streamed[f] for f in sorted(stage)])

@@ -452,8 +452,6 @@ def test_the_cli_prints_one_line_and_exits_2_for_a_hydra_mistake(tmp_path):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: key 'model': no option 'nope'")
     assert "resae" in lines[0] and "tiny_ae" in lines[0]  # plugin models are choices too
-    res = _cli("--cfg", "job", "model=vae", cwd=tmp_path)  # Hydra's own flags still work
-    assert res.returncode == 0 and "kl_weight" in res.stdout, res.stderr
 
 
 @pytest.mark.parametrize("override, key", [

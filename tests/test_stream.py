@@ -59,20 +59,6 @@ def assert_stream_matches_stage(rows, expected, rel_tol: float, threshold: dict)
             assert r["label"] == int(e["prediction"])
 
 
-def test_auto_streams_at_the_precision_the_run_was_evaluated_at(run_at_precision, tiny_saras, tmp_path):
-    precision = run_precision(run_at_precision)
-    summary = stream_run(run_at_precision, tiny_saras / "test" / "test_2.mp4", tmp_path,
-                         "stream.smoothing=none", "infer.path=auto")
-    threshold = json.loads((run_at_precision / "metrics.json").read_text())["threshold"]
-    bf16 = precision == "bf16-mixed"
-    # auto measures the paths of the run's precision family and keeps one that agrees with it
-    family = ("bf16", "bf16_weights") if bf16 else ("onnx", "channels_last", "fused", "eager")
-    assert summary["infer_path"] == summary["infer_auto"]["choice"] in family
-    assert_stream_matches_stage(read_jsonl(tmp_path / "stream.jsonl"),
-                                stage_rows(run_at_precision, "test_2"),
-                                BF16_REL_TOLERANCE if bf16 else 0.0, threshold)
-
-
 def test_an_fp32_path_on_a_bf16_run_agrees_within_the_bf16_tolerance(run_at_precision, tiny_saras,
                                                                      tmp_path):
     if run_precision(run_at_precision) != "bf16-mixed":
