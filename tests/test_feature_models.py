@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import compose_cfg, train_tiny
+from test_stream import read_jsonl, stream_run
 
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
@@ -71,11 +72,9 @@ def test_feature_gauss_fits_rescores_and_streams_as_its_test_stage(tiny_saras, t
     with open(trained / "scores.csv") as f:
         stage = {int(r["frame"]): float(r["error"]) for r in csv.DictReader(f)
                  if r["video"] == "test_2"}
-    summary = run(compose_cfg(["task=stream", f"from_run={trained}",
-                               f"source={tiny_saras / 'test' / 'test_2.mp4'}",
-                               f"run_dir={tmp_path / 'stream'}", "stream.console=false",
-                               "threads=1"]))
-    rows = [json.loads(line) for line in (tmp_path / "stream" / "stream.jsonl").read_text().splitlines()]
+    summary = stream_run(trained, tiny_saras / "test" / "test_2.mp4", tmp_path / "stream",
+                         "infer.path=auto")
+    rows = read_jsonl(tmp_path / "stream" / "stream.jsonl")
     assert summary["infer_path"] == "eager" and sorted(r["frame"] for r in rows) == sorted(stage)
     np.testing.assert_allclose([r["error"] for r in rows], [stage[r["frame"]] for r in rows],
                                rtol=1e-5)

@@ -12,6 +12,7 @@ import json
 import numpy as np
 import pytest
 from conftest import compose_cfg
+from test_stream import read_jsonl, stream_run
 
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.stream import auto_path
@@ -34,10 +35,8 @@ def _test_stage(run_dir, out, path) -> tuple[str, dict[int, float], dict[int, in
 
 
 def _stream(run_dir, source, out, path) -> tuple[str, dict[int, float], dict[int, int]]:
-    summary = run(compose_cfg(["task=stream", f"from_run={run_dir}", f"source={source}",
-                               f"run_dir={out}", f"infer.path={path}", "stream.console=false",
-                               "stream.smoothing=none", "threads=1"]))
-    rows = [json.loads(line) for line in (out / "stream.jsonl").read_text().splitlines()]
+    summary = stream_run(run_dir, source, out, f"infer.path={path}", "stream.smoothing=none")
+    rows = read_jsonl(out / "stream.jsonl")
     assert summary["completed"] and summary["frames_dropped"] == 0
     return (summary["infer_path"], {r["frame"]: r["error"] for r in rows},
             {r["frame"]: r["label"] for r in rows})

@@ -119,13 +119,13 @@ def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AU
     if art.threads:
         torch.set_num_threads(int(art.threads))
     if isinstance(art.net, FrameScorer):
-        return _frame_scorer(art.net, precision, infer_path, score_fns, device_type)
+        return _frame_scorer(art.net, infer_path, score_fns, device_type)
     path = concrete_path(infer_path, precision, device_type, art.onnx_only)
     return Predictor(path, score_fns, reconstruct=INFER_PATHS.get(path)(art))
 
 
-def _frame_scorer(net, precision: str, infer_path: str, score_fns: ScoreFns,
-                  device: str) -> Predictor:
+def _frame_scorer(net, infer_path: str, score_fns: ScoreFns, device: str) -> Predictor:
+    """A FrameScorer's Predictor: fp32 on its device, whatever the run's precision."""
     reference = precision_path("32-true", device)
     net = net.to(device)
     if infer_path not in (AUTO, reference):
