@@ -6,7 +6,8 @@
   state left behind by a forward.
 - ``FrameScorer``: not a reconstructor (e.g. ``colorhist``). It is fitted in closed form
   from statistics of normal frames -- ``observe`` each batch, then ``fit_observed`` --
-  and gives one error per frame with ``frame_errors``. ``fit(frames)`` runs both.
+  and gives one error per frame with ``frame_errors`` (and, where it has one, a spatial
+  ``anomaly_map``). ``fit(frames)`` runs both.
 
 ``engine/build.build_system`` makes the one branch between them.
 """
@@ -39,6 +40,11 @@ class FrameScorer(nn.Module):
     def frame_errors(self, x: torch.Tensor) -> torch.Tensor:
         """float ``[B, 3, S, S]`` -> ``[B]`` per-frame errors (higher = more anomalous)."""
         raise NotImplementedError
+
+    def anomaly_map(self, x: torch.Tensor) -> torch.Tensor | None:
+        """float ``[B, 3, S, S]`` -> ``[B, h, w]`` per-position anomaly (higher = more
+        anomalous) for the dashboard, or None when the model has no spatial score."""
+        return None
 
     @torch.no_grad()
     def fit(self, frames, batch_size: int = 64) -> None:
