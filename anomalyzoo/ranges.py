@@ -22,6 +22,8 @@ from anomalyzoo.errors import AnomalyzooError
 
 SEED_MAX = 2 ** 32 - 1  # numpy's and Lightning's seeds are unsigned 32-bit
 MAX_IMAGE_SIZE = 4096   # a side above this is a typo: one 8192 px RGB frame batch fills a machine
+# the models fitted in one epoch of statistics, with no optimiser (models/protocols.FrameScorer)
+CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused")
 MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording
 MAX_WINDOW = 10 ** 6    # frames of history a threshold policy keeps: 11 hours at 25 fps
 RANGE_TEST = "tests/test_ranges.py::test_every_range_refuses_a_value_outside_it"
@@ -123,9 +125,9 @@ RANGES: tuple[Range, ...] = (
           why="must also divide by 2**model.encoder.depth (checked where the model is built)"),
     Range("model.batch_size", int, 1),
     Range("model.epochs", int, 1, why="0 epochs reported untrained weights"),
-    Range("model.optim.lr", float, 0.0, low_open=True, unless=("colorhist", "feature_gauss"),
-          why="a negative or zero rate does not train; colorhist and feature_gauss fit in "
-              "closed form"),
+    Range("model.optim.lr", float, 0.0, low_open=True, unless=CLOSED_FORM,
+          why="a negative or zero rate does not train; " + ", ".join(CLOSED_FORM)
+              + " fit in closed form"),
     Range("model.optim.weight_decay", float, 0.0),
     # upper bounds far above any useful net: a crafted export config cannot make the
     # build itself the attack (millions of modules before the weights' shape check)

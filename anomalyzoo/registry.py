@@ -81,6 +81,7 @@ THRESHOLDS = Registry("threshold policy", group="threshold")
 DATASETS = Registry("dataset", group="data")
 MODELS = Registry("model", group="model")
 BACKBONES = Registry("backbone")  # pretrained feature extractors (models/backbones.py)
+FUSION_RULES = Registry("fusion rule")  # how model=fused combines its members (models/fused.py)
 TASKS = Registry("task")
 
 _BUILTIN_MODULES = (

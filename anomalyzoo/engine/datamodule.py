@@ -30,9 +30,9 @@ class EpochShuffle(RandomSampler):
 
 class FrameDataModule(L.LightningDataModule):
     def __init__(self, splits: dict[str, FrameSet], batch_size: int, num_workers: int = 0,
-                 seed: int = 0):
+                 seed: int = 0, fit_split: str = "train"):
         super().__init__()
-        self.splits = splits
+        self.splits, self.fit_split = splits, fit_split
         self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
@@ -42,7 +42,7 @@ class FrameDataModule(L.LightningDataModule):
                           persistent_workers=self.num_workers > 0)
 
     def train_dataloader(self):
-        return self._loader("train", shuffle=True)
+        return self._loader(self.fit_split, shuffle=True)
 
     def val_dataloader(self):
         # Validation uses held-out *normal* calibration frames, never test frames.

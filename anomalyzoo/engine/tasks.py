@@ -155,7 +155,8 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     except TypeError as exc:  # an unknown ++trainer.<key>: Trainer names it
         raise AnomalyzooError(f"not a Trainer setting: {exc}", key="trainer") from None
     dm = FrameDataModule(splits, batch_size=int(cfg.model.batch_size),
-                         num_workers=int(cfg.data.num_workers), seed=seed)
+                         num_workers=int(cfg.data.num_workers), seed=seed,
+                         fit_split=getattr(system.net, "fit_split", "train"))
     t0 = time.perf_counter()
     if resume_from is not None:
         log.info("resuming from %s", resume_from)

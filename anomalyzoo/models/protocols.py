@@ -29,6 +29,10 @@ class Reconstructor(nn.Module):
 
 
 class FrameScorer(nn.Module):
+    # the split whose normal frames the fitting epoch observes: "train", or "calib" for a
+    # model built from trained members (model=fused), whose training errors are biased low
+    fit_split = "train"
+
     def observe(self, x: torch.Tensor) -> None:
         """Accumulate the fit's statistics over a float batch ``[B, 3, S, S]`` of normal frames."""
         raise NotImplementedError

@@ -1,0 +1,92 @@
+"""``model=fused``: members from finished runs, normalised on calibration normals only, one
+self-contained run that re-scores without its members."""
+import csv
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from conftest import compose_cfg, train_tiny
+
+from anomalyzoo.data import build_splits
+from anomalyzoo.engine.build import load_system
+from anomalyzoo.engine.tasks import run
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.registry import FUSION_RULES
+from anomalyzoo.runs.rundir import RunDir
+
+
+def scores_csv(run_dir):
+    with open(run_dir / "scores.csv") as f:
+        return {(r["video"], int(r["frame"])): float(r["error"]) for r in csv.DictReader(f)}
+
+
+@pytest.fixture(scope="module")
+def members(trained_run, tiny_saras, tmp_path_factory):
+    hist = train_tiny(tiny_saras, tmp_path_factory.mktemp("hist"), "model=colorhist",
+                      "model.input_size=32")
+    # copies: the test deletes them to show the fused run needs them no more
+    root = tmp_path_factory.mktemp("members")
+    return [shutil.copytree(trained_run, root / "ae"), shutil.copytree(hist, root / "hist")]
+
+
+def test_fused_fits_on_calibration_normals_and_rescores_without_its_members(members, tiny_saras,
+                                                                             tmp_path):
+    ae, hist = members
+    fused = train_tiny(tiny_saras, tmp_path / "fit", "model=fused", "model.input_size=32",
+                       f"model.members=[{ae},{{run: {hist}, two_sided: true}}]")
+    saved = RunDir(fused).config().model
+    assert [m.model.name for m in saved.members] == ["tiny_ae", "colorhist"]
+    assert saved.members[0].score.name == "rmse" and saved.members[1].two_sided
+
+    net = load_system(RunDir(fused)).net
+    splits = build_splits(RunDir(fused).config().data)
+    calib = torch.stack([splits["calib"][i]["image"] for i in range(len(splits["calib"]))])
+    with torch.no_grad():
+        raw, z = net.member_errors(calib), net.z_scores(calib)
+    # each member's robust z is centred on the calibration frames: their median is 0; the
+    # two-sided member enters as |z|
+    signed = (raw - net.center) / net.scale
+    np.testing.assert_allclose(signed.median(0).values.numpy(), 0.0, atol=1e-4)
+    torch.testing.assert_close(z, torch.stack([signed[:, 0], signed[:, 1].abs()], 1))
+    assert torch.all(net.scale > 0)
+    # max_z: the fused error is the larger z of the two members
+    with torch.no_grad():
+        np.testing.assert_allclose(net.frame_errors(calib).numpy(), z.amax(1).numpy(), rtol=1e-6)
+
+    stage = scores_csv(fused)
+    for member in members:
+        shutil.rmtree(member)  # the fused run's config and checkpoint carry everything
+    retested = run(compose_cfg(["task=test", f"from_run={fused}", "infer.path=eager",
+                                f"run_dir={tmp_path / 'test'}", "bootstrap.resamples=0"]))
+    assert retested["params"]["infer_path"] == "eager"
+    again = scores_csv(tmp_path / "test")
+    assert again.keys() == stage.keys()
+    np.testing.assert_allclose([again[k] for k in stage], list(stage.values()), rtol=1e-4)
+    assert json.loads((fused / "metrics.json").read_text())["params"]["model"] == "fused"
+
+
+def test_the_learned_rule_counts_correlated_members_once():
+    rule = FUSION_RULES.get("gauss_z")(2)
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(4000, generator=g)
+    rule.fit(torch.stack([a, a + 0.05 * torch.randn(4000, generator=g)], 1))
+    # both members up by 3: one anomaly seen twice; one member up by 3 alone: they disagree,
+    # which two near-copies never do on normal frames
+    both, one = rule(torch.tensor([[3.0, 3.0], [3.0, 0.0]]))
+    assert 2.5 < both < 3.5 and one > 10 * both / 3
+
+
+def test_bad_members_name_the_key(trained_run, tmp_path):
+    cases = [("model.members=[]", "needs a list of finished run directories"),
+             (f"model.members=[{{run: {trained_run}, weight: 2}}]", "unknown member key 'weight'"),
+             (f"model.members=[{tmp_path / 'gone'}]", "run directory does not exist"),
+             (f"model.members=[{trained_run}]", "sees 32 px frames, the fused model 64")]
+    for override, message in cases:
+        size = "model.input_size=64" if "64" in message else "model.input_size=32"
+        with pytest.raises(AnomalyzooError, match=message) as err:
+            from anomalyzoo.models.zoo import build_network
+
+            build_network(compose_cfg(["model=fused", size, override]).model)
+        assert str(err.value.key).startswith("model.members")
