@@ -7,6 +7,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from conftest import compose_cfg, train_tiny
 
 from anomalyzoo.data import build_splits
@@ -82,11 +83,25 @@ def test_bad_members_name_the_key(trained_run, tmp_path):
     cases = [("model.members=[]", "needs a list of finished run directories"),
              (f"model.members=[{{run: {trained_run}, weight: 2}}]", "unknown member key 'weight'"),
              (f"model.members=[{tmp_path / 'gone'}]", "run directory does not exist"),
-             (f"model.members=[{trained_run}]", "sees 32 px frames, the fused model 64")]
+             (f"model.members=[{trained_run}]", "sees 32 px frames, which do not divide the "
+                                                "fused model's 48")]
     for override, message in cases:
-        size = "model.input_size=64" if "64" in message else "model.input_size=32"
+        size = "model.input_size=48" if "48" in message else "model.input_size=32"
         with pytest.raises(AnomalyzooError, match=message) as err:
             from anomalyzoo.models.zoo import build_network
 
             build_network(compose_cfg(["model=fused", size, override]).model)
         assert str(err.value.key).startswith("model.members")
+
+
+def test_a_smaller_member_sees_the_frame_area_averaged_to_its_size(trained_run):
+    from anomalyzoo.models.zoo import build_network
+
+    net = build_network(compose_cfg(["model=fused", "model.input_size=64",
+                                     f"model.members=[{trained_run}]"]).model)
+    member = net.members[0]
+    assert member.shrink == 2
+    x = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(member.errors(x),
+                                   member.score_fn(member.net(F.avg_pool2d(x, 2)), F.avg_pool2d(x, 2)))

@@ -19,6 +19,7 @@ self-contained, re-scores and exports without the member runs.
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from torch import nn
 
@@ -85,14 +86,19 @@ class GaussZ(FusionRule):
 class Member(nn.Module):
     """One fused member: a trained network and how its error is read."""
 
-    def __init__(self, net: nn.Module, score_cfg: dict | None, two_sided: bool):
+    def __init__(self, net: nn.Module, score_cfg: dict | None, two_sided: bool, shrink: int = 1):
         super().__init__()
         self.net = net.eval().requires_grad_(False)
+        # a member trained on smaller frames sees the fused input area-averaged down to its size
+        # (an integer factor: what INTER_AREA would make of the fused input, up to rounding)
+        self.shrink = shrink
         self.scores_frames = isinstance(net, FrameScorer)
         self.score_fn = None if self.scores_frames else build_score(OmegaConf.create(score_cfg))
         self.two_sided = two_sided
 
     def errors(self, x: torch.Tensor) -> torch.Tensor:
+        if self.shrink > 1:
+            x = F.avg_pool2d(x, self.shrink)
         if self.scores_frames:
             return self.net.frame_errors(x)
         return self.score_fn(self.net(x), x)
@@ -225,14 +231,16 @@ def build_fused(cfg: DictConfig) -> FusedDetector:
         if entry.model.name == "fused":
             raise AnomalyzooError(f"member {i} is itself a fused model; name its members instead",
                                   key=f"{KEY}[{i}]")
-        if int(entry.model.input_size) != int(cfg.input_size):
-            raise AnomalyzooError(f"member {i} ({entry.run}) sees {entry.model.input_size} px "
-                                  f"frames, the fused model {cfg.input_size}: one stream feeds "
-                                  f"them all", key=f"{KEY}[{i}]")
+        size, fused_size = int(entry.model.input_size), int(cfg.input_size)
+        if fused_size % size:
+            raise AnomalyzooError(f"member {i} ({entry.run}) sees {size} px frames, which do not "
+                                  f"divide the fused model's {fused_size}: one stream feeds them "
+                                  f"all (model.input_size: a multiple of every member's)",
+                                  key=f"{KEY}[{i}]")
         net = build_network(entry.model)
         if load:  # a saved fused run's checkpoint brings every member's weights
             _load_member_weights(net, entry.run, i)
         members.append(Member(net, OmegaConf.to_container(entry.score, resolve=True),
-                              bool(entry.two_sided)))
+                              bool(entry.two_sided), shrink=fused_size // size))
     rule = FUSION_RULES.get(str(cfg.rule))(len(members))
     return FusedDetector(members, rule)

@@ -10,7 +10,7 @@
 # another of a reconstructor's scores (default: the run's own), two_sided enters |z| (an RMSE
 # that smoke lowers and camera-out raises).
 name: fused
-input_size: 128      # every member must take frames of this size: one stream feeds them all
+input_size: 128      # a multiple of every member's: a smaller member sees the frame area-averaged down
 batch_size: 64
 epochs: 1            # one pass over the calibration normals: the fit is closed form
 members: []          # required: finished run directories (see above)
