@@ -24,8 +24,15 @@ def composing(hydra_config: bool = False) -> Iterator[Callable[[Iterable[str]], 
     """Inside, ``compose(overrides)`` composes as many configs as asked, initialising Hydra
     once; ``hydra_config`` keeps Hydra's own node (its sweeper, callbacks, run dirs)."""
     from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
 
     load_all()  # plugins register (and publish their configs) before Hydra composes
+    if GlobalHydra.instance().is_initialized():
+        # inside the command line's own Hydra app (model=fused composing its members): its
+        # conf directory is already the search path
+        yield lambda overrides=(): compose(config_name=CONFIG_NAME, overrides=list(overrides),
+                                           return_hydra_config=hydra_config)
+        return
     with initialize_config_dir(config_dir=CONF_DIR, version_base=VERSION_BASE):
         yield lambda overrides=(): compose(config_name=CONFIG_NAME, overrides=list(overrides),
                                            return_hydra_config=hydra_config)

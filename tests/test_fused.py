@@ -24,19 +24,21 @@ def scores_csv(run_dir):
 
 
 @pytest.fixture(scope="module")
-def members(trained_run, tiny_saras, tmp_path_factory):
-    hist = train_tiny(tiny_saras, tmp_path_factory.mktemp("hist"), "model=colorhist",
-                      "model.input_size=32")
-    # copies: the test deletes them to show the fused run needs them no more
-    root = tmp_path_factory.mktemp("members")
-    return [shutil.copytree(trained_run, root / "ae"), shutil.copytree(hist, root / "hist")]
+def fused_run(tiny_saras, tmp_path_factory):
+    """A fused fit that trains its two members itself, into its own members/."""
+    return train_tiny(tiny_saras, tmp_path_factory.mktemp("fused"), "model=fused",
+                      "model.input_size=32",
+                      "model.members=[{model: tiny_ae}, {model: colorhist, two_sided: true, "
+                      "overrides: ['model.input_size=32']}]")
 
 
-def test_fused_fits_on_calibration_normals_and_rescores_without_its_members(members, tiny_saras,
-                                                                             tmp_path):
-    ae, hist = members
-    fused = train_tiny(tiny_saras, tmp_path / "fit", "model=fused", "model.input_size=32",
-                       f"model.members=[{ae},{{run: {hist}, two_sided: true}}]")
+def test_fused_fits_on_calibration_normals_and_rescores_without_its_members(fused_run, tmp_path):
+    fused = fused_run
+    members = sorted((fused / "members").iterdir())
+    assert [m.name for m in members] == ["0_tiny_ae", "1_colorhist"]
+    rows = json.loads((fused / "metrics.json").read_text())["members"]
+    assert [(r["model"], r["score"]) for r in rows] == [("tiny_ae", "rmse"), ("colorhist", "rmse")]
+    assert all(r["auroc"] is not None for r in rows)  # each member's own result: the ablation
     saved = RunDir(fused).config().model
     assert [m.model.name for m in saved.members] == ["tiny_ae", "colorhist"]
     assert saved.members[0].score.name == "rmse" and saved.members[1].two_sided
@@ -57,8 +59,7 @@ def test_fused_fits_on_calibration_normals_and_rescores_without_its_members(memb
         np.testing.assert_allclose(net.frame_errors(calib).numpy(), z.amax(1).numpy(), rtol=1e-6)
 
     stage = scores_csv(fused)
-    for member in members:
-        shutil.rmtree(member)  # the fused run's config and checkpoint carry everything
+    shutil.rmtree(fused / "members")  # the fused run's config and checkpoint carry everything
     retested = run(compose_cfg(["task=test", f"from_run={fused}", "infer.path=eager",
                                 f"run_dir={tmp_path / 'test'}", "bootstrap.resamples=0"]))
     assert retested["params"]["infer_path"] == "eager"

@@ -58,7 +58,7 @@ MAY_IMPORT = {
     "deploy": BELOW_DEPLOY,
     "stream": BELOW_DEPLOY | {"deploy", "dashboard"},
     "report": BELOW_DEPLOY | {"stream"},
-    "engine": BELOW_DEPLOY | {"deploy", "report"},
+    "engine": BELOW_DEPLOY | {"deploy", "report", "config"},  # config: a fused model's members
     "sweep": CORE | {"runs", "report"},
     # the top: config composes (registry.load_all imports every package to register it)
     "config": CORE, "__main__": CORE | {"config", "runs", "engine"},

@@ -22,6 +22,7 @@ from anomalyzoo.engine.build import (build_system, count_parameters, load_system
                                      runtime_precision, trainer_kwargs)
 from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callbacks
 from anomalyzoo.engine.datamodule import FrameDataModule
+from anomalyzoo.engine.members import member_rows, members_to_train, train_members
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.overrides import check_added_keys, command_line_settings, evaluation_config
@@ -115,11 +116,22 @@ def _interrupted(out: Path, trainer: L.Trainer | None = None) -> KeyboardInterru
 def fit(cfg: DictConfig) -> dict:
     """Train on normal frames, calibrate on held-out normals, evaluate on test videos."""
     seed = L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    claimed = False
+    if members_to_train(cfg):  # a fused model's own members: fitted first, into its run_dir
+        _check_training_config(cfg)
+        if cfg.get("resume"):
+            raise AnomalyzooError("a fused model that trains its members does not resume; "
+                                  "rerun it into a new run_dir", key="resume")
+        claim_run_dir(cfg.run_dir, "fit")
+        claimed = True
+        train_members(cfg, fit)
+        L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     system = build_system(cfg)  # config mistakes surface before any decoding
     _check_training_config(cfg)
     resume_from = _resume_checkpoint(cfg)
-    # the first write: refused in another run's directory, or on resume with another config
-    claim_run_dir(cfg.run_dir, "fit", resuming=cfg if cfg.get("resume") else None)
+    if not claimed:
+        # the first write: refused in another run's directory, or on resume with another config
+        claim_run_dir(cfg.run_dir, "fit", resuming=cfg if cfg.get("resume") else None)
     run = RunDir(cfg.run_dir)
     try:
         return _train_and_evaluate(cfg, run, system, seed, resume_from)
@@ -195,6 +207,8 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
         "best_epoch_error": (float(best.best_model_score)
                              if best is not None and best.best_model_score is not None else None),
     }
+    if cfg.model.name == "fused":  # the ablation: each member's own result beside the fusion
+        extra["members"] = member_rows(cfg)
     writer = logger.experiment
     if system.reconstructs:  # only reconstructions make grids
         log_grids(writer, lambda x: predict(x).recon, splits["test"])
@@ -203,6 +217,11 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     log_hparams(logger, extra["params"], metrics)
     writer.flush()
     log.info("run dir: %s", out)
+    for row in extra.get("members", ()):
+        ci = row["auroc_ci"]
+        log.info("member %d %s (%s): auroc=%s%s", row["member"], row["model"], row["score"],
+                 "n/a" if row["auroc"] is None else f"{row['auroc']:.3f}",
+                 f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "")
     log.info("%s", summary_line(metrics))
     return metrics
 

@@ -18,6 +18,7 @@ FIGURES = "figures"
 TENSORBOARD = "tb"
 CHECKPOINTS = "checkpoints"
 BEST, LAST = "best.ckpt", "last.ckpt"
+MEMBERS = "members"  # model=fused: the member runs its fit trained first (engine/members.py)
 
 # an export (deploy/export_task.py)
 EXPORT_META = "export.json"
@@ -37,7 +38,7 @@ LOCK = ".anomalyzoo.lock"
 # Any of these means the directory holds a run: a fit or test, an export, or a stream.
 # Hydra's own ``.hydra/`` and ``<job>.log``, written before a task starts, are not among them.
 RUN_ENTRIES = frozenset({
-    CONFIG, METRICS, FAILED, CHECKPOINTS, ERRORS, SCORES_CSV, REPORT, FIGURES, TENSORBOARD,
+    CONFIG, METRICS, FAILED, CHECKPOINTS, ERRORS, SCORES_CSV, REPORT, FIGURES, TENSORBOARD, MEMBERS,
     EXPORT_META, WEIGHTS, ONNX_MODEL, ONNX_INT8, PT2,
     STREAM_FRAMES, STREAM_EVENTS, STREAM_SUMMARY,
 })

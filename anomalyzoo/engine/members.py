@@ -1,0 +1,86 @@
+"""The members a fused model trains itself: ``model.members`` entries that name a model
+(``{model: best}``) rather than a finished run.
+
+Each is fitted first, by the same ``fit``, into ``<run_dir>/members/<i>_<model>``: the
+config ``python -m anomalyzoo model=<model> <overrides>`` composes, on the fused run's data,
+seed, precision and inference settings. Its own test stage runs too, so each member's
+metrics.json is the fused run's ablation row for that member. The entry then names the
+member's run, and models/fused.py reads it from there like any finished run.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Callable
+
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
+
+from anomalyzoo.config import compose
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.runs.layout import MEMBERS
+from anomalyzoo.runs.rundir import RunDir
+
+log = logging.getLogger(__name__)
+KEY = "model.members"
+# what a member shares with the fused run: it must see the same frames, seeded the same way
+SHARED = ("data", "seed", "fast", "infer", "bootstrap", "threads", "stream")
+SHARED_TRAINER = ("precision", "accelerator", "devices", "enable_progress_bar")
+
+
+def members_to_train(cfg: DictConfig) -> list[tuple[int, DictConfig]]:
+    """(index, entry) of each member that names a model to train."""
+    members = cfg.model.get("members")
+    if cfg.model.name != "fused" or not isinstance(members, ListConfig):
+        return []
+    return [(i, e) for i, e in enumerate(members)
+            if isinstance(e, DictConfig) and isinstance(e.get("model"), str) and "run" not in e]
+
+
+def member_config(cfg: DictConfig, entry: DictConfig, out: Path, index: int) -> DictConfig:
+    overrides = list(entry.get("overrides") or [])
+    for item in overrides:
+        if str(item).split("=")[0].lstrip("+~").split(".")[0] in SHARED + ("trainer", "run_dir"):
+            raise AnomalyzooError(f"member override {item!r} would change what it shares with "
+                                  f"the fused run; set it on the fused run instead",
+                                  key=f"{KEY}[{index}].overrides")
+    member = compose([f"model={entry.model}", *map(str, overrides)])
+    with open_dict(member):
+        for key in SHARED:  # unresolved: data.image_size follows the member's model.input_size
+            member[key] = OmegaConf.create(OmegaConf.to_container(cfg[key], resolve=False)) \
+                if isinstance(cfg[key], DictConfig) else cfg[key]
+        for key in SHARED_TRAINER:
+            member.trainer[key] = cfg.trainer[key]
+        member.task, member.run_dir, member.resume = "fit", str(out), False
+    return member
+
+
+def train_members(cfg: DictConfig, fit: Callable[[DictConfig], dict]) -> None:
+    """Fit every member ``cfg`` names by model, and point its entry at the run."""
+    for i, entry in members_to_train(cfg):
+        unknown = sorted(set(entry) - {"model", "overrides", "score", "two_sided"})
+        if unknown:
+            raise AnomalyzooError(f"unknown member key {unknown[0]!r}; known: model, overrides, "
+                                  f"score, two_sided (or run)", key=f"{KEY}[{i}]")
+        out = Path(cfg.run_dir) / MEMBERS / f"{i}_{entry.model}"
+        log.info("model=fused: training member %d (model=%s) into %s", i, entry.model, out)
+        fit(member_config(cfg, entry, out, i))
+        with open_dict(entry):
+            entry.run = str(out)
+            del entry["model"]
+            if "overrides" in entry:
+                del entry["overrides"]
+
+
+def member_rows(cfg: DictConfig) -> list[dict]:
+    """One row per member of a fused run, from its run's metrics where the run is still
+    there: the ablation beside the fused result (metrics.json ``members``)."""
+    rows = []
+    for i, entry in enumerate(cfg.model.get("members") or []):
+        if not isinstance(entry, DictConfig) or "run" not in entry:
+            continue
+        run = RunDir(entry.run)
+        metrics = run.metrics() if run.path.is_dir() and run.has_metrics() else {}
+        rows.append({"member": i, "model": str(entry.model.name) if "model" in entry else None,
+                     "run": str(entry.run), "score": (metrics.get("params") or {}).get("score"),
+                     "auroc": metrics.get("auroc"), "auroc_ci": metrics.get("auroc_ci")})
+    return rows
