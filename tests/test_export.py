@@ -19,7 +19,8 @@ def test_export_writes_models_and_metadata(exported, trained_run):
     run_metrics = json.loads((trained_run / "metrics.json").read_text())
     assert meta["threshold"] == run_metrics["threshold"]
     assert meta["threshold"]["name"] == "dual" and meta["threshold"]["low"] < meta["threshold"]["high"]
-    assert meta["score"] == {"name": "rmse"} and meta["format_version"] == 2
+    assert meta["score"] == {"name": "rmse"} and meta["format_version"] == 3
+    assert meta["io"] == {"input": "images", "output": "recon"}  # a reconstruction, not errors
     train_cfg = RunDir.open(trained_run).config()
     assert meta["model"] == OmegaConf.to_container(train_cfg.model, resolve=True)
     assert meta["model"]["name"] == "tiny_ae" and meta["model"]["encoder"]["width"] == 8
@@ -85,3 +86,20 @@ def test_an_export_naming_no_inference_path_is_refused(exported, tmp_path):
     with pytest.raises(AnomalyzooError, match="names no inference path") as err:
         load_deployed(crafted)
     assert err.value.key == "infer_path" and str(err.value.path) == str(crafted / "export.json")
+
+
+def test_a_version_2_export_still_streams_as_a_reconstruction(exported, tmp_path):
+    """Before version 3, io was not read: a version-2 export is a reconstruction model, whatever
+    its io says."""
+    import shutil
+
+    old = tmp_path / "export"
+    shutil.copytree(exported, old)
+    meta = json.loads((old / "export.json").read_text())
+    meta.update(format_version=2, io={"input": "images", "output": "errors"})
+    (old / "export.json").write_text(json.dumps(meta))
+    images = np.random.default_rng(2).integers(0, 256, (2, 32, 32, 3), dtype=np.uint8)
+    model = load_deployed(old)
+    assert not model.scores_frames
+    np.testing.assert_allclose(model.predictor("onnx").images(images).errors[ERROR],
+                               load_deployed(exported).predictor("onnx").images(images).errors[ERROR])

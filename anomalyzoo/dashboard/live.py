@@ -6,6 +6,11 @@ drains that deque every tick into the page's state (``LiveBoard``) and encodes a
 one thumbnail per tick. Thumbnails are asked for at most ``THUMBS_PER_S`` times a
 second, plus every new peak of an anomalous run, so that a clicked event can show its
 peak frame's input and reconstruction.
+
+What is shown beside the input is the stream's ``view`` (its ``started`` info): an
+autoencoder's reconstruction and the |input - recon| heat map; a FrameScorer's anomaly
+map as a heat map (the stream hands it over grey, scaled so that full heat is the
+threshold: deploy/predictor.MapView); or, for a FrameScorer without one, nothing.
 """
 from __future__ import annotations
 
@@ -42,8 +47,24 @@ def jpeg(rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def triptych(image: np.ndarray, recon: np.ndarray) -> dict[str, bytes]:
-    return {"input": jpeg(image), "recon": jpeg(recon), "heat": jpeg(heat_map(image, recon))}
+def colour_map(grey: np.ndarray) -> np.ndarray:
+    """uint8 ``[S, S]`` (255: the threshold) as the JET colour map, RGB uint8."""
+    return cv2.cvtColor(cv2.applyColorMap(np.ascontiguousarray(grey), cv2.COLORMAP_JET),
+                        cv2.COLOR_BGR2RGB)
+
+
+RECONSTRUCTION, ANOMALY_MAP = "reconstruction", "anomaly_map"  # the stream's views
+
+
+def triptych(image: np.ndarray, second: np.ndarray, view: str | None = RECONSTRUCTION
+             ) -> dict[str, bytes]:
+    """The images of one frame for ``view``: input, reconstruction and |input - recon| heat;
+    input and the anomaly map's heat (``second`` is the map, grey); or the input alone."""
+    if view == RECONSTRUCTION:
+        return {"input": jpeg(image), "recon": jpeg(second), "heat": jpeg(heat_map(image, second))}
+    if view == ANOMALY_MAP:
+        return {"input": jpeg(image), "heat": jpeg(colour_map(second[..., 0]))}
+    return {"input": jpeg(image)}
 
 
 def data_url(body: bytes) -> str:
@@ -65,6 +86,7 @@ class LiveBoard:
         self.inbox: deque = deque()
         self.points = {f: deque(maxlen=MAX_POINTS) for f in POINT_FIELDS}
         self.info: dict = {}
+        self.view: str | None = RECONSTRUCTION  # the stream's, from its started info
         self.status: dict = {}
         self.summary: dict | None = None
         self.events: list[dict] = []
@@ -101,6 +123,7 @@ class LiveBoard:
                 status = item[0]
             elif kind == "started":
                 self.info = item[0]
+                self.view = self.info.get("view", RECONSTRUCTION)
                 out.append(("info", self.info))
             elif kind == "finished":
                 self._flush_points(out)
@@ -109,7 +132,8 @@ class LiveBoard:
         self._flush_points(out)
         if thumb is not None:
             frame, image, recon = thumb
-            self.thumb = {"frame": frame, **{k: data_url(v) for k, v in triptych(image, recon).items()}}
+            self.thumb = {"frame": frame,
+                          **{k: data_url(v) for k, v in triptych(image, recon, self.view).items()}}
             out.append(("thumb", self.thumb))
         if status is not None:
             self.status = status
@@ -160,13 +184,13 @@ class LiveBoard:
 
     def image(self, event: int, kind: str) -> bytes | None:
         if self.open is not None and event == self.open["event"] and self.candidate is not None:
-            return triptych(*self.candidate[1:])[kind]  # the open event's peak so far
+            return triptych(*self.candidate[1:], self.view).get(kind)  # the open event's peak so far
         stored = self.event_images.get(event)
         if stored is None:
             return None
         if isinstance(stored, tuple):  # encoded when first asked for
-            stored = self.event_images[event] = triptych(*stored)
-        return stored[kind]
+            stored = self.event_images[event] = triptych(*stored, self.view)
+        return stored.get(kind)
 
 
 class LiveDashboard:

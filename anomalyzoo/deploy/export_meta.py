@@ -4,6 +4,12 @@ An export is data that people share, so every field is checked as untrusted: the
 format version, each number in its range, the configs free of interpolations, the
 stored threshold policy restorable, and every file it names a plain name inside the
 export directory. One line names export.json and the key.
+
+Versions: 1 held a ``torch.export`` archive (streams on the ONNX paths only); 2 added the
+model config and ``weights.pt``; 3 makes ``io`` binding: ``io.output`` says what the ONNX
+graph gives, a reconstruction (``recon``) or a FrameScorer's per-frame ``errors`` (with
+``io.map`` when it also gives an anomaly map). Versions 1 and 2 hold reconstruction
+models only; their ``io`` is read as ``recon``, whatever it says.
 """
 from __future__ import annotations
 
@@ -11,7 +17,7 @@ import importlib.util
 import math
 from pathlib import Path
 
-from anomalyzoo.deploy.onnx import ONNX_INPUT
+from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP, ONNX_OUTPUT
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import MAX_IMAGE_SIZE, MAX_STRIDE, Range, check_ranges
 from anomalyzoo.registry import MODELS
@@ -20,8 +26,10 @@ from anomalyzoo.runs.reading import optional_file, read_json_object
 from anomalyzoo.runs.rundir import interpolations
 from anomalyzoo.thresholds import policy_from_state
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 ONNX_ONLY_VERSION = 1  # before weights.pt: streams on the ONNX paths only
+VERSIONS = (ONNX_ONLY_VERSION, 2, FORMAT_VERSION)
+RECONSTRUCTION_IO = {"input": ONNX_INPUT, "output": ONNX_OUTPUT}
 
 # The ranges of export.json's own numbers, beside the config's (anomalyzoo/ranges.py, which
 # read_export_meta also applies to the stored model and score configs). A crafted size must
@@ -114,6 +122,42 @@ def _refuse_interpolations(tree: dict, key: str, meta_path: Path) -> None:
                               path=meta_path, key=interpolated)
 
 
+def _check_io(meta: dict, meta_path: Path) -> dict:
+    """Version 3's ``io``: input ``images``; output ``recon`` or ``errors``; ``map`` only beside
+    errors. -> the io the loader uses (versions 1 and 2: a reconstruction's)."""
+    if meta["format_version"] < FORMAT_VERSION:
+        return dict(RECONSTRUCTION_IO)
+    io = _meta_field(meta, meta_path, "io", dict)
+    if io.get("input") != ONNX_INPUT:
+        raise AnomalyzooError(f"io.input must be {ONNX_INPUT!r}, got {io.get('input')!r}",
+                              path=meta_path, key="io.input")
+    if io.get("output") not in (ONNX_OUTPUT, ONNX_ERRORS):
+        raise AnomalyzooError(f"io.output must be {ONNX_OUTPUT!r} (a reconstruction) or "
+                              f"{ONNX_ERRORS!r} (per-frame errors), got {io.get('output')!r}",
+                              path=meta_path, key="io.output")
+    if io.get("map") not in (None, ONNX_MAP) or (io.get("map") and io["output"] != ONNX_ERRORS):
+        raise AnomalyzooError(f"io.map must be absent or {ONNX_MAP!r} beside io.output "
+                              f"{ONNX_ERRORS!r}, got {io.get('map')!r}", path=meta_path, key="io.map")
+    unknown = sorted(set(io) - {"input", "output", "map"})
+    if unknown:
+        raise AnomalyzooError(f"unknown key {unknown[0]!r}; known: input, output, map",
+                              path=meta_path, key=f"io.{unknown[0]}")
+    if io["output"] == ONNX_ERRORS and "onnx_int8" in meta.get("files", {}):
+        raise AnomalyzooError("an export of per-frame errors has no int8 model", path=meta_path,
+                              key="files.onnx_int8")
+    return {k: io[k] for k in ("input", "output", "map") if io.get(k) is not None}
+
+
+def _embedded_members(model: dict, meta_path: Path) -> None:
+    """A fused model's members must be embedded (each with its ``model``): a member given as a
+    run directory would have the export read a directory outside itself."""
+    members = model.get("members")
+    for i, entry in enumerate(members if isinstance(members, list) else [members]):
+        if not isinstance(entry, dict) or not isinstance(entry.get("model"), dict):
+            raise AnomalyzooError("an exported member must hold its model config, not name a "
+                                  "run directory", path=meta_path, key=f"model.members[{i}]")
+
+
 def _check_model_config(meta: dict, meta_path: Path) -> None:
     """Version 2's ``model``: the training run's resolved model group, naming a registered model
     whose input size is the preprocessing size, every number in its config range."""
@@ -123,6 +167,8 @@ def _check_model_config(meta: dict, meta_path: Path) -> None:
         raise AnomalyzooError(f"unknown model {name!r}; available: {', '.join(MODELS.list())}",
                               path=meta_path, key="model.name")
     _refuse_interpolations(model, "model", meta_path)
+    if name == "fused":
+        _embedded_members(model, meta_path)
     size = meta["preprocessing"]["image_size"]
     if model.get("input_size") != size:
         raise AnomalyzooError(f"model.input_size {model.get('input_size')!r} is not "
@@ -132,13 +178,14 @@ def _check_model_config(meta: dict, meta_path: Path) -> None:
 
 def read_export_meta(export_dir: Path) -> dict:
     """export.json, validated: version, fields and their ranges, file names confined to the
-    directory. Version 2 also holds the model config and ``files.weights``."""
+    directory. Versions 2 and 3 also hold the model config and ``files.weights``; ``io`` is
+    returned as the loader reads it (``_check_io``)."""
     meta_path = export_dir / EXPORT_META
     meta = read_json_object(meta_path)
     version = meta.get("format_version")
-    if version not in (ONNX_ONLY_VERSION, FORMAT_VERSION) or isinstance(version, bool):
+    if version not in VERSIONS or isinstance(version, bool):
         raise AnomalyzooError(f"format_version {version!r} is not supported (this anomalyzoo "
-                              f"reads versions {ONNX_ONLY_VERSION} and {FORMAT_VERSION}); "
+                              f"reads versions {', '.join(map(str, VERSIONS))}); "
                               f"re-export with task=export", path=meta_path, key="format_version")
     _meta_field(meta, meta_path, "preprocessing", dict)
     _in_ranges(meta, meta_path, EXPORT_RANGES)
@@ -156,13 +203,15 @@ def read_export_meta(export_dir: Path) -> dict:
         _in_ranges({"model": meta["model"], "score": score}, meta_path)
     check_threshold(meta.get("threshold"), meta_path)
     _meta_field(meta, meta_path, "files", dict)
-    return meta
+    return {**meta, "io": _check_io(meta, meta_path)}
 
 
-def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path) -> None:
-    """The ONNX model takes ``images`` [batch, 3, S, S] with S = preprocessing.image_size, as
-    ONNX Runtime reads it (unoptimised: this only parses the graph). Without onnxruntime no
-    ONNX path can run, and the torch paths build at model.input_size, checked to equal S."""
+def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path,
+                     io: dict | None = None) -> None:
+    """The ONNX model takes ``images`` [batch, 3, S, S] with S = preprocessing.image_size, and
+    gives the outputs ``io`` names, as ONNX Runtime reads it (unoptimised: this only parses the
+    graph). Without onnxruntime no ONNX path can run, and the torch paths build at
+    model.input_size, checked to equal S."""
     if importlib.util.find_spec("onnxruntime") is None:
         return
     import onnxruntime as ort
@@ -170,8 +219,8 @@ def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path) -> None:
     opts = ort.SessionOptions()
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
     try:
-        inputs = ort.InferenceSession(str(onnx_file), opts,
-                                      providers=["CPUExecutionProvider"]).get_inputs()
+        session = ort.InferenceSession(str(onnx_file), opts, providers=["CPUExecutionProvider"])
+        inputs, outputs = session.get_inputs(), [o.name for o in session.get_outputs()]
     except Exception as exc:  # noqa: BLE001 - ONNX Runtime has its own classes for a bad graph
         first = str(exc).strip().splitlines()
         raise AnomalyzooError(f"cannot read the ONNX model: {first[0] if first else type(exc).__name__}",
@@ -183,6 +232,11 @@ def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path) -> None:
                               f"{onnx_file.name}: {got} (expected {ONNX_INPUT} [batch, 3, "
                               f"{image_size}, {image_size}])", path=meta_path,
                               key="preprocessing.image_size")
+    for key in ("output", "map"):
+        name = (io or RECONSTRUCTION_IO).get(key)
+        if name is not None and name not in outputs:
+            raise AnomalyzooError(f"io.{key} {name!r} is not an output of {onnx_file.name} "
+                                  f"(its outputs: {outputs})", path=meta_path, key=f"io.{key}")
 
 
 def preprocessing(image_size: int, stride: int) -> dict:

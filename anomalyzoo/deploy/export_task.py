@@ -2,9 +2,11 @@
 threshold as files that stream without the run (deploy/model.py loads them back).
 
 Written into the hydra run dir: ``model.onnx`` (fp32, dynamic batch, input ``images``
-[B, 3, S, S] RGB in [0, 1], output ``recon``), ``weights.pt`` (the network's state dict,
-loaded ``weights_only``), ``model_int8.onnx`` with ``export.int8=true``, and
-``export.json`` (format_version 2, deploy/export_meta.py).
+[B, 3, S, S] RGB in [0, 1]; output ``recon`` for a Reconstructor, per-frame ``errors`` [B]
+(and ``map`` [B, h, w] where it has one) for a FrameScorer), ``weights.pt`` (the
+network's state dict, loaded ``weights_only``), ``model_int8.onnx`` with
+``export.int8=true`` (reconstructors only), and ``export.json`` (format_version 3,
+deploy/export_meta.py; its ``io`` names the graph's outputs).
 """
 from __future__ import annotations
 
@@ -16,8 +18,8 @@ from omegaconf import DictConfig
 
 from anomalyzoo.deploy.export_meta import FORMAT_VERSION, preprocessing
 from anomalyzoo.deploy.model import calibration_frames, load_run
-from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_OUTPUT, export_onnx, quantize_int8
-from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_MAP, export_onnx, onnx_outputs, quantize_int8
+from anomalyzoo.deploy.scorer_paths import refuse_int8
 from anomalyzoo.registry import TASKS
 from anomalyzoo.runs.layout import EXPORT_META, ONNX_INT8, ONNX_MODEL, WEIGHTS
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
@@ -31,16 +33,15 @@ log = logging.getLogger(__name__)
 @owns_run_dir
 def export(cfg: DictConfig) -> dict:
     model = load_run(require_from_run(cfg, "export"))
-    if model.scores_frames:
-        raise AnomalyzooError(f"model '{model.model_name}' scores frames directly; exports hold "
-                              f"reconstruction models only (stream it from its run directory)",
-                              key="model.name")
+    if model.scores_frames and cfg.export.int8:
+        raise refuse_int8(model.model_name, key="export.int8")
     out = claim_run_dir(cfg.run_dir, "export")  # never into another run's or export's directory
     net, size = model.artifacts.net, model.image_size
     files = {"onnx": ONNX_MODEL, "weights": WEIGHTS}
+    outputs = onnx_outputs(net, size)
     # ONNX first: without the onnx package it refuses before writing, so a retry once it is
-    # installed finds run_dir holding no export
-    export_onnx(net, size, out / files["onnx"])
+    # installed finds run_dir holding no export; a model torch.onnx cannot export is one line
+    export_onnx(net, size, out / files["onnx"], name=model.model_name)
     # checkpoint-shaped, so that one loader (models/weights.load_checkpoint, weights_only) reads
     # both; into memory first, as engine/checkpointing.AtomicCheckpointIO: to a file, torch.save
     # hides a full disk
@@ -59,7 +60,9 @@ def export(cfg: DictConfig) -> dict:
         "training_run": str(model.weights_from.resolve()),
         "threshold_run": str(model.origin.resolve()),  # differs after task=test re-evaluation
         "preprocessing": preprocessing(size, model.stride),
-        "io": {"input": ONNX_INPUT, "output": ONNX_OUTPUT},
+        # what the graph gives: "recon", or a FrameScorer's "errors" (and its "map")
+        "io": {"input": ONNX_INPUT, "output": outputs[0],
+               **({"map": ONNX_MAP} if ONNX_MAP in outputs else {})},
         "precision": model.precision,  # what the threshold was fitted at; infer.path=auto keeps it
         "infer_path": model.reference_path,  # the CPU path auto's candidates must agree with
         "score": model.score_cfg,

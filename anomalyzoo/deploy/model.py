@@ -6,7 +6,9 @@ it was evaluated at; ``DeployedModel.predictor(path)`` scores frames on an infer
 path (deploy/predictor.py). From a run directory the network is the trained one (either
 model kind, models/protocols.py); from an export (deploy/export_task.py writes it) the
 stream runs on its files alone, with the same labels as from the checkpoint: the
-threshold travels with the model. An export is data: nothing in it is unpickled or
+threshold travels with the model. export.json's ``io.output`` says which kind an export
+holds (its ONNX graph gives ``recon`` or per-frame ``errors``); the network rebuilt from
+its model config must be of that kind. An export is data: nothing in it is unpickled or
 otherwise run (docs/security.md). A version-1 export (its torch network was a
 ``torch.export`` archive, ``model.pt2``, which unpickles) still streams on the ONNX
 paths; its ``model.pt2`` is never opened.
@@ -26,8 +28,10 @@ from torch import nn
 from anomalyzoo.data import build_splits
 from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, check_threshold,
                                            export_file, read_export_meta)
+from anomalyzoo.deploy.onnx import ONNX_ERRORS
 from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, precision_path
 from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
+from anomalyzoo.deploy.scorer_paths import refuse_int8
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import resolve_precision
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
@@ -68,13 +72,15 @@ class DeployedModel:
 
     @property
     def reference_path(self) -> str:
-        """What ``auto``'s candidates must agree with on a CPU (stream/auto_path.py)."""
-        return self.test_path or precision_path(self.precision, "cpu")
+        """What ``auto``'s candidates must agree with on a CPU (stream/auto_path.py); a
+        FrameScorer's is fp32 whatever the run's precision."""
+        return self.test_path or precision_path("32-true" if self.scores_frames else self.precision,
+                                                "cpu")
 
     @property
     def scores_frames(self) -> bool:
-        """A FrameScorer (from a run): it has no other inference path than its own."""
-        return isinstance(self.artifacts.net, FrameScorer)
+        """A FrameScorer (from a run or an export): fp32 on eager or onnx only."""
+        return self.artifacts.frame_scorer
 
     def predictor(self, infer_path: str = AUTO, threads: int | None = None) -> Predictor:
         """A Predictor on ``infer_path`` (deploy/predictor.py) whose one score, ERROR, is the
@@ -85,6 +91,8 @@ class DeployedModel:
     def artifacts_for(self, path: str) -> Artifacts:
         """The artifacts, with calibration frames loaded when int8 has to be quantized here."""
         art = self.artifacts
+        if path == "int8" and self.scores_frames:
+            raise refuse_int8(self.model_name)
         if path == "int8" and art.int8_file is None and art.calib_images is None:
             if self.calib_source is None:
                 raise AnomalyzooError("this export has no int8 model; re-export with "
@@ -145,7 +153,7 @@ def load_run(run: Path) -> DeployedModel:
         calib_source=train_cfg.data, model_config=OmegaConf.to_container(train_cfg.model, resolve=True))
 
 
-def _build(model_cfg: DictConfig, meta_path: Path) -> nn.Module:
+def _build(model_cfg: DictConfig, meta_path: Path, scores_frames: bool) -> nn.Module:
     try:
         net = build_network(model_cfg)
     except AnomalyzooError as exc:
@@ -153,13 +161,15 @@ def _build(model_cfg: DictConfig, meta_path: Path) -> nn.Module:
     except Exception as exc:  # noqa: BLE001 - a builder given a crafted config fails in its own ways
         raise AnomalyzooError(f"the model config does not build a network: "
                               f"{type(exc).__name__}: {exc}", path=meta_path, key="model") from None
-    if not isinstance(net, Reconstructor):
-        raise AnomalyzooError(f"model '{model_cfg.name}' scores frames directly; exports hold "
-                              f"reconstruction models only", path=meta_path, key="model.name")
+    kind = FrameScorer if scores_frames else Reconstructor
+    if not isinstance(net, kind):
+        raise AnomalyzooError(f"model '{model_cfg.name}' is not a {kind.__name__}, which io.output "
+                              f"{ONNX_ERRORS if scores_frames else 'recon'!r} says the export "
+                              f"holds", path=meta_path, key="io.output")
     return net
 
 
-def load_network(model: dict, weights: Path, meta_path: Path) -> nn.Module:
+def load_network(model: dict, weights: Path, meta_path: Path, scores_frames: bool = False) -> nn.Module:
     """A version-2 export's network: built from export.json's model config, its weights from
     ``weights.pt`` loaded ``weights_only`` (a pickle that would call code is refused). The
     network is first built on the meta device, so a config that does not fit the weights is
@@ -167,7 +177,8 @@ def load_network(model: dict, weights: Path, meta_path: Path) -> nn.Module:
     state = load_checkpoint(weights)["state_dict"]
     cfg = OmegaConf.create(model)
     with torch.device("meta"):
-        expected = {k: tuple(v.shape) for k, v in _build(cfg, meta_path).state_dict().items()}
+        expected = {k: tuple(v.shape)
+                    for k, v in _build(cfg, meta_path, scores_frames).state_dict().items()}
     got = {k: tuple(v.shape) if torch.is_tensor(v) else type(v).__name__ for k, v in state.items()}
     if got != expected:
         missing, extra = sorted(expected.keys() - got.keys()), sorted(got.keys() - expected.keys())
@@ -177,7 +188,7 @@ def load_network(model: dict, weights: Path, meta_path: Path) -> nn.Module:
         raise AnomalyzooError(f"the state dict does not fit the model config of {EXPORT_META} "
                               f"({what}; {len(missing)} missing, {len(extra)} unexpected, "
                               f"{len(wrong)} of another shape)", path=weights)
-    net = _build(cfg, meta_path)
+    net = _build(cfg, meta_path, scores_frames)
     net.load_state_dict(state)
     return net.float().eval()
 
@@ -201,25 +212,27 @@ def load_export(export_dir: Path) -> DeployedModel:
     int8 = export_file(export_dir, meta_path, files, "onnx_int8", required=False)
     size = meta["preprocessing"]["image_size"]
     for model_file in filter(None, (onnx_file, int8)):
-        check_onnx_input(model_file, size, meta_path)
+        check_onnx_input(model_file, size, meta_path, meta["io"])
     # Which loader runs is never decided by export.json alone: every loader here is safe (ONNX
     # Runtime parses a graph; weights.pt loads weights_only into a network the registry builds),
     # so format_version and precision only choose among safe loaders. model.pt2, which
     # torch.export.load would unpickle, is never opened, whatever the file says.
+    scores_frames = meta["io"]["output"] == ONNX_ERRORS
     if meta["format_version"] == ONNX_ONLY_VERSION:
         name, onnx_only = meta["model"], True
         load_net = functools.partial(_refuse_torch_paths, meta, meta_path)
     else:
         name, onnx_only = meta["model"]["name"], False
         load_net = functools.partial(load_network, meta["model"],
-                                     export_file(export_dir, meta_path, files, "weights"), meta_path)
+                                     export_file(export_dir, meta_path, files, "weights"), meta_path,
+                                     scores_frames)
     precision = meta.get("precision")
     try:
         return DeployedModel(
             model_name=name, image_size=size, stride=meta["preprocessing"]["stride"],
             score_cfg=meta["score"], threshold=meta["threshold"],
             artifacts=Artifacts(None, size, load_net=load_net, onnx_only=onnx_only,
-                                onnx_file=onnx_file, int8_file=int8),
+                                scores_frames=scores_frames, onnx_file=onnx_file, int8_file=int8),
             origin=export_dir, weights_from=export_dir,
             precision=str(precision) if isinstance(precision, str) else resolve_precision("auto", "cpu"),
             test_path=cpu_test_path(meta.get("infer_path"), meta_path))

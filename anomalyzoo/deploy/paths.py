@@ -2,7 +2,8 @@
 
 Every path turns a float batch ``[B, 3, S, S]`` in [0, 1] into a float32
 reconstruction on the CPU, so scores and thresholds downstream never know which
-path ran. ``precision_path`` names the reference path of a precision: what the test
+path ran. A FrameScorer, which gives errors instead, has its own two paths
+(deploy/scorer_paths.py), built from the same Artifacts. ``precision_path`` names the reference path of a precision: what the test
 stage runs for ``infer.path=auto``, and what the stream's measuring ``auto``
 (stream/auto_path.py) checks every other path against. deploy/predictor.py is the
 one entry that builds a path and scores frames with it.
@@ -25,6 +26,7 @@ from torch import nn
 from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_OUTPUT, export_onnx, quantize_int8
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cpu_has_bf16, stream_threads
+from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.registry import Registry
 from anomalyzoo.runs.layout import ONNX_INT8, ONNX_MODEL
 
@@ -51,6 +53,9 @@ class Artifacts:
     # paths only, so infer.path=onnx/int8 never read weights.pt
     load_net: Callable[[], nn.Module] | None = None
     onnx_only: bool = False            # a version-1 export: load_net refuses, auto runs ONNX
+    # an export whose ONNX graph gives per-frame errors (export.json's io.output) and whose
+    # load_net builds a FrameScorer; None: the kind of ``net``
+    scores_frames: bool | None = None
     onnx_file: Path | None = None      # fp32 ONNX (exported into scratch on demand when missing)
     int8_file: Path | None = None      # statically quantized ONNX (likewise)
     calib_images: np.ndarray | None = None  # uint8 [N, S, S, 3] normal frames, for int8
@@ -59,6 +64,11 @@ class Artifacts:
 
     def network(self) -> nn.Module:
         return self.net if self.net is not None else self._loaded_net
+
+    @property
+    def frame_scorer(self) -> bool:
+        """A FrameScorer's: its paths give errors (deploy/scorer_paths.py), not reconstructions."""
+        return self.scores_frames if self.scores_frames is not None else isinstance(self.net, FrameScorer)
 
     @functools.cached_property
     def _loaded_net(self) -> nn.Module:
@@ -192,7 +202,8 @@ INFER_PATHS.register("cuda_fp16")(_cuda_path(torch.float16))
 INFER_PATHS.register("cuda_bf16")(_cuda_path(torch.bfloat16))
 
 
-def _ort_predictor(model_file: Path, threads: int | None) -> Reconstruct:
+def ort_session(model_file: Path, threads: int | None):
+    """An ONNX Runtime session on ``model_file``: all graph optimisations, idle threads asleep."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -203,7 +214,11 @@ def _ort_predictor(model_file: Path, threads: int | None) -> Reconstruct:
         opts.intra_op_num_threads = int(threads)
     providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider")
                  if p in ort.get_available_providers()]
-    session = ort.InferenceSession(str(model_file), opts, providers=providers)
+    return ort.InferenceSession(str(model_file), opts, providers=providers)
+
+
+def _ort_predictor(model_file: Path, threads: int | None) -> Reconstruct:
+    session = ort_session(model_file, threads)
 
     def reconstruct(x: torch.Tensor) -> torch.Tensor:
         out = session.run([ONNX_OUTPUT], {ONNX_INPUT: x.numpy()})[0]
@@ -219,7 +234,8 @@ def _made_once(given: Path | None, scratch: Path, make: Callable[[Path], Path]) 
     return scratch if scratch.is_file() else make(scratch)
 
 
-def _fp32_onnx(art: Artifacts) -> Path:
+def fp32_onnx(art: Artifacts) -> Path:
+    """The fp32 ONNX file: the export's, or one exported from the network on first use."""
     return _made_once(art.onnx_file, art.scratch(ONNX_MODEL),
                       lambda path: export_onnx(art.network(), art.image_size, path))
 
@@ -227,13 +243,13 @@ def _fp32_onnx(art: Artifacts) -> Path:
 def int8_model(art: Artifacts) -> Path:
     """The static int8 ONNX file: the export's, or one quantized on the calibration frames."""
     return _made_once(art.int8_file, art.scratch(ONNX_INT8),
-                      lambda path: quantize_int8(_fp32_onnx(art), art.calib_images, path))
+                      lambda path: quantize_int8(fp32_onnx(art), art.calib_images, path))
 
 
 @INFER_PATHS.register("onnx")
 def onnx_runtime(art: Artifacts) -> Reconstruct:
     """ONNX Runtime on the fp32 export (CUDA provider when installed, else CPU)."""
-    return _ort_predictor(_fp32_onnx(art), art.threads)
+    return _ort_predictor(fp32_onnx(art), art.threads)
 
 
 @INFER_PATHS.register("int8")

@@ -12,8 +12,9 @@ through a Predictor, so ``infer.path`` means the same in each of them:
 
 A Predictor scores both model kinds (models/protocols.py): a Reconstructor runs on the
 path and every score function compares its reconstruction with the input; a
-FrameScorer gives its own per-frame error under every score key (it runs in fp32, on
-its reference path only, as it was fitted).
+FrameScorer gives its own per-frame error under every score key (it runs in fp32, as it
+was fitted: on its reference path or ONNX Runtime, deploy/scorer_paths.py), and its
+anomaly map when asked (``with_map``: the stream's dashboard).
 
 All built-in scores are computed in one pass and stored with the run, so a model
 trained once can be re-evaluated with another ``score=`` or ``threshold=`` without
@@ -22,7 +23,7 @@ touching the network again.
 from __future__ import annotations
 
 import importlib.util
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -33,8 +34,8 @@ from torch.utils.data import DataLoader
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.deploy.paths import (Artifacts, INFER_PATHS, Reconstruct, precision_path,
                                      require_onnxruntime_for_v1)
+from anomalyzoo.deploy.scorer_paths import ScoreFrames, scorer_path
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.registry import SCORES
 
 AUTO = "auto"
@@ -47,31 +48,67 @@ class Scored:
 
     errors: dict[str, np.ndarray]      # score key -> float64 [B]
     recon: torch.Tensor | None         # float [B, 3, S, S] in [0, 1]; None for a FrameScorer
+    anomaly_map: torch.Tensor | None = None  # a FrameScorer's float [B, h, w], when asked for
 
 
 class Predictor:
-    """Frames in, per-frame errors out, on one concrete inference path (``path``)."""
+    """Frames in, per-frame errors out, on one concrete inference path (``path``).
+
+    ``view`` is the model's second image beside a frame, for viewers (the dashboard):
+    ``reconstruction``, ``anomaly_map`` (a FrameScorer that has one), or None."""
 
     def __init__(self, path: str, score_fns: ScoreFns, reconstruct: Reconstruct | None = None,
-                 frame_errors: Callable[[torch.Tensor], torch.Tensor] | None = None):
+                 score_frames: ScoreFrames | None = None, has_map: bool = False):
         self.path, self.score_fns = path, score_fns
-        self._reconstruct, self._frame_errors = reconstruct, frame_errors
+        self._reconstruct, self._score_frames = reconstruct, score_frames
+        self.view = ("reconstruction" if score_frames is None
+                     else "anomaly_map" if has_map else None)
 
-    def __call__(self, x: torch.Tensor) -> Scored:
-        """float ``[B, 3, S, S]`` in [0, 1] -> Scored."""
-        if self._frame_errors is not None:
-            err = self._frame_errors(x).double().cpu().numpy()
-            return Scored({name: err for name in self.score_fns}, None)
+    def __call__(self, x: torch.Tensor, with_map: bool = False) -> Scored:
+        """float ``[B, 3, S, S]`` in [0, 1] -> Scored; ``with_map``: a FrameScorer's map too."""
+        if self._score_frames is not None:
+            err, amap = self._score_frames(x, with_map)
+            err = err.double().cpu().numpy()
+            return Scored({name: err for name in self.score_fns}, None, amap)
         recon = self._reconstruct(x)
         return Scored({name: fn(recon, x).double().numpy() for name, fn in self.score_fns.items()},
                       recon)
 
-    def images(self, images: np.ndarray) -> Scored:
+    def images(self, images: np.ndarray, with_map: bool = False) -> Scored:
         """uint8 RGB ``[B, S, S, 3]``, already preprocessed (data/preprocess.py) -> Scored."""
-        return self(to_input(images))
+        return self(to_input(images), with_map)
 
     def warm_up(self, image_size: int, batch_sizes) -> None:
         """Run once at each batch size, so compilation and allocation happen before timing."""
+        for n in sorted(set(batch_sizes)):
+            self.images(np.zeros((n, image_size, image_size, 3), np.uint8))
+
+
+class FrameScorerView:
+    """A FrameScorer's Predictor as the stream's viewers see it. The stream loop hands a
+    Scored's ``recon`` to the dashboard as a frame's second image, and no image at all
+    without one; so here ``recon`` is the anomaly map, resized to S x S and divided by
+    ``scale`` (the threshold's high bound: where the map reaches 1, a frame whose error is
+    its map's maximum, as PaDiM's and PatchCore's, alarms; without a bound, each frame's own
+    maximum), clipped to [0, 1], grey in three channels for the dashboard to colour. A model
+    without a map (``view`` None) passes the input, which the dashboard does not show twice.
+    The map is computed on every batch while a dashboard watches."""
+
+    def __init__(self, predict: Predictor, image_size: int, scale: float | None):
+        self.predict, self.image_size, self.scale = predict, image_size, scale
+        self.path, self.score_fns, self.view = predict.path, predict.score_fns, predict.view
+
+    def images(self, images: np.ndarray) -> Scored:
+        if self.view is None:
+            return replace(self.predict.images(images), recon=to_input(images))
+        scored = self.predict.images(images, with_map=True)
+        amap = torch.nn.functional.interpolate(scored.anomaly_map[:, None].float(),
+                                               size=(self.image_size,) * 2, mode="bilinear",
+                                               align_corners=False)
+        scale = self.scale or amap.flatten(1).amax(1).clamp_min(1e-12)[:, None, None, None]
+        return replace(scored, recon=(amap / scale).clamp(0, 1).expand(-1, 3, -1, -1))
+
+    def warm_up(self, image_size: int, batch_sizes) -> None:
         for n in sorted(set(batch_sizes)):
             self.images(np.zeros((n, image_size, image_size, 3), np.uint8))
 
@@ -118,28 +155,12 @@ def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AU
     device_type = device_type or _device_type(art.net)
     if art.threads:
         torch.set_num_threads(int(art.threads))
-    if isinstance(art.net, FrameScorer):
-        return _frame_scorer(art.net, infer_path, score_fns, device_type)
+    if art.frame_scorer:  # fp32 whatever the run's precision: deploy/scorer_paths.py
+        name = getattr(art.net, "name", None) or "frame scorer"
+        path, score_frames, has_map = scorer_path(art, infer_path, device_type, name)
+        return Predictor(path, score_fns, score_frames=score_frames, has_map=has_map)
     path = concrete_path(infer_path, precision, device_type, art.onnx_only)
     return Predictor(path, score_fns, reconstruct=INFER_PATHS.get(path)(art))
-
-
-def _frame_scorer(net, infer_path: str, score_fns: ScoreFns, device: str) -> Predictor:
-    """A FrameScorer's Predictor: fp32 on its device, whatever the run's precision."""
-    reference = precision_path("32-true", device)
-    net = net.to(device)
-    if infer_path not in (AUTO, reference):
-        raise AnomalyzooError(f"a model that scores frames directly runs on its own fp32 path "
-                              f"({reference}, or auto), not infer.path={infer_path}",
-                              key="infer.path")
-
-    @torch.inference_mode()
-    def frame_errors(x: torch.Tensor) -> torch.Tensor:
-        # features in fp32 whatever the run's precision: histograms need exact values
-        with torch.autocast(device, enabled=False):
-            return net.frame_errors(x.to(device).float())
-
-    return Predictor(reference, score_fns, frame_errors=frame_errors)
 
 
 def compute_errors(predict: Predictor, frames, *, batch_size: int = 64) -> dict[str, np.ndarray]:

@@ -3,9 +3,10 @@
 Rules only remove paths that cannot be right here: those of another precision than
 the run was evaluated at (the stream's labels must equal its test stage), bf16 paths
 on a CPU without native bf16, paths whose library is missing, torch.compile
-(compiling takes longer than the whole probe; name the path to use it), and every
+(compiling takes longer than the whole probe; name the path to use it), every
 torch path on a version-1 export, which holds no weights they can load safely (it
-streams on ONNX Runtime; re-export it for the others). The probe
+streams on ONNX Runtime; re-export it for the others), and for a FrameScorer every
+path but its two fp32 ones, eager and onnx (deploy/scorer_paths.py). The probe
 then runs the stream's own loop (stream/loop.py) on a synthetic decode-like feed
 (``SyntheticFeed``: the decode thread runs, as it does in the stream) through every
 remaining path for ``PROBE_S`` seconds each,
@@ -89,9 +90,17 @@ def _other_precision(precision: str) -> str:
 
 
 def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
-               onnx_only: bool = False) -> tuple[list[str], dict]:
+               onnx_only: bool = False, scores_frames: bool = False) -> tuple[list[str], dict]:
     """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``;
-    ``onnx_only``: a version-1 export, whose network only ONNX Runtime can run."""
+    ``onnx_only``: a version-1 export, whose network only ONNX Runtime can run;
+    ``scores_frames``: a FrameScorer, which runs in fp32 on eager or onnx only."""
+    if scores_frames:
+        why = "a model that scores frames runs in fp32 on eager or onnx only"
+        pruned = {p: why for p in FP32_PATHS + BF16_PATHS + COMPILED if p not in ("onnx", "eager")}
+        pruned["int8"] = "int8 would clip a frame scorer's errors to the normal frames' range"
+        if not have_onnxruntime:
+            pruned["onnx"] = "onnxruntime is not installed"
+        return (["onnx", "eager"] if have_onnxruntime else ["eager"]), pruned
     if onnx_only:
         require_onnxruntime_for_v1(have_onnxruntime)
         why = ("a version-1 export has no weights a torch path can load safely; re-export it "
@@ -207,7 +216,8 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     path on a few frames) runs every time: it depends on the weights and the score."""
     paths, pruned = candidates(model.precision, cpu_has_bf16(),
                                importlib.util.find_spec("onnxruntime") is not None,
-                               onnx_only=model.artifacts.onnx_only)
+                               onnx_only=model.artifacts.onnx_only,
+                               scores_frames=model.scores_frames)
     mode = "realtime" if realtime else "offline"
     budget = budget_ms if realtime else None
     rank = "model_fps" if realtime else "fps"  # realtime fps is the source's pace for every path

@@ -30,7 +30,7 @@ from omegaconf import DictConfig
 
 from anomalyzoo.deploy.model import load_deployed
 from anomalyzoo.deploy.paths import path_threads
-from anomalyzoo.deploy.predictor import AUTO, concrete_path, machine_device
+from anomalyzoo.deploy.predictor import AUTO, FrameScorerView, concrete_path, machine_device
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import TASKS
 from anomalyzoo.runs.layout import STREAM_SUMMARY as SUMMARY_FILE
@@ -156,13 +156,15 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
                fps: float = DEFAULT_FPS):
     """-> (its Predictor, warmed up (compile, ORT allocation) before the clock starts, how
     ``auto`` chose its path or None). ``auto`` on a CPU measures (stream/auto_path.py);
-    elsewhere, and for a model that scores frames directly, it is the reference path."""
+    elsewhere, and for a model that scores frames from its run directory (which has no ONNX
+    graph to measure without exporting one first), it is the reference path."""
     sc = cfg.stream
     # one `threads` setting for torch and ONNX Runtime; unset, torch paths leave the decode
     # thread a core and ONNX Runtime keeps its own (non-spinning) pool: path_threads
     threads = cfg.get("threads")
     path, auto = str(cfg.infer.path), None
-    if path == AUTO and not torch.cuda.is_available() and not model.scores_frames:
+    measurable = not (model.scores_frames and model.artifacts.onnx_file is None)
+    if path == AUTO and not torch.cuda.is_available() and measurable:
         path, predict, auto = auto_path(
             model, threads=threads, batch_size=batch_size, realtime=str(sc.mode) == "realtime",
             pace=float(sc.pace_fps or fps), budget_ms=_budget(sc.get("latency_budget_ms")),
@@ -172,6 +174,12 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
         predict = model.predictor(path, path_threads(threads, named))
     predict.warm_up(model.image_size, (1, batch_size))
     return predict, auto
+
+
+def _map_scale(threshold: dict) -> float | None:
+    """The anomaly map value shown at full heat: the threshold's high bound, when it has one."""
+    high = threshold.get("high")
+    return float(high) if isinstance(high, (int, float)) and high > 0 else None
 
 
 def _budget(setting) -> float | None:
@@ -221,6 +229,8 @@ def stream(cfg: DictConfig) -> dict:
     out = claim_run_dir(cfg.run_dir, "stream")
     predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
     path_name = predict.path
+    if sc.get("dashboard") and model.scores_frames:  # its anomaly map beside each frame
+        predict = FrameScorerView(predict, model.image_size, _map_scale(model.threshold))
 
     # the dashboard (its extra, its port) before the first file: a refused one leaves no run
     observer = _observer(cfg, out)
@@ -231,7 +241,7 @@ def stream(cfg: DictConfig) -> dict:
     observer.started({"source": reader.name, "mode": mode, "infer_path": path_name,
                       "model": model.model_name, "from": str(model.origin), "stride": stride,
                       "score": model.score_cfg.get("name"), "threshold": model.threshold,
-                      "image_size": model.image_size})
+                      "image_size": model.image_size, "view": predict.view})
     stopped_by, error = None, None
     with _CtrlC() as ctrl_c:
         tally = Tally()

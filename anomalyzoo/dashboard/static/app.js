@@ -138,10 +138,19 @@
     }
     for (const d of Array.from(el.children)) if (!ids.has(d.id)) d.remove();
   }
+  // what the stream shows beside the input (its info.view): an autoencoder's reconstruction
+  // and |input - recon|, a frame scorer's anomaly map, or nothing
+  function shownKinds() {
+    const view = S.kind === "live" && "view" in S.info ? S.info.view : "reconstruction";
+    return view === "reconstruction" ? ["input", "recon", "heat"] : view === "anomaly_map" ? ["input", "heat"] : ["input"];
+  }
   function setTriptych(prefix, srcs) {
+    const shown = shownKinds();
     for (const k of ["input", "recon", "heat"]) {
       const img = $(`${prefix}-${k}`);
-      if (srcs) img.src = srcs[k]; else img.removeAttribute("src");
+      img.parentNode.hidden = !shown.includes(k);
+      if (k === "heat") img.nextSibling.textContent = shown.includes("recon") ? "|input − recon|" : "anomaly map";
+      if (srcs && srcs[k] && shown.includes(k)) img.src = srcs[k]; else img.removeAttribute("src");
     }
   }
   function renderThumb(t) {
@@ -195,9 +204,7 @@
     $("picked-title").textContent = `Event ${e.event}: peak frame ${e.peak_frame}, score ${fmt(e.peak_score)}`;
     if (S.kind === "live") {
       const bust = `?f=${e.peak_frame}`;
-      setTriptych("picked", { input: `/img/event/${e.event}/input.jpg${bust}`,
-                              recon: `/img/event/${e.event}/recon.jpg${bust}`,
-                              heat: `/img/event/${e.event}/heat.jpg${bust}` });
+      setTriptych("picked", Object.fromEntries(shownKinds().map((k) => [k, `/img/event/${e.event}/${k}.jpg${bust}`])));
     } else {
       setTriptych("picked", null);
       $("picked-title").textContent += " (a stream directory keeps no images)";

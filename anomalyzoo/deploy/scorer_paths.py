@@ -1,0 +1,84 @@
+"""A FrameScorer's inference paths: its fp32 torch network, or its ONNX errors graph.
+
+A FrameScorer (models/protocols.py) gives its errors itself, fitted in fp32 on exact
+feature values (colour histograms bin pixel values), so it runs in fp32 whatever the
+run's precision: on its reference path (``eager``, ``cuda`` on a GPU) or on ONNX Runtime
+(``onnx``: the export's graph, else one exported on first use). The reconstruction paths'
+layouts and precisions (channels_last, bf16, compile ...) are not offered, and int8 is
+refused (``refuse_int8``).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP
+from anomalyzoo.deploy.paths import Artifacts, fp32_onnx, ort_session, precision_path
+from anomalyzoo.errors import AnomalyzooError
+
+# float [B, 3, S, S] in [0, 1], whether the map is wanted -> (errors [B], map [B, h, w] or None)
+ScoreFrames = Callable[[torch.Tensor, bool], tuple[torch.Tensor, torch.Tensor | None]]
+ONNX = "onnx"
+
+
+def refuse_int8(model_name: str, key: str = "infer.path") -> AnomalyzooError:
+    """int8 is not offered for a FrameScorer: its graph's last activations are distances to
+    the normal frames, so ranges calibrated on normal frames would clip exactly the large
+    errors of anomalous frames, and a histogram's bin indices are not quantizable values."""
+    return AnomalyzooError(f"model '{model_name}' scores frames directly: int8 would clip its "
+                           f"errors to the normal frames' range; use infer.path=onnx or eager",
+                           key=key)
+
+
+def scorer_paths(device: str) -> tuple[str, str]:
+    """The paths a FrameScorer runs on: its fp32 reference path on ``device``, and onnx."""
+    return precision_path("32-true", device), ONNX
+
+
+def _torch_scorer(net, device: str, image_size: int | None) -> tuple[ScoreFrames, bool]:
+    net = net.to(device)
+
+    @torch.inference_mode()
+    def score(x: torch.Tensor, with_map: bool):
+        # features in fp32 whatever the run's precision: histograms need exact values
+        with torch.autocast(device, enabled=False):
+            x = x.to(device).float()
+            errors = net.frame_errors(x).float().cpu()
+            amap = net.anomaly_map(x) if with_map else None
+            return errors, None if amap is None else amap.float().cpu()
+
+    has_map = image_size is not None and score(torch.zeros(1, 3, image_size, image_size), True)[1] is not None
+    return score, has_map
+
+
+def _onnx_scorer(art: Artifacts) -> tuple[ScoreFrames, bool]:
+    session = ort_session(fp32_onnx(art), art.threads)
+    names = [o.name for o in session.get_outputs()]
+    if ONNX_ERRORS not in names:
+        raise AnomalyzooError(f"the ONNX model has no {ONNX_ERRORS!r} output (it has {names})",
+                              key="io.output")
+    has_map = ONNX_MAP in names
+
+    def score(x: torch.Tensor, with_map: bool):
+        wanted = [ONNX_ERRORS, ONNX_MAP] if with_map and has_map else [ONNX_ERRORS]
+        out = session.run(wanted, {ONNX_INPUT: x.float().numpy()})
+        return torch.from_numpy(out[0]), torch.from_numpy(out[1]) if len(out) > 1 else None
+
+    return score, has_map
+
+
+def scorer_path(art: Artifacts, infer_path: str, device: str, model_name: str
+                ) -> tuple[str, ScoreFrames, bool]:
+    """-> (the concrete path, its ScoreFrames, whether it gives an anomaly map) for
+    ``infer_path`` (auto: the fp32 reference)."""
+    reference, onnx = scorer_paths(device)
+    if infer_path == "int8":
+        raise refuse_int8(model_name)
+    if infer_path == onnx:
+        return (onnx, *_onnx_scorer(art))
+    if infer_path not in ("auto", reference):
+        raise AnomalyzooError(f"a model that scores frames directly runs in fp32 on {reference} "
+                              f"(its reference, or auto) or {onnx}, not infer.path={infer_path}",
+                              key="infer.path")
+    return (reference, *_torch_scorer(art.network(), device, art.image_size))
