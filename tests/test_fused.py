@@ -106,3 +106,23 @@ def test_a_smaller_member_sees_the_frame_area_averaged_to_its_size(trained_run):
     with torch.no_grad():
         torch.testing.assert_close(member.errors(x),
                                    member.score_fn(member.net(F.avg_pool2d(x, 2)), F.avg_pool2d(x, 2)))
+
+
+def test_the_fused_run_exports_and_streams_as_its_test_stage(fused_run, tiny_saras, tmp_path):
+    from test_export_framescorer import VIDEO, _export, _stage
+    from test_stream import read_jsonl, stream_run
+
+    export = _export(fused_run, tmp_path / "export")
+    meta = json.loads((export / "export.json").read_text())
+    assert meta["io"]["output"] == "errors"
+    assert [m["model"]["name"] for m in meta["model"]["members"]] == ["tiny_ae", "colorhist"]
+    stream_run(export, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "onnx", "infer.path=onnx",
+               "stream.smoothing=none")
+    rows = read_jsonl(tmp_path / "onnx" / "stream.jsonl")
+    errors, labels = _stage(fused_run)
+    assert sorted(r["frame"] for r in rows) == sorted(errors)
+    # z-scores sit around 0, so the tolerance is absolute where they are small (files round
+    # to 1e-6); ONNX Runtime's float sums differ from torch's by about 1e-5 relative
+    got, want = np.array([r["error"] for r in rows]), np.array([errors[r["frame"]] for r in rows])
+    assert np.all(np.abs(got - want) <= 5e-5 * np.maximum(1.0, np.abs(want)))
+    assert [r["label"] for r in rows] == [labels[r["frame"]] for r in rows]
