@@ -52,7 +52,8 @@ def test_resae_is_the_papers_configuration():
     assert cfg.model.encoder.unit == "residual"
 
 
-@pytest.mark.parametrize("model", MODELS.list())
+# fused needs finished member runs to build: tests/test_fused.py
+@pytest.mark.parametrize("model", [m for m in MODELS.list() if m != "fused"])
 def test_every_model_instantiates_and_reconstructs(model):
     cfg = compose_cfg([f"model={model}"])
     system = build_system(cfg)
