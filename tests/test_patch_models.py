@@ -146,3 +146,20 @@ def test_patchcore_streams_its_test_stage_errors(fitted, tiny_saras, tmp_path):
     # nearly equal sums, whose rounding a batch of 1 and one of 64 make differently
     np.testing.assert_allclose([r["error"] for r in rows], [expected[r["frame"]] for r in rows],
                                rtol=1e-5, atol=1e-3 * errors.max())
+
+
+@pytest.mark.parametrize("model", list(TINY))
+def test_the_export_graph_scores_any_batch_as_the_model(fitted, model, tmp_path):
+    """ONNX with a dynamic batch: the exporter's own check runs a batch of 3 against eager,
+    and the export's ONNX path then gives the errors and map of the run's network."""
+    from anomalyzoo.deploy.model import ERROR, load_deployed
+
+    run(compose_cfg(["task=export", f"from_run={fitted[model]}", f"run_dir={tmp_path}"]))
+    meta = json.loads((tmp_path / "export.json").read_text())
+    assert meta["io"] == {"input": "images", "output": "errors", "map": "map"}
+    net = load_system(RunDir(fitted[model])).net.eval()
+    x = torch.rand(5, 3, 32, 32, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        want = net.frame_errors(x).numpy()
+    got = load_deployed(tmp_path).predictor("onnx")(x).errors[ERROR]
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-3 * float(want.max()))

@@ -122,7 +122,7 @@ class PaDiM(FrameScorer):
             raise AnomalyzooError("padim has not been fitted; call fit(frames) first")
         d = self.features(x) - self.mean.unsqueeze(1)      # [positions, B, dims]
         dist = ((d @ self.precision) * d).sum(2).clamp_min(0).sqrt()
-        return gaussian_blur(dist.t().reshape(len(x), *self.grid), self.blur_sigma)
+        return gaussian_blur(dist.t().reshape(-1, *self.grid), self.blur_sigma)
 
     def frame_errors(self, x: torch.Tensor) -> torch.Tensor:
         """[B, 3, S, S] -> [B]: the maximum of the frame's anomaly map."""

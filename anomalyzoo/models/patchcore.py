@@ -148,12 +148,15 @@ class PatchCore(FrameScorer):
             raise AnomalyzooError("patchcore has not been fitted; call fit(frames) first")
         queries = self.features(x).flatten(0, 1)
         bank, bank_sq = self.bank, (self.bank * self.bank).sum(1)
-        rows = max(1, CHUNK_ELEMENTS // len(bank))
+        # an exported graph has one product (its batch is symbolic, so no chunk count: a
+        # stream's batch of 16 is 4,096 queries, 33 MB against the default bank)
+        chunks = ([queries] if torch.compiler.is_exporting()
+                  else queries.split(max(1, CHUNK_ELEMENTS // len(bank))))
         # |q - b|^2 = |q|^2 - 2 q.b + |b|^2: one matrix product per chunk (what cdist does
         # inside), and the square root only of each row's minimum
         nearest = torch.cat([((q * q).sum(1, keepdim=True) - 2 * q @ bank.t() + bank_sq).amin(1)
-                             for q in queries.split(rows)])
-        return nearest.clamp_min(0).sqrt().view(len(x), *self.grid)
+                             for q in chunks])
+        return nearest.clamp_min(0).sqrt().view(-1, *self.grid)
 
     def frame_errors(self, x: torch.Tensor) -> torch.Tensor:
         """[B, 3, S, S] -> [B]: the largest patch distance of the frame."""
