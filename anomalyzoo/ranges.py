@@ -152,6 +152,11 @@ RANGES: tuple[Range, ...] = (
           why="0 leaves a position whose features never vary with a singular covariance"),
     Range("model.blur_sigma", float, 0.0, when=("padim",), why="0 = no smoothing"),
     Range("model.coreset_size", int, 1, when=("patchcore",)),
+    Range("threshold.budget_per_hour", float, 0.0, low_open=True, when=("budget",),
+          why="false alarms per hour of normal video"),
+    Range("threshold.open_frames", int, 1, each=True, when=("budget",), why="persistence grid"),
+    Range("threshold.close_frames", int, 1, each=True, when=("budget",), why="hysteresis grid"),
+    Range("threshold.tail_quantile", float, 0.5, 1.0, high_open=True, when=("budget",)),
     Range("model.patches_per_frame", int, 1, when=("patchcore",)),
     # trainer (conf/trainer/default.yaml; max_epochs follows model.epochs)
     Range("trainer.max_epochs", int, 1),

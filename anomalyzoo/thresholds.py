@@ -13,6 +13,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from anomalyzoo import alarm_budget
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import MAX_WINDOW
 from anomalyzoo.registry import THRESHOLDS
@@ -62,6 +63,16 @@ class ThresholdPolicy:
     name = "?"           # the registered name, for messages; plugins may set theirs
     uses_labels = False  # True only for analysis policies fitted on labelled frames
     sequential = False   # True: a frame's score depends on the earlier frames of its video
+    timed = False        # True: fit also takes the calibration frames' videos, indices and fps
+
+    def hysteresis(self) -> tuple[int, int] | None:
+        """(open_frames, close_frames) when the policy fitted its own event hysteresis: the
+        offline event scoring and the stream then use it instead of ``stream.*``."""
+        return None
+
+    def fit_warnings(self) -> list[str]:
+        """What the fit found doubtful, for metrics.json's warnings."""
+        return []
 
     def fitted_tails(self) -> int:
         """How many thresholds ``fit`` takes from calibration percentiles (0, 1 or 2)."""
@@ -411,6 +422,135 @@ class F1OptimalThreshold(SingleThreshold):
     def state(self):
         return {"name": "f1_optimal", "high": self.high, "uses_labels": True,
                 "val_videos": self.val_videos}
+
+
+def _grid(values, key: str) -> tuple[int, ...]:
+    values = [values] if isinstance(values, int) else list(values)
+    if not values or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in values):
+        raise AnomalyzooError(f"must be a non-empty list of integers >= 1, got {values!r}", key=key)
+    return tuple(sorted(set(values)))
+
+
+@THRESHOLDS.register("budget")
+class BudgetThreshold(ThresholdPolicy):
+    """Anomalous above theta, with theta, open_frames and close_frames fitted together so that
+    normal video raises at most ``budget_per_hour`` false alarms (anomalyzoo/alarm_budget.py
+    says how the rate is estimated: counted, or extrapolated from a GPD tail).
+
+    For each (open_frames, close_frames) of the grid, the lowest theta within budget; of
+    those, the lowest theta (the most sensitive detector), ties to the shorter persistence,
+    then the shorter hysteresis. Detection delay grows by open_frames - 1 scored frames:
+    the grid bounds it. Calibration normals only; one-sided (high errors).
+    """
+
+    name = "budget"  # as registered: the error messages say threshold=<name>
+    timed = True
+
+    def __init__(self, budget_per_hour: float = 2.0, open_frames=(1, 2, 3, 5),
+                 close_frames=(1, 3, 5), tail_quantile: float = 0.98):
+        b = budget_per_hour
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not 0 < b < math.inf:
+            raise AnomalyzooError(f"must be a positive number of alarms per hour, got {b!r}",
+                                  key="threshold.budget_per_hour")
+        q = tail_quantile
+        if isinstance(q, bool) or not isinstance(q, (int, float)) or not 0.5 <= q < 1:
+            raise AnomalyzooError(f"must lie in [0.5, 1), got {q!r}", key="threshold.tail_quantile")
+        self.budget, self.tail_quantile = float(b), float(q)
+        self.open_grid = _grid(open_frames, "threshold.open_frames")
+        self.close_grid = _grid(close_frames, "threshold.close_frames")
+        self.high = self.open_frames = self.close_frames = self.rate_per_hour = None
+        self.rate_interval: list[float] | None = None
+        self.basis: dict = {}
+
+    def fitted_tails(self):
+        return 1
+
+    def min_calibration_frames(self, floor: Fraction = MAX_FLOOR_FPR) -> int:
+        # MIN_EXCEEDANCES peaks over the tail quantile, whatever the floor
+        return math.ceil(alarm_budget.MIN_EXCEEDANCES / (1.0 - self.tail_quantile))
+
+    def check_calibration(self, n_frames: int) -> str | None:
+        need = self.min_calibration_frames()
+        if n_frames < need:
+            raise AnomalyzooError(
+                f"the calibration split has {n_frames} frames; threshold=budget fits a tail to "
+                f"the {alarm_budget.MIN_EXCEEDANCES} peaks over its {self.tail_quantile:g} "
+                f"quantile and needs at least {need} (more data.calib_videos, a smaller "
+                f"data.stride or a lower threshold.tail_quantile)", key="data.calib_videos")
+        return None
+
+    def fit(self, calib_errors, val_errors=None, val_labels=None, *, calib_videos=None,
+            calib_frames=None, calib_fps=None):
+        if calib_videos is None or calib_frames is None or calib_fps is None:
+            raise AnomalyzooError("threshold=budget needs the calibration frames' videos, frame "
+                                  "indices and fps (an alarm rate is per hour)", key="threshold")
+        e = np.asarray(calib_errors, dtype=np.float64)
+        self.check_calibration(len(e))
+        videos, frames = np.asarray(calib_videos), np.asarray(calib_frames)
+        fps = np.asarray(calib_fps, dtype=np.float64)
+        seconds, order = 0.0, []
+        for v in dict.fromkeys(videos.tolist()):  # each video in frame order, as streamed
+            idx = np.flatnonzero(videos == v)
+            idx = idx[np.argsort(frames[idx], kind="stable")]
+            stride = float(np.median(np.diff(frames[idx]))) if len(idx) > 1 else 1.0
+            seconds += len(idx) * stride / fps[idx[0]]  # each frame stands for its stride
+            order.append(idx)
+        order = np.concatenate(order)
+        hours = seconds / 3600
+        padded = alarm_budget.pad_videos(e[order], videos[order], max(self.close_grid))
+        by_count = self.budget * hours >= alarm_budget.MIN_COUNTED
+        candidates = [alarm_budget.counted(padded, hours, self.budget, k, c) if by_count else
+                      alarm_budget.extrapolated(padded, hours, self.budget, self.tail_quantile, k, c)
+                      for k in self.open_grid for c in self.close_grid]
+        best = min(candidates, key=lambda c: (c.threshold, c.open_frames, c.close_frames))
+        self.high, self.open_frames, self.close_frames = best.threshold, best.open_frames, best.close_frames
+        self.rate_per_hour, self.rate_interval = best.rate_per_hour, list(best.rate_interval)
+        self.basis = {"method": "counted" if by_count else "extrapolated",
+                      "calibration_hours": hours, "frames": len(e),
+                      "scored_fps": len(e) / seconds, **(best.tail or {}),
+                      "candidates": [c.row() for c in candidates]}
+        return self
+
+    def fit_warnings(self):
+        far = self.basis.get("expected_calibration_exceedances")
+        if self.basis.get("method") == "extrapolated" and far is not None and far < alarm_budget.FAR:
+            return [f"threshold=budget extrapolated its threshold far past the calibration's tail "
+                    f"({far:.2g} calibration frames expected above it, from "
+                    f"{self.basis['calibration_hours']:.2g} h): the estimated alarm rate leans on "
+                    f"the GPD fit; more calibration video makes it firmer"]
+        return []
+
+    def hysteresis(self):
+        return None if self.open_frames is None else (self.open_frames, self.close_frames)
+
+    def score(self, errors):
+        return np.asarray(errors, dtype=np.float64) - self.high
+
+    def state(self):
+        return {"name": "budget", "high": self.high, "open_frames": self.open_frames,
+                "close_frames": self.close_frames, "budget_per_hour": self.budget,
+                "rate_per_hour": self.rate_per_hour, "rate_interval": self.rate_interval,
+                "tail_quantile": self.tail_quantile,
+                "open_grid": list(self.open_grid), "close_grid": list(self.close_grid),
+                "basis": self.basis}
+
+    @classmethod
+    def from_state(cls, state):
+        policy = BudgetThreshold(state["budget_per_hour"], state["open_grid"],
+                                 state["close_grid"], state["tail_quantile"])
+        policy.high = _stored(state, "high")
+        for key in ("open_frames", "close_frames"):
+            value = state[key]
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise AnomalyzooError(f"stored {key} must be an integer >= 1, got {value!r}",
+                                      key=f"threshold.{key}")
+        policy.open_frames, policy.close_frames = state["open_frames"], state["close_frames"]
+        if not isinstance(state["basis"], dict):
+            raise AnomalyzooError("stored basis must be a mapping", key="threshold.basis")
+        policy.basis = state["basis"]
+        policy.rate_per_hour = _stored(state, "rate_per_hour")
+        policy.rate_interval = [float(v) for v in state["rate_interval"]]
+        return policy
 
 
 def build_threshold(cfg) -> ThresholdPolicy:

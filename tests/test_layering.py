@@ -33,7 +33,7 @@ PKG_DIR = ROOT / PKG
 
 # --- what is allowed ------------------------------------------------------------------
 
-LOW = ("data", "models", "losses", "scores", "thresholds")
+LOW = ("data", "models", "losses", "scores", "thresholds", "alarm_budget")
 ABOVE_LOW = ("engine", "deploy", "stream", "dashboard", "report", "sweep")
 # runs/ may import, from anomalyzoo, only these units (itself included)
 RUNS_MAY_IMPORT = ("errors", "ranges", "vocabulary", "runs")
@@ -46,7 +46,7 @@ DEPLOY_NEVER = ("engine", "stream", "report", "sweep", "dashboard")
 # README's package table: what each unit may import from anomalyzoo (besides itself)
 BASE = {"errors", "vocabulary"}
 CORE = BASE | {"ranges", "registry", "hardware", "overrides"}
-SCORING = {"models", "losses", "scores", "thresholds"}
+SCORING = {"models", "losses", "scores", "thresholds", "alarm_budget"}
 BELOW_DEPLOY = CORE | {"runs", "data"} | SCORING
 MAY_IMPORT = {
     "errors": set(), "vocabulary": set(),

@@ -16,7 +16,7 @@ from omegaconf import DictConfig
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.bootstrap import Bootstrap
 from anomalyzoo.report.error_budget import error_budget
-from anomalyzoo.report.events_eval import event_metrics
+from anomalyzoo.report.events_eval import event_metrics, frame_rates
 from anomalyzoo.report.figures import error_over_time, save
 from anomalyzoo.report.metrics import detection_metrics, undefined_metrics
 from anomalyzoo.report.paper_tables import render_report
@@ -25,6 +25,7 @@ from anomalyzoo.runs.layout import FIGURES, REPORT, SCORES_COLUMNS, SCORES_CSV
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.runs.writing import atomic_write_text, make_dir, write_csv
 from anomalyzoo.scores import score_key
+from anomalyzoo.stream.detector import hysteresis
 from anomalyzoo.thresholds import build_threshold
 from anomalyzoo.vocabulary import NORMAL
 
@@ -65,8 +66,9 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
     in memory with exactly what ``task=test`` computes.
 
     Intervals come from the optional ``bootstrap:`` config section (resamples, seed,
-    level; defaults in report.bootstrap.Bootstrap); events use ``stream.open_frames`` and
-    ``stream.close_frames``, the hysteresis ``task=stream`` applies.
+    level; defaults in report.bootstrap.Bootstrap); events use the hysteresis ``task=stream``
+    applies: the policy's own when it fitted one (``threshold=budget``), else
+    ``stream.open_frames`` and ``stream.close_frames``.
     """
     bootstrap = Bootstrap.from_cfg(cfg.get("bootstrap"))
     key = score_key(cfg.score)
@@ -83,6 +85,10 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
                     cfg.threshold.name, sorted(set(meta["videos"][val_mask].tolist())))
     elif policy.sequential:  # a per-video baseline: calibrated on each calibration video alone
         policy.fit(calib, calib_videos=store.meta("calib")["videos"])
+    elif policy.timed:  # an alarm rate per hour: the calibration videos in time
+        cal = store.meta("calib")
+        policy.fit(calib, calib_videos=cal["videos"], calib_frames=cal["frames"],
+                   calib_fps=frame_rates(cal.get("fps"), len(calib))[0])
     else:
         policy.fit(calib)
     keep = ~val_mask
@@ -90,7 +96,8 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
     if not len(err):
         raise AnomalyzooError("the test split has no frame left to evaluate: every metric would "
                               "be meaningless", key="data")
-    warnings = [w for w in (small_calibration,) if w] + undefined_metrics(labels)
+    warnings = ([w for w in (small_calibration,) if w] + policy.fit_warnings()
+                + undefined_metrics(labels))
     for text in warnings:
         log.warning("%s", text)
     types, videos, frames = meta["types"][keep], meta["videos"][keep], meta["frames"][keep]
@@ -99,10 +106,16 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
     preds = (scores > 0).astype(np.int64)
 
     metrics = detection_metrics(labels, scores, preds, types, videos, bootstrap=bootstrap)
+    open_frames, close_frames = hysteresis(policy, cfg.stream.open_frames, cfg.stream.close_frames)
     metrics["events"] = event_metrics(videos, frames, types, labels, preds, scores,
                                       meta["fps"][keep] if "fps" in meta else None,
-                                      int(cfg.stream.open_frames), int(cfg.stream.close_frames))
+                                      open_frames, close_frames)
     metrics["threshold"] = policy.state()
+    if policy.hysteresis() is not None:  # the estimate beside the measurement, for README tables
+        metrics["events"]["hysteresis_from"] = f"threshold={policy.name}"
+        for key in ("budget_per_hour", "rate_per_hour", "rate_interval"):
+            if key in metrics["threshold"]:
+                metrics["events"][f"estimated_{key}"] = metrics["threshold"][key]
     metrics["score"] = key
     metrics["warnings"] = warnings
     metrics["calibration"] = {"frames": int(len(calib)), "error_mean": float(np.mean(calib)),

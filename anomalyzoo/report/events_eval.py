@@ -11,13 +11,16 @@ opens on the ``open_frames``-th anomalous frame, and stays open through the firs
 - Ground-truth spans are maximal runs of one anomaly type within a video.
 - A span is detected when one of its frames is alarmed; its delay is the time of
   the first alarmed frame in it minus the time of its first frame.
-- A false alarm is an event none of whose alarmed frames is anomalous; false
-  alarms per hour divide by the hours of normal test video.
+- A false alarm is an event none of whose alarmed frames is anomalous (it overlaps no
+  labelled span); false alarms per hour divide by the hours of normal test video, with
+  Garwood's exact Poisson interval: a handful of alarms in minutes of video bounds the
+  hourly rate only loosely, and the interval says how loosely.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from anomalyzoo.alarm_budget import poisson_interval
 from anomalyzoo.stream.events import DEFAULT_FPS, Event, EventTracker
 from anomalyzoo.vocabulary import NORMAL
 
@@ -107,9 +110,29 @@ def event_metrics(videos, frames, types, labels, preds, scores, fps, open_frames
     every = [d for kind in caught for d in caught[kind]]
     found = [d for d in every if d is not None]
     hours = normal_s / 3600
+    interval = [v / hours for v in poisson_interval(int(false_alarms))] if hours > 0 else None
     return {"open_frames": int(open_frames), "close_frames": int(close_frames),
             "time_basis": basis, "spans": len(every), "detected": len(found),
             "recall": _recall(len(found), len(every)), "delay_s": _delays(found),
             "alarms": alarms, "false_alarms": int(false_alarms), "normal_hours": hours,
             "false_alarms_per_hour": false_alarms / hours if hours > 0 else None,
-            "per_type": per_type}
+            "false_alarms_per_hour_ci": interval, "per_type": per_type}
+
+
+# The summary line shows false alarms per hour once the test set can tell one alarm a minute
+# from none: with 0 alarms, Garwood's 95 % upper bound 3.689 / hours is at most 60 per hour.
+SAYS_SOMETHING_HOURS = 3.689 / 60
+
+
+def false_alarm_summary(events: dict | None) -> str:
+    """`` fa/h=1.2 [0.4, 2.9] (est 2.0)``: the measured false alarms per hour with their
+    interval, and a budget policy's estimate; empty while the normal test video is too
+    short to say anything."""
+    if not events or events.get("false_alarms_per_hour_ci") is None \
+            or events["normal_hours"] < SAYS_SOMETHING_HOURS:
+        return ""
+    lo, hi = events["false_alarms_per_hour_ci"]
+    text = f" fa/h={events['false_alarms_per_hour']:.2f} [{lo:.2f}, {hi:.2f}]"
+    estimate = events.get("estimated_rate_per_hour")
+    return text + (f" (est {estimate:.2f}, budget {events['estimated_budget_per_hour']:g})"
+                   if estimate is not None else "")

@@ -32,6 +32,14 @@ class Step:
                 "label": self.label, "event": self.event}
 
 
+def hysteresis(policy: ThresholdPolicy, open_frames, close_frames) -> tuple[int, int]:
+    """The events' (open_frames, close_frames): the policy's own when it fitted them
+    (``threshold=budget``), else the configured ``stream.*``. The offline event scoring and
+    the stream both ask here, so they raise the same alarms."""
+    own = policy.hysteresis()
+    return own if own is not None else (int(open_frames), int(close_frames))
+
+
 class Detector:
     def __init__(self, policy: ThresholdPolicy, smoother, tracker: EventTracker):
         self.policy, self.smoother, self.tracker = policy, smoother, tracker

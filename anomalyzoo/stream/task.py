@@ -38,7 +38,7 @@ from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
 from anomalyzoo.runs.rundir import require_from_run
 from anomalyzoo.runs.writing import write_json
 from anomalyzoo.stream.auto_path import auto_path
-from anomalyzoo.stream.detector import Detector
+from anomalyzoo.stream.detector import Detector, hysteresis
 from anomalyzoo.stream.events import DEFAULT_FPS, END_OF_STREAM, EventTracker, INTERRUPTED
 from anomalyzoo.stream.loop import Tally, score_stream
 from anomalyzoo.stream.observer import Guarded, StreamObserver
@@ -131,8 +131,9 @@ def _check_mode(mode: str) -> str:
 
 
 def _detector(sc: DictConfig, policy) -> Detector:
+    # a policy that fitted its own hysteresis (threshold=budget) keeps it: its alarm rate needs it
     return Detector(policy, build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha)),
-                    EventTracker(int(sc.open_frames), int(sc.close_frames)))
+                    EventTracker(*hysteresis(policy, sc.open_frames, sc.close_frames)))
 
 
 OFFLINE_BATCH = 16  # batch 16 reaches most of batch 64's per-frame speed (docs/benchmarks.md)
