@@ -5,6 +5,11 @@
 # normal training frames' vectors and the error is the Mahalanobis distance to it. Like
 # colorhist it is fitted by one Lightning epoch of sums (no gradient), so loss= and the
 # optimiser do not apply, and every score= key holds the same distance.
+# a distance to the normal frames rises for every anomaly: one threshold (the command line's
+# threshold= still wins)
+defaults:
+  - override /threshold@_global_.threshold: single
+  - _self_
 name: feature_gauss
 input_size: 128
 batch_size: 64

@@ -9,6 +9,10 @@
 # A member is a run directory, or {run: DIR, score: NAME, two_sided: BOOL}: score picks
 # another of a reconstructor's scores (default: the run's own), two_sided enters |z| (an RMSE
 # that smoke lowers and camera-out raises).
+# the fused z rises for every member's anomalies: one threshold (threshold= still wins)
+defaults:
+  - override /threshold@_global_.threshold: single
+  - _self_
 name: fused
 input_size: 128      # a multiple of every member's: a smaller member sees the frame area-averaged down
 batch_size: 64

@@ -8,7 +8,6 @@
 # Each member's error becomes a robust z on the calibration normals; the largest decides.
 defaults:
   - fused
-  - override /threshold@_global_.threshold: single  # every member's z rises for its anomalies
   - _self_
 input_size: 128
 members:

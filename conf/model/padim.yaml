@@ -8,6 +8,11 @@
 # Lightning epoch of sums (no gradient), so loss= and the optimiser do not apply, and every
 # score= key holds the same distance. Its fitted statistics are large: positions x dims^2
 # precisions (10.3 M numbers at the defaults, 41 MB in the checkpoint).
+# a distance to the normal frames rises for every anomaly: one threshold (the command line's
+# threshold= still wins)
+defaults:
+  - override /threshold@_global_.threshold: single
+  - _self_
 name: padim
 input_size: 128
 batch_size: 64

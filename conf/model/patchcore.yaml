@@ -6,6 +6,11 @@
 # patches is the bank, a position's anomaly is its distance to the nearest bank patch and a
 # frame's error is the largest of those. Fitted in one Lightning epoch (no gradient), so
 # loss= and the optimiser do not apply, and every score= key holds the same distance.
+# a distance to the normal frames rises for every anomaly: one threshold (the command line's
+# threshold= still wins)
+defaults:
+  - override /threshold@_global_.threshold: single
+  - _self_
 name: patchcore
 input_size: 128
 batch_size: 64
