@@ -37,6 +37,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as `python -m anomalyzoo` does, before torch
 
 import argparse
+import copy
 import functools
 import json
 import platform
@@ -55,10 +56,12 @@ from omegaconf import DictConfig
 from torch.utils.flop_counter import FlopCounterMode
 
 from anomalyzoo.config import compose
+from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.deploy.model import DeployedModel
 from anomalyzoo.deploy.paths import Artifacts, path_threads
 from anomalyzoo.deploy.predictor import Predictor
 from anomalyzoo.hardware import cores, cpu_has_bf16, stream_threads
+from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.models.zoo import build_network
 from anomalyzoo.stream.detector import Detector
 from anomalyzoo.stream.events import EventTracker
@@ -84,15 +87,29 @@ def model_config(model: str) -> DictConfig:
 
 
 def network(model: str = "resae") -> tuple[torch.nn.Module, int]:
-    """The model's network with seed-0 random weights, and its input size."""
+    """The model's network with seed-0 random weights (a FrameScorer's pretrained backbone
+    keeps its weights: the speed is the same), and its input size."""
     cfg = model_config(model)
     torch.manual_seed(0)
     return build_network(cfg).eval(), int(cfg.input_size)
 
 
+def fitted(net: FrameScorer, images: np.ndarray) -> FrameScorer:
+    """A FrameScorer fitted on ``images`` (uint8 RGB [N, S, S, 3]): it scores only once fitted."""
+    with torch.no_grad():
+        for chunk in np.array_split(images, max(1, len(images) // 16)):
+            net.observe(to_input(chunk))
+        net.fit_observed()
+    return net
+
+
+def forward(net):
+    return net.frame_errors if isinstance(net, FrameScorer) else net
+
+
 def gflop_per_frame(net, size: int) -> float:
     with FlopCounterMode(display=False) as counter, torch.no_grad():
-        net(torch.rand(1, 3, size, size))
+        forward(net)(torch.rand(1, 3, size, size))
     return counter.get_total_flops() / 1e9
 
 
@@ -316,7 +333,7 @@ def video_size(text: str) -> tuple[int, int]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="resae", help="resae (128 px, the paper's) or resae_lite (64 px)")
+    ap.add_argument("--model", default="resae", help="any model= name: resae (128 px, the paper's), resae_lite (64 px), or a FrameScorer (feature_gauss, padim, patchcore, colorhist: eager and onnx)")
     ap.add_argument("--threads", type=int, default=None,
                     help="intra-op threads (default: the stream's, cores - 1)")
     ap.add_argument("--budget-s", type=float, default=2.0, help="timing budget per measurement")
@@ -334,24 +351,30 @@ def main() -> None:
         return latency_table(args)
     threads = stream_threads(args.threads)
     torch.set_num_threads(threads)
-    paths = args.paths.split(",") if args.paths else CPU_PATHS + (GPU_PATHS if torch.cuda.is_available() else [])
     native_bf16 = cpu_has_bf16()
     load_before = loadavg()
 
     net, size = network(args.model)
-    gflop = gflop_per_frame(net, size)
+    scores_frames = isinstance(net, FrameScorer)
+    # a FrameScorer runs in fp32 on eager or its ONNX graph only (deploy/scorer_paths.py)
+    all_paths = (["eager", "onnx"] if scores_frames
+                 else CPU_PATHS + (GPU_PATHS if torch.cuda.is_available() else []))
+    paths = args.paths.split(",") if args.paths else all_paths
     rates = matmul_rates(args.budget_s, native_bf16)
     work = Path(tempfile.mkdtemp(prefix="anomalyzoo-bench-"))
     video = write_video(work / "clip.mp4", args.video_frames, args.video_size)
     decode_fps, decode_cs = decode_cost(video, size)
     model = bench_model(args.model, net, size, work, video, threads)
+    if scores_frames:  # fitted on the clip's first frames, as a run fits on normal frames
+        fitted(net, model.artifacts.calib_images)
+    gflop = gflop_per_frame(net, size)
 
     rows, base = [], None
     for name in paths:
         t_build = time.perf_counter()
         # each path may convert the module in place (NHWC, CUDA): a fresh copy each
         predict = path_predictor(model, name, path_threads(args.threads, name),
-                                 net=network(args.model)[0])
+                                 net=copy.deepcopy(net) if scores_frames else network(args.model)[0])
         predict.images(model.artifacts.calib_images[:1])  # first call: compiles / allocates
         row = {"path": name, "setup_s": time.perf_counter() - t_build}
         emulated = name in BF16_PATHS and not native_bf16
