@@ -7,7 +7,7 @@ files use; phases are matched by name because loaders disagree on their order.
 from __future__ import annotations
 
 NORMAL = "normal"  # the anomaly type of a normal frame
-ANOMALY_TYPES = ("bleeding", "smoke", "camera_out", "blocked_view", "defocus")
+ANOMALY_TYPES = ("bleeding", "smoke", "camera_out", "blocked_view", "defocus", "out_of_body")
 CHOLEC80_PHASES = ("Preparation", "CalotTriangleDissection", "ClippingCutting",
                    "GallbladderDissection", "GallbladderPackaging", "CleaningCoagulation",
                    "GallbladderRetraction")

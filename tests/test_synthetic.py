@@ -11,7 +11,10 @@ import pytest
 from anomalyzoo.data.synthetic import DEFAULTS, SUPPORTED_TYPES, generate
 from anomalyzoo.data.synthetic import writer
 from anomalyzoo.data.synthetic.anomalies import Span
+from anomalyzoo.data.synthetic.params import resolve
 from anomalyzoo.data.synthetic.render import STYLES, Scene
+from anomalyzoo.data.synthetic.schedule import (DURATIONS_S, MIN_GAP_SHARE, assign_types,
+                                                place_sparse_spans, sparse_events_per_video)
 from anomalyzoo.data.synthetic.workflow import PHASES, TOOLS
 from anomalyzoo.errors import AnomalyzooError
 
@@ -127,6 +130,17 @@ def test_a_failed_render_leaves_neither_root_nor_staging(tmp_path, monkeypatch):
     ("cholec80", {"types": ["bleeding", "explosion"]}, "types"),
     ("saras", {"width": 95}, "width"),
     ("saras", {"intensity": 0}, "intensity"),
+    ("saras", {"schedule": "bursty"}, "schedule"),
+    ("saras", {"schedule": "sparse", "gap_s": -5}, "gap_s"),
+    ("saras", {"schedule": "sparse", "test_frames": 4000, "durations_s": {"smoke": [9, 3]}},
+     "durations_s.smoke"),
+    ("saras", {"schedule": "sparse", "test_frames": 4000, "durations_s": {"smoke": 5}},
+     "durations_s.smoke"),
+    ("saras", {"schedule": "sparse", "test_frames": 4000, "durations_s": {"bleeding": [5, 9]}},
+     "durations_s"),  # not one of the copy's types
+    ("saras", {"schedule": "sparse", "test_frames": 600}, "test_frames"),  # 24 s: too short
+    ("saras", {"calib_videos": 30}, "calib_videos"),
+    ("saras", {"calib_frames": 4}, "calib_frames"),
 ])
 def test_bad_arguments_name_their_key(tmp_path, layout, params, key):
     with pytest.raises(AnomalyzooError) as error:
@@ -215,3 +229,89 @@ def test_a_new_generator_version_never_reuses_an_old_synthetic_copy(monkeypatch)
     assert old == synthetic_root(cfg, "cholec80")
     monkeypatch.setattr(synthetic, "GENERATOR_VERSION", synthetic.GENERATOR_VERSION + 1)
     assert synthetic_root(cfg, "cholec80") != old
+
+
+def test_out_of_body_shows_a_sharp_outside_unlike_camera_outs_blur():
+    before, outside = render("out_of_body", [19, 35])
+    blurred = render("camera_out", [35])[0]
+    mask = inside_circle(before)
+    b, g, r = before[mask].astype(float).mean(0)
+    b1, g1, r1 = outside[mask].astype(float).mean(0)
+    assert r1 / g1 < 0.8 * r / g  # the room, not red tissue
+    # in focus: more fine structure than the tissue it replaced, far more than camera_out's
+    assert laplacian_variance(outside) > laplacian_variance(before)
+    assert laplacian_variance(outside) > 2 * laplacian_variance(blurred)
+
+
+def test_out_of_body_renders_into_a_tiny_video(tmp_path):
+    root = generate("saras", tmp_path / "s", width=64, height=48, normal_videos=0, test_videos=1,
+                    test_frames=24, types=["out_of_body"], workers=1)
+    assert len(decode(root / "test" / "test_01.mp4")) == 24
+    _, rows = read_rows(root / "anomalies.csv", ",")
+    assert [r[3] for r in rows] == ["out_of_body"]
+
+
+LONG = dict(fps=10, test_frames=4200, schedule="sparse", gap_s=90)
+
+
+def sparse_plan(layout: str, seed: int = 0, **params):
+    cfg = resolve(layout, {**LONG, "seed": seed, "test_videos": 12, **params})
+    return cfg, [j for j in writer.plan_jobs(layout, cfg) if j.spans]
+
+
+def test_sparse_spans_are_apart_inside_the_video_and_last_their_types_range():
+    cfg, jobs = sparse_plan("saras")
+    least = MIN_GAP_SHARE * cfg["gap_s"] * cfg["fps"]
+    gaps = []
+    for job in jobs:
+        starts = np.array([s.start for s in job.spans] + [job.n_frames])
+        ends = np.array([-1] + [s.end for s in job.spans])
+        stretches = starts - ends - 1  # normal frames before, between and after the spans
+        assert (stretches >= least - 1).all()
+        gaps += stretches.tolist()
+        for s in job.spans:
+            lo, hi = DURATIONS_S[s.type]
+            assert lo * 10 - 1 <= s.end - s.start + 1 <= hi * 10 + 1
+    assert 60 < np.mean(gaps) / cfg["fps"] < 120  # an event every minute and a half or so
+    anomalous = sum(s.end - s.start + 1 for j in jobs for s in j.spans)
+    assert anomalous / sum(j.n_frames for j in jobs) < 0.15  # sparse, unlike the 30-40 % clips
+
+
+def test_sparse_schedule_covers_every_type_and_is_deterministic():
+    for layout in ("saras", "cholec80"):
+        cfg, jobs = sparse_plan(layout)
+        kinds = [s.type for j in jobs for s in j.spans]
+        assert set(kinds) == set(cfg["types"])
+        assert len(kinds) >= 30 and min(kinds.count(t) for t in cfg["types"]) >= 6
+    assert sparse_plan("saras")[1] == sparse_plan("saras")[1]
+    assert sparse_plan("saras")[1] != sparse_plan("saras", seed=1)[1]
+
+
+def test_sparse_events_per_video_follow_the_mean_gap():
+    durations = {"smoke": (10.0, 10.0)}
+    assert sparse_events_per_video(400, 90, durations) == 3  # 4 gaps of 90 + 3 events of 10
+    assert sparse_events_per_video(100, 90, durations) == 1
+    rng = np.random.default_rng(0)
+    spans = place_sparse_spans(rng, 4000, 10, ["smoke"] * 3, 90, durations)
+    assert [s.end - s.start + 1 for s in spans] == [100] * 3
+    types = assign_types(rng, ("a", "b"), 3, 2)
+    assert sorted(sum(types, [])) == ["a", "a", "a", "b", "b", "b"]
+
+
+def test_calibration_videos_can_be_longer_than_training_videos():
+    cfg = resolve("saras", {"normal_videos": 5, "calib_videos": 2, "frames": 40, "calib_frames": 90})
+    lengths = [j.n_frames for j in writer.plan_jobs("saras", cfg) if not j.spans][:5]
+    assert lengths == [40, 40, 40, 90, 90]
+
+
+def test_long_data_configs_describe_an_hour_of_sparse_events():
+    from anomalyzoo.config import compose
+    from anomalyzoo.data.sources.roots import synthetic_params
+
+    for layout in ("saras", "cholec80"):
+        data = compose([f"data={layout}_long"]).data
+        cfg, jobs = sparse_plan(layout, **{k: v for k, v in synthetic_params(data).items()
+                                           if k != "seed"})
+        normal = sum(j.n_frames - sum(s.end - s.start + 1 for s in j.spans) for j in jobs)
+        assert normal / cfg["fps"] >= 3600
+        assert sum(len(j.spans) for j in jobs) >= 30

@@ -12,7 +12,8 @@ from anomalyzoo.runs.writing import save_figure  # noqa: E402
 from anomalyzoo.vocabulary import ANOMALY_TYPES, NORMAL  # noqa: E402
 
 # strict: a new anomaly type must get its own colour here
-TYPE_COLOURS = dict(zip(ANOMALY_TYPES, ("tab:red", "tab:grey", "tab:brown", "tab:purple", "tab:cyan"),
+TYPE_COLOURS = dict(zip(ANOMALY_TYPES, ("tab:red", "tab:grey", "tab:brown", "tab:purple", "tab:cyan",
+                                         "tab:olive"),
                         strict=True))
 
 

@@ -20,7 +20,9 @@ __all__ = ["generate", "DEFAULTS", "SUPPORTED_TYPES", "GENERATOR_VERSION"]
 #    span draws its randomness from its own stream.
 # 3: bleeding's pool size is drawn per event (3-44 % of the view at its peak, was
 #    1-7 %) and the pool is opaque past its rim; the other types render as in 2.
-GENERATOR_VERSION = 3
+# 4: a sixth type, out_of_body (the room or a slide, in focus); the sparse schedule and long
+#    calibration videos for the long protocol; the other types render as in 3.
+GENERATOR_VERSION = 4
 
 
 def generate(layout: str, root: str | Path, **params) -> Path:
@@ -29,7 +31,9 @@ def generate(layout: str, root: str | Path, **params) -> Path:
     Parameters (all optional; see ``DEFAULTS[layout]``): seed, width, height,
     fps, intensity (1.0 realistic/subtle, 0.5 subtler, 2.0 obvious),
     normal_videos, test_videos, frames (per normal video), test_frames,
-    types (anomaly types to include), workers (processes; default: all cores).
+    calib_videos and calib_frames (the last normal videos, longer), schedule ("dense"
+    or "sparse"), gap_s and durations_s (sparse events), types (anomaly types to
+    include), workers (processes; default: all cores).
     Raises AnomalyzooError for an unknown layout or parameter, a bad value,
     or a non-empty ``root``. Same parameters give identical files.
     """

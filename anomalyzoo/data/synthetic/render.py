@@ -11,7 +11,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .anomalies import CAMERA_OUT_PULL_BACK, COMPOSITE_ORDER, EFFECTS, Span
+from .anomalies import CAMERA_OUT_PULL_BACK, COMPOSITE_ORDER, EFFECTS, PULLS_BACK, Span
 from .camera import CameraPath
 from .instruments import draw_tool, plan_tracks
 from .optics import AutoExposure, Optics
@@ -54,7 +54,7 @@ class Scene:
         self.tracks = plan_tracks(rng, steps, n_frames, fps, frame_size, style.robotic)
         self.optics = Optics.random(rng, frame_size, style.radius)
         self.camera = CameraPath.random(rng, n_frames, fps, frame_size)
-        pull_back = any(s.type == "camera_out" for s in spans)
+        pull_back = any(s.type in PULLS_BACK for s in spans)
         map_shape = self.camera.fit_map(1.0 - CAMERA_OUT_PULL_BACK if pull_back else 1.0)
         palette = sample_palette(rng, style.palette_bias)
         self.base_map = build_tissue_map(rng, map_shape, palette, frame_size[1])

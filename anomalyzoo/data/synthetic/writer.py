@@ -30,7 +30,8 @@ from anomalyzoo.runs.writing import exclusive_lock, make_dir
 from .anomalies import Span
 from .params import copy_identity
 from .render import STYLES, Scene
-from .schedule import assign_types, place_spans, spans_per_video
+from .schedule import (assign_types, place_sparse_spans, place_spans,
+                       sparse_events_per_video, spans_per_video)
 from .workflow import TOOLS
 
 log = logging.getLogger(__name__)
@@ -124,7 +125,10 @@ def _render_in_child(jobs: list[VideoJob], root: Path) -> list[VideoResult]:
 
 def plan_jobs(layout: str, cfg: dict) -> list[VideoJob]:
     rng = np.random.default_rng(np.random.SeedSequence([cfg["seed"], LAYOUT_SEED[layout]]))
-    per_video = spans_per_video(cfg["test_frames"])
+    sparse = cfg["schedule"] == "sparse"
+    fps = float(cfg["fps"])
+    per_video = (sparse_events_per_video(cfg["test_frames"] / fps, cfg["gap_s"], cfg["durations_s"])
+                 if sparse else spans_per_video(cfg["test_frames"]))
     test_types = assign_types(rng, cfg["types"], cfg["test_videos"], per_video)
     size = (cfg["width"], cfg["height"])
     jobs = []
@@ -137,10 +141,19 @@ def plan_jobs(layout: str, cfg: dict) -> list[VideoJob]:
         else:
             name = f"test_{index - n_normal + 1:02d}" if test else f"clip_{index + 1:02d}"
             path = f"{'test' if test else 'train'}/{name}.mp4"
-        n = cfg["test_frames"] if test else cfg["frames"]
-        spans = tuple(place_spans(rng, n, test_types[index - n_normal])) if test else ()
+        n = cfg["frames"]
+        if test:
+            n = cfg["test_frames"]
+        elif index >= n_normal - cfg["calib_videos"]:  # the last normal videos calibrate
+            n = cfg["calib_frames"] or cfg["frames"]
+        spans: tuple[Span, ...] = ()
+        if test and sparse:
+            spans = tuple(place_sparse_spans(rng, n, fps, test_types[index - n_normal],
+                                             cfg["gap_s"], cfg["durations_s"]))
+        elif test:
+            spans = tuple(place_spans(rng, n, test_types[index - n_normal]))
         jobs.append(VideoJob(name, path, (cfg["seed"], LAYOUT_SEED[layout], index), layout, size,
-                             float(cfg["fps"]), n, spans, float(cfg["intensity"])))
+                             fps, n, spans, float(cfg["intensity"])))
     return jobs
 
 
