@@ -216,7 +216,17 @@ def test_summary_line_and_report_show_intervals_and_events():
     line = summary_line(m)
     assert line.startswith(f"auroc={m['auroc']:.3f} [{lo:.2f}, {hi:.2f}] "
                            f"tpr@5%fpr={m['tpr_at_fpr']['0.05']:.3f} aupr=")
-    assert line.endswith(f"events={m['events']['detected']}/{m['events']['spans']}")
+    ev = m["events"]
+    assert line.endswith(f"events={ev['detected']}/{ev['spans']} "
+                         f"delay={ev['delay_s']['median']:.2f}s")
+    # with resamples: recall and median delay carry their bootstrap intervals over spans
+    m["events"] = event_metrics(videos, np.tile(np.arange(40), 3), types, labels, preds, scores,
+                                np.full(120, 25.0), 2, 3, resamples=200)
+    ev = m["events"]
+    (rlo, rhi), (dlo, dhi) = ev["recall_ci"], ev["delay_s"]["median_ci"]
+    assert rlo <= ev["recall"] <= rhi and dlo <= ev["delay_s"]["median"] <= dhi
+    assert summary_line(m).endswith(f"events={ev['detected']}/{ev['spans']} [{rlo:.2f}, {rhi:.2f}] "
+                                    f"delay={ev['delay_s']['median']:.2f}s [{dlo:.2f}, {dhi:.2f}]")
     text = render_report(m, "t")
     assert f"{m['auroc']:.3f} [{lo:.3f}, {hi:.3f}]" in text
     assert "## Events" in text and "flag-all" in text and "TPR at 5 % FPR" in text
@@ -381,3 +391,14 @@ def test_fused_score_is_the_max_of_z_scores_calibrated_on_calibration_frames_onl
     other = Run(store([1, 2, 3, 4], [3, 9, 3]), "c")  # other calibration frames: refused
     with pytest.raises(AnomalyzooError, match="one data set"):
         fuse.fuse([(a, "e", False), (other, "e", False)])
+
+
+def test_span_intervals_resample_events_caught_or_missed():
+    from anomalyzoo.report.events_eval import span_intervals
+
+    assert span_intervals([0.5] * 20, 300) == ([1.0, 1.0], [0.5, 0.5])  # nothing varies
+    (lo, hi), delay = span_intervals([1.0, None] * 20, 1000)
+    # 20 of 40 caught: the binomial's 95 % interval is about 0.5 +- 0.155
+    assert 0.30 < lo < 0.40 and 0.60 < hi < 0.70 and delay == [1.0, 1.0]
+    assert span_intervals([None] * 5, 100) == ([0.0, 0.0], None)
+    assert span_intervals([0.1, 0.2], 0) == (None, None)

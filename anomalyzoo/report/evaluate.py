@@ -109,7 +109,8 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
     open_frames, close_frames = hysteresis(policy, cfg.stream.open_frames, cfg.stream.close_frames)
     metrics["events"] = event_metrics(videos, frames, types, labels, preds, scores,
                                       meta["fps"][keep] if "fps" in meta else None,
-                                      open_frames, close_frames)
+                                      open_frames, close_frames, resamples=bootstrap.resamples,
+                                      seed=bootstrap.seed, level=bootstrap.level)
     metrics["threshold"] = policy.state()
     if policy.hysteresis() is not None:  # the estimate beside the measurement, for README tables
         metrics["events"]["hysteresis_from"] = f"threshold={policy.name}"

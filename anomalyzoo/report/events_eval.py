@@ -77,9 +77,31 @@ def _recall(found: int, total: int) -> float | None:
     return found / total if total else None
 
 
+def span_intervals(delays: list[float | None], resamples: int, seed: int = 0,
+                   level: float = 0.95) -> tuple[list[float] | None, list[float] | None]:
+    """Intervals of event recall and median delay from a bootstrap over spans: each span is
+    one event a surgeon meets, caught (its delay) or missed (None), so spans are resampled,
+    not frames. Spans of one video are taken as independent (the long protocol's events
+    are minutes apart). -> (recall interval, median-delay interval); None without spans or
+    resamples (and the delay's without a caught span)."""
+    if resamples <= 0 or not delays:
+        return None, None
+    caught = np.array([d is not None for d in delays])
+    delay = np.array([np.nan if d is None else d for d in delays], dtype=np.float64)
+    draws = np.random.default_rng(seed).integers(0, len(delays), (resamples, len(delays)))
+    tail = (1 - level) / 2
+    recall = np.quantile(caught[draws].mean(1), [tail, 1 - tail]).tolist()
+    found = caught[draws].any(1)
+    if not found.any():
+        return recall, None
+    medians = np.nanmedian(delay[draws[found]], axis=1)
+    return recall, np.quantile(medians, [tail, 1 - tail]).tolist()
+
+
 def event_metrics(videos, frames, types, labels, preds, scores, fps, open_frames: int,
-                  close_frames: int) -> dict:
-    """Event recall (overall and per type), delay in seconds, false alarms per hour."""
+                  close_frames: int, resamples: int = 0, seed: int = 0, level: float = 0.95) -> dict:
+    """Event recall (overall and per type), delay in seconds, false alarms per hour; with
+    ``resamples``, intervals of recall and median delay (``span_intervals``)."""
     videos, frames, types = np.asarray(videos), np.asarray(frames), np.asarray(types)
     labels, preds, scores = np.asarray(labels), np.asarray(preds), np.asarray(scores)
     rate, basis = frame_rates(fps, len(frames))
@@ -111,9 +133,11 @@ def event_metrics(videos, frames, types, labels, preds, scores, fps, open_frames
     found = [d for d in every if d is not None]
     hours = normal_s / 3600
     interval = [v / hours for v in poisson_interval(int(false_alarms))] if hours > 0 else None
+    recall_ci, delay_ci = span_intervals(every, resamples, seed, level)
     return {"open_frames": int(open_frames), "close_frames": int(close_frames),
             "time_basis": basis, "spans": len(every), "detected": len(found),
-            "recall": _recall(len(found), len(every)), "delay_s": _delays(found),
+            "recall": _recall(len(found), len(every)), "recall_ci": recall_ci,
+            "delay_s": {**_delays(found), "median_ci": delay_ci},
             "alarms": alarms, "false_alarms": int(false_alarms), "normal_hours": hours,
             "false_alarms_per_hour": false_alarms / hours if hours > 0 else None,
             "false_alarms_per_hour_ci": interval, "per_type": per_type}

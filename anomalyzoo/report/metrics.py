@@ -163,6 +163,13 @@ def summary_line(metrics: dict) -> str:
             f"aupr={f(metrics.get('aupr'))} precision={f(metrics.get('precision'))} "
             f"recall={f(metrics.get('recall'))} f1={f(metrics.get('f1'))}")
     events = metrics.get("events")
-    line += f" events={events['detected']}/{events['spans']}" if events else ""
+    if events:
+        ci = events.get("recall_ci")
+        line += f" events={events['detected']}/{events['spans']}"
+        line += f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else ""
+        delay = events.get("delay_s") or {}
+        if delay.get("median") is not None:
+            dci = delay.get("median_ci")
+            line += f" delay={delay['median']:.2f}s" + (f" [{dci[0]:.2f}, {dci[1]:.2f}]" if dci else "")
     warned = len(metrics.get("warnings") or ())
     return line + (f" warnings={warned} (metrics.json)" if warned else "")
