@@ -9,6 +9,11 @@ VENV   ?= .venv
 # A GPU machine passes its CUDA build, e.g. `make install TORCH=torch`.
 TORCH  ?= torch==2.13.0
 ARGS   ?=
+# pytest-xdist: 2 workers (CI's 2 cores; not -n auto, which on a big box would start a worker,
+# and its copy of the session fixtures, per core). loadfile: a test file runs on one worker
+# (its module fixtures built once); tests/conftest.py hands out the files with slow tests first.
+# `make test XDIST=` runs serially, e.g. for a single test.
+XDIST  ?= -n 2 --dist loadfile --no-loadscope-reorder
 
 PY    := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
@@ -19,12 +24,12 @@ run: $(STAMP)
 	$(PY) -m anomalyzoo $(ARGS)
 
 test: $(STAMP)
-	$(PY) -m pytest $(ARGS)
+	$(PY) -m pytest $(XDIST) $(ARGS)
 
 # everything but the tests marked slow (multirun, DDP, kill-and-resume, notebooks,
 # browser, torch.compile): for the edit-test loop; CI runs `make test`
 test-quick: $(STAMP)
-	$(PY) -m pytest -m "not slow" $(ARGS)
+	$(PY) -m pytest $(XDIST) -m "not slow" $(ARGS)
 
 install: $(STAMP)
 

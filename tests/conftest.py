@@ -1,6 +1,15 @@
-"""Shared fixtures: one tiny on-disk SARAS-layout dataset per session, composed configs."""
+"""Shared fixtures: one tiny on-disk SARAS-layout dataset per session, composed configs.
+
+Under pytest-xdist (`make test` runs ``-n 2 --dist loadfile``) every worker is its own
+process with its own session fixtures, basetemp and $ANOMALYZOO_CACHE; see
+``pytest_xdist_make_scheduler`` and ``pytest_collection_modifyitems`` for how test files
+are handed to the workers.
+"""
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -11,14 +20,72 @@ from anomalyzoo.registry import load_all
 
 load_all()
 
+# xdist workers on a 2-core box: one intra-op thread each (and in the processes they start),
+# so two workers do not oversubscribe the cores and spin-wait on each other.
+if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+    torch.set_num_threads(1)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-@pytest.fixture(scope="session", autouse=True)
-def isolated_cache(tmp_path_factory):
-    """infer.path=auto caches its probe under $ANOMALYZOO_CACHE: never the user's real cache."""
-    mp = pytest.MonkeyPatch()
-    mp.setenv("ANOMALYZOO_CACHE", str(tmp_path_factory.mktemp("anomalyzoo_cache")))
-    yield
-    mp.undo()
+# Test files that reuse another file's expensive work through the worker's basetemp run on
+# the same xdist worker (else each worker builds it): the notebooks read test_sweep's sweep.
+SAME_WORKER_AS = {"test_notebooks.py": "test_sweep.py"}
+
+
+def pytest_configure(config):
+    """$ANOMALYZOO_CACHE (frame cache, synthetic copies, the infer.path=auto probe) is a fresh
+    directory per process (per xdist worker), never the user's real cache. Set before the test
+    modules are imported, so environments they copy from os.environ at import (the subprocess
+    ENVs of test_sweep/test_scaleout) get it too."""
+    config._anomalyzoo_cache = tempfile.mkdtemp(prefix="anomalyzoo_cache_")
+    config._anomalyzoo_cache_before = os.environ.get("ANOMALYZOO_CACHE")
+    os.environ["ANOMALYZOO_CACHE"] = config._anomalyzoo_cache
+
+
+def pytest_unconfigure(config):
+    cache = getattr(config, "_anomalyzoo_cache", None)
+    if cache is None:
+        return
+    before = config._anomalyzoo_cache_before
+    if before is None:
+        os.environ.pop("ANOMALYZOO_CACHE", None)
+    else:
+        os.environ["ANOMALYZOO_CACHE"] = before
+    shutil.rmtree(cache, ignore_errors=True)
+
+
+@pytest.hookimpl(optionalhook=True)  # an xdist hook: no error where xdist is not installed
+def pytest_xdist_make_scheduler(config, log):
+    """``--dist loadfile``, except that a file in SAME_WORKER_AS runs with its partner file.
+    (Not ``--dist loadgroup`` with xdist_group marks: on pytest 9.2 xdist 3.8 drops the
+    groups silently, pytest-dev/pytest-xdist#1386.)"""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class LoadFileWithPartners(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            scope = super()._split_scope(nodeid)
+            head, _, name = scope.rpartition("/")
+            if name not in SAME_WORKER_AS:
+                return scope
+            return f"{head}/{SAME_WORKER_AS[name]}" if head else SAME_WORKER_AS[name]
+
+    return LoadFileWithPartners(config, log)
+
+
+def pytest_collection_modifyitems(config, items):
+    """On an xdist worker: the files (with their partners) that hold slow tests first, each
+    file's tests kept together in their order. With ``--no-loadscope-reorder`` (the Makefile)
+    xdist hands the files out in this order, so the long ones start at once and the many
+    quick files fill in behind them, instead of a long file starting last."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    group = {item: SAME_WORKER_AS.get(item.path.name, item.path.name) for item in items}
+    slow = {group[item] for item in items if item.get_closest_marker("slow")}
+    first: dict[str, int] = {}
+    for i, item in enumerate(items):
+        first.setdefault(group[item], i)
+    items.sort(key=lambda item: (group[item] not in slow, first[group[item]]))
 
 
 @pytest.fixture(scope="session")

@@ -194,13 +194,15 @@ def test_live_page_shows_the_stream_as_it_runs(trained_run, clip, tmp_path, dash
 @pytest.mark.slow
 @needs_browser
 def test_a_browser_leaving_mid_stream_costs_no_frame(trained_run, clip, tmp_path, dashboards):
-    stream = Stream(trained_run, clip, tmp_path / "stream", dashboards, pace_fps=40)
-    # a client that connects to the event stream and never reads it
-    host, port = stream.url.split("//")[1].rstrip("/").rsplit(":", 1)
-    idle = http.client.HTTPConnection(host, int(port), timeout=10)
-    idle.request("GET", "/events")
+    # chromium first: its start-up (seconds on a busy CI box, or beside another xdist worker)
+    # would otherwise use up the 3 s clip before the browser could leave mid-stream
     driver = browser()
     try:
+        stream = Stream(trained_run, clip, tmp_path / "stream", dashboards, pace_fps=40)
+        # a client that connects to the event stream and never reads it
+        host, port = stream.url.split("//")[1].rstrip("/").rsplit(":", 1)
+        idle = http.client.HTTPConnection(host, int(port), timeout=10)
+        idle.request("GET", "/events")
         driver.get(stream.url)
         wait_for(lambda: points(driver) > 5, 15, "points")
         driver.get("about:blank")  # disconnect ...

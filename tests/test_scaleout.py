@@ -69,6 +69,8 @@ def test_every_system_pickles_for_spawned_ranks():
     """ddp_spawn pickles the system to each rank: every model, loss and score must survive."""
     conf = Path(CONF_DIR)
     for path in sorted((conf / "model").glob("*.yaml")):
+        if path.stem.startswith("fused"):  # one process only, and built from member runs
+            continue
         pickle.loads(pickle.dumps(build_system(compose_cfg([f"model={path.stem}"]))))
     for path in sorted((conf / "loss").glob("*.yaml")):
         pickle.loads(pickle.dumps(build_loss(OmegaConf.load(path))))
