@@ -301,7 +301,8 @@ def test_experiments_sweep_the_documented_grids():
     assert set(params["ablation_skip"]["model.skip"].split(",")) == set(SKIPS.list())
     assert params["ablation_loss"]["loss"].split(",") == ["rmse", "mse", "l1", "ssim"]
     zoo = params["zoo"]["model"].split(",")
-    assert zoo == ["resae", "resae_noskip", "unet_ae", "conv_ae", "vae", "memae", "colorhist"]
+    assert zoo == ["resae", "resae_noskip", "unet_ae", "conv_ae", "vae", "memae", "colorhist",
+                   "feature_gauss", "padim", "patchcore"]
     assert all((CONF / "model" / f"{m}.yaml").is_file() for m in zoo)
     assert all(p["seed"] == "0,1,2" for p in params.values())
     assert compose_hydra("experiment=ablation_skip").model.name == "resae"
