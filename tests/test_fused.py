@@ -126,3 +126,17 @@ def test_the_fused_run_exports_and_streams_as_its_test_stage(fused_run, tiny_sar
     got, want = np.array([r["error"] for r in rows]), np.array([errors[r["frame"]] for r in rows])
     assert np.all(np.abs(got - want) <= 5e-5 * np.maximum(1.0, np.abs(want)))
     assert [r["label"] for r in rows] == [labels[r["frame"]] for r in rows]
+
+
+@pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])
+def test_a_member_trains_at_the_forced_precision_and_the_fusion_scores_in_fp32(
+        precision, tiny_saras, tmp_path):
+    """Either kind of CPU: the member follows trainer.precision (bf16 is emulated, and tiny,
+    where the CPU has no native bf16); the fused model scores in fp32 whatever it is."""
+    fused = train_tiny(tiny_saras, tmp_path, "model=fused", "model.input_size=32",
+                       f"trainer.precision={precision}", "model.members=[{model: tiny_ae}]")
+    member = json.loads((fused / "members" / "0_tiny_ae" / "metrics.json").read_text())
+    assert member["params"]["precision"] == precision
+    metrics = json.loads((fused / "metrics.json").read_text())
+    assert metrics["params"]["infer_path"] == "eager" and metrics["auroc"] is not None
+    assert np.isfinite(list(scores_csv(fused).values())).all()
