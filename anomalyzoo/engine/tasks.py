@@ -29,7 +29,6 @@ from anomalyzoo.overrides import check_added_keys, command_line_settings, evalua
 from anomalyzoo.ranges import check_ranges
 from anomalyzoo.registry import SCORES, TASKS, load_all
 from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluation
-from anomalyzoo.report.events_eval import false_alarm_summary
 from anomalyzoo.report.metrics import summary_line
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
 from anomalyzoo.runs.errors_store import ErrorStore
@@ -223,7 +222,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
         log.info("member %d %s (%s): auroc=%s%s", row["member"], row["model"], row["score"],
                  "n/a" if row["auroc"] is None else f"{row['auroc']:.3f}",
                  f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "")
-    log.info("%s", summary_line(metrics) + false_alarm_summary(metrics.get("events")))
+    log.info("%s", summary_line(metrics))
     return metrics
 
 
@@ -276,7 +275,7 @@ def test(cfg: DictConfig) -> dict:
     metrics = write_evaluation(evaluate(eval_cfg, store, extra=previous), out.path,
                                evaluation_title(eval_cfg))
     log.info("run dir: %s", out.path)
-    log.info("%s", summary_line(metrics) + false_alarm_summary(metrics.get("events")))
+    log.info("%s", summary_line(metrics))
     return metrics
 
 

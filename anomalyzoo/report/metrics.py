@@ -12,6 +12,7 @@ from torchmetrics.functional.classification import (
 )
 
 from anomalyzoo.report.bootstrap import Bootstrap, FPR_LEVELS, fpr_key, intervals, weighted_metrics
+from anomalyzoo.report.events_eval import false_alarm_summary
 from anomalyzoo.vocabulary import NORMAL
 
 
@@ -172,4 +173,5 @@ def summary_line(metrics: dict) -> str:
             dci = delay.get("median_ci")
             line += f" delay={delay['median']:.2f}s" + (f" [{dci[0]:.2f}, {dci[1]:.2f}]" if dci else "")
     warned = len(metrics.get("warnings") or ())
-    return line + (f" warnings={warned} (metrics.json)" if warned else "")
+    return (line + (f" warnings={warned} (metrics.json)" if warned else "")
+            + false_alarm_summary(events))
