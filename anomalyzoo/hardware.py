@@ -78,10 +78,12 @@ def resolve_precision(precision: str, accelerator: str) -> str:
     return "bf16-mixed" if cpu_has_bf16() else "32-true"
 
 
-def resolve_channels_last(setting, precision: str) -> bool:
-    """channels-last pays off with oneDNN bf16 kernels or on CUDA; off otherwise."""
+def resolve_channels_last(setting) -> bool:
+    """``auto``: on. oneDNN's channels-last convolutions train faster at every precision
+    measured (2-core Xeon, resae_lite 64 px, batch 64: fp32 1.18x quiet and 1.28x beside a
+    busy process, bf16 1.7x; benchmarks/train_throughput.py), and CUDA's tensor cores want it."""
     if setting == "auto":
-        return precision.startswith("bf16") or torch.cuda.is_available()
+        return True
     return bool(setting)
 
 

@@ -6,9 +6,9 @@ a model trained with one loss can be scored several ways.
 from __future__ import annotations
 
 import torch
-from torchmetrics.functional.image import structural_similarity_index_measure as ssim_fn
 
 from anomalyzoo.registry import LOSSES
+from anomalyzoo.scores import ssim
 
 
 def per_image_mse(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -33,8 +33,8 @@ def l1_loss(recon, target):
 
 @LOSSES.register("ssim")
 def ssim_loss(recon, target):
-    """1 - SSIM (torchmetrics), on images in [0, 1]."""
-    return 1.0 - ssim_fn(recon.float(), target.float(), data_range=1.0)
+    """1 - SSIM (torchmetrics' definition, scores.ssim), on images in [0, 1]."""
+    return 1.0 - ssim(recon, target).mean()
 
 
 class WeightedLoss:

@@ -36,7 +36,7 @@ checkpoint:
   monitor: train/rmse
 
 fast:
-  channels_last: auto   # auto: on with bf16 or CUDA; true/false to force
+  channels_last: auto   # auto: on (faster training at fp32 and bf16 on CPU, and on CUDA); true/false to force
 
 hydra:
   job:

@@ -120,6 +120,24 @@ def test_detail_ratio_drops_when_texture_is_blurred_and_rises_to_one_for_smooth_
         float(detail_ratio_score(blurred, textured, eps=0.0)[0]), rel=1e-4)
 
 
+@pytest.mark.parametrize("shape", [(5, 3, 64, 64), (2, 3, 128, 96), (3, 1, 16, 16)])
+def test_ssim_equals_torchmetrics(shape):
+    """scores.ssim (the window as matrix products) is torchmetrics' SSIM, frame by frame,
+    and the ssim loss is its batch mean, under bf16 autocast too (the window sums in fp32)."""
+    from torchmetrics.functional.image import structural_similarity_index_measure as tm_ssim
+
+    from anomalyzoo.scores import ssim
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand(shape, generator=g)
+    recon = (target + 0.3 * torch.randn(shape, generator=g)).clamp(0, 1)
+    reference = tm_ssim(recon, target, data_range=1.0, reduction="none")
+    assert torch.allclose(ssim(recon, target), reference, atol=1e-5)
+    assert torch.allclose(ssim(target, target), torch.ones(shape[0]), atol=1e-5)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        loss = LOSSES.get("ssim")(recon, target)
+    assert float(loss) == pytest.approx(1.0 - float(reference.mean()), abs=1e-5)
+
+
 def test_score_key_names_only_settings_that_differ_from_the_defaults():
     from anomalyzoo.scores import score_key
 

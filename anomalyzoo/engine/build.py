@@ -34,7 +34,7 @@ def build_system(cfg: DictConfig) -> ReconstructionSystem | FrameScorerSystem:
     return ReconstructionSystem(
         net, build_loss(cfg.loss), build_score(cfg.score),
         lr=float(optim.lr), weight_decay=float(optim.get("weight_decay", 0.0)),
-        channels_last=resolve_channels_last(cfg.fast.channels_last, precision), hparams=hparams)
+        channels_last=resolve_channels_last(cfg.fast.channels_last), hparams=hparams)
 
 
 def trainer_kwargs(cfg: DictConfig) -> dict:

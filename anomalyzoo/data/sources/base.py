@@ -11,6 +11,7 @@ import logging
 import re
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
@@ -24,6 +25,7 @@ from anomalyzoo.data.cache import FrameCache
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.data.video import VideoInfo
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.hardware import cores
 from anomalyzoo.runs.reading import optional_file, require_regular_file
 
 log = logging.getLogger(__name__)
@@ -181,8 +183,17 @@ class VideoSource(ABC):
 
     def load(self) -> dict[str, FrameSet]:
         plan = self.plan()
-        per_video = {v: video_frameset(self.cache, v, plan.infos[v], plan.lengths[v], plan.spans)
-                     for ids in plan.splits.values() for v in ids}
+        videos = list(dict.fromkeys(v for ids in plan.splits.values() for v in ids))
+        # OpenCV decodes and resizes without holding the GIL, so a first run's cache build
+        # takes one thread per core (half the time on 2 cores). The first failure cancels
+        # the videos not yet started.
+        pool = ThreadPoolExecutor(max(1, min(cores(), len(videos))))
+        try:
+            per_video = dict(zip(videos, pool.map(
+                lambda v: video_frameset(self.cache, v, plan.infos[v], plan.lengths[v],
+                                         plan.spans), videos)))
+        finally:
+            pool.shutdown(cancel_futures=True)
         # train and calib hold normal frames only; test keeps every frame with its label
         return {
             "train": join([normal_only(per_video[v]) for v in plan.splits["train"]], self.image_size),
