@@ -38,7 +38,8 @@ def robust_z(store: ErrorStore, key: str, two_sided: bool) -> dict[str, np.ndarr
     return {k: np.abs(v) if two_sided else v for k, v in out.items()}
 
 
-def fuse(sources: list[tuple[RunDir, str, bool]]) -> ErrorStore:
+def fuse_check(sources: list[tuple[RunDir, str, bool]]) -> list[ErrorStore]:
+    """The sources' stores; refused unless every run scored the same frames."""
     stores = [run.errors() for run, _, _ in sources]
     first = stores[0]
     for (run, _, _), store in zip(sources[1:], stores[1:]):
@@ -48,6 +49,12 @@ def fuse(sources: list[tuple[RunDir, str, bool]]) -> ErrorStore:
                     raise AnomalyzooError(f"{run.path} scored other {split} frames than "
                                           f"{sources[0][0].path}: fusion needs one data set",
                                           key=f"{split}/{m}")
+    return stores
+
+
+def fuse(sources: list[tuple[RunDir, str, bool]]) -> ErrorStore:
+    stores = fuse_check(sources)
+    first = stores[0]
     arrays = {f"{split}/{m}": v for split in ("calib", "test")
               for m, v in first.meta(split).items()}
     zs = [robust_z(store, key, two) for store, (_, key, two) in zip(stores, sources)]

@@ -393,6 +393,34 @@ def test_fused_score_is_the_max_of_z_scores_calibrated_on_calibration_frames_onl
         fuse.fuse([(a, "e", False), (other, "e", False)])
 
 
+def test_failure_analysis_counts_each_members_events_against_its_calibration_line(tmp_path):
+    fa = benchmark("failure_analysis")
+    # two test videos: v1 smoke at frames 2-4, v2 smoke at 1-2 and bleeding at 4-5
+    videos = np.array(["v1"] * 6 + ["v2"] * 6)
+    types = np.array(["normal", "normal", "smoke", "smoke", "smoke", "normal",
+                      "normal", "smoke", "smoke", "normal", "bleeding", "bleeding"])
+    meta = {"videos": videos, "types": types, "labels": (types != "normal").astype(int),
+            "frames": np.tile(np.arange(6), 2), "fps": np.full(12, 2.0)}
+    assert [(v, t, list(i)) for v, t, i in fa.spans(meta)] == [
+        ("v1", "smoke", [2, 3, 4]), ("v2", "smoke", [7, 8]), ("v2", "bleeding", [10, 11])]
+    calib = np.linspace(0, 1, 101)  # p99 line: 0.99
+    sees_smoke = np.array([0, 0, 5, 5, 5, 0, 0, 0.5, 2, 0, 0.1, 0.2])  # v2's smoke: one frame over
+    sees_blood = np.array([0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 3, 3])
+    members = {"a": {"calib": calib, "test": sees_smoke}, "b": {"calib": calib, "test": sees_blood}}
+    result = fa.analyse(members, meta)
+    assert result["lines"]["a"] == pytest.approx(0.99)
+    assert result["rows"]["smoke"]["a"]["caught"] == 2 and result["rows"]["smoke"]["b"]["caught"] == 0
+    assert result["rows"]["bleeding"]["b"] == {"auroc": 1.0, "caught": 1, "events": 1}
+    assert result["rows"]["smoke"]["a"]["auroc"] == 1.0  # over normal + smoke frames only
+    # the event shown: the median of the first member's mean in-span z (v1 5.0, v2 1.25)
+    assert result["shown"]["smoke"][0] == "v1"
+    fa.figure(members, meta, result, tmp_path / "f.png", "t")
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a ranks its bleeding frames above every normal (AUROC 1) yet never crosses its line
+    assert fa.table(result).splitlines()[2] == "| bleeding | 1.000, 0 / 1 | 1.000, 1 / 1 |"
+    assert result["fpr"] == {"a": 0.0, "b": 0.0}
+
+
 def test_span_intervals_resample_events_caught_or_missed():
     from anomalyzoo.report.events_eval import span_intervals
 
