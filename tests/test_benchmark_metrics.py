@@ -421,6 +421,25 @@ def test_failure_analysis_counts_each_members_events_against_its_calibration_lin
     assert result["fpr"] == {"a": 0.0, "b": 0.0}
 
 
+def test_long_protocol_table_puts_the_budgets_estimate_beside_the_measured_rate():
+    table = benchmark("long_protocol_table")
+    events = {"spans": 4, "detected": 3, "recall_ci": [0.5, 1.0], "open_frames": 5,
+              "close_frames": 3, "delay_s": {"median": 1.0, "median_ci": [0.5, 1.5]},
+              "false_alarms_per_hour": 5.36, "false_alarms_per_hour_ci": [2.15, 11.03],
+              "normal_hours": 1.31, "per_type": {"smoke": {"spans": 4, "detected": 3}}}
+    m = {"auroc": 0.9, "auroc_ci": [0.8, 0.95], "false_positive_rate": 0.04, "events": events,
+         "per_type": {"smoke": {"auroc": 0.8}, "normal": {"auroc": None}},
+         "threshold": {"name": "budget", "budget_per_hour": 2.0, "rate_per_hour": 2.0,
+                       "rate_interval": [0.45, 8.98]}}
+    main, types = table.row("b", m)
+    assert main == ("| b | 0.900 [0.800, 0.950] | 3 / 4 [0.50, 1.00] | 1.0 s [0.5, 1.5] | "
+                    "**5.4** [2.1, 11.0] (budget 2 / h, estimated 2.00 [0.45, 8.98]) | 4.0 % | "
+                    "5 / 3 | 1.31 h |")
+    assert types == "| b | smoke 0.80, 3/4 |"
+    m["threshold"] = {"name": "single"}
+    assert "budget" not in table.row("b", m)[0]
+
+
 def test_span_intervals_resample_events_caught_or_missed():
     from anomalyzoo.report.events_eval import span_intervals
 

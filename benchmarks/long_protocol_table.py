@@ -1,0 +1,67 @@
+"""The long-protocol table: event recall, delay and false alarms per hour, with intervals, for
+finished runs on data=saras_long / data=cholec80_long.
+
+    python benchmarks/long_protocol_table.py LABEL=RUN_DIR [LABEL=RUN_DIR ...]
+
+One markdown row per run, from its metrics.json: frame AUROC [bootstrap CI], events caught
+[bootstrap CI over spans], median delay [CI], false alarms per hour [Garwood's Poisson
+interval] over the hours of normal test video, the FPR at the threshold, the persistence and
+hysteresis the events used, and each type's AUROC and events caught. For a threshold=budget
+run the budget's own estimate (fitted on calibration only) sits beside the measured rate.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _ci(pair, digits: int = 2) -> str:
+    return f"[{pair[0]:.{digits}f}, {pair[1]:.{digits}f}]"
+
+
+def row(label: str, m: dict) -> tuple[str, str]:
+    ev = m["events"]
+    delay = ev["delay_s"]
+    threshold = m.get("threshold") or {}
+    est = ""
+    if threshold.get("name") == "budget":
+        est = (f" (budget {threshold['budget_per_hour']:g} / h, estimated "
+               f"{threshold['rate_per_hour']:.2f} {_ci(threshold['rate_interval'])})")
+    main = (f"| {label} | {m['auroc']:.3f} {_ci(m['auroc_ci'], 3)} | "
+            f"{ev['detected']} / {ev['spans']} {_ci(ev['recall_ci'])} | "
+            f"{delay['median']:.1f} s {_ci(delay['median_ci'], 1)} | "
+            f"**{ev['false_alarms_per_hour']:.1f}** {_ci(ev['false_alarms_per_hour_ci'], 1)}{est} | "
+            f"{100 * m['false_positive_rate']:.1f} % | {ev['open_frames']} / {ev['close_frames']} | "
+            f"{ev['normal_hours']:.2f} h |")
+    types = "; ".join(f"{t} {d['auroc']:.2f}, {ev['per_type'][t]['detected']}/{ev['per_type'][t]['spans']}"
+                      for t, d in sorted(m["per_type"].items()) if t in ev["per_type"])
+    return main, f"| {label} | {types} |"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="LABEL=RUN_DIR")
+    args = ap.parse_args()
+    mains, types = [], []
+    for text in args.runs:
+        label, sep, path = text.partition("=")
+        metrics = Path(path) / "metrics.json"
+        if not sep or not metrics.is_file():
+            sys.exit(f"error: {text!r}: want LABEL=RUN_DIR of a finished run ({metrics} missing)")
+        a, b = row(label, json.loads(metrics.read_text()))
+        mains.append(a)
+        types.append(b)
+    print("| run | frame AUROC [95 % CI] | events caught [CI] | median delay [CI] | false alarms / h "
+          "[95 % Poisson] | FPR at threshold | open / close frames | normal video |")
+    print("|---|---|---|---|---|---|---|---|")
+    print("\n".join(mains))
+    print()
+    print("| run | per type: AUROC, events caught |")
+    print("|---|---|")
+    print("\n".join(types))
+
+
+if __name__ == "__main__":
+    main()
