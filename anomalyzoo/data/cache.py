@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import struct
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -46,6 +47,10 @@ _DAMAGE = (OSError, ValueError, EOFError, KeyError, TypeError)
 # A failed write (a full disk) is one line naming the entry; atomic_file has deleted its temp
 # file, and a reader needs both files of an entry, so nothing partial is ever read.
 _KEPT, _KEY = "no partial entry is kept", "data.cache_dir"
+# Entries are read from several threads (sources/base.py decodes one video per core). The .npy
+# header is parsed by ast.literal_eval, which CPython 3.11 can fail from two threads at once
+# with a spurious "SystemError: AST constructor recursion depth mismatch" (python/cpython#106905).
+_HEADER_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -148,7 +153,8 @@ class FrameCache:
         if not (npy.is_file() and meta.is_file()):
             return None
         # .npy only (np.load would also take a zip as an .npz); checks that all the data is there
-        frames = np.lib.format.open_memmap(npy, mode="r")
+        with _HEADER_LOCK:
+            frames = np.lib.format.open_memmap(npy, mode="r")
         frame_index = np.asarray(parse_json(meta.read_text())["frame_index"], dtype=np.int64)
         expected = (self.image_size, self.image_size, 3)
         if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != expected:
