@@ -42,7 +42,7 @@ def row(label: str, m: dict) -> tuple[str, str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", help="LABEL=RUN_DIR")
+    ap.add_argument("runs", nargs="+", help="LABEL=RUN_DIR (the label without \"=\")")
     args = ap.parse_args()
     mains, types = [], []
     for text in args.runs:
