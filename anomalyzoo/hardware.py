@@ -81,7 +81,9 @@ def resolve_precision(precision: str, accelerator: str) -> str:
 def resolve_channels_last(setting) -> bool:
     """``auto``: on. oneDNN's channels-last convolutions train faster at every precision
     measured (2-core Xeon, resae_lite 64 px, batch 64: fp32 1.18x quiet and 1.28x beside a
-    busy process, bf16 1.7x; benchmarks/train_throughput.py), and CUDA's tensor cores want it."""
+    busy process, bf16 1.7x; benchmarks/train_throughput.py; on an AMD EPYC without bf16 the
+    channels_last inference path ran 1.14-1.33x eager: benchmarks/NOTES.md), and CUDA's tensor
+    cores want it."""
     if setting == "auto":
         return True
     return bool(setting)
