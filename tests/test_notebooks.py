@@ -57,5 +57,5 @@ def test_ablation_analysis_reads_a_sweep_summary(sweep, tmp_path, monkeypatch):
     assert "8 runs from" in text and "6 of 8 runs did not finish" in text
     assert "unknown skip style 'bogus'" in text
     (table,) = outputs(nb, "text/markdown")
-    assert "| residual | 0.001 | 2/2 |" in table and "| bogus | 10000000000.0 | 0/2 | — |" in table
+    assert "| residual | 0.001 | 2/2 |" in table and "| bogus | 1e+30 | 0/2 | — |" in table
     assert len(outputs(nb, "image/png")) == 1  # the per-type F1 heatmap

@@ -48,14 +48,17 @@ def tiny_data_overrides(base: Path) -> list[str]:
 
 
 def run_tiny_sweep(base: Path) -> Path:
-    """8 runs of tiny_ae: 2 ok, 2 diverging (lr=1e10), 4 bad combinations (skip=bogus).
+    """8 runs of tiny_ae: 2 ok, 2 diverging (lr=1e30), 4 bad combinations (skip=bogus).
+
+    lr=1e30 turns the loss NaN at the second step at either precision and layout; 1e10
+    did not under fp32 channels-last, where BatchNorm kept the exploded activations finite.
 
     Idempotent, so test_notebooks reuses the same sweep within one session.
     """
     sweep = base / "tiny_sweep"
     if not (sweep / "summary.csv").is_file():
         proc = anomalyzoo("-m", *tiny_data_overrides(base), "model.skip=residual,bogus",
-                          "model.optim.lr=1e-3,1e10", "seed=0,1", f"hydra.sweep.dir={sweep}", cwd=base)
+                          "model.optim.lr=1e-3,1e30", "seed=0,1", f"hydra.sweep.dir={sweep}", cwd=base)
         assert proc.returncode == 0, proc.stderr[-3000:]
     return sweep
 
@@ -90,7 +93,7 @@ def test_failed_runs_are_in_the_table_with_their_error(sweep, rows):
     for r in failed:
         if r["model.skip"] == "bogus":
             assert "unknown skip style 'bogus'" in r["error"]
-        else:  # lr=1e10 diverges in the first steps
+        else:  # lr=1e30 diverges at the second step
             assert r["error"].startswith("FloatingPointError: training loss is nan")
         assert r["auroc"] is None
         record = json.loads((sweep / str(int(r["run"])) / FAILED).read_text())
@@ -111,7 +114,7 @@ def test_cells_average_over_seeds(sweep, rows):
     assert good["auroc_std"] is not None
     md = (sweep / "summary.md").read_text()
     assert "## Cells: mean ± std over `seed`" in md
-    assert "| residual | 0.001 | 2/2 |" in md and "| bogus | 10000000000.0 | 0/2 |" in md
+    assert "| residual | 0.001 | 2/2 |" in md and "| bogus | 1e+30 | 0/2 |" in md
     assert (sweep / "summary.png").stat().st_size > 0
 
 
