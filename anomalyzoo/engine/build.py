@@ -21,7 +21,7 @@ def runtime_precision(cfg: DictConfig) -> str:
 
 def build_system(cfg: DictConfig) -> ReconstructionSystem | FrameScorerSystem:
     """The one place where the model's kind picks how it is trained and scored."""
-    precision = runtime_precision(cfg)  # every kind: a machine that cannot run it stops here
+    runtime_precision(cfg)  # every kind: a machine that cannot run it stops here
     net = build_network(cfg.model)
     hparams = {"model": cfg.model.name, "loss": cfg.loss.name}
     if isinstance(net, FrameScorer):
