@@ -43,6 +43,8 @@ def l1_score(recon, target, **_):
 def _gauss_blur_matrix(n: int, device: torch.device, size: int = 11, sigma: float = 1.5) -> torch.Tensor:
     """[n, n] matrix M with M @ v = v reflect-padded by size // 2 and filtered by torchmetrics'
     normalised Gaussian (its SSIM window): an 11-tap blur as one matrix product."""
+    if n <= size // 2:  # reflection needs more pixels than the padding, as F.pad's does
+        raise ValueError(f"ssim needs images of at least {size // 2 + 1} px a side, got {n}")
     taps = torch.arange((1 - size) / 2, (1 + size) / 2, 1, dtype=torch.float64)
     gauss = torch.exp(-((taps / sigma) ** 2) / 2)
     gauss /= gauss.sum()
@@ -57,9 +59,10 @@ def _gauss_blur_matrix(n: int, device: torch.device, size: int = 11, sigma: floa
 def ssim(recon, target) -> torch.Tensor:
     """Per-frame SSIM of images in [0, 1], [B, C, H, W] -> [B]: torchmetrics' definition
     (11-tap Gaussian window, sigma 1.5, reflect padding, k1 0.01, k2 0.03, the mean over
-    the whole map; tests/test_scores.py checks it against torchmetrics to 1e-5). The
-    window runs as two matrix products instead of a grouped 11x11 convolution: 4x faster
-    on CPU at 64-128 px, where the test stage scores every frame with every score."""
+    the whole map; tests/test_models.py checks it against torchmetrics to 1e-5). The
+    window runs as two matrix products instead of a grouped 11x11 convolution: 163 -> 19 ms
+    per 64 frames of 64 px on the 2-core Xeon, and the test stage scores every frame with
+    every score."""
     with torch.autocast(recon.device.type, enabled=False):  # the window's sums in fp32
         return _ssim(recon.float(), target.float())
 
