@@ -32,10 +32,6 @@ from fuse_scores import fuse_check, robust_z  # benchmarks/: the fused model's n
 LINE_PERCENTILE = 99.0
 
 
-def member_z(run: RunDir, two_sided: bool) -> dict[str, np.ndarray]:
-    return robust_z(run.errors(), score_key(run.config().score), two_sided)
-
-
 def spans(meta: dict[str, np.ndarray]) -> list[tuple[str, str, np.ndarray]]:
     """(video, type, frame positions in the split) of each labelled span, in video order."""
     out = []
@@ -57,10 +53,9 @@ def analyse(members: dict[str, dict[str, np.ndarray]], meta: dict[str, np.ndarra
     for kind in sorted({t for _, t, _ in events}):
         of_type = [e for e in events if e[1] == kind]
         rows[kind] = {}
+        keep = normal | ((meta["types"] == kind) & (meta["labels"] == 1))
         for n in names:
             test = members[n]["test"]
-            frames = np.isin(meta["types"], [kind]) & (meta["labels"] == 1)
-            keep = normal | frames
             caught = sum(bool((test[idx] > lines[n]).any()) for _, _, idx in of_type)
             rows[kind][n] = {"auroc": _auroc(test[keep], meta["labels"][keep]),
                              "caught": caught, "events": len(of_type)}
@@ -129,9 +124,10 @@ def main() -> None:
             if not sep or not name:
                 raise AnomalyzooError(f"a member is NAME=RUN_DIR, got {text!r}", key="members")
             runs[name] = RunDir.open(Path(path))
-        fuse_check([(run, "", False) for run in runs.values()])
-        members = {n: member_z(run, n in args.two_sided) for n, run in runs.items()}
-        meta = next(iter(runs.values())).errors().meta("test")
+        stores = fuse_check([(run, "", False) for run in runs.values()])
+        members = {n: robust_z(store, score_key(run.config().score), n in args.two_sided)
+                   for (n, run), store in zip(runs.items(), stores)}
+        meta = stores[0].meta("test")
         result = analyse(members, meta)
         figure(members, meta, result, args.out, args.title)
     except AnomalyzooError as exc:

@@ -15,7 +15,6 @@ runs it beside one busy process (`python -c 'while True: pass'`).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import subprocess
 import sys
 import time
@@ -27,11 +26,9 @@ from torch.utils.data import DataLoader
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from inference_paths import cpu_name, loadavg, matmul_rates  # noqa: E402
-from train_throughput import CONFIGS, Frames, config  # noqa: E402
+from train_throughput import CONFIGS, Frames, config, plain_step  # noqa: E402
 
-from anomalyzoo.engine.build import build_system  # noqa: E402
 from anomalyzoo.hardware import cores, cpu_has_bf16  # noqa: E402
-from anomalyzoo.losses import build_loss  # noqa: E402
 
 # op-name fragment -> bucket; the first match wins, so the specific names come first
 BUCKETS = [
@@ -54,35 +51,8 @@ def bucket(name: str) -> str:
     return next((b for fragment, b in BUCKETS if fragment in name), "other")
 
 
-def step_fn(cfg, channels_last: bool):
-    torch.manual_seed(0)
-    net = build_system(cfg).net
-    net = net.to(memory_format=torch.channels_last) if channels_last else net
-    precision = str(cfg.trainer.precision)
-    if precision == "bf16-true":
-        net = net.to(torch.bfloat16)
-    loss_fn = build_loss(cfg.loss)
-    optim = torch.optim.Adam(net.parameters(), lr=float(cfg.model.optim.lr))
-    net.train()
-    dtype = next(net.parameters()).dtype
-
-    def step(x):
-        x = x.to(dtype)
-        x = x.contiguous(memory_format=torch.channels_last) if channels_last else x
-        ctx = (torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16-mixed"
-               else contextlib.nullcontext())
-        with ctx:
-            recon, aux = net.reconstruct(x)
-            loss = loss_fn(recon, x) + sum(aux.values())
-        optim.zero_grad(set_to_none=True)
-        loss.backward()
-        optim.step()
-
-    return step
-
-
 def measure(cfg, channels_last: bool, batch: torch.Tensor, steps: int, warmup: int):
-    step = step_fn(cfg, channels_last)
+    step = plain_step(cfg, channels_last)
     for _ in range(warmup):
         step(batch)
     start = time.perf_counter()

@@ -94,7 +94,9 @@ def framework(cfg, loader, steps: int, warmup: int, batch: int) -> float:
     return fps(clock.times, warmup, batch)
 
 
-def plain(cfg, loader, steps: int, warmup: int, batch: int, channels_last: bool) -> float:
+def plain_step(cfg, channels_last: bool):
+    """The plain-torch training step over the run's network (seed-0 weights), loss and Adam:
+    forward, loss, backward, step, nothing else; ``step(images)`` runs one."""
     torch.manual_seed(0)
     net = build_system(cfg).net  # the same network, same seed, as the framework run
     net = net.to(memory_format=torch.channels_last) if channels_last else net
@@ -104,17 +106,27 @@ def plain(cfg, loader, steps: int, warmup: int, batch: int, channels_last: bool)
     if str(cfg.trainer.precision) == "bf16-true":  # what Lightning's bf16-true does: bf16 weights
         net = net.to(torch.bfloat16)
     net.train()
+    dtype = next(net.parameters()).dtype
+
+    def step(images: torch.Tensor) -> None:
+        x = images.to(dtype)
+        x = x.contiguous(memory_format=torch.channels_last) if channels_last else x
+        with torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext():
+            recon, aux = net.reconstruct(x)
+            loss = loss_fn(recon, x) + sum(aux.values())
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+
+    return step
+
+
+def plain(cfg, loader, steps: int, warmup: int, batch: int, channels_last: bool) -> float:
+    step = plain_step(cfg, channels_last)
     times = []
     while len(times) < warmup + steps + 1:
         for b in loader:
-            x = b["image"].to(next(net.parameters()).dtype)
-            x = x.contiguous(memory_format=torch.channels_last) if channels_last else x
-            with torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext():
-                recon, aux = net.reconstruct(x)
-                loss = loss_fn(recon, x) + sum(aux.values())
-            optim.zero_grad(set_to_none=True)
-            loss.backward()
-            optim.step()
+            step(b["image"])
             times.append(time.perf_counter())
             if len(times) >= warmup + steps + 1:
                 break
