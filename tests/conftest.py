@@ -115,11 +115,13 @@ def train_tiny(tiny_saras: Path, tmp: Path, *overrides: str) -> Path:
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a 1-epoch 32x32 model trains faster without OpenMP contention
-    run(compose_cfg(["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2",
-                     "data.calib_videos=1", f"data.cache_dir={tmp / 'cache'}",
-                     f"run_dir={tmp / 'run'}", "trainer.max_epochs=1",
-                     "trainer.enable_progress_bar=false", *overrides]))
-    torch.set_num_threads(threads)
+    try:
+        run(compose_cfg(["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2",
+                         "data.calib_videos=1", f"data.cache_dir={tmp / 'cache'}",
+                         f"run_dir={tmp / 'run'}", "trainer.max_epochs=1",
+                         "trainer.enable_progress_bar=false", *overrides]))
+    finally:  # a run that fails on purpose leaves the thread count as it was too
+        torch.set_num_threads(threads)
     return tmp / "run"
 
 

@@ -147,3 +147,18 @@ def test_score_key_names_only_settings_that_differ_from_the_defaults():
     # numbers compare by value: an int override of a float default is the same setting
     assert score_key(OmegaConf.create({"name": "detail_ratio", "eps": 1})) == \
         score_key(OmegaConf.create({"name": "detail_ratio", "eps": 1.0})) == "detail_ratio[eps=1]"
+
+
+@pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])
+def test_training_is_channels_last_and_a_diverging_rate_fails_at_either_precision(
+        precision, tiny_saras, tmp_path):
+    """fast.channels_last=auto is on whatever precision=auto decides on either CPU kind, and
+    the sweep tests' diverging cell (lr=1e30) stops at a non-finite loss at both forced
+    precisions (bf16 is emulated, and tiny, where the CPU has no native bf16)."""
+    from conftest import compose_cfg, train_tiny
+
+    from anomalyzoo.engine.build import build_system
+    system = build_system(compose_cfg(["model=tiny_ae", f"trainer.precision={precision}"]))
+    assert system.channels_last
+    with pytest.raises(FloatingPointError, match="training loss is nan"):
+        train_tiny(tiny_saras, tmp_path, f"trainer.precision={precision}", "model.optim.lr=1e30")
