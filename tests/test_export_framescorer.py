@@ -82,7 +82,14 @@ def _streams_as_its_test_stage(trained, export, video, out, path):
     got = np.array([r["error"] for r in rows])
     want = np.array([errors[r["frame"]] for r in rows])
     assert np.max(np.abs(got - want) / want) <= TOLERANCE[path], path
-    assert [r["label"] for r in rows] == [labels[r["frame"]] for r in rows]
+    # the same labels, but for a frame closer to a threshold than the errors' tolerance (the
+    # stream runs on other threads than the test stage, so the last bits may differ)
+    threshold = json.loads((trained / "metrics.json").read_text())["threshold"]
+    bounds = [threshold[k] for k in ("low", "high") if threshold.get(k) is not None]
+    far = [r for r in rows
+           if all(abs(errors[r["frame"]] - b) > TOLERANCE[path] * abs(errors[r["frame"]]) for b in bounds)]
+    assert len(far) >= len(rows) // 2  # the check still covers most frames
+    assert [r["label"] for r in far] == [labels[r["frame"]] for r in far]
     return summary
 
 
