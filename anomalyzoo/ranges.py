@@ -163,6 +163,7 @@ RANGES: tuple[Range, ...] = (
     Range("trainer.devices", int, 1, also=("auto", -1), lists=True,
           why="-1 = every device; a list names them"),
     Range("trainer.num_nodes", int, 1),
+    Range("fast.val_stride", int, 1, why="validation scores every N-th calibration frame"),
     Range("trainer.log_every_n_steps", int, 1),
     Range("trainer.num_sanity_val_steps", int, -1, why="-1 = every validation batch"),
     # data (conf/data/*.yaml; data.synthetic.* is EXEMPT: its generator checks it)

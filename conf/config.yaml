@@ -36,7 +36,8 @@ checkpoint:
   monitor: train/rmse
 
 fast:
-  channels_last: auto   # auto: on (faster training at fp32 and bf16 on CPU, and on CUDA); true/false to force
+  channels_last: auto   # auto: measured with trainer.precision=auto (engine/train_auto.py); true/false to force
+  val_stride: 5         # each epoch's validation (val/ curves; a diagnostic: best.ckpt follows train/rmse) scores every 5th calibration frame; 1 = all
 
 hydra:
   job:

@@ -155,3 +155,16 @@ def restore_torch_threads():
     threads = torch.get_num_threads()
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def quiet_load_bucket():
+    """Training's precision=auto caches its probe per load bucket (engine/train_auto.py): the
+    suite's own other worker would move fits between buckets, and two fits a test compares
+    could then train at different precisions. Every fit in the suite sees a quiet machine;
+    tests/test_train_auto.py pins other loads itself and measures the real one."""
+    from anomalyzoo.engine import train_auto
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train_auto, "busy_cores_elsewhere", lambda seconds=0.0: 0.0)
+        yield

@@ -339,3 +339,25 @@ def test_slurm_launcher_config_gives_a_valid_sbatch_script(tmp_path, monkeypatch
     for line in ("--gpus-per-node=1", "--cpus-per-task=8", "--mem=32GB", "--time=120",
                  "--partition=gpu", "--job-name=anomalyzoo"):
         assert f"#SBATCH {line}" in script
+
+
+def test_a_sweep_counts_its_cells_and_prints_its_expected_total(sweep):
+    """8 cells run one at a time (the basic launcher): the first to finish logs the estimate."""
+    from anomalyzoo.sweep.callback import ETA_DONE, PLAN
+
+    plan = json.loads((sweep / PLAN).read_text())
+    assert (plan["cells"], plan["at_once"]) == (8, 1) and (sweep / ETA_DONE).is_file()
+    logs = [p.read_text() for p in sweep.glob("*/*.log")]
+    assert sum("expected total about" in text and "8 cells, 1 at a time" in text for text in logs) == 1
+
+
+def test_cells_multiply_over_the_command_line_and_the_experiment_sweep():
+    from anomalyzoo.sweep.callback import count_cells, estimate, parallel_cells
+
+    cfg = OmegaConf.create({"hydra": {
+        "sweeper": {"params": {"model": "a,b,c", "seed": "0,1"}},
+        "overrides": {"task": ["seed=0,1,2", "data=x", "lr=range(0,4)"]},
+        "launcher": {"n_jobs": 2}}})
+    assert count_cells(cfg) == 3 * 3 * 4  # the command line's seed list wins over the experiment's
+    assert parallel_cells(cfg) == 2 and estimate(60.0, 36, 2) == 60.0 * 18
+    assert estimate(60.0, 5, 2) == 180.0  # a last round of one cell is still a round

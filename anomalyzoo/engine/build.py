@@ -37,9 +37,11 @@ def build_system(cfg: DictConfig) -> ReconstructionSystem | FrameScorerSystem:
         channels_last=resolve_channels_last(cfg.fast.channels_last), hparams=hparams)
 
 
-def trainer_kwargs(cfg: DictConfig) -> dict:
+def trainer_kwargs(cfg: DictConfig, precision: str | None = None) -> dict:
+    """Lightning Trainer arguments; ``precision``: the run's chosen one (engine/train_auto.py),
+    else the configured precision resolved by rule."""
     kw = OmegaConf.to_container(cfg.trainer, resolve=True)
-    kw["precision"] = runtime_precision(cfg)
+    kw["precision"] = precision or runtime_precision(cfg)
     kw["strategy"] = resolve_strategy(kw.get("strategy", "auto"), int(kw.get("num_nodes", 1)))
     return kw
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import lightning as L
+import numpy as np
 import torch
 from torch.utils.data import DataLoader, RandomSampler
 
@@ -30,14 +31,18 @@ class EpochShuffle(RandomSampler):
 
 class FrameDataModule(L.LightningDataModule):
     def __init__(self, splits: dict[str, FrameSet], batch_size: int, num_workers: int = 0,
-                 seed: int = 0, fit_split: str = "train"):
+                 seed: int = 0, fit_split: str = "train", val_stride: int = 1):
         super().__init__()
         self.splits, self.fit_split = splits, fit_split
+        self.val_stride = val_stride
         self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
 
-    def _loader(self, split: str, shuffle: bool) -> DataLoader:
-        sampler = EpochShuffle(self.splits[split], self.seed) if shuffle else None
-        return DataLoader(self.splits[split], batch_size=self.batch_size, sampler=sampler,
+    def _loader(self, split: str, shuffle: bool, stride: int = 1) -> DataLoader:
+        data = self.splits[split]
+        if stride > 1:  # every stride-th frame, across all of the split's videos
+            data = data.subset(np.arange(len(data)) % stride == 0)
+        sampler = EpochShuffle(data, self.seed) if shuffle else None
+        return DataLoader(data, batch_size=self.batch_size, sampler=sampler,
                           num_workers=self.num_workers, drop_last=False,
                           persistent_workers=self.num_workers > 0)
 
@@ -45,5 +50,6 @@ class FrameDataModule(L.LightningDataModule):
         return self._loader(self.fit_split, shuffle=True)
 
     def val_dataloader(self):
-        # Validation uses held-out *normal* calibration frames, never test frames.
-        return self._loader("calib", shuffle=False)
+        # Validation uses held-out *normal* calibration frames, never test frames: a diagnostic
+        # (best.ckpt follows train/rmse), so every val_stride-th frame is enough
+        return self._loader("calib", shuffle=False, stride=self.val_stride)

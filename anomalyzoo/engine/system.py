@@ -36,6 +36,11 @@ class ReconstructionSystem(L.LightningModule):
             self.net = self.net.to(memory_format=torch.channels_last)
         self.save_hyperparameters(hparams or {}, logger=False)
 
+    def set_channels_last(self, on: bool) -> None:
+        """The layout a run trains in (engine/train_auto.py may choose it after building)."""
+        self.channels_last = on
+        self.net = self.net.to(memory_format=torch.channels_last if on else torch.contiguous_format)
+
     def _layout(self, images: torch.Tensor) -> torch.Tensor:
         return images.contiguous(memory_format=torch.channels_last) if self.channels_last else images
 

@@ -23,6 +23,7 @@ from anomalyzoo.engine.build import (build_system, count_parameters, load_system
 from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callbacks
 from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.engine.members import member_rows, members_to_train, train_members
+from anomalyzoo.engine.train_auto import choose_training, intra_op_threads, load_choice, save_choice
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.overrides import check_added_keys, command_line_settings, evaluation_config
@@ -32,7 +33,7 @@ from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluat
 from anomalyzoo.report.metrics import summary_line
 from anomalyzoo.report.tensorboard import log_grids, log_hparams
 from anomalyzoo.runs.errors_store import ErrorStore
-from anomalyzoo.runs.layout import BEST, CONFIG, LAST, TENSORBOARD
+from anomalyzoo.runs.layout import BEST, CONFIG, LAST, TENSORBOARD, TRAINING_CHOICE
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
 from anomalyzoo.runs.reading import optional_file
 from anomalyzoo.runs.rundir import RunDir, require_from_run
@@ -152,28 +153,33 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     # config.yaml only now: a run refused for its data leaves no run behind, so the same
     # command can be retried into the same run_dir once the data is mended
     RunDir.create(cfg)
-    precision = runtime_precision(cfg)
-    log.info("train %d / calib %d / test %d frames; precision=%s channels_last=%s",
+    choice, choice_record = _training_choice(cfg, run, system, splits, seed)
+    precision = choice.precision
+    if system.reconstructs:  # a frame scorer computes its features in fp32 NCHW
+        system.set_channels_last(choice.channels_last)
+    log.info("train %d / calib %d / test %d frames; precision=%s channels_last=%s threads=%d",
              len(splits["train"]), len(splits["calib"]), len(splits["test"]), precision,
-             system.channels_last)
+             system.channels_last, choice.threads)
     logger = TensorBoardLogger(save_dir=str(out), name=TENSORBOARD, version="", default_hp_metric=False)
     best, callbacks = checkpoint_callbacks(run.checkpoint_dir, cfg.checkpoint.monitor)
     if not system.reconstructs:  # it makes no optimiser step, so ModelCheckpoint would never save it
         best, callbacks = None, []
     try:
         # AtomicCheckpointIO: a full disk leaves whole checkpoints and one line, not a cut-off one
-        trainer = L.Trainer(**trainer_kwargs(cfg), logger=logger, callbacks=callbacks,
+        trainer = L.Trainer(**trainer_kwargs(cfg, precision), logger=logger, callbacks=callbacks,
                             plugins=[AtomicCheckpointIO()], default_root_dir=str(out))
     except TypeError as exc:  # an unknown ++trainer.<key>: Trainer names it
         raise AnomalyzooError(f"not a Trainer setting: {exc}", key="trainer") from None
     dm = FrameDataModule(splits, batch_size=int(cfg.model.batch_size),
                          num_workers=int(cfg.data.num_workers), seed=seed,
-                         fit_split=getattr(system.net, "fit_split", "train"))
+                         fit_split=getattr(system.net, "fit_split", "train"),
+                         val_stride=int(cfg.fast.val_stride))
     t0 = time.perf_counter()
     if resume_from is not None:
         log.info("resuming from %s", resume_from)
     try:
-        trainer.fit(system, datamodule=dm, ckpt_path=resume_from)
+        with intra_op_threads(choice.threads):
+            trainer.fit(system, datamodule=dm, ckpt_path=resume_from)
     except SystemExit:  # Lightning 2.6 turns Ctrl-C into sys.exit(1) after its own shutdown
         if not trainer.interrupted:
             raise
@@ -200,10 +206,11 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
         "params": {"model": cfg.model.name, "data": cfg.data.name, "loss": cfg.loss.name,
                    "score": score_key(cfg.score), "threshold": cfg.threshold.name, "seed": seed,
                    "input_size": int(cfg.model.input_size), "precision": precision,
+                   "channels_last": system.channels_last, "train_threads": choice.threads,
                    "infer_path": predict.path,
                    "parameters": count_parameters(system.net), "epochs": trainer.current_epoch,
                    "best_checkpoint": Path(best_path).name if best_path else None},
-        "train_time_s": train_time, "infer_fps": fps,
+        "train_time_s": train_time, "infer_fps": fps, "training_choice": choice_record,
         "best_epoch_error": (float(best.best_model_score)
                              if best is not None and best.best_model_score is not None else None),
     }
@@ -224,6 +231,21 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
                  f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "")
     log.info("%s", summary_line(metrics))
     return metrics
+
+
+def _training_choice(cfg: DictConfig, run: RunDir, system, splits, seed: int):
+    """The run's precision, layout and threads (engine/train_auto.py): a resumed run's own,
+    else measured (or fixed), written to the run before training so a resume keeps it."""
+    saved = run.path / TRAINING_CHOICE
+    if cfg.get("resume") and (choice := load_choice(saved)) is not None:
+        return choice, {"how": choice.how, "choice": choice.label(), "why": choice.why}
+    accelerator = str(cfg.trainer.accelerator)
+    on_cpu = accelerator == "cpu" or (accelerator == "auto" and not torch.cuda.is_available())
+    choice, record = choose_training(
+        cfg, splits[getattr(system.net, "fit_split", "train")], seed=seed,
+        rule_precision=runtime_precision(cfg), on_cpu=on_cpu and system.reconstructs)
+    save_choice(saved, choice)
+    return choice, record
 
 
 @TASKS.register("test")

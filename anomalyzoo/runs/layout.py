@@ -18,6 +18,7 @@ FIGURES = "figures"
 TENSORBOARD = "tb"
 CHECKPOINTS = "checkpoints"
 BEST, LAST = "best.ckpt", "last.ckpt"
+TRAINING_CHOICE = "training_choice.json"  # precision, layout, threads a fit chose (engine/train_auto.py)
 MEMBERS = "members"  # model=fused: the member runs its fit trained first (engine/members.py)
 
 # an export (deploy/export_task.py)
@@ -39,6 +40,7 @@ LOCK = ".anomalyzoo.lock"
 # Hydra's own ``.hydra/`` and ``<job>.log``, written before a task starts, are not among them.
 RUN_ENTRIES = frozenset({
     CONFIG, METRICS, FAILED, CHECKPOINTS, ERRORS, SCORES_CSV, REPORT, FIGURES, TENSORBOARD, MEMBERS,
+    TRAINING_CHOICE,
     EXPORT_META, WEIGHTS, ONNX_MODEL, ONNX_INT8, PT2,
     STREAM_FRAMES, STREAM_EVENTS, STREAM_SUMMARY,
 })

@@ -24,8 +24,6 @@ from __future__ import annotations
 import copy
 import importlib.util
 import logging
-import os
-import platform
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -40,9 +38,9 @@ from anomalyzoo.deploy.paths import ONNX_PATHS, path_threads, require_onnxruntim
 from anomalyzoo.deploy.predictor import Predictor, predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cores, cpu_has_bf16
+from anomalyzoo.runs import probe_cache
 from anomalyzoo.models.weights import RefusedCheckpoint
-from anomalyzoo.runs.reading import read_json_object
-from anomalyzoo.runs.writing import write_json
+from anomalyzoo.runs.probe_cache import cpu_model
 from anomalyzoo.stream.detector import Detector
 from anomalyzoo.stream.events import EventTracker
 from anomalyzoo.stream.loop import Tally, score_stream
@@ -52,6 +50,7 @@ from anomalyzoo.stream.source import SyntheticFeed
 log = logging.getLogger(__name__)
 
 CACHE_FILE = "infer_auto.json"
+WHAT = "infer.path=auto"
 PROBE_S = 1.0  # per candidate, after its warm-up
 TIE = 0.95     # fps this close to the fastest is within the probe's noise
 # a path whose per-frame errors differ from the test stage's path by more than this (relative)
@@ -63,18 +62,15 @@ COMPILED = ("compile", "compile_bf16")
 
 
 def cache_path() -> Path:
-    root = os.environ.get("ANOMALYZOO_CACHE") or Path.home() / ".cache" / "anomalyzoo"
-    return Path(root) / CACHE_FILE
+    return probe_cache.cache_path(CACHE_FILE)
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or "unknown CPU"
+def read_cache(path: Path) -> dict:
+    return probe_cache.read_cache(path, WHAT)
+
+
+def write_cache(path: Path, key: str, entry: dict) -> None:
+    probe_cache.write_cache(path, key, entry, WHAT)
 
 
 def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch_size: int,
@@ -157,26 +153,6 @@ def pick(measured: dict[str, dict], budget_ms: float | None, rank: str, referenc
             return choice, why
         del eligible[choice]
     return reference, "the test stage's own path: no measured path agrees with it"
-
-
-def read_cache(path: Path) -> dict:
-    """The cache's entries; a missing file is empty, a corrupt one is ignored with a warning."""
-    if not path.is_file():
-        return {}
-    try:
-        return read_json_object(path, "the infer.path=auto cache")
-    except AnomalyzooError as exc:
-        log.warning("ignoring the corrupt infer.path=auto cache %s (%s); measuring again", path, exc)
-        return {}
-
-
-def write_cache(path: Path, key: str, entry: dict) -> None:
-    try:
-        write_json(path, {**read_cache(path), key: entry})
-    # a read-only home: the choice is still made, only not kept (atomic writes raise the
-    # project's error for an OSError, naming the file)
-    except (OSError, AnomalyzooError) as exc:
-        log.warning("cannot write the infer.path=auto cache %s (%s)", path, exc)
 
 
 def measure(predict: Predictor, model, frame_size: tuple[int, int], batch_size: int,
