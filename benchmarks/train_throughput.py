@@ -239,39 +239,37 @@ def main() -> None:
     try:
         time.sleep(0.5 if busy else 0)  # spinning before anything is measured
         rates = matmul_rates(2.0, native_bf16)
-        rows, notes = [], []
-        for label, precision, channels_last in chosen:
-            cfg = config(args.model, precision, channels_last)
-            fw, pl = [], []
-            for _ in range(args.repeats):  # interleaved: both see the same machine
-                fw.append(framework(cfg, loader, args.steps, args.warmup, args.batch))
-                pl.append(plain(cfg, loader, args.steps, args.warmup, args.batch, channels_last))
-            rows.append((label, statistics.median(fw), statistics.median(pl)))
-            print(f"# {label}: framework {fw}, plain {pl}", file=sys.stderr, flush=True)
+        notes = []
+        # (label, cfg, channels_last, threads, plain step factory or None for Lightning rows)
+        cells = [(label, config(args.model, precision, cl), cl, None) for label, precision, cl in chosen]
         if wanted is None or "auto" in wanted:
-            choice, record = auto_choice(args.model, loader)
-            cfg = config(args.model, choice.precision, choice.channels_last)
-            fw, pl = [], []
-            with train_auto.intra_op_threads(choice.threads):
-                for _ in range(args.repeats):
-                    fw.append(framework(cfg, loader, args.steps, args.warmup, args.batch))
-                    pl.append(plain(cfg, loader, args.steps, args.warmup, args.batch,
-                                    choice.channels_last))
-            label = f"auto: {choice.label()}"
-            rows.append((label, statistics.median(fw), statistics.median(pl)))
+            choice, record = auto_choice(args.model, loader)  # probed under this run's load
+            cells.append((f"auto: {choice.label()}", config(args.model, choice.precision,
+                          choice.channels_last), choice.channels_last, choice.threads))
             notes.append(f"auto probed {len(record['candidates'])} candidates in "
                          f"{record['probe_s']:.1f} s, {record['busy_cores_elsewhere']:.2f} cores busy "
                          f"elsewhere: " + "; ".join(f"{k} {r['fps']:.0f}" for k, r in
                                                     record["candidates"].items()))
-            print(f"# {label}: framework {fw}, plain {pl}; {notes[-1]}", file=sys.stderr, flush=True)
+        steps = {}
         for label, kind, _ in variants:
-            cfg = config(args.model, "32-true", True)
-            step, setup = variant_step(cfg, kind)
-            pl = [timed(step, loader, args.steps, args.warmup, args.batch) for _ in range(args.repeats)]
-            rows.append((label, None, statistics.median(pl)))
+            steps[label], setup = variant_step(config(args.model, "32-true", True), kind)
             if setup:
                 notes.append(f"{label}: compiled in {setup:.0f} s")
-            print(f"# {label}: plain {pl}", file=sys.stderr, flush=True)
+        fw = {c[0]: [] for c in cells}
+        pl = {c[0]: [] for c in cells} | {label: [] for label in steps}
+        # round-robin: every repeat times every row once, so a slow phase of a shared
+        # machine lands on all rows alike and the ratios of one run hold
+        for _ in range(args.repeats):
+            for label, cfg, cl, threads in cells:
+                with train_auto.intra_op_threads(threads or torch.get_num_threads()):
+                    fw[label].append(framework(cfg, loader, args.steps, args.warmup, args.batch))
+                    pl[label].append(plain(cfg, loader, args.steps, args.warmup, args.batch, cl))
+            for label, step in steps.items():
+                pl[label].append(timed(step, loader, args.steps, args.warmup, args.batch))
+        rows = [(label, statistics.median(fw[label]) if label in fw else None,
+                 statistics.median(pl[label])) for label in pl]
+        for label in pl:
+            print(f"# {label}: framework {fw.get(label)}, plain {pl[label]}", file=sys.stderr)
     finally:
         if busy is not None:
             busy.kill()

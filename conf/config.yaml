@@ -17,7 +17,7 @@ defaults:
 
 task: fit          # fit | test | generate (anomalyzoo/engine/tasks.py) | stream (anomalyzoo/stream/task.py) | export (anomalyzoo/deploy/export_task.py) | dashboard (anomalyzoo/dashboard/replay.py)
 seed: 0            # seeds python/numpy/torch and dataloader workers; recorded in metrics.json
-threads: null      # torch and ONNX Runtime intra-op threads, every task; null = all cores (task=stream: torch paths all but the decoder's core, ONNX Runtime its own pool; the CLI sets OMP_WAIT_POLICY=PASSIVE unless set). 1 per job for parallel sweeps
+threads: null      # torch and ONNX Runtime intra-op threads, every task; null = all cores (a fit on a CPU: all, or fewer when other processes keep cores busy, measured: engine/train_auto.py; task=stream: torch paths all but the decoder's core, ONNX Runtime its own pool; the CLI sets OMP_WAIT_POLICY=PASSIVE unless set). 1 per job for parallel sweeps
 from_run: null     # task=test: the finished run directory to re-evaluate
 source: null       # task=stream: a video file, or a camera index (0, 1, ...)
 run: null          # task=dashboard: the run or stream directory to show

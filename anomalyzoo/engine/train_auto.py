@@ -262,12 +262,6 @@ def _settings(cfg: DictConfig) -> tuple[str, object]:
     return PRECISION_ALIASES.get(precision, precision), cfg.fast.channels_last
 
 
-def needs_probe(cfg: DictConfig, accelerator_is_cpu: bool) -> bool:
-    precision, channels_last = _settings(cfg)
-    return accelerator_is_cpu and (precision == "auto" or channels_last == "auto"
-                                   or not cfg.get("threads"))
-
-
 def choose_training(cfg: DictConfig, frames, *, rule_precision: str, seed: int,
                     on_cpu: bool) -> tuple[TrainingChoice, dict]:
     """The run's training configuration and what records it (``metrics.json`` ``training_choice``).

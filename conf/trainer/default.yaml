@@ -10,7 +10,7 @@ accelerator: auto
 devices: 1
 strategy: auto           # auto: Lightning's choice; ddp_spawn for several devices (see above)
 num_nodes: 1             # machines per run; ddp_spawn runs on one
-precision: auto          # auto: bf16-mixed on CPUs with native bf16 (AMX/AVX512-BF16) or CUDA, else 32-true
+precision: auto          # auto on a CPU: measured per machine, model and load (engine/train_auto.py; 32-true or bf16-mixed, bf16 only with native bf16); CUDA: bf16-mixed
 log_every_n_steps: 5
 enable_progress_bar: true
 enable_model_summary: false
