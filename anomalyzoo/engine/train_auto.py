@@ -8,9 +8,11 @@ for the preempted thread) and with one thread keeps over 90 % (docs/benchmarks.m
 training step's time goes"). A rule that picks bf16 on AMX picks the configuration that
 degrades most on the shared machines where sweeps run.
 
-The probe: the run's own network (built afresh from the run's seed, the global RNG left as
-it was), loss and Adam, on one batch of the run's own training frames, ``WARMUP`` + ``STEPS``
-plain steps per candidate (forward, loss, backward, step), timed by the median step.
+The probe: per candidate, a copy of the run's own network (built afresh from the run's seed,
+the global RNG left as it was), its loss and Adam, on one batch of the run's own training
+frames: ``WARMUP`` + ``STEPS`` plain steps (forward, loss, backward, step), the timed ones
+round-robin over the candidates (a slow phase of a shared machine lands on all alike), each
+timed by its median step.
 Candidates, each setting that is ``auto``:
 
 - precision: ``32-true`` and ``bf16-mixed`` (fp32 master weights, bf16 autocast); bf16 only
@@ -167,28 +169,15 @@ def intra_op_threads(n: int):
         torch.set_num_threads(before)
 
 
-def measure(cfg: DictConfig, batch: torch.Tensor, precision: str, channels_last: bool,
-            thread_counts: list[int], seed: int) -> dict:
-    """One precision and layout: its losses over the probe's steps and, per thread count,
-    the median step's frames/s."""
+def candidate_step(cfg: DictConfig, precision: str, channels_last: bool, seed: int):
+    """A fresh copy of the run's network (the run's seed; the global RNG left as it was) and
+    its plain step at ``precision`` and the layout."""
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         net = build_network(cfg.model)
     optim = cfg.model.optim
-    step = plain_step(net, build_loss(cfg.loss), float(optim.lr), precision, channels_last,
+    return plain_step(net, build_loss(cfg.loss), float(optim.lr), precision, channels_last,
                       float(optim.get("weight_decay", 0.0)))
-    losses, fps = [], {}
-    for threads in thread_counts:
-        with intra_op_threads(threads):
-            times = []
-            for i in range(WARMUP + STEPS):
-                t = time.perf_counter()
-                loss = step(batch)
-                times.append(time.perf_counter() - t)
-                if threads == thread_counts[0]:  # one loss curve: threads do not change the maths
-                    losses.append(float(loss))
-            fps[threads] = len(batch) / statistics.median(times[WARMUP:])
-    return {"losses": losses, "fps": fps}
 
 
 def choose(rows: dict[str, dict]) -> tuple[str, str]:
@@ -208,43 +197,56 @@ def choose(rows: dict[str, dict]) -> tuple[str, str]:
 def probe(cfg: DictConfig, batch: torch.Tensor, cands: list[tuple[str, bool, int]], seed: int
           ) -> dict[str, dict]:
     """Every candidate measured: {label: {precision, channels_last, threads, fps, divergence,
-    eligible, why}}; fp32 first, as the reference loss curve."""
-    combos: dict[tuple[str, bool], list[int]] = {}
-    for p, cl, t in cands:
-        combos.setdefault((p, cl), []).append(t)
-    order = sorted(combos, key=lambda c: c[0] != "32-true")
-    rows, reference = {}, None
-    for precision, cl in order:
+    losses, eligible, why}}. Each candidate trains its own copy of the network from the same
+    weights on the same batch; after a warm-up step each, the timed steps go round-robin (one
+    step of every candidate per round), so a slow phase of a shared machine, which lasts
+    seconds, lands on every candidate alike. fps: the batch over the median timed step."""
+    order = sorted(cands, key=lambda c: c[0] != "32-true")  # fp32 first: the reference curve
+    steps, losses, times, rows = {}, {}, {}, {}
+    for precision, cl, threads in order:
+        label = candidate_label(precision, cl, threads)
         try:
-            m = measure(cfg, batch, precision, cl, combos[(precision, cl)], seed)
+            step = candidate_step(cfg, precision, cl, seed)
+            with intra_op_threads(threads):
+                losses[label] = [float(step(batch)) for _ in range(WARMUP)]
         except Exception as exc:  # noqa: BLE001 - a configuration this model cannot train in
-            for t in combos[(precision, cl)]:
-                rows[candidate_label(precision, cl, t)] = {
-                    "precision": precision, "channels_last": cl, "threads": t, "fps": 0.0,
-                    "divergence": None, "eligible": False,
-                    "why": f"failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"}
+            rows[label] = {"precision": precision, "channels_last": cl, "threads": threads,
+                           "fps": 0.0, "divergence": None, "eligible": False,
+                           "why": f"failed: {type(exc).__name__}: "
+                                  f"{str(exc).splitlines()[0] if str(exc) else ''}"}
             continue
-        losses = np.asarray(m["losses"])
-        if reference is None and precision == "32-true":
-            reference = losses
-        finite = bool(np.all(np.isfinite(losses)))
-        # fp32 itself diverging is the run's own problem (its learning rate, say), not a
-        # precision's: nothing is refused, and training stops with its own error
-        judged = reference is not None and bool(np.all(np.isfinite(reference)))
-        divergence = (float(np.max(np.abs(losses - reference) / np.maximum(np.abs(reference), 1e-12)))
+        steps[label], times[label] = (step, threads), []
+    for _ in range(STEPS):
+        for label, (step, threads) in steps.items():
+            with intra_op_threads(threads):
+                t = time.perf_counter()
+                loss = step(batch)
+                times[label].append(time.perf_counter() - t)
+            losses[label].append(float(loss))
+    reference = next((np.asarray(losses[candidate_label(*c)]) for c in order
+                      if c[0] == "32-true" and candidate_label(*c) in steps), None)
+    # fp32 itself diverging is the run's own problem (its learning rate, say), not a
+    # precision's: nothing is refused, and training stops with its own error
+    judged = reference is not None and bool(np.all(np.isfinite(reference)))
+    for precision, cl, threads in order:
+        label = candidate_label(precision, cl, threads)
+        if label not in steps:
+            continue
+        curve = np.asarray(losses[label])
+        finite = bool(np.all(np.isfinite(curve)))
+        divergence = (float(np.max(np.abs(curve - reference) / np.maximum(np.abs(reference), 1e-12)))
                       if judged and finite else None)
-        for t, fps in m["fps"].items():
-            why = ""
-            if not finite and judged:
-                why = "its loss is not finite"
-            elif divergence is not None and divergence > DIVERGENCE_TOL:
-                why = (f"its loss differs from fp32's by up to {100 * divergence:.1f} % "
-                       f"(more than {100 * DIVERGENCE_TOL:g} %)")
-            rows[candidate_label(precision, cl, t)] = {
-                "precision": precision, "channels_last": cl, "threads": t, "fps": float(fps),
-                "divergence": divergence,
-                "losses": [float(v) if np.isfinite(v) else None for v in losses],  # JSON has no NaN
-                "eligible": not why, "why": why}
+        why = ""
+        if not finite and judged:
+            why = "its loss is not finite"
+        elif divergence is not None and divergence > DIVERGENCE_TOL:
+            why = (f"its loss differs from fp32's by up to {100 * divergence:.1f} % "
+                   f"(more than {100 * DIVERGENCE_TOL:g} %)")
+        rows[label] = {
+            "precision": precision, "channels_last": cl, "threads": threads,
+            "fps": len(batch) / statistics.median(times[label]), "divergence": divergence,
+            "losses": [v if np.isfinite(v) else None for v in curve.tolist()],  # JSON has no NaN
+            "eligible": not why, "why": why}
     return rows
 
 
