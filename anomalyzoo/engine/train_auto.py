@@ -269,16 +269,16 @@ def choose_training(cfg: DictConfig, frames, *, rule_precision: str, seed: int,
     """The run's training configuration and what records it (``metrics.json`` ``training_choice``).
     ``rule_precision``: hardware.resolve_precision's answer, kept off the CPU (CUDA's own rule)."""
     precision, channels_last = _settings(cfg)
-    threads = int(cfg.threads) if cfg.get("threads") else torch.get_num_threads()
-    if not on_cpu or (precision != "auto" and channels_last != "auto" and cfg.get("threads")):
+    fixed_threads = bool(cfg.get("threads"))
+    threads = int(cfg.threads) if fixed_threads else torch.get_num_threads()
+    if not on_cpu or (precision != "auto" and channels_last != "auto" and fixed_threads):
         return TrainingChoice(rule_precision, resolve_channels_last(channels_last), threads,
                               "fixed", "as configured"), {"how": "fixed"}
     t0 = time.perf_counter()
-    elsewhere = busy_cores_elsewhere() if not cfg.get("threads") else 0.0
+    # threads given: only that count; else this process's threads, fewer beside busy cores
+    elsewhere = 0.0 if fixed_threads else busy_cores_elsewhere()
     bucket = load_bucket(elsewhere)
-    # cfg.threads given: only that count; else this process's threads, fewer beside busy cores
-    cands = candidates(precision, channels_last, threads, bucket if not cfg.get("threads") else 0,
-                       cpu_has_bf16())
+    cands = candidates(precision, channels_last, threads, bucket, cpu_has_bf16())
     if len(cands) == 1:  # nothing to choose between: no probe
         p, cl, t = cands[0]
         return TrainingChoice(p, cl, t, "fixed", "the only candidate"), {

@@ -21,6 +21,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from anomalyzoo.hardware import cores
 from anomalyzoo.sweep.results import find_runs
 from anomalyzoo.sweep.summary import write_summary
 
@@ -49,7 +50,7 @@ def parallel_cells(config: DictConfig) -> int:
     if n is None:
         return int(config.hydra.launcher.get("array_parallelism") or 1) if "launcher" in config.hydra else 1
     n = int(n)
-    return max(1, os.cpu_count() or 1) if n < 0 else max(1, n)
+    return cores() if n < 0 else max(1, n)
 
 
 def estimate(first_cell_s: float, cells: int, at_once: int) -> float:
