@@ -143,3 +143,33 @@ def test_a_fit_records_its_choice_and_a_resume_keeps_it(tiny_saras, tmp_path, mo
     assert resumed["training_choice"]["how"] == "resumed"
     assert resumed["params"]["precision"] == params["precision"]
     assert resumed["params"]["channels_last"] == params["channels_last"]
+
+
+@pytest.mark.parametrize("native", ["0", "1"])
+def test_what_follows_the_choice_holds_on_either_cpu_kind(tiny_saras, tmp_path, monkeypatch,
+                                                          pinned_load, native):
+    """At tiny size fp32 usually wins the probe, so the probe is made to rank bf16 first: with
+    native bf16 the fit then trains, tests and records bf16-mixed (the bf16 inference path);
+    without it bf16 is never a candidate and the run stays fp32 on eager, whatever the timings."""
+    monkeypatch.setenv(NATIVE_BF16_ENV, native)
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "probe_cache"))  # probed, not cached
+    pinned_load(0.0)
+    real_probe = train_auto.probe
+
+    def bf16_first(*args, **kwargs):
+        rows = real_probe(*args, **kwargs)
+        for r in rows.values():
+            r["fps"] *= 100.0 if r["precision"] == "bf16-mixed" else 1.0
+        return rows
+
+    monkeypatch.setattr(train_auto, "probe", bf16_first)
+    run = train_tiny(tiny_saras, tmp_path, "threads=null")
+    metrics = json.loads((run / "metrics.json").read_text())
+    params = metrics["params"]
+    if native == "1":
+        assert (params["precision"], params["infer_path"]) == ("bf16-mixed", "bf16")
+    else:
+        assert (params["precision"], params["infer_path"]) == ("32-true", "eager")
+        assert all(r["precision"] == "32-true" for r in metrics["training_choice"]["candidates"].values())
+    assert metrics["training_choice"]["how"] == "probed"
+    assert json.loads((run / "training_choice.json").read_text())["precision"] == params["precision"]
