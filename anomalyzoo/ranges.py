@@ -23,7 +23,7 @@ from anomalyzoo.errors import AnomalyzooError
 SEED_MAX = 2 ** 32 - 1  # numpy's and Lightning's seeds are unsigned 32-bit
 MAX_IMAGE_SIZE = 4096   # a side above this is a typo: one 8192 px RGB frame batch fills a machine
 # the models fitted in one epoch of statistics, with no optimiser (models/protocols.FrameScorer)
-CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused")
+CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "motion_gauss")
 MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording
 MAX_WINDOW = 10 ** 6    # frames of history a threshold policy keeps: 11 hours at 25 fps
 RANGE_TEST = "tests/test_ranges.py::test_every_range_refuses_a_value_outside_it"
@@ -144,6 +144,11 @@ RANGES: tuple[Range, ...] = (
     Range("model.memory.entropy_weight", float, 0.0),
     Range("model.bins", int, 1, each=True, when=("colorhist",)),
     Range("model.shrinkage", float, 0.0, 1.0, when=("colorhist",)),
+    Range("model.clip.length", int, 1, 64, why="frames per clip, the scored one included "
+          "(data/clips.py); each is 3 more input channels"),
+    Range("model.clip.stride", int, 1, 10 ** 4, why="cached frames between a clip's frames"),
+    Range("model.grid", int, 1, MAX_IMAGE_SIZE, when=("motion_gauss",),
+          why="cells per side; must divide model.input_size (checked where the model is built)"),
     Range("model.dims", int, 1, when=("padim",),
           why="at most the tapped layers' channels (checked where the model is built)"),
     Range("model.dims", int, 1, also=(None,), when=("patchcore",),

@@ -39,6 +39,15 @@ def l1_score(recon, target, **_):
     return _diff(recon, target).abs().flatten(1).mean(1) * GREY
 
 
+@SCORES.register("psnr")
+def psnr_score(recon, target, **_):
+    """Negative PSNR in dB, -10 log10(1 / MSE) on [0, 1] images: frame prediction's score (Liu
+    et al., CVPR 2018), higher = more anomalous. A monotone map of MSE, so it ranks frames as
+    MSE does; it reads in the unit video anomaly detection reports."""
+    mse = _diff(recon, target).pow(2).flatten(1).mean(1)
+    return 10.0 * torch.log10(mse.clamp_min(1e-10))
+
+
 @functools.lru_cache(maxsize=16)
 def _gauss_blur_matrix(n: int, device: torch.device, size: int = 11, sigma: float = 1.5) -> torch.Tensor:
     """[n, n] matrix M with M @ v = v reflect-padded by size // 2 and filtered by torchmetrics'

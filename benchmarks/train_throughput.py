@@ -44,6 +44,7 @@ from torch.utils.data import DataLoader, Dataset
 from torch.utils.flop_counter import FlopCounterMode
 
 from anomalyzoo.config import compose
+from anomalyzoo.data.clips import last_frame
 from anomalyzoo.engine import train_auto
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.hardware import cores, cpu_has_bf16
@@ -145,7 +146,7 @@ def variant_step(cfg, kind: str):
     def step(images):
         x = images.to(torch.bfloat16).contiguous(memory_format=torch.channels_last)
         recon, aux = net.reconstruct(x)
-        loss = loss_fn(recon, x) + sum(aux.values())
+        loss = loss_fn(recon, last_frame(x)) + sum(aux.values())
         net.zero_grad(set_to_none=True)
         loss.backward()
         for m, p in zip(master, net.parameters()):

@@ -12,18 +12,21 @@ from dataclasses import dataclass, field
 import numpy as np
 from torch.utils.data import Dataset
 
+from .clips import ClipFrames
 from .framestack import FrameStack
 from .preprocess import to_input
 
 
 @dataclass
 class FrameSet(Dataset):
-    frames: np.ndarray | FrameStack     # uint8 [N, H, W, 3], RGB; never copied into RAM
+    frames: np.ndarray | FrameStack     # uint8 [N, H, W, 3], RGB (a clip view: [N, H, W, 3k],
+                                        # data/clips.py); never copied into RAM
     labels: np.ndarray                  # int64 [N], 1 = anomalous
     types: np.ndarray                   # str  [N], NORMAL or the anomaly type
     videos: np.ndarray                  # str  [N], video id
     frame_index: np.ndarray             # int64 [N], frame index at native rate
     fps: dict[str, float] = field(default_factory=dict)  # video id -> native fps
+    time_ordered: bool = True           # frames of videos in time order (data=folder: not)
 
     def __post_init__(self) -> None:
         n = len(self.frames)
@@ -46,8 +49,11 @@ class FrameSet(Dataset):
 
     def subset(self, mask: np.ndarray) -> "FrameSet":
         idx = np.flatnonzero(mask)
-        return FrameSet(FrameStack.of(self.frames)[idx], self.labels[idx], self.types[idx],
-                        self.videos[idx], self.frame_index[idx], dict(self.fps))
+        # clips (data/clips.py) index themselves; frames become a FrameStack over the cache
+        frames = (self.frames[idx] if isinstance(self.frames, ClipFrames)
+                  else FrameStack.of(self.frames)[idx])
+        return FrameSet(frames, self.labels[idx], self.types[idx], self.videos[idx],
+                        self.frame_index[idx], dict(self.fps), self.time_ordered)
 
     @property
     def image_size(self) -> int:
@@ -67,4 +73,5 @@ class FrameSet(Dataset):
             np.concatenate([p.videos for p in parts]),
             np.concatenate([p.frame_index for p in parts]),
             fps,
+            all(p.time_ordered for p in parts),
         )

@@ -17,6 +17,7 @@ import importlib.util
 import math
 from pathlib import Path
 
+from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec
 from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP, ONNX_OUTPUT
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import MAX_IMAGE_SIZE, MAX_STRIDE, Range, check_ranges
@@ -38,6 +39,9 @@ EXPORT_RANGES: tuple[Range, ...] = (
     Range("preprocessing.image_size", int, 1, MAX_IMAGE_SIZE,
           why="the model's input size: must equal the ONNX model's input and model.input_size"),
     Range("preprocessing.stride", int, 1, MAX_STRIDE, why="the training run's data.stride"),
+    Range("preprocessing.clip.length", int, 1, 64, why="a temporal model's frames per clip"),
+    Range("preprocessing.clip.stride", int, 1, 10 ** 4,
+          why="cached frames (preprocessing.stride native frames) between a clip's frames"),
 )
 
 
@@ -206,9 +210,26 @@ def read_export_meta(export_dir: Path) -> dict:
     return {**meta, "io": _check_io(meta, meta_path)}
 
 
+def export_clip(meta: dict, meta_path: Path) -> ClipSpec:
+    """``preprocessing.clip``: the clip a temporal model's graph takes (data/clips.py); absent,
+    one frame. Its numbers were range-checked with the rest of export.json."""
+    clip = meta["preprocessing"].get("clip")
+    if clip is None:
+        return SINGLE_FRAME
+    if not isinstance(clip, dict) or set(clip) - {"length", "stride", "warmup_frames", "layout"}:
+        raise AnomalyzooError("must be a mapping of length and stride", path=meta_path,
+                              key="preprocessing.clip")
+    try:
+        return ClipSpec(int(clip["length"]), int(clip["stride"]))
+    except (KeyError, TypeError, ValueError):
+        raise AnomalyzooError("must hold an integer length and stride", path=meta_path,
+                              key="preprocessing.clip") from None
+
+
 def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path,
-                     io: dict | None = None) -> None:
-    """The ONNX model takes ``images`` [batch, 3, S, S] with S = preprocessing.image_size, and
+                     io: dict | None = None, clip: ClipSpec = SINGLE_FRAME) -> None:
+    """The ONNX model takes ``images`` [batch, 3, S, S] (a clip: [batch, 3*length, S, S]) with
+    S = preprocessing.image_size, and
     gives the outputs ``io`` names, as ONNX Runtime reads it (unoptimised: this only parses the
     graph). Without onnxruntime no ONNX path can run, and the torch paths build at
     model.input_size, checked to equal S."""
@@ -226,12 +247,14 @@ def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path,
         raise AnomalyzooError(f"cannot read the ONNX model: {first[0] if first else type(exc).__name__}",
                               path=onnx_file) from None
     shape = list(inputs[0].shape) if len(inputs) == 1 else None
-    if not shape or inputs[0].name != ONNX_INPUT or shape[1:] != [3, image_size, image_size]:
+    channels = clip.channels
+    if not shape or inputs[0].name != ONNX_INPUT or shape[1:] != [channels, image_size, image_size]:
         got = [(i.name, i.shape) for i in inputs]
-        raise AnomalyzooError(f"preprocessing.image_size {image_size} does not fit the input of "
-                              f"{onnx_file.name}: {got} (expected {ONNX_INPUT} [batch, 3, "
-                              f"{image_size}, {image_size}])", path=meta_path,
-                              key="preprocessing.image_size")
+        key = "preprocessing.image_size" if shape and shape[1:2] == [channels] else "preprocessing.clip"
+        raise AnomalyzooError(f"preprocessing (image_size {image_size}, clip of {clip.length} "
+                              f"frame(s)) does not fit the input of {onnx_file.name}: {got} "
+                              f"(expected {ONNX_INPUT} [batch, {channels}, {image_size}, "
+                              f"{image_size}])", path=meta_path, key=key)
     for key in ("output", "map"):
         name = (io or RECONSTRUCTION_IO).get(key)
         if name is not None and name not in outputs:
@@ -239,9 +262,18 @@ def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path,
                                   f"(its outputs: {outputs})", path=meta_path, key=f"io.{key}")
 
 
-def preprocessing(image_size: int, stride: int) -> dict:
-    """What anomalyzoo.data.preprocess.preprocess_frame does, for a non-Python consumer."""
-    return {"image_size": image_size, "resize": "cv2.INTER_AREA, whole frame to SxS, no crop",
+def preprocessing(image_size: int, stride: int, clip: ClipSpec = SINGLE_FRAME) -> dict:
+    """What anomalyzoo.data.preprocess.preprocess_frame does, for a non-Python consumer; a
+    temporal model's clip (data/clips.py) beside it: its frames are preprocessed one by one,
+    and the clip is the only other step, so nothing runs outside the graph but these."""
+    meta = {"image_size": image_size, "resize": "cv2.INTER_AREA, whole frame to SxS, no crop",
             "colour_order": "RGB (decode BGR, resize, then convert)", "layout": "NCHW",
             "scale": "uint8 / 255 -> float32 in [0, 1]", "stride": stride,
             "stride_meaning": "the run scored every stride-th native frame"}
+    if clip.temporal:
+        meta["clip"] = {**clip.as_dict(),
+                        "layout": f"the scored frames t-{clip.span}, t-{clip.span - clip.stride}, "
+                                  f"..., t ({clip.stride} apart) stacked on the channel axis, "
+                                  f"oldest first: [batch, {clip.channels}, S, S]; the first "
+                                  f"{clip.span} frames of a video have no clip (warming up)"}
+    return meta

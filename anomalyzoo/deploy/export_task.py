@@ -53,13 +53,14 @@ def export(cfg: DictConfig) -> dict:
         # frames are cached where this command caches them, never where the run's file says
         calib_source = model.calib_source.copy()
         calib_source.cache_dir = cfg.data.cache_dir
-        quantize_int8(out / files["onnx"], calibration_frames(calib_source), out / files["onnx_int8"])
+        quantize_int8(out / files["onnx"], calibration_frames(calib_source, model.clip),
+                      out / files["onnx_int8"])
     meta = {
         "format_version": FORMAT_VERSION,
         "model": model.model_config,  # what rebuilds the network that weights.pt fits
         "training_run": str(model.weights_from.resolve()),
         "threshold_run": str(model.origin.resolve()),  # differs after task=test re-evaluation
-        "preprocessing": preprocessing(size, model.stride),
+        "preprocessing": preprocessing(size, model.stride, model.clip),
         # what the graph gives: "recon", or a FrameScorer's "errors" (and its "map")
         "io": {"input": ONNX_INPUT, "output": outputs[0],
                **({"map": ONNX_MAP} if ONNX_MAP in outputs else {})},

@@ -26,8 +26,9 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from anomalyzoo.data import build_splits
+from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, clip_of, clip_view
 from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, check_threshold,
-                                           export_file, read_export_meta)
+                                           export_clip, export_file, read_export_meta)
 from anomalyzoo.deploy.onnx import ONNX_ERRORS
 from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, precision_path
 from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
@@ -78,6 +79,11 @@ class DeployedModel:
                                                 "cpu")
 
     @property
+    def clip(self) -> ClipSpec:
+        """The clip the model scores (data/clips.py): one frame, or a temporal model's clip."""
+        return self.artifacts.input_clip
+
+    @property
     def scores_frames(self) -> bool:
         """A FrameScorer (from a run or an export): fp32 on eager or onnx only."""
         return self.artifacts.frame_scorer
@@ -97,7 +103,7 @@ class DeployedModel:
             if self.calib_source is None:
                 raise AnomalyzooError("this export has no int8 model; re-export with "
                                       "export.int8=true", path=self.origin, key="infer.path")
-            art = replace(art, calib_images=calibration_frames(self.calib_source))
+            art = replace(art, calib_images=calibration_frames(self.calib_source, self.clip))
         return art
 
 
@@ -113,9 +119,10 @@ def cpu_test_path(recorded, path: Path) -> str | None:
     return None if recorded.startswith("cuda") else recorded
 
 
-def calibration_frames(data_cfg) -> np.ndarray:
-    """Evenly spaced normal frames of the run's calibration split (from the frame cache)."""
-    return calibration_sample(build_splits(data_cfg)["calib"].frames)
+def calibration_frames(data_cfg, clip: ClipSpec = SINGLE_FRAME) -> np.ndarray:
+    """Evenly spaced normal frames (a temporal model's clips) of the run's calibration split,
+    from the frame cache."""
+    return calibration_sample(clip_view(build_splits(data_cfg)["calib"], clip, "calib").frames)
 
 
 def calibration_sample(frames) -> np.ndarray:
@@ -169,7 +176,8 @@ def _build(model_cfg: DictConfig, meta_path: Path, scores_frames: bool) -> nn.Mo
     return net
 
 
-def load_network(model: dict, weights: Path, meta_path: Path, scores_frames: bool = False) -> nn.Module:
+def load_network(model: dict, weights: Path, meta_path: Path, scores_frames: bool = False,
+                 clip: ClipSpec = SINGLE_FRAME) -> nn.Module:
     """A version-2 export's network: built from export.json's model config, its weights from
     ``weights.pt`` loaded ``weights_only`` (a pickle that would call code is refused). The
     network is first built on the meta device, so a config that does not fit the weights is
@@ -189,6 +197,11 @@ def load_network(model: dict, weights: Path, meta_path: Path, scores_frames: boo
                               f"({what}; {len(missing)} missing, {len(extra)} unexpected, "
                               f"{len(wrong)} of another shape)", path=weights)
     net = _build(cfg, meta_path, scores_frames)
+    if clip_of(net) != clip:  # the torch paths would be fed clips of another length
+        raise AnomalyzooError(f"the model config takes clips of {clip_of(net).length} frame(s), "
+                              f"{clip_of(net).stride} apart; preprocessing.clip says "
+                              f"{clip.length}, {clip.stride} apart", path=meta_path,
+                              key="preprocessing.clip")
     net.load_state_dict(state)
     return net.float().eval()
 
@@ -211,8 +224,9 @@ def load_export(export_dir: Path) -> DeployedModel:
     onnx_file = export_file(export_dir, meta_path, files, "onnx")
     int8 = export_file(export_dir, meta_path, files, "onnx_int8", required=False)
     size = meta["preprocessing"]["image_size"]
+    clip = export_clip(meta, meta_path)
     for model_file in filter(None, (onnx_file, int8)):
-        check_onnx_input(model_file, size, meta_path, meta["io"])
+        check_onnx_input(model_file, size, meta_path, meta["io"], clip)
     # Which loader runs is never decided by export.json alone: every loader here is safe (ONNX
     # Runtime parses a graph; weights.pt loads weights_only into a network the registry builds),
     # so format_version and precision only choose among safe loaders. model.pt2, which
@@ -225,14 +239,15 @@ def load_export(export_dir: Path) -> DeployedModel:
         name, onnx_only = meta["model"]["name"], False
         load_net = functools.partial(load_network, meta["model"],
                                      export_file(export_dir, meta_path, files, "weights"), meta_path,
-                                     scores_frames)
+                                     scores_frames, clip)
     precision = meta.get("precision")
     try:
         return DeployedModel(
             model_name=name, image_size=size, stride=meta["preprocessing"]["stride"],
             score_cfg=meta["score"], threshold=meta["threshold"],
             artifacts=Artifacts(None, size, load_net=load_net, onnx_only=onnx_only,
-                                scores_frames=scores_frames, onnx_file=onnx_file, int8_file=int8),
+                                scores_frames=scores_frames, onnx_file=onnx_file, int8_file=int8,
+                                clip=clip),
             origin=export_dir, weights_from=export_dir,
             precision=str(precision) if isinstance(precision, str) else resolve_precision("auto", "cpu"),
             test_path=cpu_test_path(meta.get("infer_path"), meta_path))

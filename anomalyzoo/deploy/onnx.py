@@ -1,6 +1,7 @@
 """ONNX files of a network: the fp32 export and its static int8 quantization.
 
-Every graph takes ``images`` [B, 3, S, S] RGB in [0, 1] (a dynamic batch). A
+Every graph takes ``images`` [B, 3, S, S] RGB in [0, 1] (a dynamic batch; a temporal
+model's clip, data/clips.py, is [B, 3*length, S, S], its frames oldest first). A
 Reconstructor's gives ``recon`` [B, 3, S, S]; a FrameScorer's (models/protocols.py) gives
 its per-frame ``errors`` [B] and, when the model has an anomaly map, ``map`` [B, h, w]
 beside them. ONNX Runtime (deploy/paths.py, deploy/scorer_paths.py) and any non-Python
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from anomalyzoo.data.clips import clip_of
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.protocols import FrameScorer
@@ -38,13 +40,18 @@ class ScorerGraph(nn.Module):
         return (errors, self.net.anomaly_map(x)) if self.with_map else errors
 
 
+def example_input(net: nn.Module, image_size: int, batch: int, generator=None) -> torch.Tensor:
+    """A random float batch of what ``net`` takes: frames, or its clips (data/clips.py)."""
+    return torch.rand(batch, clip_of(net).channels, image_size, image_size, generator=generator)
+
+
 def onnx_outputs(net: nn.Module, image_size: int) -> list[str]:
     """The outputs ``net``'s graph has: ``recon``; or ``errors``, and ``map`` when the
     FrameScorer gives one (asked on one frame, so that an unfitted model fails here)."""
     if not isinstance(net, FrameScorer):
         return [ONNX_OUTPUT]
     with torch.inference_mode():
-        has_map = net.anomaly_map(torch.zeros(1, 3, image_size, image_size)) is not None
+        has_map = net.anomaly_map(torch.zeros_like(example_input(net, image_size, 1))) is not None
     return [ONNX_ERRORS, ONNX_MAP] if has_map else [ONNX_ERRORS]
 
 
@@ -74,7 +81,7 @@ def export_onnx(net: nn.Module, image_size: int | None, path: Path, name: str | 
         raise AnomalyzooError("ONNX export needs `pip install anomalyzoo[export]`",
                               key="infer.path") from None
     make_dir(path.parent)
-    example = torch.rand(2, 3, image_size, image_size)  # batch 2: batch 1 would be specialised
+    example = example_input(net, image_size, 2)  # batch 2: batch 1 would be specialised
     outputs = onnx_outputs(net, image_size)
     try:
         torch.onnx.export(_graph_module(net, outputs), (example,), str(path),
@@ -108,7 +115,7 @@ def _check_scorer_graph(net: FrameScorer, image_size: int, path: Path, name: str
         import onnxruntime as ort
     except ImportError:
         return  # no ONNX path can run here: nothing streams from this graph on this machine
-    x = torch.rand(3, 3, image_size, image_size, generator=torch.Generator().manual_seed(0))
+    x = example_input(net, image_size, 3, generator=torch.Generator().manual_seed(0))
     with torch.inference_mode():
         want = net.frame_errors(x).double().numpy()
     try:

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, clip_of
 from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_OUTPUT, export_onnx, quantize_int8
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cpu_has_bf16, stream_threads
@@ -33,7 +34,8 @@ from anomalyzoo.runs.layout import ONNX_INT8, ONNX_MODEL
 log = logging.getLogger(__name__)
 
 INFER_PATHS = Registry("inference path")
-# a path: float [B, 3, S, S] in [0, 1] -> float32 reconstruction [B, 3, S, S] on the CPU
+# a path: float [B, 3, S, S] in [0, 1] (a clip model's [B, 3*length, S, S]) -> float32
+# reconstruction (a frame predictor's prediction of the last frame) [B, 3, S, S] on the CPU
 Reconstruct = Callable[[torch.Tensor], torch.Tensor]
 
 
@@ -61,6 +63,14 @@ class Artifacts:
     calib_images: np.ndarray | None = None  # uint8 [N, S, S, 3] normal frames, for int8
     threads: int | None = None         # intra-op threads; None = the library default
     workdir: Path | None = None        # where on-demand ONNX files go; None = a fresh temp dir
+    clip: ClipSpec | None = None       # the clip the network takes (an export's); None: the net's
+
+    @property
+    def input_clip(self) -> ClipSpec:
+        """The clip (data/clips.py) every path's input is: ``[B, 3*length, S, S]``."""
+        if self.clip is not None:
+            return self.clip
+        return clip_of(self.net) if self.net is not None else SINGLE_FRAME
 
     def network(self) -> nn.Module:
         return self.net if self.net is not None else self._loaded_net

@@ -11,7 +11,9 @@ through a Predictor, so ``infer.path`` means the same in each of them:
   export, whose network only ONNX Runtime can run, takes ``onnx``.
 
 A Predictor scores both model kinds (models/protocols.py): a Reconstructor runs on the
-path and every score function compares its reconstruction with the input; a
+path and every score function compares its reconstruction with the input's last frame
+(``target``: the input itself for an autoencoder; for a frame predictor, whose input is a
+clip, the frame it predicted); a
 FrameScorer gives its own per-frame error under every score key (it runs in fp32, as it
 was fitted: on its reference path or ONNX Runtime, deploy/scorer_paths.py), and its
 anomaly map when asked (``with_map``: the stream's dashboard).
@@ -31,6 +33,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader
 
+from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, last_frame
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.deploy.paths import (Artifacts, INFER_PATHS, Reconstruct, precision_path,
                                      require_onnxruntime_for_v1)
@@ -58,30 +61,34 @@ class Predictor:
     ``reconstruction``, ``anomaly_map`` (a FrameScorer that has one), or None."""
 
     def __init__(self, path: str, score_fns: ScoreFns, reconstruct: Reconstruct | None = None,
-                 score_frames: ScoreFrames | None = None, has_map: bool = False):
-        self.path, self.score_fns = path, score_fns
+                 score_frames: ScoreFrames | None = None, has_map: bool = False,
+                 clip: ClipSpec = SINGLE_FRAME):
+        self.path, self.score_fns, self.clip = path, score_fns, clip
         self._reconstruct, self._score_frames = reconstruct, score_frames
         self.view = ("reconstruction" if score_frames is None
                      else "anomaly_map" if has_map else None)
 
     def __call__(self, x: torch.Tensor, with_map: bool = False) -> Scored:
-        """float ``[B, 3, S, S]`` in [0, 1] -> Scored; ``with_map``: a FrameScorer's map too."""
+        """float ``[B, 3, S, S]`` in [0, 1] (clips: ``[B, 3*length, S, S]``) -> Scored;
+        ``with_map``: a FrameScorer's map too."""
         if self._score_frames is not None:
             err, amap = self._score_frames(x, with_map)
             err = err.double().cpu().numpy()
             return Scored({name: err for name in self.score_fns}, None, amap)
         recon = self._reconstruct(x)
-        return Scored({name: fn(recon, x).double().numpy() for name, fn in self.score_fns.items()},
-                      recon)
+        target = last_frame(x)
+        return Scored({name: fn(recon, target).double().numpy()
+                       for name, fn in self.score_fns.items()}, recon)
 
     def images(self, images: np.ndarray, with_map: bool = False) -> Scored:
-        """uint8 RGB ``[B, S, S, 3]``, already preprocessed (data/preprocess.py) -> Scored."""
+        """uint8 RGB ``[B, S, S, 3]`` (clips: ``[B, S, S, 3*length]``), already preprocessed
+        (data/preprocess.py) -> Scored."""
         return self(to_input(images), with_map)
 
     def warm_up(self, image_size: int, batch_sizes) -> None:
         """Run once at each batch size, so compilation and allocation happen before timing."""
         for n in sorted(set(batch_sizes)):
-            self.images(np.zeros((n, image_size, image_size, 3), np.uint8))
+            self.images(np.zeros((n, image_size, image_size, self.clip.channels), np.uint8))
 
 
 class FrameScorerView:
@@ -97,10 +104,11 @@ class FrameScorerView:
     def __init__(self, predict: Predictor, image_size: int, scale: float | None):
         self.predict, self.image_size, self.scale = predict, image_size, scale
         self.path, self.score_fns, self.view = predict.path, predict.score_fns, predict.view
+        self.clip = predict.clip
 
     def images(self, images: np.ndarray) -> Scored:
-        if self.view is None:
-            return replace(self.predict.images(images), recon=to_input(images))
+        if self.view is None:  # the frame itself (a clip's last frame)
+            return replace(self.predict.images(images), recon=last_frame(to_input(images)))
         scored = self.predict.images(images, with_map=True)
         amap = torch.nn.functional.interpolate(scored.anomaly_map[:, None].float(),
                                                size=(self.image_size,) * 2, mode="bilinear",
@@ -110,7 +118,7 @@ class FrameScorerView:
 
     def warm_up(self, image_size: int, batch_sizes) -> None:
         for n in sorted(set(batch_sizes)):
-            self.images(np.zeros((n, image_size, image_size, 3), np.uint8))
+            self.images(np.zeros((n, image_size, image_size, self.clip.channels), np.uint8))
 
 
 def machine_device() -> str:
@@ -158,9 +166,10 @@ def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AU
     if art.frame_scorer:  # fp32 whatever the run's precision: deploy/scorer_paths.py
         name = getattr(art.net, "name", None) or "frame scorer"
         path, score_frames, has_map = scorer_path(art, infer_path, device_type, name)
-        return Predictor(path, score_fns, score_frames=score_frames, has_map=has_map)
+        return Predictor(path, score_fns, score_frames=score_frames, has_map=has_map,
+                         clip=art.input_clip)
     path = concrete_path(infer_path, precision, device_type, art.onnx_only)
-    return Predictor(path, score_fns, reconstruct=INFER_PATHS.get(path)(art))
+    return Predictor(path, score_fns, reconstruct=INFER_PATHS.get(path)(art), clip=art.input_clip)
 
 
 def compute_errors(predict: Predictor, frames, *, batch_size: int = 64) -> dict[str, np.ndarray]:

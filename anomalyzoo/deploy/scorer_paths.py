@@ -13,7 +13,7 @@ from typing import Callable
 
 import torch
 
-from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP
+from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP, example_input
 from anomalyzoo.deploy.paths import Artifacts, fp32_onnx, ort_session, precision_path
 from anomalyzoo.errors import AnomalyzooError
 
@@ -48,7 +48,8 @@ def _torch_scorer(net, device: str, image_size: int | None) -> tuple[ScoreFrames
             amap = net.anomaly_map(x) if with_map else None
             return errors, None if amap is None else amap.float().cpu()
 
-    has_map = image_size is not None and score(torch.zeros(1, 3, image_size, image_size), True)[1] is not None
+    has_map = (image_size is not None
+               and score(torch.zeros_like(example_input(net, image_size, 1)), True)[1] is not None)
     return score, has_map
 
 

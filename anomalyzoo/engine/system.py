@@ -16,6 +16,7 @@ from __future__ import annotations
 import lightning as L
 import torch
 
+from anomalyzoo.data.clips import last_frame
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.scores import rmse_score
 
@@ -48,8 +49,10 @@ class ReconstructionSystem(L.LightningModule):
         return self.net(self._layout(images))
 
     def training_step(self, batch, batch_idx):
-        x = batch["image"]
-        recon, aux = self.net.reconstruct(self._layout(x))
+        # a clip's target is its last frame (data/clips.py): what a frame predictor predicts
+        inputs = batch["image"]
+        x = last_frame(inputs)
+        recon, aux = self.net.reconstruct(self._layout(inputs))
         loss = self.loss_fn(recon, x) + sum(aux.values())
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training loss is {loss.item()} at step {self.global_step}")
@@ -73,8 +76,8 @@ class ReconstructionSystem(L.LightningModule):
         return loss
 
     def validation_step(self, batch, batch_idx):
-        x = batch["image"]
-        recon = self(x)
+        recon = self(batch["image"])
+        x = last_frame(batch["image"])
         n = x.shape[0]
         self.log("val/loss", self.loss_fn(recon, x), prog_bar=True, batch_size=n, sync_dist=True)
         self.log("val/error_mean", self.score_fn(recon, x).mean(), prog_bar=True, batch_size=n,

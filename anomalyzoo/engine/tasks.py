@@ -15,6 +15,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig
 
 from anomalyzoo.data import build_splits, generate_dataset
+from anomalyzoo.data.clips import clip_of, clip_splits
 from anomalyzoo.deploy.model import calibration_sample
 from anomalyzoo.deploy.paths import Artifacts
 from anomalyzoo.deploy.predictor import AUTO, Predictor, compute_errors, concrete_path, predictor
@@ -145,7 +146,8 @@ def fit(cfg: DictConfig) -> dict:
 def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
                         resume_from: Path | None) -> dict:
     out = run.path
-    splits = build_splits(cfg.data)  # validates every file before training starts
+    # validates every file before training starts; a temporal model's frames become clips
+    splits = clip_splits(build_splits(cfg.data), clip_of(system.net))
     _check_splits(splits)
     # the threshold's calibration minimum, before the training it would otherwise follow;
     # the "merely small" warning is evaluate's, which records it in metrics.json
@@ -207,7 +209,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
                    "score": score_key(cfg.score), "threshold": cfg.threshold.name, "seed": seed,
                    "input_size": int(cfg.model.input_size), "precision": precision,
                    "channels_last": system.channels_last, "train_threads": choice.threads,
-                   "infer_path": predict.path,
+                   "infer_path": predict.path, "clip": clip_of(system.net).as_dict(),
                    "parameters": count_parameters(system.net), "epochs": trainer.current_epoch,
                    "best_checkpoint": Path(best_path).name if best_path else None},
         "train_time_s": train_time, "infer_fps": fps, "training_choice": choice_record,
@@ -310,7 +312,7 @@ def _rescore(cfg: DictConfig, source: RunDir, store: ErrorStore, precision: str,
     log.info("computing %s on infer.path=%s from the checkpoint of %s",
              "every score" if every_score else f"score {score_key(cfg.score)}", path, source.path)
     system = load_system(source, cfg)
-    splits = build_splits(cfg.data)
+    splits = clip_splits(build_splits(cfg.data), clip_of(system.net))
     fns = (score_functions(cfg) if every_score
            else {score_key(cfg.score): build_score(cfg.score)})
     predict = test_stage_predictor(cfg, system, precision, path, fns, splits["calib"])

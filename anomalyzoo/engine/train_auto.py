@@ -53,6 +53,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from anomalyzoo.data.clips import last_frame
 from anomalyzoo.runs import probe_cache
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import PRECISION_ALIASES, cores, cpu_has_bf16, resolve_channels_last
@@ -150,7 +151,7 @@ def plain_step(net: torch.nn.Module, loss_fn, lr: float, precision: str, channel
         x = x.contiguous(memory_format=torch.channels_last) if channels_last else x
         with torch.autocast("cpu", dtype=torch.bfloat16) if autocast else contextlib.nullcontext():
             recon, aux = net.reconstruct(x)
-            loss = loss_fn(recon, x) + sum(aux.values())
+            loss = loss_fn(recon, last_frame(x)) + sum(aux.values())
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()

@@ -27,6 +27,12 @@ class Autoencoder(Reconstructor):
 
 def build_autoencoder(cfg: DictConfig) -> Autoencoder:
     """Build from ``model.encoder``, ``model.decoder`` and ``model.skip``."""
+    return Autoencoder(*build_parts(cfg))
+
+
+def build_parts(cfg: DictConfig, in_channels: int = 3) -> tuple[nn.Module, nn.Module]:
+    """The encoder and decoder ``model.encoder``, ``model.decoder`` and ``model.skip`` name; the
+    encoder takes ``in_channels`` (a frame predictor's past frames), the decoder gives RGB."""
     enc_cfg = OmegaConf.to_container(cfg.encoder, resolve=True)
     dec_cfg = OmegaConf.to_container(cfg.decoder, resolve=True)
     enc_name, dec_name = enc_cfg.pop("name"), dec_cfg.pop("name")
@@ -34,7 +40,7 @@ def build_autoencoder(cfg: DictConfig) -> Autoencoder:
     if size % 2 ** depth:
         raise AnomalyzooError(f"input_size {size} is not divisible by 2**depth = {2 ** depth}",
                               key="model.input_size")
-    encoder = ENCODERS.get(enc_name)(**enc_cfg)
+    encoder = ENCODERS.get(enc_name)(in_channels=in_channels, **enc_cfg)
     shared = {k: enc_cfg[k] for k in ("units", "unit", "latent_channels") if k in enc_cfg}
     decoder = DECODERS.get(dec_name)(widths=encoder.widths, skip=cfg.skip, **shared, **dec_cfg)
-    return Autoencoder(encoder, decoder)
+    return encoder, decoder

@@ -15,6 +15,10 @@ then fitted on the fused calibration scores, as for any model.
 The members' configs are copied into the fused run's config when it is built from member run
 directories (``embed_members``), and their weights into its checkpoint: the fused run is
 self-contained, re-scores and exports without the member runs.
+
+Temporal members (data/clips.py) join like any other: the fused model takes the longest
+member's clip (the members' clip strides must agree), and each member reads the last frames
+of it that its own clip needs -- a frame model the last frame only.
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ import torch.nn.functional as F
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from torch import nn
 
+from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, clip_of, last_frame
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.gaussian import oas_shrinkage
 from anomalyzoo.models.protocols import FrameScorer
@@ -97,20 +102,24 @@ class Member(nn.Module):
         self.two_sided = two_sided
 
     def errors(self, x: torch.Tensor) -> torch.Tensor:
+        """The fused clip ``[B, 3*L, S, S]`` -> this member's errors ``[B]``, from the last
+        frames of it that the member's own clip holds."""
+        x = x[:, -clip_of(self.net).channels:]
         if self.shrink > 1:
             x = F.avg_pool2d(x, self.shrink)
         if self.scores_frames:
             return self.net.frame_errors(x)
-        return self.score_fn(self.net(x), x)
+        return self.score_fn(self.net(x), last_frame(x))
 
 
 class FusedDetector(FrameScorer):
     name = "fused"
     fit_split = "calib"  # the members are trained: only their calibration errors are unbiased
 
-    def __init__(self, members: list[Member], rule: FusionRule):
+    def __init__(self, members: list[Member], rule: FusionRule, clip: ClipSpec = SINGLE_FRAME):
         super().__init__()
         self.members, self.rule = nn.ModuleList(members), rule
+        self.clip = clip  # the longest member's: every member's clip is its last frames
         n = len(members)
         self.center = nn.Parameter(torch.zeros(n), requires_grad=False)
         self.scale = nn.Parameter(torch.ones(n), requires_grad=False)
@@ -121,7 +130,7 @@ class FusedDetector(FrameScorer):
         return super().train(False)  # frozen members: BatchNorm keeps its trained statistics
 
     def member_errors(self, x: torch.Tensor) -> torch.Tensor:
-        """[B, 3, S, S] -> [B, M]: each member's raw error."""
+        """[B, 3, S, S] (the fused clip: [B, 3*L, S, S]) -> [B, M]: each member's raw error."""
         return torch.stack([m.errors(x.float()).float() for m in self.members], 1)
 
     def z_scores(self, x: torch.Tensor) -> torch.Tensor:
@@ -243,4 +252,17 @@ def build_fused(cfg: DictConfig) -> FusedDetector:
         members.append(Member(net, OmegaConf.to_container(entry.score, resolve=True),
                               bool(entry.two_sided), shrink=fused_size // size))
     rule = FUSION_RULES.get(str(cfg.rule))(len(members))
-    return FusedDetector(members, rule)
+    return FusedDetector(members, rule, fused_clip([clip_of(m.net) for m in members]))
+
+
+def fused_clip(clips: list[ClipSpec]) -> ClipSpec:
+    """The clip that holds every member's: the longest, when the temporal members' strides agree."""
+    temporal = [c for c in clips if c.temporal]
+    if not temporal:
+        return SINGLE_FRAME
+    strides = sorted({c.stride for c in temporal})
+    if len(strides) > 1:
+        raise AnomalyzooError(f"temporal members take clips of different strides ({strides}); "
+                              f"one fused clip feeds them all: train them with one "
+                              f"model.clip.stride", key=KEY)
+    return ClipSpec(max(c.length for c in temporal), strides[0])

@@ -6,6 +6,7 @@ import numpy as np
 import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 
+from anomalyzoo.data.clips import last_frame
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.report.bootstrap import CI_METRICS
 from anomalyzoo.scores import error_map
@@ -23,9 +24,10 @@ def sample_indices(frames: FrameSet, per_type: int = 4) -> dict[str, np.ndarray]
 
 def reconstruction_grid(predict, frames: FrameSet, idx: np.ndarray) -> torch.Tensor:
     """Rows of [input | reconstruction | error map], as one CHW image in [0, 1].
-    ``predict`` maps a float batch to its reconstruction (the run's inference path)."""
-    x = torch.stack([frames[int(i)]["image"] for i in idx])
-    recon = predict(x)
+    ``predict`` maps a float batch to its reconstruction (the run's inference path); for a
+    clip, the input shown is its last frame, which a frame predictor predicted."""
+    clips = torch.stack([frames[int(i)]["image"] for i in idx])
+    recon, x = predict(clips), last_frame(clips)
     err = error_map(recon, x)
     err = (err / err.amax().clamp_min(1e-6)).expand(-1, 3, -1, -1)  # per-grid contrast
     rows = torch.cat([x, recon, err], dim=3)  # side by side

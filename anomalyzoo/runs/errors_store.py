@@ -65,6 +65,21 @@ class ErrorStore:
         return sorted(k[len(pre):] for k in self.arrays
                       if k.startswith(pre) and k[len(pre):] not in META + OPTIONAL_META)
 
+    def without_first(self, split: str, n: int) -> "ErrorStore":
+        """The store with the first ``n`` frames of each video of ``split`` left out: every
+        detector of a comparison scored on the frames the longest clip can score
+        (report/common_frames.py)."""
+        if n <= 0:
+            return self
+        videos = self.arrays[f"{split}/videos"]
+        rank = np.zeros(len(videos), np.int64)  # each frame's position in its video's frames
+        for v in np.unique(videos):
+            rows = np.flatnonzero(videos == v)
+            rank[rows] = np.arange(len(rows))
+        keep = rank >= n
+        return ErrorStore({k: (a[keep] if k.startswith(f"{split}/") else a)
+                           for k, a in self.arrays.items()})
+
     def frames_only(self) -> "ErrorStore":
         """The same frames without any errors: the start of a store computed anew."""
         return ErrorStore({k: v for k, v in self.arrays.items()

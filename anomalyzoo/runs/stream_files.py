@@ -27,6 +27,7 @@ EVENT_KINDS = {"event": "index", "start_frame": "index", "end_frame": "index",
                "start_time": "number", "end_time": "number", "peak_frame": "index",
                "peak_score": "number", "frames": "index", "closed_by": "text"}
 EVENT_FIELDS = list(EVENT_KINDS)
+WARMING_UP = {"warming_up": True}  # a frame before a temporal model's first full clip
 # why an event closed: its normal frames, or the stream stopping while it was open
 NORMAL_FRAMES, END_OF_STREAM, INTERRUPTED = "normal frames", "end of stream", "interrupted"
 CLOSED_BY = (NORMAL_FRAMES, END_OF_STREAM, INTERRUPTED)
@@ -46,9 +47,11 @@ def _skip_cut_line(path: Path, line: int, exc: AnomalyzooError) -> None:
 
 
 def read_frames(path: Path) -> list[dict]:
-    """stream.jsonl's records, each checked (FRAME_KINDS); other keys are dropped."""
+    """stream.jsonl's scored records, each checked (FRAME_KINDS); other keys are dropped, and
+    so are a temporal model's warming-up frames (``"warming_up": true``: no score yet)."""
     lines, complete = _lines(path)
-    return _parsed(list(enumerate(lines, 1)), _frame, path, complete)
+    return [r for r in _parsed(list(enumerate(lines, 1)), _frame, path, complete)
+            if r is not WARMING_UP]
 
 
 def _parsed(numbered: list[tuple[int, object]], parse, path: Path, complete: bool) -> list[dict]:
@@ -73,6 +76,9 @@ def _frame(text: str, path: Path, line: int) -> dict:
         raise AnomalyzooError(f"not a JSON record: {exc}", path=path, line=line) from None
     if not isinstance(row, dict):
         raise AnomalyzooError(f"not a JSON object: {text[:40]!r}", path=path, line=line)
+    if row.get("warming_up") is True:
+        field(row.get("frame"), "index", "frame", path, line)
+        return WARMING_UP
     missing = [k for k in FRAME_KINDS if k not in row]
     if missing:
         raise AnomalyzooError(f"record has no {', '.join(missing)}", path=path, line=line)

@@ -169,13 +169,16 @@ def measure(predict: Predictor, model, frame_size: tuple[int, int], batch_size: 
 
 def check_frames(model, n: int = 8) -> np.ndarray:
     """A few frames to compare paths on: the run's calibration frames when loaded, else
-    smooth random pictures (uint8 ``[n, S, S, 3]``)."""
+    smooth random pictures (uint8 ``[n, S, S, 3]``; a temporal model's ``[n, S, S, 3*length]``)."""
     calib = model.artifacts.calib_images
     if calib is not None and len(calib):
         return np.asarray(calib[np.linspace(0, len(calib) - 1, min(n, len(calib))).astype(int)])
-    size, rng = model.image_size, np.random.default_rng(0)
-    return np.stack([cv2.resize(rng.integers(0, 256, (8, 8, 3), np.uint8), (size, size),
-                                interpolation=cv2.INTER_CUBIC) for _ in range(n)])
+    size, rng, length = model.image_size, np.random.default_rng(0), model.clip.length
+    pictures = [cv2.resize(rng.integers(0, 256, (8, 8, 3), np.uint8), (size, size),
+                           interpolation=cv2.INTER_CUBIC) for _ in range(n * length)]
+    # a temporal model's clips: ``length`` pictures stacked on the channel axis (data/clips.py)
+    return np.stack([np.concatenate(pictures[i * length:(i + 1) * length], axis=-1)
+                     for i in range(n)])
 
 
 def deviation(errors: np.ndarray, reference: np.ndarray) -> float:
@@ -197,7 +200,8 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     mode = "realtime" if realtime else "offline"
     budget = budget_ms if realtime else None
     rank = "model_fps" if realtime else "fps"  # realtime fps is the source's pace for every path
-    key = cache_key(model.model_name, model.image_size, model.precision, mode, batch_size,
+    name = model.model_name + (f" clip {model.clip.length}" if model.clip.temporal else "")
+    key = cache_key(name, model.image_size, model.precision, mode, batch_size,
                     threads or "default", frame_size)
     file = cache_path()
     frames = check_frames(model)

@@ -15,6 +15,7 @@ from typing import Callable, ContextManager
 import numpy as np
 import torch
 
+from anomalyzoo.data.clips import CHANNELS, ClipBuffer, ClipSpec
 from anomalyzoo.deploy.model import ERROR
 from anomalyzoo.deploy.predictor import Predictor
 from anomalyzoo.errors import AnomalyzooError
@@ -28,6 +29,7 @@ class Tally:
     """What a stream's summary reports, counted as frames go by."""
 
     scored: int = 0
+    warming_up: int = 0    # frames before a temporal model's first full clip: no score, no label
     anomalous: int = 0
     batches: int = 0
     latencies: list = field(default_factory=list)  # ms from decode to scored, per frame
@@ -49,23 +51,44 @@ def to_uint8(recon: torch.Tensor) -> np.ndarray:
     return (recon.clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()
 
 
+def warming_up_record(frame) -> dict:
+    """stream.jsonl's line for a frame before the first full clip: marked, neither scored nor
+    labelled (runs/stream_files.py reads it as such)."""
+    return {"frame": frame.index, "time": round(frame.timestamp, 4), "warming_up": True,
+            "error": None, "score": None, "smoothed": None, "label": None, "event": None}
+
+
 def score_stream(reader, predict: Predictor, detector: Detector, batch_size: int, tally: Tally,
-                 *, writer=None, observer: StreamObserver | None = None,
+                 *, clip: ClipSpec | None = None, writer=None, observer: StreamObserver | None = None,
                  status: Callable[[dict, str, int], None] | None = None,
                  batch_guard: Callable[[], ContextManager] = contextlib.nullcontext
                  ) -> AnomalyzooError | None:
     """Score ``reader``'s batches until it ends; -> its error, or None at a clean end.
 
+    ``clip``: the clip the model scores, its stride in the reader's frames (default: the
+    predictor's): a temporal model's frames pass through a ring buffer (data/clips.ClipBuffer)
+    and the first ``clip.span`` are warming up: written as such, never scored or labelled.
     ``writer`` (stream/writers.StreamWriter) gets every frame and closed event, flushed after
-    each batch; ``observer`` sees them too; ``status`` gets each batch's status, its state
+    each batch; ``observer`` sees the scored ones too; ``status`` gets each batch's status, its state
     word and its last frame's index. ``batch_guard`` is entered around each batch (the
     stream's Ctrl-C: a batch is never cut in two)."""
     observer = observer or StreamObserver()
+    ring = ClipBuffer(clip or predict.clip)
     for batch in reader.batches(batch_size):
         if isinstance(batch, End):
             return batch.error
         with batch_guard():
-            images = np.stack([f.image for f in batch])
+            clips = [ring.push(f.image) for f in batch]
+            for frame in (f for f, c in zip(batch, clips) if c is None):
+                tally.warming_up += 1
+                if writer is not None:
+                    writer.frame(warming_up_record(frame))
+            batch = [f for f, c in zip(batch, clips) if c is not None]
+            if not batch:  # the whole batch warmed the buffer up
+                if writer is not None:
+                    writer.flush()
+                continue
+            images = np.stack([c for c in clips if c is not None])
             t = time.perf_counter()
             scored = predict.images(images)
             done = time.perf_counter()
@@ -84,7 +107,7 @@ def score_stream(reader, predict: Predictor, detector: Detector, batch_size: int
                 tally.anomalous += step.label
                 if observer.wants_images(step) and scored.recon is not None:
                     recon_u8 = to_uint8(scored.recon) if recon_u8 is None else recon_u8
-                    observer.frame(step, latency, images[i], recon_u8[i])
+                    observer.frame(step, latency, images[i][..., -CHANNELS:], recon_u8[i])
                 else:
                     observer.frame(step, latency, None, None)
             tally.scored += len(batch)
@@ -96,6 +119,7 @@ def score_stream(reader, predict: Predictor, detector: Detector, batch_size: int
                 state = f"ANOMALY (event {detector.events})" if detector.active else "normal"
                 status({"fps": tally.scored / max(elapsed, 1e-9), "frames_scored": tally.scored,
                         "frames_dropped": reader.dropped, "elapsed_s": elapsed,
+                        "frames_warming_up": tally.warming_up,
                         "latency_ms": tally.latencies[-1],
                         "event": detector.events if detector.active else None}, state, batch[-1].index)
     return None

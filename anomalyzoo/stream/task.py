@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
+from anomalyzoo.data.clips import ClipSpec
 from anomalyzoo.deploy.model import load_deployed
 from anomalyzoo.deploy.paths import path_threads
 from anomalyzoo.deploy.predictor import AUTO, FrameScorerView, concrete_path, machine_device
@@ -177,6 +178,21 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
     return predict, auto
 
 
+def stream_clip(model, stride: int) -> ClipSpec:
+    """The model's clip with its stride counted in the stream's frames: a clip's frames lie
+    ``clip.stride * model.stride`` native frames apart, as in training, whatever
+    ``stream.stride`` is; refused when that is not a whole number of streamed frames."""
+    clip = model.clip
+    native = clip.stride * model.stride
+    if not clip.temporal:
+        return clip
+    if native % stride:
+        raise AnomalyzooError(f"the model's clip frames lie {native} native frames apart "
+                              f"(model.clip.stride {clip.stride} x data.stride {model.stride}); "
+                              f"stream.stride={stride} does not divide that", key="stream.stride")
+    return ClipSpec(clip.length, native // stride)
+
+
 def _map_scale(threshold: dict) -> float | None:
     """The anomaly map value shown at full heat: the threshold's high bound, when it has one."""
     high = threshold.get("high")
@@ -220,6 +236,7 @@ def stream(cfg: DictConfig) -> dict:
     model = load_deployed(from_run)
     detector = _detector(sc, model.policy)
     stride = int(sc.stride) if sc.stride is not None else model.stride
+    clip = stream_clip(model, stride)
     batch_size = _batch_size(sc.batch_size, mode)
     # open the source first: a missing camera or file fails before any model export or warm-up;
     # offline, the queue holds a full batch or two, so the model can take whole batches
@@ -254,8 +271,9 @@ def stream(cfg: DictConfig) -> dict:
                            f"{status['latency_ms']:6.1f} ms | dropped {reader.dropped} | {state}")
 
         try:
-            error = score_stream(reader, predict, detector, batch_size, tally, writer=writer,
-                                 observer=observer, status=status, batch_guard=ctrl_c.batch)
+            error = score_stream(reader, predict, detector, batch_size, tally, clip=clip,
+                                 writer=writer, observer=observer, status=status,
+                                 batch_guard=ctrl_c.batch)
             stopped_by = "end" if error is None else "error"
         except KeyboardInterrupt:  # Ctrl-C: the way to stop a camera, a clean stop
             stopped_by = "interrupt"
@@ -269,7 +287,7 @@ def stream(cfg: DictConfig) -> dict:
                 observer.event(last)
             writer.flush()
             writer.close()
-        summary = _summary(cfg, reader, mode, path_name, model, stride, batch_size, tally,
+        summary = _summary(cfg, reader, mode, path_name, model, stride, clip, batch_size, tally,
                            detector, time.perf_counter() - tally.started, auto, stopped_by, error)
         write_json(out / SUMMARY_FILE, summary)
     observer.finished(summary)
@@ -288,7 +306,7 @@ def stream(cfg: DictConfig) -> dict:
 
 
 def _summary(cfg: DictConfig, reader, mode: str, path_name: str, model, stride: int,
-             batch_size: int, tally: Tally, detector: Detector, wall: float, auto,
+             clip: ClipSpec, batch_size: int, tally: Tally, detector: Detector, wall: float, auto,
              stopped_by: str, error: AnomalyzooError | None) -> dict:
     """What stream_summary.json holds."""
     lat = tally.latencies
@@ -299,6 +317,10 @@ def _summary(cfg: DictConfig, reader, mode: str, path_name: str, model, stride: 
         "threads": path_threads(cfg.get("threads"), path_name) or "onnxruntime default",
         "smoothing": str(cfg.stream.smoothing), "frames_read": reader.read,
         "frames_scored": tally.scored, "frames_dropped": reader.dropped,
+        # a temporal model's clip (data/clips.py), stride in streamed frames, and the frames
+        # before its first full clip: marked in stream.jsonl, neither scored nor labelled
+        "clip": {**model.clip.as_dict(), "stride_in_stream_frames": clip.stride},
+        "frames_warming_up": tally.warming_up,
         "anomalous_frames": tally.anomalous, "events": detector.events, "wall_s": wall,
         "fps": tally.scored / max(wall, 1e-9),
         "latency_ms_p50": float(np.median(lat)) if lat else None,

@@ -8,6 +8,7 @@ A sweep directory holds one job directory per run (``<sweep>/<n>/`` with Hydra's
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -18,9 +19,11 @@ from anomalyzoo.overrides import parse_overrides
 from anomalyzoo.runs.layout import FAILED, METRICS
 from anomalyzoo.runs.reading import read_json_object
 from anomalyzoo.runs.rundir import RunDir
-from anomalyzoo.sweep.summary import NOT_A_CELL, Run, write_summary
+from anomalyzoo.report.common_frames import evaluate_on_common, warmup_frames
+from anomalyzoo.sweep.summary import COST, NOT_A_CELL, Run, write_summary
 
 OVERRIDES = Path(".hydra") / "overrides.yaml"
+log = logging.getLogger(__name__)
 
 
 def _read_overrides(job_dir: Path) -> dict[str, str]:
@@ -57,10 +60,34 @@ def read_run(job_dir: Path) -> Run:
 
 
 def find_runs(sweep_dir: Path) -> list[Run]:
-    """Every job of the sweep, in Hydra's job-number order."""
+    """Every job of the sweep, in Hydra's job-number order; with temporal models among them,
+    every finished run's metrics are those of the common frames (``on_common_frames``)."""
     jobs = [p.parent.parent for p in Path(sweep_dir).glob(f"*/{OVERRIDES.as_posix()}")]
     jobs.sort(key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0, p.name))
-    return [read_run(j) for j in jobs]
+    return on_common_frames([read_run(j) for j in jobs], Path(sweep_dir))
+
+
+def on_common_frames(runs: list[Run], sweep_dir: Path) -> list[Run]:
+    """Runs whose warm-ups differ (temporal models, data/clips.py) re-evaluated from their
+    stored errors on the frames the longest warm-up leaves (report/common_frames.py), so the
+    table compares every run on the same frames; the cost columns stay the run's."""
+    ok = [r for r in runs if r.status == "ok"]
+    if len({warmup_frames(r.metrics) for r in ok}) <= 1:
+        return runs
+    try:
+        evaluations, common = evaluate_on_common([RunDir(sweep_dir / r.name) for r in ok])
+    except AnomalyzooError as exc:  # a job without its stored errors: the table says why
+        log.warning("sweep table: runs differ in warm-up frames, but %s; each run's own "
+                    "metrics are shown, on different frames", exc)
+        return runs
+    log.info("sweep table: every run on the test frames after the longest clip's warm-up "
+             "(%d frames of each test video left out)", common)
+    aligned = {r.name: {**e.metrics, "params": r.metrics.get("params"),
+                        **{k: r.metrics[k] for k in COST if k in r.metrics},
+                        "common_warmup_frames": common}
+               for r, e in zip(ok, evaluations)}
+    return [Run(r.name, r.overrides, r.status, r.error, aligned.get(r.name, r.metrics))
+            for r in runs]
 
 
 def summarize(sweep_dir: str | Path) -> dict[str, Path]:

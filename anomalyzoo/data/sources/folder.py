@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -139,7 +140,9 @@ class Folder:
         if not root.is_dir():
             raise AnomalyzooError(f"data root does not exist: {root}", path=root, key="data.root")
         layout = detect_layout(root, config_value(self.cfg, "layout", "auto"))
-        return self._load_mvtec(root) if layout == "mvtec" else self._load_normal_anomalous(root)
+        splits = self._load_mvtec(root) if layout == "mvtec" else self._load_normal_anomalous(root)
+        # images, not videos: no clip can be made of them (data/clips.py refuses)
+        return {name: replace(fs, time_ordered=False) for name, fs in splits.items()}
 
     def _listed(self, folder: Path) -> list[tuple[int, Path]]:
         """(sorted position, path) of every stride-th image; positions are taken before the

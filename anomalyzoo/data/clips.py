@@ -1,0 +1,157 @@
+"""Clips: the last ``length`` frames of a video, ``stride`` cached frames apart, as one input.
+
+A temporal model (models/framepred.py, models/motion_gauss.py) scores frame t from the
+clip t - (length-1)*stride, ..., t - stride, t: causal, the last frame is the one scored,
+and the clip's label is that frame's. A clip is its frames stacked on the channel axis,
+oldest first: uint8 ``[S, S, 3*length]``, which ``to_input`` turns into the float
+``[3*length, S, S]`` every inference path, ONNX graph and int8 calibration already takes.
+
+``clip_view`` builds the clips of a split from the frame cache it already maps (the
+cache is strided at ``data.stride``; the clip stride counts cached frames), so nothing is
+decoded twice. A frame without a full history (the first ``span`` frames of each video)
+has no clip: it is *warming up*. It is left out of the split, offline, and marked as
+warming up in the stream (``ClipBuffer``), where it gets no score and no label.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+from omegaconf import DictConfig
+
+from anomalyzoo.data.framestack import FrameStack
+from anomalyzoo.errors import AnomalyzooError
+
+CHANNELS = 3  # RGB per frame
+
+
+@dataclass(frozen=True)
+class ClipSpec:
+    length: int = 1   # frames per clip, the scored one included
+    stride: int = 1   # cached frames between consecutive frames of a clip
+
+    @property
+    def span(self) -> int:
+        """Cached frames before the scored one that its clip reaches back: the warm-up."""
+        return (self.length - 1) * self.stride
+
+    @property
+    def channels(self) -> int:
+        return CHANNELS * self.length
+
+    @property
+    def temporal(self) -> bool:
+        return self.length > 1
+
+    def as_dict(self) -> dict:
+        return {"length": self.length, "stride": self.stride, "warmup_frames": self.span}
+
+
+SINGLE_FRAME = ClipSpec()
+
+
+def clip_of(net) -> ClipSpec:
+    """The clip a network takes: its ``clip`` attribute, else one frame."""
+    return getattr(net, "clip", SINGLE_FRAME)
+
+
+def clip_spec(model_cfg: DictConfig, default_length: int = 1) -> ClipSpec:
+    """``model.clip.length`` and ``model.clip.stride``, checked (each an integer >= 1)."""
+    clip = model_cfg.get("clip") or {}
+    values = {}
+    for name, default in (("length", default_length), ("stride", 1)):
+        value = clip.get(name, default)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise AnomalyzooError(f"must be an integer >= 1, got {value!r}",
+                                  key=f"model.clip.{name}")
+        values[name] = value
+    return ClipSpec(**values)
+
+
+def last_frame(x):
+    """A float batch ``[B, 3*length, S, S]`` -> its clips' last frames ``[B, 3, S, S]``: what a
+    reconstruction or a prediction is compared with. A batch of frames is returned as it is."""
+    return x[:, -CHANNELS:] if x.shape[1] > CHANNELS else x
+
+
+class ClipFrames:
+    """uint8 ``[N, S, S, 3*length]``: the clip of each of ``last`` (rows of ``source``), made
+    on indexing from the source frames (memory-mapped), never stored."""
+
+    def __init__(self, source: FrameStack, last: np.ndarray, spec: ClipSpec):
+        self.source, self.last, self.spec = source, np.asarray(last, np.int64), spec
+        self._offsets = np.arange(spec.length - 1, -1, -1, dtype=np.int64) * spec.stride
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        s = self.source.shape
+        return (len(self.last), s[1], s[2], s[3] * self.spec.length)
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self.source.dtype
+
+    def __len__(self) -> int:
+        return len(self.last)
+
+    def __getitem__(self, key):
+        if isinstance(key, (int, np.integer)):
+            rows = self.last[int(key)] - self._offsets
+            return np.concatenate([self.source._frame(int(r)) for r in rows], axis=-1)
+        if isinstance(key, (bool, np.bool_)) or key is None or isinstance(key, tuple):
+            raise TypeError(f"ClipFrames index must be an int, slice, mask or index array, "
+                            f"not {key!r}")
+        return ClipFrames(self.source, np.atleast_1d(self.last[key]), self.spec)
+
+    def __array__(self, dtype=None, copy=None):
+        if copy is False:
+            raise ValueError("ClipFrames cannot be viewed as one array without copying")
+        out = np.empty(self.shape, self.dtype)
+        for k in range(len(self)):
+            out[k] = self[k]
+        return out if dtype is None else out.astype(dtype)
+
+
+def clip_view(frames, spec: ClipSpec, what: str = "split"):
+    """The FrameSet of ``frames``' frames that have a full clip, each frame replaced by its clip;
+    a one-frame spec returns ``frames`` itself. Refused for frames with no time order
+    (``data=folder``)."""
+    if not spec.temporal:
+        return frames
+    if not frames.time_ordered:
+        raise AnomalyzooError(f"a temporal model (model.clip.length={spec.length}) needs "
+                              f"video frames in time order; the {what} split's images "
+                              f"(data=folder) have none", key="model.clip.length")
+    stack = FrameStack.of(frames.frames)
+    full = FrameStack(stack.parts)  # every cached frame of every video, in order
+    rows = stack.rows
+    part = np.searchsorted(full._starts, rows, side="right") - 1
+    ready = rows - full._starts[part] >= spec.span  # the history lies in the same video
+    idx = np.flatnonzero(ready)
+    return replace(frames, frames=ClipFrames(full, rows[idx], spec), labels=frames.labels[idx],
+                   types=frames.types[idx], videos=frames.videos[idx],
+                   frame_index=frames.frame_index[idx])
+
+
+def clip_splits(splits: dict, spec: ClipSpec) -> dict:
+    """Every split as clips (``clip_view``); unchanged for a one-frame model."""
+    return {name: clip_view(fs, spec, name) for name, fs in splits.items()}
+
+
+class ClipBuffer:
+    """The stream's ring buffer: the last ``span + 1`` frames of one source. ``push`` returns
+    the clip ending at the pushed frame, as ``ClipFrames`` builds it offline, or None while
+    the buffer is not yet full (the frame is warming up)."""
+
+    def __init__(self, spec: ClipSpec):
+        self.spec = spec
+        self._frames: deque[np.ndarray] = deque(maxlen=spec.span + 1)
+
+    def push(self, image: np.ndarray) -> np.ndarray | None:
+        if not self.spec.temporal:
+            return image
+        self._frames.append(image)
+        if len(self._frames) <= self.spec.span:
+            return None
+        return np.concatenate(list(self._frames)[::self.spec.stride], axis=-1)
