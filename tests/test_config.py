@@ -7,6 +7,7 @@ import torch
 from conftest import CONF_DIR, compose_cfg
 from hydra.errors import MissingConfigException
 
+from anomalyzoo.data.clips import clip_of
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.errors import AnomalyzooError
@@ -58,16 +59,18 @@ def test_every_model_instantiates_and_reconstructs(model):
     cfg = compose_cfg([f"model={model}"])
     system = build_system(cfg)
     size = int(cfg.model.input_size)
+    channels = clip_of(system.net).channels  # a temporal model takes a clip (data/clips.py)
     system.eval()
-    x = torch.rand(2, 3, size, size)
+    x = torch.rand(2, channels, size, size)
     with torch.no_grad():
         if not system.reconstructs:  # a FrameScorer (colorhist)
-            normal = FrameSet((np.random.default_rng(0).random((8, size, size, 3)) * 255).astype(np.uint8),
+            pixels = np.random.default_rng(0).random((8, size, size, channels))
+            normal = FrameSet((pixels * 255).astype(np.uint8),
                               np.zeros(8, np.int64), np.full(8, "normal"), np.full(8, "v"), np.arange(8))
             system.net.fit(normal)
             assert system.net.frame_errors(x).shape == (2,)
         else:
-            assert system(x).shape == (2, 3, size, size)
+            assert system(x).shape == (2, 3, size, size)  # a frame predictor: the last frame
 
 
 @pytest.mark.parametrize("loss", LOSSES.list())
