@@ -56,6 +56,7 @@ from omegaconf import DictConfig
 from torch.utils.flop_counter import FlopCounterMode
 
 from anomalyzoo.config import compose
+from anomalyzoo.data.clips import ClipBuffer, clip_of
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.deploy.model import DeployedModel
 from anomalyzoo.deploy.paths import Artifacts, path_threads
@@ -109,7 +110,7 @@ def forward(net):
 
 def gflop_per_frame(net, size: int) -> float:
     with FlopCounterMode(display=False) as counter, torch.no_grad():
-        forward(net)(torch.rand(1, 3, size, size))
+        forward(net)(torch.rand(1, clip_of(net).channels, size, size))
     return counter.get_total_flops() / 1e9
 
 
@@ -230,8 +231,10 @@ def _first_frames(video: Path, size: int, n: int):
 
 def bench_model(name: str, net, size: int, work: Path, video: Path, threads: int | None) -> DeployedModel:
     """Random weights as a deployed model (score rmse, a dual band), int8 calibrated on the
-    clip's first frames."""
-    calib = np.stack([f.image for f in _first_frames(video, size, 64)])
+    clip's first frames (a temporal model's: its clips of them, data/clips.py)."""
+    ring = ClipBuffer(clip_of(net))
+    clips = [ring.push(f.image) for f in _first_frames(video, size, 64 + clip_of(net).span)]
+    calib = np.stack([c for c in clips if c is not None])
     return DeployedModel(name, size, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
                          Artifacts(net, size, calib_images=calib, threads=threads, workdir=work),
                          origin=work, weights_from=work, precision="32-true")
@@ -333,7 +336,7 @@ def video_size(text: str) -> tuple[int, int]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="resae", help="any model= name: resae (128 px, the paper's), resae_lite (64 px), or a FrameScorer (feature_gauss, padim, patchcore, colorhist: eager and onnx)")
+    ap.add_argument("--model", default="resae", help="any model= name: resae (128 px, the paper's), resae_lite (64 px), a FrameScorer (feature_gauss, padim, patchcore, colorhist: eager and onnx), or a temporal model (framepred; motion_gauss: eager and onnx), which scores clips through the stream's ring buffer")
     ap.add_argument("--threads", type=int, default=None,
                     help="intra-op threads (default: the stream's, cores - 1)")
     ap.add_argument("--budget-s", type=float, default=2.0, help="timing budget per measurement")
@@ -382,7 +385,8 @@ def main() -> None:
             if emulated and batch > 1:
                 row[batch] = None
                 continue
-            images = np.random.default_rng(batch).integers(0, 256, (batch, size, size, 3), dtype=np.uint8)
+            images = np.random.default_rng(batch).integers(
+                0, 256, (batch, size, size, clip_of(net).channels), dtype=np.uint8)
             wall, cpu = timed(lambda: predict.images(images), 0.0 if emulated else args.budget_s,
                               min_calls=1 if emulated else 3, warmup=1 if emulated else 2)
             row[batch] = (wall / batch, cpu / batch)

@@ -1,0 +1,90 @@
+"""Frame-only and temporal detectors side by side, every one scored on the same test frames.
+
+    python benchmarks/temporal_table.py LABEL=RUN_DIR [LABEL=RUN_DIR ...] [--json OUT.json]
+
+The runs are one data set's (one protocol, one data seed). A temporal model cannot score the
+first frames of a video (its clip would reach before the video began), so every run is
+re-evaluated from its stored errors, with its own score and threshold, on the frames the run
+with the longest warm-up scored (anomalyzoo/report/common_frames.py); the table says how many
+frames that leaves out. Per run: frame AUROC [bootstrap CI over videos], TPR at 5 % FPR,
+precision / recall / F1 beside the flag-all F1, the FPR at the threshold, events caught
+[CI over events], median detection delay [CI], false alarms per hour [Garwood's Poisson
+interval], then each type's AUROC [CI] and events caught. ``--json`` writes the same values
+(benchmarks/temporal_figure.py reads them).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.common_frames import evaluate_on_common
+from anomalyzoo.runs.rundir import RunDir
+
+
+def _ci(pair, digits: int = 2) -> str:
+    return "[n/a]" if not pair else f"[{pair[0]:.{digits}f}, {pair[1]:.{digits}f}]"
+
+
+def summary(m: dict) -> dict:
+    ev = m["events"]
+    return {
+        "auroc": m["auroc"], "auroc_ci": m.get("auroc_ci"),
+        "tpr@5%": (m.get("tpr_at_fpr") or {}).get("0.05"),
+        "precision": m["precision"], "recall": m["recall"], "f1": m["f1"],
+        "flag_all_f1": m["flag_all"]["f1"], "fpr": m["false_positive_rate"],
+        "events": ev["detected"], "spans": ev["spans"], "recall_ci": ev.get("recall_ci"),
+        "delay_s": ev["delay_s"].get("median"), "delay_ci": ev["delay_s"].get("median_ci"),
+        "fa_per_hour": ev["false_alarms_per_hour"], "fa_ci": ev.get("false_alarms_per_hour_ci"),
+        "per_type": {t: {"auroc": d["auroc"], "auroc_ci": d.get("auroc_ci"),
+                         "events": ev["per_type"].get(t, {}).get("detected"),
+                         "spans": ev["per_type"].get(t, {}).get("spans")}
+                     for t, d in sorted(m["per_type"].items())},
+        "frames": m["frames"],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="LABEL=RUN_DIR (the label without \"=\")")
+    ap.add_argument("--json", type=Path, help="also write the values here")
+    args = ap.parse_args()
+    labels, runs = [], []
+    for text in args.runs:
+        label, sep, path = text.partition("=")
+        if not sep or not (Path(path) / "metrics.json").is_file():
+            sys.exit(f"error: {text!r}: want LABEL=RUN_DIR of a finished run")
+        labels.append(label)
+        runs.append(RunDir(path))
+    try:
+        evaluations, common = evaluate_on_common(runs)
+    except AnomalyzooError as exc:
+        sys.exit(f"error: {exc}")
+    rows = {label: summary(e.metrics) for label, e in zip(labels, evaluations)}
+    n = next(iter(rows.values()))["frames"]
+    print(f"Every run on the same {n} test frames: the first {common} frames of each test video "
+          f"left out for all (the longest clip's warm-up).\n")
+    print("| run | frame AUROC [95 % CI] | TPR @ 5 % FPR | P / R / F1 (flag-all F1) | FPR at threshold "
+          "| events caught [CI] | median delay [CI] | false alarms / h [CI] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for label, r in rows.items():
+        print(f"| {label} | {r['auroc']:.3f} {_ci(r['auroc_ci'], 3)} | {r['tpr@5%']:.3f} | "
+              f"{100 * r['precision']:.1f} / {100 * r['recall']:.1f} / {100 * r['f1']:.1f} "
+              f"({100 * r['flag_all_f1']:.1f}) | {100 * r['fpr']:.1f} % | {r['events']} / "
+              f"{r['spans']} {_ci(r['recall_ci'])} | {r['delay_s']:.2f} s {_ci(r['delay_ci'])} | "
+              f"{r['fa_per_hour']:.1f} {_ci(r['fa_ci'], 1)} |")
+    print("\n| run | per type: AUROC [CI], events caught |")
+    print("|---|---|")
+    for label, r in rows.items():
+        cells = "; ".join(f"{t} {d['auroc']:.3f} {_ci(d['auroc_ci'])}, {d['events']}/{d['spans']}"
+                          for t, d in r["per_type"].items())
+        print(f"| {label} | {cells} |")
+    if args.json:
+        args.json.write_text(json.dumps({"common_warmup_frames": common, "frames": n, "runs": rows},
+                                        indent=1))
+
+
+if __name__ == "__main__":
+    main()
