@@ -261,9 +261,11 @@ def latency_child(args) -> None:
     video = write_video(work / "clip.mp4", args.video_frames, args.video_size)
     net, size = network(args.model)
     model = bench_model(args.model, net, size, work, video, args.threads)
+    if isinstance(net, FrameScorer):  # it scores only once fitted, as in main()
+        fitted(net, model.artifacts.calib_images)
     predict = path_predictor(model, args.latency_child, args.threads)
     for _ in range(3):  # compile / allocate before the clock
-        predict.images(np.zeros((1, size, size, 3), np.uint8))
+        predict.images(np.zeros((1, size, size, clip_of(net).channels), np.uint8))
     lat, dropped = realtime_latencies(model, predict, video)
     print(json.dumps({"n": len(lat), "dropped": dropped, "threads": torch.get_num_threads(),
                       **{f"p{q}": float(np.percentile(lat, q)) for q in (50, 90, 99)}}))

@@ -4,7 +4,7 @@
         --set saras default=RUN framepred=RUN motion_gauss=RUN \\
         --set cholec80 default=RUN framepred=RUN motion_gauss=RUN
 
-One figure per anomaly type (``temporal_<type>.png``), one row per data set that has the type:
+One figure per anomaly type (``<prefix>_<type>.png``), one row per data set that has the type:
 the mean robust z of each detector's error (``(error - median) / (1.4826 MAD)`` of its own
 calibration errors, as model=fused normalises its members) over the type's test events,
 aligned at the event's first frame (left) and at its last frame (right), with the 95 %
@@ -29,7 +29,7 @@ from anomalyzoo.runs.rundir import RunDir  # noqa: E402
 from anomalyzoo.scores import score_key  # noqa: E402
 from anomalyzoo.vocabulary import NORMAL  # noqa: E402
 
-BEFORE_S, AFTER_S = 3.0, 6.0   # seconds drawn before and after the aligned frame
+WINDOW_S = (3.0, 6.0)   # seconds drawn before and after the aligned frame (--window)
 MAD_TO_SIGMA = 1.4826
 
 
@@ -62,9 +62,10 @@ def events(d: dict):
                 start = i
 
 
-def aligned(d: dict, row_of: dict, video: str, at_frame: int, fps: float, step: int):
+def aligned(d: dict, row_of: dict, video: str, at_frame: int, fps: float, step: int,
+            window=WINDOW_S):
     """z at each time offset (s) from native frame ``at_frame`` of ``video``, NaN where unscored."""
-    offsets = np.arange(int(-BEFORE_S * fps / step), int(AFTER_S * fps / step) + 1) * step
+    offsets = np.arange(int(-window[0] * fps / step), int(window[1] * fps / step) + 1) * step
     out = np.full(len(offsets), np.nan)
     for k, off in enumerate(offsets):
         row = row_of.get((video, at_frame + off))
@@ -73,7 +74,7 @@ def aligned(d: dict, row_of: dict, video: str, at_frame: int, fps: float, step: 
     return offsets / fps, out
 
 
-def plot_type(kind: str, sets: dict, out: Path) -> Path:
+def plot_type(kind: str, sets: dict, out: Path, window=WINDOW_S, prefix: str = "temporal") -> Path:
     rows = [(name, dets) for name, dets in sets.items()
             if any(t == kind for _, t, _, _ in events(next(iter(dets.values()))))]
     fig, axes = plt.subplots(len(rows), 2, figsize=(11, 3.2 * len(rows)), squeeze=False)
@@ -90,7 +91,7 @@ def plot_type(kind: str, sets: dict, out: Path) -> Path:
                 curves = []
                 for v, _, r0, r1 in spans:
                     frame = int(ref["frames"][r0 if edge == "start" else r1])
-                    t, z = aligned(d, row_of, v, frame, fps, step)
+                    t, z = aligned(d, row_of, v, frame, fps, step, window)
                     # only frames every detector scored: after the longest clip's warm-up
                     z[(frame + t * fps) < first[v] + (common - d["warmup"]) * step] = np.nan
                     curves.append(z)
@@ -106,14 +107,14 @@ def plot_type(kind: str, sets: dict, out: Path) -> Path:
                     ax.axhline(d["line"], color=line.get_color(), ls="--", lw=0.8)
         for ax, edge in zip(ax_row, ("start", "end")):
             ax.axvline(0, color="k", lw=0.8)
-            ax.set_title(f"{set_name}: {kind}, aligned at the event's {edge} ({len(spans)} events)")
+            ax.set_title(f"{set_name}: {kind}, at the {edge} ({len(spans)} events)", fontsize=10)
             ax.set_xlabel(f"seconds from the event's {'first' if edge == 'start' else 'last'} frame")
             ax.set_ylabel("robust z on calibration")
             ax.set_yscale("symlog", linthresh=3)
         ax_row[0].legend(fontsize=8)
     fig.tight_layout()
-    path = out / f"temporal_{kind}.png"
-    fig.savefig(path, dpi=90)
+    path = out / f"{prefix}_{kind}.png"
+    fig.savefig(path, dpi=72)
     plt.close(fig)
     return path
 
@@ -123,6 +124,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--set", nargs="+", action="append", required=True,
                     metavar="NAME LABEL=RUN", help="a data set's name, then its runs")
+    ap.add_argument("--window", type=float, nargs=2, default=WINDOW_S, metavar=("BEFORE", "AFTER"),
+                    help="seconds drawn before and after the aligned frame")
+    ap.add_argument("--prefix", default="temporal", help="file names: PREFIX_<type>.png")
     args = ap.parse_args()
     sets = {}
     for name, *runs in args.set:
@@ -131,7 +135,7 @@ def main() -> None:
     kinds = sorted({t for dets in sets.values() for _, t, _, _ in events(next(iter(dets.values())))})
     args.out.mkdir(parents=True, exist_ok=True)
     for kind in kinds:
-        print(plot_type(kind, sets, args.out))
+        print(plot_type(kind, sets, args.out, tuple(args.window), args.prefix))
 
 
 if __name__ == "__main__":

@@ -9,8 +9,16 @@ with the longest warm-up scored (anomalyzoo/report/common_frames.py); the table 
 frames that leaves out. Per run: frame AUROC [bootstrap CI over videos], TPR at 5 % FPR,
 precision / recall / F1 beside the flag-all F1, the FPR at the threshold, events caught
 [CI over events], median detection delay [CI], false alarms per hour [Garwood's Poisson
-interval], then each type's AUROC [CI] and events caught. ``--json`` writes the same values
-(benchmarks/temporal_figure.py reads them).
+interval], then each type's AUROC [CI] and events caught. ``--json`` writes the same values.
+
+``--fpr F ...`` adds each detector's events at a common operating point, free of its
+calibrated threshold: the threshold at which a fraction F of the test's normal frames is
+flagged (the (1 - F) quantile of its signed scores on them), with the run's own persistence
+and hysteresis: events caught, false alarms per hour [Garwood] and median delay there. This
+places the threshold with the test labels, as TPR at a fixed FPR does: it compares what the
+scores can do, not what a threshold fitted on calibration did. (Scanning for "the fewest
+false alarms at a recall" instead is degenerate: one alarm held over a whole video catches
+every event and counts as no false alarm.)
 """
 from __future__ import annotations
 
@@ -19,8 +27,12 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from anomalyzoo.alarm_budget import poisson_interval
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.common_frames import evaluate_on_common
+from anomalyzoo.report.common_frames import evaluate_on_common, warmup_frames
+from anomalyzoo.report.events_eval import event_metrics
 from anomalyzoo.runs.rundir import RunDir
 
 
@@ -46,10 +58,23 @@ def summary(m: dict) -> dict:
     }
 
 
+def at_fpr(e, fps, fpr: float, open_frames: int, close_frames: int) -> dict:
+    """Events with the threshold that flags ``fpr`` of the normal test frames."""
+    cut = np.quantile(e.scores[e.labels == 0], 1 - fpr)
+    ev = event_metrics(e.videos, e.frames, e.types, e.labels, (e.scores > cut).astype(np.int64),
+                       e.scores, fps, open_frames, close_frames)
+    hours = ev["normal_hours"]
+    return {"events": ev["detected"], "spans": ev["spans"], "fa_per_hour": ev["false_alarms_per_hour"],
+            "fa_ci": [v / hours for v in poisson_interval(ev["false_alarms"])],
+            "delay_s": ev["delay_s"].get("median")}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", help="LABEL=RUN_DIR (the label without \"=\")")
     ap.add_argument("--json", type=Path, help="also write the values here")
+    ap.add_argument("--fpr", type=float, nargs="*", default=[],
+                    help="frame FPRs on the test normals at which to report each score's events")
     args = ap.parse_args()
     labels, runs = [], []
     for text in args.runs:
@@ -63,6 +88,12 @@ def main() -> None:
     except AnomalyzooError as exc:
         sys.exit(f"error: {exc}")
     rows = {label: summary(e.metrics) for label, e in zip(labels, evaluations)}
+    for (label, e), run in zip(zip(labels, evaluations), runs):
+        ev = e.metrics["events"]
+        fps = run.errors().without_first("test", common - warmup_frames(run.metrics())).meta(
+            "test").get("fps")
+        rows[label]["at_fpr"] = {str(f): at_fpr(e, fps, f, ev["open_frames"], ev["close_frames"])
+                                 for f in args.fpr}
     n = next(iter(rows.values()))["frames"]
     print(f"Every run on the same {n} test frames: the first {common} frames of each test video "
           f"left out for all (the longest clip's warm-up).\n")
@@ -81,6 +112,16 @@ def main() -> None:
         cells = "; ".join(f"{t} {d['auroc']:.3f} {_ci(d['auroc_ci'])}, {d['events']}/{d['spans']}"
                           for t, d in r["per_type"].items())
         print(f"| {label} | {cells} |")
+    if args.fpr:
+        print("\n| run | " + " | ".join(f"at {100 * f:g} % FPR: events, false alarms / h [CI], "
+                                         f"median delay" for f in args.fpr) + " |")
+        print("|---|" + "---|" * len(args.fpr))
+        for label, r in rows.items():
+            cells = [f"{op['events']} / {op['spans']}, {op['fa_per_hour']:.1f} {_ci(op['fa_ci'], 1)}, "
+                     f"{op['delay_s']:.2f} s" if op['delay_s'] is not None else
+                     f"{op['events']} / {op['spans']}, {op['fa_per_hour']:.1f} {_ci(op['fa_ci'], 1)}"
+                     for op in (r["at_fpr"][str(f)] for f in args.fpr)]
+            print(f"| {label} | " + " | ".join(cells) + " |")
     if args.json:
         args.json.write_text(json.dumps({"common_warmup_frames": common, "frames": n, "runs": rows},
                                         indent=1))

@@ -267,3 +267,21 @@ def test_a_sweep_over_the_clip_length_tabulates_every_run_on_common_frames(tiny_
     assert runs[0].metrics["auroc"] == pytest.approx(evaluations[0].metrics["auroc"])
     assert len(evaluations[0].frames) == len(evaluations[1].frames)
     assert "first 6 frames of each test video" in (sweep / "summary.md").read_text()
+
+
+def test_the_dashboard_sees_each_scored_frame_and_its_prediction(temporal_runs, tiny_saras,
+                                                                 tmp_path, monkeypatch):
+    """An observer (the live dashboard) gets every scored frame, never a warming-up one, with
+    the clip's last frame and the frame predictor's prediction as its two RGB images."""
+    from test_stream import _Recorder
+
+    from anomalyzoo.stream import task as stream_task
+    from anomalyzoo.stream.observer import Guarded
+
+    seen = _Recorder()
+    monkeypatch.setattr(stream_task, "_observer", lambda cfg, out: Guarded(seen, stream_task.log))
+    stream_run(temporal_runs("framepred-32-true"), tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path)
+    rows = [r for r in read_jsonl(tmp_path / "stream.jsonl") if not r.get("warming_up")]
+    assert seen.frames == [{k: v for k, v in r.items() if k != "latency_ms"} for r in rows]
+    assert seen.images and {(a, str(b), c) for a, b, c, _ in seen.images} == {
+        ((32, 32, 3), "uint8", (32, 32, 3))}
