@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from anomalyzoo.config import CONF_DIR, compose
+from anomalyzoo.data.clips import clip_of, last_frame
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.engine.build import load_system
 from anomalyzoo.engine.tasks import fit
@@ -21,7 +22,8 @@ load_all()
 CONF = Path(CONF_DIR)
 ZOO = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
 # frame scorers (fused ones need finished members: tests/test_fused.py); best: a preset
-FRAME_SCORERS = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "fused_best")
+FRAME_SCORERS = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "fused_best",
+                 "motion_gauss")
 DEEP = [m for m in ZOO if m not in FRAME_SCORERS + ("best",)]
 # Small enough to run in milliseconds, same architecture otherwise.
 TINY = ["model.input_size=32", "model.encoder.width=4", "model.encoder.depth=2"]
@@ -57,10 +59,10 @@ def test_every_model_config_is_registered():
 def test_deep_models_reconstruct_input_shaped_images(model):
     torch.manual_seed(0)
     net = build(model)
-    x = torch.rand(2, 3, 32, 32)
+    x = torch.rand(2, clip_of(net).channels, 32, 32)  # a frame predictor takes a clip
     net.train()
     y, aux = net.reconstruct(x)
-    assert y.shape == x.shape and 0 <= y.min() and y.max() <= 1
+    assert y.shape == last_frame(x).shape and 0 <= y.min() and y.max() <= 1
     extra = sum(aux.values(), torch.zeros(()))
     assert torch.isfinite(extra) and extra >= 0
     (y.mean() + extra).backward()  # the regulariser is differentiable with the loss

@@ -39,8 +39,9 @@ EXPORT_RANGES: tuple[Range, ...] = (
     Range("preprocessing.image_size", int, 1, MAX_IMAGE_SIZE,
           why="the model's input size: must equal the ONNX model's input and model.input_size"),
     Range("preprocessing.stride", int, 1, MAX_STRIDE, why="the training run's data.stride"),
-    Range("preprocessing.clip.length", int, 1, 64, why="a temporal model's frames per clip"),
-    Range("preprocessing.clip.stride", int, 1, 10 ** 4,
+    Range("preprocessing.clip.length", int, 1, 64, also=(None,),
+          why="a temporal model's frames per clip (no clip: one frame)"),
+    Range("preprocessing.clip.stride", int, 1, 10 ** 4, also=(None,),
           why="cached frames (preprocessing.stride native frames) between a clip's frames"),
 )
 
@@ -251,8 +252,9 @@ def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path,
     if not shape or inputs[0].name != ONNX_INPUT or shape[1:] != [channels, image_size, image_size]:
         got = [(i.name, i.shape) for i in inputs]
         key = "preprocessing.image_size" if shape and shape[1:2] == [channels] else "preprocessing.clip"
-        raise AnomalyzooError(f"preprocessing (image_size {image_size}, clip of {clip.length} "
-                              f"frame(s)) does not fit the input of {onnx_file.name}: {got} "
+        what = (f"preprocessing.image_size {image_size}" if not clip.temporal else
+                f"preprocessing.image_size {image_size} with a clip of {clip.length} frames")
+        raise AnomalyzooError(f"{what} does not fit the input of {onnx_file.name}: {got} "
                               f"(expected {ONNX_INPUT} [batch, {channels}, {image_size}, "
                               f"{image_size}])", path=meta_path, key=key)
     for key in ("output", "map"):
