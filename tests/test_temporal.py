@@ -285,3 +285,32 @@ def test_the_dashboard_sees_each_scored_frame_and_its_prediction(temporal_runs, 
     assert seen.frames == [{k: v for k, v in r.items() if k != "latency_ms"} for r in rows]
     assert seen.images and {(a, str(b), c) for a, b, c, _ in seen.images} == {
         ((32, 32, 3), "uint8", (32, 32, 3))}
+
+
+def test_the_stream_keeps_the_clips_spacing_in_native_frames(temporal_runs, tiny_saras, tmp_path):
+    """framepred's clip frames lie 2 cached frames x data.stride 2 = 4 native frames apart:
+    stream.stride=1 spaces the ring buffer 4 streamed frames, 3 does not divide 4."""
+    run_dir = temporal_runs("framepred-32-true")
+    summary = stream_run(run_dir, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "s1",
+                         "stream.stride=1")
+    assert summary["clip"]["stride_in_stream_frames"] == 4
+    assert summary["frames_warming_up"] == 3 * 4
+    with pytest.raises(AnomalyzooError, match="does not divide") as err:
+        stream_run(run_dir, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "s3", "stream.stride=3")
+    assert err.value.key == "stream.stride"
+
+
+def test_auto_measures_paths_on_clips_and_keeps_one_that_agrees(temporal_runs, tiny_saras, tmp_path,
+                                                               monkeypatch):
+    from anomalyzoo.stream import auto_path
+
+    monkeypatch.setattr(auto_path, "PROBE_S", 0.2)  # the choice, not its timing, is tested here
+    run_dir = temporal_runs("framepred-32-true")
+    summary = stream_run(run_dir, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "auto",
+                         "infer.path=auto", "stream.smoothing=none")
+    auto = summary["infer_auto"]
+    assert auto["choice"] == summary["infer_path"] and auto["candidates"]
+    rows = [r for r in read_jsonl(tmp_path / "auto" / "stream.jsonl") if not r.get("warming_up")]
+    stage = stage_errors(run_dir)
+    np.testing.assert_allclose([r["error"] for r in rows], [stage[r["frame"]] for r in rows],
+                               rtol=auto_path.PARITY_REL_TOL)

@@ -56,14 +56,17 @@ def clip_of(net) -> ClipSpec:
     return getattr(net, "clip", SINGLE_FRAME)
 
 
-def clip_spec(model_cfg: DictConfig, default_length: int = 1) -> ClipSpec:
-    """``model.clip.length`` and ``model.clip.stride``, checked (each an integer >= 1)."""
+def clip_spec(model_cfg: DictConfig, default_length: int = 1, min_length: int = 1,
+              why: str = "") -> ClipSpec:
+    """``model.clip.length`` (an integer >= ``min_length``; ``why`` says why, for a model that
+    needs more than one frame) and ``model.clip.stride`` (an integer >= 1), checked."""
     clip = model_cfg.get("clip") or {}
     values = {}
-    for name, default in (("length", default_length), ("stride", 1)):
+    for name, default, low in (("length", default_length, min_length), ("stride", 1, 1)):
         value = clip.get(name, default)
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise AnomalyzooError(f"must be an integer >= 1, got {value!r}",
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            reason = f" ({why})" if why and name == "length" else ""
+            raise AnomalyzooError(f"must be an integer >= {low}{reason}, got {value!r}",
                                   key=f"model.clip.{name}")
         values[name] = value
     return ClipSpec(**values)

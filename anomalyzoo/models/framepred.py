@@ -19,7 +19,6 @@ import torch
 from omegaconf import DictConfig
 
 from anomalyzoo.data.clips import CHANNELS, clip_spec
-from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.autoencoder import Autoencoder, build_parts
 from anomalyzoo.registry import MODELS
 
@@ -37,8 +36,6 @@ class FramePredictor(Autoencoder):
 
 @MODELS.register("framepred")
 def build_framepred(cfg: DictConfig) -> FramePredictor:
-    clip = clip_spec(cfg, default_length=4)
-    if clip.length < 2:
-        raise AnomalyzooError("frame prediction needs at least one past frame: "
-                              f"model.clip.length >= 2, got {clip.length}", key="model.clip.length")
+    clip = clip_spec(cfg, default_length=4, min_length=2,
+                     why="frame prediction needs at least one past frame")
     return FramePredictor(*build_parts(cfg, in_channels=CHANNELS * (clip.length - 1)), clip)

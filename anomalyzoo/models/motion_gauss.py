@@ -65,10 +65,8 @@ class MotionGaussian(GaussianOneClass):
 
 @MODELS.register("motion_gauss")
 def build_motion_gauss(cfg: DictConfig) -> MotionGaussian:
-    clip = clip_spec(cfg, default_length=5)
-    if clip.length < 2:
-        raise AnomalyzooError("a model of change needs at least two frames: model.clip.length "
-                              f">= 2, got {clip.length}", key="model.clip.length")
+    clip = clip_spec(cfg, default_length=5, min_length=2,
+                     why="a model of change needs at least two frames")
     grid = cfg.get("grid", 4)
     if isinstance(grid, bool) or not isinstance(grid, int) or grid < 1 or int(cfg.input_size) % grid:
         raise AnomalyzooError(f"must be an integer >= 1 that divides model.input_size "
