@@ -8,6 +8,9 @@ One markdown row per run, from its metrics.json: frame AUROC [bootstrap CI], eve
 interval] over the hours of normal test video, the FPR at the threshold, the persistence and
 hysteresis the events used, and each type's AUROC and events caught. For a threshold=budget
 run the budget's own estimate (fitted on calibration only) sits beside the measured rate.
+Runs whose warm-ups differ (a temporal model among them, data/clips.py) are re-evaluated from
+their stored errors on common frames (anomalyzoo/report/common_frames.py), so every row is
+scored on the same frames.
 """
 from __future__ import annotations
 
@@ -15,6 +18,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from anomalyzoo.report.common_frames import evaluate_on_common, warmup_frames
+from anomalyzoo.runs.rundir import RunDir
 
 
 def _ci(pair, digits: int = 2) -> str:
@@ -44,13 +50,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", help="LABEL=RUN_DIR (the label without \"=\")")
     args = ap.parse_args()
-    mains, types = [], []
+    mains, types, labels, runs = [], [], [], []
     for text in args.runs:
         label, sep, path = text.partition("=")
         metrics = Path(path) / "metrics.json"
         if not sep or not metrics.is_file():
             sys.exit(f"error: {text!r}: want LABEL=RUN_DIR of a finished run ({metrics} missing)")
-        a, b = row(label, json.loads(metrics.read_text()))
+        labels.append(label)
+        runs.append(json.loads(metrics.read_text()))
+    if len({warmup_frames(m) for m in runs}) > 1:
+        evaluations, common = evaluate_on_common([RunDir(t.partition("=")[2]) for t in args.runs])
+        runs = [e.metrics for e in evaluations]
+        print(f"Every run on the same test frames: the first {common} frames of each test video "
+              f"left out for all (the longest clip's warm-up).\n")
+    for label, metrics in zip(labels, runs):
+        a, b = row(label, metrics)
         mains.append(a)
         types.append(b)
     print("| run | frame AUROC [95 % CI] | events caught [CI] | median delay [CI] | false alarms / h "

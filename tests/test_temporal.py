@@ -212,6 +212,11 @@ def test_a_fused_detector_takes_its_temporal_members_clip(temporal_runs, trained
     metrics = json.loads((fused / "metrics.json").read_text())
     assert metrics["params"]["clip"]["length"] == CLIP["motion_gauss"].length
     assert set(stage_errors(fused)) == set(stage_errors(temporal_run))  # the same clips scored
+    # the ablation rows beside it: each member on the frames the fused run scored
+    rows = metrics["members"]
+    assert [r["common_warmup_frames"] for r in rows] == [CLIP["motion_gauss"].span] * 2
+    frame_member = evaluate_on_common([RunDir(trained_run), RunDir(temporal_run)])[0][0]
+    assert rows[0]["auroc"] == pytest.approx(frame_member.metrics["auroc"])
     summary = stream_run(fused, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "stream",
                          "stream.smoothing=none")
     assert summary["frames_warming_up"] == CLIP["motion_gauss"].span

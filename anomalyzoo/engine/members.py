@@ -17,6 +17,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from anomalyzoo.config import compose
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.report.common_frames import evaluate_on_common, warmup_frames
 from anomalyzoo.runs.layout import MEMBERS
 from anomalyzoo.runs.rundir import RunDir
 
@@ -73,14 +74,23 @@ def train_members(cfg: DictConfig, fit: Callable[[DictConfig], dict]) -> None:
 
 def member_rows(cfg: DictConfig) -> list[dict]:
     """One row per member of a fused run, from its run's metrics where the run is still
-    there: the ablation beside the fused result (metrics.json ``members``)."""
-    rows = []
+    there: the ablation beside the fused result (metrics.json ``members``). Members whose
+    warm-ups differ (a temporal member, data/clips.py) are re-evaluated on the frames the
+    fused run scored (report/common_frames.py), so the rows compare like with like."""
+    rows, found = [], []
     for i, entry in enumerate(cfg.model.get("members") or []):
         if not isinstance(entry, DictConfig) or "run" not in entry:
             continue
         run = RunDir(entry.run)
         metrics = run.metrics() if run.path.is_dir() and run.has_metrics() else {}
+        if metrics:
+            found.append((len(rows), run))
         rows.append({"member": i, "model": str(entry.model.name) if "model" in entry else None,
                      "run": str(entry.run), "score": (metrics.get("params") or {}).get("score"),
                      "auroc": metrics.get("auroc"), "auroc_ci": metrics.get("auroc_ci")})
+    if len({warmup_frames(run.metrics()) for _, run in found}) > 1:
+        evaluations, common = evaluate_on_common([run for _, run in found])
+        for (k, _), e in zip(found, evaluations):
+            rows[k].update(auroc=e.metrics["auroc"], auroc_ci=e.metrics.get("auroc_ci"),
+                           common_warmup_frames=common)
     return rows
