@@ -233,8 +233,12 @@ def bench_model(name: str, net, size: int, work: Path, video: Path, threads: int
     """Random weights as a deployed model (score rmse, a dual band), int8 calibrated on the
     clip's first frames (a temporal model's: its clips of them, data/clips.py)."""
     ring = ClipBuffer(clip_of(net))
-    clips = [ring.push(f.image) for f in _first_frames(video, size, 64 + clip_of(net).span)]
-    calib = np.stack([c for c in clips if c is not None])
+    clips = [ring.push(f.image, f.index) for f in _first_frames(video, size, 64 + clip_of(net).span)]
+    clips = [c for c in clips if c is not None]
+    if not clips:
+        sys.exit(f"error: the clip has no frame beyond the model's warm-up of "
+                 f"{clip_of(net).span}: use a longer --video-frames")
+    calib = np.stack(clips)
     return DeployedModel(name, size, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
                          Artifacts(net, size, calib_images=calib, threads=threads, workdir=work),
                          origin=work, weights_from=work, precision="32-true")

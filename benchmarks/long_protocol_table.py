@@ -19,7 +19,7 @@ import json
 import sys
 from pathlib import Path
 
-from anomalyzoo.report.common_frames import evaluate_on_common, warmup_frames
+from anomalyzoo.report.common_frames import evaluate_on_common, run_warmup
 from anomalyzoo.runs.rundir import RunDir
 
 
@@ -58,11 +58,12 @@ def main() -> None:
             sys.exit(f"error: {text!r}: want LABEL=RUN_DIR of a finished run ({metrics} missing)")
         labels.append(label)
         runs.append(json.loads(metrics.read_text()))
-    if len({warmup_frames(m) for m in runs}) > 1:
-        evaluations, common = evaluate_on_common([RunDir(t.partition("=")[2]) for t in args.runs])
+    dirs = [RunDir(t.partition("=")[2]) for t in args.runs]
+    if len({run_warmup(d) for d in dirs}) > 1:
+        evaluations, common = evaluate_on_common(dirs)
         runs = [e.metrics for e in evaluations]
-        print(f"Every run on the same test frames: the first {common} frames of each test video "
-              f"left out for all (the longest clip's warm-up).\n")
+        print(f"Every run on the same test frames: the first {common} native frames of each "
+              f"test video left out for all (the longest clip's warm-up).\n")
     for label, metrics in zip(labels, runs):
         a, b = row(label, metrics)
         mains.append(a)

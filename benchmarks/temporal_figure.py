@@ -24,7 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from anomalyzoo.report.common_frames import warmup_frames  # noqa: E402
+from anomalyzoo.report.common_frames import run_warmup  # noqa: E402
 from anomalyzoo.runs.rundir import RunDir  # noqa: E402
 from anomalyzoo.scores import score_key  # noqa: E402
 from anomalyzoo.vocabulary import NORMAL  # noqa: E402
@@ -45,7 +45,7 @@ def detector_z(run: RunDir) -> dict:
     return {"z": (store.errors("test", key) - center) / scale, "videos": meta["videos"],
             "frames": meta["frames"], "types": meta["types"], "fps": meta.get("fps"),
             "line": None if high is None else (high - center) / scale,
-            "warmup": warmup_frames(metrics)}
+            "warmup": run_warmup(run)}
 
 
 def events(d: dict):
@@ -93,7 +93,7 @@ def plot_type(kind: str, sets: dict, out: Path, window=WINDOW_S, prefix: str = "
                     frame = int(ref["frames"][r0 if edge == "start" else r1])
                     t, z = aligned(d, row_of, v, frame, fps, step, window)
                     # only frames every detector scored: after the longest clip's warm-up
-                    z[(frame + t * fps) < first[v] + (common - d["warmup"]) * step] = np.nan
+                    z[(frame + t * fps) < first[v] + common - d["warmup"]] = np.nan  # native
                     curves.append(z)
                 curves = np.array(curves)
                 with np.errstate(all="ignore"), warnings.catch_warnings():

@@ -31,7 +31,7 @@ import numpy as np
 
 from anomalyzoo.alarm_budget import poisson_interval
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.common_frames import evaluate_on_common, warmup_frames
+from anomalyzoo.report.common_frames import evaluate_on_common, on_common_frames, run_warmup
 from anomalyzoo.report.events_eval import event_metrics
 from anomalyzoo.runs.rundir import RunDir
 
@@ -90,13 +90,16 @@ def main() -> None:
     rows = {label: summary(e.metrics) for label, e in zip(labels, evaluations)}
     for (label, e), run in zip(zip(labels, evaluations), runs):
         ev = e.metrics["events"]
-        fps = run.errors().without_first("test", common - warmup_frames(run.metrics())).meta(
-            "test").get("fps")
+        fps = on_common_frames(run.errors(), run_warmup(run), common).meta("test").get("fps")
         rows[label]["at_fpr"] = {str(f): at_fpr(e, fps, f, ev["open_frames"], ev["close_frames"])
                                  for f in args.fpr}
     n = next(iter(rows.values()))["frames"]
-    print(f"Every run on the same {n} test frames: the first {common} frames of each test video "
-          f"left out for all (the longest clip's warm-up).\n")
+    same = all(np.array_equal(e.videos, evaluations[0].videos)
+               and np.array_equal(e.frames, evaluations[0].frames) for e in evaluations)
+    print((f"Every run on the same {n} test frames" if same else
+           "Every run on the same stretch of each test video (their data strides differ)")
+          + f": the first {common} native frames of each test video left out for all (the "
+            f"longest clip's warm-up).\n")
     print("| run | frame AUROC [95 % CI] | TPR @ 5 % FPR | P / R / F1 (flag-all F1) | FPR at threshold "
           "| events caught [CI] | median delay [CI] | false alarms / h [CI] |")
     print("|---|---|---|---|---|---|---|---|")
@@ -123,7 +126,7 @@ def main() -> None:
                      for op in (r["at_fpr"][str(f)] for f in args.fpr)]
             print(f"| {label} | " + " | ".join(cells) + " |")
     if args.json:
-        args.json.write_text(json.dumps({"common_warmup_frames": common, "frames": n, "runs": rows},
+        args.json.write_text(json.dumps({"common_warmup_native_frames": common, "runs": rows},
                                         indent=1))
 
 

@@ -44,7 +44,7 @@ from torch.utils.data import DataLoader, Dataset
 from torch.utils.flop_counter import FlopCounterMode
 
 from anomalyzoo.config import compose
-from anomalyzoo.data.clips import last_frame
+from anomalyzoo.data.clips import clip_spec, last_frame
 from anomalyzoo.engine import train_auto
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.hardware import cores, cpu_has_bf16
@@ -64,11 +64,18 @@ VARIANTS = [("bf16 weights, fp32 master (channels-last)", "bf16_master", True),
             ("compiled bf16-mixed (channels-last)", "compile_bf16", True)]
 
 
-class Frames(Dataset):
-    """Fixed random frames as the DataModule yields them: {"image": float [3, S, S] in [0, 1]}."""
+def input_channels(cfg) -> int:
+    """3, or a temporal model's clip of 3 * length channels (data/clips.py)."""
+    return clip_spec(cfg.model).channels
 
-    def __init__(self, n: int, size: int):
-        self.images = torch.rand(n, 3, size, size, generator=torch.Generator().manual_seed(0))
+
+class Frames(Dataset):
+    """Fixed random frames as the DataModule yields them: {"image": float [C, S, S] in [0, 1]}
+    (C = 3, or a clip's 3 * length)."""
+
+    def __init__(self, n: int, size: int, channels: int = 3):
+        self.images = torch.rand(n, channels, size, size,
+                                 generator=torch.Generator().manual_seed(0))
 
     def __len__(self):
         return len(self.images)
@@ -130,7 +137,8 @@ def variant_step(cfg, kind: str):
         net.reconstruct = torch.compile(net.reconstruct)
         step = train_auto.plain_step(net, loss_fn, lr, "bf16-mixed" if kind == "compile_bf16"
                                      else "32-true", True)
-        step(torch.rand(2, 3, int(cfg.model.input_size), int(cfg.model.input_size)))  # compiles
+        size = int(cfg.model.input_size)
+        step(torch.rand(2, input_channels(cfg), size, size))  # compiles
         return step, time.perf_counter() - t0
     if kind == "bf16_bn_fp32":
         net = net.to(torch.bfloat16)
@@ -165,7 +173,7 @@ def train_flops_per_frame(cfg, batch: int) -> float:
     step = plain_step(cfg, False, "32-true")
     size = int(cfg.model.input_size)
     with FlopCounterMode(display=False) as counter:
-        step(torch.rand(batch, 3, size, size))
+        step(torch.rand(batch, input_channels(cfg), size, size))
     return counter.get_total_flops() / batch
 
 
@@ -233,8 +241,8 @@ def main() -> None:
     cfg0 = config(args.model, "32-true", False)
     size = int(cfg0.model.input_size)
     flops = train_flops_per_frame(cfg0, 4)
-    loader = DataLoader(Frames(args.batch * 8, size), batch_size=args.batch, shuffle=True,
-                        drop_last=True)
+    loader = DataLoader(Frames(args.batch * 8, size, input_channels(cfg0)), batch_size=args.batch,
+                        shuffle=True, drop_last=True)
     load_before = loadavg()
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.busy else None
     try:

@@ -97,8 +97,9 @@ def test_the_streams_ring_buffer_makes_the_clips_offline_evaluation_makes(tiny_s
                                    root=str(tiny_saras)))
     video = splits["test"].subset(splits["test"].videos == VIDEO)
     spec = ClipSpec(length=4, stride=3)
-    ring = ClipBuffer(spec)
-    streamed = [ring.push(np.asarray(video.frames[i])) for i in range(len(video))]
+    ring = ClipBuffer(spec, step=2)  # the cache keeps every 2nd native frame
+    streamed = [ring.push(np.asarray(video.frames[i]), int(video.frame_index[i]))
+                for i in range(len(video))]
     assert all(c is None for c in streamed[:spec.span])  # warming up
     offline = clip_view(video, spec)
     assert len(offline) == len(streamed) - spec.span
@@ -106,6 +107,53 @@ def test_the_streams_ring_buffer_makes_the_clips_offline_evaluation_makes(tiny_s
         np.testing.assert_array_equal(clip, offline.frames[k])
     first = np.asarray(video.frames[0])
     assert ClipBuffer(ClipSpec()).push(first) is first  # a frame model: the frame itself
+
+
+def test_a_dropped_frame_leaves_no_clip_until_the_buffer_is_whole_again():
+    """A realtime stream that fell behind drops frames; a clip that would hold a dropped frame
+    is not made (the frame is marked as warming up), so no clip spans more time than in
+    training."""
+    spec = ClipSpec(length=3, stride=1)
+    ring = ClipBuffer(spec, step=2)  # streamed frames 2 native frames apart
+    frame = lambda i: np.full((4, 4, 3), i, np.uint8)  # noqa: E731
+    indices = [0, 2, 4, 6, 10, 12, 14, 16]  # 8 was dropped
+    made = {i: ring.push(frame(i), i) for i in indices}
+    assert [i for i, c in made.items() if c is not None] == [4, 6, 14, 16]
+    assert list(made[14][0, 0, ::3]) == [10, 12, 14]  # the clip after the gap: no frame skipped
+
+
+def test_a_normal_only_split_has_no_clip_whose_history_holds_an_anomaly(tiny_saras, tmp_path):
+    """Training and calibration splits hold normal frames only; a clip of theirs must too, so
+    the normal model never learns an anomaly's end as normal (real training videos have them)."""
+    from anomalyzoo.data.sources.base import normal_only
+
+    splits = build_splits(data_cfg("saras", tmp_path / "cache", stride=2, calib_videos=1,
+                                   root=str(tiny_saras)))
+    test, spec = splits["test"], ClipSpec(length=3, stride=2)
+    normal = clip_view(normal_only(test), spec)
+    labels = {(v, int(f)): int(y) for v, f, y in zip(test.videos, test.frame_index, test.labels)}
+    assert len(normal) > 0
+    for v, last in zip(normal.videos, normal.frame_index):
+        assert all(labels[(v, int(last) - back)] == 0 for back in (0, 4, 8))
+    # every normal frame with a normal history of its own video is kept
+    expected = sum(all(labels.get((v, int(f) - b)) == 0 for b in (0, 4, 8))
+                   for v, f in zip(test.videos, test.frame_index))
+    assert len(normal) == expected
+
+
+def test_runs_at_different_data_strides_are_compared_on_the_same_stretch_of_video():
+    from anomalyzoo.runs.errors_store import ErrorStore
+
+    def store(frames):
+        n = len(frames)
+        return ErrorStore({"test/frames": np.array(frames), "test/videos": np.array(["a"] * n),
+                           "test/labels": np.zeros(n, np.int64)})
+
+    frame_model = store(list(range(0, 30)))          # data.stride 1, every frame scored
+    temporal = store(list(range(10, 30, 5)))         # data.stride 5, warm-up 2 cached = 10 native
+    kept = frame_model.after_warmup("test", 0, 10).arrays["test/frames"]
+    assert kept.min() == 10 and len(kept) == 20
+    assert temporal.after_warmup("test", 10, 10) is temporal
 
 
 def test_a_temporal_model_refuses_images_without_time_order(tmp_path):
@@ -119,7 +167,7 @@ def test_a_temporal_model_refuses_images_without_time_order(tmp_path):
 
 
 @pytest.mark.parametrize("key, value", [("model.clip.length", 1), ("model.clip.stride", 0),
-                                        ("model.grid", 5)])
+                                        ("model.grid", 5), ("model.clip.stride", 2000)])
 def test_clip_settings_out_of_range_name_their_key(tiny_saras, tmp_path, key, value):
     with pytest.raises(AnomalyzooError) as err:
         fit_tiny(tiny_saras, tmp_path, "motion_gauss", f"{key}={value}")
@@ -136,7 +184,8 @@ def test_a_temporal_run_streams_the_scores_of_its_test_stage(temporal_runs, name
     spec = CLIP[model]
     metrics = json.loads((temporal_run / "metrics.json").read_text())
     assert metrics["params"]["clip"] == {"length": spec.length, "stride": spec.stride,
-                                         "warmup_frames": spec.span}
+                                         "warmup_frames": spec.span,
+                                         "warmup_native_frames": 2 * spec.span}  # data.stride 2
     precision = metrics["params"]["precision"]
     path = "bf16" if precision.startswith("bf16") and model == "framepred" else "eager"
     summary = stream_run(temporal_run, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "stream",
@@ -185,6 +234,12 @@ def test_a_temporal_export_takes_a_clip_and_streams_its_test_stage_on_onnx(tempo
     with pytest.raises(AnomalyzooError) as err:
         stream_run(out, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "again", "infer.path=onnx")
     assert err.value.key == "preprocessing.clip" and "export.json" in str(err.value)
+    # ... and so is one whose clip stride is not the model's, even on ONNX (the graph cannot tell)
+    edited["preprocessing"]["clip"].update(length=spec.length, stride=spec.stride + 1)
+    (out / "export.json").write_text(json.dumps(edited))
+    with pytest.raises(AnomalyzooError, match="apart") as err:
+        stream_run(out, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "again2", "infer.path=onnx")
+    assert err.value.key == "preprocessing.clip"
 
 
 @pytest.mark.parametrize("name, path", [("framepred-32-true", "channels_last"),
@@ -214,7 +269,7 @@ def test_a_fused_detector_takes_its_temporal_members_clip(temporal_runs, trained
     assert set(stage_errors(fused)) == set(stage_errors(temporal_run))  # the same clips scored
     # the ablation rows beside it: each member on the frames the fused run scored
     rows = metrics["members"]
-    assert [r["common_warmup_frames"] for r in rows] == [CLIP["motion_gauss"].span] * 2
+    assert [r["common_warmup_native_frames"] for r in rows] == [2 * CLIP["motion_gauss"].span] * 2
     frame_member = evaluate_on_common([RunDir(trained_run), RunDir(temporal_run)])[0][0]
     assert rows[0]["auroc"] == pytest.approx(frame_member.metrics["auroc"])
     summary = stream_run(fused, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "stream",
@@ -239,14 +294,14 @@ def test_a_comparison_scores_every_detector_on_the_frames_the_longest_clip_score
         temporal_runs, name, trained_run):
     temporal_run = temporal_runs(name)
     evaluations, common = evaluate_on_common([RunDir(trained_run), RunDir(temporal_run)])
-    assert common == CLIP[model_of(temporal_run)].span
+    assert common == 2 * CLIP[model_of(temporal_run)].span  # native frames at data.stride 2
     frame_model, temporal = evaluations
     np.testing.assert_array_equal(frame_model.frames, temporal.frames)
     np.testing.assert_array_equal(frame_model.videos, temporal.videos)
-    # the frame model's own metrics counted every frame: here the first `common` of each of
-    # the two test videos are left out
+    # the frame model's own metrics counted every frame: here the first span cached frames of
+    # each of the two test videos are left out
     every = len(stage_errors(trained_run, "test_1")) + len(stage_errors(trained_run, VIDEO))
-    assert len(frame_model.frames) == every - 2 * common
+    assert len(frame_model.frames) == every - 2 * CLIP[model_of(temporal_run)].span
 
 
 def test_a_sweep_over_the_clip_length_tabulates_every_run_on_common_frames(tiny_saras, tmp_path,
@@ -264,14 +319,14 @@ def test_a_sweep_over_the_clip_length_tabulates_every_run_on_common_frames(tiny_
     rows = summary.read_summary_csv(sweep / "summary.csv")
     assert [r["model.clip.length"] for r in rows] == [2, 4] and all(r["status"] == "ok" for r in rows)
     runs = find_runs(sweep)
-    assert {r.metrics["common_warmup_frames"] for r in runs} == {ClipSpec(4, 2).span}
+    assert {r.metrics["common_warmup_native_frames"] for r in runs} == {2 * ClipSpec(4, 2).span}
     # the longer clip's run keeps its own frames; the shorter one is re-scored on them
     longer = json.loads((sweep / "1" / "metrics.json").read_text())
     assert runs[1].metrics["auroc"] == pytest.approx(longer["auroc"])
     evaluations, _ = evaluate_on_common([RunDir(sweep / "0"), RunDir(sweep / "1")])
     assert runs[0].metrics["auroc"] == pytest.approx(evaluations[0].metrics["auroc"])
     assert len(evaluations[0].frames) == len(evaluations[1].frames)
-    assert "first 6 frames of each test video" in (sweep / "summary.md").read_text()
+    assert "first 12 native frames of each test video" in (sweep / "summary.md").read_text()
 
 
 def test_the_dashboard_sees_each_scored_frame_and_its_prediction(temporal_runs, tiny_saras,

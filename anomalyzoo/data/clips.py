@@ -10,7 +10,9 @@ oldest first: uint8 ``[S, S, 3*length]``, which ``to_input`` turns into the floa
 cache is strided at ``data.stride``; the clip stride counts cached frames), so nothing is
 decoded twice. A frame without a full history (the first ``span`` frames of each video)
 has no clip: it is *warming up*. It is left out of the split, offline, and marked as
-warming up in the stream (``ClipBuffer``), where it gets no score and no label.
+warming up in the stream (``ClipBuffer``), where it gets no score and no label. A clip holds
+frames of its split only: a normal-only split (train, calib) has no clip whose history holds
+an anomalous frame, so the normal model never learns the end of an anomaly as normal.
 """
 from __future__ import annotations
 
@@ -24,6 +26,9 @@ from anomalyzoo.data.framestack import FrameStack
 from anomalyzoo.errors import AnomalyzooError
 
 CHANNELS = 3  # RGB per frame
+# the most frames a clip may reach back (its warm-up), in cached and in streamed frames: the
+# stream keeps them all in memory (12 KB a frame at 64 px, 49 KB at 128 px)
+MAX_SPAN = 4096
 
 
 @dataclass(frozen=True)
@@ -44,8 +49,13 @@ class ClipSpec:
     def temporal(self) -> bool:
         return self.length > 1
 
-    def as_dict(self) -> dict:
-        return {"length": self.length, "stride": self.stride, "warmup_frames": self.span}
+    def as_dict(self, data_stride: int | None = None) -> dict:
+        """What metrics.json and stream_summary.json record; the warm-up in native frames
+        too when the data stride is known."""
+        out = {"length": self.length, "stride": self.stride, "warmup_frames": self.span}
+        if data_stride is not None:
+            out["warmup_native_frames"] = self.span * data_stride
+        return out
 
 
 SINGLE_FRAME = ClipSpec()
@@ -69,7 +79,16 @@ def clip_spec(model_cfg: DictConfig, default_length: int = 1, min_length: int = 
             raise AnomalyzooError(f"must be an integer >= {low}{reason}, got {value!r}",
                                   key=f"model.clip.{name}")
         values[name] = value
-    return ClipSpec(**values)
+    return checked_span(ClipSpec(**values), "model.clip.stride")
+
+
+def checked_span(spec: ClipSpec, key: str, unit: str = "cached frames") -> ClipSpec:
+    """``spec``, refused naming ``key`` when its warm-up exceeds MAX_SPAN frames."""
+    if spec.span > MAX_SPAN:
+        raise AnomalyzooError(f"a clip of {spec.length} frames {spec.stride} apart reaches "
+                              f"{spec.span} {unit} back; at most {MAX_SPAN} (each is kept in "
+                              f"memory while streaming)", key=key)
+    return spec
 
 
 def last_frame(x):
@@ -99,6 +118,8 @@ class ClipFrames:
         return len(self.last)
 
     def __getitem__(self, key):
+        if isinstance(key, np.ndarray) and key.ndim == 0:
+            key = int(key)
         if isinstance(key, (int, np.integer)):
             rows = self.last[int(key)] - self._offsets
             return np.concatenate([self.source._frame(int(r)) for r in rows], axis=-1)
@@ -122,6 +143,8 @@ def clip_view(frames, spec: ClipSpec, what: str = "split"):
     (``data=folder``)."""
     if not spec.temporal:
         return frames
+    if isinstance(frames.frames, ClipFrames):
+        raise ValueError("clip_view of a clip view: build clips from the frames")
     if not frames.time_ordered:
         raise AnomalyzooError(f"a temporal model (model.clip.length={spec.length}) needs "
                               f"video frames in time order; the {what} split's images "
@@ -131,6 +154,9 @@ def clip_view(frames, spec: ClipSpec, what: str = "split"):
     rows = stack.rows
     part = np.searchsorted(full._starts, rows, side="right") - 1
     ready = rows - full._starts[part] >= spec.span  # the history lies in the same video
+    # ... and in the split: a normal-only split's clips hold normal frames only
+    for back in range(spec.stride, spec.span + 1, spec.stride):
+        ready &= np.isin(rows - back, rows)
     idx = np.flatnonzero(ready)
     return replace(frames, frames=ClipFrames(full, rows[idx], spec), labels=frames.labels[idx],
                    types=frames.types[idx], videos=frames.videos[idx],
@@ -143,18 +169,25 @@ def clip_splits(splits: dict, spec: ClipSpec) -> dict:
 
 
 class ClipBuffer:
-    """The stream's ring buffer: the last ``span + 1`` frames of one source. ``push`` returns
-    the clip ending at the pushed frame, as ``ClipFrames`` builds it offline, or None while
-    the buffer is not yet full (the frame is warming up)."""
+    """The stream's ring buffer: the last ``span + 1`` frames of one source, ``step`` native
+    frames apart (the stream's stride). ``push(image, index)`` returns the clip ending at the
+    pushed frame, as ``ClipFrames`` builds it offline, or None while the buffer does not hold
+    every frame of that clip: at the start (warming up), and after a dropped frame (a
+    realtime stream that fell behind), until the buffer is whole again, so a clip never spans
+    more time than the model was trained on."""
 
-    def __init__(self, spec: ClipSpec):
-        self.spec = spec
-        self._frames: deque[np.ndarray] = deque(maxlen=spec.span + 1)
+    def __init__(self, spec: ClipSpec, step: int = 1):
+        self.spec, self.step = spec, step
+        self._frames: deque[tuple[int, np.ndarray]] = deque(maxlen=spec.span + 1)
 
-    def push(self, image: np.ndarray) -> np.ndarray | None:
+    def push(self, image: np.ndarray, index: int | None = None) -> np.ndarray | None:
         if not self.spec.temporal:
             return image
-        self._frames.append(image)
-        if len(self._frames) <= self.spec.span:
+        if index is None:  # consecutive frames, none dropped
+            index = self._frames[-1][0] + self.step if self._frames else 0
+        self._frames.append((int(index), image))
+        if len(self._frames) <= self.spec.span or \
+                self._frames[0][0] != index - self.spec.span * self.step:
             return None
-        return np.concatenate(list(self._frames)[::self.spec.stride], axis=-1)
+        return np.concatenate([self._frames[i][1] for i in range(0, self.spec.span + 1,
+                                                                  self.spec.stride)], axis=-1)

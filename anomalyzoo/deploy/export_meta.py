@@ -17,7 +17,7 @@ import importlib.util
 import math
 from pathlib import Path
 
-from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec
+from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, checked_span
 from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP, ONNX_OUTPUT
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import MAX_IMAGE_SIZE, MAX_STRIDE, Range, check_ranges
@@ -220,11 +220,15 @@ def export_clip(meta: dict, meta_path: Path) -> ClipSpec:
     if not isinstance(clip, dict) or set(clip) - {"length", "stride", "warmup_frames", "layout"}:
         raise AnomalyzooError("must be a mapping of length and stride", path=meta_path,
                               key="preprocessing.clip")
+    for name in ("length", "stride"):  # their ranges were checked with export.json's numbers
+        if not isinstance(clip.get(name), int) or isinstance(clip.get(name), bool):
+            raise AnomalyzooError("must be an integer", path=meta_path,
+                                  key=f"preprocessing.clip.{name}")
+    spec = ClipSpec(clip["length"], clip["stride"])
     try:
-        return ClipSpec(int(clip["length"]), int(clip["stride"]))
-    except (KeyError, TypeError, ValueError):
-        raise AnomalyzooError("must hold an integer length and stride", path=meta_path,
-                              key="preprocessing.clip") from None
+        return checked_span(spec, "preprocessing.clip.stride")
+    except AnomalyzooError as exc:
+        raise AnomalyzooError(exc.message, path=meta_path, key=exc.key) from None
 
 
 def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path,
@@ -251,7 +255,8 @@ def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path,
     channels = clip.channels
     if not shape or inputs[0].name != ONNX_INPUT or shape[1:] != [channels, image_size, image_size]:
         got = [(i.name, i.shape) for i in inputs]
-        key = "preprocessing.image_size" if shape and shape[1:2] == [channels] else "preprocessing.clip"
+        key = ("preprocessing.clip" if clip.temporal and shape and shape[1:2] != [channels]
+               else "preprocessing.image_size")
         what = (f"preprocessing.image_size {image_size}" if not clip.temporal else
                 f"preprocessing.image_size {image_size} with a clip of {clip.length} frames")
         raise AnomalyzooError(f"{what} does not fit the input of {onnx_file.name}: {got} "

@@ -176,8 +176,7 @@ def _build(model_cfg: DictConfig, meta_path: Path, scores_frames: bool) -> nn.Mo
     return net
 
 
-def load_network(model: dict, weights: Path, meta_path: Path, scores_frames: bool = False,
-                 clip: ClipSpec = SINGLE_FRAME) -> nn.Module:
+def load_network(model: dict, weights: Path, meta_path: Path, scores_frames: bool = False) -> nn.Module:
     """A version-2 export's network: built from export.json's model config, its weights from
     ``weights.pt`` loaded ``weights_only`` (a pickle that would call code is refused). The
     network is first built on the meta device, so a config that does not fit the weights is
@@ -197,13 +196,19 @@ def load_network(model: dict, weights: Path, meta_path: Path, scores_frames: boo
                               f"({what}; {len(missing)} missing, {len(extra)} unexpected, "
                               f"{len(wrong)} of another shape)", path=weights)
     net = _build(cfg, meta_path, scores_frames)
-    if clip_of(net) != clip:  # the torch paths would be fed clips of another length
-        raise AnomalyzooError(f"the model config takes clips of {clip_of(net).length} frame(s), "
-                              f"{clip_of(net).stride} apart; preprocessing.clip says "
-                              f"{clip.length}, {clip.stride} apart", path=meta_path,
-                              key="preprocessing.clip")
     net.load_state_dict(state)
     return net.float().eval()
+
+
+def _check_clip(model: dict, clip: ClipSpec, meta_path: Path, scores_frames: bool) -> None:
+    """preprocessing.clip is the clip the model config builds (on the meta device: no
+    weights), so that no path, ONNX included, is fed clips spaced otherwise than in training."""
+    with torch.device("meta"):
+        built = clip_of(_build(OmegaConf.create(model), meta_path, scores_frames))
+    if built != clip:
+        raise AnomalyzooError(f"the model config takes clips of {built.length} frame(s), "
+                              f"{built.stride} apart; preprocessing.clip says {clip.length}, "
+                              f"{clip.stride} apart", path=meta_path, key="preprocessing.clip")
 
 
 def _refuse_torch_paths(meta: dict, meta_path: Path) -> nn.Module:
@@ -239,7 +244,9 @@ def load_export(export_dir: Path) -> DeployedModel:
         name, onnx_only = meta["model"]["name"], False
         load_net = functools.partial(load_network, meta["model"],
                                      export_file(export_dir, meta_path, files, "weights"), meta_path,
-                                     scores_frames, clip)
+                                     scores_frames)
+        if clip.temporal or "clip" in meta["model"]:  # a frame model's ONNX paths build nothing
+            _check_clip(meta["model"], clip, meta_path, scores_frames)
     precision = meta.get("precision")
     try:
         return DeployedModel(

@@ -17,7 +17,9 @@ from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from anomalyzoo.config import compose
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.report.common_frames import evaluate_on_common, warmup_frames
+from anomalyzoo.data.clips import clip_spec
+from anomalyzoo.models.fused import fused_clip
+from anomalyzoo.report.common_frames import evaluate_on_common, run_warmup
 from anomalyzoo.runs.layout import MEMBERS
 from anomalyzoo.runs.rundir import RunDir
 
@@ -88,9 +90,13 @@ def member_rows(cfg: DictConfig) -> list[dict]:
         rows.append({"member": i, "model": str(entry.model.name) if "model" in entry else None,
                      "run": str(entry.run), "score": (metrics.get("params") or {}).get("score"),
                      "auroc": metrics.get("auroc"), "auroc_ci": metrics.get("auroc_ci")})
-    if len({warmup_frames(run.metrics()) for _, run in found}) > 1:
-        evaluations, common = evaluate_on_common([run for _, run in found])
+    # the fused run's own warm-up: the longest member clip's, a member run deleted or not
+    fused = fused_clip([clip_spec(e.model) for e in cfg.model.get("members") or []
+                        if isinstance(e, DictConfig) and "model" in e])
+    own = fused.span * int(cfg.data.stride)
+    if own or len({run_warmup(run) for _, run in found}) > 1:
+        evaluations, common = evaluate_on_common([run for _, run in found], at_least=own)
         for (k, _), e in zip(found, evaluations):
             rows[k].update(auroc=e.metrics["auroc"], auroc_ci=e.metrics.get("auroc_ci"),
-                           common_warmup_frames=common)
+                           common_warmup_native_frames=common)
     return rows

@@ -15,7 +15,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig
 
 from anomalyzoo.data import build_splits, generate_dataset
-from anomalyzoo.data.clips import clip_of, clip_splits
+from anomalyzoo.data.clips import SINGLE_FRAME, clip_of, clip_splits
 from anomalyzoo.deploy.model import calibration_sample
 from anomalyzoo.deploy.paths import Artifacts
 from anomalyzoo.deploy.predictor import AUTO, Predictor, compute_errors, concrete_path, predictor
@@ -44,9 +44,13 @@ from anomalyzoo.thresholds import build_threshold
 log = logging.getLogger(__name__)
 
 
-def _check_splits(splits) -> None:
+def _check_splits(splits, clip=SINGLE_FRAME) -> None:
     for name in ("train", "calib", "test"):
         if len(splits[name]) == 0:
+            if clip.temporal:  # every video shorter than the clip's warm-up
+                raise AnomalyzooError(f"the '{name}' split has no frame with a full clip of "
+                                      f"{clip.length} frames {clip.stride} apart; shorten "
+                                      f"the clip or check data.stride", key="model.clip.length")
             raise AnomalyzooError(f"the '{name}' split has no frames; check the split "
                                   f"declarations and data.stride", key=f"data.splits.{name}")
 
@@ -148,7 +152,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     out = run.path
     # validates every file before training starts; a temporal model's frames become clips
     splits = clip_splits(build_splits(cfg.data), clip_of(system.net))
-    _check_splits(splits)
+    _check_splits(splits, clip_of(system.net))
     # the threshold's calibration minimum, before the training it would otherwise follow;
     # the "merely small" warning is evaluate's, which records it in metrics.json
     build_threshold(cfg.threshold).check_calibration(len(splits["calib"]))
@@ -209,7 +213,8 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
                    "score": score_key(cfg.score), "threshold": cfg.threshold.name, "seed": seed,
                    "input_size": int(cfg.model.input_size), "precision": precision,
                    "channels_last": system.channels_last, "train_threads": choice.threads,
-                   "infer_path": predict.path, "clip": clip_of(system.net).as_dict(),
+                   "infer_path": predict.path,
+                   "clip": clip_of(system.net).as_dict(int(cfg.data.stride)),
                    "parameters": count_parameters(system.net), "epochs": trainer.current_epoch,
                    "best_checkpoint": Path(best_path).name if best_path else None},
         "train_time_s": train_time, "infer_fps": fps, "training_choice": choice_record,

@@ -65,18 +65,19 @@ class ErrorStore:
         return sorted(k[len(pre):] for k in self.arrays
                       if k.startswith(pre) and k[len(pre):] not in META + OPTIONAL_META)
 
-    def without_first(self, split: str, n: int) -> "ErrorStore":
-        """The store with the first ``n`` frames of each video of ``split`` left out: every
-        detector of a comparison scored on the frames the longest clip can score
-        (report/common_frames.py)."""
-        if n <= 0:
+    def after_warmup(self, split: str, own: int, common: int) -> "ErrorStore":
+        """The store with the first ``common`` native frames of each video of ``split`` left
+        out, for a run that already left out its first ``own`` (a temporal model's warm-up):
+        every detector of a comparison scored after the longest clip's warm-up, whatever its
+        data.stride (report/common_frames.py)."""
+        if common <= own:
             return self
-        videos = self.arrays[f"{split}/videos"]
-        rank = np.zeros(len(videos), np.int64)  # each frame's position in its video's frames
+        videos, frames = self.arrays[f"{split}/videos"], self.arrays[f"{split}/frames"]
+        start = np.zeros(len(videos), np.int64)  # each video's first native frame
         for v in np.unique(videos):
             rows = np.flatnonzero(videos == v)
-            rank[rows] = np.arange(len(rows))
-        keep = rank >= n
+            start[rows] = frames[rows].min() - own
+        keep = frames >= start + common
         return ErrorStore({k: (a[keep] if k.startswith(f"{split}/") else a)
                            for k, a in self.arrays.items()})
 

@@ -30,6 +30,7 @@ class Tally:
 
     scored: int = 0
     warming_up: int = 0    # frames before a temporal model's first full clip: no score, no label
+    clip_gaps: int = 0     # of them, frames after a drop whose clip missed a dropped frame
     anomalous: int = 0
     batches: int = 0
     latencies: list = field(default_factory=list)  # ms from decode to scored, per frame
@@ -59,28 +60,32 @@ def warming_up_record(frame) -> dict:
 
 
 def score_stream(reader, predict: Predictor, detector: Detector, batch_size: int, tally: Tally,
-                 *, clip: ClipSpec | None = None, writer=None, observer: StreamObserver | None = None,
+                 *, clip: ClipSpec | None = None, frame_step: int = 1, writer=None,
+                 observer: StreamObserver | None = None,
                  status: Callable[[dict, str, int], None] | None = None,
                  batch_guard: Callable[[], ContextManager] = contextlib.nullcontext
                  ) -> AnomalyzooError | None:
     """Score ``reader``'s batches until it ends; -> its error, or None at a clean end.
 
     ``clip``: the clip the model scores, its stride in the reader's frames (default: the
-    predictor's): a temporal model's frames pass through a ring buffer (data/clips.ClipBuffer)
-    and the first ``clip.span`` are warming up: written as such, never scored or labelled.
+    predictor's): a temporal model's frames pass through a ring buffer (data/clips.ClipBuffer;
+    ``frame_step``: native frames between the reader's frames) and the first ``clip.span``
+    are warming up: written as such, never scored or labelled; so is a frame whose clip
+    would hold a frame the reader dropped.
     ``writer`` (stream/writers.StreamWriter) gets every frame and closed event, flushed after
     each batch; ``observer`` sees the scored ones too; ``status`` gets each batch's status, its state
     word and its last frame's index. ``batch_guard`` is entered around each batch (the
     stream's Ctrl-C: a batch is never cut in two)."""
     observer = observer or StreamObserver()
-    ring = ClipBuffer(clip or predict.clip)
+    ring = ClipBuffer(clip or predict.clip, frame_step)
     for batch in reader.batches(batch_size):
         if isinstance(batch, End):
             return batch.error
         with batch_guard():
-            clips = [ring.push(f.image) for f in batch]
+            clips = [ring.push(f.image, f.index) for f in batch]
             for frame in (f for f, c in zip(batch, clips) if c is None):
                 tally.warming_up += 1
+                tally.clip_gaps += tally.scored > 0  # after the first clip: a drop's gap
                 if writer is not None:
                     writer.frame(warming_up_record(frame))
             batch = [f for f, c in zip(batch, clips) if c is not None]

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from anomalyzoo.data.clips import ClipSpec
+from anomalyzoo.data.clips import ClipSpec, checked_span
 from anomalyzoo.deploy.model import load_deployed
 from anomalyzoo.deploy.paths import path_threads
 from anomalyzoo.deploy.predictor import AUTO, FrameScorerView, concrete_path, machine_device
@@ -190,7 +190,7 @@ def stream_clip(model, stride: int) -> ClipSpec:
         raise AnomalyzooError(f"the model's clip frames lie {native} native frames apart "
                               f"(model.clip.stride {clip.stride} x data.stride {model.stride}); "
                               f"stream.stride={stride} does not divide that", key="stream.stride")
-    return ClipSpec(clip.length, native // stride)
+    return checked_span(ClipSpec(clip.length, native // stride), "stream.stride", "streamed frames")
 
 
 def _map_scale(threshold: dict) -> float | None:
@@ -272,6 +272,7 @@ def stream(cfg: DictConfig) -> dict:
 
         try:
             error = score_stream(reader, predict, detector, batch_size, tally, clip=clip,
+                                 frame_step=stride,
                                  writer=writer, observer=observer, status=status,
                                  batch_guard=ctrl_c.batch)
             stopped_by = "end" if error is None else "error"
@@ -321,6 +322,7 @@ def _summary(cfg: DictConfig, reader, mode: str, path_name: str, model, stride: 
         # before its first full clip: marked in stream.jsonl, neither scored nor labelled
         "clip": {**model.clip.as_dict(), "stride_in_stream_frames": clip.stride},
         "frames_warming_up": tally.warming_up,
+        "frames_without_clip_after_drops": tally.clip_gaps,  # included in frames_warming_up
         "anomalous_frames": tally.anomalous, "events": detector.events, "wall_s": wall,
         "fps": tally.scored / max(wall, 1e-9),
         "latency_ms_p50": float(np.median(lat)) if lat else None,

@@ -19,7 +19,7 @@ from anomalyzoo.overrides import parse_overrides
 from anomalyzoo.runs.layout import FAILED, METRICS
 from anomalyzoo.runs.reading import read_json_object
 from anomalyzoo.runs.rundir import RunDir
-from anomalyzoo.report.common_frames import evaluate_on_common, warmup_frames
+from anomalyzoo.report.common_frames import evaluate_on_common, run_warmup
 from anomalyzoo.sweep.summary import COST, NOT_A_CELL, Run, write_summary
 
 OVERRIDES = Path(".hydra") / "overrides.yaml"
@@ -72,19 +72,20 @@ def on_common_frames(runs: list[Run], sweep_dir: Path) -> list[Run]:
     stored errors on the frames the longest warm-up leaves (report/common_frames.py), so the
     table compares every run on the same frames; the cost columns stay the run's."""
     ok = [r for r in runs if r.status == "ok"]
-    if len({warmup_frames(r.metrics) for r in ok}) <= 1:
-        return runs
     try:
-        evaluations, common = evaluate_on_common([RunDir(sweep_dir / r.name) for r in ok])
+        dirs = [RunDir(sweep_dir / r.name) for r in ok]
+        if len({run_warmup(d) for d in dirs}) <= 1:
+            return runs
+        evaluations, common = evaluate_on_common(dirs)
     except AnomalyzooError as exc:  # a job without its stored errors: the table says why
         log.warning("sweep table: runs differ in warm-up frames, but %s; each run's own "
                     "metrics are shown, on different frames", exc)
         return runs
     log.info("sweep table: every run on the test frames after the longest clip's warm-up "
-             "(%d frames of each test video left out)", common)
+             "(%d native frames of each test video left out)", common)
     aligned = {r.name: {**e.metrics, "params": r.metrics.get("params"),
                         **{k: r.metrics[k] for k in COST if k in r.metrics},
-                        "common_warmup_frames": common}
+                        "common_warmup_native_frames": common}
                for r, e in zip(ok, evaluations)}
     return [Run(r.name, r.overrides, r.status, r.error, aligned.get(r.name, r.metrics))
             for r in runs]

@@ -217,11 +217,11 @@ def render_markdown(sweep_dir: Path, runs: list[Run], rows: list[dict], groups: 
              f"{counts['incomplete']} incomplete.", ""]
     if common:
         lines += ["Common overrides: " + " ".join(f"`{k}={v}`" for k, v in common.items()), ""]
-    warmup = {r.metrics.get("common_warmup_frames") for r in runs} - {None}
+    warmup = {r.metrics.get("common_warmup_native_frames") for r in runs} - {None}
     if warmup:  # sweep/results.on_common_frames re-evaluated the runs
-        lines += [f"Every run is scored on the same test frames: the first {max(warmup)} frames "
-                  f"of each test video, before the longest clip's first full clip, are left out "
-                  f"for all of them (report/common_frames.py).", ""]
+        lines += [f"Every run is scored on the same test frames: the first {max(warmup)} native "
+                  f"frames of each test video, before the longest clip's first full clip, are "
+                  f"left out for all of them (report/common_frames.py).", ""]
     over = ", ".join(f"`{k}`" for k in seeds)
     lines += [f"## Cells: mean ± std over {over}" if seeds else "## Cells", ""]
     apart = not_separable(groups)
