@@ -60,6 +60,22 @@ def temporal_runs(tiny_saras, tmp_path_factory):
     return get
 
 
+@pytest.fixture(scope="session")
+def temporal_exports(temporal_runs, tmp_path_factory):
+    """``temporal_exports(name)``: ``task=export`` of each temporal run, made once (an ONNX
+    export takes seconds); a test that edits one edits a copy."""
+    made: dict[str, Path] = {}
+
+    def get(name: str) -> Path:
+        if name not in made:
+            out = tmp_path_factory.mktemp(f"export-{name}") / "export"
+            run(compose_cfg(["task=export", f"from_run={temporal_runs(name)}", f"run_dir={out}"]))
+            made[name] = out
+        return made[name]
+
+    return get
+
+
 def model_of(run_dir: Path) -> str:
     return json.loads((run_dir / "metrics.json").read_text())["params"]["model"]
 
@@ -208,16 +224,18 @@ def test_a_temporal_run_streams_the_scores_of_its_test_stage(temporal_runs, name
 
 
 @pytest.mark.parametrize("name", ["framepred-32-true", "motion_gauss"])  # ONNX runs fp32
-def test_a_temporal_export_takes_a_clip_and_streams_its_test_stage_on_onnx(temporal_runs, name,
-                                                                          tiny_saras, tmp_path):
+def test_a_temporal_export_takes_a_clip_and_streams_its_test_stage_on_onnx(
+        temporal_runs, temporal_exports, name, tiny_saras, tmp_path):
     pytest.importorskip("onnxruntime")
+    import shutil
+
     import onnxruntime as ort
 
     temporal_run = temporal_runs(name)
     model = model_of(temporal_run)
     spec = CLIP[model]
-    out = tmp_path / "export"
-    meta = run(compose_cfg(["task=export", f"from_run={temporal_run}", f"run_dir={out}"]))
+    out = Path(shutil.copytree(temporal_exports(name), tmp_path / "export"))  # edited below
+    meta = json.loads((out / "export.json").read_text())
     assert meta["preprocessing"]["clip"]["length"] == spec.length
     session = ort.InferenceSession(str(out / "model.onnx"), providers=["CPUExecutionProvider"])
     assert session.get_inputs()[0].shape[1:] == [3 * spec.length, 32, 32]
@@ -360,14 +378,15 @@ def test_the_stream_keeps_the_clips_spacing_in_native_frames(temporal_runs, tiny
     assert err.value.key == "stream.stride"
 
 
-def test_auto_measures_paths_on_clips_and_keeps_one_that_agrees(temporal_runs, tiny_saras, tmp_path,
-                                                               monkeypatch):
+def test_auto_measures_paths_on_clips_and_keeps_one_that_agrees(temporal_runs, temporal_exports,
+                                                               tiny_saras, tmp_path, monkeypatch):
+    """From the export (its ONNX graph already made): every candidate scores clips."""
     from anomalyzoo.stream import auto_path
 
     monkeypatch.setattr(auto_path, "PROBE_S", 0.2)  # the choice, not its timing, is tested here
     run_dir = temporal_runs("framepred-32-true")
-    summary = stream_run(run_dir, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "auto",
-                         "infer.path=auto", "stream.smoothing=none")
+    summary = stream_run(temporal_exports("framepred-32-true"), tiny_saras / "test" / f"{VIDEO}.mp4",
+                         tmp_path / "auto", "infer.path=auto", "stream.smoothing=none")
     auto = summary["infer_auto"]
     assert auto["choice"] == summary["infer_path"] and auto["candidates"]
     rows = [r for r in read_jsonl(tmp_path / "auto" / "stream.jsonl") if not r.get("warming_up")]
