@@ -295,8 +295,12 @@ def test_a_fused_detector_takes_its_temporal_members_clip(temporal_runs, trained
     assert summary["frames_warming_up"] == CLIP["motion_gauss"].span
     rows = [r for r in read_jsonl(tmp_path / "stream" / "stream.jsonl") if not r.get("warming_up")]
     stage = stage_errors(fused)
-    np.testing.assert_allclose([r["error"] for r in rows], [stage[r["frame"]] for r in rows],
-                               rtol=1e-3)
+    # a fused error is a z: (error - median) / MAD of the calibration errors, and the tiny
+    # videos' flat frames give the motion member a MAD near its floor, so float rounding
+    # between batch sizes moves a z by up to 1e-5 of the largest z (0.1 at a z of 6e4)
+    got = np.array([r["error"] for r in rows])
+    want = np.array([stage[r["frame"]] for r in rows])
+    np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-5 * np.abs(want).max())
 
 
 def test_fused_temporal_members_must_share_a_clip_stride(temporal_runs, tiny_saras, tmp_path):
