@@ -397,3 +397,37 @@ def test_auto_measures_paths_on_clips_and_keeps_one_that_agrees(temporal_runs, t
     stage = stage_errors(run_dir)
     np.testing.assert_allclose([r["error"] for r in rows], [stage[r["frame"]] for r in rows],
                                rtol=auto_path.PARITY_REL_TOL)
+
+
+@pytest.mark.parametrize("native", ["0", "1"])
+def test_precision_auto_trains_a_frame_predictor_on_clips_on_either_cpu_kind(
+        tiny_saras, tmp_path, monkeypatch, native):
+    """precision=auto's probe runs the frame predictor's own clips; made to rank bf16 first, a
+    CPU with native bf16 trains, tests and streams bf16-mixed, one without stays fp32 on eager
+    (bf16 is never a candidate there), and the stream scores as the test stage did."""
+    from anomalyzoo.engine import train_auto
+    from anomalyzoo.hardware import NATIVE_BF16_ENV
+
+    monkeypatch.setenv(NATIVE_BF16_ENV, native)
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "probe_cache"))  # probed, not cached
+    monkeypatch.setattr(train_auto, "busy_cores_elsewhere", lambda seconds=0.0: 0.0)
+    real_probe = train_auto.probe
+
+    def bf16_first(*args, **kwargs):
+        rows = real_probe(*args, **kwargs)
+        for r in rows.values():
+            r["fps"] *= 100.0 if r["precision"] == "bf16-mixed" else 1.0
+        return rows
+
+    monkeypatch.setattr(train_auto, "probe", bf16_first)
+    run_dir = fit_tiny(tiny_saras, tmp_path, "framepred", "trainer.precision=auto", "threads=null")
+    params = json.loads((run_dir / "metrics.json").read_text())["params"]
+    expected = ("bf16-mixed", "bf16") if native == "1" else ("32-true", "eager")
+    assert (params["precision"], params["infer_path"]) == expected
+    summary = stream_run(run_dir, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "stream",
+                         f"infer.path={expected[1]}", "stream.smoothing=none")
+    assert summary["frames_warming_up"] == CLIP["framepred"].span
+    rows = [r for r in read_jsonl(tmp_path / "stream" / "stream.jsonl") if not r.get("warming_up")]
+    stage = stage_errors(run_dir)
+    np.testing.assert_allclose([r["error"] for r in rows], [stage[r["frame"]] for r in rows],
+                               rtol=1e-3)
