@@ -28,12 +28,16 @@ from select_detector import candidate_cfg  # benchmarks/: the same score/thresho
 CARRIER = "rmse"  # evaluate() reads a registered score's key; the fused values travel under it
 
 
-def robust_z(store: ErrorStore, key: str, two_sided: bool) -> dict[str, np.ndarray]:
-    calib = store.errors("calib", key)
+def robust_scale(calib: np.ndarray) -> tuple[float, float]:
+    """(median, 1.4826 MAD) of calibration errors: what a robust z subtracts and divides by."""
     med = float(np.median(calib))
     mad = 1.4826 * float(np.median(np.abs(calib - med)))
     floor = 1e-6 * max(1.0, abs(med))  # a (near-)constant calibration score: the std, then 1
-    mad = mad if mad > floor else (float(np.std(calib)) if np.std(calib) > floor else 1.0)
+    return med, mad if mad > floor else (float(np.std(calib)) if np.std(calib) > floor else 1.0)
+
+
+def robust_z(store: ErrorStore, key: str, two_sided: bool) -> dict[str, np.ndarray]:
+    med, mad = robust_scale(store.errors("calib", key))
     out = {split: (store.errors(split, key) - med) / mad for split in ("calib", "test")}
     return {k: np.abs(v) if two_sided else v for k, v in out.items()}
 

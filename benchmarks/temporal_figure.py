@@ -28,18 +28,16 @@ from anomalyzoo.report.common_frames import run_warmup  # noqa: E402
 from anomalyzoo.runs.rundir import RunDir  # noqa: E402
 from anomalyzoo.scores import score_key  # noqa: E402
 from anomalyzoo.vocabulary import NORMAL  # noqa: E402
+from fuse_scores import robust_scale  # noqa: E402  (benchmarks/: the fused model's robust z)
 
 WINDOW_S = (3.0, 6.0)   # seconds drawn before and after the aligned frame (--window)
-MAD_TO_SIGMA = 1.4826
 
 
 def detector_z(run: RunDir) -> dict:
     """A run's test errors as robust z on its calibration errors, with its frames and events."""
     store, cfg, metrics = run.errors(), run.config(), run.metrics()
     key = score_key(cfg.score)
-    calib = store.errors("calib", key)
-    center = np.median(calib)
-    scale = MAD_TO_SIGMA * np.median(np.abs(calib - center)) or np.std(calib) or 1.0
+    center, scale = robust_scale(store.errors("calib", key))  # the fused model's normalisation
     meta = store.meta("test")
     high = (metrics.get("threshold") or {}).get("high")
     return {"z": (store.errors("test", key) - center) / scale, "videos": meta["videos"],
