@@ -223,6 +223,40 @@ def test_a_browser_leaving_mid_stream_costs_no_frame(trained_run, clip, tmp_path
     assert len(snap["events"]) == summary["events"] and snap["info"]["threshold"]["name"]
 
 
+@pytest.mark.slow
+@needs_browser
+def test_the_live_page_shows_each_source_of_a_multi_source_stream(trained_run, clip, tmp_path,
+                                                                   dashboards):
+    driver = browser()  # first: its start-up would use up the clip (as above)
+    try:
+        stream = Stream(trained_run, f"[{clip},{clip}]", tmp_path / "stream", dashboards,
+                        pace_fps=40)
+        driver.get(stream.url)
+        wait_for(lambda: driver.execute_script(
+            "return document.querySelectorAll('#videos button[data-source]').length;") == 2,
+            15, "a button per source")
+        wait_for(lambda: points(driver) > 5, 15, "source 0's points")
+        driver.find_element("css selector", "#videos button[data-source='1']").click()
+        assert driver.execute_script("return window.dashboard.lane;") == "1"
+        wait_for(lambda: driver.execute_script(
+            "const t = window.dashboard.lanes['1'].thumb; return t && t.source === 1;"), 15,
+            "source 1's thumbnail")
+        summary = stream.join()
+        # each lane gets every frame of its own source, and the chart shows the selected one
+        wait_for(lambda: driver.execute_script(
+            "return Object.values(window.dashboard.lanes).map((l) => l.points.frame.length);")
+            == [CLIP_FRAMES, CLIP_FRAMES], 10, "every frame of both sources")
+        assert points(driver) == CLIP_FRAMES
+        assert "1: " in driver.find_element("id", "status-source").text
+    finally:
+        driver.quit()
+    assert [s["frames_scored"] for s in summary["sources"]] == [CLIP_FRAMES, CLIP_FRAMES]
+    # the directory replays with one lane per source too
+    snap = snapshot_of(stream.out)
+    assert [len(snap["lanes"][k]["points"]["frame"]) for k in ("0", "1")] == [CLIP_FRAMES] * 2
+    assert {e["source"] for e in snap["events"]} <= {"0", "1"} and snap["events"]
+
+
 EVIL = ["/static/../server.py", "/static/..%2fserver.py", "/static/%2e%2e%2fserver.py",
         "/static/%2e%2e/%2e%2e/pyproject.toml", "/static//etc/passwd", "/static/%2fetc%2fpasswd",
         "/static/vendor/../../live.py", "/static/..\\server.py", "/static/app.js/../../replay.py",

@@ -195,6 +195,6 @@ def test_the_dashboard_shows_a_frame_scorers_map_as_heat_and_no_reconstruction()
     for view_name, kinds in (("anomaly_map", {"input", "heat"}), (None, {"input"}),
                              ("reconstruction", {"input", "recon", "heat"})):
         board = LiveBoard()
-        board.inbox.extend([("started", {"view": view_name}), ("thumb", 3, image, grey)])
+        board.inbox.extend([("started", {"view": view_name}), ("thumb", 0, 3, image, grey)])
         board.drain()
-        assert set(board.thumb) - {"frame"} == kinds, view_name
+        assert set(board.thumb) - {"frame", "source"} == kinds, view_name

@@ -72,50 +72,82 @@ def data_url(body: bytes) -> str:
 
 
 def event_row(event) -> dict:
-    """A closed event (stream/events.Event) as the page's row."""
+    """A closed event (stream/events.Event) as the page's row; a multi-source stream's
+    says its source (an index, or "joint")."""
     row = dict(zip(EVENT_FIELDS, event.row()))
     row["duration_s"] = round(event.end_time - event.start_time, 4)
+    if event.source is not None:
+        row["source"] = event.source
     return row
 
 
+class Lane:
+    """What the page shows of one source: its points, its open event, its latest thumbnail."""
+
+    def __init__(self):
+        self.points = {f: deque(maxlen=MAX_POINTS) for f in POINT_FIELDS}
+        self.open: dict | None = None
+        self.run: dict | None = None  # start and peak of an anomalous run not yet an event
+        self.new: dict = {f: [] for f in POINT_FIELDS}  # the points of this tick
+        self.thumb: dict | None = None
+        self.candidate: tuple | None = None  # (frame, image, recon) of the current run's peak
+
+    def view(self) -> dict:
+        return {"points": {f: list(v) for f, v in self.points.items()}, "open": self.open,
+                "thumb": self.thumb}
+
+
 class LiveBoard:
-    """The live page's state. ``inbox`` is filled by the stream thread; the rest runs on the
-    server's loop."""
+    """The live page's state: one Lane per source (a multi-source stream has several; a
+    one-source stream's lane is 0). ``inbox`` is filled by the stream thread; the rest runs
+    on the server's loop."""
 
     def __init__(self):
         self.inbox: deque = deque()
-        self.points = {f: deque(maxlen=MAX_POINTS) for f in POINT_FIELDS}
+        self.lanes: dict[int, Lane] = {0: Lane()}
         self.info: dict = {}
         self.view: str | None = RECONSTRUCTION  # the stream's, from its started info
         self.status: dict = {}
         self.summary: dict | None = None
         self.events: list[dict] = []
-        self.open: dict | None = None
-        self.run: dict | None = None  # start and peak of an anomalous run not yet an event
-        self.new: dict = {}  # the points of this tick
-        self.thumb: dict | None = None
-        self.candidate: tuple | None = None  # (frame, image, recon) of the current run's peak
         self.event_images: OrderedDict[int, tuple | dict] = OrderedDict()
+
+    def lane(self, source: int | None) -> Lane:
+        source = source or 0
+        if source not in self.lanes:
+            self.lanes[source] = Lane()
+        return self.lanes[source]
+
+    # the first source's lane, as the page of a one-source stream reads it
+    @property
+    def points(self) -> dict:
+        return self.lanes[0].points
+
+    @property
+    def open(self) -> dict | None:
+        return self.lanes[0].open
+
+    @property
+    def thumb(self) -> dict | None:
+        return self.lanes[0].thumb
 
     # -- the loop side ----------------------------------------------------------------------
     def snapshot(self) -> dict:
+        lanes = {str(k): lane.view() for k, lane in self.lanes.items()}
         return {"kind": "live", "max_points": MAX_POINTS, "info": self.info, "status": self.status,
-                "points": {f: list(v) for f, v in self.points.items()},
-                "events": self.events, "open": self.open, "thumb": self.thumb,
-                "summary": self.summary}
+                **lanes["0"], "lanes": lanes, "events": self.events, "summary": self.summary}
 
     def drain(self) -> list[tuple[str, dict]]:
         """The stream's calls since the last tick -> the page's messages, in order."""
-        self.new = {f: [] for f in POINT_FIELDS}
-        out, thumb, status = [], None, None
+        out, thumbs, status = [], {}, None
         while self.inbox:
             kind, *item = self.inbox.popleft()
             if kind == "frame":
-                self._point(item[0])
+                self._point(*item)
             elif kind == "thumb":
-                thumb = item
+                thumbs[item[0]] = item[1:]  # each source's latest
             elif kind == "peak":
-                self.candidate = tuple(item)
+                self.lane(item[0]).candidate = tuple(item[1:])
             elif kind == "event":
                 self._flush_points(out)  # the points first, so the page shades what it has drawn
                 out.append(("event", self._closed(item[0])))
@@ -130,61 +162,69 @@ class LiveBoard:
                 self.summary = item[0]
                 out.append(("finished", self.summary))
         self._flush_points(out)
-        if thumb is not None:
-            frame, image, recon = thumb
-            self.thumb = {"frame": frame,
+        for source, (frame, image, recon) in thumbs.items():
+            lane = self.lane(source)
+            lane.thumb = {"frame": frame, "source": source or 0,
                           **{k: data_url(v) for k, v in triptych(image, recon, self.view).items()}}
-            out.append(("thumb", self.thumb))
+            out.append(("thumb", lane.thumb))
         if status is not None:
             self.status = status
             out.append(("status", status))
         return out
 
     def _flush_points(self, out: list) -> None:
-        if self.new["frame"]:
-            out.append(("points", {"points": self.new, "open": self.open}))
-            self.new = {f: [] for f in POINT_FIELDS}
+        for source, lane in self.lanes.items():
+            if lane.new["frame"]:
+                out.append(("points", {"points": lane.new, "open": lane.open, "source": source}))
+                lane.new = {f: [] for f in POINT_FIELDS}
 
-    def _point(self, values: tuple) -> None:
+    def _point(self, values: tuple, source: int | None = None) -> None:
+        lane = self.lane(source)
         for f, v in zip(POINT_FIELDS, values):
             v = jsonable(v)
-            self.points[f].append(v)
-            self.new[f].append(v)
+            lane.points[f].append(v)
+            lane.new[f].append(v)
         frame, t, _, score, _, label, event, _ = values
         if event is None:  # as EventTracker: an anomalous run opens an event at its first frame
-            self.open = None
+            lane.open = None
             if not label:
-                self.run = None
-            elif self.run is None:
-                self.run = {"start_frame": frame, "start_time": t, "peak_frame": frame,
+                lane.run = None
+            elif lane.run is None:
+                lane.run = {"start_frame": frame, "start_time": t, "peak_frame": frame,
                             "peak_score": score}
-            elif score > self.run["peak_score"]:
-                self.run.update(peak_frame=frame, peak_score=score)
+            elif score > lane.run["peak_score"]:
+                lane.run.update(peak_frame=frame, peak_score=score)
             return
-        if self.open is None or self.open["event"] != event:
-            self.open = {"event": event, **(self.run or {"start_frame": frame, "start_time": t,
+        if lane.open is None or lane.open["event"] != event:
+            lane.open = {"event": event, **(lane.run or {"start_frame": frame, "start_time": t,
                                                          "peak_frame": frame, "peak_score": score})}
-            self.run = None
-        self.open.update(end_frame=frame, end_time=t,
-                         duration_s=round(t - self.open["start_time"], 4))
-        if label and score > self.open["peak_score"]:
-            self.open.update(peak_frame=frame, peak_score=score)
+            lane.run = None
+        lane.open.update(end_frame=frame, end_time=t,
+                         duration_s=round(t - lane.open["start_time"], 4))
+        if label and score > lane.open["peak_score"]:
+            lane.open.update(peak_frame=frame, peak_score=score)
 
     def _closed(self, event) -> dict:
         row = event_row(event)
         self.events.append(row)
-        if self.candidate is not None and self.candidate[0] == event.peak_frame:
-            self.event_images[event.event] = self.candidate[1:]
-            while len(self.event_images) > MAX_EVENT_IMAGES:
-                self.event_images.popitem(last=False)
-        self.candidate = None
-        if self.open is not None and self.open["event"] == event.event:
-            self.open = None
+        # a source's event is its lane's; a joint one (or a one-source stream's) any lane's
+        lanes = ([self.lane(event.source)] if isinstance(event.source, int)
+                 else list(self.lanes.values()))
+        for lane in lanes:
+            if lane.candidate is not None and lane.candidate[0] == event.peak_frame and \
+                    event.event not in self.event_images:
+                self.event_images[event.event] = lane.candidate[1:]
+                while len(self.event_images) > MAX_EVENT_IMAGES:
+                    self.event_images.popitem(last=False)
+            lane.candidate = None
+            if lane.open is not None and lane.open["event"] == event.event:
+                lane.open = None
         return row
 
     def image(self, event: int, kind: str) -> bytes | None:
-        if self.open is not None and event == self.open["event"] and self.candidate is not None:
-            return triptych(*self.candidate[1:], self.view).get(kind)  # the open event's peak so far
+        for lane in self.lanes.values():
+            if lane.open is not None and event == lane.open["event"] and lane.candidate is not None:
+                return triptych(*lane.candidate[1:], self.view).get(kind)  # its peak so far
         stored = self.event_images.get(event)
         if stored is None:
             return None
@@ -204,8 +244,8 @@ class LiveDashboard:
         self.url = self.server.url
         self.run_dir = run_dir
         self.inbox = self.board.inbox
-        self.last_thumb = -np.inf
-        self.best = -np.inf          # the current anomalous run's peak score
+        self.last_thumb: dict = {}   # per source: when its last thumbnail was asked for
+        self.best: dict = {}         # per source: the current anomalous run's peak score
         self.want_thumb = self.want_peak = False
 
     def started(self, info: dict) -> None:
@@ -213,29 +253,32 @@ class LiveDashboard:
         self.server.announce("live dashboard")
 
     def wants_images(self, step) -> bool:
+        source = step.source or 0
         if not step.label and step.event is None:
-            self.best = -np.inf  # a new anomalous run starts its own peak
+            self.best[source] = -np.inf  # a new anomalous run starts its own peak
         now = time.monotonic()
-        self.want_thumb = now - self.last_thumb >= 1.0 / THUMBS_PER_S
+        self.want_thumb = now - self.last_thumb.get(source, -np.inf) >= 1.0 / THUMBS_PER_S
         # the event's peak is the highest raw score of its anomalous frames (EventTracker)
-        self.want_peak = bool(step.label) and step.score > self.best
+        self.want_peak = bool(step.label) and step.score > self.best.get(source, -np.inf)
         return self.want_thumb or self.want_peak
 
     def frame(self, step, latency_ms: float, image, recon) -> None:
+        source = step.source or 0
         self.inbox.append(("frame", (step.frame, step.time, step.error, step.score, step.smoothed,
-                                     step.label, step.event, round(latency_ms, 3))))
+                                     step.label, step.event, round(latency_ms, 3)), source))
         if image is None:
             return
         if self.want_thumb:
-            self.last_thumb = time.monotonic()
-            self.inbox.append(("thumb", step.frame, image, recon))
+            self.last_thumb[source] = time.monotonic()
+            self.inbox.append(("thumb", source, step.frame, image, recon))
         if self.want_peak:
-            self.best = step.score
-            self.inbox.append(("peak", step.frame, image, recon))
+            self.best[source] = step.score
+            self.inbox.append(("peak", source, step.frame, image, recon))
 
     def event(self, event) -> None:
         self.inbox.append(("event", event))
-        self.best = -np.inf
+        for source in ([event.source] if isinstance(event.source, int) else list(self.best)):
+            self.best[source] = -np.inf
 
     def status(self, status: dict) -> None:
         self.inbox.append(("status", dict(status)))

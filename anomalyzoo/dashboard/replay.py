@@ -30,7 +30,7 @@ from anomalyzoo.runs.layout import (CONFIG, EXPORT_META, METRICS, SCORES_COLUMNS
 from anomalyzoo.runs.reading import (cell, csv_rows, field, optional_file, read_json_object,
                                      read_text)
 from anomalyzoo.runs.rundir import RunDir
-from anomalyzoo.runs.stream_files import FRAME_KINDS, read_events, read_frames
+from anomalyzoo.runs.stream_files import FRAME_KINDS, SOURCE, read_events, read_frames
 from anomalyzoo.vocabulary import NORMAL
 
 log = logging.getLogger(__name__)
@@ -91,7 +91,11 @@ def _threshold_of(origin: str) -> dict:
 def stream_snapshot(path: Path) -> dict:
     """A ``task=stream`` directory as the live page's snapshot (kind ``stream``)."""
     frames = read_frames(path / STREAM_FRAMES)
-    points = {f: [row[f] for row in frames] for f in FRAME_KINDS}
+    # a multi-source stream's records: one lane per source, as the live page keeps them
+    lanes = {str(source): {"points": {f: [r[f] for r in frames if r.get(SOURCE, 0) == source]
+                                      for f in FRAME_KINDS}, "open": None, "thumb": None}
+             for source in sorted({r.get(SOURCE, 0) for r in frames}) or [0]}
+    points = lanes[min(lanes, key=int)]["points"]
     events = []
     if optional_file(path / STREAM_EVENTS, STREAM_EVENTS) is not None:
         for ev in read_events(path / STREAM_EVENTS):
@@ -108,7 +112,7 @@ def stream_snapshot(path: Path) -> dict:
               "frames_dropped": info.get("frames_dropped"), "elapsed_s": info.get("wall_s"),
               "latency_ms": info.get("latency_ms_p50")}
     return {"kind": "stream", "info": info, "status": status, "points": points, "events": events,
-            "open": None, "thumb": None, "summary": summary}
+            "open": None, "thumb": None, "lanes": lanes, "summary": summary}
 
 
 def run_snapshot(path: Path) -> dict:

@@ -27,6 +27,9 @@ EVENT_KINDS = {"event": "index", "start_frame": "index", "end_frame": "index",
                "start_time": "number", "end_time": "number", "peak_frame": "index",
                "peak_score": "number", "frames": "index", "closed_by": "text"}
 EVENT_FIELDS = list(EVENT_KINDS)
+# a multi-source stream's records and events say their source: its index in ``source=[...]``
+# (an event raised jointly by all sources, stream.events=joint: "joint")
+SOURCE = "source"
 WARMING_UP = {"warming_up": True}  # a frame before a temporal model's first full clip
 # why an event closed: its normal frames, or the stream stopping while it was open
 NORMAL_FRAMES, END_OF_STREAM, INTERRUPTED = "normal frames", "end of stream", "interrupted"
@@ -47,7 +50,8 @@ def _skip_cut_line(path: Path, line: int, exc: AnomalyzooError) -> None:
 
 
 def read_frames(path: Path) -> list[dict]:
-    """stream.jsonl's scored records, each checked (FRAME_KINDS); other keys are dropped, and
+    """stream.jsonl's scored records, each checked (FRAME_KINDS, and a multi-source stream's
+    ``source``); other keys are dropped, and
     so are a temporal model's warming-up frames (``"warming_up": true``: no score yet)."""
     lines, complete = _lines(path)
     return [r for r in _parsed(list(enumerate(lines, 1)), _frame, path, complete)
@@ -82,24 +86,29 @@ def _frame(text: str, path: Path, line: int) -> dict:
     missing = [k for k in FRAME_KINDS if k not in row]
     if missing:
         raise AnomalyzooError(f"record has no {', '.join(missing)}", path=path, line=line)
-    return {k: field(row[k], kind, k, path, line) for k, kind in FRAME_KINDS.items()}
+    record = {k: field(row[k], kind, k, path, line) for k, kind in FRAME_KINDS.items()}
+    if SOURCE in row:  # a multi-source stream's
+        record[SOURCE] = field(row[SOURCE], "index", SOURCE, path, line)
+    return record
 
 
 def read_events(path: Path) -> list[dict]:
     """events.csv's events, each checked (EVENT_KINDS, closed_by one of CLOSED_BY)."""
     lines, complete = _lines(path)
     rows = csv_rows("\n".join(lines), path)
-    if not rows or rows[0][1] != EVENT_FIELDS:
-        raise AnomalyzooError(f"header must be {','.join(EVENT_FIELDS)}", path=path, line=1)
-    return _parsed(rows[1:], _event, path, complete)
+    if not rows or rows[0][1] not in (EVENT_FIELDS, EVENT_FIELDS + [SOURCE]):
+        raise AnomalyzooError(f"header must be {','.join(EVENT_FIELDS)}[,{SOURCE}]", path=path,
+                              line=1)
+    kinds = EVENT_KINDS if len(rows[0][1]) == len(EVENT_FIELDS) else {**EVENT_KINDS, SOURCE: "text"}
+    return _parsed(rows[1:], lambda row, path, line: _event(row, path, line, kinds), path, complete)
 
 
-def _event(row: list[str], path: Path, line: int) -> dict:
-    if len(row) != len(EVENT_FIELDS):
-        raise AnomalyzooError(f"expected {len(EVENT_FIELDS)} fields, got {len(row)}",
+def _event(row: list[str], path: Path, line: int, kinds: dict) -> dict:
+    if len(row) != len(kinds):
+        raise AnomalyzooError(f"expected {len(kinds)} fields, got {len(row)}",
                               path=path, line=line)
     event = {k: field(cell(text, kind), kind, k, path, line)
-             for (k, kind), text in zip(EVENT_KINDS.items(), row)}
+             for (k, kind), text in zip(kinds.items(), row)}
     if event["closed_by"] not in CLOSED_BY:
         raise AnomalyzooError(f"'closed_by' must be one of {', '.join(CLOSED_BY)}, got "
                               f"{event['closed_by'][:40]!r}", path=path, line=line)

@@ -25,11 +25,14 @@ class Step:
     label: int        # 1 when the smoothed score is > 0
     event: int | None  # the open event's number, None outside events
     closed: Event | None = None
+    source: int | None = None  # a multi-source stream's source index
 
     def record(self) -> dict:
-        return {"frame": self.frame, "time": round(self.time, 4), "error": round(self.error, 6),
-                "score": round(self.score, 6), "smoothed": round(self.smoothed, 6),
-                "label": self.label, "event": self.event}
+        """stream.jsonl's fields; a multi-source stream's say their source."""
+        record = {"frame": self.frame, "time": round(self.time, 4), "error": round(self.error, 6),
+                  "score": round(self.score, 6), "smoothed": round(self.smoothed, 6),
+                  "label": self.label, "event": self.event}
+        return record if self.source is None else {"source": self.source, **record}
 
 
 def hysteresis(policy: ThresholdPolicy, open_frames, close_frames) -> tuple[int, int]:
@@ -41,28 +44,34 @@ def hysteresis(policy: ThresholdPolicy, open_frames, close_frames) -> tuple[int,
 
 
 class Detector:
-    def __init__(self, policy: ThresholdPolicy, smoother, tracker: EventTracker):
-        self.policy, self.smoother, self.tracker = policy, smoother, tracker
+    """One source's decisions. ``tracker`` None: labels only, the events raised elsewhere
+    (stream/joint.py, a multi-source stream's joint events)."""
+
+    def __init__(self, policy: ThresholdPolicy, smoother, tracker: EventTracker | None,
+                 source: int | None = None):
+        self.policy, self.smoother, self.tracker, self.source = policy, smoother, tracker, source
         self.score = policy.scorer()  # one video: a sequential policy keeps its history here
 
     def step(self, frame: int, time: float, error: float) -> Step:
         score = float(self.score(error))
         smoothed = float(self.smoother(score))
         label = int(smoothed > 0)
+        if self.tracker is None:
+            return Step(frame, time, float(error), score, smoothed, label, None, None, self.source)
         # the event's peak is the raw score: smoothing decides, it does not rewrite the peak
         closed = self.tracker.update(frame, time, label, score)
-        event = self.tracker.count if self.tracker.active else None
-        return Step(frame, time, float(error), score, smoothed, label, event, closed)
+        event = self.tracker.current.event if self.tracker.active else None
+        return Step(frame, time, float(error), score, smoothed, label, event, closed, self.source)
 
     def finish(self, closed_by: str = END_OF_STREAM) -> Event | None:
         """The stream stopped, at its end or interrupted (``events.INTERRUPTED``): closes the
         open event at its last anomalous frame."""
-        return self.tracker.finish(closed_by)
+        return None if self.tracker is None else self.tracker.finish(closed_by)
 
     @property
     def active(self) -> bool:
-        return self.tracker.active
+        return self.tracker is not None and self.tracker.active
 
     @property
     def events(self) -> int:
-        return self.tracker.count
+        return 0 if self.tracker is None else self.tracker.count

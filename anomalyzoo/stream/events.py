@@ -30,15 +30,34 @@ class Event:
     peak_score: float
     frames: int = 0          # anomalous scored frames inside the event
     closed_by: str = ""      # one of CLOSED_BY
+    source: int | str | None = None  # a multi-source stream's: the source's index, or JOINT
 
     def row(self) -> list:
-        return [self.event, self.start_frame, self.end_frame, round(self.start_time, 4),
-                round(self.end_time, 4), self.peak_frame, round(self.peak_score, 6),
-                self.frames, self.closed_by]
+        """events.csv's row; a multi-source stream's has the source as its last column."""
+        row = [self.event, self.start_frame, self.end_frame, round(self.start_time, 4),
+               round(self.end_time, 4), self.peak_frame, round(self.peak_score, 6),
+               self.frames, self.closed_by]
+        return row if self.source is None else row + [self.source]
+
+
+class EventNumbers:
+    """Event numbers shared by a stream's trackers: unique in its events.csv whatever the
+    source (the dashboard finds an event's images by its number)."""
+
+    def __init__(self):
+        self.last = 0
+
+    def next(self) -> int:
+        self.last += 1
+        return self.last
 
 
 class EventTracker:
-    def __init__(self, open_frames: int = 1, close_frames: int = 1):
+    """One sequence of labels -> its events; ``source`` tags them in a multi-source stream,
+    ``numbers`` (shared by the stream's trackers) numbers them, else they count from 1."""
+
+    def __init__(self, open_frames: int = 1, close_frames: int = 1, *,
+                 source: int | str | None = None, numbers: EventNumbers | None = None):
         for key, value in (("stream.open_frames", open_frames), ("stream.close_frames", close_frames)):
             if int(value) < 1:
                 raise AnomalyzooError(f"must be >= 1, got {value}", key=key)
@@ -46,7 +65,8 @@ class EventTracker:
         self.current: Event | None = None
         self.pending: list[tuple[int, float, float]] = []  # anomalous run not yet an event
         self.normal_run = 0
-        self.count = 0
+        self.count = 0  # this tracker's events so far
+        self.source, self.numbers = source, numbers or EventNumbers()
 
     @property
     def active(self) -> bool:
@@ -82,7 +102,8 @@ class EventTracker:
     def _open(self) -> None:
         self.count += 1
         frame, time, score = self.pending[0]
-        self.current = Event(self.count, frame, frame, time, time, frame, score)
+        self.current = Event(self.numbers.next(), frame, frame, time, time, frame, score,
+                             source=self.source)
         for frame, time, score in self.pending:
             self._extend(frame, time, score)
         self.pending.clear()

@@ -29,12 +29,14 @@ class Frame:
     timestamp: float    # seconds: media time for files, since start for cameras
     captured: float     # time.perf_counter() when decoded, for latency
     image: np.ndarray   # uint8 RGB [S, S, 3], preprocessed as for training
+    source: int = 0     # which of a multi-source stream's sources (stream/sources.py)
 
 
 @dataclass
 class End:
     """The last item: why the source stopped (``error`` is None for a clean end)."""
     error: AnomalyzooError | None = None
+    source: int = 0
 
 
 def camera_index(source) -> int | None:
@@ -70,11 +72,14 @@ def open_capture(source) -> tuple[cv2.VideoCapture, int | None, float | None, st
 
 
 class FrameReader(threading.Thread):
-    """Reads every ``stride``-th frame, preprocesses it and queues it."""
+    """Reads every ``stride``-th frame, preprocesses it and queues it. ``frames``: a queue
+    shared with other readers (a multi-source stream, stream/sources.py), whose frames carry
+    ``source_id``; else its own of ``queue_size``."""
 
     def __init__(self, source, image_size: int, *, stride: int = 1, realtime: bool = False,
-                 queue_size: int = 8, pace_fps: float | None = None):
-        super().__init__(name="anomalyzoo-frame-reader", daemon=True)
+                 queue_size: int = 8, pace_fps: float | None = None, source_id: int = 0,
+                 frames: queue.Queue | None = None):
+        super().__init__(name=f"anomalyzoo-frame-reader-{source_id}", daemon=True)
         if stride < 1:
             raise AnomalyzooError(f"must be >= 1, got {stride}", key="stream.stride")
         self.cap, self.expected, fps, self.name = open_capture(source)
@@ -85,7 +90,9 @@ class FrameReader(threading.Thread):
         self.image_size, self.stride, self.realtime = image_size, stride, realtime
         # a camera paces itself; a file replayed in realtime is paced to its fps (or pace_fps)
         self.pace = None if (not realtime or self.is_camera) else float(pace_fps or self.fps)
-        self.queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
+        self.queue: queue.Queue = frames if frames is not None else queue.Queue(
+            maxsize=max(1, int(queue_size)))
+        self.source_id = source_id
         self.dropped = 0
         self.read = 0               # native frames read, scored or not
         self._stop_event = threading.Event()
@@ -124,7 +131,7 @@ class FrameReader(threading.Thread):
                     self._emit(index, start)
                 index += 1
         except AnomalyzooError as exc:
-            self._put(End(exc))
+            self._put(End(exc, self.source_id))
         finally:
             self.cap.release()
 
@@ -134,7 +141,7 @@ class FrameReader(threading.Thread):
             raise AnomalyzooError(f"frame {index} cannot be decoded", path=self.name, key="source")
         now = time.perf_counter()
         timestamp = now - start if self.is_camera else index / self.fps
-        frame = Frame(index, timestamp, now, preprocess_frame(bgr, self.image_size))
+        frame = Frame(index, timestamp, now, preprocess_frame(bgr, self.image_size), self.source_id)
         if not self.realtime:
             self._put(frame)  # offline: wait for the model, never drop
             return
@@ -146,15 +153,16 @@ class FrameReader(threading.Thread):
     def _finish(self, index: int) -> None:
         if self.is_camera:
             self._put(End(AnomalyzooError(f"{self.name} stopped delivering frames after "
-                                          f"{index}", key="source")))
+                                          f"{index}", key="source"), self.source_id))
         elif index == 0:
-            self._put(End(AnomalyzooError("video has no decodable frames", path=self.name)))
+            self._put(End(AnomalyzooError("video has no decodable frames", path=self.name),
+                          self.source_id))
         elif self.expected is not None and index < self.expected:
             self._put(End(AnomalyzooError(f"video broke off at frame {index} of "
                                           f"{self.expected}: truncated or corrupt",
-                                          path=self.name)))
+                                          path=self.name), self.source_id))
         else:
-            self._put(End())
+            self._put(End(None, self.source_id))
 
     def batches(self, batch_size: int):
         """Yield lists of up to ``batch_size`` frames: the first waits, the rest are whatever is

@@ -2,6 +2,12 @@
 
     python -m anomalyzoo task=stream from_run=RUN_OR_EXPORT_DIR source=clip.mp4
     python -m anomalyzoo task=stream from_run=DIR source=0 stream.mode=realtime
+    python -m anomalyzoo task=stream from_run=DIR 'source=[left.mp4,right.mp4]'
+
+Several sources (stream/sources.py) share one process and one model, their ready frames
+batched together; each has its own detector, ring buffer, drops and latency, and raises
+its own events (``stream.events=per_source``) or one joint stream of events
+(``stream.events=joint``, stream/joint.py). Their records say their source.
 
 Frames pass through the run's own preprocessing, score and fitted threshold,
 so with ``stream.smoothing=none`` the per-frame labels equal the run's
@@ -24,7 +30,6 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-import numpy as np
 import torch
 from omegaconf import DictConfig
 
@@ -40,11 +45,12 @@ from anomalyzoo.runs.rundir import require_from_run
 from anomalyzoo.runs.writing import write_json
 from anomalyzoo.stream.auto_path import auto_path
 from anomalyzoo.stream.detector import Detector, hysteresis
-from anomalyzoo.stream.events import DEFAULT_FPS, END_OF_STREAM, EventTracker, INTERRUPTED
-from anomalyzoo.stream.loop import Tally, score_stream
+from anomalyzoo.stream.events import DEFAULT_FPS, END_OF_STREAM, EventNumbers, EventTracker, INTERRUPTED
+from anomalyzoo.stream.joint import JOINT, JointEvents
+from anomalyzoo.stream.loop import Tally, finish_stream, score_stream
 from anomalyzoo.stream.observer import Guarded, StreamObserver
 from anomalyzoo.stream.smoothing import build_smoother
-from anomalyzoo.stream.source import FrameReader
+from anomalyzoo.stream.sources import MultiSource, source_list
 from anomalyzoo.stream.writers import StreamWriter
 
 log = logging.getLogger(__name__)
@@ -131,10 +137,39 @@ def _check_mode(mode: str) -> str:
     return mode
 
 
-def _detector(sc: DictConfig, policy) -> Detector:
+EVENT_MODES = ("per_source", "joint")
+
+
+def _events_mode(sc: DictConfig) -> str:
+    mode = str(sc.get("events", "per_source"))
+    if mode not in EVENT_MODES:
+        raise AnomalyzooError(f"unknown mode '{mode}'; available: {', '.join(EVENT_MODES)}",
+                              key="stream.events")
+    return mode
+
+
+def _tracker(sc: DictConfig, policy, source, numbers: EventNumbers) -> EventTracker:
     # a policy that fitted its own hysteresis (threshold=budget) keeps it: its alarm rate needs it
-    return Detector(policy, build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha)),
-                    EventTracker(*hysteresis(policy, sc.open_frames, sc.close_frames)))
+    return EventTracker(*hysteresis(policy, sc.open_frames, sc.close_frames), source=source,
+                        numbers=numbers)
+
+
+def _detectors(sc: DictConfig, policy, reader: MultiSource) -> tuple[list[Detector],
+                                                                      JointEvents | None]:
+    """One Detector per source (its threshold state, smoothing and, per source, events);
+    ``stream.events=joint`` with several sources: one JointEvents raises the events."""
+    numbers = EventNumbers()  # one numbering: an event's number is unique in the stream
+    joint = _events_mode(sc) == "joint" and reader.multi
+
+    def smoother():
+        return build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha))
+
+    detectors = [Detector(policy, smoother(),
+                          None if joint else _tracker(sc, policy, i if reader.multi else None, numbers),
+                          i if reader.multi else None) for i in range(len(reader))]
+    if not joint:
+        return detectors, None
+    return detectors, JointEvents(_tracker(sc, policy, JOINT, numbers), lambda: reader.live)
 
 
 OFFLINE_BATCH = 16  # batch 16 reaches most of batch 64's per-frame speed (docs/benchmarks.md)
@@ -234,15 +269,16 @@ def stream(cfg: DictConfig) -> dict:
     sc = cfg.stream
     mode = _check_mode(str(sc.mode))
     model = load_deployed(from_run)
-    detector = _detector(sc, model.policy)
+    _events_mode(sc)
     stride = int(sc.stride) if sc.stride is not None else model.stride
     clip = stream_clip(model, stride)
     batch_size = _batch_size(sc.batch_size, mode)
     # open the source first: a missing camera or file fails before any model export or warm-up;
     # offline, the queue holds a full batch or two, so the model can take whole batches
     queue_size = int(sc.queue_size) if mode == "realtime" else max(int(sc.queue_size), 2 * batch_size)
-    reader = FrameReader(cfg.source, model.image_size, stride=stride, realtime=mode == "realtime",
-                         queue_size=queue_size, pace_fps=sc.pace_fps)
+    reader = MultiSource(source_list(cfg.source), model.image_size, stride=stride,
+                         realtime=mode == "realtime", queue_size=queue_size, pace_fps=sc.pace_fps)
+    detectors, joint = _detectors(sc, model.policy, reader)
     # never into another run's or stream's directory; claimed before auto's timing probe
     out = claim_run_dir(cfg.run_dir, "stream")
     predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
@@ -252,11 +288,12 @@ def stream(cfg: DictConfig) -> dict:
 
     # the dashboard (its extra, its port) before the first file: a refused one leaves no run
     observer = _observer(cfg, out)
-    writer = StreamWriter(out)
+    writer = StreamWriter(out, with_source=reader.multi)
     console = ConsoleLine(bool(sc.console))
     log.info("streaming %s (%s, stride %d) with %s from %s via infer.path=%s",
              reader.name, mode, stride, model.model_name, model.origin, path_name)
-    observer.started({"source": reader.name, "mode": mode, "infer_path": path_name,
+    observer.started({"source": reader.name, "sources": reader.names,
+                      "events_mode": _events_mode(sc) if reader.multi else None, "mode": mode, "infer_path": path_name,
                       "model": model.model_name, "from": str(model.origin), "stride": stride,
                       "score": model.score_cfg.get("name"), "threshold": model.threshold,
                       "image_size": model.image_size, "view": predict.view})
@@ -271,10 +308,9 @@ def stream(cfg: DictConfig) -> dict:
                            f"{status['latency_ms']:6.1f} ms | dropped {reader.dropped} | {state}")
 
         try:
-            error = score_stream(reader, predict, detector, batch_size, tally, clip=clip,
-                                 frame_step=stride,
-                                 writer=writer, observer=observer, status=status,
-                                 batch_guard=ctrl_c.batch)
+            error = score_stream(reader, predict, detectors, batch_size, tally, clip=clip,
+                                 frame_step=stride, writer=writer, observer=observer,
+                                 status=status, batch_guard=ctrl_c.batch, joint=joint)
             stopped_by = "end" if error is None else "error"
         except KeyboardInterrupt:  # Ctrl-C: the way to stop a camera, a clean stop
             stopped_by = "interrupt"
@@ -282,18 +318,18 @@ def stream(cfg: DictConfig) -> dict:
         finally:  # Ctrl-C, a broken source or a crash: the frames and events so far stay whole
             ctrl_c.hold()  # until the summary is written
             reader.stop()
-            last = detector.finish(INTERRUPTED if stopped_by == "interrupt" else END_OF_STREAM)
-            if last is not None:
-                writer.event(last)
-                observer.event(last)
+            finish_stream(detectors, joint, INTERRUPTED if stopped_by == "interrupt" else END_OF_STREAM,
+                          writer, observer)
             writer.flush()
             writer.close()
+        events = joint.events if joint is not None else sum(d.events for d in detectors)
         summary = _summary(cfg, reader, mode, path_name, model, stride, clip, batch_size, tally,
-                           detector, time.perf_counter() - tally.started, auto, stopped_by, error)
+                           detectors, events, time.perf_counter() - tally.started, auto,
+                           stopped_by, error)
         write_json(out / SUMMARY_FILE, summary)
     observer.finished(summary)
     console.update(f"{tally.scored} frames scored, {reader.dropped} dropped, "
-                   f"{detector.events} events, {summary['fps']:.1f} fps", final=True)
+                   f"{events} events, {summary['fps']:.1f} fps", final=True)
     if stopped_by == "interrupt":
         raise StreamInterrupted(f"stream stopped by Ctrl-C after {tally.scored} frames; "
                                 f"{writer.frames_path.name}, {writer.events_path.name} and "
@@ -306,13 +342,13 @@ def stream(cfg: DictConfig) -> dict:
     return summary
 
 
-def _summary(cfg: DictConfig, reader, mode: str, path_name: str, model, stride: int,
-             clip: ClipSpec, batch_size: int, tally: Tally, detector: Detector, wall: float, auto,
-             stopped_by: str, error: AnomalyzooError | None) -> dict:
-    """What stream_summary.json holds."""
-    lat = tally.latencies
+def _summary(cfg: DictConfig, reader: MultiSource, mode: str, path_name: str, model, stride: int,
+             clip: ClipSpec, batch_size: int, tally: Tally, detectors: list[Detector], events: int,
+             wall: float, auto, stopped_by: str, error: AnomalyzooError | None) -> dict:
+    """What stream_summary.json holds: the whole stream's counts, and each source's."""
     return {
-        "source": reader.name, "mode": mode, "infer_path": path_name, "model": model.model_name,
+        "source": reader.name, "sources": _per_source(reader, tally, detectors),
+        "events_mode": _events_mode(cfg.stream) if reader.multi else "per_source", "mode": mode, "infer_path": path_name, "model": model.model_name,
         "from": str(model.origin), "stride": stride, "batch_size": batch_size,
         "mean_batch": tally.scored / max(tally.batches, 1),
         "threads": path_threads(cfg.get("threads"), path_name) or "onnxruntime default",
@@ -323,14 +359,23 @@ def _summary(cfg: DictConfig, reader, mode: str, path_name: str, model, stride: 
         "clip": {**model.clip.as_dict(), "stride_in_stream_frames": clip.stride},
         "frames_warming_up": tally.warming_up,
         "frames_without_clip_after_drops": tally.clip_gaps,  # included in frames_warming_up
-        "anomalous_frames": tally.anomalous, "events": detector.events, "wall_s": wall,
-        "fps": tally.scored / max(wall, 1e-9),
-        "latency_ms_p50": float(np.median(lat)) if lat else None,
-        "latency_ms_p90": float(np.percentile(lat, 90)) if lat else None,
-        "latency_ms_p95": float(np.percentile(lat, 95)) if lat else None,
-        "latency_ms_p99": float(np.percentile(lat, 99)) if lat else None,
+        "anomalous_frames": tally.anomalous, "events": events, "wall_s": wall,
+        "fps": tally.scored / max(wall, 1e-9), **tally.latency_percentiles(),
         # the source's end, its error, or Ctrl-C ("interrupt"): only the first is complete
         "completed": stopped_by == "end", "stopped_by": stopped_by,
         "error": None if error is None else str(error),
         "infer_auto": auto,  # infer.path=auto: the candidates measured, the prunes, the choice
     }
+
+
+def _per_source(reader: MultiSource, tally: Tally, detectors: list[Detector]) -> list[dict]:
+    """stream_summary.json's ``sources``: each source's frames, drops, events and latency (a
+    joint stream's events are the whole stream's, not a source's)."""
+    out = []
+    for i, (source, detector) in enumerate(zip(reader.readers, detectors)):
+        lane = tally.lane(i)
+        out.append({"source": i, "name": source.name, "frames_read": source.read,
+                    "frames_scored": lane.scored, "frames_dropped": source.dropped,
+                    "frames_warming_up": lane.warming_up, "anomalous_frames": lane.anomalous,
+                    "events": detector.events, **lane.latency_percentiles()})
+    return out

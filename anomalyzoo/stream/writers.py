@@ -17,7 +17,7 @@ from pathlib import Path
 
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.layout import STREAM_EVENTS, STREAM_FRAMES
-from anomalyzoo.runs.stream_files import EVENT_FIELDS
+from anomalyzoo.runs.stream_files import EVENT_FIELDS, SOURCE
 from anomalyzoo.runs.writing import make_dir, write_failed
 from anomalyzoo.stream.events import Event
 
@@ -58,12 +58,14 @@ class _WholeLines:
 
 
 class StreamWriter:
-    def __init__(self, out_dir: Path):
+    """``with_source``: a multi-source stream's, whose events.csv has a last ``source`` column."""
+
+    def __init__(self, out_dir: Path, with_source: bool = False):
         make_dir(out_dir)
         self.frames_path, self.events_path = out_dir / STREAM_FRAMES, out_dir / STREAM_EVENTS
         self._frames, self._events = _WholeLines(self.frames_path), _WholeLines(self.events_path)
         self.failed = False  # a write failed: the files end where they were whole, no more
-        self._event_row(EVENT_FIELDS)
+        self._event_row(EVENT_FIELDS + [SOURCE] if with_source else EVENT_FIELDS)
         self.flush()
 
     def frame(self, row: dict) -> None:

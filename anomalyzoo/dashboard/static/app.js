@@ -8,12 +8,50 @@
   const OPEN_FILL = "rgba(214, 39, 40, 0.32)";
   const PREDICTED_FILL = "rgba(31, 119, 180, 0.35)";
   const POINT_FIELDS = ["frame", "time", "error", "score", "smoothed", "label", "event", "latency_ms"];
+  // a live stream has one lane per source (S.lanes, keyed "0", "1", ...); S.points, S.open and
+  // the thumbnail shown are the selected lane's (S.lane)
   const S = { kind: null, info: {}, status: {}, summary: null, points: emptyPoints(), events: [],
-              open: null, run: null, video: null, plot: null, picked: null };
+              open: null, run: null, video: null, plot: null, picked: null, lanes: {}, lane: "0" };
   window.dashboard = S;
   let dirty = false;
 
   function emptyPoints() { const p = {}; POINT_FIELDS.forEach((f) => (p[f] = [])); return p; }
+  function laneOf(source) {
+    const key = String(source ?? 0);
+    if (!(key in S.lanes)) S.lanes[key] = { points: emptyPoints(), open: null, thumb: null };
+    return S.lanes[key];
+  }
+  // the live info's names, or a stream directory's summary entries
+  function sourceNames() { return (S.info.sources || []).map((x) => (x && typeof x === "object" ? x.name : x)); }
+  function multiSource() { return S.kind !== "run" && sourceNames().length > 1; }
+  function sourceName(source) {
+    if (source === "joint") return "joint";
+    const names = sourceNames();
+    return names[Number(source)] ?? String(source);
+  }
+  function selectLane(key) {
+    S.lane = String(key);
+    const lane = laneOf(S.lane);
+    S.points = lane.points; S.open = lane.open;
+    renderSources(); renderThumb(lane.thumb); renderEvents(); touch();
+  }
+  // a multi-source stream: one button per source; the chart, thumbnail and events follow it
+  function renderSources() {
+    const box = $("videos");
+    if (!multiSource()) { if (S.kind !== "run") box.hidden = true; return; }
+    box.hidden = false;
+    sourceNames().forEach((name, i) => {
+      let b = box.querySelector(`button[data-source="${i}"]`);
+      if (!b) {
+        b = document.createElement("button");
+        b.dataset.source = String(i);
+        b.addEventListener("click", () => selectLane(i));
+        box.append(b);
+      }
+      b.textContent = `${i}: ${name}`;
+      b.className = String(i) === S.lane ? "on" : "";
+    });
+  }
   function fmt(v, digits) {
     if (v === null || v === undefined) return "–";
     return typeof v === "number" ? (Number.isInteger(v) && digits === undefined ? String(v) : v.toFixed(digits ?? 4)) : String(v);
@@ -118,7 +156,9 @@
                ["latency", st.latency_ms !== undefined ? fmt(st.latency_ms, 1) + " ms" : "–"],
                ["path", info.infer_path], ["model", info.model], ["score", info.score],
                ["threshold", th.name ? `${th.name} [${fmt(th.low ?? null)}, ${fmt(th.high ?? null)}]` : "–"],
-               ["source", info.source], ["state", sum ? (sum.completed ? "finished" : "stopped") : (S.open ? `ANOMALY (event ${S.open.event})` : "normal")]];
+               ["source", multiSource() ? `${S.lane}: ${sourceName(S.lane)}` : info.source],
+               ...(st.sources ? [["sources", st.sources.map((x) => `${x.source}: ${x.frames_scored} scored, ${x.frames_dropped} dropped, ${fmt(x.latency_ms ?? null, 1)} ms`).join(" | ")]] : []),
+               ["state", sum ? (sum.completed ? "finished" : "stopped") : (S.open ? `ANOMALY (event ${S.open.event})` : "normal")]];
     }
     // updated in place: the items stay the same elements while their values change
     const ids = new Set();
@@ -154,7 +194,7 @@
     }
   }
   function renderThumb(t) {
-    if (!t) return;
+    if (!t) { $("now-frame").textContent = ""; setTriptych("now", null); return; }
     $("now-frame").textContent = `(frame ${t.frame})`;
     setTriptych("now", t);
   }
@@ -184,11 +224,14 @@
         keep.add(before);
       }
     } else {
-      const rows = S.events.map((e) => [e, "closed"]);
+      // a multi-source stream: the selected source's events and the joint ones
+      const mine = (e) => !multiSource() || e.source === undefined || e.source === "joint" || String(e.source) === S.lane;
+      const rows = S.events.filter(mine).map((e) => [e, "closed"]);
       if (S.open) rows.push([S.open, "open"]);
       for (const [e, state] of rows.reverse()) {
         const cls = (state === "open" ? "open" : "") + (S.picked === e.event ? " picked" : "");
-        before = setRow(body, e.event, [e.event, e.start_frame, e.end_frame, fmt(e.duration_s, 2), e.peak_frame, fmt(e.peak_score), state],
+        const shown = multiSource() && e.source !== undefined ? `${state} · ${sourceName(e.source)}` : state;
+        before = setRow(body, e.event, [e.event, e.start_frame, e.end_frame, fmt(e.duration_s, 2), e.peak_frame, fmt(e.peak_score), shown],
                         cls, (tr) => pick(rowData(Number(tr.dataset.event))), before);
         keep.add(before);
       }
@@ -260,32 +303,49 @@
       return;
     }
     S.info = snap.info || {}; S.status = snap.status || {}; S.summary = snap.summary;
-    S.points = snap.points; S.events = snap.events; S.open = snap.open; S.maxPoints = snap.max_points;
+    S.events = snap.events; S.maxPoints = snap.max_points;
+    S.lanes = snap.lanes || { "0": { points: snap.points, open: snap.open, thumb: snap.thumb } };
+    const lane = laneOf(S.lane in S.lanes ? S.lane : "0");
+    S.points = lane.points; S.open = lane.open;
     $("title").textContent = snap.kind === "live" ? "· live" : "· stream " + (S.info.source || "");
     $("now").hidden = snap.kind !== "live";  // a stream directory keeps no frames
-    makePlot(); renderStatus(); renderEvents(); renderThumb(snap.thumb);
+    makePlot(); renderSources(); renderStatus(); renderEvents(); renderThumb(lane.thumb);
   }
   function append(msg) {
+    const key = String(msg.source ?? 0), lane = laneOf(key), pts = lane.points;
     for (const f of POINT_FIELDS) {
-      const src = msg.points[f], dst = S.points[f];
+      const src = msg.points[f], dst = pts[f];
       for (let i = 0; i < src.length; i++) dst.push(src[i]);
     }
     // the server keeps the last max_points (live.py); so does the page, trimming in chunks
-    if (S.maxPoints && S.points.frame.length > S.maxPoints * 1.1) {
-      const cut = S.points.frame.length - S.maxPoints;
-      for (const f of POINT_FIELDS) S.points[f].splice(0, cut);
+    if (S.maxPoints && pts.frame.length > S.maxPoints * 1.1) {
+      const cut = pts.frame.length - S.maxPoints;
+      for (const f of POINT_FIELDS) pts[f].splice(0, cut);
     }
-    S.open = msg.open;
+    lane.open = msg.open;
+    if (key !== S.lane) return;
+    S.open = lane.open;
     touch();
     renderEvents();
   }
+  function thumb(t) {
+    const key = String(t.source ?? 0);
+    laneOf(key).thumb = t;
+    if (key === S.lane) renderThumb(t);
+  }
+  function closed(e) {
+    S.events.push(e);
+    for (const lane of Object.values(S.lanes)) if (lane.open && lane.open.event === e.event) lane.open = null;
+    S.open = laneOf(S.lane).open;
+    touch(); renderEvents();
+  }
   const handlers = {
     snapshot: load,
-    info: (info) => { S.info = info; makePlot(); renderStatus(); },
+    info: (info) => { S.info = info; makePlot(); renderSources(); renderStatus(); },
     points: append,
-    event: (e) => { S.events.push(e); if (S.open && S.open.event === e.event) S.open = null; touch(); renderEvents(); },
+    event: closed,
     status: (st) => { S.status = st; renderStatus(); },
-    thumb: renderThumb,
+    thumb: thumb,
     finished: (sum) => { S.summary = sum; renderStatus(); $("conn").textContent = "stream finished"; },
   };
   function connect() {
