@@ -275,6 +275,7 @@ def test_the_stream_leaves_the_decode_thread_a_core_unless_threads_is_set(monkey
 
 def test_batch_size_auto_is_1_in_realtime_and_a_micro_batch_offline():
     assert stream_task._batch_size("auto", "realtime") == 1
+    assert stream_task._batch_size("auto", "realtime", 2) == 2  # a stereo pair's two views
     assert stream_task._batch_size("auto", "offline") == stream_task.OFFLINE_BATCH > 1
     assert stream_task._batch_size(4, "realtime") == 4
     with pytest.raises(AnomalyzooError, match="stream.batch_size"):

@@ -175,11 +175,12 @@ def _detectors(sc: DictConfig, policy, reader: MultiSource) -> tuple[list[Detect
 OFFLINE_BATCH = 16  # batch 16 reaches most of batch 64's per-frame speed (docs/benchmarks.md)
 
 
-def _batch_size(setting, mode: str) -> int:
-    """``auto``: 1 in realtime (a batch would add latency), OFFLINE_BATCH offline. A batch takes
-    the frames already decoded and never waits for more, so it fills only when the model lags."""
+def _batch_size(setting, mode: str, sources: int = 1) -> int:
+    """``auto``: in realtime one frame per source (the views of one instant together; a
+    larger batch would add latency), OFFLINE_BATCH offline. A batch takes the frames already
+    decoded and never waits for more, so it fills only when the model lags."""
     if setting is None or str(setting) == "auto":
-        return 1 if mode == "realtime" else OFFLINE_BATCH
+        return sources if mode == "realtime" else max(OFFLINE_BATCH, sources)
     try:
         value = int(setting)
     except (TypeError, ValueError):
@@ -272,11 +273,12 @@ def stream(cfg: DictConfig) -> dict:
     _events_mode(sc)
     stride = int(sc.stride) if sc.stride is not None else model.stride
     clip = stream_clip(model, stride)
-    batch_size = _batch_size(sc.batch_size, mode)
+    sources = source_list(cfg.source)
+    batch_size = _batch_size(sc.batch_size, mode, len(sources))
     # open the source first: a missing camera or file fails before any model export or warm-up;
     # offline, the queue holds a full batch or two, so the model can take whole batches
     queue_size = int(sc.queue_size) if mode == "realtime" else max(int(sc.queue_size), 2 * batch_size)
-    reader = MultiSource(source_list(cfg.source), model.image_size, stride=stride,
+    reader = MultiSource(sources, model.image_size, stride=stride,
                          realtime=mode == "realtime", queue_size=queue_size, pace_fps=sc.pace_fps)
     detectors, joint = _detectors(sc, model.policy, reader)
     # never into another run's or stream's directory; claimed before auto's timing probe

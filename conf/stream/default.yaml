@@ -1,7 +1,7 @@
 # task=stream (anomalyzoo/stream/task.py): how a video file or camera is scored live.
 mode: offline          # offline: every frame, as fast as possible | realtime: keep the source's pace, drop (and count) frames when behind
 stride: null           # score every k-th native frame; null = the run's data.stride, so labels line up with its test stage
-batch_size: auto       # frames per forward pass; auto = 1 realtime, 16 offline. The first waits, the rest are only those already decoded (never adds latency)
+batch_size: auto       # frames per forward pass; auto = 1 per source realtime, 16 offline. The first waits, the rest are only those already decoded (never adds latency)
 latency_budget_ms: 40  # realtime infer.path=auto: the fastest measured path whose p90 latency fits (null: the fastest)
 queue_size: 8          # decoded frames buffered between the reader thread and the model (>= 1)
 pace_fps: null         # realtime replay rate of a file; null = the file's fps (cameras pace themselves)
