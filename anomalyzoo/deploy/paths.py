@@ -2,8 +2,10 @@
 
 Every path turns a float batch ``[B, 3, S, S]`` in [0, 1] into a float32
 reconstruction on the CPU, so scores and thresholds downstream never know which
-path ran. A FrameScorer, which gives errors instead, has its own two paths
-(deploy/scorer_paths.py), built from the same Artifacts. ``precision_path`` names the reference path of a precision: what the test
+path ran. The ONNX Runtime and OpenVINO paths (``GRAPH_PATHS``) run an ONNX file: an
+export's own spares loading its torch network. A FrameScorer, which gives errors
+instead, has its own two paths (deploy/scorer_paths.py), built from the same
+Artifacts. ``precision_path`` names the reference path of a precision: what the test
 stage runs for ``infer.path=auto``, and what the stream's measuring ``auto``
 (stream/auto_path.py) checks every other path against. deploy/predictor.py is the
 one entry that builds a path and scores frames with it.
@@ -269,13 +271,61 @@ def int8(art: Artifacts) -> Reconstruct:
 
 
 ONNX_PATHS = ("onnx", "int8")
+OPENVINO_PATHS = ("openvino", "openvino_bf16")
+# the paths that run an ONNX file: an export's never loads its torch network for them
+GRAPH_PATHS = ONNX_PATHS + OPENVINO_PATHS
+
+
+def openvino_model(model_file: Path, threads: int | None, bf16: bool):
+    """``model_file`` compiled once by OpenVINO's CPU plugin for latency, its batch left
+    dynamic (every batch size runs on the one compiled model)."""
+    try:
+        import openvino
+    except ImportError:
+        raise AnomalyzooError("the openvino paths need OpenVINO: `pip install anomalyzoo[openvino]`",
+                              key="infer.path") from None
+    # always explicit: on a CPU with native bf16 the plugin's own default is bf16, not f32
+    config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32"}
+    if threads:
+        config["INFERENCE_NUM_THREADS"] = int(threads)
+    return openvino.Core().compile_model(str(model_file), "CPU", config)
+
+
+def _openvino_predictor(art: Artifacts, bf16: bool) -> Reconstruct:
+    if bf16 and not cpu_has_bf16():
+        # the plugin would quietly run f32 or emulate bf16: neither is the path that was asked for
+        raise AnomalyzooError("infer.path=openvino_bf16 needs native bf16 (AMX / AVX512-BF16), "
+                              "which this CPU lacks; use infer.path=openvino", key="infer.path")
+    compiled = openvino_model(fp32_onnx(art), art.threads, bf16)
+    request, output = compiled.create_infer_request(), compiled.output(ONNX_OUTPUT)
+
+    def reconstruct(x: torch.Tensor) -> torch.Tensor:
+        # the input is copied in; share_outputs=False (the default) copies the output out of
+        # the request's buffer, which the next call overwrites
+        return torch.from_numpy(request.infer({ONNX_INPUT: x.numpy()})[output])
+
+    return reconstruct
+
+
+@INFER_PATHS.register("openvino")
+def openvino_fp32(art: Artifacts) -> Reconstruct:
+    """OpenVINO's CPU plugin on the fp32 export, in f32."""
+    return _openvino_predictor(art, bf16=False)
+
+
+@INFER_PATHS.register("openvino_bf16")
+def openvino_bf16(art: Artifacts) -> Reconstruct:
+    """OpenVINO's CPU plugin on the fp32 export, computing in bf16: native bf16 CPUs only."""
+    return _openvino_predictor(art, bf16=True)
 
 
 def path_threads(setting, path: str) -> int | None:
     """The stream's intra-op threads for ``path``: the ``threads`` setting when given; else
     cores - 1 for torch paths (the decoder keeps a core: hardware.stream_threads) and
     ONNX Runtime's default (all cores) for its paths, whose idle threads sleep: measured
-    lower latency with 2 threads than 1 beside the decoder on 2 cores (docs/benchmarks.md)."""
+    lower latency with 2 threads than 1 beside the decoder on 2 cores (docs/benchmarks.md).
+    OpenVINO's paths count as torch paths here: its latency hint pins one worker per core
+    (ENABLE_CPU_PINNING), so all cores would leave the decoder none (not yet measured)."""
     if setting or path not in ONNX_PATHS:
         return stream_threads(setting)
     return None

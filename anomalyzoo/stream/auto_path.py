@@ -2,10 +2,12 @@
 
 Rules only remove paths that cannot be right here: those of another precision than
 the run was evaluated at (the stream's labels must equal its test stage), bf16 paths
-on a CPU without native bf16, paths whose library is missing, torch.compile
+on a CPU without native bf16 (openvino_bf16 too: OpenVINO would quietly run f32 or
+emulate it), paths whose library is missing (onnxruntime, openvino), torch.compile
 (compiling takes longer than the whole probe; name the path to use it), every
 torch path on a version-1 export, which holds no weights they can load safely (it
-streams on ONNX Runtime; re-export it for the others), and for a FrameScorer every
+streams on ONNX Runtime; re-export it for the others; openvino too, which no torch
+path could check), and for a FrameScorer every
 path but its two fp32 ones, eager and onnx (deploy/scorer_paths.py). The probe
 then runs the stream's own loop (stream/loop.py) on a synthetic decode-like feed
 (``SyntheticFeed``: the decode thread runs, as it does in the stream) through every
@@ -24,6 +26,7 @@ from __future__ import annotations
 import copy
 import importlib.util
 import logging
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -34,7 +37,8 @@ import numpy as np
 import torch
 
 from anomalyzoo.deploy.model import ERROR
-from anomalyzoo.deploy.paths import ONNX_PATHS, path_threads, require_onnxruntime_for_v1
+from anomalyzoo.deploy.paths import (GRAPH_PATHS, OPENVINO_PATHS, path_threads,
+                                     require_onnxruntime_for_v1)
 from anomalyzoo.deploy.predictor import Predictor, predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cores, cpu_has_bf16
@@ -56,8 +60,8 @@ TIE = 0.95     # fps this close to the fastest is within the probe's noise
 # a path whose per-frame errors differ from the test stage's path by more than this (relative)
 # is not chosen: half the stream's stated bf16 tolerance (2e-3), as the check frames are few
 PARITY_REL_TOL = 1e-3
-FP32_PATHS = ("onnx", "channels_last", "fused", "eager")
-BF16_PATHS = ("bf16", "bf16_weights")
+FP32_PATHS = ("onnx", "openvino", "channels_last", "fused", "eager")
+BF16_PATHS = ("bf16", "bf16_weights", "openvino_bf16")
 COMPILED = ("compile", "compile_bf16")
 
 
@@ -85,11 +89,17 @@ def _other_precision(precision: str) -> str:
     return f"not the run's precision ({precision}): its labels would not be the test stage's"
 
 
+def _installed(package: str) -> bool:
+    return importlib.util.find_spec(package) is not None
+
+
 def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
-               onnx_only: bool = False, scores_frames: bool = False) -> tuple[list[str], dict]:
+               onnx_only: bool = False, scores_frames: bool = False,
+               have_openvino: bool = False) -> tuple[list[str], dict]:
     """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``;
     ``onnx_only``: a version-1 export, whose network only ONNX Runtime can run;
-    ``scores_frames``: a FrameScorer, which runs in fp32 on eager or onnx only."""
+    ``scores_frames``: a FrameScorer, which runs in fp32 on eager or onnx only;
+    ``have_openvino``: whether the openvino package is installed."""
     if scores_frames:
         why = "a model that scores frames runs in fp32 on eager or onnx only"
         pruned = {p: why for p in FP32_PATHS + BF16_PATHS + COMPILED if p not in ("onnx", "eager")}
@@ -104,6 +114,10 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
         if precision.startswith("bf16"):
             why += f": its fp32 ONNX model runs instead of the run's {precision}"
         pruned = {p: why for p in FP32_PATHS + BF16_PATHS + COMPILED if p != "onnx"}
+        # OpenVINO could run the ONNX file, but the parity check needs a torch path's errors
+        pruned.update({p: "a version-1 export has no weights to check OpenVINO's errors "
+                          "against; re-export it (task=export from_run=<training run>) to "
+                          "measure it" for p in OPENVINO_PATHS})
         pruned["int8"] = _other_precision(precision)
         return ["onnx"], pruned
     bf16_run = precision.startswith("bf16")
@@ -115,11 +129,14 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
     if bf16_run and not native_bf16:
         # bf16 stays: it is the test stage's own path, the only one with its labels
         pruned["bf16_weights"] = "no native bf16 on this CPU (emulated, slower than fp32)"
-        keep.remove("bf16_weights")
+        # OpenVINO would quietly run it in f32 or emulate it; its build refuses it
+        pruned["openvino_bf16"] = "no native bf16 on this CPU: skipped, not parity-tested"
     if not have_onnxruntime and "onnx" in keep:
         pruned["onnx"] = "onnxruntime is not installed"
-        keep.remove("onnx")
-    return keep, pruned
+    if not have_openvino:
+        pruned.update({p: "openvino is not installed (pip install anomalyzoo[openvino])"
+                       for p in OPENVINO_PATHS if p in keep and p not in pruned})
+    return [p for p in keep if p not in pruned], pruned
 
 
 def choose(measured: dict[str, dict], budget_ms: float | None, rank: str = "fps") -> tuple[str, str]:
@@ -193,10 +210,10 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     DeployedModel on this CPU. The timings come from the cache, else are measured now and
     cached; the parity check (each path's errors within PARITY_REL_TOL of the test stage's
     path on a few frames) runs every time: it depends on the weights and the score."""
-    paths, pruned = candidates(model.precision, cpu_has_bf16(),
-                               importlib.util.find_spec("onnxruntime") is not None,
+    paths, pruned = candidates(model.precision, cpu_has_bf16(), _installed("onnxruntime"),
                                onnx_only=model.artifacts.onnx_only,
-                               scores_frames=model.scores_frames)
+                               scores_frames=model.scores_frames,
+                               have_openvino=_installed("openvino"))
     mode = "realtime" if realtime else "offline"
     budget = budget_ms if realtime else None
     rank = "model_fps" if realtime else "fps"  # realtime fps is the source's pace for every path
@@ -206,13 +223,17 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     file = cache_path()
     frames = check_frames(model)
     predictors: dict[str, Predictor] = {}
+    # one scratch directory for every path: a run's ONNX file is exported once for all of
+    # ONNX Runtime's and OpenVINO's paths
+    workdir = model.artifacts.workdir or Path(tempfile.mkdtemp(prefix="anomalyzoo-auto-"))
 
     def build(path: str) -> Predictor:
         if path not in predictors:
             # a copy per path: channels_last and the ONNX export convert the module in place;
             # the ONNX paths of an export never load its network
-            art = replace(model.artifacts_for(path), threads=path_threads(threads, path))
-            if art.net is not None or path not in ONNX_PATHS:
+            art = replace(model.artifacts_for(path), threads=path_threads(threads, path),
+                          workdir=workdir)
+            if art.net is not None or path not in GRAPH_PATHS:
                 art = replace(art, net=copy.deepcopy(art.network()))
             predictors[path] = predictor(art, model.precision, path, {ERROR: model.score_fn})
         return predictors[path]
