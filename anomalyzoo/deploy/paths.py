@@ -276,9 +276,13 @@ OPENVINO_PATHS = ("openvino", "openvino_bf16")
 GRAPH_PATHS = ONNX_PATHS + OPENVINO_PATHS
 
 
-def openvino_model(model_file: Path, threads: int | None, bf16: bool):
-    """``model_file`` compiled once by OpenVINO's CPU plugin for latency, its batch left
-    dynamic (every batch size runs on the one compiled model)."""
+def openvino_model(art: Artifacts, bf16: bool):
+    """The fp32 ONNX file compiled once by OpenVINO's CPU plugin for latency, its batch left
+    dynamic (every batch size runs on the one compiled model), computing in bf16 or f32."""
+    if bf16 and not cpu_has_bf16():
+        # the plugin would quietly run f32 or emulate bf16: neither is the path that was asked for
+        raise AnomalyzooError("infer.path=openvino_bf16 needs native bf16 (AMX / AVX512-BF16), "
+                              "which this CPU lacks; use infer.path=openvino", key="infer.path")
     try:
         import openvino
     except ImportError:
@@ -286,17 +290,13 @@ def openvino_model(model_file: Path, threads: int | None, bf16: bool):
                               key="infer.path") from None
     # always explicit: on a CPU with native bf16 the plugin's own default is bf16, not f32
     config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32"}
-    if threads:
-        config["INFERENCE_NUM_THREADS"] = int(threads)
-    return openvino.Core().compile_model(str(model_file), "CPU", config)
+    if art.threads:
+        config["INFERENCE_NUM_THREADS"] = int(art.threads)
+    return openvino.Core().compile_model(str(fp32_onnx(art)), "CPU", config)
 
 
 def _openvino_predictor(art: Artifacts, bf16: bool) -> Reconstruct:
-    if bf16 and not cpu_has_bf16():
-        # the plugin would quietly run f32 or emulate bf16: neither is the path that was asked for
-        raise AnomalyzooError("infer.path=openvino_bf16 needs native bf16 (AMX / AVX512-BF16), "
-                              "which this CPU lacks; use infer.path=openvino", key="infer.path")
-    compiled = openvino_model(fp32_onnx(art), art.threads, bf16)
+    compiled = openvino_model(art, bf16)
     request, output = compiled.create_infer_request(), compiled.output(ONNX_OUTPUT)
 
     def reconstruct(x: torch.Tensor) -> torch.Tensor:
