@@ -46,17 +46,20 @@ def test_a_path_that_disagrees_with_the_test_stage_is_passed_over():
 
 
 def test_rules_prune_but_keep_the_runs_precision():
-    paths, pruned = candidates("32-true", native_bf16=True, have_onnxruntime=True)
-    assert set(paths) == set(FP32_PATHS)
-    assert {"bf16", "bf16_weights", "int8", "compile", "compile_bf16"} <= set(pruned)
-    paths, pruned = candidates("bf16-mixed", native_bf16=True, have_onnxruntime=True)
-    assert set(paths) == set(BF16_PATHS) and "onnx" in pruned
-    paths, pruned = candidates("bf16-mixed", native_bf16=False, have_onnxruntime=True)
+    paths, pruned = candidates("32-true", native_bf16=True, have_onnxruntime=True, have_openvino=True)
+    assert set(paths) == set(FP32_PATHS) and "openvino" in paths
+    assert {"bf16", "bf16_weights", "openvino_bf16", "int8", "compile", "compile_bf16"} <= set(pruned)
+    paths, pruned = candidates("bf16-mixed", native_bf16=True, have_onnxruntime=True, have_openvino=True)
+    assert set(paths) == set(BF16_PATHS) and "onnx" in pruned and "openvino" in pruned
+    paths, pruned = candidates("bf16-mixed", native_bf16=False, have_onnxruntime=True, have_openvino=True)
     assert paths == ["bf16"] and "native bf16" in pruned["bf16_weights"]  # the test stage's path
+    assert "not parity-tested" in pruned["openvino_bf16"]
     paths, pruned = candidates("32-true", native_bf16=False, have_onnxruntime=False)
     assert "onnx" not in paths and "not installed" in pruned["onnx"]
+    assert "openvino" not in paths and "pip install anomalyzoo[openvino]" in pruned["openvino"]
     for precision in ("32-true", "bf16-mixed"):  # a version-1 export: ONNX Runtime only
-        paths, pruned = candidates(precision, native_bf16=True, have_onnxruntime=True, onnx_only=True)
+        paths, pruned = candidates(precision, native_bf16=True, have_onnxruntime=True, onnx_only=True,
+                                   have_openvino=True)
         assert paths == ["onnx"] and "version-1 export" in pruned["eager"] and "int8" in pruned
         assert set(pruned) == set(FP32_PATHS + BF16_PATHS + ("int8", "compile", "compile_bf16")) - {"onnx"}
     with pytest.raises(AnomalyzooError, match="ONNX Runtime only"):
@@ -134,7 +137,9 @@ def test_auto_on_a_version_1_export_never_builds_a_torch_path(exported, tmp_path
     # a version-2 export (torch paths load weights.pt, weights_only) measures them all; the
     # version-1 entry under the same key probed other candidates, so it is no hit
     path, _, info = auto_path.auto_path(model, **kw)
-    assert info["cache"] == "fresh probe" and set(info["candidates"]) == set(FP32_PATHS)
+    # openvino among them where the package is installed (the dev extra)
+    expected = set(FP32_PATHS) - (set() if auto_path._installed("openvino") else {"openvino"})
+    assert info["cache"] == "fresh probe" and set(info["candidates"]) == expected
     assert auto_path.auto_path(v1, **kw)[2]["cache"] == "fresh probe"  # and back
     assert auto_path.auto_path(v1, **kw)[2]["cache"] == "hit"
 

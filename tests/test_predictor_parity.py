@@ -56,8 +56,7 @@ def test_test_stage_and_stream_score_alike(run_at_precision, tiny_saras, tmp_pat
     if path != "auto":
         assert stream_path == path
     else:  # auto measures the paths of the run's precision family and keeps one that agrees
-        family = ("bf16", "bf16_weights") if precision.startswith("bf16") else (
-            "onnx", "channels_last", "fused", "eager")
+        family = auto_path.BF16_PATHS if precision.startswith("bf16") else auto_path.FP32_PATHS
         assert stream_path in family
     assert sorted(streamed) == sorted(stage) and len(stage) > 0
     expected = np.array([stage[f] for f in sorted(stage)])

@@ -13,6 +13,7 @@ import torch
 import yaml
 from conftest import compose_cfg
 
+from anomalyzoo.deploy.paths import GRAPH_PATHS
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import run_state_dict
@@ -146,8 +147,8 @@ AUTO_PRECISION = {"auto": "32-true", "auto-bf16": "bf16-mixed"}
 # the torch.compile paths run only in test_infer_paths.py (compiling takes 10-25 s per path); here
 # they are named where they are refused before anything is compiled (weights.pt, a version-1 export)
 COMPILED = ["compile", "compile_bf16"]
-STREAMED_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "onnx", "int8", "auto",
-                  "auto-bf16"]
+STREAMED_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "onnx", "int8", "openvino",
+                  "auto", "auto-bf16"]
 CPU_PATHS = STREAMED_PATHS + COMPILED
 TORCH_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", *COMPILED]
 
@@ -204,13 +205,13 @@ def test_auto_on_a_version_1_export_streams_on_onnx(crafted_exports, tiny_saras,
 @pytest.mark.parametrize("path", CPU_PATHS)
 def test_a_crafted_weights_file_is_refused_by_every_torch_path(exported, tiny_saras, tmp_path, path):
     """weights.pt with a pickle that calls os.system: torch paths (and auto, which measures
-    them) refuse it with one line; the ONNX paths never read it."""
+    them) refuse it with one line; the ONNX and OpenVINO paths never read it."""
     shared = Path(shutil.copytree(exported, tmp_path / "export"))
     marker = tmp_path / "pwned"
     craft(shared / "weights.pt", marker)
     if path in AUTO_PRECISION:
         _rewrite_meta(shared, lambda m: m.update(precision=AUTO_PRECISION[path]))
-    if path in ("onnx", "int8"):
+    if path in GRAPH_PATHS:
         assert _stream(shared, path, tiny_saras, tmp_path / "out")["frames_scored"] == 30
     else:
         with pytest.raises(AnomalyzooError) as err:
