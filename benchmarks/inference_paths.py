@@ -21,8 +21,9 @@ the cores the decoder also needs). Alongside:
     cores / (decode core-s/frame + the path's model core-s/frame at that batch), capped by
     the decode-only rate, both measured in this run;
   * the speed-up over eager fp32 measured in the same run.
-Threads default to the stream's: torch paths every core but the decoder's, ONNX Runtime its
-own default (deploy/paths.path_threads).
+Threads default to the stream's: torch and OpenVINO paths every core but the decoder's, ONNX
+Runtime its own default (deploy/paths.path_threads). The default --paths leave out the paths
+that cannot run here as named (openvino without its package, openvino_bf16 without native bf16).
 OMP_WAIT_POLICY=PASSIVE as the CLI sets it, unless the environment has a value.
 bf16 paths run at batch 1 only (one call) without native bf16 (emulated: minutes otherwise).
 
@@ -39,6 +40,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as `python -m anomalyzoo`
 import argparse
 import copy
 import functools
+import importlib.util
 import json
 import platform
 import statistics
@@ -59,8 +61,9 @@ from anomalyzoo.config import compose
 from anomalyzoo.data.clips import ClipBuffer, clip_of
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.deploy.model import DeployedModel
-from anomalyzoo.deploy.paths import Artifacts, path_threads
+from anomalyzoo.deploy.paths import INFER_PATHS, Artifacts, path_threads
 from anomalyzoo.deploy.predictor import Predictor
+from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cores, cpu_has_bf16, stream_threads
 from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.models.zoo import build_network
@@ -75,9 +78,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from decode_cache import write_test_video  # noqa: E402  (the shared 854x480 test clip)
 
 CPU_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "compile", "compile_bf16",
-             "onnx", "int8"]
+             "onnx", "int8", "openvino", "openvino_bf16"]
 GPU_PATHS = ["cuda", "cuda_fp16", "cuda_bf16"]
 BF16_PATHS = ("bf16", "bf16_weights", "compile_bf16")
+# refused where they cannot run as named (openvino_bf16 without native bf16): left out by default
+OPTIONAL = {"openvino": "openvino", "openvino_bf16": "openvino"}
 BATCHES = (1, OFFLINE_BATCH, 64)
 
 
@@ -85,6 +90,14 @@ BATCHES = (1, OFFLINE_BATCH, 64)
 def model_config(model: str) -> DictConfig:
     """``model=<model>`` as the command line composes it (plugin models included)."""
     return compose([f"model={model}"]).model
+
+
+def runnable(path: str, native_bf16: bool) -> bool:
+    """Whether ``path`` runs here as named: its package installed, and openvino_bf16 on native
+    bf16 only (refused elsewhere); the default --paths skip the others."""
+    if path in OPTIONAL and importlib.util.find_spec(OPTIONAL[path]) is None:
+        return False
+    return path != "openvino_bf16" or native_bf16
 
 
 def network(model: str = "resae") -> tuple[torch.nn.Module, int]:
@@ -368,7 +381,13 @@ def main() -> None:
     # a FrameScorer runs in fp32 on eager or its ONNX graph only (deploy/scorer_paths.py)
     all_paths = (["eager", "onnx"] if scores_frames
                  else CPU_PATHS + (GPU_PATHS if torch.cuda.is_available() else []))
-    paths = args.paths.split(",") if args.paths else all_paths
+    if args.paths:
+        paths = args.paths.split(",")
+        unknown = [p for p in paths if p not in INFER_PATHS]
+        if unknown:
+            sys.exit(f"error: unknown --paths {unknown}; available: {', '.join(INFER_PATHS.list())}")
+    else:
+        paths = [p for p in all_paths if runnable(p, native_bf16)]
     rates = matmul_rates(args.budget_s, native_bf16)
     work = Path(tempfile.mkdtemp(prefix="anomalyzoo-bench-"))
     video = write_video(work / "clip.mp4", args.video_frames, args.video_size)
@@ -382,8 +401,12 @@ def main() -> None:
     for name in paths:
         t_build = time.perf_counter()
         # each path may convert the module in place (NHWC, CUDA): a fresh copy each
-        predict = path_predictor(model, name, path_threads(args.threads, name),
-                                 net=copy.deepcopy(net) if scores_frames else network(args.model)[0])
+        try:
+            predict = path_predictor(model, name, path_threads(args.threads, name),
+                                     net=copy.deepcopy(net) if scores_frames else network(args.model)[0])
+        except AnomalyzooError as exc:  # a path refused here (openvino_bf16 without native bf16)
+            print(f"# {name}: skipped: {exc}", file=sys.stderr, flush=True)
+            continue
         predict.images(model.artifacts.calib_images[:1])  # first call: compiles / allocates
         row = {"path": name, "setup_s": time.perf_counter() - t_build}
         emulated = name in BF16_PATHS and not native_bf16
@@ -415,7 +438,7 @@ def print_table(args, rows, base, gflop, rates, threads, native_bf16, decode_fps
         return "–" if v is None else format(v, spec)
 
     w, h = args.video_size
-    print(f"Machine: {cpu_name()}, {cores()} cores, {threads} intra-op threads for torch paths "
+    print(f"Machine: {cpu_name()}, {cores()} cores, {threads} intra-op threads for torch and OpenVINO paths "
           f"({'the same' if args.threads else 'its default'} for ONNX Runtime), OMP_WAIT_POLICY="
           f"{os.environ.get('OMP_WAIT_POLICY')}, torch {torch.__version__}, native bf16: {native_bf16}; "
           f"load average before {load_before}, after {loadavg()} (other processes share these "
