@@ -33,9 +33,10 @@ def auroc(model, path, frames, labels):
 
 
 @pytest.mark.parametrize("path", [
-    "channels_last", "fused", "onnx", "int8",
+    "channels_last", "fused", "onnx", "int8", "openvino",
     pytest.param("bf16", marks=NATIVE_BF16),
     pytest.param("bf16_weights", marks=NATIVE_BF16),
+    pytest.param("openvino_bf16", marks=NATIVE_BF16),
     pytest.param("cuda_fp16", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no GPU")),
     # the one test of each compiled path: 10-25 s of torch.compile each on a 2-core CPU
     # with a cold Inductor cache (a few s warm)
@@ -48,7 +49,7 @@ def test_path_auroc_matches_eager(exported, test_frames, path):
     reference, ref_errors = auroc(model, "eager", frames, labels)
     value, errors = auroc(model, path, frames, labels)
     assert abs(value - reference) <= 0.005, (path, value, reference)
-    fp32 = path in ("channels_last", "fused", "onnx", "compile")
+    fp32 = path in ("channels_last", "fused", "onnx", "openvino", "compile")
     tolerance = 1e-3 if fp32 else 0.05 * float(np.mean(ref_errors))  # grey levels
     assert np.max(np.abs(errors - ref_errors)) <= tolerance
 
