@@ -20,6 +20,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as `python -m anomalyzoo` does, before torch
 
 import argparse
+import importlib.util
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -31,8 +32,7 @@ from torchmetrics.functional.classification import binary_auroc
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.deploy.model import ERROR, load_deployed
-from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_OUTPUT
-from anomalyzoo.deploy.paths import fp32_onnx, path_threads
+from anomalyzoo.deploy.paths import fp32_onnx, openvino_compiled, openvino_reconstruct, path_threads
 from anomalyzoo.deploy.predictor import Predictor
 from anomalyzoo.hardware import cores, cpu_has_bf16, stream_threads
 from anomalyzoo.runs.rundir import RunDir
@@ -47,28 +47,17 @@ NNCF_INT8 = "openvino int8 (NNCF)"
 def nncf_int8_predictor(model, onnx_file: Path, calib: np.ndarray, threads: int) -> Predictor:
     """``onnx_file`` quantised by NNCF on ``calib`` (uint8 [N, S, S, 3] normal frames) and
     compiled for OpenVINO's CPU plugin as the openvino paths are (latency hint, threads)."""
-    try:
-        import nncf
-    except ImportError:
-        sys.exit("error: this benchmark needs NNCF: pip install --target /tmp/nncf-lib nncf, "
-                 "then PYTHONPATH=/tmp/nncf-lib")
+    import nncf
     import openvino
 
-    core = openvino.Core()
     dataset = nncf.Dataset(list(calib), lambda image: to_input(image[None]).numpy())
-    quantized = nncf.quantize(core.read_model(str(onnx_file)), dataset, subset_size=len(calib))
-    compiled = core.compile_model(quantized, "CPU", {"PERFORMANCE_HINT": "LATENCY",
-                                                     "INFERENCE_PRECISION_HINT": "f32",
-                                                     "INFERENCE_NUM_THREADS": threads})
-    request, output = compiled.create_infer_request(), compiled.output(ONNX_OUTPUT)
-
-    def reconstruct(x: torch.Tensor) -> torch.Tensor:
-        return torch.from_numpy(request.infer({ONNX_INPUT: x.numpy()})[output])
-
+    quantized = nncf.quantize(openvino.Core().read_model(str(onnx_file)), dataset,
+                              subset_size=len(calib))
+    reconstruct = openvino_reconstruct(openvino_compiled(quantized, threads, bf16=False))
     return Predictor(NNCF_INT8, {ERROR: model.score_fn}, reconstruct=reconstruct, clip=model.clip)
 
 
-def test_errors(predict: Predictor, frames: np.ndarray) -> np.ndarray:
+def split_errors(predict: Predictor, frames: np.ndarray) -> np.ndarray:
     return np.concatenate([predict.images(frames[i:i + 16]).errors[ERROR]
                            for i in range(0, len(frames), 16)])
 
@@ -81,6 +70,9 @@ def main() -> None:
     ap.add_argument("--budget-s", type=float, default=2.0, help="timing budget per path and batch")
     ap.add_argument("--calib", type=int, default=64, help="calibration frames NNCF quantises on")
     args = ap.parse_args()
+    if importlib.util.find_spec("nncf") is None:  # before minutes of other work
+        sys.exit("error: this benchmark needs NNCF: pip install --target /tmp/nncf-lib nncf, "
+                 "then PYTHONPATH=/tmp/nncf-lib")
     threads = stream_threads(args.threads)
     torch.set_num_threads(threads)
     model = load_deployed(args.run)
@@ -96,7 +88,7 @@ def main() -> None:
 
     rows, reference = [], None
     for name, predict in predictors.items():
-        errors = test_errors(predict, frames)
+        errors = split_errors(predict, frames)
         reference = errors if reference is None else reference
         auroc = float(binary_auroc(torch.as_tensor(model.policy.score(errors)), labels))
         ms = {}

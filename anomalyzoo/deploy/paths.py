@@ -276,27 +276,29 @@ OPENVINO_PATHS = ("openvino", "openvino_bf16")
 GRAPH_PATHS = ONNX_PATHS + OPENVINO_PATHS
 
 
-def openvino_model(art: Artifacts, bf16: bool):
-    """The fp32 ONNX file compiled once by OpenVINO's CPU plugin for latency, its batch left
-    dynamic (every batch size runs on the one compiled model), computing in bf16 or f32."""
-    if bf16 and not cpu_has_bf16():
-        # the plugin would quietly run f32 or emulate bf16: neither is the path that was asked for
-        raise AnomalyzooError("infer.path=openvino_bf16 needs native bf16 (AMX / AVX512-BF16), "
-                              "which this CPU lacks; use infer.path=openvino", key="infer.path")
+def _openvino():
     try:
         import openvino
     except ImportError:
         raise AnomalyzooError("the openvino paths need OpenVINO: `pip install anomalyzoo[openvino]`",
                               key="infer.path") from None
+    return openvino
+
+
+def openvino_compiled(model, threads: int | None, bf16: bool):
+    """``model`` (an ONNX file, or an ``openvino.Model``) compiled once by OpenVINO's CPU
+    plugin for latency, its batch left dynamic (every batch size runs on the one compiled
+    model), computing in bf16 or f32."""
     # always explicit: on a CPU with native bf16 the plugin's own default is bf16, not f32
     config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32"}
-    if art.threads:
-        config["INFERENCE_NUM_THREADS"] = int(art.threads)
-    return openvino.Core().compile_model(str(fp32_onnx(art)), "CPU", config)
+    if threads:
+        config["INFERENCE_NUM_THREADS"] = int(threads)
+    model = str(model) if isinstance(model, Path) else model
+    return _openvino().Core().compile_model(model, "CPU", config)
 
 
-def _openvino_predictor(art: Artifacts, bf16: bool) -> Reconstruct:
-    compiled = openvino_model(art, bf16)
+def openvino_reconstruct(compiled) -> Reconstruct:
+    """A compiled reconstruction graph (``ONNX_INPUT`` -> ``ONNX_OUTPUT``) as a path."""
     request, output = compiled.create_infer_request(), compiled.output(ONNX_OUTPUT)
 
     def reconstruct(x: torch.Tensor) -> torch.Tensor:
@@ -305,6 +307,15 @@ def _openvino_predictor(art: Artifacts, bf16: bool) -> Reconstruct:
         return torch.from_numpy(request.infer({ONNX_INPUT: x.numpy()})[output])
 
     return reconstruct
+
+
+def _openvino_predictor(art: Artifacts, bf16: bool) -> Reconstruct:
+    if bf16 and not cpu_has_bf16():
+        # the plugin would quietly run f32 or emulate bf16: neither is the path that was asked for
+        raise AnomalyzooError("infer.path=openvino_bf16 needs native bf16 (AMX / AVX512-BF16), "
+                              "which this CPU lacks; use infer.path=openvino", key="infer.path")
+    _openvino()  # missing: one line, before the ONNX file is exported
+    return openvino_reconstruct(openvino_compiled(fp32_onnx(art), art.threads, bf16))
 
 
 @INFER_PATHS.register("openvino")
