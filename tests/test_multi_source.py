@@ -46,7 +46,8 @@ def test_two_sources_give_each_source_the_records_of_its_own_stream(trained_run,
         assert entry["anomalous_frames"] == sum(r["label"] for r in mine)
     assert summary["frames_scored"] == 120 and summary["events_mode"] == "per_source"
     events = read_events(out / "events.csv")
-    assert [e["event"] for e in events] == sorted({e["event"] for e in events})  # unique numbers
+    # numbered 1..n across sources as they open (written as they close: any order)
+    assert sorted(e["event"] for e in events) == list(range(1, len(events) + 1))
     for i in (0, 1):
         assert sum(e["source"] == str(i) for e in events) == summary["sources"][i]["events"]
     assert summary["events"] == len(events)
