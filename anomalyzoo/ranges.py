@@ -24,6 +24,8 @@ SEED_MAX = 2 ** 32 - 1  # numpy's and Lightning's seeds are unsigned 32-bit
 MAX_IMAGE_SIZE = 4096   # a side above this is a typo: one 8192 px RGB frame batch fills a machine
 # the models fitted in one epoch of statistics, with no optimiser (models/protocols.FrameScorer)
 CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "motion_gauss")
+# data/preprocess.py's newest version (that module imports torch; a test holds the two equal)
+MAX_PREPROCESS_VERSION = 2
 MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording
 MAX_WINDOW = 10 ** 6    # frames of history a threshold policy keeps: 11 hours at 25 fps
 RANGE_TEST = "tests/test_ranges.py::test_every_range_refuses_a_value_outside_it"
@@ -174,6 +176,8 @@ RANGES: tuple[Range, ...] = (
     # data (conf/data/*.yaml; data.synthetic.* is EXEMPT: its generator checks it)
     Range("data.image_size", int, 1, MAX_IMAGE_SIZE),
     Range("data.stride", int, 1, MAX_STRIDE),
+    Range("data.preprocess_version", int, 1, MAX_PREPROCESS_VERSION,
+          why="how frames are resized (data/preprocess.py); absent in a run's config: 1"),
     Range("data.num_workers", int, 0),
     Range("data.calib_videos", int, 0, lists=True,
           why="N = the last N train clips; below the number of train clips (checked with them)"),

@@ -126,7 +126,7 @@ def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> l
     parameters, with ``types`` instead of the run's anomaly types if given, by the
     generator as it is now: only synthetic runs, and the model is the run's.
     """
-    from anomalyzoo.data.preprocess import preprocess_frame
+    from anomalyzoo.data.preprocess import preprocess_frame, recorded_version
     from anomalyzoo.data.sources.roots import synthetic_params
     from anomalyzoo.data.synthetic.params import resolve
     from anomalyzoo.data.synthetic.render import STYLES, Scene
@@ -145,6 +145,7 @@ def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> l
         params["types"] = list(types)
     jobs = [j for j in plan_jobs(layout, resolve(layout, params)) if j.spans]
     stride, size = int(cfg.data.stride), int(cfg.model.input_size)
+    version = recorded_version(cfg.data)  # the frames as the run was trained on them
     # the stored scores: every built-in one, and the run's own under its key (errors.npz's keys)
     fns = {**score_functions(cfg), **score_functions(run.config())}
     if score not in fns:
@@ -159,7 +160,7 @@ def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> l
         for frame in scene.frames():
             writer.write(frame.image)
         writer.release()
-        images = np.stack([preprocess_frame(f, size) for f in decode(path, stride)])
+        images = np.stack([preprocess_frame(f, size, version) for f in decode(path, stride)])
         return np.concatenate([predict.images(images[i:i + 64]).errors[score]
                                for i in range(0, len(images), 64)])
 

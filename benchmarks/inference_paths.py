@@ -184,7 +184,7 @@ def stream_fps(model: DeployedModel, predict: Predictor, video: Path, batch: int
     """(frames/s, process CPU s/frame) of the stream, offline, at ``batch`` (as
     stream.batch_size: only frames already decoded join a batch)."""
     reader = FrameReader(video, model.image_size, stride=1, realtime=False,
-                         queue_size=max(8, 2 * batch))
+                         queue_size=max(8, 2 * batch), preprocess_version=model.preprocess_version)
     cpu = time.process_time()
     tally = streamed(model, predict, reader, batch)
     return tally.timings().get("fps", 0.0), (time.process_time() - cpu) / max(tally.scored, 1)
@@ -213,7 +213,8 @@ def ceiling(decode_fps: float, decode_cs: float, model_cs: float) -> float:
 def realtime_latencies(model: DeployedModel, predict: Predictor, video: Path, fps: float = 25.0):
     """Per-frame latency (decoded -> scored, ms) of a realtime replay at ``fps``, batch 1, as the
     stream measures it (the same loop); -> (latencies, frames dropped)."""
-    reader = FrameReader(video, model.image_size, stride=1, realtime=True, queue_size=8, pace_fps=fps)
+    reader = FrameReader(video, model.image_size, stride=1, realtime=True, queue_size=8, pace_fps=fps,
+                         preprocess_version=model.preprocess_version)
     return streamed(model, predict, reader, 1).latencies, reader.dropped
 
 

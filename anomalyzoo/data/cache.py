@@ -3,8 +3,8 @@
 An entry is ``<name>.npy`` (frames, uint8 RGB ``[N, S, S, 3]``) plus
 ``<name>.json`` (the native index of each kept frame). The name carries a hash of
 the source files' identity (resolved path, size, mtime_ns), the image size, the
-stride and CACHE_VERSION, so an edited video or a new size/stride never hits a
-stale entry.
+stride, the preprocessing version (data/preprocess.py) and CACHE_VERSION, so an
+edited video, a new size/stride or another preprocessing never hits a stale entry.
 
 Writes are atomic: frames stream into a temp file in the cache dir, the json is
 written next, and only then is the temp file renamed onto ``<name>.npy``. A
@@ -31,7 +31,8 @@ import cv2
 import numpy as np
 
 from anomalyzoo.data import video as video_io
-from anomalyzoo.data.preprocess import preprocess_frame
+from anomalyzoo.data.preprocess import (LEGACY_VERSION, PREPROCESS_VERSION, checked_version,
+                                        preprocess_frame)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.reading import parse_json
 from anomalyzoo.runs.writing import (atomic_file, atomic_write_bytes, exclusive_lock, make_dir,
@@ -79,10 +80,15 @@ def _npy_header(n: int, size: int) -> bytes:
 class FrameCache:
     """Decoded frames of videos / image lists at one image size and stride."""
 
-    def __init__(self, cache_dir: str | Path, image_size: int, stride: int):
+    def __init__(self, cache_dir: str | Path, image_size: int, stride: int,
+                 preprocess_version: int = PREPROCESS_VERSION):
         self.dir = Path(cache_dir).expanduser() / "frames"
         self.image_size = int(image_size)
         self.stride = int(stride)
+        self.preprocess_version = checked_version(preprocess_version)
+
+    def _prepare(self, bgr: np.ndarray) -> np.ndarray:
+        return preprocess_frame(bgr, self.image_size, self.preprocess_version)
 
     def video(self, path: Path) -> CachedFrames:
         """Every ``stride``-th frame of one video, decoded on the first call only."""
@@ -91,7 +97,7 @@ class FrameCache:
 
         def decode() -> Iterator[tuple[int, np.ndarray]]:
             for index, bgr in video_io.iter_frames(path, self.stride):
-                yield index, preprocess_frame(bgr, self.image_size)
+                yield index, self._prepare(bgr)
 
         return self._get_or_build(path.stem, key, decode)
 
@@ -106,12 +112,14 @@ class FrameCache:
                 if bgr is None:
                     raise AnomalyzooError("cannot read image (corrupt or unsupported)",
                                           path=path)
-                yield index, preprocess_frame(bgr, self.image_size)
+                yield index, self._prepare(bgr)
 
         return self._get_or_build(name, key, decode)
 
     def entry_path(self, stem: str, key: dict) -> Path:
         key = {**key, "size": self.image_size, "version": CACHE_VERSION}
+        if self.preprocess_version != LEGACY_VERSION:  # version-1 entries keep the key they had
+            key["preprocess"] = self.preprocess_version
         digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
         return self.dir / f"{stem}-{self.image_size}px-s{self.stride}-{digest}.npy"
 

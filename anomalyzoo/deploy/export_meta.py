@@ -5,6 +5,9 @@ format version, each number in its range, the configs free of interpolations, th
 stored threshold policy restorable, and every file it names a plain name inside the
 export directory. One line names export.json and the key.
 
+``preprocessing.version`` says how frames are resized (data/preprocess.py; RESIZE below
+for a non-Python consumer); an export from before it has none and was trained on version 1.
+
 Versions: 1 held a ``torch.export`` archive (streams on the ONNX paths only); 2 added the
 model config and ``weights.pt``; 3 makes ``io`` binding: ``io.output`` says what the ONNX
 graph gives, a reconstruction (``recon``) or a FrameScorer's per-frame ``errors`` (with
@@ -18,6 +21,7 @@ import math
 from pathlib import Path
 
 from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, checked_span
+from anomalyzoo.data.preprocess import LEGACY_VERSION, PREPROCESS_VERSIONS
 from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP, ONNX_OUTPUT
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import MAX_IMAGE_SIZE, MAX_STRIDE, Range, check_ranges
@@ -39,6 +43,8 @@ EXPORT_RANGES: tuple[Range, ...] = (
     Range("preprocessing.image_size", int, 1, MAX_IMAGE_SIZE,
           why="the model's input size: must equal the ONNX model's input and model.input_size"),
     Range("preprocessing.stride", int, 1, MAX_STRIDE, why="the training run's data.stride"),
+    Range("preprocessing.version", int, 1, max(PREPROCESS_VERSIONS), also=(None,),
+          why="how frames are resized (data/preprocess.py); absent: 1, an export from before it"),
     Range("preprocessing.clip.length", int, 1, 64, also=(None,),
           why="a temporal model's frames per clip (no clip: one frame)"),
     Range("preprocessing.clip.stride", int, 1, 10 ** 4, also=(None,),
@@ -269,11 +275,27 @@ def check_onnx_input(onnx_file: Path, image_size: int, meta_path: Path,
                                   f"(its outputs: {outputs})", path=meta_path, key=f"io.{key}")
 
 
-def preprocessing(image_size: int, stride: int, clip: ClipSpec = SINGLE_FRAME) -> dict:
-    """What anomalyzoo.data.preprocess.preprocess_frame does, for a non-Python consumer; a
-    temporal model's clip (data/clips.py) beside it: its frames are preprocessed one by one,
-    and the clip is the only other step, so nothing runs outside the graph but these."""
-    meta = {"image_size": image_size, "resize": "cv2.INTER_AREA, whole frame to SxS, no crop",
+RESIZE = {
+    1: "cv2.INTER_AREA, whole frame to SxS, no crop",
+    2: "while both sides are even and half of each is >= 2S: 2x2 block means rounded half up "
+       "((a+b+c+d+2)>>2, cv2.INTER_AREA to exactly half size); then cv2.INTER_AREA, whole frame "
+       "to SxS, no crop",
+}
+
+
+def export_preprocess_version(meta: dict) -> int:
+    """``preprocessing.version`` (range-checked with export.json's numbers); absent: 1."""
+    version = meta["preprocessing"].get("version")
+    return LEGACY_VERSION if version is None else version
+
+
+def preprocessing(image_size: int, stride: int, clip: ClipSpec = SINGLE_FRAME, *,
+                  version: int) -> dict:
+    """What anomalyzoo.data.preprocess.preprocess_frame does at ``version``, for a non-Python
+    consumer; a temporal model's clip (data/clips.py) beside it: its frames are preprocessed
+    one by one, and the clip is the only other step, so nothing runs outside the graph but
+    these."""
+    meta = {"image_size": image_size, "version": version, "resize": RESIZE[version],
             "colour_order": "RGB (decode BGR, resize, then convert)", "layout": "NCHW",
             "scale": "uint8 / 255 -> float32 in [0, 1]", "stride": stride,
             "stride_meaning": "the run scored every stride-th native frame"}

@@ -60,7 +60,8 @@ def export(cfg: DictConfig) -> dict:
         "model": model.model_config,  # what rebuilds the network that weights.pt fits
         "training_run": str(model.weights_from.resolve()),
         "threshold_run": str(model.origin.resolve()),  # differs after task=test re-evaluation
-        "preprocessing": preprocessing(size, model.stride, model.clip),
+        "preprocessing": preprocessing(size, model.stride, model.clip,
+                                       version=model.preprocess_version),
         # what the graph gives: "recon", or a FrameScorer's "errors" (and its "map")
         "io": {"input": ONNX_INPUT, "output": outputs[0],
                **({"map": ONNX_MAP} if ONNX_MAP in outputs else {})},

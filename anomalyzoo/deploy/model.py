@@ -27,8 +27,10 @@ from torch import nn
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, clip_of, clip_view
+from anomalyzoo.data.preprocess import LEGACY_VERSION, recorded_version
 from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, check_threshold,
-                                           export_clip, export_file, read_export_meta)
+                                           export_clip, export_file, export_preprocess_version,
+                                           read_export_meta)
 from anomalyzoo.deploy.onnx import ONNX_ERRORS
 from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, precision_path
 from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
@@ -39,7 +41,7 @@ from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.models.weights import load_checkpoint, network_state
 from anomalyzoo.models.zoo import build_network
 from anomalyzoo.registry import load_all
-from anomalyzoo.runs.layout import EXPORT_META
+from anomalyzoo.runs.layout import CONFIG, EXPORT_META
 from anomalyzoo.runs.reading import optional_file
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import build_score
@@ -66,6 +68,9 @@ class DeployedModel:
     # the CPU path the test stage ran (its threshold was fitted on that path's errors): what the
     # stream's measuring auto checks each candidate against; None: the precision's reference
     test_path: str | None = None
+    # how the training run's frames were resized (data/preprocess.py): a stream prepares its
+    # frames the same way, whatever the newest version is
+    preprocess_version: int = LEGACY_VERSION
 
     def __post_init__(self):
         self.score_fn = build_score(OmegaConf.create(self.score_cfg))
@@ -157,7 +162,8 @@ def load_run(run: Path) -> DeployedModel:
         threshold=threshold, artifacts=Artifacts(net, size),
         origin=run_dir.path, weights_from=trained.path, precision=str(precision),
         test_path=cpu_test_path((metrics.get("params") or {}).get("infer_path"), run_dir.metrics_path),
-        calib_source=train_cfg.data, model_config=OmegaConf.to_container(train_cfg.model, resolve=True))
+        calib_source=train_cfg.data, model_config=OmegaConf.to_container(train_cfg.model, resolve=True),
+        preprocess_version=recorded_version(train_cfg.data, trained.path / CONFIG))
 
 
 def _build(model_cfg: DictConfig, meta_path: Path, scores_frames: bool) -> nn.Module:
@@ -257,7 +263,8 @@ def load_export(export_dir: Path) -> DeployedModel:
                                 clip=clip),
             origin=export_dir, weights_from=export_dir,
             precision=str(precision) if isinstance(precision, str) else resolve_precision("auto", "cpu"),
-            test_path=cpu_test_path(meta.get("infer_path"), meta_path))
+            test_path=cpu_test_path(meta.get("infer_path"), meta_path),
+            preprocess_version=export_preprocess_version(meta))
     except AnomalyzooError as exc:  # the score or threshold policy refused its stored settings
         if exc.path is not None:
             raise

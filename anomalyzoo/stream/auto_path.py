@@ -159,7 +159,8 @@ def measure(predict: Predictor, model, frame_size: tuple[int, int], batch_size: 
             pace: float | None, queue_size: int, seconds: float) -> dict:
     """One path end to end through the stream's own loop (stream/loop.py), beside a decoding
     thread: fps, model fps (frames per second of scoring time), latency p50/p90 in ms."""
-    feed = SyntheticFeed(model.image_size, frame_size, seconds, pace=pace, queue_size=queue_size)
+    feed = SyntheticFeed(model.image_size, frame_size, seconds, pace=pace, queue_size=queue_size,
+                         preprocess_version=model.preprocess_version)
     detector = Detector(model.policy, build_smoother("none", 1, 0.0), EventTracker(1, 1))
     tally = Tally()
     feed.start()

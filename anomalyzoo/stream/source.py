@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from anomalyzoo.data.preprocess import preprocess_frame
+from anomalyzoo.data.preprocess import PREPROCESS_VERSION, checked_version, preprocess_frame
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.reading import require_regular_file
 from anomalyzoo.stream.events import DEFAULT_FPS
@@ -70,13 +70,16 @@ def open_capture(source) -> tuple[cv2.VideoCapture, int | None, float | None, st
 
 
 class FrameReader(threading.Thread):
-    """Reads every ``stride``-th frame, preprocesses it and queues it."""
+    """Reads every ``stride``-th frame, preprocesses it (at the deployed model's
+    ``preprocess_version``: the one it was trained on) and queues it."""
 
     def __init__(self, source, image_size: int, *, stride: int = 1, realtime: bool = False,
-                 queue_size: int = 8, pace_fps: float | None = None):
+                 queue_size: int = 8, pace_fps: float | None = None,
+                 preprocess_version: int = PREPROCESS_VERSION):
         super().__init__(name="anomalyzoo-frame-reader", daemon=True)
         if stride < 1:
             raise AnomalyzooError(f"must be >= 1, got {stride}", key="stream.stride")
+        self.preprocess_version = checked_version(preprocess_version)  # before the source opens
         self.cap, self.expected, fps, self.name = open_capture(source)
         self.frame_size = (int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or 854,
                            int(self.cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) or 480)  # native w, h
@@ -134,7 +137,8 @@ class FrameReader(threading.Thread):
             raise AnomalyzooError(f"frame {index} cannot be decoded", path=self.name, key="source")
         now = time.perf_counter()
         timestamp = now - start if self.is_camera else index / self.fps
-        frame = Frame(index, timestamp, now, preprocess_frame(bgr, self.image_size))
+        image = preprocess_frame(bgr, self.image_size, self.preprocess_version)
+        frame = Frame(index, timestamp, now, image)
         if not self.realtime:
             self._put(frame)  # offline: wait for the model, never drop
             return
@@ -189,7 +193,8 @@ class SyntheticFeed(threading.Thread):
     consumer takes them (offline)."""
 
     def __init__(self, image_size: int, frame_size: tuple[int, int], seconds: float, *,
-                 pace: float | None = None, queue_size: int = 8):
+                 pace: float | None = None, queue_size: int = 8,
+                 preprocess_version: int = PREPROCESS_VERSION):
         super().__init__(name="anomalyzoo-synthetic-feed", daemon=True)
         w, h = frame_size
         rng = np.random.default_rng(0)  # smooth texture: JPEG-decodes like video content
@@ -197,6 +202,7 @@ class SyntheticFeed(threading.Thread):
                              (w, h), interpolation=cv2.INTER_CUBIC)
         self.jpeg = cv2.imencode(".jpg", picture)[1]
         self.image_size, self.seconds, self.pace = image_size, seconds, pace
+        self.preprocess_version = checked_version(preprocess_version)
         self.queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
         self.dropped = 0
 
@@ -207,7 +213,8 @@ class SyntheticFeed(threading.Thread):
                 delay = start + index / self.pace - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-            image = preprocess_frame(cv2.imdecode(self.jpeg, cv2.IMREAD_COLOR), self.image_size)
+            image = preprocess_frame(cv2.imdecode(self.jpeg, cv2.IMREAD_COLOR), self.image_size,
+                                     self.preprocess_version)
             frame = Frame(index, index / (self.pace or DEFAULT_FPS), time.perf_counter(), image)
             index += 1
             if self.pace is None:

@@ -23,6 +23,7 @@ from omegaconf.errors import OmegaConfBaseException
 from anomalyzoo.data.annotations import AnomalySpan, label_frames, read_anomalies
 from anomalyzoo.data.cache import FrameCache
 from anomalyzoo.data.frameset import FrameSet
+from anomalyzoo.data.preprocess import recorded_version
 from anomalyzoo.data.video import VideoInfo
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cores
@@ -128,9 +129,10 @@ def check_splits(splits: dict[str, list[str]], known: Iterable[str], key: str) -
 
 
 def frame_cache(cfg: DictConfig) -> FrameCache:
-    """The cache for this config's ``image_size`` and ``stride``, both checked."""
+    """The cache for this config's ``image_size``, ``stride`` and preprocessing version, all
+    checked (a run's config from before versions names none: version 1)."""
     return FrameCache(config_value(cfg, "cache_dir"), int_setting(cfg, "image_size", minimum=1),
-                      int_setting(cfg, "stride", 1, minimum=1))
+                      int_setting(cfg, "stride", 1, minimum=1), recorded_version(cfg))
 
 
 def empty_frameset(image_size: int) -> FrameSet:
