@@ -1,0 +1,140 @@
+"""Preprocessing versions: version 1 as it always was, version 2 within its tolerance of it,
+and every reader of a run or export preparing frames with the version it was trained on."""
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from anomalyzoo.data.cache import FrameCache
+from anomalyzoo.data.preprocess import PREPROCESS_VERSION, PREPROCESS_VERSIONS, preprocess_frame
+from anomalyzoo.data.sources.base import frame_cache
+from anomalyzoo.data.synthetic.render import STYLES, Scene
+from anomalyzoo.deploy.model import load_deployed
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.ranges import MAX_PREPROCESS_VERSION
+from anomalyzoo.stream.source import End, FrameReader
+from conftest import compose_cfg
+
+# v2 against v1 on the generator's frames (docs/deployment.md states these): a few grey levels
+# where a hard edge (the field stop, a vessel) crosses a 2x2-mean block, rounding elsewhere
+MAX_DIFF, MEAN_DIFF = 12, 0.6
+
+
+def version_1(bgr: np.ndarray, size: int) -> np.ndarray:
+    """preprocess_frame as it was before versions: version 1 must stay exactly this."""
+    small = cv2.resize(bgr, (size, size), interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
+
+
+def version_2(bgr: np.ndarray, size: int) -> np.ndarray:
+    """Version 2 as docs/deployment.md tells a non-Python consumer to implement it."""
+    x = bgr.astype(np.int32)
+    while x.shape[0] % 2 == 0 and x.shape[1] % 2 == 0 and min(x.shape[:2]) // 2 >= 2 * size:
+        x = (x[0::2, 0::2] + x[0::2, 1::2] + x[1::2, 0::2] + x[1::2, 1::2] + 2) >> 2
+    return version_1(x.astype(np.uint8), size)
+
+
+@pytest.fixture(scope="module")
+def scope_frame() -> np.ndarray:
+    """One frame of the synthetic generator (field stop, vessels, highlights), 480x270."""
+    scene = Scene((0,), STYLES["cholec80"], (480, 270), 25.0, 1, [], 1.0)
+    return next(iter(scene.frames())).image
+
+
+@pytest.mark.parametrize("w, h", [(1920, 1080), (1280, 720), (854, 480), (853, 481),
+                                  (1919, 1079), (100, 100), (8, 8)])
+@pytest.mark.parametrize("size", [32, 64, 128])
+def test_version_2_is_within_its_tolerance_of_version_1(scope_frame, w, h, size):
+    bgr = cv2.resize(scope_frame, (w, h), interpolation=cv2.INTER_CUBIC)
+    old, new = preprocess_frame(bgr, size, 1), preprocess_frame(bgr, size, 2)
+    assert np.array_equal(old, version_1(bgr, size))  # bit-identical, forever
+    assert new.shape == (size, size, 3) and new.dtype == np.uint8 and new.flags.c_contiguous
+    assert np.array_equal(new, version_2(bgr, size))  # what the docs say, exactly
+    diff = np.abs(old.astype(int) - new)
+    assert diff.max() <= MAX_DIFF and diff.mean() <= MEAN_DIFF
+    if h % 2 or w % 2 or min(w, h) < 4 * size:  # nothing to halve: the same resize as version 1
+        assert diff.max() == 0
+
+
+def test_version_1_is_the_function_it_always_was_on_noise():
+    rng = np.random.default_rng(0)
+    for h, w in [(1080, 1920), (481, 853), (7, 9)]:
+        bgr = rng.integers(0, 256, (h, w, 3), np.uint8)
+        assert np.array_equal(preprocess_frame(bgr, 64, 1), version_1(bgr, 64))
+    assert PREPROCESS_VERSION == max(PREPROCESS_VERSIONS) == MAX_PREPROCESS_VERSION
+
+
+@pytest.mark.parametrize("version", [0, 3, True, "2", None])
+def test_an_unknown_version_is_refused_naming_the_key(version):
+    with pytest.raises(AnomalyzooError, match="key 'data.preprocess_version'.*not known"):
+        preprocess_frame(np.zeros((8, 8, 3), np.uint8), 4, version)
+
+
+def test_the_cache_keeps_each_version_apart(tmp_path):
+    key = {"video": ["v.mp4", 1, 2], "stride": 1}
+    v1, v2 = (FrameCache(tmp_path, 16, 1, v).entry_path("v", key) for v in (1, 2))
+    assert v1 != v2
+    # a version-1 entry keeps the name it had before versions: its cache is still read
+    old = {**key, "size": 16, "version": 1}
+    digest = hashlib.sha1(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16]
+    assert v1.name == f"v-16px-s1-{digest}.npy"
+    cfg = compose_cfg(["data=videos", "data.paths=x.mp4", f"data.cache_dir={tmp_path}"]).data
+    assert cfg.preprocess_version == PREPROCESS_VERSION  # a new run uses the newest
+    assert frame_cache(cfg).preprocess_version == PREPROCESS_VERSION
+    del cfg.preprocess_version  # a run's config from before versions
+    assert frame_cache(cfg).preprocess_version == 1
+
+
+def _drop_version(run: Path) -> None:
+    config = run / "config.yaml"
+    cfg = yaml.safe_load(config.read_text())
+    del cfg["data"]["preprocess_version"]
+    config.write_text(yaml.safe_dump(cfg))
+
+
+def test_a_run_or_export_from_before_versions_loads_as_version_1(trained_run, exported, tmp_path):
+    assert load_deployed(trained_run).preprocess_version == PREPROCESS_VERSION
+    meta = json.loads((exported / "export.json").read_text())
+    assert meta["preprocessing"]["version"] == PREPROCESS_VERSION
+    assert load_deployed(exported).preprocess_version == PREPROCESS_VERSION
+    old_run = Path(shutil.copytree(trained_run, tmp_path / "old_run"))
+    _drop_version(old_run)
+    assert load_deployed(old_run).preprocess_version == 1
+    old_export = Path(shutil.copytree(exported, tmp_path / "old_export"))
+    del meta["preprocessing"]["version"]
+    (old_export / "export.json").write_text(json.dumps(meta))
+    assert load_deployed(old_export).preprocess_version == 1
+    meta["preprocessing"]["version"] = 3
+    (old_export / "export.json").write_text(json.dumps(meta))
+    with pytest.raises(AnomalyzooError, match="key 'preprocessing.version': got 3"):
+        load_deployed(old_export)
+
+
+def test_the_reader_prepares_frames_with_the_model_s_version(tmp_path, scope_frame):
+    path = tmp_path / "v.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (256, 144))
+    for i in range(3):
+        writer.write(cv2.resize(np.roll(scope_frame, 7 * i, axis=1), (256, 144)))
+    writer.release()
+    cap = cv2.VideoCapture(str(path))
+    decoded = [cap.read()[1] for _ in range(3)]
+    cap.release()
+    for version in PREPROCESS_VERSIONS:
+        reader = FrameReader(path, 32, preprocess_version=version)
+        reader.start()
+        images = [f.image for batch in reader.batches(8) if not isinstance(batch, End)
+                  for f in batch]
+        reader.stop()
+        expected = [preprocess_frame(bgr, 32, version) for bgr in decoded]
+        assert len(images) == 3 and all(map(np.array_equal, images, expected))
+    assert not np.array_equal(preprocess_frame(decoded[0], 32, 1),
+                              preprocess_frame(decoded[0], 32, 2))  # the test can tell them apart
+    with pytest.raises(AnomalyzooError, match="key 'data.preprocess_version'"):
+        FrameReader(path, 32, preprocess_version=3)
