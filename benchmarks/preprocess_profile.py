@@ -1,0 +1,206 @@
+"""What a frame costs after it is decoded: preprocessing version 1 against 2, and threaded decode.
+
+    python benchmarks/preprocess_profile.py [--frames 60] [--repeats 5] [--busy]
+
+Writes one synthetic video per resolution (720p, 1080p, 4K; the generator's frames rendered
+at 480x270 and upscaled, the camera drifting), H.264 with /usr/bin/ffmpeg's libx264 when it
+has one, else OpenCV's mp4v (the output says which). Then, per frame, medians over --repeats:
+  * decode alone: cv2.VideoCapture.read(), OpenCV's default FFmpeg threads;
+  * colour conversion alone (BGR->RGB at size^2, as preprocess_frame does it);
+  * preprocess_frame version 1 and version 2, at sizes 64 and 128, on decoded frames
+    held in memory (no decoder thread runs meanwhile), with OpenCV's own thread pool at its
+    default and at 1 thread;
+  * decode + preprocess, the reader thread's whole work, per version.
+Wall-ms (perf_counter) and core-ms (process_time: every thread of the process, OpenCV's
+pool and FFmpeg's decoder threads included; on 2 cores the reader shares them with the model).
+The last table decodes with FFmpeg at 1 and 2 threads and OpenCV's default
+(cv2.CAP_PROP_N_THREADS), and with --busy beside a process spinning on one core, the
+stand-in for the model: does threaded decode pay on 2 cores?
+"""
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from anomalyzoo.data.preprocess import PREPROCESS_VERSIONS, preprocess_frame
+from anomalyzoo.data.synthetic.render import STYLES, Scene
+
+RESOLUTIONS = {"720p": (1280, 720), "1080p": (1920, 1080), "4K": (3840, 2160)}
+SIZES = (64, 128)
+FPS = 25.0
+HELD = 12  # decoded frames kept in memory per resolution (a 4K frame is 25 MB)
+FFMPEG = "/usr/bin/ffmpeg"
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def has_libx264() -> bool:
+    if not Path(FFMPEG).is_file():
+        return False
+    encoders = subprocess.run([FFMPEG, "-hide_banner", "-encoders"], capture_output=True, text=True)
+    return "libx264" in encoders.stdout
+
+
+def scene_frames(n: int) -> list[np.ndarray]:
+    """The generator's frames at 480x270, one scene, camera drift included."""
+    scene = Scene((0,), STYLES["cholec80"], (480, 270), FPS, n, [], 1.0)
+    return [f.image for f in scene.frames()]
+
+
+def write_video(path: Path, frames: list[np.ndarray], size: tuple[int, int], h264: bool) -> None:
+    w, h = size
+    big = (cv2.resize(f, (w, h), interpolation=cv2.INTER_CUBIC) for f in frames)
+    if h264:
+        cmd = [FFMPEG, "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24",
+               "-s", f"{w}x{h}", "-r", str(FPS), "-i", "-", "-c:v", "libx264", "-preset",
+               "veryfast", "-pix_fmt", "yuv420p", str(path)]
+        with subprocess.Popen(cmd, stdin=subprocess.PIPE) as proc:
+            for frame in big:
+                proc.stdin.write(frame.tobytes())
+            proc.stdin.close()
+        if proc.returncode:
+            raise SystemExit(f"ffmpeg failed ({proc.returncode}) writing {path}")
+        return
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (w, h))
+    for frame in big:
+        writer.write(frame)
+    writer.release()
+
+
+def per_frame(fn, items, repeats: int) -> tuple[float, float]:
+    """(wall-ms, core-ms) per item of ``fn`` over ``items``, medians over ``repeats`` passes."""
+    walls, cores = [], []
+    for _ in range(repeats):
+        wall, cpu = time.perf_counter(), time.process_time()
+        n = fn(items)
+        walls.append((time.perf_counter() - wall) / n * 1e3)
+        cores.append((time.process_time() - cpu) / n * 1e3)
+    return statistics.median(walls), statistics.median(cores)
+
+
+def decode_all(path: Path, threads: int | None = None, keep: list | None = None,
+               then=None) -> int:
+    """Read every frame (``then(bgr)`` each); -> frames read. ``threads``: FFmpeg's, None: default."""
+    params = [] if threads is None else [cv2.CAP_PROP_N_THREADS, threads]
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, params)
+    n = 0
+    while True:
+        ok, bgr = cap.read()
+        if not ok:
+            break
+        n += 1
+        if then is not None:
+            then(bgr)
+        if keep is not None and len(keep) < HELD:
+            keep.append(bgr)
+    cap.release()
+    return n
+
+
+def each(fn):
+    def run(frames):
+        for f in frames:
+            fn(f)
+        return len(frames)
+    return run
+
+
+def spin(stop) -> None:
+    while not stop.is_set():
+        pass
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=60, help="frames per video")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--busy", action="store_true",
+                        help="also decode beside a process spinning on one core")
+    args = parser.parse_args()
+    h264 = has_libx264()
+    default_threads = cv2.getNumThreads()
+    print(f"CPU: {cpu_model()}, {len(os.sched_getaffinity(0))} cores; OpenCV {cv2.__version__}, "
+          f"cv2.getNumThreads() = {default_threads}; load average before: "
+          f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"videos: {'H.264 (ffmpeg libx264, veryfast, yuv420p)' if h264 else 'mp4v (OpenCV; no libx264 at ' + FFMPEG + ')'}, "
+          f"{args.frames} frames each, medians of {args.repeats} passes\n")
+    frames = scene_frames(args.frames)
+    tmp = Path(tempfile.mkdtemp(prefix="preprocess_profile_"))
+    rows, decode_rows = [], []
+    try:
+        for name, size in RESOLUTIONS.items():
+            path = tmp / f"{name}.mp4"
+            write_video(path, frames, size, h264)
+            held: list[np.ndarray] = []
+            decode_all(path, keep=held)
+            decode = per_frame(lambda p: decode_all(p), path, args.repeats)
+            for s in SIZES:
+                small = [cv2.resize(f, (s, s), interpolation=cv2.INTER_AREA) for f in held]
+                cvt = per_frame(each(lambda f: cv2.cvtColor(f, cv2.COLOR_BGR2RGB)), small, args.repeats)
+                cost = {}
+                for threads in (default_threads, 1):
+                    cv2.setNumThreads(threads)
+                    for v in PREPROCESS_VERSIONS:
+                        cost[v, threads] = per_frame(each(lambda f: preprocess_frame(f, s, v)),
+                                                     held, args.repeats)
+                cv2.setNumThreads(default_threads)
+                total = {v: per_frame(lambda p: decode_all(p, then=lambda f: preprocess_frame(f, s, v)),
+                                      path, args.repeats) for v in PREPROCESS_VERSIONS}
+                rows.append((name, size, s, decode, cvt, cost, total))
+            for threads in (1, 2, None):
+                decode_rows.append((name, threads, False, per_frame(lambda p: decode_all(p, threads),
+                                                                    path, args.repeats)))
+                if args.busy:
+                    stop = multiprocessing.Event()
+                    busy = multiprocessing.Process(target=spin, args=(stop,), daemon=True)
+                    busy.start()
+                    try:
+                        decode_rows.append((name, threads, True, per_frame(
+                            lambda p: decode_all(p, threads), path, args.repeats)))
+                    finally:
+                        stop.set()
+                        busy.join()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    t = default_threads
+    print("### Per frame after decode (ms; wall / core)\n")
+    print(f"| video | size | decode | BGR->RGB at size² | v1 ({t} cv2 threads) | v2 ({t} cv2 threads) "
+          f"| v1 (1 thread) | v2 (1 thread) | v1 / v2 core, 1 thread | decode + v1 | decode + v2 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, (w, h), s, decode, cvt, cost, total in rows:
+        def cell(x):
+            return f"{x[0]:.2f} / {x[1]:.2f}"
+        print(f"| {name} {w}×{h} | {s} | {cell(decode)} | {cell(cvt)} | {cell(cost[1, t])} | "
+              f"{cell(cost[2, t])} | {cell(cost[1, 1])} | {cell(cost[2, 1])} | "
+              f"{cost[1, 1][1] / cost[2, 1][1]:.1f}× | {cell(total[1])} | {cell(total[2])} |")
+    print("\n### Decode alone by FFmpeg thread count (ms per frame; wall / core)\n")
+    print("| video | FFmpeg threads | beside a busy core | wall-ms | core-ms |")
+    print("|---|---|---|---|---|")
+    for name, threads, busy, (wall, core) in decode_rows:
+        print(f"| {name} | {'default' if threads is None else threads} | {'yes' if busy else 'no'} "
+              f"| {wall:.2f} | {core:.2f} |")
+    print(f"\nload average after: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
+if __name__ == "__main__":
+    main()
