@@ -11,6 +11,7 @@ has one, else OpenCV's mp4v (the output says which). Then, per frame, medians ov
     held in memory (no decoder thread runs meanwhile), with OpenCV's own thread pool at its
     default and at 1 thread;
   * decode + preprocess, the reader thread's whole work, per version.
+Decode timings include opening the file, spread over --frames.
 Wall-ms (perf_counter) and core-ms (process_time: every thread of the process, OpenCV's
 pool and FFmpeg's decoder threads included; on 2 cores the reader shares them with the model).
 The last table decodes with FFmpeg at 1 and 2 threads and OpenCV's default
@@ -22,7 +23,6 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
-import platform
 import shutil
 import statistics
 import subprocess
@@ -35,22 +35,14 @@ import numpy as np
 
 from anomalyzoo.data.preprocess import PREPROCESS_VERSIONS, preprocess_frame
 from anomalyzoo.data.synthetic.render import STYLES, Scene
+from anomalyzoo.hardware import cores
+from anomalyzoo.runs.probe_cache import cpu_model
 
 RESOLUTIONS = {"720p": (1280, 720), "1080p": (1920, 1080), "4K": (3840, 2160)}
 SIZES = (64, 128)
 FPS = 25.0
 HELD = 12  # decoded frames kept in memory per resolution (a 4K frame is 25 MB)
 FFMPEG = "/usr/bin/ffmpeg"
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def has_libx264() -> bool:
@@ -138,7 +130,7 @@ def main() -> None:
     args = parser.parse_args()
     h264 = has_libx264()
     default_threads = cv2.getNumThreads()
-    print(f"CPU: {cpu_model()}, {len(os.sched_getaffinity(0))} cores; OpenCV {cv2.__version__}, "
+    print(f"CPU: {cpu_model()}, {cores()} cores; OpenCV {cv2.__version__}, "
           f"cv2.getNumThreads() = {default_threads}; load average before: "
           f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"videos: {'H.264 (ffmpeg libx264, veryfast, yuv420p)' if h264 else 'mp4v (OpenCV; no libx264 at ' + FFMPEG + ')'}, "
