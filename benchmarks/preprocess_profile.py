@@ -133,8 +133,9 @@ def main() -> None:
     print(f"CPU: {cpu_model()}, {cores()} cores; OpenCV {cv2.__version__}, "
           f"cv2.getNumThreads() = {default_threads}; load average before: "
           f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    print(f"videos: {'H.264 (ffmpeg libx264, veryfast, yuv420p)' if h264 else 'mp4v (OpenCV; no libx264 at ' + FFMPEG + ')'}, "
-          f"{args.frames} frames each, medians of {args.repeats} passes\n")
+    codec = ("H.264 (ffmpeg libx264, veryfast, yuv420p)" if h264
+             else f"mp4v (OpenCV's writer: no libx264 at {FFMPEG})")
+    print(f"videos: {codec}, {args.frames} frames each, medians of {args.repeats} passes\n")
     frames = scene_frames(args.frames)
     tmp = Path(tempfile.mkdtemp(prefix="preprocess_profile_"))
     rows, decode_rows = [], []

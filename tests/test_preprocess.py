@@ -71,7 +71,7 @@ def test_version_1_is_the_function_it_always_was_on_noise():
     assert PREPROCESS_VERSION == max(PREPROCESS_VERSIONS) == MAX_PREPROCESS_VERSION
 
 
-@pytest.mark.parametrize("version", [0, 3, True, "2", None])
+@pytest.mark.parametrize("version", [0, 3, True, "2", 2.0, None])
 def test_an_unknown_version_is_refused_naming_the_key(version):
     with pytest.raises(AnomalyzooError, match="key 'data.preprocess_version'.*not known"):
         preprocess_frame(np.zeros((8, 8, 3), np.uint8), 4, version)

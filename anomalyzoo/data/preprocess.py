@@ -41,7 +41,7 @@ def preprocess_frame(bgr: np.ndarray, size: int, version: int = PREPROCESS_VERSI
 
 def checked_version(version, *, key: str = VERSION_KEY, path=None) -> int:
     """``version`` when this anomalyzoo has it; else one line naming ``key`` (and ``path``)."""
-    if isinstance(version, bool) or version not in PREPROCESS_VERSIONS:
+    if type(version) is not int or version not in PREPROCESS_VERSIONS:  # not True, 2.0 or "2"
         raise AnomalyzooError(f"preprocessing version {version!r} is not known; this anomalyzoo "
                               f"has {', '.join(map(str, PREPROCESS_VERSIONS))}", path=path, key=key)
     return version
