@@ -59,7 +59,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from anomalyzoo.config import compose
 from anomalyzoo.data.clips import ClipBuffer, clip_of
-from anomalyzoo.data.preprocess import to_input
+from anomalyzoo.data.preprocess import PREPROCESS_VERSION, to_input
 from anomalyzoo.deploy.model import DeployedModel
 from anomalyzoo.deploy.paths import INFER_PATHS, Artifacts, path_threads
 from anomalyzoo.deploy.predictor import Predictor
@@ -197,7 +197,7 @@ def stream_fps(model: DeployedModel, predict: Predictor, video: Path, batch: int
     """(frames/s, process CPU s/frame) of the stream, offline, at ``batch`` (as
     stream.batch_size: only frames already decoded join a batch)."""
     reader = FrameReader(video, model.image_size, stride=1, realtime=False,
-                         queue_size=max(8, 2 * batch))
+                         queue_size=max(8, 2 * batch), preprocess_version=model.preprocess_version)
     cpu = time.process_time()
     tally = streamed(model, predict, reader, batch)
     return tally.timings().get("fps", 0.0), (time.process_time() - cpu) / max(tally.scored, 1)
@@ -226,7 +226,8 @@ def ceiling(decode_fps: float, decode_cs: float, model_cs: float) -> float:
 def realtime_latencies(model: DeployedModel, predict: Predictor, video: Path, fps: float = 25.0):
     """Per-frame latency (decoded -> scored, ms) of a realtime replay at ``fps``, batch 1, as the
     stream measures it (the same loop); -> (latencies, frames dropped)."""
-    reader = FrameReader(video, model.image_size, stride=1, realtime=True, queue_size=8, pace_fps=fps)
+    reader = FrameReader(video, model.image_size, stride=1, realtime=True, queue_size=8, pace_fps=fps,
+                         preprocess_version=model.preprocess_version)
     return streamed(model, predict, reader, 1).latencies, reader.dropped
 
 
@@ -254,7 +255,8 @@ def bench_model(name: str, net, size: int, work: Path, video: Path, threads: int
     calib = np.stack(clips)
     return DeployedModel(name, size, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
                          Artifacts(net, size, calib_images=calib, threads=threads, workdir=work),
-                         origin=work, weights_from=work, precision="32-true")
+                         origin=work, weights_from=work, precision="32-true",
+                         preprocess_version=PREPROCESS_VERSION)  # a new run's
 
 
 def path_predictor(model: DeployedModel, path: str, threads: int | None,

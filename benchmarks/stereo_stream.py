@@ -97,7 +97,8 @@ def _detectors(model, n: int) -> list[Detector]:
 
 def run_stream(model, predict, sources: list[Path], *, realtime: bool, fps: float, batch: int):
     reader = MultiSource(sources, model.image_size, realtime=realtime,
-                         queue_size=8 if realtime else max(8, 2 * batch), pace_fps=fps)
+                         queue_size=8 if realtime else max(8, 2 * batch), pace_fps=fps,
+                         preprocess_version=model.preprocess_version)
     tally, cpu = Tally(), time.process_time()
     reader.start()
     try:

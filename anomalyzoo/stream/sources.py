@@ -13,6 +13,7 @@ import queue
 
 from omegaconf import ListConfig
 
+from anomalyzoo.data.preprocess import PREPROCESS_VERSION
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.stream.source import End, FrameReader, queued_batches
 
@@ -41,7 +42,8 @@ class MultiSource:
     quacks like one FrameReader (start, stop, batches, dropped, read, fps, frame_size)."""
 
     def __init__(self, sources: list, image_size: int, *, stride: int = 1,
-                 realtime: bool = False, queue_size: int = 8, pace_fps: float | None = None):
+                 realtime: bool = False, queue_size: int = 8, pace_fps: float | None = None,
+                 preprocess_version: int = PREPROCESS_VERSION):
         # room for every source's share: one source's burst cannot take another's slots
         frames: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)) * len(sources))
         self.readers: list[FrameReader] = []
@@ -49,7 +51,9 @@ class MultiSource:
             for i, source in enumerate(sources):
                 self.readers.append(FrameReader(source, image_size, stride=stride,
                                                 realtime=realtime, queue_size=queue_size,
-                                                pace_fps=pace_fps, source_id=i, frames=frames))
+                                                pace_fps=pace_fps,
+                                                preprocess_version=preprocess_version,
+                                                source_id=i, frames=frames))
         except AnomalyzooError as exc:
             for reader in self.readers:
                 reader.cap.release()

@@ -279,7 +279,8 @@ def stream(cfg: DictConfig) -> dict:
     # offline, the queue holds a full batch or two, so the model can take whole batches
     queue_size = int(sc.queue_size) if mode == "realtime" else max(int(sc.queue_size), 2 * batch_size)
     reader = MultiSource(sources, model.image_size, stride=stride,
-                         realtime=mode == "realtime", queue_size=queue_size, pace_fps=sc.pace_fps)
+                         realtime=mode == "realtime", queue_size=queue_size, pace_fps=sc.pace_fps,
+                         preprocess_version=model.preprocess_version)
     detectors, joint = _detectors(sc, model.policy, reader)
     # never into another run's or stream's directory; claimed before auto's timing probe
     out = claim_run_dir(cfg.run_dir, "stream")
@@ -352,6 +353,7 @@ def _summary(cfg: DictConfig, reader: MultiSource, mode: str, path_name: str, mo
         "source": reader.name, "sources": _per_source(reader, tally, detectors),
         "events_mode": _events_mode(cfg.stream) if reader.multi else "per_source", "mode": mode, "infer_path": path_name, "model": model.model_name,
         "from": str(model.origin), "stride": stride, "batch_size": batch_size,
+        "preprocess_version": model.preprocess_version,  # the frames' (data/preprocess.py)
         "mean_batch": tally.scored / max(tally.batches, 1),
         "threads": path_threads(cfg.get("threads"), path_name) or "onnxruntime default",
         "smoothing": str(cfg.stream.smoothing), "frames_read": reader.read,
