@@ -61,6 +61,23 @@ def test_openvino_reconstructs_as_eager_at_batch_1_and_16_compiled_once(tiny_net
     assert len(compiled) == 1  # the dynamic batch: one compiled model for every batch size
 
 
+def test_openvino_int8_runs_the_int8_paths_quantized_model(tiny_net, tiny_onnx, tmp_path):
+    """OpenVINO on the int8 path's own QDQ file (one calibration, two runtimes): its int8
+    kernels give ONNX Runtime's reconstructions up to the rounding of requantisation."""
+    calib = np.random.default_rng(0).integers(0, 256, (16, 32, 32, 3), np.uint8)
+    art = Artifacts(tiny_net, 32, threads=1, onnx_file=tiny_onnx, calib_images=calib,
+                    workdir=tmp_path)
+    ov, ort = INFER_PATHS.get("openvino_int8")(art), INFER_PATHS.get("int8")(art)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model_int8.onnx"]  # quantized once
+    x = torch.rand(16, 3, 32, 32, generator=torch.Generator().manual_seed(0))
+    got, want = ov(x), ort(x)
+    assert got.shape == want.shape and got.dtype == torch.float32
+    # a requantisation step is 1/255 of the output's range: a few of them at most
+    assert float((got - want).abs().max()) <= 0.05 and float((got - want).abs().mean()) <= 5e-3
+    paths, pruned = candidates("32-true", True, True, have_openvino=True)
+    assert "openvino_int8" not in paths and "run's precision" in pruned["openvino_int8"]
+
+
 def test_openvino_bf16_is_refused_without_native_bf16(tiny_net, tmp_path, monkeypatch):
     monkeypatch.setenv(NATIVE_BF16_ENV, "0")  # as a CPU without AMX / AVX512-BF16 decides
     with pytest.raises(AnomalyzooError) as err:

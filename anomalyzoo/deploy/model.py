@@ -32,7 +32,7 @@ from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, 
                                            export_clip, export_file, export_preprocess_version,
                                            read_export_meta)
 from anomalyzoo.deploy.onnx import ONNX_ERRORS
-from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, precision_path
+from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, INT8_PATHS, precision_path
 from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
 from anomalyzoo.deploy.scorer_paths import refuse_int8
 from anomalyzoo.errors import AnomalyzooError
@@ -102,9 +102,9 @@ class DeployedModel:
     def artifacts_for(self, path: str) -> Artifacts:
         """The artifacts, with calibration frames loaded when int8 has to be quantized here."""
         art = self.artifacts
-        if path == "int8" and self.scores_frames:
+        if path in INT8_PATHS and self.scores_frames:
             raise refuse_int8(self.model_name)
-        if path == "int8" and art.int8_file is None and art.calib_images is None:
+        if path in INT8_PATHS and art.int8_file is None and art.calib_images is None:
             if self.calib_source is None:
                 raise AnomalyzooError("this export has no int8 model; re-export with "
                                       "export.int8=true", path=self.origin, key="infer.path")

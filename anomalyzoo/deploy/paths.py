@@ -271,7 +271,9 @@ def int8(art: Artifacts) -> Reconstruct:
 
 
 ONNX_PATHS = ("onnx", "int8")
-OPENVINO_PATHS = ("openvino", "openvino_bf16")
+OPENVINO_PATHS = ("openvino", "openvino_bf16", "openvino_int8")
+# the statically quantized paths: calibrated on normal frames, never another path's precision
+INT8_PATHS = ("int8", "openvino_int8")
 # the paths that run an ONNX file: an export's never loads its torch network for them
 GRAPH_PATHS = ONNX_PATHS + OPENVINO_PATHS
 
@@ -328,6 +330,15 @@ def openvino_fp32(art: Artifacts) -> Reconstruct:
 def openvino_bf16(art: Artifacts) -> Reconstruct:
     """OpenVINO's CPU plugin on the fp32 export, computing in bf16: native bf16 CPUs only."""
     return _openvino_predictor(art, bf16=True)
+
+
+@INFER_PATHS.register("openvino_int8")
+def openvino_int8(art: Artifacts) -> Reconstruct:
+    """OpenVINO's CPU plugin on the static int8 model (the ``int8`` path's QDQ file, the same
+    calibration): its int8 kernels, 1.4-1.9x ONNX Runtime's at batch 16 here, and the only
+    fast path on a CPU without native bf16; like int8, check AUROC against eager first."""
+    _openvino()
+    return openvino_reconstruct(openvino_compiled(int8_model(art), art.threads, bf16=False))
 
 
 def path_threads(setting, path: str) -> int | None:

@@ -14,7 +14,7 @@ from typing import Callable
 import torch
 
 from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP, example_input
-from anomalyzoo.deploy.paths import Artifacts, fp32_onnx, ort_session, precision_path
+from anomalyzoo.deploy.paths import INT8_PATHS, Artifacts, fp32_onnx, ort_session, precision_path
 from anomalyzoo.errors import AnomalyzooError
 
 # float [B, 3, S, S] in [0, 1], whether the map is wanted -> (errors [B], map [B, h, w] or None)
@@ -74,7 +74,7 @@ def scorer_path(art: Artifacts, infer_path: str, device: str, model_name: str
     """-> (the concrete path, its ScoreFrames, whether it gives an anomaly map) for
     ``infer_path`` (auto: the fp32 reference)."""
     reference, onnx = scorer_paths(device)
-    if infer_path == "int8":
+    if infer_path in INT8_PATHS:
         raise refuse_int8(model_name)
     if infer_path == onnx:
         return (onnx, *_onnx_scorer(art))

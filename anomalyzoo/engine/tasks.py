@@ -17,7 +17,7 @@ from omegaconf import DictConfig
 from anomalyzoo.data import build_splits, generate_dataset
 from anomalyzoo.data.clips import SINGLE_FRAME, clip_of, clip_splits
 from anomalyzoo.deploy.model import calibration_sample
-from anomalyzoo.deploy.paths import Artifacts
+from anomalyzoo.deploy.paths import INT8_PATHS, Artifacts
 from anomalyzoo.deploy.predictor import AUTO, Predictor, compute_errors, concrete_path, predictor
 from anomalyzoo.engine.build import (build_system, count_parameters, load_system,
                                      runtime_precision, trainer_kwargs)
@@ -78,7 +78,7 @@ def test_stage_predictor(cfg: DictConfig, system, precision: str, path: str, sco
     precision's reference path), as the stream runs it (deploy/predictor.py). ``calib``, the
     calibration FrameSet, is what int8 quantizes on when that path is named."""
     system.eval()
-    calib_images = calibration_sample(calib.frames) if path == "int8" else None
+    calib_images = calibration_sample(calib.frames) if path in INT8_PATHS else None
     art = Artifacts(system.net, int(cfg.model.input_size), calib_images=calib_images)
     return predictor(art, precision, path, score_fns, device_type=system.device.type)
 

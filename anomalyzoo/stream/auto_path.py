@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from anomalyzoo.deploy.model import ERROR
-from anomalyzoo.deploy.paths import (GRAPH_PATHS, OPENVINO_PATHS, path_threads,
+from anomalyzoo.deploy.paths import (GRAPH_PATHS, INT8_PATHS, OPENVINO_PATHS, path_threads,
                                      require_onnxruntime_for_v1)
 from anomalyzoo.deploy.predictor import Predictor, predictor
 from anomalyzoo.errors import AnomalyzooError
@@ -103,7 +103,8 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
     if scores_frames:
         why = "a model that scores frames runs in fp32 on eager or onnx only"
         pruned = {p: why for p in FP32_PATHS + BF16_PATHS + COMPILED if p not in ("onnx", "eager")}
-        pruned["int8"] = "int8 would clip a frame scorer's errors to the normal frames' range"
+        pruned.update({p: "int8 would clip a frame scorer's errors to the normal frames' range"
+                       for p in INT8_PATHS})
         if not have_onnxruntime:
             pruned["onnx"] = "onnxruntime is not installed"
         return (["onnx", "eager"] if have_onnxruntime else ["eager"]), pruned
@@ -118,11 +119,11 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
         pruned.update({p: "a version-1 export has no weights to check OpenVINO's errors "
                           "against; re-export it (task=export from_run=<training run>) to "
                           "measure it" for p in OPENVINO_PATHS})
-        pruned["int8"] = _other_precision(precision)
+        pruned.update({p: _other_precision(precision) for p in INT8_PATHS})
         return ["onnx"], pruned
     bf16_run = precision.startswith("bf16")
     family = BF16_PATHS if bf16_run else FP32_PATHS
-    pruned = {p: _other_precision(precision) for p in (FP32_PATHS if bf16_run else BF16_PATHS) + ("int8",)}
+    pruned = {p: _other_precision(precision) for p in (FP32_PATHS if bf16_run else BF16_PATHS) + INT8_PATHS}
     pruned.update({p: "torch.compile takes longer than the probe (name the path to use it)"
                    for p in COMPILED})
     keep = list(family)
