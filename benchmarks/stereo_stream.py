@@ -34,11 +34,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
+from anomalyzoo.data.preprocess import PREPROCESS_VERSION
 from anomalyzoo.deploy.paths import path_threads
 from anomalyzoo.hardware import cores, cpu_has_bf16
 from anomalyzoo.stream.detector import Detector
@@ -110,9 +113,9 @@ def run_stream(model, predict, sources: list[Path], *, realtime: bool, fps: floa
     return reader, tally, time.process_time() - cpu
 
 
-def decode_only(sources: list[Path], size: int) -> tuple[float, float]:
+def decode_only(sources: list[Path], size: int, version: int) -> tuple[float, float]:
     """The readers alone (decode + preprocess, offline): (frames/s, core-ms/frame)."""
-    reader = MultiSource(sources, size, queue_size=16)
+    reader = MultiSource(sources, size, queue_size=16, preprocess_version=version)
     start, cpu, n = time.perf_counter(), time.process_time(), 0
     reader.start()
     for batch in reader.batches(64):
@@ -136,16 +139,17 @@ def child(args) -> None:
     """One path, one condition, in this fresh process: its numbers as one JSON line."""
     work, sources = Path(args.work), [Path(args.work) / "left.mp4", Path(args.work) / "right.mp4"]
     net, size = network(args.model)
-    model = bench_model(args.model, net, size, work, sources[0], None)
+    model = replace(bench_model(args.model, net, size, work, sources[0], None),
+                    preprocess_version=args.preprocess_version)
     predict = path_predictor(model, args.child, path_threads(None, args.child))
     for b in (1, 2, 16):  # compile / allocate every batch size before the clock
         predict.images(np.zeros((b, size, size, 3), np.uint8))
     out: dict = {}
     if args.offline:
-        decode_fps, decode_ms = decode_only(sources[:1], size)
+        decode_fps, decode_ms = decode_only(sources[:1], size, model.preprocess_version)
         _, tally, _ = run_stream(model, predict, sources[:1], realtime=False, fps=args.fps, batch=16)
         out.update(decode_fps=decode_fps, decode_core_ms=decode_ms, offline_fps=tally.timings()["fps"],
-                   pair_decode_fps=decode_only(sources, size)[0],
+                   pair_decode_fps=decode_only(sources, size, model.preprocess_version)[0],
                    model_core_ms_b1=model_core_ms(predict, size, 3, 1),
                    model_core_ms_b2=model_core_ms(predict, size, 3, 2))
     else:
@@ -165,6 +169,8 @@ def main() -> None:
     ap.add_argument("--fps", type=float, default=60.0)
     ap.add_argument("--size", type=video_size, default=(1920, 1080))
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--preprocess-version", type=int, default=PREPROCESS_VERSION,
+                    help="data/preprocess.py's version the readers run (1: the old single INTER_AREA)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--work", help=argparse.SUPPRESS)
     ap.add_argument("--offline", action="store_true", help=argparse.SUPPRESS)
@@ -179,9 +185,10 @@ def main() -> None:
     stereo_pair(work, args.seconds, args.fps, args.size)
     rates = matmul_rates(0.5, cpu_has_bf16())
     print(f"Stereo stream: {args.model}, two {w}×{h} H.264 sources at {args.fps:g} fps, "
-          f"{args.seconds:g} s each, realtime, one process; {cpu_name()}, {cores()} cores, native "
-          f"bf16: {cpu_has_bf16()}; matmul fp32 {rates['fp32']:.0f} GFLOP/s, bf16 "
-          f"{rates['bf16']:.0f} GFLOP/s. Medians of {args.rounds} interleaved rounds, each a "
+          f"{args.seconds:g} s each, realtime, one process, preprocessing version "
+          f"{args.preprocess_version}; {cpu_name()}, {cores()} cores, native "
+          f"bf16: {cpu_has_bf16()}; matmul ({torch.get_num_threads()} threads) fp32 "
+          f"{rates['fp32']:.0f} GFLOP/s, bf16 {rates['bf16']:.0f} GFLOP/s. Medians of {args.rounds} interleaved rounds, each a "
           f"fresh process. Load average before: {loadavg()}\n")
     conditions = [(p, busy, False) for p in paths for busy in (False, True)] + \
                  [(p, False, True) for p in paths]
@@ -193,6 +200,7 @@ def main() -> None:
             try:
                 done = subprocess.run([sys.executable, __file__, "--child", path, "--work", str(work),
                                        "--model", args.model, "--fps", str(args.fps),
+                                       "--preprocess-version", str(args.preprocess_version),
                                        *(["--offline"] if offline else [])],
                                       capture_output=True, text=True)
             finally:

@@ -33,7 +33,7 @@ def auroc(model, path, frames, labels):
 
 
 @pytest.mark.parametrize("path", [
-    "channels_last", "fused", "onnx", "int8", "openvino",
+    "channels_last", "fused", "onnx", "int8", "openvino", "openvino_int8",
     pytest.param("bf16", marks=NATIVE_BF16),
     pytest.param("bf16_weights", marks=NATIVE_BF16),
     pytest.param("openvino_bf16", marks=NATIVE_BF16),
