@@ -165,16 +165,24 @@ def write_video(path: Path, frames: int, size: tuple[int, int]) -> Path:
         return path
     small = path.with_name("clip_854x480.mp4")
     write_test_video(small, frames)
-    src = cv2.VideoCapture(str(small))
     out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, size)
-    while True:
-        ok, frame = src.read()
-        if not ok:
-            break
-        out.write(cv2.resize(frame, size, interpolation=cv2.INTER_CUBIC))
-    src.release()
+    for frame in upscaled(small, size):
+        out.write(frame)
     out.release()
     return path
+
+
+def upscaled(path: Path, size: tuple[int, int]):
+    """Each frame of the video at ``path``, resized to ``size`` (w, h) by INTER_CUBIC."""
+    cap = cv2.VideoCapture(str(path))
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                return
+            yield cv2.resize(frame, size, interpolation=cv2.INTER_CUBIC)
+    finally:
+        cap.release()
 
 
 def streamed(model: DeployedModel, predict: Predictor, reader: FrameReader, batch: int) -> Tally:

@@ -37,7 +37,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
@@ -54,7 +53,7 @@ from anomalyzoo.stream.sources import MultiSource
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from decode_cache import write_test_video  # noqa: E402
 from inference_paths import (bench_model, cpu_name, loadavg, matmul_rates, network,  # noqa: E402
-                             path_predictor, video_size)
+                             path_predictor, upscaled, video_size)
 
 DISPARITY = 24  # px the right view is shifted by
 
@@ -81,13 +80,7 @@ def stereo_pair(work: Path, seconds: float, fps: float, size: tuple[int, int]) -
     n = int(seconds * fps)
     small = work / "clip_854x480.mp4"
     write_test_video(small, min(n, 300))
-    cap, base = cv2.VideoCapture(str(small)), []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        base.append(cv2.resize(frame, size, interpolation=cv2.INTER_CUBIC))
-    cap.release()
+    base = list(upscaled(small, size))
     frames = [base[i % len(base)] for i in range(n)]  # looped to the length asked for
     return (write_h264(work / "left.mp4", frames, fps),
             write_h264(work / "right.mp4", frames, fps, DISPARITY))
