@@ -213,17 +213,21 @@ def stream_fps(model: DeployedModel, predict: Predictor, video: Path, batch: int
 
 def decode_cost(video: Path, size: int) -> tuple[float, float]:
     """Decode + preprocess alone: (frames/s, core-s/frame), the median of 3 passes."""
-    runs = []
-    for _ in range(3):
-        reader = FrameReader(video, size, stride=1, realtime=False, queue_size=8)
-        start, cpu, n = time.perf_counter(), time.process_time(), 0
-        reader.start()
-        for frames in reader.batches(64):
-            if isinstance(frames, End):
-                break
-            n += len(frames)
-        runs.append((n / (time.perf_counter() - start), (time.process_time() - cpu) / n))
+    runs = [drained(FrameReader(video, size, stride=1, realtime=False, queue_size=8))
+            for _ in range(3)]
     return statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
+
+
+def drained(reader) -> tuple[float, float]:
+    """Start a reader (FrameReader, MultiSource) and read it to its end, nothing scored:
+    (frames/s, core-s/frame)."""
+    start, cpu, n = time.perf_counter(), time.process_time(), 0
+    reader.start()
+    for frames in reader.batches(64):
+        if isinstance(frames, End):
+            break
+        n += len(frames)
+    return n / (time.perf_counter() - start), (time.process_time() - cpu) / n
 
 
 def ceiling(decode_fps: float, decode_cs: float, model_cs: float) -> float:

@@ -47,13 +47,12 @@ from anomalyzoo.stream.detector import Detector
 from anomalyzoo.stream.events import EventTracker
 from anomalyzoo.stream.loop import Tally, score_stream
 from anomalyzoo.stream.smoothing import build_smoother
-from anomalyzoo.stream.source import End
 from anomalyzoo.stream.sources import MultiSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from decode_cache import write_test_video  # noqa: E402
-from inference_paths import (bench_model, cpu_name, loadavg, matmul_rates, network,  # noqa: E402
-                             path_predictor, upscaled, video_size)
+from inference_paths import (bench_model, cpu_name, drained, loadavg, matmul_rates,  # noqa: E402
+                             network, path_predictor, upscaled, video_size)
 
 DISPARITY = 24  # px the right view is shifted by
 
@@ -108,14 +107,8 @@ def run_stream(model, predict, sources: list[Path], *, realtime: bool, fps: floa
 
 def decode_only(sources: list[Path], size: int, version: int) -> tuple[float, float]:
     """The readers alone (decode + preprocess, offline): (frames/s, core-ms/frame)."""
-    reader = MultiSource(sources, size, queue_size=16, preprocess_version=version)
-    start, cpu, n = time.perf_counter(), time.process_time(), 0
-    reader.start()
-    for batch in reader.batches(64):
-        if isinstance(batch, End):
-            break
-        n += len(batch)
-    return n / (time.perf_counter() - start), (time.process_time() - cpu) / n * 1e3
+    fps, core_s = drained(MultiSource(sources, size, queue_size=16, preprocess_version=version))
+    return fps, core_s * 1e3
 
 
 def model_core_ms(predict, size: int, channels: int, batch: int, calls: int = 20) -> float:
