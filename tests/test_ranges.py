@@ -117,9 +117,16 @@ def test_every_relation_refuses_a_value_that_breaks_it(overrides, key):
             assert f"{k}={v}" in str(err.value)
 
 
-def test_the_shipped_configs_are_inside_every_range():
-    for overrides in _every_choice():
-        ranges.check_ranges(compose_cfg(overrides))
+@pytest.fixture(scope="module")
+def every_config():
+    """(overrides, composed config) per option of every group: composing is Hydra's ~0.2 s
+    each, so the tests below share one pass."""
+    return [(overrides, compose_cfg(overrides)) for overrides in _every_choice()]
+
+
+def test_the_shipped_configs_are_inside_every_range(every_config):
+    for _, cfg in every_config:
+        ranges.check_ranges(cfg)
 
 
 @pytest.mark.parametrize("override, key", [
@@ -207,11 +214,11 @@ def _number_like(value) -> bool:
     return isinstance(value, str) and (value == "???" or value.startswith("${"))
 
 
-def test_every_numeric_option_is_ranged_or_exempt():
+def test_every_numeric_option_is_ranged_or_exempt(every_config):
     seen: set[str] = set()
     uncovered = set()
-    for overrides in _every_choice():
-        cfg = OmegaConf.to_container(compose_cfg(overrides), resolve=False)
+    for overrides, composed in every_config:
+        cfg = OmegaConf.to_container(composed, resolve=False)
         for key, value in _leaves(cfg):
             seen.add(key)
             if _number_like(value) and ranges.covered(key) is None:
