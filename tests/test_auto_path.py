@@ -85,9 +85,11 @@ def test_the_cache_round_trips_and_a_corrupt_file_is_ignored_with_a_warning(tmp_
 
 
 def test_the_key_names_the_machine_and_the_workload():
-    key = auto_path.cache_key("resae", 128, "32-true", "offline", 16, 1, (854, 480))
+    key = auto_path.cache_key("resae", 128, "32-true", "offline", 16, 1, (854, 480), 2)
     assert auto_path.cpu_model() in key and "torch " in key and "resae 128px" in key
-    assert key != auto_path.cache_key("resae", 128, "32-true", "realtime", 1, 1, (854, 480))
+    assert key != auto_path.cache_key("resae", 128, "32-true", "realtime", 1, 1, (854, 480), 2)
+    # the probe's reader preprocesses as the model does: version 1 costs 3x more per frame
+    assert key != auto_path.cache_key("resae", 128, "32-true", "offline", 16, 1, (854, 480), 1)
 
 
 def test_stream_summary_explains_a_measured_choice_then_a_cached_one(run_at_precision, tiny_saras,
@@ -172,7 +174,7 @@ def test_a_cached_entry_chooses_among_this_runs_candidates_only(exported, tmp_pa
     monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path))
     model = _version_1(exported)
     key = auto_path.cache_key(model.model_name, model.image_size, model.precision, "offline", 4, 1,
-                              (64, 48))
+                              (64, 48), model.preprocess_version)
     # an edited entry: the right paths, but a pruned path (int8) listed as the fastest
     auto_path.write_cache(auto_path.cache_path(), key, {
         "paths": ["onnx"], "candidates": {"onnx": timing(10, 5), "int8": timing(1000, 1)}})

@@ -97,6 +97,70 @@ def test_a_rig_frame_is_anomalous_when_any_source_is_and_waits_for_the_slower_so
     assert decided == [] and last.start_frame == 2 and last.closed_by == "end of stream"
 
 
+def _joint_events(first: dict, second: dict, interleaved: bool, max_pending) -> list[tuple]:
+    """Source 0's frames, anomalous at ``first`` indices, and source 1's at ``second``
+    (100 each), fed one source after the other or interleaved; -> the joint events."""
+    live = {0, 1}
+    joint = JointEvents(EventTracker(2, 3, source=JOINT), lambda: live, max_pending)
+    a = [Held(step(0, i, int(i in first)), 1.0) for i in range(100)]
+    b = [Held(step(1, i, int(i in second)), 1.0) for i in range(100)]
+    order = [h for pair in zip(a, b) for h in pair] if interleaved else a + b
+    decided, seen = [], []
+    for held in order:
+        decided += joint.add(held)
+    rest, last = joint.finish()
+    decided += rest
+    for frames, _ in decided:
+        seen += [h.step.frame for h in frames if h.step.source == 0] or [None]
+    events = [(e.start_frame, e.end_frame) for e in [c for _, c in decided] + [last] if e]
+    return events, [f for f in seen if f is not None], decided
+
+
+def test_a_source_far_ahead_decides_each_rig_frame_once_in_order():
+    first, second = set(range(30, 34)), set(range(28, 40))
+    want, _, _ = _joint_events(first, second, interleaved=True, max_pending=None)
+    assert want == [(28, 39)]
+    # offline (no bound): source 0 running 100 frames ahead changes nothing
+    assert _joint_events(first, second, interleaved=False, max_pending=None)[0] == want
+    # realtime: past 64 held rig frames, source 0 alone decides 0-35; source 1's frames of
+    # those arrive late, are recorded with the event their rig frame got and decide nothing
+    # again; from 36 on both decide (36-39 anomalous in source 1: the event goes on)
+    events, order, decided = _joint_events(first, second, interleaved=False, max_pending=64)
+    assert events == [(30, 39)] and order == list(range(100))  # each index once, in order
+    event_of = {(h.step.source, h.step.frame): h.step.event for frames, _ in decided for h in frames}
+    assert sorted(event_of) == [(s, f) for s in (0, 1) for f in range(100)]
+    assert all(event_of[1, f] == event_of[0, f] for f in range(100))  # a late one too
+    assert {f for f in range(100) if event_of[1, f] is not None} >= set(range(31, 40))
+
+
+def test_each_source_keeps_its_share_of_the_shared_queue(tiny_saras):
+    import time
+
+    from anomalyzoo.stream.sources import MultiSource
+    videos = [tiny_saras / "test" / "test_1.mp4", tiny_saras / "test" / "test_2.mp4"]
+    reader = MultiSource(videos, 32, queue_size=2)
+
+    def settled() -> None:
+        deadline = time.monotonic() + 30
+        while reader.queue.qsize() < 4 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.3)  # a reader that could take another's room would have by now
+
+    reader.start()
+    try:
+        settled()
+        queued = [reader.queue.get_nowait() for _ in range(reader.queue.qsize())]
+        assert sorted(f.source for f in queued) == [0, 0, 1, 1]
+        for f in queued:  # given back, as batches() does: each reader queues its next two
+            reader.readers[f.source].slots.release()
+        settled()
+        batch = next(reader.batches(8))
+        assert sorted(f.source for f in batch) == [0, 0, 1, 1]
+        assert sorted(f.index for f in queued + batch if f.source == 0) == [0, 1, 2, 3]
+    finally:
+        reader.stop()
+
+
 class FakeReader:
     """Interleaved frames of two sources, then End; frame pixels encode (source, index)."""
 

@@ -166,3 +166,18 @@ def test_auto_without_the_openvino_package_prunes_its_paths(run_at_precision, tm
     assert choice == model.reference_path and list(info["candidates"]) == [choice]
     if path == "openvino" or cpu_has_bf16():
         assert info["pruned"][path] == NOT_INSTALLED
+
+
+def test_auto_says_so_when_the_test_stages_path_cannot_run_here(run_at_precision, tmp_path,
+                                                                monkeypatch):
+    """A run evaluated on openvino_bf16, streamed on a CPU without native bf16: auto has no
+    reference to check a path against, and says which path and why, with the key to set."""
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv(NATIVE_BF16_ENV, "0")
+    model = load_deployed(run_at_precision)
+    monkeypatch.setattr(type(model), "reference_path", property(lambda self: "openvino_bf16"))
+    with pytest.raises(AnomalyzooError, match=r"test stage ran on infer.path=openvino_bf16, which "
+                                              r"cannot run here \(.*native bf16") as err:
+        auto_path.auto_path(model, threads=1, batch_size=4, realtime=False, pace=25.0,
+                            budget_ms=40.0, queue_size=8, frame_size=(64, 48))
+    assert err.value.key == "infer.path"

@@ -78,11 +78,12 @@ def write_cache(path: Path, key: str, entry: dict) -> None:
 
 
 def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch_size: int,
-              threads, frame_size: tuple[int, int]) -> str:
-    """What the measured ranking depends on: the machine, the network and the workload."""
+              threads, frame_size: tuple[int, int], preprocess_version: int) -> str:
+    """What the measured ranking depends on: the machine, the network and the workload (the
+    probe's reader preprocesses each frame as the model's version does: 3x apart at 1080p)."""
     return (f"{cpu_model()} | {cores()} cores | torch {torch.__version__} | {model_name} "
             f"{image_size}px | {precision} | {mode} b{batch_size} | {threads} threads | "
-            f"source {frame_size[0]}x{frame_size[1]}")
+            f"source {frame_size[0]}x{frame_size[1]} preprocessing v{preprocess_version}")
 
 
 def _other_precision(precision: str) -> str:
@@ -221,7 +222,7 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     rank = "model_fps" if realtime else "fps"  # realtime fps is the source's pace for every path
     name = model.model_name + (f" clip {model.clip.length}" if model.clip.temporal else "")
     key = cache_key(name, model.image_size, model.precision, mode, batch_size,
-                    threads or "default", frame_size)
+                    threads or "default", frame_size, model.preprocess_version)
     file = cache_path()
     frames = check_frames(model)
     predictors: dict[str, Predictor] = {}
@@ -251,7 +252,14 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
         if model.artifacts.onnx_only:  # a version-1 export: no torch path to compare with
             return True
         if not ref_errors:
-            ref_errors.append(errors(reference))
+            try:
+                ref_errors.append(errors(reference))
+            except AnomalyzooError as exc:  # e.g. openvino_bf16 on a CPU without native bf16
+                raise AnomalyzooError(
+                    f"the test stage ran on infer.path={reference}, which cannot run here "
+                    f"({exc.message}), so auto has nothing to check a path against; name one "
+                    f"(infer.path=...), after `task=test from_run=RUN infer.path=...` on it if "
+                    f"its labels are to be the test stage's", key="infer.path") from None
         if path not in parity:
             parity[path] = deviation(errors(path), ref_errors[0])
         if parity[path] > PARITY_REL_TOL:

@@ -8,8 +8,12 @@ state and smoothing (stream/detector.Detector without a tracker).
 
 A rig frame is decided once every source still streaming has delivered a frame at or past
 its index (a frame one source dropped is decided without it). Its sources' records are
-held until then, so every stream.jsonl record carries the joint event it belongs to; at
-most ``MAX_PENDING`` rig frames wait (a stalled source delays the others no further).
+held until then, so every stream.jsonl record carries the joint event it belongs to.
+Offline every rig frame waits for all sources, so the events do not depend on which
+decoder was faster. In realtime at most ``MAX_PENDING`` rig frames wait (a stalled source
+delays the others no further); a frame that arrives after its rig frame was decided is
+recorded with that rig frame's event and does not change it (the tracker sees each index
+once, in order).
 """
 from __future__ import annotations
 
@@ -20,7 +24,8 @@ from anomalyzoo.stream.detector import Step
 from anomalyzoo.stream.events import END_OF_STREAM, Event, EventTracker
 
 JOINT = "joint"      # events.csv's source of a joint event
-MAX_PENDING = 64     # rig frames held back waiting for a slower source
+MAX_PENDING = 64     # realtime: rig frames held back waiting for a slower source
+LATE_MEMORY = 4 * MAX_PENDING  # decided rig frames whose event a late frame can still be given
 
 
 @dataclass
@@ -33,26 +38,36 @@ class Held:
 
 
 class JointEvents:
-    def __init__(self, tracker: EventTracker, live: Callable[[], set[int]]):
-        """``live``: the indices of the sources still streaming (stream/sources.MultiSource)."""
-        self.tracker, self.live = tracker, live
+    def __init__(self, tracker: EventTracker, live: Callable[[], set[int]],
+                 max_pending: int | None = MAX_PENDING):
+        """``live``: the indices of the sources still streaming (stream/sources.MultiSource);
+        ``max_pending``: None waits for every source (offline)."""
+        self.tracker, self.live, self.max_pending = tracker, live, max_pending
         self.pending: dict[int, list[Held]] = {}
         self.latest: dict[int, int] = {}  # source -> the last native index it delivered
+        self.decided: dict[int, int | None] = {}  # recent decided rig frames -> their event
 
     def add(self, held: Held) -> list[tuple[list[Held], Event | None]]:
         """One source's frame -> the rig frames now decided, oldest first: their frames (each
         step with its joint event) and the event that rig frame closed, if any."""
         step = held.step
-        self.pending.setdefault(step.frame, []).append(held)
         self.latest[step.source] = max(step.frame, self.latest.get(step.source, -1))
+        if step.frame <= self.last_decided:  # decided without it: a late frame of a slow source
+            held.step = replace(step, event=self.decided.get(step.frame))
+            return [([held], None)]
+        self.pending.setdefault(step.frame, []).append(held)
         waiting_on = [self.latest.get(s, -1) for s in self.live()]
         ready = min(waiting_on) if waiting_on else max(self.pending)
         out = []
         for index in sorted(self.pending):
-            if index > ready and len(self.pending) <= MAX_PENDING:
+            if index > ready and (self.max_pending is None or len(self.pending) <= self.max_pending):
                 break
             out.append(self._decide(index))
         return out
+
+    @property
+    def last_decided(self) -> int:
+        return next(reversed(self.decided), -1)
 
     def finish(self, closed_by: str = END_OF_STREAM) -> tuple[list[tuple[list[Held], Event | None]],
                                                              Event | None]:
@@ -68,6 +83,9 @@ class JointEvents:
         event = self.tracker.current.event if self.tracker.active else None
         for h in frames:
             h.step = replace(h.step, event=event)
+        self.decided[index] = event  # decided in increasing order: the last key is the newest
+        if len(self.decided) > LATE_MEMORY:
+            del self.decided[next(iter(self.decided))]
         return frames, closed
 
     @property

@@ -75,12 +75,14 @@ class FrameReader(threading.Thread):
     """Reads every ``stride``-th frame, preprocesses it (at the deployed model's
     ``preprocess_version``: the one it was trained on) and queues it. ``frames``: a queue
     shared with other readers (a multi-source stream, stream/sources.py), whose frames carry
-    ``source_id``; else its own of ``queue_size``."""
+    ``source_id``; else its own of ``queue_size``. ``slots``: this reader's share of a shared
+    queue (a semaphore of ``queue_size``, released by whoever takes its frame out), so one
+    source's burst never fills the others' room."""
 
     def __init__(self, source, image_size: int, *, stride: int = 1, realtime: bool = False,
                  queue_size: int = 8, pace_fps: float | None = None,
                  preprocess_version: int = PREPROCESS_VERSION, source_id: int = 0,
-                 frames: queue.Queue | None = None):
+                 frames: queue.Queue | None = None, slots: threading.Semaphore | None = None):
         super().__init__(name=f"anomalyzoo-frame-reader-{source_id}", daemon=True)
         if stride < 1:
             raise AnomalyzooError(f"must be >= 1, got {stride}", key="stream.stride")
@@ -95,7 +97,7 @@ class FrameReader(threading.Thread):
         self.pace = None if (not realtime or self.is_camera) else float(pace_fps or self.fps)
         self.queue: queue.Queue = frames if frames is not None else queue.Queue(
             maxsize=max(1, int(queue_size)))
-        self.source_id = source_id
+        self.source_id, self.slots = source_id, slots
         self.dropped = 0
         self.read = 0               # native frames read, scored or not
         self._stop_event = threading.Event()
@@ -147,12 +149,28 @@ class FrameReader(threading.Thread):
         image = preprocess_frame(bgr, self.image_size, self.preprocess_version)
         frame = Frame(index, timestamp, now, image, self.source_id)
         if not self.realtime:
-            self._put(frame)  # offline: wait for the model, never drop
+            if self._slot(wait=True):
+                self._put(frame)  # offline: wait for the model, never drop
+            return
+        if not self._slot(wait=False):
+            self.dropped += 1  # this source's share of a shared queue is full
             return
         try:
             self.queue.put_nowait(frame)
         except queue.Full:
             self.dropped += 1  # the model fell behind the source: drop, do not lag
+
+    def _slot(self, wait: bool) -> bool:
+        """Room for one more frame of this source in a shared queue (always, in its own);
+        waiting, never past stop()."""
+        if self.slots is None:
+            return True
+        if not wait:
+            return self.slots.acquire(blocking=False)
+        while not self._stop_event.is_set():
+            if self.slots.acquire(timeout=0.1):
+                return True
+        return False
 
     def _finish(self, index: int) -> None:
         if self.is_camera:

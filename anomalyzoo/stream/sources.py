@@ -10,6 +10,7 @@ one camera gone is not the rig the model was meant to watch).
 from __future__ import annotations
 
 import queue
+import threading
 
 from omegaconf import ListConfig
 
@@ -44,8 +45,10 @@ class MultiSource:
     def __init__(self, sources: list, image_size: int, *, stride: int = 1,
                  realtime: bool = False, queue_size: int = 8, pace_fps: float | None = None,
                  preprocess_version: int = PREPROCESS_VERSION):
-        # room for every source's share: one source's burst cannot take another's slots
-        frames: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)) * len(sources))
+        share = max(1, int(queue_size))
+        # one queue, each source's frames in it held to its own share (a semaphore the
+        # reader takes and batches() gives back), and room for every source's End
+        frames: queue.Queue = queue.Queue(maxsize=(share + 1) * len(sources))
         self.readers: list[FrameReader] = []
         try:
             for i, source in enumerate(sources):
@@ -53,11 +56,12 @@ class MultiSource:
                                                 realtime=realtime, queue_size=queue_size,
                                                 pace_fps=pace_fps,
                                                 preprocess_version=preprocess_version,
-                                                source_id=i, frames=frames))
-        except AnomalyzooError as exc:
+                                                source_id=i, frames=frames,
+                                                slots=threading.Semaphore(share)))
+        except BaseException as exc:  # release the sources already open (cameras) on any failure
             for reader in self.readers:
                 reader.cap.release()
-            if len(sources) == 1:
+            if len(sources) == 1 or not isinstance(exc, AnomalyzooError):
                 raise
             raise AnomalyzooError(f"source {len(self.readers)}: {exc.message}", path=exc.path,
                                   line=exc.line, key=exc.key) from None
@@ -100,6 +104,8 @@ class MultiSource:
         while True:
             for item in queued_batches(self.queue, batch_size):
                 if not isinstance(item, End):
+                    for frame in item:  # out of the queue: its source may queue another
+                        self.readers[frame.source].slots.release()
                     yield item
                     continue
                 live.discard(item.source)

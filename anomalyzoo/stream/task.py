@@ -46,7 +46,7 @@ from anomalyzoo.runs.writing import write_json
 from anomalyzoo.stream.auto_path import auto_path
 from anomalyzoo.stream.detector import Detector, hysteresis
 from anomalyzoo.stream.events import DEFAULT_FPS, END_OF_STREAM, EventNumbers, EventTracker, INTERRUPTED
-from anomalyzoo.stream.joint import JOINT, JointEvents
+from anomalyzoo.stream.joint import JOINT, MAX_PENDING, JointEvents
 from anomalyzoo.stream.loop import Tally, finish_stream, score_stream
 from anomalyzoo.stream.observer import Guarded, StreamObserver
 from anomalyzoo.stream.smoothing import build_smoother
@@ -154,22 +154,26 @@ def _tracker(sc: DictConfig, policy, source, numbers: EventNumbers) -> EventTrac
                         numbers=numbers)
 
 
-def _detectors(sc: DictConfig, policy, reader: MultiSource) -> tuple[list[Detector],
-                                                                      JointEvents | None]:
+def _detectors(sc: DictConfig, policy, n_sources: int, realtime: bool,
+               live) -> tuple[list[Detector], JointEvents | None]:
     """One Detector per source (its threshold state, smoothing and, per source, events);
-    ``stream.events=joint`` with several sources: one JointEvents raises the events."""
+    ``stream.events=joint`` with several sources: one JointEvents raises the events.
+    ``live``: the sources still streaming (MultiSource.live), asked only once frames flow."""
     numbers = EventNumbers()  # one numbering: an event's number is unique in the stream
-    joint = _events_mode(sc) == "joint" and reader.multi
+    multi = n_sources > 1
+    joint = _events_mode(sc) == "joint" and multi
 
     def smoother():
         return build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha))
 
     detectors = [Detector(policy, smoother(),
-                          None if joint else _tracker(sc, policy, i if reader.multi else None, numbers),
-                          i if reader.multi else None) for i in range(len(reader))]
+                          None if joint else _tracker(sc, policy, i if multi else None, numbers),
+                          i if multi else None) for i in range(n_sources)]
     if not joint:
         return detectors, None
-    return detectors, JointEvents(_tracker(sc, policy, JOINT, numbers), lambda: reader.live)
+    # offline every rig frame waits for all sources: the events never depend on decode speed
+    return detectors, JointEvents(_tracker(sc, policy, JOINT, numbers), live,
+                                  MAX_PENDING if realtime else None)
 
 
 OFFLINE_BATCH = 16  # batch 16 reaches most of batch 64's per-frame speed (docs/benchmarks.md)
@@ -278,10 +282,12 @@ def stream(cfg: DictConfig) -> dict:
     # open the source first: a missing camera or file fails before any model export or warm-up;
     # offline, the queue holds a full batch or two, so the model can take whole batches
     queue_size = int(sc.queue_size) if mode == "realtime" else max(int(sc.queue_size), 2 * batch_size)
+    # the detectors' settings are checked before any source is opened (a camera held open)
+    detectors, joint = _detectors(sc, model.policy, len(sources), mode == "realtime",
+                                  lambda: reader.live)
     reader = MultiSource(sources, model.image_size, stride=stride,
                          realtime=mode == "realtime", queue_size=queue_size, pace_fps=sc.pace_fps,
                          preprocess_version=model.preprocess_version)
-    detectors, joint = _detectors(sc, model.policy, reader)
     # never into another run's or stream's directory; claimed before auto's timing probe
     out = claim_run_dir(cfg.run_dir, "stream")
     predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
