@@ -1,5 +1,6 @@
 """Several sources in one stream (stream/sources.py, stream/joint.py): per-source records,
 events, drops and latency; joint events; one ring buffer per source; the dashboard's lanes."""
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -283,3 +284,26 @@ def test_a_multi_source_events_file_reads_back(tmp_path: Path):
     (tmp_path / "events.csv").write_text("event,start_frame\n")
     with pytest.raises(AnomalyzooError, match="header must be"):
         read_events(tmp_path / "events.csv")
+
+
+def test_the_live_page_keeps_a_joint_events_peak_whichever_source_was_scored_last(tmp_path):
+    """Joint events: a frame's images are asked for when it is scored, but handed over once
+    its rig frame is decided, after the other source's frame was scored too."""
+    from anomalyzoo.dashboard.live import LiveDashboard
+
+    dash = LiveDashboard(port=0, run_dir=tmp_path)
+    try:
+        img = np.zeros((8, 8, 3), np.uint8)
+        peak, calm = step(0, 5, 1, score=3.0), step(1, 5, 0)
+        asked = [dash.wants_images(s) for s in (peak, calm)]  # both scored, then both decided
+        dash.last_thumb = {0: float("inf"), 1: float("inf")}  # no thumbnails: peaks only
+        for s, wanted in zip((peak, calm), asked):
+            s = replace(s, event=1)  # the joint event the rig frame opened
+            dash.frame(s, 1.0, img if wanted else None, img if wanted else None)
+        peaks = [m for m in dash.inbox if m[0] == "peak"]
+        assert asked[0] and [(m[1], m[2]) for m in peaks] == [(0, 5)]
+        # source 1's normal frame inside the open joint event does not restart source 0's peak
+        dash.frame(replace(step(0, 6, 1, score=2.0), event=1), 1.0, img, img)
+        assert [(m[1], m[2]) for m in dash.inbox if m[0] == "peak"] == [(0, 5)]
+    finally:
+        dash.close()

@@ -246,32 +246,36 @@ class LiveDashboard:
         self.inbox = self.board.inbox
         self.last_thumb: dict = {}   # per source: when its last thumbnail was asked for
         self.best: dict = {}         # per source: the current anomalous run's peak score
-        self.want_thumb = self.want_peak = False
 
     def started(self, info: dict) -> None:
         self.inbox.append(("started", {**info, "run_dir": str(self.run_dir or "")}))
         self.server.announce("live dashboard")
 
+    # Asked when a frame is scored; frame() comes then, or (stream.events=joint) once its rig
+    # frame is decided, after other frames were scored. So wants_images only looks, and
+    # frame() decides from the step it is handed, whose event is then final.
     def wants_images(self, step) -> bool:
-        source = step.source or 0
-        if not step.label and step.event is None:
-            self.best[source] = -np.inf  # a new anomalous run starts its own peak
-        now = time.monotonic()
-        self.want_thumb = now - self.last_thumb.get(source, -np.inf) >= 1.0 / THUMBS_PER_S
+        return self._thumb_due(step) or self._new_peak(step)
+
+    def _thumb_due(self, step) -> bool:
+        return time.monotonic() - self.last_thumb.get(step.source or 0, -np.inf) >= 1.0 / THUMBS_PER_S
+
+    def _new_peak(self, step) -> bool:
         # the event's peak is the highest raw score of its anomalous frames (EventTracker)
-        self.want_peak = bool(step.label) and step.score > self.best.get(source, -np.inf)
-        return self.want_thumb or self.want_peak
+        return bool(step.label) and step.score > self.best.get(step.source or 0, -np.inf)
 
     def frame(self, step, latency_ms: float, image, recon) -> None:
         source = step.source or 0
         self.inbox.append(("frame", (step.frame, step.time, step.error, step.score, step.smoothed,
                                      step.label, step.event, round(latency_ms, 3)), source))
+        if not step.label and step.event is None:
+            self.best[source] = -np.inf  # a new anomalous run starts its own peak
         if image is None:
             return
-        if self.want_thumb:
+        if self._thumb_due(step):
             self.last_thumb[source] = time.monotonic()
             self.inbox.append(("thumb", source, step.frame, image, recon))
-        if self.want_peak:
+        if self._new_peak(step):
             self.best[source] = step.score
             self.inbox.append(("peak", source, step.frame, image, recon))
 
