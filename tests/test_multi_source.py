@@ -59,6 +59,13 @@ def test_two_sources_give_each_source_the_records_of_its_own_stream(trained_run,
         if r["event"] is not None:
             e = by_number[r["event"]]
             assert e["source"] == str(r["source"]) and r["frame"] >= e["start_frame"]
+    # task=dashboard's replay of it: one lane per source, every source's frames counted,
+    # and the source buttons even for a stream killed before it wrote its summary
+    from anomalyzoo.dashboard.replay import stream_snapshot
+    snap = stream_snapshot(out)
+    assert sorted(snap["lanes"]) == ["0", "1"] and snap["status"]["frames_scored"] == 120
+    (out / "stream_summary.json").unlink()
+    assert len(stream_snapshot(out)["info"]["sources"]) == 2
 
 
 def test_joint_events_are_one_alarm_for_the_rig(trained_run, tiny_saras, tmp_path):

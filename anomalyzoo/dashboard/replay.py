@@ -108,7 +108,10 @@ def stream_snapshot(path: Path) -> dict:
         field(summary.get("from"), "text or null", "from", path / STREAM_SUMMARY)
     info = dict(summary or {})
     info["threshold"] = _threshold_of(info["from"]) if info.get("from") else {}
-    status = {"fps": info.get("fps"), "frames_scored": len(points["frame"]),
+    if len(lanes) > 1 and not info.get("sources"):  # a stream stopped before its summary
+        info["sources"] = [f"source {k}" for k in sorted(lanes, key=int)]
+    scored = sum(len(lane["points"]["frame"]) for lane in lanes.values())
+    status = {"fps": info.get("fps"), "frames_scored": scored,
               "frames_dropped": info.get("frames_dropped"), "elapsed_s": info.get("wall_s"),
               "latency_ms": info.get("latency_ms_p50")}
     return {"kind": "stream", "info": info, "status": status, "points": points, "events": events,

@@ -147,8 +147,11 @@ def score_stream(reader, predict: Predictor, detector: Detector | list[Detector]
                 writer.flush()
             if status is not None:
                 elapsed = time.perf_counter() - tally.started
-                active = joint.active if joint is not None else any(d.active for d in detectors)
-                events = joint.events if joint is not None else sum(d.events for d in detectors)
+                trackers = [joint.tracker] if joint is not None else \
+                    [d.tracker for d in detectors if d.tracker is not None]
+                # the open event's own number (numbered across sources), the newest if several
+                open_events = [t.current.event for t in trackers if t.active]
+                active, events = bool(open_events), max(open_events, default=None)
                 state = f"ANOMALY (event {events})" if active else "normal"
                 status({"fps": tally.scored / max(elapsed, 1e-9), "frames_scored": tally.scored,
                         "frames_dropped": reader.dropped, "elapsed_s": elapsed,
