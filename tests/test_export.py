@@ -19,7 +19,7 @@ def test_export_writes_models_and_metadata(exported, trained_run):
     run_metrics = json.loads((trained_run / "metrics.json").read_text())
     assert meta["threshold"] == run_metrics["threshold"]
     assert meta["threshold"]["name"] == "dual" and meta["threshold"]["low"] < meta["threshold"]["high"]
-    assert meta["score"] == {"name": "rmse"} and meta["format_version"] == 3
+    assert meta["score"] == {"name": "rmse"} and meta["format_version"] == 4
     assert meta["io"] == {"input": "images", "output": "recon"}  # a reconstruction, not errors
     train_cfg = RunDir.open(trained_run).config()
     assert meta["model"] == OmegaConf.to_container(train_cfg.model, resolve=True)

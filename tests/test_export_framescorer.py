@@ -98,7 +98,7 @@ def test_colorhist_exports_an_errors_graph_that_streams_as_its_test_stage(colorh
                                                                          tiny_saras, tmp_path):
     trained, export = colorhist_runs[precision]
     meta = json.loads((export / "export.json").read_text())
-    assert meta["format_version"] == 3 and meta["io"] == {"input": "images", "output": "errors"}
+    assert meta["format_version"] == 4 and meta["io"] == {"input": "images", "output": "errors"}
     assert meta["precision"] == precision and meta["infer_path"] == "eager"
     assert set(meta["files"]) == {"onnx", "weights"} and meta["model"]["name"] == "colorhist"
     assert meta["threshold"] == json.loads((trained / "metrics.json").read_text())["threshold"]

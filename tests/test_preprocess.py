@@ -108,7 +108,9 @@ def test_a_run_or_export_from_before_versions_loads_as_version_1(trained_run, ex
     _drop_version(old_run)
     assert load_deployed(old_run).preprocess_version == 1
     old_export = Path(shutil.copytree(exported, tmp_path / "old_export"))
+    assert meta["format_version"] == 4  # the format that records the version
     del meta["preprocessing"]["version"]
+    meta["format_version"] = 3  # as a version-3 export was written
     (old_export / "export.json").write_text(json.dumps(meta))
     assert load_deployed(old_export).preprocess_version == 1
     meta["preprocessing"]["version"] = 3

@@ -31,9 +31,12 @@ from anomalyzoo.runs.reading import optional_file, read_json_object
 from anomalyzoo.runs.rundir import interpolations
 from anomalyzoo.thresholds import policy_from_state
 
-FORMAT_VERSION = 3
+# 4 records preprocessing.version: an anomalyzoo that reads only up to 3 refuses such an
+# export rather than resizing its frames the version-1 way
+FORMAT_VERSION = 4
 ONNX_ONLY_VERSION = 1  # before weights.pt: streams on the ONNX paths only
-VERSIONS = (ONNX_ONLY_VERSION, 2, FORMAT_VERSION)
+IO_VERSION = 3         # from here on io is binding (before: a reconstruction's)
+VERSIONS = (ONNX_ONLY_VERSION, 2, IO_VERSION, FORMAT_VERSION)
 RECONSTRUCTION_IO = {"input": ONNX_INPUT, "output": ONNX_OUTPUT}
 
 # The ranges of export.json's own numbers, beside the config's (anomalyzoo/ranges.py, which
@@ -134,9 +137,9 @@ def _refuse_interpolations(tree: dict, key: str, meta_path: Path) -> None:
 
 
 def _check_io(meta: dict, meta_path: Path) -> dict:
-    """Version 3's ``io``: input ``images``; output ``recon`` or ``errors``; ``map`` only beside
-    errors. -> the io the loader uses (versions 1 and 2: a reconstruction's)."""
-    if meta["format_version"] < FORMAT_VERSION:
+    """Version 3's (and later) ``io``: input ``images``; output ``recon`` or ``errors``; ``map``
+    only beside errors. -> the io the loader uses (versions 1 and 2: a reconstruction's)."""
+    if meta["format_version"] < IO_VERSION:
         return dict(RECONSTRUCTION_IO)
     io = _meta_field(meta, meta_path, "io", dict)
     if io.get("input") != ONNX_INPUT:

@@ -5,7 +5,7 @@ Written into the hydra run dir: ``model.onnx`` (fp32, dynamic batch, input ``ima
 [B, 3, S, S] RGB in [0, 1]; output ``recon`` for a Reconstructor, per-frame ``errors`` [B]
 (and ``map`` [B, h, w] where it has one) for a FrameScorer), ``weights.pt`` (the
 network's state dict, loaded ``weights_only``), ``model_int8.onnx`` with
-``export.int8=true`` (reconstructors only), and ``export.json`` (format_version 3,
+``export.int8=true`` (reconstructors only), and ``export.json`` (format_version 4,
 deploy/export_meta.py; its ``io`` names the graph's outputs).
 """
 from __future__ import annotations
