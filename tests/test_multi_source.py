@@ -314,3 +314,21 @@ def test_the_live_page_keeps_a_joint_events_peak_whichever_source_was_scored_las
         assert [(m[1], m[2]) for m in dash.inbox if m[0] == "peak"] == [(0, 5)]
     finally:
         dash.close()
+
+
+def test_auto_probes_a_multi_source_stream_at_the_sources_summed_rate(trained_run, tiny_saras,
+                                                                       tmp_path, monkeypatch):
+    import anomalyzoo.stream.task as stream_task
+
+    asked = {}
+
+    def recorded(model, **kw):
+        asked.update(kw)
+        raise AnomalyzooError("recorded")  # the probe itself is tested in test_auto_path.py
+
+    monkeypatch.setattr(stream_task, "auto_path", recorded)
+    video = tiny_saras / "test" / "test_1.mp4"
+    with pytest.raises(AnomalyzooError, match="recorded"):
+        stream_run(trained_run, f"[{video},{video},{video}]", tmp_path, "stream.mode=realtime",
+                   "stream.pace_fps=20", "stream.queue_size=4", "infer.path=auto")
+    assert (asked["pace"], asked["queue_size"], asked["batch_size"]) == (60.0, 12, 3)

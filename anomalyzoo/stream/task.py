@@ -195,11 +195,12 @@ def _batch_size(setting, mode: str, sources: int = 1) -> int:
 
 
 def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, int] = (854, 480),
-               fps: float = DEFAULT_FPS):
+               fps: float = DEFAULT_FPS, sources: int = 1):
     """-> (its Predictor, warmed up (compile, ORT allocation) before the clock starts, how
     ``auto`` chose its path or None). ``auto`` on a CPU measures (stream/auto_path.py);
     elsewhere, and for a model that scores frames from its run directory (which has no ONNX
-    graph to measure without exporting one first), it is the reference path."""
+    graph to measure without exporting one first), it is the reference path. Several
+    sources are probed as one feed at their summed rate: the load the model will see."""
     sc = cfg.stream
     # one `threads` setting for torch and ONNX Runtime; unset, torch paths leave the decode
     # thread a core and ONNX Runtime keeps its own (non-spinning) pool: path_threads
@@ -209,8 +210,8 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
     if path == AUTO and not torch.cuda.is_available() and measurable:
         path, predict, auto = auto_path(
             model, threads=threads, batch_size=batch_size, realtime=str(sc.mode) == "realtime",
-            pace=float(sc.pace_fps or fps), budget_ms=_budget(sc.get("latency_budget_ms")),
-            queue_size=int(sc.queue_size), frame_size=frame_size)
+            pace=float(sc.pace_fps or fps) * sources, budget_ms=_budget(sc.get("latency_budget_ms")),
+            queue_size=int(sc.queue_size) * sources, frame_size=frame_size)
     else:  # the predictor resolves auto (deploy/predictor.py); threads follow the path's library
         named = concrete_path(path, model.precision, machine_device(), model.artifacts.onnx_only)
         predict = model.predictor(path, path_threads(threads, named))
@@ -290,7 +291,7 @@ def stream(cfg: DictConfig) -> dict:
                          preprocess_version=model.preprocess_version)
     # never into another run's or stream's directory; claimed before auto's timing probe
     out = claim_run_dir(cfg.run_dir, "stream")
-    predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps)
+    predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps, len(reader))
     path_name = predict.path
     if sc.get("dashboard") and model.scores_frames:  # its anomaly map beside each frame
         predict = FrameScorerView(predict, model.image_size, _map_scale(model.threshold))
