@@ -158,6 +158,8 @@ class FrameReader(threading.Thread):
         try:
             self.queue.put_nowait(frame)
         except queue.Full:
+            if self.slots is not None:
+                self.slots.release()  # not queued after all: its share stays free
             self.dropped += 1  # the model fell behind the source: drop, do not lag
 
     def _slot(self, wait: bool) -> bool:
