@@ -125,12 +125,15 @@ def _openvino_fastest(monkeypatch, path: str) -> None:
         "p90_ms": 2.0, "frames": 10, "dropped": 0})
 
 
+@pytest.mark.parametrize("native", ["0", "1"])
 def test_the_stream_on_openvino_gives_the_test_stages_errors(run_at_precision, tiny_saras, tmp_path,
-                                                            monkeypatch):
+                                                            monkeypatch, native):
     """fp32 run -> openvino, bf16-mixed run -> openvino_bf16, chosen by auto as the fastest
     path that agrees with the test stage's (eager, bf16 autocast) within PARITY_REL_TOL, its
     deviation in stream_summary.json; the stream's errors and labels are the test stage's.
-    Without native bf16, openvino_bf16 is pruned and the bf16 run streams on bf16."""
+    Without native bf16, openvino_bf16 is pruned and the bf16 run streams on bf16. Both CPU
+    kinds are decided here whatever this one is (tiny frames: emulated bf16 is quick)."""
+    monkeypatch.setenv(NATIVE_BF16_ENV, native)
     monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "cache"))
     bf16 = run_precision(run_at_precision) == "bf16-mixed"
     path = "openvino_bf16" if bf16 else "openvino"
@@ -153,7 +156,10 @@ def test_the_stream_on_openvino_gives_the_test_stages_errors(run_at_precision, t
     assert np.max(np.abs(errors - stage) / np.abs(stage)) <= tolerance, summary["infer_path"]
 
 
-def test_auto_without_the_openvino_package_prunes_its_paths(run_at_precision, tmp_path, monkeypatch):
+@pytest.mark.parametrize("native", ["0", "1"])  # either CPU kind, whatever this one is
+def test_auto_without_the_openvino_package_prunes_its_paths(run_at_precision, tmp_path, monkeypatch,
+                                                            native):
+    monkeypatch.setenv(NATIVE_BF16_ENV, native)
     monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "cache"))
     model = load_deployed(run_at_precision)
     path = "openvino_bf16" if model.precision == "bf16-mixed" else "openvino"
