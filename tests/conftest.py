@@ -168,3 +168,19 @@ def quiet_load_bucket():
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(train_auto, "busy_cores_elsewhere", lambda seconds=0.0: 0.0)
         yield
+
+
+def rank_bf16_first(monkeypatch) -> None:
+    """precision=auto's probe, its timings made to rank bf16-mixed first (at tiny size fp32
+    usually wins), so a test sees what each CPU kind decides once bf16 is the faster."""
+    from anomalyzoo.engine import train_auto
+
+    real_probe = train_auto.probe
+
+    def bf16_first(*args, **kwargs):
+        rows = real_probe(*args, **kwargs)
+        for r in rows.values():
+            r["fps"] *= 100.0 if r["precision"] == "bf16-mixed" else 1.0
+        return rows
+
+    monkeypatch.setattr(train_auto, "probe", bf16_first)

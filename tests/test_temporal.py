@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import compose_cfg
+from conftest import compose_cfg, rank_bf16_first
 from data_fixtures import data_cfg, frame_ids, write_folder
 from test_stream import read_jsonl, stream_run
 
@@ -411,15 +411,7 @@ def test_precision_auto_trains_a_frame_predictor_on_clips_on_either_cpu_kind(
     monkeypatch.setenv(NATIVE_BF16_ENV, native)
     monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "probe_cache"))  # probed, not cached
     monkeypatch.setattr(train_auto, "busy_cores_elsewhere", lambda seconds=0.0: 0.0)
-    real_probe = train_auto.probe
-
-    def bf16_first(*args, **kwargs):
-        rows = real_probe(*args, **kwargs)
-        for r in rows.values():
-            r["fps"] *= 100.0 if r["precision"] == "bf16-mixed" else 1.0
-        return rows
-
-    monkeypatch.setattr(train_auto, "probe", bf16_first)
+    rank_bf16_first(monkeypatch)
     run_dir = fit_tiny(tiny_saras, tmp_path, "framepred", "trainer.precision=auto", "threads=null")
     params = json.loads((run_dir / "metrics.json").read_text())["params"]
     expected = ("bf16-mixed", "bf16") if native == "1" else ("32-true", "eager")

@@ -13,7 +13,7 @@ from anomalyzoo.engine import train_auto
 from anomalyzoo.engine.train_auto import busy_cores_elsewhere, candidates, choose, choose_training
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import NATIVE_BF16_ENV
-from conftest import compose_cfg, train_tiny
+from conftest import compose_cfg, rank_bf16_first, train_tiny
 
 
 def row(precision, fps, eligible=True, channels_last=True, threads=2):
@@ -154,15 +154,7 @@ def test_what_follows_the_choice_holds_on_either_cpu_kind(tiny_saras, tmp_path, 
     monkeypatch.setenv(NATIVE_BF16_ENV, native)
     monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "probe_cache"))  # probed, not cached
     pinned_load(0.0)
-    real_probe = train_auto.probe
-
-    def bf16_first(*args, **kwargs):
-        rows = real_probe(*args, **kwargs)
-        for r in rows.values():
-            r["fps"] *= 100.0 if r["precision"] == "bf16-mixed" else 1.0
-        return rows
-
-    monkeypatch.setattr(train_auto, "probe", bf16_first)
+    rank_bf16_first(monkeypatch)
     run = train_tiny(tiny_saras, tmp_path, "threads=null")
     metrics = json.loads((run / "metrics.json").read_text())
     params = metrics["params"]
