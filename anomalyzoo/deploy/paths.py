@@ -347,7 +347,8 @@ def path_threads(setting, path: str) -> int | None:
     ONNX Runtime's default (all cores) for its paths, whose idle threads sleep: measured
     lower latency with 2 threads than 1 beside the decoder on 2 cores (docs/benchmarks.md).
     OpenVINO's paths count as torch paths here: its latency hint pins one worker per core
-    (ENABLE_CPU_PINNING), so all cores would leave the decoder none (not yet measured)."""
+    (ENABLE_CPU_PINNING), so all cores leave the decoder none: beside a busy process p99
+    49 ms on 2 threads against 3.2 ms on 1 (docs/benchmarks.md, OpenVINO paths)."""
     if setting or path not in ONNX_PATHS:
         return stream_threads(setting)
     return None

@@ -100,9 +100,6 @@ def score_stream(reader, predict: Predictor, detector: Detector | list[Detector]
     detectors = detector if isinstance(detector, list) else [detector]
     rings = [ClipBuffer(clip or predict.clip, frame_step) for _ in detectors]
 
-    def emit(held: Held, closed) -> None:
-        _emit(held, closed, writer, observer)
-
     for batch in reader.batches(batch_size):
         if isinstance(batch, End):
             return batch.error
@@ -111,8 +108,9 @@ def score_stream(reader, predict: Predictor, detector: Detector | list[Detector]
             for frame in (f for f, c in zip(batch, clips) if c is None):
                 lane = tally.lane(frame.source)
                 gap = lane.scored > 0  # after the source's first clip: a drop's gap
-                lane.warming_up, lane.clip_gaps = lane.warming_up + 1, lane.clip_gaps + gap
-                tally.warming_up, tally.clip_gaps = tally.warming_up + 1, tally.clip_gaps + gap
+                for counts in (tally, lane):
+                    counts.warming_up += 1
+                    counts.clip_gaps += gap
                 if writer is not None:
                     writer.frame(warming_up_record(frame, len(detectors) > 1))
             batch = [f for f, c in zip(batch, clips) if c is not None]
@@ -139,7 +137,7 @@ def score_stream(reader, predict: Predictor, detector: Detector | list[Detector]
                     recon_u8 = to_uint8(scored.recon) if recon_u8 is None else recon_u8
                     held.image, held.recon = images[i][..., -CHANNELS:], recon_u8[i]
                 if joint is None:
-                    emit(held, step.closed)
+                    _emit(held, step.closed, writer, observer)
                     continue
                 _emit_rig_frames(joint.add(held), writer, observer)
             tally.batches += 1
@@ -166,9 +164,7 @@ def score_stream(reader, predict: Predictor, detector: Detector | list[Detector]
 def _emit(held: Held, closed: Event | None, writer, observer: StreamObserver) -> None:
     """One scored frame (and the event it closed) to the files and the observer."""
     if closed is not None:
-        if writer is not None:
-            writer.event(closed)
-        observer.event(closed)
+        _event(closed, writer, observer)
     if writer is not None:
         writer.frame({**held.step.record(), "latency_ms": round(held.latency_ms, 3)})
     observer.frame(held.step, held.latency_ms, held.image, held.recon)
@@ -191,9 +187,13 @@ def finish_stream(detectors: list[Detector], joint: JointEvents | None, closed_b
         _emit_rig_frames(decided, writer, observer)
         closed.append(last)
     for event in (e for e in closed if e is not None):
-        if writer is not None:
-            writer.event(event)
-        observer.event(event)
+        _event(event, writer, observer)
+
+
+def _event(event: Event, writer, observer: StreamObserver) -> None:
+    if writer is not None:
+        writer.event(event)
+    observer.event(event)
 
 
 def _lane_status(tally: Tally, reader) -> list[dict]:

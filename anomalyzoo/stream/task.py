@@ -154,14 +154,14 @@ def _tracker(sc: DictConfig, policy, source, numbers: EventNumbers) -> EventTrac
                         numbers=numbers)
 
 
-def _detectors(sc: DictConfig, policy, n_sources: int, realtime: bool,
+def _detectors(sc: DictConfig, policy, n_sources: int, realtime: bool, events_mode: str,
                live) -> tuple[list[Detector], JointEvents | None]:
     """One Detector per source (its threshold state, smoothing and, per source, events);
     ``stream.events=joint`` with several sources: one JointEvents raises the events.
     ``live``: the sources still streaming (MultiSource.live), asked only once frames flow."""
     numbers = EventNumbers()  # one numbering: an event's number is unique in the stream
     multi = n_sources > 1
-    joint = _events_mode(sc) == "joint" and multi
+    joint = events_mode == "joint" and multi
 
     def smoother():
         return build_smoother(str(sc.smoothing), int(sc.window), float(sc.alpha))
@@ -275,7 +275,7 @@ def stream(cfg: DictConfig) -> dict:
     sc = cfg.stream
     mode = _check_mode(str(sc.mode))
     model = load_deployed(from_run)
-    _events_mode(sc)
+    events_mode = _events_mode(sc)
     stride = int(sc.stride) if sc.stride is not None else model.stride
     clip = stream_clip(model, stride)
     sources = source_list(cfg.source)
@@ -285,7 +285,7 @@ def stream(cfg: DictConfig) -> dict:
     queue_size = int(sc.queue_size) if mode == "realtime" else max(int(sc.queue_size), 2 * batch_size)
     # the detectors' settings are checked before any source is opened (a camera held open)
     detectors, joint = _detectors(sc, model.policy, len(sources), mode == "realtime",
-                                  lambda: reader.live)
+                                  events_mode, lambda: reader.live)
     reader = MultiSource(sources, model.image_size, stride=stride,
                          realtime=mode == "realtime", queue_size=queue_size, pace_fps=sc.pace_fps,
                          preprocess_version=model.preprocess_version)
@@ -303,7 +303,7 @@ def stream(cfg: DictConfig) -> dict:
     log.info("streaming %s (%s, stride %d) with %s from %s via infer.path=%s",
              reader.name, mode, stride, model.model_name, model.origin, path_name)
     observer.started({"source": reader.name, "sources": reader.names,
-                      "events_mode": _events_mode(sc) if reader.multi else None, "mode": mode, "infer_path": path_name,
+                      "events_mode": events_mode if reader.multi else None, "mode": mode, "infer_path": path_name,
                       "model": model.model_name, "from": str(model.origin), "stride": stride,
                       "score": model.score_cfg.get("name"), "threshold": model.threshold,
                       "image_size": model.image_size, "view": predict.view})
@@ -334,8 +334,8 @@ def stream(cfg: DictConfig) -> dict:
             writer.close()
         events = joint.events if joint is not None else sum(d.events for d in detectors)
         summary = _summary(cfg, reader, mode, path_name, model, stride, clip, batch_size, tally,
-                           detectors, events, time.perf_counter() - tally.started, auto,
-                           stopped_by, error)
+                           detectors, events, events_mode, time.perf_counter() - tally.started,
+                           auto, stopped_by, error)
         write_json(out / SUMMARY_FILE, summary)
     observer.finished(summary)
     console.update(f"{tally.scored} frames scored, {reader.dropped} dropped, "
@@ -354,11 +354,12 @@ def stream(cfg: DictConfig) -> dict:
 
 def _summary(cfg: DictConfig, reader: MultiSource, mode: str, path_name: str, model, stride: int,
              clip: ClipSpec, batch_size: int, tally: Tally, detectors: list[Detector], events: int,
-             wall: float, auto, stopped_by: str, error: AnomalyzooError | None) -> dict:
+             events_mode: str, wall: float, auto, stopped_by: str,
+             error: AnomalyzooError | None) -> dict:
     """What stream_summary.json holds: the whole stream's counts, and each source's."""
     return {
         "source": reader.name, "sources": _per_source(reader, tally, detectors),
-        "events_mode": _events_mode(cfg.stream) if reader.multi else "per_source", "mode": mode, "infer_path": path_name, "model": model.model_name,
+        "events_mode": events_mode if reader.multi else "per_source", "mode": mode, "infer_path": path_name, "model": model.model_name,
         "from": str(model.origin), "stride": stride, "batch_size": batch_size,
         "preprocess_version": model.preprocess_version,  # the frames' (data/preprocess.py)
         "mean_batch": tally.scored / max(tally.batches, 1),
