@@ -25,7 +25,7 @@ MAX_IMAGE_SIZE = 4096   # a side above this is a typo: one 8192 px RGB frame bat
 # the models fitted in one epoch of statistics, with no optimiser (models/protocols.FrameScorer)
 CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "motion_gauss")
 # data/preprocess.py's newest version (that module imports torch; a test holds the two equal)
-MAX_PREPROCESS_VERSION = 2
+MAX_PREPROCESS_VERSION = 3
 MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording
 MAX_WINDOW = 10 ** 6    # frames of history a threshold policy keeps: 11 hours at 25 fps
 RANGE_TEST = "tests/test_ranges.py::test_every_range_refuses_a_value_outside_it"

@@ -108,8 +108,8 @@ def test_cache_write_is_atomic(tmp_path, monkeypatch):
 
     real_iter = video_io.iter_frames
 
-    def crash_midway(p, stride):
-        for n, item in enumerate(real_iter(p, stride)):
+    def crash_midway(p, stride, **decoder):
+        for n, item in enumerate(real_iter(p, stride, **decoder)):
             if n == 5:
                 raise KeyboardInterrupt
             yield item

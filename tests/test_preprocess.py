@@ -1,5 +1,5 @@
-"""Preprocessing versions: version 1 as it always was, version 2 within its tolerance of it,
-and every reader of a run or export preparing frames with the version it was trained on."""
+"""Preprocessing versions: version 1 as it always was, versions 2 and 3 within their tolerance
+of it, and every reader of a run or export preparing frames with the version it was trained on."""
 from __future__ import annotations
 
 import hashlib
@@ -13,8 +13,10 @@ import pytest
 import yaml
 
 from anomalyzoo.data.cache import FrameCache
-from anomalyzoo.data.preprocess import PREPROCESS_VERSION, PREPROCESS_VERSIONS, preprocess_frame
+from anomalyzoo.data.preprocess import (PREPROCESS_VERSION, PREPROCESS_VERSIONS, preprocess_frame,
+                                        uses_pyav)
 from anomalyzoo.data.sources.base import frame_cache
+from anomalyzoo.data.video import iter_frames
 from anomalyzoo.data.synthetic.render import STYLES, Scene
 from anomalyzoo.deploy.model import load_deployed
 from anomalyzoo.errors import AnomalyzooError
@@ -25,6 +27,10 @@ from conftest import compose_cfg
 # v2 against v1 on the generator's frames (docs/deployment.md states these): a few grey levels
 # where a hard edge (the field stop, a vessel) crosses a 2x2-mean block, rounding elsewhere
 MAX_DIFF, MEAN_DIFF = 12, 0.6
+# v3 (swscale from the decoder's YUV) against v1 (OpenCV's BGR, then INTER_AREA) on the same
+# video frames: a rounding offset of about 1 everywhere (the colour conversion's), up to 15
+# where the chroma, kept at its own resolution here, crosses a sharp coloured edge
+MAX_DIFF_3, MEAN_DIFF_3, P99_DIFF_3 = 16, 1.4, 3
 
 
 def version_1(bgr: np.ndarray, size: int) -> np.ndarray:
@@ -63,6 +69,53 @@ def test_version_2_is_within_its_tolerance_of_version_1(scope_frame, w, h, size)
         assert diff.max() == 0
 
 
+def _video(path: Path, frames: list[np.ndarray], size: tuple[int, int]) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, size)
+    for frame in frames:
+        writer.write(cv2.resize(frame, size, interpolation=cv2.INTER_CUBIC))
+    writer.release()
+    return path
+
+
+def _scene(style: str, n: int) -> list[np.ndarray]:
+    scene = Scene((0,), STYLES[style], (480, 270), 25.0, n, [], 1.0)
+    return [f.image for f in scene.frames()]
+
+
+@pytest.mark.parametrize("style", ["cholec80", "saras"])
+@pytest.mark.parametrize("w, h", [(854, 480), (1280, 720)])
+def test_version_3_of_a_video_is_within_its_tolerance_of_version_1(tmp_path, style, w, h):
+    path = _video(tmp_path / "v.mp4", _scene(style, 3), (w, h))
+    yuv = [f for _, f in iter_frames(path, pyav=True)]
+    bgr = [f for _, f in iter_frames(path)]
+    assert len(yuv) == len(bgr) == 3 and type(yuv[0]).__module__.startswith("av")
+    for size in (32, 64, 128):
+        new = np.stack([preprocess_frame(f, size, 3) for f in yuv])
+        old = np.stack([preprocess_frame(f, size, 1) for f in bgr])
+        assert new.shape == (3, size, size, 3) and new.dtype == np.uint8 and new.flags.c_contiguous
+        diff = np.abs(old.astype(int) - new)
+        assert diff.max() <= MAX_DIFF_3 and diff.mean() <= MEAN_DIFF_3
+        assert np.percentile(diff, 99) <= P99_DIFF_3
+        assert np.array_equal(new[0], preprocess_frame(yuv[0], size, 3))  # deterministic
+
+
+def test_version_3_of_a_bgr_frame_is_version_2(scope_frame):
+    """Cameras and image files hand over BGR arrays: version 3 prepares them as version 2."""
+    for w, h in [(1920, 1080), (854, 480), (853, 481)]:
+        bgr = cv2.resize(scope_frame, (w, h), interpolation=cv2.INTER_CUBIC)
+        assert np.array_equal(preprocess_frame(bgr, 64, 3), preprocess_frame(bgr, 64, 2))
+
+
+def test_a_pyav_frame_is_refused_by_the_opencv_versions(tmp_path, scope_frame):
+    path = _video(tmp_path / "v.mp4", [scope_frame], (64, 64))
+    frame = next(iter_frames(path, pyav=True))[1]
+    for version in (1, 2):
+        assert not uses_pyav(version)
+        with pytest.raises(ValueError, match=f"version {version} takes OpenCV's BGR"):
+            preprocess_frame(frame, 32, version)
+    assert uses_pyav(3)
+
+
 def test_version_1_is_the_function_it_always_was_on_noise():
     rng = np.random.default_rng(0)
     for h, w in [(1080, 1920), (481, 853), (7, 9)]:
@@ -71,7 +124,7 @@ def test_version_1_is_the_function_it_always_was_on_noise():
     assert PREPROCESS_VERSION == max(PREPROCESS_VERSIONS) == MAX_PREPROCESS_VERSION
 
 
-@pytest.mark.parametrize("version", [0, 3, True, "2", 2.0, None])
+@pytest.mark.parametrize("version", [0, 4, True, "2", 2.0, None])
 def test_an_unknown_version_is_refused_naming_the_key(version):
     with pytest.raises(AnomalyzooError, match="key 'data.preprocess_version'.*not known"):
         preprocess_frame(np.zeros((8, 8, 3), np.uint8), 4, version)
@@ -79,8 +132,8 @@ def test_an_unknown_version_is_refused_naming_the_key(version):
 
 def test_the_cache_keeps_each_version_apart(tmp_path):
     key = {"video": ["v.mp4", 1, 2], "stride": 1}
-    v1, v2 = (FrameCache(tmp_path, 16, 1, v).entry_path("v", key) for v in (1, 2))
-    assert v1 != v2
+    v1, v2, v3 = (FrameCache(tmp_path, 16, 1, v).entry_path("v", key) for v in (1, 2, 3))
+    assert len({v1, v2, v3}) == 3
     # a version-1 entry keeps the name it had before versions: its cache is still read
     old = {**key, "size": 16, "version": 1}
     digest = hashlib.sha1(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16]
@@ -113,30 +166,30 @@ def test_a_run_or_export_from_before_versions_loads_as_version_1(trained_run, ex
     meta["format_version"] = 3  # as a version-3 export was written
     (old_export / "export.json").write_text(json.dumps(meta))
     assert load_deployed(old_export).preprocess_version == 1
-    meta["preprocessing"]["version"] = 3
+    meta["preprocessing"]["version"] = 4
     (old_export / "export.json").write_text(json.dumps(meta))
-    with pytest.raises(AnomalyzooError, match="key 'preprocessing.version': got 3"):
+    with pytest.raises(AnomalyzooError, match="key 'preprocessing.version': got 4"):
         load_deployed(old_export)
 
 
 def test_the_reader_prepares_frames_with_the_model_s_version(tmp_path, scope_frame):
-    path = tmp_path / "v.mp4"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (256, 144))
-    for i in range(3):
-        writer.write(cv2.resize(np.roll(scope_frame, 7 * i, axis=1), (256, 144)))
-    writer.release()
-    cap = cv2.VideoCapture(str(path))
-    decoded = [cap.read()[1] for _ in range(3)]
-    cap.release()
+    """The stream's reader, the cache and the decoder each version names agree pixel for
+    pixel: a model streams a file as it was trained on it."""
+    path = _video(tmp_path / "v.mp4", [np.roll(scope_frame, 7 * i, axis=1) for i in range(3)],
+                  (256, 144))
+    images = {}
     for version in PREPROCESS_VERSIONS:
         reader = FrameReader(path, 32, preprocess_version=version)
         reader.start()
-        images = [f.image for batch in reader.batches(8) if not isinstance(batch, End)
-                  for f in batch]
+        images[version] = [f.image for batch in reader.batches(8) if not isinstance(batch, End)
+                           for f in batch]
         reader.stop()
-        expected = [preprocess_frame(bgr, 32, version) for bgr in decoded]
-        assert len(images) == 3 and all(map(np.array_equal, images, expected))
-    assert not np.array_equal(preprocess_frame(decoded[0], 32, 1),
-                              preprocess_frame(decoded[0], 32, 2))  # the test can tell them apart
+        expected = [preprocess_frame(frame, 32, version)
+                    for _, frame in iter_frames(path, pyav=uses_pyav(version))]
+        assert len(images[version]) == 3 and all(map(np.array_equal, images[version], expected))
+        cached = FrameCache(tmp_path / "cache", 32, 1, version).video(path).frames
+        assert all(map(np.array_equal, images[version], cached))
+    for a, b in [(1, 2), (2, 3)]:  # the test can tell them apart
+        assert not np.array_equal(images[a][0], images[b][0])
     with pytest.raises(AnomalyzooError, match="key 'data.preprocess_version'"):
-        FrameReader(path, 32, preprocess_version=3)
+        FrameReader(path, 32, preprocess_version=4)

@@ -32,7 +32,7 @@ import numpy as np
 
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.preprocess import (LEGACY_VERSION, PREPROCESS_VERSION, checked_version,
-                                        preprocess_frame)
+                                        preprocess_frame, uses_pyav)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.reading import parse_json
 from anomalyzoo.runs.writing import (atomic_file, atomic_write_bytes, exclusive_lock, make_dir,
@@ -87,8 +87,8 @@ class FrameCache:
         self.stride = int(stride)
         self.preprocess_version = checked_version(preprocess_version)
 
-    def _prepare(self, bgr: np.ndarray) -> np.ndarray:
-        return preprocess_frame(bgr, self.image_size, self.preprocess_version)
+    def _prepare(self, frame) -> np.ndarray:
+        return preprocess_frame(frame, self.image_size, self.preprocess_version)
 
     def video(self, path: Path) -> CachedFrames:
         """Every ``stride``-th frame of one video, decoded on the first call only."""
@@ -96,8 +96,10 @@ class FrameCache:
         key = {"video": file_identity(path), "stride": self.stride}
 
         def decode() -> Iterator[tuple[int, np.ndarray]]:
-            for index, bgr in video_io.iter_frames(path, self.stride):
-                yield index, self._prepare(bgr)
+            frames = video_io.iter_frames(path, self.stride,
+                                          pyav=uses_pyav(self.preprocess_version))
+            for index, frame in frames:
+                yield index, self._prepare(frame)
 
         return self._get_or_build(path.stem, key, decode)
 

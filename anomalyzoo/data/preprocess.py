@@ -10,33 +10,68 @@ entries are keyed by it, and its stream keeps preparing frames that way.
 """
 from __future__ import annotations
 
+import av
 import cv2
 import numpy as np
 import torch
+from av.video.reformatter import Interpolation
 
 from anomalyzoo.errors import AnomalyzooError
 
-PREPROCESS_VERSION = 2      # what new runs use
-PREPROCESS_VERSIONS = (1, 2)
+PREPROCESS_VERSION = 3      # what new runs use
+PREPROCESS_VERSIONS = (1, 2, 3)
 LEGACY_VERSION = 1          # a run or export that records no version was prepared this way
 VERSION_KEY = "data.preprocess_version"
+# Version 3's one swscale call: area averaging; chroma kept at full resolution into the RGB
+# output (by default swscale shares one chroma sample between two RGB pixels, which smears
+# red across vessel edges by up to 120 grey levels); bit-exact C arithmetic, so every CPU
+# makes the same pixels.
+SWSCALE_FLAGS = (Interpolation.AREA | Interpolation.FULL_CHR_H_INT | Interpolation.ACCURATE_RND
+                 | Interpolation.BITEXACT)
 
 
-def preprocess_frame(bgr: np.ndarray, size: int, version: int = PREPROCESS_VERSION) -> np.ndarray:
-    """OpenCV BGR frame of any size -> uint8 RGB ``[size, size, 3]``: the whole frame (no
-    crop) area-averaged to ``size``², then the colour swap (fewer pixels to touch).
+def uses_pyav(version: int) -> bool:
+    """Whether video files are decoded by PyAV for ``version`` (data/video.py), handing
+    preprocess_frame the decoder's own frame; versions 1 and 2 decode with OpenCV to BGR."""
+    return checked_version(version) >= 3
 
-    Version 1 is one INTER_AREA resize. Its non-integer scales take OpenCV's slow generic
-    path (about 4 core-ms at 1080p). Version 2 first takes exact 2×2 means (INTER_AREA at
-    exactly half size: a vectorised path near memory speed) while both sides are even and
-    the halved frame keeps at least ``2·size`` on each side, then the same INTER_AREA to
-    ``size``²; it differs from version 1 by rounding and by block edges the final resize
-    cuts (docs/deployment.md states the tolerance).
+
+def preprocess_frame(frame, size: int, version: int = PREPROCESS_VERSION) -> np.ndarray:
+    """A decoded frame of any size -> uint8 RGB ``[size, size, 3]``: the whole frame (no
+    crop) area-averaged to ``size``².
+
+    ``frame`` is an OpenCV BGR array (every version; cameras and image files are always
+    this) or, at version 3, PyAV's ``av.VideoFrame`` of a video file.
+
+    Version 1 is one INTER_AREA resize, then the colour swap (fewer pixels to touch). Its
+    non-integer scales take OpenCV's slow generic path (about 4 core-ms at 1080p). Version 2
+    first takes exact 2×2 means (INTER_AREA at exactly half size: a vectorised path near
+    memory speed) while both sides are even and the halved frame keeps at least ``2·size`` on
+    each side, then the same INTER_AREA to ``size``²; it differs from version 1 by rounding
+    and by block edges the final resize cuts. Version 3 scales a video file's frame from the
+    decoder's pixel format (YUV 4:2:0 for H.264) straight to ``size``² RGB in one swscale
+    call (SWSCALE_FLAGS, the frame's own colour matrix and range), so the full-size colour
+    conversion is never made; a BGR array takes version 2's path. docs/deployment.md states
+    each version's tolerance against version 1.
     """
-    if checked_version(version) == 2:
-        bgr = halved(bgr, 2 * size)
-    small = cv2.resize(bgr, (size, size), interpolation=cv2.INTER_AREA)
+    version = checked_version(version)
+    if isinstance(frame, av.VideoFrame):
+        if version < 3:
+            raise ValueError(f"preprocessing version {version} takes OpenCV's BGR frames, "
+                             f"not PyAV's")
+        return swscaled(frame, size)
+    if version >= 2:
+        frame = halved(frame, 2 * size)
+    small = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
     return cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
+
+
+def swscaled(frame: av.VideoFrame, size: int) -> np.ndarray:
+    """Version 3 of a PyAV frame: one swscale call to ``size``² rgb24, on this thread only
+    (swscale's own threads would add core time beside the model, not save it)."""
+    rgb = frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
+                         src_color_range=frame.color_range, threads=1)
+    return np.ascontiguousarray(rgb.to_ndarray())
 
 
 def checked_version(version, *, key: str = VERSION_KEY, path=None) -> int:

@@ -1,7 +1,10 @@
-"""OpenCV video decoding: probing, and iterating frames with a stride.
+"""Video decoding: probing, and iterating frames with a stride.
 
-Every failure to read a video becomes an AnomalyzooError naming the file, so a
-bad recording is reported before training instead of as a cv2 traceback.
+Two decoders, both FFmpeg: OpenCV's, which hands over a full-size BGR frame (preprocessing
+versions 1 and 2), and PyAV's, which hands over the decoder's own frame (YUV for H.264) so
+that preprocessing version 3 scales and converts it once, at the model's size
+(data/preprocess.py). Every failure to read a video becomes an AnomalyzooError naming the
+file, so a bad recording is reported before training instead of as a traceback.
 """
 from __future__ import annotations
 
@@ -9,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+import av
 import cv2
 import numpy as np
 
@@ -25,13 +29,86 @@ class VideoInfo:
     height: int
 
 
-def _open(path: Path) -> cv2.VideoCapture:
-    require_regular_file(path, "video file")  # FFmpeg would wait forever on a FIFO
-    cap = cv2.VideoCapture(str(path))
+CANNOT_OPEN = "cannot open video: the file is corrupt, truncated, empty or in an unsupported format"
+
+
+class PyAVCapture:
+    """A video file decoded by PyAV, read like a ``cv2.VideoCapture`` (isOpened, grab,
+    retrieve, get, release) so the cache and the stream read both decoders alike.
+
+    retrieve() hands over the decoded ``av.VideoFrame`` itself: nothing is converted until
+    preprocess_frame scales it, so the full-size BGR conversion and copy OpenCV makes of
+    every frame is never made (docs/benchmarks.md measures both decoders). One decoder thread: the cache decodes
+    one video per core and the stream one per source, beside the model."""
+
+    def __init__(self, path):
+        try:
+            self._container = av.open(str(path))
+        except (av.FFmpegError, OSError):
+            self._container = None
+            return
+        streams = self._container.streams.video
+        if not streams:
+            self.release()
+            return
+        self._stream = streams[0]
+        self._stream.codec_context.thread_count = 1
+        self._frames = self._container.decode(self._stream)
+        self._frame = None
+
+    def isOpened(self) -> bool:
+        return self._container is not None
+
+    def grab(self) -> bool:
+        """Decode the next frame; False at the end or at data FFmpeg cannot decode (where
+        OpenCV's grab() stops too: the caller then reports the frames it got as short)."""
+        try:
+            self._frame = next(self._frames)
+        except (StopIteration, av.FFmpegError):
+            self._frame = None
+        return self._frame is not None
+
+    def retrieve(self):
+        return self._frame is not None, self._frame
+
+    def get(self, prop: int) -> float:
+        """The cv2.CAP_PROP_* values the readers ask for, worked out as OpenCV's FFmpeg
+        backend does, so both decoders declare the same frame count and rate."""
+        stream = self._stream
+        fps = float(stream.guessed_rate or 0)
+        if prop == cv2.CAP_PROP_FPS:
+            return fps
+        if prop == cv2.CAP_PROP_FRAME_WIDTH:
+            return float(stream.codec_context.width)
+        if prop == cv2.CAP_PROP_FRAME_HEIGHT:
+            return float(stream.codec_context.height)
+        if prop == cv2.CAP_PROP_FRAME_COUNT:
+            if stream.frames:
+                return float(stream.frames)
+            seconds = (self._container.duration or 0) / av.time_base
+            if seconds <= 0 and stream.duration:
+                seconds = float(stream.duration * stream.time_base)
+            return float(int(seconds * fps + 0.5))  # no count in the container: its duration's
+        raise ValueError(f"PyAVCapture.get: property {prop} is not provided")
+
+    def release(self) -> None:
+        if self._container is not None:
+            self._container.close()
+            self._container = None
+
+
+def open_video(path: Path, *, pyav: bool = False):
+    """An opened capture of the file at ``path`` (PyAV's for preprocessing version 3, else
+    OpenCV's), or one line naming the file."""
+    cap = PyAVCapture(path) if pyav else cv2.VideoCapture(str(path))
     if not cap.isOpened():
-        raise AnomalyzooError("cannot open video: the file is corrupt, truncated, "
-                              "empty or in an unsupported format", path=path)
+        raise AnomalyzooError(CANNOT_OPEN, path=path)
     return cap
+
+
+def _open(path: Path, *, pyav: bool = False):
+    require_regular_file(path, "video file")  # FFmpeg would wait forever on a FIFO
+    return open_video(path, pyav=pyav)
 
 
 def _short(path: Path, decoded: int, declared: int) -> AnomalyzooError:
@@ -81,8 +158,9 @@ def _count_frames(path: Path) -> int:
     return count
 
 
-def iter_frames(path: Path, stride: int = 1) -> Iterator[tuple[int, np.ndarray]]:
-    """Yield ``(native frame index, BGR frame)`` for every ``stride``-th frame.
+def iter_frames(path: Path, stride: int = 1, *, pyav: bool = False) -> Iterator[tuple[int, object]]:
+    """Yield ``(native frame index, frame)`` for every ``stride``-th frame: a BGR array from
+    OpenCV, or with ``pyav`` the decoder's ``av.VideoFrame`` (preprocessing version 3).
 
     Skipped frames are only grabbed, not retrieved: grab() advances the decoder
     without the costly colour conversion and copy into a numpy array.
@@ -90,7 +168,7 @@ def iter_frames(path: Path, stride: int = 1) -> Iterator[tuple[int, np.ndarray]]
     if stride < 1:
         raise AnomalyzooError(f"stride must be >= 1, got {stride}", key="data.stride")
     path = Path(path)
-    cap = _open(path)
+    cap = _open(path, pyav=pyav)
     declared = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     try:
         index = 0

@@ -283,7 +283,15 @@ RESIZE = {
     2: "while both sides are even and half of each is >= 2S: 2x2 block means rounded half up "
        "((a+b+c+d+2)>>2, cv2.INTER_AREA to exactly half size); then cv2.INTER_AREA, whole frame "
        "to SxS, no crop",
+    3: "video files: FFmpeg's swscale (libswscale 9.5, PyAV 18.1.1) from the decoder's pixel "
+       "format straight to SxS rgb24, flags SWS_AREA|SWS_FULL_CHR_H_INT|SWS_ACCURATE_RND|"
+       "SWS_BITEXACT, the frame's own colour matrix and range, no crop; BGR frames (cameras, "
+       "image files): as version 2",
 }
+COLOUR_ORDER = {1: "RGB (decode BGR, resize, then convert)",
+                2: "RGB (decode BGR, resize, then convert)",
+                3: "RGB (video files: scaled and converted from YUV in one step; BGR frames as "
+                   "version 2)"}
 
 
 def export_preprocess_version(meta: dict) -> int:
@@ -299,7 +307,7 @@ def preprocessing(image_size: int, stride: int, clip: ClipSpec = SINGLE_FRAME, *
     one by one, and the clip is the only other step, so nothing runs outside the graph but
     these."""
     meta = {"image_size": image_size, "version": version, "resize": RESIZE[version],
-            "colour_order": "RGB (decode BGR, resize, then convert)", "layout": "NCHW",
+            "colour_order": COLOUR_ORDER[version], "layout": "NCHW",
             "scale": "uint8 / 255 -> float32 in [0, 1]", "stride": stride,
             "stride_meaning": "the run scored every stride-th native frame"}
     if clip.temporal:

@@ -17,7 +17,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from anomalyzoo.data.preprocess import PREPROCESS_VERSION, checked_version, preprocess_frame
+from anomalyzoo.data.preprocess import (PREPROCESS_VERSION, checked_version, preprocess_frame,
+                                        uses_pyav)
+from anomalyzoo.data.video import open_video
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.reading import require_regular_file
 from anomalyzoo.stream.events import DEFAULT_FPS
@@ -45,8 +47,11 @@ def camera_index(source) -> int | None:
     return int(text) if text.lstrip("-").isdigit() else None
 
 
-def open_capture(source) -> tuple[cv2.VideoCapture, int | None, float | None, str]:
-    """-> (capture, expected frame count or None, fps or None, a name for messages)."""
+def open_capture(source, *, pyav: bool = False) -> tuple[cv2.VideoCapture, int | None,
+                                                          float | None, str]:
+    """-> (capture, expected frame count or None, fps or None, a name for messages). A file is
+    decoded by PyAV with ``pyav`` (preprocessing version 3, data/video.py); a camera always
+    by OpenCV, to BGR."""
     if source is None:
         raise AnomalyzooError("task=stream needs source=<video file or camera index>", key="source")
     cam = camera_index(source)
@@ -62,10 +67,10 @@ def open_capture(source) -> tuple[cv2.VideoCapture, int | None, float | None, st
         raise AnomalyzooError("a device, not a video file; for a camera pass its index, "
                               "e.g. source=0", path=path, key="source")
     require_regular_file(path, "video file", "source")  # a FIFO would block the reader forever
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise AnomalyzooError("cannot open video: corrupt, truncated or unsupported format",
-                              path=path, key="source")
+    try:
+        cap = open_video(path, pyav=pyav)
+    except AnomalyzooError as exc:
+        raise AnomalyzooError(exc.message, path=path, key="source") from None
     count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     fps = cap.get(cv2.CAP_PROP_FPS)
     return cap, count if count > 0 else None, fps if fps > 0 else None, str(path)
@@ -87,7 +92,8 @@ class FrameReader(threading.Thread):
         if stride < 1:
             raise AnomalyzooError(f"must be >= 1, got {stride}", key="stream.stride")
         self.preprocess_version = checked_version(preprocess_version)  # before the source opens
-        self.cap, self.expected, fps, self.name = open_capture(source)
+        self.cap, self.expected, fps, self.name = open_capture(
+            source, pyav=uses_pyav(self.preprocess_version))
         self.frame_size = (int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or 854,
                            int(self.cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) or 480)  # native w, h
         self.is_camera = self.expected is None and camera_index(source) is not None
@@ -141,12 +147,12 @@ class FrameReader(threading.Thread):
             self.cap.release()
 
     def _emit(self, index: int, start: float) -> None:
-        ok, bgr = self.cap.retrieve()
+        ok, decoded = self.cap.retrieve()
         if not ok:
             raise AnomalyzooError(f"frame {index} cannot be decoded", path=self.name, key="source")
         now = time.perf_counter()
         timestamp = now - start if self.is_camera else index / self.fps
-        image = preprocess_frame(bgr, self.image_size, self.preprocess_version)
+        image = preprocess_frame(decoded, self.image_size, self.preprocess_version)
         frame = Frame(index, timestamp, now, image, self.source_id)
         if not self.realtime:
             if self._slot(wait=True):

@@ -3,7 +3,7 @@
 name: cholec80                 # registered source (anomalyzoo/data/sources/cholec80.py)
 root: null                     # your Cholec80 copy; null = synthetic copy generated on first use
 image_size: ${model.input_size}  # frames are resized (whole frame, INTER_AREA) to image_size^2; must equal model.input_size
-preprocess_version: 2          # how frames are area-averaged to image_size^2 (data/preprocess.py); a run records it, and a run without it used 1
+preprocess_version: 3          # how frames are area-averaged to image_size^2 (data/preprocess.py); a run records it, and a run without it used 1
 stride: 2                      # keep every 2nd native frame (the short synthetic videos need it); real Cholec80 is commonly used at 1 fps = stride 25
 cache_dir: ${oc.env:ANOMALYZOO_CACHE,${oc.env:HOME}/.cache/anomalyzoo}  # frame cache + synthetic copies
 num_workers: 0                 # DataLoader workers (frames come memory-mapped from the cache)

@@ -4,7 +4,7 @@ root: ???                      # the folder holding one of the layouts below
 layout: auto                   # auto | normal_anomalous (normal/, anomalous/<type>/)
                                # | mvtec (train/good/, test/good/, test/<defect>/); auto reads the folders
 image_size: ${model.input_size}  # images are resized (whole image, INTER_AREA) to image_size^2; must equal model.input_size
-preprocess_version: 2          # how frames are area-averaged to image_size^2 (data/preprocess.py); a run records it, and a run without it used 1
+preprocess_version: 3          # how frames are area-averaged to image_size^2 (data/preprocess.py); a run records it, and a run without it used 1
 stride: 1                      # keep every stride-th image of each folder in sorted order
 cache_dir: ${oc.env:ANOMALYZOO_CACHE,${oc.env:HOME}/.cache/anomalyzoo}  # decoded-image cache
 num_workers: 0                 # DataLoader workers (images come memory-mapped from the cache)
