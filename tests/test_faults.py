@@ -283,15 +283,18 @@ def test_a_full_disk_under_the_cache_keeps_no_partial_entry(tmp_path, monkeypatc
 
 def test_a_full_tmpfs_under_the_cache_keeps_no_partial_entry(tmp_path, tiny_disk):
     root = write_saras(tmp_path / "saras", {f"clip_{i}": 40 for i in range(4)}, {"test_1": 40})
-    cache_dir = tiny_disk("200k")  # a 40-frame clip at 32 px is 123 kB: one entry fits
+    cache_dir = tiny_disk("200k")  # a 40-frame clip at 32 px is 123 kB: one entry fits at most
     with pytest.raises(AnomalyzooError, match="No space left on device") as err:
         build_splits(data_cfg("saras", cache_dir, image_size=32, root=str(root), calib_videos=1,
                               stride=1))
     assert err.value.key == "data.cache_dir"
     cache = FrameCache(cache_dir, 32, 1)
+    # Clips decode two at a time (one per core): whether one finished before the disk filled is
+    # a race. What is left is whole entries only, each with its index, and no temp file.
     entries = list((cache_dir / "frames").glob("*.npy"))
-    assert len(entries) == 1 and len(cache._read(entries[0]).frames) == 40  # whole, none partial
-    assert sorted(cache_files(cache_dir)) == sorted([entries[0].name, entries[0].with_suffix(".json").name])
+    assert len(entries) <= 1 and all(len(cache._read(e).frames) == 40 for e in entries)
+    assert sorted(cache_files(cache_dir)) == sorted(n for e in entries
+                                                    for n in (e.name, e.with_suffix(".json").name))
 
 
 def fit_cfg(tiny_saras: Path, tmp_path: Path, run_dir: Path):
