@@ -1,22 +1,25 @@
-"""What a frame costs after it is decoded: preprocessing version 1 against 2, and threaded decode.
+"""What a frame costs after it is decoded: preprocessing versions 1, 2 and 3, and threaded decode.
 
     python benchmarks/preprocess_profile.py [--frames 60] [--repeats 5] [--busy]
 
 Writes one synthetic video per resolution (720p, 1080p, 4K; the generator's frames rendered
 at 480x270 and upscaled, the camera drifting), H.264 with /usr/bin/ffmpeg's libx264 when it
 has one, else OpenCV's mp4v (the output says which). Then, per frame, medians over --repeats:
-  * decode alone: cv2.VideoCapture.read(), OpenCV's default FFmpeg threads;
-  * colour conversion alone (BGR->RGB at size^2, as preprocess_frame does it);
-  * preprocess_frame version 1 and version 2, at sizes 64 and 128, on decoded frames
-    held in memory (no decoder thread runs meanwhile), with OpenCV's own thread pool at its
-    default and at 1 thread;
-  * decode + preprocess, the reader thread's whole work, per version.
+  * decode alone: cv2.VideoCapture.read() to BGR, OpenCV's default FFmpeg threads (versions
+    1 and 2), and PyAV's decoder to its own YUV frame, 1 thread (version 3; data/video.py);
+  * colour conversion alone (BGR->RGB at size^2, as versions 1 and 2 do it);
+  * preprocess_frame versions 1 and 2 on OpenCV's BGR frames, and version 3 on PyAV's
+    frames of the same video, at sizes 64 and 128, on decoded frames held in memory (no
+    decoder thread runs meanwhile), with OpenCV's own thread pool at its default and at 1
+    thread (version 3's swscale call always runs on 1 thread);
+  * how far versions 2 and 3 are from version 1 on those frames (grey levels, max / mean);
+  * decode + preprocess, the reader thread's whole work, per version, each with its decoder.
 Decode timings include opening the file, spread over --frames.
 Wall-ms (perf_counter) and core-ms (process_time: every thread of the process, OpenCV's
 pool and FFmpeg's decoder threads included; on 2 cores the reader shares them with the model).
-The last table decodes with FFmpeg at 1 and 2 threads and OpenCV's default
-(cv2.CAP_PROP_N_THREADS), and with --busy beside a process spinning on one core, the
-stand-in for the model: does threaded decode pay on 2 cores?
+The last table decodes with OpenCV at FFmpeg's 1 and 2 threads and OpenCV's default
+(cv2.CAP_PROP_N_THREADS) and with PyAV at 1 and 2, and with --busy beside a process spinning
+on one core, the stand-in for the model: does threaded decode pay on 2 cores?
 """
 from __future__ import annotations
 
@@ -30,10 +33,11 @@ import tempfile
 import time
 from pathlib import Path
 
+import av
 import cv2
 import numpy as np
 
-from anomalyzoo.data.preprocess import PREPROCESS_VERSIONS, preprocess_frame
+from anomalyzoo.data.preprocess import PREPROCESS_VERSIONS, preprocess_frame, uses_pyav
 from anomalyzoo.data.synthetic.render import STYLES, Scene
 from anomalyzoo.hardware import cores
 from anomalyzoo.runs.probe_cache import cpu_model
@@ -108,12 +112,52 @@ def decode_all(path: Path, threads: int | None = None, keep: list | None = None,
     return n
 
 
+def decode_all_pyav(path: Path, threads: int = 1, keep: list | None = None, then=None) -> int:
+    """decode_all with PyAV's decoder (preprocessing version 3's), frames left in its format."""
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        stream.codec_context.thread_count = threads
+        n = 0
+        for frame in container.decode(stream):
+            n += 1
+            if then is not None:
+                then(frame)
+            if keep is not None and len(keep) < HELD:
+                keep.append(frame)
+    return n
+
+
+def decoder(version: int):
+    return decode_all_pyav if uses_pyav(version) else decode_all
+
+
+def distance(a: list[np.ndarray], b: list[np.ndarray]) -> tuple[int, float]:
+    diff = np.abs(np.stack(a).astype(int) - np.stack(b))
+    return int(diff.max()), float(diff.mean())
+
+
 def each(fn):
     def run(frames):
         for f in frames:
             fn(f)
         return len(frames)
     return run
+
+
+def decode_speed(path: Path, threads, pyav: bool, busy: bool, repeats: int):
+    """Decode alone at FFmpeg's ``threads`` (None: OpenCV's default), with ``busy`` beside a
+    process spinning on one core."""
+    run = (lambda p: decode_all_pyav(p, threads)) if pyav else (lambda p: decode_all(p, threads))
+    if not busy:
+        return per_frame(run, path, repeats)
+    stop = multiprocessing.Event()
+    spinner = multiprocessing.Process(target=spin, args=(stop,), daemon=True)
+    spinner.start()
+    try:
+        return per_frame(run, path, repeats)
+    finally:
+        stop.set()
+        spinner.join()
 
 
 def spin(stop) -> None:
@@ -143,55 +187,59 @@ def main() -> None:
         for name, size in RESOLUTIONS.items():
             path = tmp / f"{name}.mp4"
             write_video(path, frames, size, h264)
-            held: list[np.ndarray] = []
-            decode_all(path, keep=held)
-            decode = per_frame(lambda p: decode_all(p), path, args.repeats)
+            held = {"bgr": [], "pyav": []}
+            decode_all(path, keep=held["bgr"])
+            decode_all_pyav(path, keep=held["pyav"])
+            decode = {"bgr": per_frame(lambda p: decode_all(p), path, args.repeats),
+                      "pyav": per_frame(lambda p: decode_all_pyav(p), path, args.repeats)}
             for s in SIZES:
-                small = [cv2.resize(f, (s, s), interpolation=cv2.INTER_AREA) for f in held]
+                small = [cv2.resize(f, (s, s), interpolation=cv2.INTER_AREA) for f in held["bgr"]]
                 cvt = per_frame(each(lambda f: cv2.cvtColor(f, cv2.COLOR_BGR2RGB)), small, args.repeats)
-                cost = {}
+                cost, images = {}, {}
                 for threads in (default_threads, 1):
                     cv2.setNumThreads(threads)
                     for v in PREPROCESS_VERSIONS:
+                        kept = held["pyav" if uses_pyav(v) else "bgr"]
                         cost[v, threads] = per_frame(each(lambda f: preprocess_frame(f, s, v)),
-                                                     held, args.repeats)
+                                                     kept, args.repeats)
+                        images[v] = [preprocess_frame(f, s, v) for f in kept]
                 cv2.setNumThreads(default_threads)
-                total = {v: per_frame(lambda p: decode_all(p, then=lambda f: preprocess_frame(f, s, v)),
+                total = {v: per_frame(lambda p: decoder(v)(p, then=lambda f: preprocess_frame(f, s, v)),
                                       path, args.repeats) for v in PREPROCESS_VERSIONS}
-                rows.append((name, size, s, decode, cvt, cost, total))
+                apart = {v: distance(images[v], images[1]) for v in PREPROCESS_VERSIONS}
+                rows.append((name, size, s, decode, cvt, cost, total, apart))
             for threads in (1, 2, None):
-                decode_rows.append((name, threads, False, per_frame(lambda p: decode_all(p, threads),
-                                                                    path, args.repeats)))
-                if args.busy:
-                    stop = multiprocessing.Event()
-                    busy = multiprocessing.Process(target=spin, args=(stop,), daemon=True)
-                    busy.start()
-                    try:
-                        decode_rows.append((name, threads, True, per_frame(
-                            lambda p: decode_all(p, threads), path, args.repeats)))
-                    finally:
-                        stop.set()
-                        busy.join()
+                for pyav in (False, True):
+                    if pyav and threads is None:
+                        continue
+                    for busy in (False, True) if args.busy else (False,):
+                        decode_rows.append((name, "PyAV" if pyav else "OpenCV", threads, busy,
+                                            decode_speed(path, threads, pyav, busy, args.repeats)))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
     t = default_threads
     print("### Per frame after decode (ms; wall / core)\n")
-    print(f"| video | size | decode | BGR->RGB at size² | v1 ({t} cv2 threads) | v2 ({t} cv2 threads) "
-          f"| v1 (1 thread) | v2 (1 thread) | v1 / v2 core, 1 thread | decode + v1 | decode + v2 |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, (w, h), s, decode, cvt, cost, total in rows:
+    print("Versions 1 and 2 take OpenCV's BGR frame, version 3 PyAV's YUV frame of the same video. "
+          "Apart: the version against version 1, grey levels, max / mean.\n")
+    print(f"| video | size | decode, OpenCV to BGR | decode, PyAV to YUV | BGR->RGB at size² "
+          f"| v1 ({t} cv2 threads) | v2 ({t} cv2 threads) | v1 (1 thread) | v2 (1 thread) "
+          f"| v3 (1 thread) | v2 apart | v3 apart | decode + v1 | decode + v2 | decode + v3 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, (w, h), s, decode, cvt, cost, total, apart in rows:
         def cell(x):
             return f"{x[0]:.2f} / {x[1]:.2f}"
-        print(f"| {name} {w}×{h} | {s} | {cell(decode)} | {cell(cvt)} | {cell(cost[1, t])} | "
-              f"{cell(cost[2, t])} | {cell(cost[1, 1])} | {cell(cost[2, 1])} | "
-              f"{cost[1, 1][1] / cost[2, 1][1]:.1f}× | {cell(total[1])} | {cell(total[2])} |")
-    print("\n### Decode alone by FFmpeg thread count (ms per frame; wall / core)\n")
-    print("| video | FFmpeg threads | beside a busy core | wall-ms | core-ms |")
-    print("|---|---|---|---|---|")
-    for name, threads, busy, (wall, core) in decode_rows:
-        print(f"| {name} | {'default' if threads is None else threads} | {'yes' if busy else 'no'} "
-              f"| {wall:.2f} | {core:.2f} |")
+        print(f"| {name} {w}×{h} | {s} | {cell(decode['bgr'])} | {cell(decode['pyav'])} "
+              f"| {cell(cvt)} | {cell(cost[1, t])} | {cell(cost[2, t])} | {cell(cost[1, 1])} "
+              f"| {cell(cost[2, 1])} | {cell(cost[3, 1])} | {apart[2][0]} / {apart[2][1]:.2f} "
+              f"| {apart[3][0]} / {apart[3][1]:.2f} | {cell(total[1])} | {cell(total[2])} "
+              f"| {cell(total[3])} |")
+    print("\n### Decode alone by decoder and thread count (ms per frame; wall / core)\n")
+    print("| video | decoder | threads | beside a busy core | wall-ms | core-ms |")
+    print("|---|---|---|---|---|---|")
+    for name, which, threads, busy, (wall, core) in decode_rows:
+        print(f"| {name} | {which} | {'default' if threads is None else threads} "
+              f"| {'yes' if busy else 'no'} | {wall:.2f} | {core:.2f} |")
     print(f"\nload average after: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

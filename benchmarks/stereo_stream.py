@@ -2,6 +2,7 @@
 
     python benchmarks/stereo_stream.py [--model resae] [--paths openvino_bf16,onnx]
                                        [--seconds 20] [--fps 60] [--size 1920x1080] [--rounds 3]
+                                       [--preprocess-version 2,3]
 
 A stereo endoscope delivers two views at 1080p and 50-60 fps as H.264. This writes two such
 files with Debian's ffmpeg (libx264, yuv420p, a keyframe a second): the shared 854x480 test
@@ -155,15 +156,19 @@ def main() -> None:
     ap.add_argument("--fps", type=float, default=60.0)
     ap.add_argument("--size", type=video_size, default=(1920, 1080))
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--preprocess-version", type=int, default=PREPROCESS_VERSION,
-                    help="data/preprocess.py's version the readers run (1: the old single INTER_AREA)")
+    ap.add_argument("--preprocess-version", default=str(PREPROCESS_VERSION),
+                    help="data/preprocess.py's versions the readers run, comma-separated, each "
+                         "interleaved with the paths (e.g. 2,3: OpenCV's decoder and 2x2 means "
+                         "against PyAV's decoder and swscale)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--work", help=argparse.SUPPRESS)
     ap.add_argument("--offline", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
+        args.preprocess_version = int(args.preprocess_version)
         return child(args)
     paths = args.paths.split(",")
+    versions = [int(v) for v in args.preprocess_version.split(",")]
     if not cpu_has_bf16():
         paths = [p for p in paths if "bf16" not in p]
     work = Path(tempfile.mkdtemp(prefix="anomalyzoo-stereo-"))
@@ -172,21 +177,21 @@ def main() -> None:
     rates = matmul_rates(0.5, cpu_has_bf16())
     print(f"Stereo stream: {args.model}, two {w}×{h} H.264 sources at {args.fps:g} fps, "
           f"{args.seconds:g} s each, realtime, one process, preprocessing version "
-          f"{args.preprocess_version}; {cpu_name()}, {cores()} cores, native "
+          f"{', '.join(map(str, versions))}; {cpu_name()}, {cores()} cores, native "
           f"bf16: {cpu_has_bf16()}; matmul ({torch.get_num_threads()} threads) fp32 "
           f"{rates['fp32']:.0f} GFLOP/s, bf16 {rates['bf16']:.0f} GFLOP/s. Medians of {args.rounds} interleaved rounds, each a "
           f"fresh process. Load average before: {loadavg()}\n")
-    conditions = [(p, busy, False) for p in paths for busy in (False, True)] + \
-                 [(p, False, True) for p in paths]
+    conditions = [(p, v, busy, False) for p in paths for v in versions for busy in (False, True)] + \
+                 [(p, v, False, True) for p in paths for v in versions]
     results: dict = {c: [] for c in conditions}
     for _ in range(args.rounds):
         for cond in conditions:
-            path, busy, offline = cond
+            path, version, busy, offline = cond
             load = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if busy else None
             try:
                 done = subprocess.run([sys.executable, __file__, "--child", path, "--work", str(work),
                                        "--model", args.model, "--fps", str(args.fps),
-                                       "--preprocess-version", str(args.preprocess_version),
+                                       "--preprocess-version", str(version),
                                        *(["--offline"] if offline else [])],
                                       capture_output=True, text=True)
             finally:
@@ -199,29 +204,30 @@ def main() -> None:
             results[cond].append(json.loads(done.stdout.strip().splitlines()[-1]))
             print(f"# {cond}: {results[cond][-1]}", file=sys.stderr, flush=True)
     med = statistics.median
-    print("| path | competing load | source | p50 ms | p90 ms | p99 ms | dropped / frames | mean batch |")
-    print("|---|---|---|---|---|---|---|---|")
-    for path, busy, offline in conditions:
-        runs = results[(path, busy, offline)]
+    print("| path | preprocessing | competing load | source | p50 ms | p90 ms | p99 ms "
+          "| dropped / frames | mean batch |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for path, version, busy, offline in conditions:
+        runs = results[(path, version, busy, offline)]
         if offline or not runs:
             continue
         for i, name in enumerate(("left", "right")):
             s = [r["sources"][i] for r in runs]
-            print(f"| {path} | {'1 busy process' if busy else 'none'} | {name} | "
+            print(f"| {path} | v{version} | {'1 busy process' if busy else 'none'} | {name} | "
                   f"{med(x['p50'] for x in s):.1f} | {med(x['p90'] for x in s):.1f} | "
                   f"{med(x['p99'] for x in s):.1f} | {med(x['dropped'] for x in s):.0f} / "
                   f"{s[0]['read']} | {med(r['mean_batch'] for r in runs):.2f} |")
-    print("\n| path | decode-only 1 source, fps (core-ms/frame) | offline 1 source b16, fps "
-          "(÷ decode-only) | decode-only 2 sources, fps | model core-ms/frame b1 / b2 | "
-          "2-source ceiling, frames/s |")
-    print("|---|---|---|---|---|---|")
-    for path in paths:
-        runs = results[(path, False, True)]
+    print("\n| path | preprocessing | decode-only 1 source, fps (core-ms/frame) | offline 1 "
+          "source b16, fps (÷ decode-only) | decode-only 2 sources, fps | model core-ms/frame "
+          "b1 / b2 | 2-source ceiling, frames/s |")
+    print("|---|---|---|---|---|---|---|")
+    for path, version in ((p, v) for p in paths for v in versions):
+        runs = results[(path, version, False, True)]
         if not runs:
             continue
         m = {k: med(r[k] for r in runs) for k in runs[0]}
         ceiling = min(m["pair_decode_fps"], cores() * 1e3 / (m["decode_core_ms"] + m["model_core_ms_b2"]))
-        print(f"| {path} | {m['decode_fps']:.1f} ({m['decode_core_ms']:.2f}) | {m['offline_fps']:.1f} "
+        print(f"| {path} | v{version} | {m['decode_fps']:.1f} ({m['decode_core_ms']:.2f}) | {m['offline_fps']:.1f} "
               f"({m['offline_fps'] / m['decode_fps']:.2f}) | {m['pair_decode_fps']:.1f} | "
               f"{m['model_core_ms_b1']:.2f} / {m['model_core_ms_b2']:.2f} | {ceiling:.1f} |")
     print(f"\nGoal: 2 × {args.fps:g} = {2 * args.fps:g} frames/s, 0 dropped, p99 ≤ "
