@@ -4,7 +4,8 @@
 
 Writes a cv2-drawn 854x480, 25 fps mp4 (moving texture and a moving "instrument"),
 then times, each as the median over --repeats runs:
-  * baseline: OpenCV decode + preprocess_frame (resize to --size, BGR->RGB), no cache;
+  * baseline: decode + preprocess_frame at the newest preprocessing version (its decoder:
+    PyAV's for version 3), no cache;
   * cache build (first pass): the same, streamed into a fresh FrameCache entry;
   * cache build at stride 25 (1 fps): grab() skips the frames it does not keep;
   * cache read: memmap batches of 64 copied into a float [B,3,S,S] torch tensor,
@@ -20,13 +21,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import av
 import cv2
 import numpy as np
 import torch
 
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.cache import FrameCache
-from anomalyzoo.data.preprocess import preprocess_frame
+from anomalyzoo.data.preprocess import PREPROCESS_VERSION, preprocess_frame, uses_pyav
 
 WIDTH, HEIGHT, FPS, BATCH = 854, 480, 25.0, 64
 
@@ -70,8 +72,8 @@ def main() -> None:
         fresh = iter(range(10**6))
 
         def baseline():
-            for _, bgr in video_io.iter_frames(path, 1):
-                preprocess_frame(bgr, args.size)
+            for _, frame in video_io.iter_frames(path, 1, pyav=uses_pyav(PREPROCESS_VERSION)):
+                preprocess_frame(frame, args.size)
 
         def build(stride):
             return lambda: FrameCache(tmp / f"cache{next(fresh)}", args.size, stride).video(path)
@@ -97,7 +99,8 @@ def main() -> None:
         ]
 
     print(f"{args.frames} frames {WIDTH}x{HEIGHT} mp4v -> {args.size}x{args.size}, "
-          f"median of {args.repeats}, OpenCV {cv2.__version__}, torch {torch.__version__}\n")
+          f"median of {args.repeats}, preprocessing version {PREPROCESS_VERSION}, OpenCV "
+          f"{cv2.__version__}, PyAV {av.__version__}, torch {torch.__version__}\n")
     print("| path | median s | frames/s | x baseline |")
     print("|---|---:|---:|---:|")
     for name, seconds in rows:
