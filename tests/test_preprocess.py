@@ -89,6 +89,7 @@ def test_version_3_of_a_video_is_within_its_tolerance_of_version_1(tmp_path, sty
     yuv = [f for _, f in iter_frames(path, pyav=True)]
     bgr = [f for _, f in iter_frames(path)]
     assert len(yuv) == len(bgr) == 3 and type(yuv[0]).__module__.startswith("av")
+    again = [f for _, f in iter_frames(path, pyav=True)]  # a second decode of the same file
     for size in (32, 64, 128):
         new = np.stack([preprocess_frame(f, size, 3) for f in yuv])
         old = np.stack([preprocess_frame(f, size, 1) for f in bgr])
@@ -96,7 +97,8 @@ def test_version_3_of_a_video_is_within_its_tolerance_of_version_1(tmp_path, sty
         diff = np.abs(old.astype(int) - new)
         assert diff.max() <= MAX_DIFF_3 and diff.mean() <= MEAN_DIFF_3
         assert np.percentile(diff, 99) <= P99_DIFF_3
-        assert np.array_equal(new[0], preprocess_frame(yuv[0], size, 3))  # deterministic
+        assert all(np.array_equal(image, preprocess_frame(f, size, 3))
+                   for image, f in zip(new, again))  # the same pixels every time
 
 
 def test_version_3_of_a_bgr_frame_is_version_2(scope_frame):
