@@ -104,16 +104,12 @@ def direction_table(errors: np.ndarray, types: np.ndarray, videos: np.ndarray) -
     return rows
 
 
-def decode(path: Path, stride: int) -> list[np.ndarray]:
-    capture = cv2.VideoCapture(str(path))
-    frames, i = [], 0
-    while True:
-        ok, frame = capture.read()
-        if not ok:
-            return frames
-        if i % stride == 0:
-            frames.append(frame)
-        i += 1
+def decode(path: Path, stride: int, version: int) -> list:
+    """Every stride-th frame, by the decoder the preprocessing version names (data/video.py)."""
+    from anomalyzoo.data.preprocess import uses_pyav
+    from anomalyzoo.data.video import iter_frames
+
+    return [frame for _, frame in iter_frames(path, stride, pyav=uses_pyav(version))]
 
 
 def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> list[dict]:
@@ -160,7 +156,7 @@ def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> l
         for frame in scene.frames():
             writer.write(frame.image)
         writer.release()
-        images = np.stack([preprocess_frame(f, size, version) for f in decode(path, stride)])
+        images = np.stack([preprocess_frame(f, size, version) for f in decode(path, stride, version)])
         return np.concatenate([predict.images(images[i:i + 64]).errors[score]
                                for i in range(0, len(images), 64)])
 

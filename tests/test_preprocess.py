@@ -93,7 +93,8 @@ def test_version_3_of_a_video_is_within_its_tolerance_of_version_1(tmp_path, sty
     for size in (32, 64, 128):
         new = np.stack([preprocess_frame(f, size, 3) for f in yuv])
         old = np.stack([preprocess_frame(f, size, 1) for f in bgr])
-        assert new.shape == (3, size, size, 3) and new.dtype == np.uint8 and new.flags.c_contiguous
+        assert new.shape == (3, size, size, 3) and new.dtype == np.uint8
+        assert preprocess_frame(yuv[0], size, 3).flags.c_contiguous
         diff = np.abs(old.astype(int) - new)
         assert diff.max() <= MAX_DIFF_3 and diff.mean() <= MEAN_DIFF_3
         assert np.percentile(diff, 99) <= P99_DIFF_3

@@ -99,7 +99,11 @@ class FrameCache:
             frames = video_io.iter_frames(path, self.stride,
                                           pyav=uses_pyav(self.preprocess_version))
             for index, frame in frames:
-                yield index, self._prepare(frame)
+                try:
+                    image = self._prepare(frame)
+                except AnomalyzooError as exc:  # the frame, not the cache, is at fault
+                    raise AnomalyzooError(f"frame {index}: {exc.message}", path=path) from None
+                yield index, image
 
         return self._get_or_build(path.stem, key, decode)
 

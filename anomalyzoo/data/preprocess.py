@@ -68,10 +68,20 @@ def preprocess_frame(frame, size: int, version: int = PREPROCESS_VERSION) -> np.
 
 def swscaled(frame: av.VideoFrame, size: int) -> np.ndarray:
     """Version 3 of a PyAV frame: one swscale call to ``size``² rgb24, on this thread only
-    (swscale's own threads would add core time beside the model, not save it)."""
-    rgb = frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
-                         src_color_range=frame.color_range, threads=1)
-    return np.ascontiguousarray(rgb.to_ndarray())
+    (swscale's own threads would add core time beside the model, not save it), then the
+    container's display rotation, as OpenCV's decoder applies it to versions 1 and 2 (area
+    averaging commutes with quarter turns, so rotating the small image is the same)."""
+    try:
+        rgb = frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
+                             src_color_range=frame.color_range, threads=1).to_ndarray()
+    except av.FFmpegError as exc:  # e.g. a colour matrix swscale has no coefficients for
+        raise AnomalyzooError(f"FFmpeg's swscale cannot convert this video's frames ({exc}; "
+                              f"colour matrix {int(frame.colorspace)}, pixel format "
+                              f"{frame.format.name})") from None
+    turns = round(frame.rotation / 90) % 4  # degrees counter-clockwise
+    if turns:
+        rgb = np.rot90(rgb, turns)
+    return np.ascontiguousarray(rgb)
 
 
 def checked_version(version, *, key: str = VERSION_KEY, path=None) -> int:

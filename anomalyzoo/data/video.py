@@ -44,7 +44,8 @@ class PyAVCapture:
 
     def __init__(self, path):
         try:
-            self._container = av.open(str(path))
+            # tags that are not UTF-8 (a Latin-1 title) are replaced, not a crash
+            self._container = av.open(str(path), metadata_errors="replace")
         except (av.FFmpegError, OSError):
             self._container = None
             return
@@ -56,6 +57,8 @@ class PyAVCapture:
         self._stream.codec_context.thread_count = 1
         self._frames = self._container.decode(self._stream)
         self._frame = None
+        # the first frame, decoded now: its display rotation gives the size OpenCV reports
+        self._first = self._next()
 
     def isOpened(self) -> bool:
         return self._container is not None
@@ -63,26 +66,34 @@ class PyAVCapture:
     def grab(self) -> bool:
         """Decode the next frame; False at the end or at data FFmpeg cannot decode (where
         OpenCV's grab() stops too: the caller then reports the frames it got as short)."""
-        try:
-            self._frame = next(self._frames)
-        except (StopIteration, av.FFmpegError):
-            self._frame = None
+        if self._first is not None:
+            self._frame, self._first = self._first, None
+        else:
+            self._frame = self._next()
         return self._frame is not None
+
+    def _next(self):
+        try:
+            return next(self._frames)
+        except (StopIteration, av.FFmpegError):
+            return None
 
     def retrieve(self):
         return self._frame is not None, self._frame
 
     def get(self, prop: int) -> float:
         """The cv2.CAP_PROP_* values the readers ask for, worked out as OpenCV's FFmpeg
-        backend does, so both decoders declare the same frame count and rate."""
+        backend does (the average rate first; the size after the display rotation), so both
+        decoders declare the same frame count, rate and size."""
         stream = self._stream
-        fps = float(stream.guessed_rate or 0)
+        fps = float(stream.average_rate or stream.guessed_rate or 0)
         if prop == cv2.CAP_PROP_FPS:
             return fps
-        if prop == cv2.CAP_PROP_FRAME_WIDTH:
-            return float(stream.codec_context.width)
-        if prop == cv2.CAP_PROP_FRAME_HEIGHT:
-            return float(stream.codec_context.height)
+        if prop in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT):
+            w, h = stream.codec_context.width, stream.codec_context.height
+            if self._quarter_turned():
+                w, h = h, w
+            return float(w if prop == cv2.CAP_PROP_FRAME_WIDTH else h)
         if prop == cv2.CAP_PROP_FRAME_COUNT:
             if stream.frames:
                 return float(stream.frames)
@@ -91,6 +102,12 @@ class PyAVCapture:
                 seconds = float(stream.duration * stream.time_base)
             return float(int(seconds * fps + 0.5))  # no count in the container: its duration's
         raise ValueError(f"PyAVCapture.get: property {prop} is not provided")
+
+    def _quarter_turned(self) -> bool:
+        """Whether the display rotation turns the picture by 90 or 270 degrees: the frames
+        say (PyAV exposes no getter for the stream's own tag)."""
+        frame = self._first if self._first is not None else self._frame
+        return frame is not None and round(frame.rotation / 90) % 2 == 1
 
     def release(self) -> None:
         if self._container is not None:

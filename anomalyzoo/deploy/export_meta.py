@@ -285,13 +285,14 @@ RESIZE = {
        "to SxS, no crop",
     3: "video files: FFmpeg's swscale (libswscale 9.5, PyAV 18.1.1) from the decoder's pixel "
        "format straight to SxS rgb24, flags SWS_AREA|SWS_FULL_CHR_H_INT|SWS_ACCURATE_RND|"
-       "SWS_BITEXACT, the frame's own colour matrix and range, no crop; BGR frames (cameras, "
-       "image files): as version 2",
+       "SWS_BITEXACT, the frame's own colour matrix and range (untagged: BT.601, limited "
+       "range), no crop, then the container's display rotation; BGR frames (cameras, image "
+       "files): as version 2",
 }
 COLOUR_ORDER = {1: "RGB (decode BGR, resize, then convert)",
                 2: "RGB (decode BGR, resize, then convert)",
-                3: "RGB (video files: scaled and converted from YUV in one step; BGR frames as "
-                   "version 2)"}
+                3: "RGB (video files: scaled and converted from the decoder's pixel format in "
+                   "one step; BGR frames as version 2)"}
 
 
 def export_preprocess_version(meta: dict) -> int:

@@ -80,7 +80,9 @@ def write_cache(path: Path, key: str, entry: dict) -> None:
 def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch_size: int,
               threads, frame_size: tuple[int, int], preprocess_version: int) -> str:
     """What the measured ranking depends on: the machine, the network and the workload (the
-    probe's reader preprocesses each frame as the model's version does: 3x apart at 1080p)."""
+    probe's reader preprocesses each frame as the model's version does a BGR frame: 3x apart
+    at 1080p between versions 1 and 2; version 3 takes version 2's BGR path there, which
+    costs more than its own path on video files, so its probe errs on the slow side)."""
     return (f"{cpu_model()} | {cores()} cores | torch {torch.__version__} | {model_name} "
             f"{image_size}px | {precision} | {mode} b{batch_size} | {threads} threads | "
             f"source {frame_size[0]}x{frame_size[1]} preprocessing v{preprocess_version}")

@@ -142,7 +142,12 @@ class FrameReader(threading.Thread):
                     self._emit(index, start)
                 index += 1
         except AnomalyzooError as exc:
-            self._put(End(exc, self.source_id))
+            self._put(End(exc if exc.path else AnomalyzooError(exc.message, path=self.name,
+                                                               key=exc.key or "source"),
+                          self.source_id))
+        except Exception as exc:  # noqa: BLE001 - a dead reader without End hangs the consumer
+            self._put(End(AnomalyzooError(f"reading stopped: {type(exc).__name__}: {exc}",
+                                          path=self.name, key="source"), self.source_id))
         finally:
             self.cap.release()
 

@@ -1,0 +1,117 @@
+"""Preprocessing version 3's decoder (data/video.py PyAVCapture): it declares what OpenCV's
+does, reads files OpenCV reads, and a frame it cannot convert is one line naming the video,
+never a hung stream or an error blamed on the cache."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+import pytest
+
+from anomalyzoo.data import video as video_io
+from anomalyzoo.data.cache import FrameCache
+from anomalyzoo.data.preprocess import preprocess_frame
+from anomalyzoo.data.synthetic.render import STYLES, Scene
+from anomalyzoo.data.video import PyAVCapture, iter_frames
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.stream import source as source_module
+from anomalyzoo.stream.source import End, FrameReader
+
+SIZE = (256, 144)
+PROPS = (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT, cv2.CAP_PROP_FRAME_COUNT,
+         cv2.CAP_PROP_FPS)
+
+
+def write_with_pyav(path: Path, n: int = 4, *, rotation: int = 0, title: str | None = None,
+                    metadata_encoding: str = "utf-8") -> Path:
+    """An MPEG-4 file written by PyAV, which can tag what OpenCV's writer cannot."""
+    with av.open(str(path), "w", metadata_encoding=metadata_encoding) as container:
+        if title is not None:
+            container.metadata["title"] = title
+        stream = container.add_stream("mpeg4", rate=25)
+        stream.width, stream.height = SIZE
+        stream.pix_fmt = "yuv420p"
+        if rotation:
+            stream.set_display_rotation(rotation)
+        scene = Scene((0,), STYLES["saras"], (480, 270), 25.0, n, [], 1.0)
+        for rendered in scene.frames():
+            bgr = cv2.resize(rendered.image, SIZE, interpolation=cv2.INTER_AREA)
+            for packet in stream.encode(av.VideoFrame.from_ndarray(bgr, format="bgr24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    return path
+
+
+def declared(cap) -> list[float]:
+    try:
+        return [cap.get(p) for p in PROPS]
+    finally:
+        cap.release()
+
+
+@pytest.mark.parametrize("rotation", [0, 90])
+def test_both_decoders_declare_and_orient_a_file_alike(tmp_path, rotation):
+    path = write_with_pyav(tmp_path / "v.mp4", rotation=rotation)
+    assert declared(PyAVCapture(path)) == declared(cv2.VideoCapture(str(path)))
+    if rotation:
+        assert declared(PyAVCapture(path))[:2] == [SIZE[1], SIZE[0]]  # turned, as OpenCV shows it
+    old = np.stack([preprocess_frame(f, 32, 1) for _, f in iter_frames(path)]).astype(int)
+    new = np.stack([preprocess_frame(f, 32, 3) for _, f in iter_frames(path, pyav=True)])
+    assert len(old) == len(new) == 4
+    assert np.abs(old - new).mean() < 2
+    # the test can tell a turn: the other way round is far off
+    assert np.abs(old - np.rot90(new, 2, axes=(1, 2))).mean() > 10
+    reader = FrameReader(path, 32, preprocess_version=3)
+    assert reader.frame_size == FrameReader(path, 32, preprocess_version=2).frame_size
+    reader.cap.release()
+
+
+def test_tags_that_are_not_utf8_are_read_not_a_crash(tmp_path):
+    path = write_with_pyav(tmp_path / "v.mkv", title="café", metadata_encoding="latin-1")
+    with pytest.raises(UnicodeDecodeError):  # what PyAV does by default: the case is real
+        av.open(str(path)).close()
+    assert len(list(iter_frames(path, pyav=True))) == 4
+    reader = FrameReader(path, 32, preprocess_version=3)
+    reader.start()
+    frames = [f for batch in reader.batches(8) if not isinstance(batch, End) for f in batch]
+    reader.stop()
+    assert len(frames) == 4
+
+
+def _unconvertible(path: Path):
+    """The file's frames, tagged with a colour matrix swscale has no coefficients for."""
+    for index, frame in iter_frames(path, pyav=True):
+        frame.colorspace = 3  # "reserved"
+        yield index, frame
+
+
+def test_a_frame_swscale_cannot_convert_is_one_line_naming_the_video(tmp_path, monkeypatch):
+    path = write_with_pyav(tmp_path / "v.mp4")
+    frame = next(_unconvertible(path))[1]
+    with pytest.raises(AnomalyzooError, match="swscale cannot convert"):
+        preprocess_frame(frame, 32, 3)
+    monkeypatch.setattr(video_io, "iter_frames", lambda p, stride, **_: _unconvertible(p))
+    with pytest.raises(AnomalyzooError) as err:
+        FrameCache(tmp_path / "cache", 32, 1, 3).video(path)
+    assert err.value.path == str(path) and err.value.key is None  # the video, not the cache dir
+    assert "frame 0: FFmpeg's swscale cannot convert" in str(err.value)
+
+
+def test_a_reader_that_fails_unexpectedly_still_ends_the_stream(tmp_path, monkeypatch):
+    """Any exception in the reader thread becomes its End, so the consumer is never left
+    waiting on a queue nobody fills."""
+    path = write_with_pyav(tmp_path / "v.mp4")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(source_module, "preprocess_frame", broken)
+    reader = FrameReader(path, 32, preprocess_version=3)
+    reader.start()
+    items = list(reader.batches(8))
+    reader.join(5)
+    assert len(items) == 1 and isinstance(items[0], End)
+    assert str(items[0].error) == f"{path}, key 'source': reading stopped: RuntimeError: boom"
