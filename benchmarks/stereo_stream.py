@@ -52,8 +52,8 @@ from anomalyzoo.stream.sources import MultiSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from decode_cache import write_test_video  # noqa: E402
-from inference_paths import (bench_model, cpu_name, drained, loadavg, matmul_rates,  # noqa: E402
-                             network, path_predictor, upscaled, video_size)
+from inference_paths import (bench_model, ceiling, cpu_name, drained, loadavg,  # noqa: E402
+                             matmul_rates, network, path_predictor, upscaled, video_size)
 
 DISPARITY = 24  # px the right view is shifted by
 
@@ -226,10 +226,11 @@ def main() -> None:
         if not runs:
             continue
         m = {k: med(r[k] for r in runs) for k in runs[0]}
-        ceiling = min(m["pair_decode_fps"], cores() * 1e3 / (m["decode_core_ms"] + m["model_core_ms_b2"]))
+        pair_ceiling = ceiling(m["pair_decode_fps"], m["decode_core_ms"] / 1e3,
+                               m["model_core_ms_b2"] / 1e3)
         print(f"| {path} | v{version} | {m['decode_fps']:.1f} ({m['decode_core_ms']:.2f}) | {m['offline_fps']:.1f} "
               f"({m['offline_fps'] / m['decode_fps']:.2f}) | {m['pair_decode_fps']:.1f} | "
-              f"{m['model_core_ms_b1']:.2f} / {m['model_core_ms_b2']:.2f} | {ceiling:.1f} |")
+              f"{m['model_core_ms_b1']:.2f} / {m['model_core_ms_b2']:.2f} | {pair_ceiling:.1f} |")
     print(f"\nGoal: 2 × {args.fps:g} = {2 * args.fps:g} frames/s, 0 dropped, p99 ≤ "
           f"{1e3 / args.fps:.1f} ms alone, ≤ {2e3 / args.fps:.1f} ms beside a busy process. "
           f"Load average after: {loadavg()}")

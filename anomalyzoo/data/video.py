@@ -115,12 +115,12 @@ class PyAVCapture:
             self._container = None
 
 
-def open_video(path: Path, *, pyav: bool = False):
+def open_video(path: Path, *, pyav: bool = False, key: str | None = None):
     """An opened capture of the file at ``path`` (PyAV's for preprocessing version 3, else
-    OpenCV's), or one line naming the file."""
+    OpenCV's), or one line naming the file (and ``key``)."""
     cap = PyAVCapture(path) if pyav else cv2.VideoCapture(str(path))
     if not cap.isOpened():
-        raise AnomalyzooError(CANNOT_OPEN, path=path)
+        raise AnomalyzooError(CANNOT_OPEN, path=path, key=key)
     return cap
 
 

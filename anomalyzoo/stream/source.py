@@ -67,10 +67,7 @@ def open_capture(source, *, pyav: bool = False) -> tuple[cv2.VideoCapture, int |
         raise AnomalyzooError("a device, not a video file; for a camera pass its index, "
                               "e.g. source=0", path=path, key="source")
     require_regular_file(path, "video file", "source")  # a FIFO would block the reader forever
-    try:
-        cap = open_video(path, pyav=pyav)
-    except AnomalyzooError as exc:
-        raise AnomalyzooError(exc.message, path=path, key="source") from None
+    cap = open_video(path, pyav=pyav, key="source")
     count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     fps = cap.get(cv2.CAP_PROP_FPS)
     return cap, count if count > 0 else None, fps if fps > 0 else None, str(path)
