@@ -1,10 +1,10 @@
 """What a frame costs after it is decoded: preprocessing versions 1, 2 and 3, and threaded decode.
 
-    python benchmarks/preprocess_profile.py [--frames 60] [--repeats 5] [--busy]
+    python benchmarks/preprocess_profile.py [--frames 60] [--rounds 9] [--busy]
 
 Writes one synthetic video per resolution (720p, 1080p, 4K; the generator's frames rendered
 at 480x270 and upscaled, the camera drifting), H.264 with /usr/bin/ffmpeg's libx264 when it
-has one, else OpenCV's mp4v (the output says which). Then, per frame, medians over --repeats:
+has one, else OpenCV's mp4v (the output says which). Then, per frame:
   * decode alone: cv2.VideoCapture.read() to BGR, OpenCV's default FFmpeg threads (versions
     1 and 2), and PyAV's decoder to its own YUV frame, 1 thread (version 3; data/video.py);
   * colour conversion alone (BGR->RGB at size^2, as versions 1 and 2 do it);
@@ -13,8 +13,15 @@ has one, else OpenCV's mp4v (the output says which). Then, per frame, medians ov
     decoder thread runs meanwhile), with OpenCV's own thread pool at its default and at 1
     thread (version 3's swscale call always runs on 1 thread);
   * how far versions 2 and 3 are from version 1 on those frames (grey levels, max / mean);
-  * decode + preprocess, the reader thread's whole work, per version, each with its decoder.
-Decode timings include opening the file, spread over --frames.
+  * decode + preprocess, the reader thread's whole work, per version, each with its decoder,
+    and what version 3 adds in the reader (decode + v3 less PyAV's decode alone, per round:
+    there the frame is still warm in cache from the decoder);
+  * a host probe: a fixed pure-Python loop, ms per call. Shared cloud cores change speed by
+    up to 2x within minutes (a busy hyperthread sibling, the host's clock); the probe shows
+    in which rounds that happened, and the criterion table splits version 3's rounds by it.
+Every measurement of one resolution and size runs once per round, in turn, for --rounds
+rounds, so a change in the host's speed falls on all of them alike; cells are medians over
+rounds. Decode timings include opening the file, spread over --frames.
 Wall-ms (perf_counter) and core-ms (process_time: every thread of the process, OpenCV's
 pool and FFmpeg's decoder threads included; on 2 cores the reader shares them with the model).
 The last table decodes with OpenCV at FFmpeg's 1 and 2 threads and OpenCV's default
@@ -29,6 +36,7 @@ import os
 import shutil
 import statistics
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -39,8 +47,11 @@ import numpy as np
 
 from anomalyzoo.data.preprocess import PREPROCESS_VERSIONS, preprocess_frame, uses_pyav
 from anomalyzoo.data.synthetic.render import STYLES, Scene
-from anomalyzoo.hardware import cores
+from anomalyzoo.hardware import cores, cpu_has_bf16
 from anomalyzoo.runs.probe_cache import cpu_model
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from inference_paths import matmul_rates  # noqa: E402
 
 RESOLUTIONS = {"720p": (1280, 720), "1080p": (1920, 1080), "4K": (3840, 2160)}
 SIZES = (64, 128)
@@ -91,6 +102,43 @@ def per_frame(fn, items, repeats: int) -> tuple[float, float]:
         walls.append((time.perf_counter() - wall) / n * 1e3)
         cores.append((time.process_time() - cpu) / n * 1e3)
     return statistics.median(walls), statistics.median(cores)
+
+
+def interleaved(runs: dict, rounds: int) -> dict[str, list[tuple[float, float]]]:
+    """Each of ``runs`` (name -> (fn, items); fn(items) -> items done) once per round, in
+    turn; -> per name, each round's (wall-ms, core-ms) per item."""
+    out = {name: [] for name in runs}
+    for _ in range(rounds):
+        for name, (fn, items) in runs.items():
+            wall, cpu = time.perf_counter(), time.process_time()
+            n = fn(items)
+            out[name].append(((time.perf_counter() - wall) / n * 1e3,
+                              (time.process_time() - cpu) / n * 1e3))
+    return out
+
+
+def medians(samples: list[tuple[float, float]]) -> tuple[float, float]:
+    return (statistics.median(s[0] for s in samples), statistics.median(s[1] for s in samples))
+
+
+def probe(_=None) -> int:
+    """A fixed amount of pure-Python work: its time tracks the core's speed, nothing else."""
+    total = 0
+    for i in range(200_000):
+        total += i
+    return 1
+
+
+def with_threads(threads: int, fn):
+    """``fn`` with OpenCV's pool at ``threads`` while it runs."""
+    def run(items):
+        before = cv2.getNumThreads()
+        cv2.setNumThreads(threads)
+        try:
+            return fn(items)
+        finally:
+            cv2.setNumThreads(before)
+    return run
 
 
 def decode_all(path: Path, threads: int | None = None, keep: list | None = None,
@@ -165,10 +213,34 @@ def spin(stop) -> None:
         pass
 
 
+def print_criterion(criterion, rounds: int) -> None:
+    """Version 3 against the <= 1 core-ms goal: its rounds, and the host's speed in them."""
+    print(f"\n### Version 3 after decode, core-ms per frame, over {rounds} rounds\n")
+    print("In the reader: decode + v3 less decode alone, per round (the frame still warm from "
+          "the decoder). Fast / slow rounds: the half of the rounds where the host probe ran "
+          "fastest / slowest, and version 3's median in them.\n")
+    print("| video | size | PyAV decode alone | v3, median [min, max] | v3 in the reader "
+          "| host probe, ms [min, max] | v3 in fast rounds | v3 in slow rounds |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, s, got in criterion:
+        v3 = [c for _, c in got[3, 1]]
+        speed = [c for _, c in got["probe"]]
+        added = [t - d for (_, t), (_, d) in zip(got["total", 3], got["decode pyav"])]
+        order = sorted(range(rounds), key=speed.__getitem__)
+        fast, slow = order[:rounds // 2], order[-(rounds // 2):]
+        print(f"| {name} | {s} | {medians(got['decode pyav'])[1]:.2f} "
+              f"| {statistics.median(v3):.2f} [{min(v3):.2f}, {max(v3):.2f}] "
+              f"| {statistics.median(added):.2f} "
+              f"| {statistics.median(speed):.1f} [{min(speed):.1f}, {max(speed):.1f}] "
+              f"| {statistics.median(v3[i] for i in fast):.2f} "
+              f"| {statistics.median(v3[i] for i in slow):.2f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60, help="frames per video")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=9,
+                        help="interleaved rounds (and passes of the thread-count table)")
     parser.add_argument("--busy", action="store_true",
                         help="also decode beside a process spinning on one core")
     args = parser.parse_args()
@@ -177,12 +249,16 @@ def main() -> None:
     print(f"CPU: {cpu_model()}, {cores()} cores; OpenCV {cv2.__version__}, "
           f"cv2.getNumThreads() = {default_threads}; load average before: "
           f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    rates = matmul_rates(0.5, cpu_has_bf16())
+    print(f"matmul in this run: fp32 2048^3 {rates['fp32']:.0f} GFLOP/s, bf16 {rates['bf16_n']}^3 "
+          f"{rates['bf16']:.0f} GFLOP/s ({'native' if cpu_has_bf16() else 'emulated'} bf16)")
     codec = ("H.264 (ffmpeg libx264, veryfast, yuv420p)" if h264
              else f"mp4v (OpenCV's writer: no libx264 at {FFMPEG})")
-    print(f"videos: {codec}, {args.frames} frames each, medians of {args.repeats} passes\n")
+    print(f"videos: {codec}, {args.frames} frames each, medians of {args.rounds} interleaved "
+          f"rounds\n")
     frames = scene_frames(args.frames)
     tmp = Path(tempfile.mkdtemp(prefix="preprocess_profile_"))
-    rows, decode_rows = [], []
+    rows, decode_rows, criterion = [], [], []
     try:
         for name, size in RESOLUTIONS.items():
             path = tmp / f"{name}.mp4"
@@ -190,31 +266,32 @@ def main() -> None:
             held = {"bgr": [], "pyav": []}
             decode_all(path, keep=held["bgr"])
             decode_all_pyav(path, keep=held["pyav"])
-            decode = {"bgr": per_frame(lambda p: decode_all(p), path, args.repeats),
-                      "pyav": per_frame(lambda p: decode_all_pyav(p), path, args.repeats)}
             for s in SIZES:
                 small = [cv2.resize(f, (s, s), interpolation=cv2.INTER_AREA) for f in held["bgr"]]
-                cvt = per_frame(each(lambda f: cv2.cvtColor(f, cv2.COLOR_BGR2RGB)), small, args.repeats)
-                cost, images = {}, {}
-                for threads in (default_threads, 1):
-                    cv2.setNumThreads(threads)
-                    for v in PREPROCESS_VERSIONS:
-                        kept = held["pyav" if uses_pyav(v) else "bgr"]
-                        cost[v, threads] = per_frame(each(lambda f: preprocess_frame(f, s, v)),
-                                                     kept, args.repeats)
-                        images[v] = [preprocess_frame(f, s, v) for f in kept]
-                cv2.setNumThreads(default_threads)
-                total = {v: per_frame(lambda p: decoder(v)(p, then=lambda f: preprocess_frame(f, s, v)),
-                                      path, args.repeats) for v in PREPROCESS_VERSIONS}
+                runs = {"decode bgr": (decode_all, path), "decode pyav": (decode_all_pyav, path),
+                        "cvt": (each(lambda f: cv2.cvtColor(f, cv2.COLOR_BGR2RGB)), small),
+                        "probe": (probe, None)}
+                images = {}
+                for v in PREPROCESS_VERSIONS:
+                    kept = held["pyav" if uses_pyav(v) else "bgr"]
+                    prepare = each(lambda f, v=v: preprocess_frame(f, s, v))
+                    for threads in (default_threads, 1) if not uses_pyav(v) else (1,):
+                        runs[v, threads] = (with_threads(threads, prepare), kept)
+                    runs["total", v] = (lambda p, v=v: decoder(v)(
+                        p, then=lambda f: preprocess_frame(f, s, v)), path)
+                    images[v] = [preprocess_frame(f, s, v) for f in kept]
+                got = interleaved(runs, args.rounds)
+                cost = {k: medians(got[k]) for k in runs}
                 apart = {v: distance(images[v], images[1]) for v in PREPROCESS_VERSIONS}
-                rows.append((name, size, s, decode, cvt, cost, total, apart))
+                rows.append((name, size, s, cost, apart))
+                criterion.append((name, s, got))
             for threads in (1, 2, None):
                 for pyav in (False, True):
                     if pyav and threads is None:
                         continue
                     for busy in (False, True) if args.busy else (False,):
                         decode_rows.append((name, "PyAV" if pyav else "OpenCV", threads, busy,
-                                            decode_speed(path, threads, pyav, busy, args.repeats)))
+                                            decode_speed(path, threads, pyav, busy, args.rounds)))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -226,14 +303,15 @@ def main() -> None:
           f"| v1 ({t} cv2 threads) | v2 ({t} cv2 threads) | v1 (1 thread) | v2 (1 thread) "
           f"| v3 (1 thread) | v2 apart | v3 apart | decode + v1 | decode + v2 | decode + v3 |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, (w, h), s, decode, cvt, cost, total, apart in rows:
-        def cell(x):
-            return f"{x[0]:.2f} / {x[1]:.2f}"
-        print(f"| {name} {w}×{h} | {s} | {cell(decode['bgr'])} | {cell(decode['pyav'])} "
-              f"| {cell(cvt)} | {cell(cost[1, t])} | {cell(cost[2, t])} | {cell(cost[1, 1])} "
-              f"| {cell(cost[2, 1])} | {cell(cost[3, 1])} | {apart[2][0]} / {apart[2][1]:.2f} "
-              f"| {apart[3][0]} / {apart[3][1]:.2f} | {cell(total[1])} | {cell(total[2])} "
-              f"| {cell(total[3])} |")
+    def cell(x):
+        return f"{x[0]:.2f} / {x[1]:.2f}"
+    for name, (w, h), s, cost, apart in rows:
+        print(f"| {name} {w}×{h} | {s} | {cell(cost['decode bgr'])} | {cell(cost['decode pyav'])} "
+              f"| {cell(cost['cvt'])} | {cell(cost[1, t])} | {cell(cost[2, t])} "
+              f"| {cell(cost[1, 1])} | {cell(cost[2, 1])} | {cell(cost[3, 1])} "
+              f"| {apart[2][0]} / {apart[2][1]:.2f} | {apart[3][0]} / {apart[3][1]:.2f} "
+              f"| {cell(cost['total', 1])} | {cell(cost['total', 2])} | {cell(cost['total', 3])} |")
+    print_criterion(criterion, args.rounds)
     print("\n### Decode alone by decoder and thread count (ms per frame; wall / core)\n")
     print("| video | decoder | threads | beside a busy core | wall-ms | core-ms |")
     print("|---|---|---|---|---|---|")

@@ -7,14 +7,15 @@ import json
 import shutil
 from pathlib import Path
 
+import av
 import cv2
 import numpy as np
 import pytest
 import yaml
 
 from anomalyzoo.data.cache import FrameCache
-from anomalyzoo.data.preprocess import (PREPROCESS_VERSION, PREPROCESS_VERSIONS, preprocess_frame,
-                                        uses_pyav)
+from anomalyzoo.data.preprocess import (PREPROCESS_VERSION, PREPROCESS_VERSIONS, SWSCALE_FLAGS,
+                                        preprocess_frame, uses_pyav)
 from anomalyzoo.data.sources.base import frame_cache
 from anomalyzoo.data.video import iter_frames
 from anomalyzoo.data.synthetic.render import STYLES, Scene
@@ -100,6 +101,33 @@ def test_version_3_of_a_video_is_within_its_tolerance_of_version_1(tmp_path, sty
         assert np.percentile(diff, 99) <= P99_DIFF_3
         assert all(np.array_equal(image, preprocess_frame(f, size, 3))
                    for image, f in zip(new, again))  # the same pixels every time
+
+
+@pytest.mark.parametrize("pix_fmt, colorspace, color_range", [
+    ("yuv420p", "ITU601", "MPEG"), ("yuv420p", "ITU709", "MPEG"), ("yuvj420p", "ITU601", "JPEG"),
+    ("yuv422p", "ITU601", "MPEG"), ("yuv444p", "ITU709", "MPEG"), ("yuv420p10le", "ITU709", "MPEG")])
+def test_version_3_is_swscale_s_packed_rgb24_conversion(tmp_path, pix_fmt, colorspace, color_range):
+    """deployment.md defines version 3 as swscale's rgb24 output; preprocess_frame asks for
+    planar RGB, which is cheaper: the pixels must be the same, whatever the decoder hands over."""
+    path = tmp_path / "v.mkv"
+    with av.open(str(path), "w") as container:  # ffv1 (lossless) takes all but MJPEG's own
+        stream = container.add_stream("mjpeg" if pix_fmt == "yuvj420p" else "ffv1", rate=25)
+        stream.width, stream.height, stream.pix_fmt = 302, 170, pix_fmt
+        for image in _scene("saras", 2):
+            frame = av.VideoFrame.from_ndarray(cv2.resize(image, (302, 170)), format="bgr24")
+            frame = frame.reformat(format=pix_fmt, dst_colorspace=colorspace,
+                                   dst_color_range=color_range)
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    frames = [f for _, f in iter_frames(path, pyav=True)]
+    assert len(frames) == 2 and frames[0].format.name == pix_fmt
+    for size in (32, 100, 128):
+        for frame in frames:
+            packed = frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
+                                    src_color_range=frame.color_range, threads=1).to_ndarray()
+            assert np.array_equal(preprocess_frame(frame, size, 3), packed)
 
 
 def test_version_3_of_a_bgr_frame_is_version_2(scope_frame):

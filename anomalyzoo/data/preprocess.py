@@ -67,12 +67,16 @@ def preprocess_frame(frame, size: int, version: int = PREPROCESS_VERSION) -> np.
 
 
 def swscaled(frame: av.VideoFrame, size: int) -> np.ndarray:
-    """Version 3 of a PyAV frame: one swscale call to ``size``² rgb24, on this thread only
+    """Version 3 of a PyAV frame: one swscale call to ``size``² RGB, on this thread only
     (swscale's own threads would add core time beside the model, not save it), then the
     container's display rotation, as OpenCV's decoder applies it to versions 1 and 2 (area
-    averaging commutes with quarter turns, so rotating the small image is the same)."""
+    averaging commutes with quarter turns, so rotating the small image is the same).
+
+    swscale writes planar RGB (gbrp; PyAV's to_ndarray puts it in RGB order): the same
+    pixels as its packed rgb24 output, which defines version 3, for 12-25 % less time at
+    1080p (tests/test_preprocess.py pins the two equal)."""
     try:
-        rgb = frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
+        rgb = frame.reformat(size, size, "gbrp", interpolation=SWSCALE_FLAGS,
                              src_color_range=frame.color_range, threads=1).to_ndarray()
     except av.FFmpegError as exc:  # e.g. a colour matrix swscale has no coefficients for
         raise AnomalyzooError(f"FFmpeg's swscale cannot convert this video's frames ({exc}; "
