@@ -17,8 +17,8 @@ has one, else OpenCV's mp4v (the output says which). Then, per frame:
     and what version 3 adds in the reader (decode + v3 less PyAV's decode alone, per round:
     there the frame is still warm in cache from the decoder);
   * a host probe: a fixed pure-Python loop, ms per call. Shared cloud cores change speed by
-    up to 2x within minutes (a busy hyperthread sibling, the host's clock); the probe shows
-    in which rounds that happened, and the criterion table splits version 3's rounds by it.
+    up to 2x within minutes (a busy hyperthread sibling, the host's clock, nothing of ours);
+    the probe's range over the rounds shows how far it moved during the run.
 Every measurement of one resolution and size runs once per round, in turn, for --rounds
 rounds, so a change in the host's speed falls on all of them alike; cells are medians over
 rounds. Decode timings include opening the file, spread over --frames.
@@ -217,23 +217,19 @@ def print_criterion(criterion, rounds: int) -> None:
     """Version 3 against the <= 1 core-ms goal: its rounds, and the host's speed in them."""
     print(f"\n### Version 3 after decode, core-ms per frame, over {rounds} rounds\n")
     print("In the reader: decode + v3 less decode alone, per round (the frame still warm from "
-          "the decoder). Fast / slow rounds: the half of the rounds where the host probe ran "
-          "fastest / slowest, and version 3's median in them.\n")
+          "the decoder; a difference of two noisy totals). Host probe: the fixed Python loop's "
+          "time in the same rounds; its range shows how far the host's speed moved meanwhile.\n")
     print("| video | size | PyAV decode alone | v3, median [min, max] | v3 in the reader "
-          "| host probe, ms [min, max] | v3 in fast rounds | v3 in slow rounds |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| host probe, ms [min, max] |")
+    print("|---|---|---|---|---|---|")
     for name, s, got in criterion:
         v3 = [c for _, c in got[3, 1]]
         speed = [c for _, c in got["probe"]]
         added = [t - d for (_, t), (_, d) in zip(got["total", 3], got["decode pyav"])]
-        order = sorted(range(rounds), key=speed.__getitem__)
-        fast, slow = order[:rounds // 2], order[-(rounds // 2):]
         print(f"| {name} | {s} | {medians(got['decode pyav'])[1]:.2f} "
               f"| {statistics.median(v3):.2f} [{min(v3):.2f}, {max(v3):.2f}] "
               f"| {statistics.median(added):.2f} "
-              f"| {statistics.median(speed):.1f} [{min(speed):.1f}, {max(speed):.1f}] "
-              f"| {statistics.median(v3[i] for i in fast):.2f} "
-              f"| {statistics.median(v3[i] for i in slow):.2f} |")
+              f"| {statistics.median(speed):.1f} [{min(speed):.1f}, {max(speed):.1f}] |")
 
 
 def main() -> None:

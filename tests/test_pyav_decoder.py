@@ -17,7 +17,7 @@ from anomalyzoo.data.synthetic.render import STYLES, Scene
 from anomalyzoo.data.video import PyAVCapture, iter_frames
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.stream import source as source_module
-from anomalyzoo.stream.source import End, FrameReader
+from anomalyzoo.stream.source import End, FrameReader, SyntheticFeed
 
 SIZE = (256, 144)
 PROPS = (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT, cv2.CAP_PROP_FRAME_COUNT,
@@ -115,3 +115,28 @@ def test_a_reader_that_fails_unexpectedly_still_ends_the_stream(tmp_path, monkey
     reader.join(5)
     assert len(items) == 1 and isinstance(items[0], End)
     assert str(items[0].error) == f"{path}, key 'source': reading stopped: RuntimeError: boom"
+
+
+def test_the_probe_feed_prepares_frames_as_the_version_s_reader_does(monkeypatch):
+    """infer.path=auto times paths beside a SyntheticFeed: at version 3 it must run version 3's
+    swscale path from a decoder's YUV frame, as the reader does on a file, not the BGR path."""
+    seen = []
+    real = source_module.preprocess_frame
+
+    def recording(frame, size, version):
+        seen.append((version, type(frame)))
+        return real(frame, size, version)
+
+    monkeypatch.setattr(source_module, "preprocess_frame", recording)
+    images = {}
+    for version in (2, 3):
+        feed = SyntheticFeed(32, (320, 180), 0.3, preprocess_version=version)
+        feed.start()
+        images[version] = [f.image for batch in feed.batches(4) if not isinstance(batch, End)
+                           for f in batch]
+        feed.join()
+        assert images[version] and images[version][0].shape == (32, 32, 3)
+    assert {t for v, t in seen if v == 3} == {av.VideoFrame}
+    assert {t for v, t in seen if v == 2} == {np.ndarray}
+    # the same JPEG either way: the two decoders' pictures agree to JPEG's rounding
+    assert np.abs(images[2][0].astype(int) - images[3][0]).mean() < 2

@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 import torch
 
+from anomalyzoo.data.preprocess import uses_pyav
 from anomalyzoo.deploy.model import ERROR
 from anomalyzoo.deploy.paths import (GRAPH_PATHS, INT8_PATHS, OPENVINO_PATHS, path_threads,
                                      require_onnxruntime_for_v1)
@@ -80,12 +81,13 @@ def write_cache(path: Path, key: str, entry: dict) -> None:
 def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch_size: int,
               threads, frame_size: tuple[int, int], preprocess_version: int) -> str:
     """What the measured ranking depends on: the machine, the network and the workload (the
-    probe's reader preprocesses each frame as the model's version does a BGR frame: 3x apart
-    at 1080p between versions 1 and 2; version 3 takes version 2's BGR path there, which
-    costs more than its own path on video files, so its probe errs on the slow side)."""
+    probe's reader prepares each frame as the model's version does a video file's: 3x apart
+    at 1080p between versions 1 and 2, and version 3 from PyAV's YUV frame, whose entries
+    say so, as entries measured on its BGR path before must not be reused)."""
+    reader = " from YUV" if uses_pyav(preprocess_version) else ""
     return (f"{cpu_model()} | {cores()} cores | torch {torch.__version__} | {model_name} "
             f"{image_size}px | {precision} | {mode} b{batch_size} | {threads} threads | "
-            f"source {frame_size[0]}x{frame_size[1]} preprocessing v{preprocess_version}")
+            f"source {frame_size[0]}x{frame_size[1]} preprocessing v{preprocess_version}{reader}")
 
 
 def _other_precision(precision: str) -> str:

@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import av
 import cv2
 import numpy as np
 
@@ -226,7 +227,9 @@ class SyntheticFeed(threading.Thread):
     """A FrameReader stand-in for measuring: decodes one JPEG of a ``frame_size`` picture
     over and over (decode + preprocess_frame, the reader thread's work) for ``seconds``.
     ``pace`` frames/s with drops when the queue is full (realtime), else as fast as the
-    consumer takes them (offline)."""
+    consumer takes them (offline). At a version whose video files PyAV decodes, PyAV's
+    MJPEG decoder hands over its YUV frame, so the feed times that version's swscale path as
+    the reader runs it on a file, not the BGR path a camera takes."""
 
     def __init__(self, image_size: int, frame_size: tuple[int, int], seconds: float, *,
                  pace: float | None = None, queue_size: int = 8,
@@ -242,14 +245,24 @@ class SyntheticFeed(threading.Thread):
         self.queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
         self.dropped = 0
 
+    def decoded(self, decoder):
+        """One decode of the JPEG: PyAV's frame when ``decoder`` is given, else OpenCV's BGR."""
+        if decoder is None:
+            return cv2.imdecode(self.jpeg, cv2.IMREAD_COLOR)
+        return decoder.decode(av.Packet(self.jpeg.tobytes()))[0]
+
     def run(self) -> None:
+        decoder = None
+        if uses_pyav(self.preprocess_version):
+            decoder = av.CodecContext.create("mjpeg", "r")
+            decoder.thread_count = 1  # as PyAVCapture decodes a file
         start, index = time.perf_counter(), 0
         while time.perf_counter() - start < self.seconds:
             if self.pace is not None:
                 delay = start + index / self.pace - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-            image = preprocess_frame(cv2.imdecode(self.jpeg, cv2.IMREAD_COLOR), self.image_size,
+            image = preprocess_frame(self.decoded(decoder), self.image_size,
                                      self.preprocess_version)
             frame = Frame(index, index / (self.pace or DEFAULT_FPS), time.perf_counter(), image)
             index += 1
