@@ -235,7 +235,7 @@ def print_criterion(criterion, rounds: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60, help="frames per video")
-    parser.add_argument("--rounds", type=int, default=9,
+    parser.add_argument("--rounds", "--repeats", type=int, default=9,
                         help="interleaved rounds (and passes of the thread-count table)")
     parser.add_argument("--busy", action="store_true",
                         help="also decode beside a process spinning on one core")
