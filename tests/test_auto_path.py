@@ -90,6 +90,9 @@ def test_the_key_names_the_machine_and_the_workload():
     assert key != auto_path.cache_key("resae", 128, "32-true", "realtime", 1, 1, (854, 480), 2)
     # the probe's reader preprocesses as the model does: version 1 costs 3x more per frame
     assert key != auto_path.cache_key("resae", 128, "32-true", "offline", 16, 1, (854, 480), 1)
+    # version 3's probe prepares PyAV's YUV frames: entries timed on its BGR path are not reused
+    v3 = auto_path.cache_key("resae", 128, "32-true", "offline", 16, 1, (854, 480), 3)
+    assert v3.endswith("preprocessing v3 from YUV") and key.endswith("preprocessing v2")
 
 
 def test_stream_summary_explains_a_measured_choice_then_a_cached_one(run_at_precision, tiny_saras,

@@ -108,13 +108,14 @@ def test_version_3_of_a_video_is_within_its_tolerance_of_version_1(tmp_path, sty
     ("yuv422p", "ITU601", "MPEG"), ("yuv444p", "ITU709", "MPEG"), ("yuv420p10le", "ITU709", "MPEG")])
 def test_version_3_is_swscale_s_packed_rgb24_conversion(tmp_path, pix_fmt, colorspace, color_range):
     """deployment.md defines version 3 as swscale's rgb24 output; preprocess_frame asks for
-    planar RGB, which is cheaper: the pixels must be the same, whatever the decoder hands over."""
+    planar RGB where it is cheaper: the pixels must be the same whatever the decoder hands
+    over (a source at least 2·S tall, where the planar output is used, at every size here)."""
     path = tmp_path / "v.mkv"
     with av.open(str(path), "w") as container:  # ffv1 (lossless) takes all but MJPEG's own
         stream = container.add_stream("mjpeg" if pix_fmt == "yuvj420p" else "ffv1", rate=25)
-        stream.width, stream.height, stream.pix_fmt = 302, 170, pix_fmt
+        stream.width, stream.height, stream.pix_fmt = 642, 362, pix_fmt
         for image in _scene("saras", 2):
-            frame = av.VideoFrame.from_ndarray(cv2.resize(image, (302, 170)), format="bgr24")
+            frame = av.VideoFrame.from_ndarray(cv2.resize(image, (642, 362)), format="bgr24")
             frame = frame.reformat(format=pix_fmt, dst_colorspace=colorspace,
                                    dst_color_range=color_range)
             for packet in stream.encode(frame):
@@ -128,6 +129,22 @@ def test_version_3_is_swscale_s_packed_rgb24_conversion(tmp_path, pix_fmt, color
             packed = frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
                                     src_color_range=frame.color_range, threads=1).to_ndarray()
             assert np.array_equal(preprocess_frame(frame, size, 3), packed)
+
+
+@pytest.mark.parametrize("size", [64, 128])
+def test_version_3_is_rgb24_on_both_sides_of_the_planar_line(size):
+    """Below 2·S tall, swscale's planar and packed outputs round a few pixels apart, so
+    preprocess_frame must take the packed one there: heights from S/2 (upscaled) to 3·S."""
+    rng = np.random.default_rng(size)
+    for h in range(size // 2, 3 * size + 1, size // 8):
+        w = 2 * (h * 16 // 18)
+        picture = cv2.resize(rng.integers(0, 256, (h // 4, w // 4, 3), np.uint8), (w, h),
+                             interpolation=cv2.INTER_CUBIC)
+        picture[::7, ::5] = 255  # sharp detail: where the rounding shows
+        frame = av.VideoFrame.from_ndarray(picture, format="bgr24").reformat(format="yuv420p")
+        packed = frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
+                                src_color_range=frame.color_range, threads=1).to_ndarray()
+        assert np.array_equal(preprocess_frame(frame, size, 3), packed), f"{w}x{h} -> {size}"
 
 
 def test_version_3_of_a_bgr_frame_is_version_2(scope_frame):

@@ -140,3 +140,16 @@ def test_the_probe_feed_prepares_frames_as_the_version_s_reader_does(monkeypatch
     assert {t for v, t in seen if v == 2} == {np.ndarray}
     # the same JPEG either way: the two decoders' pictures agree to JPEG's rounding
     assert np.abs(images[2][0].astype(int) - images[3][0]).mean() < 2
+
+
+def test_a_probe_feed_that_fails_ends_with_its_error_not_a_hang(monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(source_module, "preprocess_frame", broken)
+    feed = SyntheticFeed(32, (320, 180), 5.0, preprocess_version=3)
+    feed.start()
+    item = feed.queue.get(timeout=10)  # a feed that died without its End fails here, no hang
+    feed.join(timeout=5)
+    assert isinstance(item, End) and not feed.is_alive()
+    assert item.error.key == "infer.path" and "RuntimeError: boom" in str(item.error)

@@ -28,6 +28,9 @@ VERSION_KEY = "data.preprocess_version"
 # makes the same pixels.
 SWSCALE_FLAGS = (Interpolation.AREA | Interpolation.FULL_CHR_H_INT | Interpolation.ACCURATE_RND
                  | Interpolation.BITEXACT)
+# Planar output equals packed rgb24 from this many times the output height up (a sweep of
+# 5,295 sources found differences up to 1.5x only)
+PLANAR_FROM = 2
 
 
 def uses_pyav(version: int) -> bool:
@@ -72,11 +75,15 @@ def swscaled(frame: av.VideoFrame, size: int) -> np.ndarray:
     container's display rotation, as OpenCV's decoder applies it to versions 1 and 2 (area
     averaging commutes with quarter turns, so rotating the small image is the same).
 
-    swscale writes planar RGB (gbrp; PyAV's to_ndarray puts it in RGB order): the same
-    pixels as its packed rgb24 output, which defines version 3, for 12-25 % less time at
-    1080p (tests/test_preprocess.py pins the two equal)."""
+    From a frame at least twice as tall as ``size``, swscale writes planar RGB (gbrp; PyAV's
+    to_ndarray puts it in RGB order): the same pixels as its packed rgb24 output, which
+    defines version 3, for about 25 % less time at 1080p -> 128² (14 % at 64²). Shorter
+    frames take rgb24 itself: there the two outputs round 0.1-0.2 % of pixels 1 level apart
+    (measured; the packed writer likely has its own paths for vertical filters of one or two
+    taps). tests/test_preprocess.py pins both sides of the line equal to rgb24."""
+    out = "gbrp" if frame.height >= PLANAR_FROM * size else "rgb24"
     try:
-        rgb = frame.reformat(size, size, "gbrp", interpolation=SWSCALE_FLAGS,
+        rgb = frame.reformat(size, size, out, interpolation=SWSCALE_FLAGS,
                              src_color_range=frame.color_range, threads=1).to_ndarray()
     except av.FFmpegError as exc:  # e.g. a colour matrix swscale has no coefficients for
         raise AnomalyzooError(f"FFmpeg's swscale cannot convert this video's frames ({exc}; "

@@ -187,7 +187,9 @@ def measure(predict: Predictor, model, frame_size: tuple[int, int], batch_size: 
     detector = Detector(model.policy, build_smoother("none", 1, 0.0), EventTracker(1, 1))
     tally = Tally()
     feed.start()
-    score_stream(feed, predict, detector, batch_size, tally)
+    error = score_stream(feed, predict, detector, batch_size, tally)
+    if error is not None:  # the feed, not the path, failed: no path could be measured
+        raise error
     return {**tally.timings(), "dropped": feed.dropped}
 
 

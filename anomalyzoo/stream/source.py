@@ -240,6 +240,7 @@ class SyntheticFeed(threading.Thread):
         picture = cv2.resize(rng.integers(0, 256, (max(h // 8, 1), max(w // 8, 1), 3), np.uint8),
                              (w, h), interpolation=cv2.INTER_CUBIC)
         self.jpeg = cv2.imencode(".jpg", picture)[1]
+        self.jpeg_bytes = self.jpeg.tobytes()
         self.image_size, self.seconds, self.pace = image_size, seconds, pace
         self.preprocess_version = checked_version(preprocess_version)
         self.queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
@@ -249,9 +250,21 @@ class SyntheticFeed(threading.Thread):
         """One decode of the JPEG: PyAV's frame when ``decoder`` is given, else OpenCV's BGR."""
         if decoder is None:
             return cv2.imdecode(self.jpeg, cv2.IMREAD_COLOR)
-        return decoder.decode(av.Packet(self.jpeg.tobytes()))[0]
+        frames = decoder.decode(av.Packet(self.jpeg_bytes))
+        if len(frames) != 1:
+            raise AnomalyzooError(f"PyAV's MJPEG decoder gave {len(frames)} frames for one JPEG")
+        return frames[0]
 
     def run(self) -> None:
+        try:
+            self._feed()
+        except Exception as exc:  # noqa: BLE001 - a dead feed without End hangs the probe
+            self.queue.put(End(AnomalyzooError(f"the probe's frame feed stopped: "
+                                               f"{type(exc).__name__}: {exc}", key="infer.path")))
+            return
+        self.queue.put(End())
+
+    def _feed(self) -> None:
         decoder = None
         if uses_pyav(self.preprocess_version):
             decoder = av.CodecContext.create("mjpeg", "r")
@@ -273,7 +286,6 @@ class SyntheticFeed(threading.Thread):
                 self.queue.put_nowait(frame)
             except queue.Full:
                 self.dropped += 1
-        self.queue.put(End())
 
     def batches(self, batch_size: int):
         return queued_batches(self.queue, batch_size)
