@@ -28,8 +28,8 @@ VERSION_KEY = "data.preprocess_version"
 # makes the same pixels.
 SWSCALE_FLAGS = (Interpolation.AREA | Interpolation.FULL_CHR_H_INT | Interpolation.ACCURATE_RND
                  | Interpolation.BITEXACT)
-# Planar output equals packed rgb24 from this many times the output height up (a sweep of
-# 5,295 sources found differences up to 1.5x only)
+# swscale's planar output equals its packed rgb24 from frames this many times as tall as the
+# output up (a sweep of 5,295 sources found differences at heights up to 1.5x only)
 PLANAR_FROM = 2
 
 
