@@ -12,6 +12,9 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import av
+import cv2
+import numpy as np
 import pytest
 import torch
 
@@ -29,6 +32,40 @@ if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
 # Test files that reuse another file's expensive work through the worker's basetemp run on
 # the same xdist worker (else each worker builds it): the notebooks read test_sweep's sweep.
 SAME_WORKER_AS = {"test_notebooks.py": "test_sweep.py"}
+
+
+def scene_images(style: str, n: int) -> list[np.ndarray]:
+    """``n`` BGR frames of one synthetic scene (field stop, vessels, highlights), 480x270."""
+    from anomalyzoo.data.synthetic.render import STYLES, Scene
+
+    return [f.image for f in Scene((0,), STYLES[style], (480, 270), 25.0, n, [], 1.0).frames()]
+
+
+def write_with_pyav(path: Path, images: list[np.ndarray], size: tuple[int, int], *,
+                    codec: str = "mpeg4", pix_fmt: str = "yuv420p", colorspace: str | None = None,
+                    color_range: str | None = None, rotation: int = 0, title: str | None = None,
+                    metadata_encoding: str = "utf-8") -> Path:
+    """A video of ``images`` (BGR, resized to ``size``) written by PyAV, which can tag what
+    OpenCV's writer cannot: display rotation, title, pixel format, colour matrix and range."""
+    with av.open(str(path), "w", metadata_encoding=metadata_encoding) as container:
+        if title is not None:
+            container.metadata["title"] = title
+        stream = container.add_stream(codec, rate=25)
+        stream.width, stream.height = size
+        stream.pix_fmt = pix_fmt
+        if rotation:
+            stream.set_display_rotation(rotation)
+        for image in images:
+            frame = av.VideoFrame.from_ndarray(
+                cv2.resize(image, size, interpolation=cv2.INTER_AREA), format="bgr24")
+            if colorspace is not None:
+                frame = frame.reformat(format=pix_fmt, dst_colorspace=colorspace,
+                                       dst_color_range=color_range)
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    return path
 
 
 def pytest_configure(config):

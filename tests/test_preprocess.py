@@ -18,12 +18,11 @@ from anomalyzoo.data.preprocess import (PREPROCESS_VERSION, PREPROCESS_VERSIONS,
                                         preprocess_frame, uses_pyav)
 from anomalyzoo.data.sources.base import frame_cache
 from anomalyzoo.data.video import iter_frames
-from anomalyzoo.data.synthetic.render import STYLES, Scene
 from anomalyzoo.deploy.model import load_deployed
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import MAX_PREPROCESS_VERSION
 from anomalyzoo.stream.source import End, FrameReader
-from conftest import compose_cfg
+from conftest import compose_cfg, scene_images, write_with_pyav
 
 # v2 against v1 on the generator's frames (docs/deployment.md states these): a few grey levels
 # where a hard edge (the field stop, a vessel) crosses a 2x2-mean block, rounding elsewhere
@@ -51,8 +50,7 @@ def version_2(bgr: np.ndarray, size: int) -> np.ndarray:
 @pytest.fixture(scope="module")
 def scope_frame() -> np.ndarray:
     """One frame of the synthetic generator (field stop, vessels, highlights), 480x270."""
-    scene = Scene((0,), STYLES["cholec80"], (480, 270), 25.0, 1, [], 1.0)
-    return next(iter(scene.frames())).image
+    return scene_images("cholec80", 1)[0]
 
 
 @pytest.mark.parametrize("w, h", [(1920, 1080), (1280, 720), (854, 480), (853, 481),
@@ -78,15 +76,16 @@ def _video(path: Path, frames: list[np.ndarray], size: tuple[int, int]) -> Path:
     return path
 
 
-def _scene(style: str, n: int) -> list[np.ndarray]:
-    scene = Scene((0,), STYLES[style], (480, 270), 25.0, n, [], 1.0)
-    return [f.image for f in scene.frames()]
+def _packed(frame: av.VideoFrame, size: int) -> np.ndarray:
+    """Version 3 as deployment.md defines it: swscale's packed rgb24 output."""
+    return frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
+                          src_color_range=frame.color_range, threads=1).to_ndarray()
 
 
 @pytest.mark.parametrize("style", ["cholec80", "saras"])
 @pytest.mark.parametrize("w, h", [(854, 480), (1280, 720)])
 def test_version_3_of_a_video_is_within_its_tolerance_of_version_1(tmp_path, style, w, h):
-    path = _video(tmp_path / "v.mp4", _scene(style, 3), (w, h))
+    path = _video(tmp_path / "v.mp4", scene_images(style, 3), (w, h))
     yuv = [f for _, f in iter_frames(path, pyav=True)]
     bgr = [f for _, f in iter_frames(path)]
     assert len(yuv) == len(bgr) == 3 and type(yuv[0]).__module__.startswith("av")
@@ -110,25 +109,14 @@ def test_version_3_is_swscale_s_packed_rgb24_conversion(tmp_path, pix_fmt, color
     """deployment.md defines version 3 as swscale's rgb24 output; preprocess_frame asks for
     planar RGB where it is cheaper: the pixels must be the same whatever the decoder hands
     over (a source at least 2·S tall, where the planar output is used, at every size here)."""
-    path = tmp_path / "v.mkv"
-    with av.open(str(path), "w") as container:  # ffv1 (lossless) takes all but MJPEG's own
-        stream = container.add_stream("mjpeg" if pix_fmt == "yuvj420p" else "ffv1", rate=25)
-        stream.width, stream.height, stream.pix_fmt = 642, 362, pix_fmt
-        for image in _scene("saras", 2):
-            frame = av.VideoFrame.from_ndarray(cv2.resize(image, (642, 362)), format="bgr24")
-            frame = frame.reformat(format=pix_fmt, dst_colorspace=colorspace,
-                                   dst_color_range=color_range)
-            for packet in stream.encode(frame):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
+    codec = "mjpeg" if pix_fmt == "yuvj420p" else "ffv1"  # ffv1 (lossless) takes all the others
+    path = write_with_pyav(tmp_path / "v.mkv", scene_images("saras", 2), (642, 362), codec=codec,
+                           pix_fmt=pix_fmt, colorspace=colorspace, color_range=color_range)
     frames = [f for _, f in iter_frames(path, pyav=True)]
     assert len(frames) == 2 and frames[0].format.name == pix_fmt
     for size in (32, 100, 128):
         for frame in frames:
-            packed = frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
-                                    src_color_range=frame.color_range, threads=1).to_ndarray()
-            assert np.array_equal(preprocess_frame(frame, size, 3), packed)
+            assert np.array_equal(preprocess_frame(frame, size, 3), _packed(frame, size))
 
 
 @pytest.mark.parametrize("size", [64, 128])
@@ -142,9 +130,8 @@ def test_version_3_is_rgb24_on_both_sides_of_the_planar_line(size):
                              interpolation=cv2.INTER_CUBIC)
         picture[::7, ::5] = 255  # sharp detail: where the rounding shows
         frame = av.VideoFrame.from_ndarray(picture, format="bgr24").reformat(format="yuv420p")
-        packed = frame.reformat(size, size, "rgb24", interpolation=SWSCALE_FLAGS,
-                                src_color_range=frame.color_range, threads=1).to_ndarray()
-        assert np.array_equal(preprocess_frame(frame, size, 3), packed), f"{w}x{h} -> {size}"
+        assert np.array_equal(preprocess_frame(frame, size, 3), _packed(frame, size)), \
+            f"{w}x{h} -> {size}"
 
 
 def test_version_3_of_a_bgr_frame_is_version_2(scope_frame):

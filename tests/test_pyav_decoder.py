@@ -13,36 +13,20 @@ import pytest
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.cache import FrameCache
 from anomalyzoo.data.preprocess import preprocess_frame
-from anomalyzoo.data.synthetic.render import STYLES, Scene
 from anomalyzoo.data.video import PyAVCapture, iter_frames
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.stream import source as source_module
 from anomalyzoo.stream.source import End, FrameReader, SyntheticFeed
+from conftest import scene_images, write_with_pyav
 
 SIZE = (256, 144)
 PROPS = (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT, cv2.CAP_PROP_FRAME_COUNT,
          cv2.CAP_PROP_FPS)
 
 
-def write_with_pyav(path: Path, n: int = 4, *, rotation: int = 0, title: str | None = None,
-                    metadata_encoding: str = "utf-8") -> Path:
-    """An MPEG-4 file written by PyAV, which can tag what OpenCV's writer cannot."""
-    with av.open(str(path), "w", metadata_encoding=metadata_encoding) as container:
-        if title is not None:
-            container.metadata["title"] = title
-        stream = container.add_stream("mpeg4", rate=25)
-        stream.width, stream.height = SIZE
-        stream.pix_fmt = "yuv420p"
-        if rotation:
-            stream.set_display_rotation(rotation)
-        scene = Scene((0,), STYLES["saras"], (480, 270), 25.0, n, [], 1.0)
-        for rendered in scene.frames():
-            bgr = cv2.resize(rendered.image, SIZE, interpolation=cv2.INTER_AREA)
-            for packet in stream.encode(av.VideoFrame.from_ndarray(bgr, format="bgr24")):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-    return path
+def clip(path: Path, **tags) -> Path:
+    """Four frames of a synthetic scene, MPEG-4 at SIZE, written by PyAV with ``tags``."""
+    return write_with_pyav(path, scene_images("saras", 4), SIZE, **tags)
 
 
 def declared(cap) -> list[float]:
@@ -54,7 +38,7 @@ def declared(cap) -> list[float]:
 
 @pytest.mark.parametrize("rotation", [0, 90])
 def test_both_decoders_declare_and_orient_a_file_alike(tmp_path, rotation):
-    path = write_with_pyav(tmp_path / "v.mp4", rotation=rotation)
+    path = clip(tmp_path / "v.mp4", rotation=rotation)
     assert declared(PyAVCapture(path)) == declared(cv2.VideoCapture(str(path)))
     if rotation:
         assert declared(PyAVCapture(path))[:2] == [SIZE[1], SIZE[0]]  # turned, as OpenCV shows it
@@ -70,7 +54,7 @@ def test_both_decoders_declare_and_orient_a_file_alike(tmp_path, rotation):
 
 
 def test_tags_that_are_not_utf8_are_read_not_a_crash(tmp_path):
-    path = write_with_pyav(tmp_path / "v.mkv", title="café", metadata_encoding="latin-1")
+    path = clip(tmp_path / "v.mkv", title="café", metadata_encoding="latin-1")
     with pytest.raises(UnicodeDecodeError):  # what PyAV does by default: the case is real
         av.open(str(path)).close()
     assert len(list(iter_frames(path, pyav=True))) == 4
@@ -89,7 +73,7 @@ def _unconvertible(path: Path):
 
 
 def test_a_frame_swscale_cannot_convert_is_one_line_naming_the_video(tmp_path, monkeypatch):
-    path = write_with_pyav(tmp_path / "v.mp4")
+    path = clip(tmp_path / "v.mp4")
     frame = next(_unconvertible(path))[1]
     with pytest.raises(AnomalyzooError, match="swscale cannot convert"):
         preprocess_frame(frame, 32, 3)
@@ -103,7 +87,7 @@ def test_a_frame_swscale_cannot_convert_is_one_line_naming_the_video(tmp_path, m
 def test_a_reader_that_fails_unexpectedly_still_ends_the_stream(tmp_path, monkeypatch):
     """Any exception in the reader thread becomes its End, so the consumer is never left
     waiting on a queue nobody fills."""
-    path = write_with_pyav(tmp_path / "v.mp4")
+    path = clip(tmp_path / "v.mp4")
 
     def broken(*args, **kwargs):
         raise RuntimeError("boom")

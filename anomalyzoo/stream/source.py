@@ -246,7 +246,7 @@ class SyntheticFeed(threading.Thread):
         self.queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
         self.dropped = 0
 
-    def decoded(self, decoder):
+    def _decoded(self, decoder):
         """One decode of the JPEG: PyAV's frame when ``decoder`` is given, else OpenCV's BGR."""
         if decoder is None:
             return cv2.imdecode(self.jpeg, cv2.IMREAD_COLOR)
@@ -275,7 +275,7 @@ class SyntheticFeed(threading.Thread):
                 delay = start + index / self.pace - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-            image = preprocess_frame(self.decoded(decoder), self.image_size,
+            image = preprocess_frame(self._decoded(decoder), self.image_size,
                                      self.preprocess_version)
             frame = Frame(index, index / (self.pace or DEFAULT_FPS), time.perf_counter(), image)
             index += 1
