@@ -18,7 +18,12 @@ has one, else OpenCV's mp4v (the output says which). Then, per frame:
     there the frame is still warm in cache from the decoder);
   * a host probe: a fixed pure-Python loop, ms per call. Shared cloud cores change speed by
     up to 2x within minutes (a busy hyperthread sibling, the host's clock, nothing of ours);
-    the probe's range over the rounds shows how far it moved during the run.
+    the probe's range over the rounds shows how far it moved during the run;
+  * version 3 by host state: for --state-seconds per resolution and size, short chunks of
+    PyAV decode, v3 and decode + v3 in turn, each between two host probes. A chunk counts
+    as "full speed" when both its probes are within 1.25x of the run's fastest probe, as
+    "slowed" when both are 1.6x or more, and is left out when the host changed between
+    them, so each state's medians come from chunks that ran wholly in it.
 Every measurement of one resolution and size runs once per round, in turn, for --rounds
 rounds, so a change in the host's speed falls on all of them alike; cells are medians over
 rounds. Decode timings include opening the file, spread over --frames.
@@ -31,6 +36,7 @@ on one core, the stand-in for the model: does threaded decode pay on 2 cores?
 from __future__ import annotations
 
 import argparse
+import itertools
 import multiprocessing
 import os
 import shutil
@@ -232,11 +238,98 @@ def print_criterion(criterion, rounds: int) -> None:
               f"| {statistics.median(speed):.1f} [{min(speed):.1f}, {max(speed):.1f}] |")
 
 
+FULL_SPEED, SLOWED = 1.25, 1.6  # probe time against the run's fastest: the two states' bounds
+CHUNK = 6  # frames per bracketed chunk: well under the probe's own time at 720p, ~60 ms at 4K
+
+
+def timed_probe() -> float:
+    wall = time.perf_counter()
+    probe()
+    return (time.perf_counter() - wall) * 1e3
+
+
+def pyav_chunks(path: Path, then=None):
+    """Endless chunks of CHUNK frames from PyAV's decoder (1 thread), reopening the file at
+    its end: each ``next()`` decodes one chunk, applying ``then`` to each frame."""
+    while True:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            stream.codec_context.thread_count = 1
+            n = 0
+            for frame in container.decode(stream):
+                if then is not None:
+                    then(frame)
+                n += 1
+                if n == CHUNK:
+                    yield n
+                    n = 0
+            if n:
+                yield n
+
+
+def held_chunks(held: list, then):
+    """Endless chunks of CHUNK frames held in memory, ``then`` applied to each."""
+    for i in itertools.cycle(range(0, len(held), CHUNK)):
+        chunk = held[i:i + CHUNK]
+        for frame in chunk:
+            then(frame)
+        yield len(chunk)
+
+
+def by_host_state(path: Path, held: list, size: int, seconds: float) -> list[tuple]:
+    """(probe before, probe after, what, core-ms per frame) for chunks of decode, v3 and
+    decode + v3, in turn, for ``seconds``."""
+    runs = {"decode": pyav_chunks(path),
+            "v3": held_chunks(held, lambda f: preprocess_frame(f, size, 3)),
+            "decode + v3": pyav_chunks(path, then=lambda f: preprocess_frame(f, size, 3))}
+    out, end = [], time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        for what, chunks in runs.items():
+            before = timed_probe()
+            cpu = time.process_time()
+            n = next(chunks)
+            cost = (time.process_time() - cpu) / n * 1e3
+            out.append((before, timed_probe(), what, cost))
+    return out
+
+
+def print_host_states(states, seconds: float) -> None:
+    """Version 3 and decode alone, each in the host's full-speed and slowed states."""
+    fastest = min(min(a, b) for _, _, samples in states for a, b, _, _ in samples)
+    print(f"\n### Version 3 by host state, core-ms per frame ({seconds:.0f} s per row)\n")
+    print(f"Chunks of {CHUNK} frames, each between two host probes. Full speed: both probes "
+          f"within {FULL_SPEED}x of the run's fastest ({fastest:.1f} ms); slowed: both "
+          f"{SLOWED}x or more; chunks across a change are left out. In the reader: decode + v3 "
+          f"less decode alone, medians of the state's chunks. n: chunks per measurement.\n")
+    print("| video | size | host state | n | probe, ms | PyAV decode alone | v3 "
+          "| v3 in the reader | chunks left out |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, s, samples in states:
+        between = sum(1 for a, b, _, _ in samples
+                      if max(a, b) > FULL_SPEED * fastest and min(a, b) < SLOWED * fastest)
+        left_out = f"{between} of {len(samples)}"
+        for state, keep in (("full speed", lambda a, b: max(a, b) <= FULL_SPEED * fastest),
+                            ("slowed", lambda a, b: min(a, b) >= SLOWED * fastest)):
+            got = {w: [c for a, b, what, c in samples if what == w and keep(a, b)]
+                   for w in ("decode", "v3", "decode + v3")}
+            probes = [x for a, b, _, _ in samples if keep(a, b) for x in (a, b)]
+            n = min(len(v) for v in got.values())
+            if n == 0:
+                print(f"| {name} | {s} | {state} | 0 | | | | | {left_out} |")
+                continue
+            med = {w: statistics.median(v) for w, v in got.items()}
+            print(f"| {name} | {s} | {state} | {n} | {statistics.median(probes):.1f} "
+                  f"| {med['decode']:.2f} | {med['v3']:.2f} "
+                  f"| {med['decode + v3'] - med['decode']:.2f} | {left_out} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60, help="frames per video")
     parser.add_argument("--rounds", "--repeats", type=int, default=9,
                         help="interleaved rounds (and passes of the thread-count table)")
+    parser.add_argument("--state-seconds", type=float, default=20.0,
+                        help="seconds per resolution and size for the host-state table (0: none)")
     parser.add_argument("--busy", action="store_true",
                         help="also decode beside a process spinning on one core")
     args = parser.parse_args()
@@ -254,7 +347,7 @@ def main() -> None:
           f"rounds\n")
     frames = scene_frames(args.frames)
     tmp = Path(tempfile.mkdtemp(prefix="preprocess_profile_"))
-    rows, decode_rows, criterion = [], [], []
+    rows, decode_rows, criterion, states = [], [], [], []
     try:
         for name, size in RESOLUTIONS.items():
             path = tmp / f"{name}.mp4"
@@ -281,6 +374,9 @@ def main() -> None:
                 apart = {v: distance(images[v], images[1]) for v in PREPROCESS_VERSIONS}
                 rows.append((name, size, s, cost, apart))
                 criterion.append((name, s, got))
+                if args.state_seconds > 0:
+                    states.append((name, s, by_host_state(path, held["pyav"], s,
+                                                          args.state_seconds)))
             for threads in (1, 2, None):
                 for pyav in (False, True):
                     if pyav and threads is None:
@@ -308,6 +404,8 @@ def main() -> None:
               f"| {apart[2][0]} / {apart[2][1]:.2f} | {apart[3][0]} / {apart[3][1]:.2f} "
               f"| {cell(cost['total', 1])} | {cell(cost['total', 2])} | {cell(cost['total', 3])} |")
     print_criterion(criterion, args.rounds)
+    if states:
+        print_host_states(states, args.state_seconds)
     print("\n### Decode alone by decoder and thread count (ms per frame; wall / core)\n")
     print("| video | decoder | threads | beside a busy core | wall-ms | core-ms |")
     print("|---|---|---|---|---|---|")
