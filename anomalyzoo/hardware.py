@@ -78,6 +78,12 @@ def resolve_precision(precision: str, accelerator: str) -> str:
     return "bf16-mixed" if cpu_has_bf16() else "32-true"
 
 
+def runtime_precision(cfg) -> str:
+    """The precision a run's config (``trainer.precision`` on ``trainer.accelerator``) trains
+    and scores at on this machine."""
+    return resolve_precision(str(cfg.trainer.precision), str(cfg.trainer.accelerator))
+
+
 def resolve_channels_last(setting) -> bool:
     """``auto``: on. oneDNN's channels-last convolutions train faster at every precision
     measured (2-core Xeon, resae_lite 64 px, batch 64: fp32 1.18x quiet and 1.28x beside a

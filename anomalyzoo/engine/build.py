@@ -6,17 +6,13 @@ from omegaconf import DictConfig, OmegaConf
 from anomalyzoo.engine.ddp import resolve_strategy
 from anomalyzoo.engine.system import FrameScorerSystem, ReconstructionSystem
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.hardware import resolve_channels_last, resolve_precision
+from anomalyzoo.hardware import resolve_channels_last, runtime_precision
 from anomalyzoo.losses import build_loss
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.models.weights import run_state_dict
 from anomalyzoo.models.zoo import build_network
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import build_score
-
-
-def runtime_precision(cfg: DictConfig) -> str:
-    return resolve_precision(str(cfg.trainer.precision), str(cfg.trainer.accelerator))
 
 
 def build_system(cfg: DictConfig) -> ReconstructionSystem | FrameScorerSystem:

@@ -2,16 +2,19 @@
 
 Each task is a pure function ``cfg -> dict`` of results; ``__main__`` is a thin
 Hydra wrapper around ``run``. Tests call these functions directly.
+
+Lightning (which imports torch._dynamo: about 2 s of every command's start) is imported by
+the tasks that train or load a LightningModule, when they run, not with this module: the
+dispatcher, stream, export, generate and every refusal before training start without it.
 """
 from __future__ import annotations
 
 import logging
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import lightning as L
 import torch
-from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig
 
 from anomalyzoo.data import build_splits, generate_dataset
@@ -19,20 +22,16 @@ from anomalyzoo.data.clips import SINGLE_FRAME, clip_of, clip_splits
 from anomalyzoo.deploy.model import calibration_sample
 from anomalyzoo.deploy.paths import INT8_PATHS, Artifacts
 from anomalyzoo.deploy.predictor import AUTO, Predictor, compute_errors, concrete_path, predictor
-from anomalyzoo.engine.build import (build_system, count_parameters, load_system,
-                                     runtime_precision, trainer_kwargs)
-from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callbacks
-from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.engine.members import member_rows, members_to_train, train_members
 from anomalyzoo.engine.train_auto import choose_training, intra_op_threads, load_choice, save_choice
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.hardware import runtime_precision
 from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.overrides import check_added_keys, command_line_settings, evaluation_config
 from anomalyzoo.ranges import check_ranges
 from anomalyzoo.registry import SCORES, TASKS, load_all
 from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluation
 from anomalyzoo.report.metrics import summary_line
-from anomalyzoo.report.tensorboard import log_grids, log_hparams
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.runs.layout import BEST, CONFIG, LAST, TENSORBOARD, TRAINING_CHOICE
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
@@ -40,6 +39,9 @@ from anomalyzoo.runs.reading import optional_file
 from anomalyzoo.runs.rundir import RunDir, require_from_run
 from anomalyzoo.scores import build_score, score_key
 from anomalyzoo.thresholds import build_threshold
+
+if TYPE_CHECKING:
+    import lightning as L
 
 log = logging.getLogger(__name__)
 
@@ -121,6 +123,10 @@ def _interrupted(out: Path, trainer: L.Trainer | None = None) -> KeyboardInterru
 @owns_run_dir
 def fit(cfg: DictConfig) -> dict:
     """Train on normal frames, calibrate on held-out normals, evaluate on test videos."""
+    import lightning as L
+
+    from anomalyzoo.engine.build import build_system
+
     seed = L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     claimed = False
     if members_to_train(cfg):  # a fused model's own members: fitted first, into its run_dir
@@ -149,6 +155,14 @@ def fit(cfg: DictConfig) -> dict:
 
 def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
                         resume_from: Path | None) -> dict:
+    import lightning as L
+    from lightning.pytorch.loggers import TensorBoardLogger
+
+    from anomalyzoo.engine.build import count_parameters, trainer_kwargs
+    from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callbacks
+    from anomalyzoo.engine.datamodule import FrameDataModule
+    from anomalyzoo.report.tensorboard import log_grids, log_hparams
+
     out = run.path
     # validates every file before training starts; a temporal model's frames become clips
     splits = clip_splits(build_splits(cfg.data), clip_of(system.net))
@@ -314,6 +328,8 @@ def _rescore(cfg: DictConfig, source: RunDir, store: ErrorStore, precision: str,
     precision's reference path where the system is loaded, the CPU). ``every_score``: every
     built-in score too, and no other stored score kept, so every error in the store comes
     from one path. -> (the store, the concrete path that ran)."""
+    from anomalyzoo.engine.build import load_system
+
     log.info("computing %s on infer.path=%s from the checkpoint of %s",
              "every score" if every_score else f"score {score_key(cfg.score)}", path, source.path)
     system = load_system(source, cfg)
