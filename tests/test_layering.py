@@ -359,3 +359,17 @@ def test_import_loads_no_torch(modules):
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, f"importing {', '.join(modules)} loaded torch:\n{proc.stderr}"
+
+
+def test_the_dispatcher_and_every_registered_task_load_no_lightning():
+    """Lightning (with torch._dynamo) is ~2 s of a command's start: engine/tasks.py imports it
+    only in the tasks that train or load a LightningModule, so stream, export, generate and
+    every refusal before training start without it."""
+    code = ("import sys; from anomalyzoo.engine.tasks import run; "
+            "from anomalyzoo.registry import load_all; load_all(); "
+            "heavy = sorted(m for m in sys.modules if m.split('.')[0] == 'lightning' "
+            "or m.startswith('torch._dynamo'))[:5]; "
+            "assert not heavy, heavy")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, f"the dispatcher loaded Lightning:\n{proc.stderr}"
