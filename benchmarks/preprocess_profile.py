@@ -239,7 +239,9 @@ def print_criterion(criterion, rounds: int) -> None:
 
 
 FULL_SPEED, SLOWED = 1.25, 1.6  # probe time against the run's fastest: the two states' bounds
-CHUNK = 6  # frames per bracketed chunk: well under the probe's own time at 720p, ~60 ms at 4K
+# frames per bracketed chunk: 4-60 ms of work from 1080p to 4K, short beside the host's
+# changes of speed (seconds apart), long beside the timer's resolution
+CHUNK = 6
 
 
 def timed_probe() -> float:
