@@ -239,8 +239,8 @@ def print_criterion(criterion, rounds: int) -> None:
 
 
 FULL_SPEED, SLOWED = 1.25, 1.6  # probe time against the run's fastest: the two states' bounds
-# frames per bracketed chunk: 4-60 ms of work from 1080p to 4K, short beside the host's
-# changes of speed (seconds apart), long beside the timer's resolution
+# frames per bracketed chunk: 4-60 ms of work from 1080p to 4K, short enough that most
+# chunks run in one host state (the table counts those that do not)
 CHUNK = 6
 
 
