@@ -4,6 +4,9 @@
                                        [--seconds 20] [--fps 60] [--size 1920x1080] [--rounds 3]
                                        [--preprocess-version 2,3]
 
+A path may name its intra-op threads, PATH@N (onnx@1: ONNX Runtime on one thread); without
+it, the stream's own default (deploy/paths.path_threads).
+
 A stereo endoscope delivers two views at 1080p and 50-60 fps as H.264. This writes two such
 files with Debian's ffmpeg (libx264, yuv420p, a keyframe a second): the shared 854x480 test
 clip (benchmarks/decode_cache.py) upscaled, the right view shifted by a 24 px disparity.
@@ -128,7 +131,8 @@ def child(args) -> None:
     net, size = network(args.model)
     model = replace(bench_model(args.model, net, size, work, sources[0], None),
                     preprocess_version=args.preprocess_version)
-    predict = path_predictor(model, args.child, path_threads(None, args.child))
+    path, _, threads = args.child.partition("@")  # PATH@N: N intra-op threads
+    predict = path_predictor(model, path, path_threads(int(threads) if threads else None, path))
     for b in (1, 2, 16):  # compile / allocate every batch size before the clock
         predict.images(np.zeros((b, size, size, 3), np.uint8))
     out: dict = {}
@@ -151,7 +155,8 @@ def child(args) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default="resae")
-    ap.add_argument("--paths", default="openvino_bf16,openvino,onnx")
+    ap.add_argument("--paths", default="openvino_bf16,openvino,onnx",
+                    help="comma-separated inference paths, each PATH or PATH@N (N intra-op threads)")
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--fps", type=float, default=60.0)
     ap.add_argument("--size", type=video_size, default=(1920, 1080))
