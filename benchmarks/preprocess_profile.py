@@ -22,8 +22,13 @@ has one, else OpenCV's mp4v (the output says which). Then, per frame:
   * version 3 by host state: for --state-seconds per resolution and size, short chunks of
     PyAV decode, v3 and decode + v3 in turn, each between two host probes. A chunk counts
     as "full speed" when both its probes are within 1.25x of the run's fastest probe, as
-    "slowed" when both are 1.6x or more, and is left out when the host changed between
-    them, so each state's medians come from chunks that ran wholly in it.
+    "slowed" when both are 1.6x or more, and is left out otherwise (the host changed
+    between them, or both fell between the bounds), so each state's medians come from
+    chunks that ran wholly in it. "Full speed" is relative to this run's fastest probe
+    (printed): a run slowed throughout would call its chunks full speed, so compare that
+    probe across runs (6.3-7 ms on the 2.6 GHz Xeon of docs/benchmarks.md). Probes are
+    timed on the wall clock, chunks in core time: a chunk whose process was descheduled
+    reads slowed though its core time did not change.
 Every measurement of one resolution and size runs once per round, in turn, for --rounds
 rounds, so a change in the host's speed falls on all of them alike; cells are medians over
 rounds. Decode timings include opening the file, spread over --frames.
@@ -239,8 +244,8 @@ def print_criterion(criterion, rounds: int) -> None:
 
 
 FULL_SPEED, SLOWED = 1.25, 1.6  # probe time against the run's fastest: the two states' bounds
-# frames per bracketed chunk: 4-60 ms of work from 1080p to 4K, short enough that most
-# chunks run in one host state (the table counts those that do not)
+# frames per bracketed chunk: about 2 ms (720p, v3) to 140 ms (4K, decode + v3) at full
+# speed, short enough that most chunks run in one host state (the table counts the rest)
 CHUNK = 6
 
 
@@ -285,13 +290,17 @@ def by_host_state(path: Path, held: list, size: int, seconds: float) -> list[tup
             "v3": held_chunks(held, lambda f: preprocess_frame(f, size, 3)),
             "decode + v3": pyav_chunks(path, then=lambda f: preprocess_frame(f, size, 3))}
     out, end = [], time.perf_counter() + seconds
-    while time.perf_counter() < end:
-        for what, chunks in runs.items():
-            before = timed_probe()
-            cpu = time.process_time()
-            n = next(chunks)
-            cost = (time.process_time() - cpu) / n * 1e3
-            out.append((before, timed_probe(), what, cost))
+    try:
+        while time.perf_counter() < end:
+            for what, chunks in runs.items():
+                before = timed_probe()
+                cpu = time.process_time()
+                n = next(chunks)
+                cost = (time.process_time() - cpu) / n * 1e3
+                out.append((before, timed_probe(), what, cost))
+    finally:
+        for chunks in runs.values():
+            chunks.close()  # closes the decoders' open files
     return out
 
 
@@ -301,10 +310,12 @@ def print_host_states(states, seconds: float) -> None:
     print(f"\n### Version 3 by host state, core-ms per frame ({seconds:.0f} s per row)\n")
     print(f"Chunks of {CHUNK} frames, each between two host probes. Full speed: both probes "
           f"within {FULL_SPEED}x of the run's fastest ({fastest:.1f} ms); slowed: both "
-          f"{SLOWED}x or more; chunks across a change are left out. In the reader: decode + v3 "
-          f"less decode alone, medians of the state's chunks. n: chunks per measurement.\n")
+          f"{SLOWED}x or more; other chunks (across a change, or between the bounds) are left "
+          f"out. In the reader: decode + v3 less decode alone, medians of the state's chunks. "
+          f"n: chunks of the state, the fewest of the three measurements; left out: chunks "
+          f"of all three measurements together.\n")
     print("| video | size | host state | n | probe, ms | PyAV decode alone | v3 "
-          "| v3 in the reader | chunks left out |")
+          "| v3 in the reader | left out, of all chunks |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, s, samples in states:
         between = sum(1 for a, b, _, _ in samples

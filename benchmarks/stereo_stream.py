@@ -173,6 +173,10 @@ def main() -> None:
         args.preprocess_version = int(args.preprocess_version)
         return child(args)
     paths = args.paths.split(",")
+    for p in paths:
+        _, at, threads = p.partition("@")
+        if at and not (threads.isdigit() and int(threads) >= 1):
+            ap.error(f"--paths {p}: N in PATH@N is a thread count >= 1")
     versions = [int(v) for v in args.preprocess_version.split(",")]
     if not cpu_has_bf16():
         paths = [p for p in paths if "bf16" not in p]

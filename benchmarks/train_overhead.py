@@ -90,12 +90,11 @@ def timed_fit(overrides: list[str], run_dir: Path) -> tuple[dict, Clock]:
         kwargs["callbacks"] = [*kwargs.get("callbacks", []), clock]
         return real_trainer(*args, **kwargs)
 
-    import anomalyzoo.engine.tasks as tasks
-    tasks.L.Trainer = trainer_with_clock
+    L.Trainer = trainer_with_clock  # fit looks L.Trainer up when it builds one
     try:
         metrics = run(compose([*overrides, f"run_dir={run_dir}", "trainer.enable_progress_bar=false"]))
     finally:
-        tasks.L.Trainer = real_trainer
+        L.Trainer = real_trainer
     return metrics, clock
 
 

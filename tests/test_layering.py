@@ -363,8 +363,8 @@ def test_import_loads_no_torch(modules):
 
 def test_the_dispatcher_and_every_registered_task_load_no_lightning():
     """Lightning (with torch._dynamo) is ~2 s of a command's start: engine/tasks.py imports it
-    only in the tasks that train or load a LightningModule, so stream, export, generate and
-    every refusal before training start without it."""
+    only in the tasks that train or load a LightningModule, so the dispatcher's checks and
+    the tasks that do not train start without it."""
     code = ("import sys; from anomalyzoo.engine.tasks import run; "
             "from anomalyzoo.registry import load_all; load_all(); "
             "heavy = sorted(m for m in sys.modules if m.split('.')[0] == 'lightning' "

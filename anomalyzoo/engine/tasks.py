@@ -3,9 +3,10 @@
 Each task is a pure function ``cfg -> dict`` of results; ``__main__`` is a thin
 Hydra wrapper around ``run``. Tests call these functions directly.
 
-Lightning (which imports torch._dynamo: about 2 s of every command's start) is imported by
-the tasks that train or load a LightningModule, when they run, not with this module: the
-dispatcher, stream, export, generate and every refusal before training start without it.
+Lightning (which imports torch._dynamo: about 2 s of a command's start) is imported by the
+tasks that train or load a LightningModule, when they run, not with this module: the
+dispatcher's own checks (keys, ranges) and the tasks that do not train (stream, export,
+generate, dashboard) start without it.
 """
 from __future__ import annotations
 
