@@ -364,11 +364,14 @@ def test_import_loads_no_torch(modules):
 def test_the_dispatcher_and_every_registered_task_load_no_lightning():
     """Lightning (with torch._dynamo) is ~2 s of a command's start: engine/tasks.py imports it
     only in the tasks that train or load a LightningModule, so the dispatcher's checks and
-    the tasks that do not train start without it."""
+    the tasks that do not train start without it. Here: every task registered (run's
+    load_all), then a range refusal through run()."""
     code = ("import sys; from anomalyzoo.engine.tasks import run; "
-            "from anomalyzoo.registry import load_all; load_all(); "
+            "from anomalyzoo.config import compose; from anomalyzoo.errors import AnomalyzooError\n"
+            "try:\n    run(compose(['model.epochs=0']))\nexcept AnomalyzooError as e:\n"
+            "    assert 'model.epochs' in str(e), e\nelse:\n    raise SystemExit('no refusal')\n"
             "heavy = sorted(m for m in sys.modules if m.split('.')[0] == 'lightning' "
-            "or m.startswith('torch._dynamo'))[:5]; "
+            "or m.startswith('torch._dynamo'))[:5]\n"
             "assert not heavy, heavy")
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
