@@ -26,7 +26,7 @@ has one, else OpenCV's mp4v (the output says which). Then, per frame:
     between them, or both fell between the bounds), so each state's medians come from
     chunks that ran wholly in it. "Full speed" is relative to this run's fastest probe
     (printed): a run slowed throughout would call its chunks full speed, so compare that
-    probe across runs (6.3-7 ms on the 2.6 GHz Xeon of docs/benchmarks.md). Probes are
+    probe across runs (6.3-7.7 ms on the 2.6 GHz Xeon of docs/benchmarks.md). Probes are
     timed on the wall clock, chunks in core time: a chunk whose process was descheduled
     reads slowed though its core time did not change.
 Every measurement of one resolution and size runs once per round, in turn, for --rounds
@@ -104,17 +104,6 @@ def write_video(path: Path, frames: list[np.ndarray], size: tuple[int, int], h26
     writer.release()
 
 
-def per_frame(fn, items, repeats: int) -> tuple[float, float]:
-    """(wall-ms, core-ms) per item of ``fn`` over ``items``, medians over ``repeats`` passes."""
-    walls, cores = [], []
-    for _ in range(repeats):
-        wall, cpu = time.perf_counter(), time.process_time()
-        n = fn(items)
-        walls.append((time.perf_counter() - wall) / n * 1e3)
-        cores.append((time.process_time() - cpu) / n * 1e3)
-    return statistics.median(walls), statistics.median(cores)
-
-
 def interleaved(runs: dict, rounds: int) -> dict[str, list[tuple[float, float]]]:
     """Each of ``runs`` (name -> (fn, items); fn(items) -> items done) once per round, in
     turn; -> per name, each round's (wall-ms, core-ms) per item."""
@@ -130,6 +119,11 @@ def interleaved(runs: dict, rounds: int) -> dict[str, list[tuple[float, float]]]
 
 def medians(samples: list[tuple[float, float]]) -> tuple[float, float]:
     return (statistics.median(s[0] for s in samples), statistics.median(s[1] for s in samples))
+
+
+def per_frame(fn, items, repeats: int) -> tuple[float, float]:
+    """(wall-ms, core-ms) per item of ``fn`` over ``items``, medians over ``repeats`` passes."""
+    return medians(interleaved({"only": (fn, items)}, repeats)["only"])
 
 
 def probe(_=None) -> int:

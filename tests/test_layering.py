@@ -20,6 +20,7 @@ from __future__ import annotations
 import ast
 import subprocess
 import sys
+import textwrap
 from collections import defaultdict, deque
 from dataclasses import dataclass
 from functools import lru_cache
@@ -366,13 +367,21 @@ def test_the_dispatcher_and_every_registered_task_load_no_lightning():
     only in the tasks that train or load a LightningModule, so the dispatcher's checks and
     the tasks that do not train start without it. Here: every task registered (run's
     load_all), then a range refusal through run()."""
-    code = ("import sys; from anomalyzoo.engine.tasks import run; "
-            "from anomalyzoo.config import compose; from anomalyzoo.errors import AnomalyzooError\n"
-            "try:\n    run(compose(['model.epochs=0']))\nexcept AnomalyzooError as e:\n"
-            "    assert 'model.epochs' in str(e), e\nelse:\n    raise SystemExit('no refusal')\n"
-            "heavy = sorted(m for m in sys.modules if m.split('.')[0] == 'lightning' "
-            "or m.startswith('torch._dynamo'))[:5]\n"
-            "assert not heavy, heavy")
+    code = textwrap.dedent("""
+        import sys
+        from anomalyzoo.config import compose
+        from anomalyzoo.engine.tasks import run
+        from anomalyzoo.errors import AnomalyzooError
+        try:
+            run(compose(["model.epochs=0"]))
+        except AnomalyzooError as e:
+            assert "model.epochs" in str(e), e
+        else:
+            raise SystemExit("no refusal")
+        heavy = sorted(m for m in sys.modules
+                       if m.split(".")[0] == "lightning" or m.startswith("torch._dynamo"))
+        assert not heavy, heavy[:5]
+        """)
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, f"the dispatcher loaded Lightning:\n{proc.stderr}"
