@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import av
@@ -123,6 +124,36 @@ def pytest_collection_modifyitems(config, items):
     for i, item in enumerate(items):
         first.setdefault(group[item], i)
     items.sort(key=lambda item: (group[item] not in slow, first[group[item]]))
+
+
+# A pure-Python loop's time on a quiet core of the 2-core CI machine (tests/conftest.py
+# machine_slowdown): what "1x" means for the deadlines below.
+PROBE_QUIET_S = 0.006
+MAX_SLOWDOWN = 20.0
+
+
+def machine_slowdown() -> float:
+    """How many times slower than a quiet 2-core machine this one runs right now: the larger
+    of a short CPU probe against its quiet time and the load average per core, at least 1.
+    ``$ANOMALYZOO_TEST_SLOWDOWN`` sets it outright. Measured at each call: a CI box's load
+    changes over a suite."""
+    if os.environ.get("ANOMALYZOO_TEST_SLOWDOWN"):
+        return float(os.environ["ANOMALYZOO_TEST_SLOWDOWN"])
+    took = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        sum(i * i for i in range(200_000))
+        took.append(time.perf_counter() - t0)
+    probe = sorted(took)[1] / PROBE_QUIET_S
+    load = os.getloadavg()[0] / (os.cpu_count() or 1)
+    return min(MAX_SLOWDOWN, max(1.0, probe, load))
+
+
+def deadline(seconds: float) -> float:
+    """A wait's deadline in seconds, scaled by how slow the machine is now: a test that waits
+    on a stream, a browser or a server waits for the event it needs, and only fails when the
+    event is late for this machine, not for a quiet one."""
+    return seconds * machine_slowdown()
 
 
 @pytest.fixture(scope="session")

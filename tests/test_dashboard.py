@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import compose_cfg
+from conftest import compose_cfg, deadline
 from data_fixtures import SIZE, encode_frame
 
 pytest.importorskip("starlette", reason="the dashboard extra is not installed")
@@ -56,18 +56,44 @@ def clip(tmp_path_factory) -> Path:
     return write_clip(tmp_path_factory.mktemp("dashboard_clip") / "clip.mp4")
 
 
+class Made(list):
+    """The LiveDashboards a stream made, and a gate on its frames: ``hold(n)`` makes the stream
+    thread wait before it shows frame ``n``, until ``hold`` moves on. A test waits for what it
+    needs while the stream is held, so a busy machine cannot let the stream run past it."""
+
+    def __init__(self):
+        super().__init__()
+        self.gate = threading.Condition()
+        self.hold_at = float("inf")
+
+    def hold(self, frame: float = float("inf")) -> None:
+        with self.gate:
+            self.hold_at = frame
+            self.gate.notify_all()
+
+    def wait_at(self, frame: int) -> None:
+        with self.gate:
+            assert self.gate.wait_for(lambda: frame < self.hold_at, deadline(120)), \
+                f"the stream was held at frame {frame} and never let go"
+
+
 @pytest.fixture
 def dashboards(monkeypatch):
     """Every LiveDashboard the stream creates (stream/task.py imports the class when it starts)."""
-    made = []
+    made = Made()
 
     class Recorded(live.LiveDashboard):
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
             made.append(self)
 
+        def frame(self, step, *args, **kwargs) -> None:
+            made.wait_at(step.frame)  # the stream thread: held here, before the frame is shown
+            super().frame(step, *args, **kwargs)
+
     monkeypatch.setattr(live, "LiveDashboard", Recorded)
     yield made
+    made.hold()  # a test that failed while the stream was held lets it finish
     for d in made:
         d.close()
 
@@ -100,7 +126,7 @@ class Stream:
             self.error = exc
 
     def join(self) -> dict:
-        self.thread.join(60)
+        self.thread.join(deadline(60))
         assert not self.thread.is_alive() and self.error is None, self.error
         return self.summary
 
@@ -109,13 +135,16 @@ class Stream:
 
 
 def wait_for(condition, timeout: float, what: str):
+    """``condition()``'s first true value, polled until ``timeout`` s, scaled by how slow the
+    machine is now (conftest.deadline)."""
+    timeout = deadline(timeout)
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         value = condition()
         if value:
             return value
         time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
 def browser():
@@ -149,20 +178,27 @@ def get(url: str, path: str, method: str = "GET", headers: dict | None = None) -
 @needs_browser
 def test_live_page_shows_the_stream_as_it_runs(trained_run, clip, tmp_path, dashboards):
     threshold = json.loads((trained_run / "metrics.json").read_text())["threshold"]
+    held = 20  # the stream waits before it shows this frame, until the page has caught up
+    dashboards.hold(held)
     stream = Stream(trained_run, clip, tmp_path / "stream", dashboards)
     driver = browser()
     try:
         driver.get(stream.url)
-        first = wait_for(lambda: points(driver) > 0 and points(driver), 15, "the first points")
-        # the chart grows while the stream runs, and never shows more than was scored
-        wait_for(lambda: points(driver) >= first + 10, 15, "the chart to grow")
+        first = wait_for(lambda: points(driver) == held and held, 15, "the first points")
         assert points(driver) <= len(stream.frames_on_disk()) + 8  # (at most one batch ahead)
+        # the chart grows while the stream runs: held again inside the first noise burst, where
+        # an event is open
+        dashboards.hold(NOISE[0][-5])
+        wait_for(lambda: points(driver) >= first + 10, 15, "the chart to grow")
+        assert points(driver) <= len(stream.frames_on_disk()) + 8
         low, high = driver.execute_script(
             "const d = window.dashboard.plot.data; return [d[2][0], d[3][0]];")
         assert low == pytest.approx(threshold["low"]) and high == pytest.approx(threshold["high"])
         # an event shows in the list while it is open, before the stream has closed it
         wait_for(lambda: driver.execute_script(
             "return document.querySelector('#event-rows tr.open') !== null;"), 20, "an open event")
+        assert stream.thread.is_alive()
+        dashboards.hold()  # the stream runs on to its end
         wait_for(lambda: driver.execute_script(
             "return window.dashboard.events.length > 0;"), 20, "a closed event")
         event = driver.execute_script("return window.dashboard.events[0];")
@@ -197,6 +233,7 @@ def test_a_browser_leaving_mid_stream_costs_no_frame(trained_run, clip, tmp_path
     # chromium first: its start-up (seconds on a busy CI box, or beside another xdist worker)
     # would otherwise use up the 3 s clip before the browser could leave mid-stream
     driver = browser()
+    dashboards.hold(60)  # mid-stream until the browser has left and come back
     try:
         stream = Stream(trained_run, clip, tmp_path / "stream", dashboards, pace_fps=40)
         # a client that connects to the event stream and never reads it
@@ -210,6 +247,7 @@ def test_a_browser_leaving_mid_stream_costs_no_frame(trained_run, clip, tmp_path
         wait_for(lambda: points(driver) > 10, 15, "points after reconnecting")
         assert stream.thread.is_alive(), "the browser must leave while the stream runs"
     finally:
+        dashboards.hold()
         driver.quit()
     summary = stream.join()
     idle.close()
@@ -434,6 +472,32 @@ def test_type_names_from_a_shared_run_are_shown_as_text_never_markup(trained_run
         assert crafted in types
         assert not driver.find_elements("css selector", "#metrics img")
         assert driver.execute_script("return window.pwned === undefined;")
+    finally:
+        driver.quit()
+        server.close()
+
+
+@pytest.mark.slow
+@needs_browser
+def test_a_video_name_with_a_quote_still_renders_its_event_table(trained_run, tmp_path):
+    """The event rows are keyed by the video's name, which comes from the run's scores.csv: a
+    quote in it once broke the row lookup's selector, and the table stopped rendering."""
+    shared = Path(shutil.copytree(trained_run, tmp_path / "shared"))
+    quoted = 'te"st_1\']'
+    scores = shared / "scores.csv"
+    scores.write_text(scores.read_text().replace("test_1,", f'"{quoted.replace(chr(34), 2 * chr(34))}",'))
+    assert quoted in snapshot_of(shared)["videos"]  # the crafted name reaches the page
+    server = serve_directory(shared, port=0)
+    driver = browser()
+    try:
+        driver.get(server.url)
+        wait_for(lambda: points(driver) == 30, 15, "the quoted video's 30 scored frames")
+        assert driver.execute_script("return window.dashboard.video;") == quoted
+        assert driver.find_element("css selector", "#event-rows tr").text.startswith("smoke 20 38")
+        driver.find_element("css selector", "#videos button[data-video='test_2']").click()
+        wait_for(lambda: driver.execute_script("return window.dashboard.video;") == "test_2",
+                 5, "test_2")
+        assert driver.find_element("css selector", "#event-rows tr").text.startswith("bleeding 10 30")
     finally:
         driver.quit()
         server.close()

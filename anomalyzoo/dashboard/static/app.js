@@ -201,7 +201,9 @@
   // rows are updated in place (10 times a second while streaming), never rebuilt, so a
   // click that lands between two updates still reaches its row
   function setRow(body, key, cells, cls, onClick, before) {
-    let tr = body.querySelector(`tr[data-event="${key}"]`);
+    // looked up by value, not by a selector: a key holds a video name from the run's files,
+    // and a quote in it would break the selector and stop the table
+    let tr = Array.from(body.children).find((row) => row.dataset.event === key);
     if (!tr) {
       tr = document.createElement("tr");
       tr.dataset.event = key;
