@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from anomalyzoo.report.error_budget import error_budget, render_budget, video_spread
+from conftest import deadline
 
 
 def test_video_spread_separates_offsets_from_noise():
@@ -65,6 +66,6 @@ def test_the_benchmark_reads_a_run_without_torch(tmp_path):
                "runpy.run_path(sys.argv[0], run_name='__main__')")
     done = subprocess.run([sys.executable, "-c", blocked, str(BENCHMARKS / "error_budget.py"),
                            str(run)], capture_output=True, text=True, cwd=Path(__file__).parent,
-                          timeout=120)
+                          timeout=deadline(120))
     assert done.returncode == 0, done.stderr[-2000:]
     assert f"run {run}, score rmse" in done.stdout and "between" in done.stdout

@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import compose_cfg
+from conftest import compose_cfg, deadline
 from data_fixtures import SIZE, data_cfg, write_folder, write_saras, write_video
 
 from anomalyzoo.dashboard.replay import snapshot_of
@@ -83,15 +83,15 @@ def test_ctrl_c_on_a_realtime_stream_is_a_clean_stop_with_exit_130(trained_run, 
          "infer.path=eager", "threads=1"],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
+        give_up = time.monotonic() + deadline(120)
         frames = out / "stream.jsonl"
         while not (frames.is_file() and frames.stat().st_size > 0):
             assert proc.poll() is None, proc.communicate()[1][-2000:]
-            assert time.monotonic() < deadline, "no frame scored in 120 s"
+            assert time.monotonic() < give_up, "no frame scored in time"
             time.sleep(0.05)
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=60)
+        _, stderr = proc.communicate(timeout=deadline(60))
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -14,6 +14,7 @@ import pytest
 from anomalyzoo.data import build_splits
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.vocabulary import NORMAL
+from conftest import deadline
 from data_fixtures import data_cfg, encode_frame, frame_ids
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -171,7 +172,7 @@ def test_cli_runs_end_to_end_on_an_mvtec_tree(tmp_path):
                           f"data.root={root}", f"data.cache_dir={tmp_path / 'cache'}",
                           "model.input_size=32", f"run_dir={tmp_path / 'run'}",
                           "trainer.enable_progress_bar=false"],
-                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=deadline(240))
     assert res.returncode == 0, res.stderr[-2000:]
     assert "auroc=" in res.stdout.strip().splitlines()[-1]
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())

@@ -27,6 +27,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import pytest
+from conftest import deadline
 
 ROOT = Path(__file__).resolve().parent.parent
 PKG = "anomalyzoo"
@@ -358,7 +359,7 @@ def test_import_loads_no_torch(modules):
             "assert 'torch' not in sys.modules, "
             "sorted(m for m in sys.modules if m.split('.')[0] == 'torch')[:5]")
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=deadline(120))
     assert proc.returncode == 0, f"importing {', '.join(modules)} loaded torch:\n{proc.stderr}"
 
 
@@ -383,5 +384,5 @@ def test_the_dispatcher_and_every_registered_task_load_no_lightning():
         assert not heavy, heavy[:5]
         """)
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=deadline(120))
     assert proc.returncode == 0, f"the dispatcher loaded Lightning:\n{proc.stderr}"

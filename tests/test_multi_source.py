@@ -18,6 +18,7 @@ from anomalyzoo.stream.loop import Tally, finish_stream, score_stream
 from anomalyzoo.stream.smoothing import build_smoother
 from anomalyzoo.stream.source import End, Frame
 from anomalyzoo.stream.sources import source_list
+from conftest import deadline
 
 
 def without_source(rows: list[dict]) -> list[dict]:
@@ -149,10 +150,10 @@ def test_each_source_keeps_its_share_of_the_shared_queue(tiny_saras):
     reader = MultiSource(videos, 32, queue_size=2)
 
     def settled() -> None:
-        deadline = time.monotonic() + 30
-        while reader.queue.qsize() < 4 and time.monotonic() < deadline:
+        give_up = time.monotonic() + deadline(30)
+        while reader.queue.qsize() < 4 and time.monotonic() < give_up:
             time.sleep(0.02)
-        time.sleep(0.3)  # a reader that could take another's room would have by now
+        time.sleep(deadline(0.3))  # a reader that could take another's room would have by now
 
     reader.start()
     try:

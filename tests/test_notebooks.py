@@ -5,6 +5,7 @@ import nbformat
 import pytest
 from nbclient import NotebookClient
 
+from conftest import deadline
 from test_sweep import run_tiny_sweep, tiny_data_overrides
 
 NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
@@ -17,7 +18,7 @@ def execute(name: str, cwd: Path, monkeypatch, **env: str) -> nbformat.NotebookN
     for key, value in env.items():
         monkeypatch.setenv(key, value)
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
-    NotebookClient(nb, timeout=300, kernel_name="python3",
+    NotebookClient(nb, timeout=int(deadline(300)), kernel_name="python3",
                    resources={"metadata": {"path": str(cwd)}}).execute()
     return nb
 

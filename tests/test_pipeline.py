@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import compose_cfg
+from conftest import compose_cfg, deadline
 
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.runs.errors_store import ErrorStore
@@ -107,6 +107,7 @@ def test_report_has_the_papers_two_tables(fitted):
 
 
 def _cli(args, cwd, timeout=240):
+    timeout = deadline(timeout)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.run([sys.executable, "-m", "anomalyzoo", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=timeout)

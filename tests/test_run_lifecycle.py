@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import compose_cfg, train_tiny
+from conftest import compose_cfg, deadline, train_tiny
 
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.overrides import check_added_keys
@@ -93,13 +93,13 @@ def test_an_interrupted_fit_resumes_to_the_same_epochs(tiny_saras, tmp_path, sig
     args = _tiny_args(tiny_saras, tmp_path, epochs)
     proc = _cli(args)
     last = tmp_path / "run" / "checkpoints" / "last.ckpt"
-    deadline = time.monotonic() + 120
-    while not last.is_file() and proc.poll() is None and time.monotonic() < deadline:
+    give_up = time.monotonic() + deadline(120)
+    while not last.is_file() and proc.poll() is None and time.monotonic() < give_up:
         time.sleep(0.05)
     assert proc.poll() is None, "the run ended before it could be interrupted"
     time.sleep(0.3)  # let the first checkpoint's rename settle
     proc.send_signal(sig)
-    out, err = proc.communicate(timeout=60)
+    out, err = proc.communicate(timeout=deadline(60))
     if sig == signal.SIGINT:
         # one line that says how to go on, exit code 130, no traceback (Lightning's own
         # "Detected KeyboardInterrupt" info line and its banners go to stderr too)
@@ -121,7 +121,7 @@ def test_an_interrupted_fit_resumes_to_the_same_epochs(tiny_saras, tmp_path, sig
     # to outlast the signal (a resume may change max_epochs, never below what last.ckpt did)
     end = interrupted_at + 3
     resumed = _cli([*args, *how, f"model.epochs={end}"])
-    out, err = resumed.communicate(timeout=240)
+    out, err = resumed.communicate(timeout=deadline(240))
     assert resumed.returncode == 0, err
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["params"]["epochs"] == end

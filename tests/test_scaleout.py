@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import compose_cfg, train_tiny
+from conftest import compose_cfg, deadline, train_tiny
 from omegaconf import OmegaConf
 
 from anomalyzoo.config import CONF_DIR
@@ -37,7 +37,7 @@ def data_overrides(tiny_saras: Path, cache: Path) -> list[str]:
 
 def anomalyzoo(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "anomalyzoo", *args], cwd=cwd, env=ENV,
-                          capture_output=True, text=True, timeout=240)
+                          capture_output=True, text=True, timeout=deadline(240))
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ from anomalyzoo.sweep import results as sweep_results
 from anomalyzoo.registry import SKIPS, load_all
 from anomalyzoo.sweep import summary
 from anomalyzoo.runs.layout import FAILED
+from conftest import deadline
 from data_fixtures import write_saras
 
 load_all()
@@ -25,7 +26,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
 
 def anomalyzoo(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "anomalyzoo", *args], cwd=cwd, env=ENV,
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=deadline(300))
 
 
 def anomalyzoo_in_process(monkeypatch, cwd: Path, *args: str) -> None:
