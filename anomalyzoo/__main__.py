@@ -11,6 +11,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import difflib
 import itertools
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -34,6 +35,9 @@ def main(cfg: DictConfig):
         load_all()  # launcher workers (joblib, submitit) are fresh processes
         return run(cfg)
     except KeyboardInterrupt as exc:  # Ctrl-C; a task that stopped cleanly says how (stream)
+        # the task has stopped: a second Ctrl-C would only cut the exit short (an exit code
+        # of -2, or a traceback from an atexit handler) instead of the one line and 130
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         text = str(exc) or "Ctrl-C"
         log.warning("interrupted: %s", text)
         print(f"interrupted: {text}", file=sys.stderr)
