@@ -74,6 +74,12 @@ class ThresholdPolicy:
         """What the fit found doubtful, for metrics.json's warnings."""
         return []
 
+    def normal_band(self) -> tuple[float, float] | None:
+        """[low, high]: the errors this policy judges normal, whatever the frame's video or
+        history; None for a policy without a fixed band (adaptive, most plugins), which
+        ``degenerate`` then judges on calibration errors alone."""
+        return None
+
     def fitted_tails(self) -> int:
         """How many thresholds ``fit`` takes from calibration percentiles (0, 1 or 2)."""
         return 1
@@ -159,6 +165,9 @@ class SingleThreshold(ThresholdPolicy):
     def score(self, errors):
         return np.asarray(errors, dtype=np.float64) - self.high
 
+    def normal_band(self):
+        return -math.inf, self.high
+
     def state(self):
         return {"name": "single", "high": self.high, "fitted_from": self._source()}
 
@@ -217,6 +226,9 @@ class DualThreshold(ThresholdPolicy):
         e = np.asarray(errors, dtype=np.float64)
         width = max(self.high - self.low, 1e-12)
         return np.maximum(self.low - e, e - self.high) / width
+
+    def normal_band(self):
+        return self.low, self.high  # a one-sided percentile's low is -inf
 
     def state(self):
         return {"name": "dual", "low": self.low, "high": self.high,
@@ -526,6 +538,9 @@ class BudgetThreshold(ThresholdPolicy):
     def score(self, errors):
         return np.asarray(errors, dtype=np.float64) - self.high
 
+    def normal_band(self):
+        return -math.inf, self.high
+
     def state(self):
         return {"name": "budget", "high": self.high, "open_frames": self.open_frames,
                 "close_frames": self.close_frames, "budget_per_hour": self.budget,
@@ -553,10 +568,18 @@ class BudgetThreshold(ThresholdPolicy):
         return policy
 
 
+def _policy_class(name) -> type[ThresholdPolicy]:
+    try:
+        return THRESHOLDS.get(name)  # an unknown name fails with the list of policies
+    except AnomalyzooError as exc:  # the registry names no key; a crafted file's name is at fault
+        raise AnomalyzooError(exc.message, key="threshold.name") from None
+
+
 def build_threshold(cfg) -> ThresholdPolicy:
     params = {k: v for k, v in cfg.items() if k != "name"}
+    cls = _policy_class(cfg.name)
     try:
-        return THRESHOLDS.get(cfg.name)(**params)
+        return cls(**params)
     except TypeError as exc:
         raise AnomalyzooError(f"bad parameters for threshold '{cfg.name}': {exc}",
                               key="threshold") from None
@@ -566,9 +589,48 @@ def policy_from_state(state: dict) -> ThresholdPolicy:
     """Rebuild a fitted policy from ``state()`` through the registry (export and streaming),
     so a plugin policy that defines ``from_state`` round-trips too."""
     name = state.get("name")
-    cls = THRESHOLDS.get(name)  # an unknown name fails with the list of policies
+    cls = _policy_class(name)
     try:
         return cls.from_state(state)
     except (KeyError, TypeError, ValueError, NotImplementedError) as exc:
         raise AnomalyzooError(f"stored state of threshold policy '{name}' cannot be restored: "
                               f"{type(exc).__name__} {exc}", key="threshold") from None
+
+
+# The key that deploys a threshold ``degenerate`` judges to flag every frame or none: fit and
+# test only warn (the run's metrics stay meaningful), the stream refuses without it.
+FORCE_DEGENERATE = "stream.allow_degenerate_threshold"
+
+
+def degenerate(policy: ThresholdPolicy, calib_errors=None, calib_videos=None,
+               calib_frames=None) -> str | None:
+    """Why ``policy`` flags every frame or none, or None. First from its band alone (what an
+    export, which holds no calibration errors, is judged by): a high bound <= 0 under errors
+    that are >= 0, a zero-width band, a high bound no finite error crosses; then on the
+    calibration normals, when given: every one of them flagged."""
+    band = policy.normal_band()
+    if band is not None:
+        low, high = band
+        if low <= 0 and not high < math.inf:  # NaN too: no comparison with it is true
+            return f"flags no frame: no finite error is above its high bound {high!r}"
+        if high <= 0:
+            return (f"flags every frame with a non-zero error: its high bound {high:g} is <= 0, "
+                    f"and per-frame errors are >= 0")
+        if low >= high:
+            return (f"flags every frame whose error is not exactly {high:g}: its band "
+                    f"[{low:g}, {high:g}] has zero width")
+    if calib_errors is not None and len(calib_errors):
+        e = np.asarray(calib_errors, dtype=np.float64)
+        videos = np.zeros(len(e)) if calib_videos is None else calib_videos
+        frames = np.arange(len(e)) if calib_frames is None else calib_frames
+        if np.all(policy.score_videos(e, videos, frames) > 0):
+            return (f"flags every frame: it flags all {len(e)} calibration frames, normal "
+                    f"frames all of them")
+    return None
+
+
+def describe(state: dict) -> str:
+    """A stored policy in one phrase for the log: its name and the bounds it holds."""
+    numbers = [f"{k}={state[k]:.6g}" for k in ("low", "high", "median", "scale", "z_low", "z_high")
+               if isinstance(state.get(k), (int, float)) and not isinstance(state.get(k), bool)]
+    return " ".join([f"threshold={state.get('name')}", *numbers])

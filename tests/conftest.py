@@ -170,6 +170,60 @@ def compose_cfg(overrides: list[str]):
     return compose(overrides)
 
 
+def shared_copy(directory: Path, dest: Path, edit_json: str | None = None, edit=None) -> Path:
+    """A copy of a run or export directory, as a colleague would share it; ``edit`` changes the
+    JSON object of its file ``edit_json`` (metrics.json, export.json) in place."""
+    import json
+
+    shared = Path(shutil.copytree(directory, dest))
+    if edit_json is not None:
+        path = shared / edit_json
+        tree = json.loads(path.read_text())
+        edit(tree)
+        path.write_text(json.dumps(tree))
+    return shared
+
+
+def every_choice() -> list[list[str]]:
+    """One override list per option of every conf/ group and every published plugin config."""
+    from hydra.core.config_store import ConfigStore
+
+    conf, store = Path(CONF_DIR), ConfigStore.instance()
+    choices = []
+    for group in sorted(p.name for p in conf.iterdir() if p.is_dir() and p.name != "hydra"):
+        names = {p.stem for p in (conf / group).glob("*.yaml")}
+        names |= {n.removesuffix(".yaml") for n in store.list(group)
+                  if n.endswith(".yaml")} if group in store.repo else set()
+        choices += [[f"{group}={n}"] for n in sorted(names)]
+    return choices
+
+
+def config_leaves(node, prefix=""):
+    """(dotted key, value) of every setting of a plain config container; a list of numbers
+    (model.bins) is one setting."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from config_leaves(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(node, list):
+        if node and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in node):
+            yield prefix, node
+        elif not node or any(isinstance(v, (dict, list)) for v in node):
+            for i, v in enumerate(node):
+                yield from config_leaves(v, f"{prefix}.{i}")
+    else:
+        yield prefix, node
+
+
+def number_like(value) -> bool:
+    """A number, a list of numbers, null (a number's 'unset'), ``???`` or an interpolation
+    (``${model.input_size}``): what could be a number the range table must cover."""
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, (int, float, list)) or value is None:
+        return True
+    return isinstance(value, str) and (value == "???" or value.startswith("${"))
+
+
 @pytest.fixture
 def tiny_overrides(tiny_saras, tmp_path) -> list[str]:
     return ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",

@@ -90,14 +90,17 @@ def export_file(export_dir: Path, meta_path: Path, files: dict, key: str, requir
     name = files.get(key)
     if name is None and not required:
         return None
-    if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+    if (not isinstance(name, str) or not name or Path(name).name != name or name in (".", "..")
+            or "\0" in name):  # no file has a NUL in its name: the OS refuses the path
         raise AnomalyzooError(f"files.{key} must be a file name inside the export directory, "
                               f"got {name!r}", path=meta_path, key=f"files.{key}")
     path = export_dir / name
+    # stat first: a symlink loop or a FIFO is one line here, where resolve() would raise
+    found = optional_file(path, name, key=f"files.{key}")
     if not path.resolve().is_relative_to(export_dir.resolve()):
         raise AnomalyzooError(f"files.{key} leads outside the export directory", path=meta_path,
                               key=f"files.{key}")
-    if optional_file(path, name, key=f"files.{key}") is None:  # a FIFO is refused, not "missing"
+    if found is None:
         raise AnomalyzooError(f"files.{key} names a file that does not exist", path=path)
     return path
 

@@ -40,12 +40,12 @@ from anomalyzoo.hardware import resolve_precision
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.models.weights import load_checkpoint, network_state
 from anomalyzoo.models.zoo import build_network
-from anomalyzoo.registry import load_all
+from anomalyzoo.registry import MODELS, SCORES, load_all
 from anomalyzoo.runs.layout import CONFIG, EXPORT_META
 from anomalyzoo.runs.reading import optional_file
 from anomalyzoo.runs.rundir import RunDir
-from anomalyzoo.scores import build_score
-from anomalyzoo.thresholds import ThresholdPolicy, policy_from_state
+from anomalyzoo.scores import build_score, score_key
+from anomalyzoo.thresholds import ThresholdPolicy, degenerate, policy_from_state
 
 log = logging.getLogger(__name__)
 ERROR = "error"  # the key of the run's own score in a deployed model's Predictor
@@ -71,6 +71,10 @@ class DeployedModel:
     # how the training run's frames were resized (data/preprocess.py): a stream prepares its
     # frames the same way, whatever the newest version is
     preprocess_version: int = LEGACY_VERSION
+    threshold_from: Path | None = None  # the file the fitted threshold was read from
+    # why the threshold flags every frame or none (thresholds.degenerate: a run's judged on its
+    # calibration errors too, an export's by its band alone), None when it does neither
+    degenerate: str | None = None
 
     def __post_init__(self):
         self.score_fn = build_score(OmegaConf.create(self.score_cfg))
@@ -98,6 +102,15 @@ class DeployedModel:
         run's; ``threads`` intra-op threads (None: the library's default)."""
         art = replace(self.artifacts_for(infer_path), threads=threads)
         return predictor(art, self.precision, infer_path, {ERROR: self.score_fn})
+
+    def cache_calibration_in(self, cache_dir) -> None:
+        """Calibrate int8 on frames cached in ``cache_dir`` (the command's data.cache_dir),
+        never where the run's stored config says: that names another machine's, or another
+        user's, directory."""
+        if self.calib_source is not None:
+            source = self.calib_source.copy()
+            source.cache_dir = cache_dir
+            self.calib_source = source
 
     def artifacts_for(self, path: str) -> Artifacts:
         """The artifacts, with calibration frames loaded when int8 has to be quantized here."""
@@ -144,66 +157,110 @@ def load_run(run: Path) -> DeployedModel:
     cfg = run_dir.config()
     metrics = run_dir.metrics()
     threshold = check_threshold(metrics.get("threshold"), run_dir.metrics_path)
+    params = metrics.get("params") or {}
+    if not isinstance(params, dict):
+        raise AnomalyzooError(f"params must be a mapping, got {params!r:.80}",
+                              path=run_dir.metrics_path, key="params")
     # runs from before precision was recorded were evaluated at this machine's auto choice
-    precision = (metrics.get("params") or {}).get("precision") or resolve_precision("auto", "cpu")
+    precision = params.get("precision") or resolve_precision("auto", "cpu")
     trained = run_dir.trained_from()
     train_cfg = trained.config()
-    net = build_network(train_cfg.model)
-    try:
-        net.load_state_dict(network_state(trained))
-    except RuntimeError as exc:
-        raise AnomalyzooError(f"checkpoint does not fit the run's model: "
-                              f"{str(exc).splitlines()[0]}", path=trained.checkpoint_dir) from None
+    net = fitted_network(train_cfg.model, network_state(trained), trained.path / CONFIG,
+                         trained.checkpoint_dir)
     net = net.float().eval().to(memory_format=torch.contiguous_format)
     size = int(train_cfg.model.input_size)
-    return DeployedModel(
-        model_name=str(train_cfg.model.name), image_size=size, stride=int(train_cfg.data.stride),
-        score_cfg=OmegaConf.to_container(cfg.score, resolve=True),
-        threshold=threshold, artifacts=Artifacts(net, size),
-        origin=run_dir.path, weights_from=trained.path, precision=str(precision),
-        test_path=cpu_test_path((metrics.get("params") or {}).get("infer_path"), run_dir.metrics_path),
-        calib_source=train_cfg.data, model_config=OmegaConf.to_container(train_cfg.model, resolve=True),
-        preprocess_version=recorded_version(train_cfg.data, trained.path / CONFIG))
+    _registered(SCORES, cfg.score.get("name"), run_dir.path / CONFIG, "score.name")
+    try:
+        model = DeployedModel(
+            model_name=str(train_cfg.model.name), image_size=size, stride=int(train_cfg.data.stride),
+            score_cfg=OmegaConf.to_container(cfg.score, resolve=True),
+            threshold=threshold, artifacts=Artifacts(net, size),
+            origin=run_dir.path, weights_from=trained.path, precision=str(precision),
+            test_path=cpu_test_path(params.get("infer_path"), run_dir.metrics_path),
+            calib_source=train_cfg.data, model_config=OmegaConf.to_container(train_cfg.model, resolve=True),
+            preprocess_version=recorded_version(train_cfg.data, trained.path / CONFIG),
+            threshold_from=run_dir.metrics_path)
+    except AnomalyzooError as exc:  # the score refused the settings of the run's config.yaml
+        if exc.path is not None:
+            raise
+        raise AnomalyzooError(exc.message, path=run_dir.path / CONFIG, key=exc.key or "score") from None
+    model.degenerate = degenerate(model.policy, *_calibration(run_dir, cfg.score))
+    return model
 
 
-def _build(model_cfg: DictConfig, meta_path: Path, scores_frames: bool) -> nn.Module:
+def _calibration(run_dir: RunDir, score_cfg) -> tuple:
+    """(errors, videos, frames) of the run's calibration split under its score, what its
+    threshold was fitted on; (None, None, None) when the run stores none (its threshold is
+    then judged by its band alone, as an export's is)."""
+    try:
+        store = run_dir.errors()
+    except AnomalyzooError:  # a stream never needed errors.npz: its absence refuses nothing
+        return None, None, None
+    key = score_key(score_cfg)
+    if not store.has("calib", key):
+        return None, None, None
+    meta = store.meta("calib")
+    return store.errors("calib", key), meta["videos"], meta["frames"]
+
+
+def _registered(registry, name, path: Path, key: str) -> None:
+    """``name`` is registered, or the registry's one line naming ``path`` and ``key``."""
+    try:
+        registry.get(name if isinstance(name, str) else repr(name))
+    except AnomalyzooError as exc:
+        raise AnomalyzooError(exc.message, path=path, key=key) from None
+
+
+def _build(model_cfg: DictConfig, config_path: Path, scores_frames: bool | None = None) -> nn.Module:
+    """The network ``model_cfg`` (read from ``config_path``) builds, or one line naming that
+    file and the key; ``scores_frames`` (exports): it must be of the kind io.output says."""
+    _registered(MODELS, model_cfg.get("name"), config_path, "model.name")
     try:
         net = build_network(model_cfg)
     except AnomalyzooError as exc:
-        raise AnomalyzooError(exc.message, path=meta_path, key=exc.key or "model") from None
+        raise AnomalyzooError(exc.message, path=config_path, key=exc.key or "model") from None
     except Exception as exc:  # noqa: BLE001 - a builder given a crafted config fails in its own ways
+        first = (str(exc).strip().splitlines() or [""])[0]
         raise AnomalyzooError(f"the model config does not build a network: "
-                              f"{type(exc).__name__}: {exc}", path=meta_path, key="model") from None
+                              f"{type(exc).__name__}: {first}", path=config_path, key="model") from None
+    if scores_frames is None:
+        return net
     kind = FrameScorer if scores_frames else Reconstructor
     if not isinstance(net, kind):
         raise AnomalyzooError(f"model '{model_cfg.name}' is not a {kind.__name__}, which io.output "
                               f"{ONNX_ERRORS if scores_frames else 'recon'!r} says the export "
-                              f"holds", path=meta_path, key="io.output")
+                              f"holds", path=config_path, key="io.output")
     return net
 
 
-def load_network(model: dict, weights: Path, meta_path: Path, scores_frames: bool = False) -> nn.Module:
-    """A version-2 export's network: built from export.json's model config, its weights from
-    ``weights.pt`` loaded ``weights_only`` (a pickle that would call code is refused). The
-    network is first built on the meta device, so a config that does not fit the weights is
-    one line before any memory is allocated for it."""
-    state = load_checkpoint(weights)["state_dict"]
-    cfg = OmegaConf.create(model)
+def fitted_network(model_cfg: DictConfig, state: dict, config_path: Path, weights_path: Path,
+                   scores_frames: bool | None = None) -> nn.Module:
+    """The network ``model_cfg`` (read from ``config_path``) builds, holding ``state``. It is first
+    built on PyTorch's meta device (no memory), so a config that does not fit the weights (a
+    crafted size that would allocate more than the machine has, a key renamed) is one line
+    naming ``weights_path`` before any memory is given to it."""
     with torch.device("meta"):
         expected = {k: tuple(v.shape)
-                    for k, v in _build(cfg, meta_path, scores_frames).state_dict().items()}
+                    for k, v in _build(model_cfg, config_path, scores_frames).state_dict().items()}
     got = {k: tuple(v.shape) if torch.is_tensor(v) else type(v).__name__ for k, v in state.items()}
     if got != expected:
         missing, extra = sorted(expected.keys() - got.keys()), sorted(got.keys() - expected.keys())
         wrong = sorted(k for k in expected.keys() & got.keys() if expected[k] != got[k])
         what = (f"missing {missing[0]!r}" if missing else f"unexpected {extra[0]!r}" if extra
                 else f"{wrong[0]!r} is {got[wrong[0]]}, the model config builds {expected[wrong[0]]}")
-        raise AnomalyzooError(f"the state dict does not fit the model config of {EXPORT_META} "
+        raise AnomalyzooError(f"the state dict does not fit the model config of {config_path.name} "
                               f"({what}; {len(missing)} missing, {len(extra)} unexpected, "
-                              f"{len(wrong)} of another shape)", path=weights)
-    net = _build(cfg, meta_path, scores_frames)
+                              f"{len(wrong)} of another shape)", path=weights_path)
+    net = _build(model_cfg, config_path, scores_frames)
     net.load_state_dict(state)
-    return net.float().eval()
+    return net
+
+
+def load_network(model: dict, weights: Path, meta_path: Path, scores_frames: bool = False) -> nn.Module:
+    """A version-2 export's network: built from export.json's model config, its weights from
+    ``weights.pt`` loaded ``weights_only`` (a pickle that would call code is refused)."""
+    return fitted_network(OmegaConf.create(model), load_checkpoint(weights)["state_dict"],
+                          meta_path, weights, scores_frames).float().eval()
 
 
 def _check_clip(model: dict, clip: ClipSpec, meta_path: Path, scores_frames: bool) -> None:
@@ -255,7 +312,7 @@ def load_export(export_dir: Path) -> DeployedModel:
             _check_clip(meta["model"], clip, meta_path, scores_frames)
     precision = meta.get("precision")
     try:
-        return DeployedModel(
+        model = DeployedModel(
             model_name=name, image_size=size, stride=meta["preprocessing"]["stride"],
             score_cfg=meta["score"], threshold=meta["threshold"],
             artifacts=Artifacts(None, size, load_net=load_net, onnx_only=onnx_only,
@@ -264,11 +321,14 @@ def load_export(export_dir: Path) -> DeployedModel:
             origin=export_dir, weights_from=export_dir,
             precision=str(precision) if isinstance(precision, str) else resolve_precision("auto", "cpu"),
             test_path=cpu_test_path(meta.get("infer_path"), meta_path),
-            preprocess_version=export_preprocess_version(meta))
+            preprocess_version=export_preprocess_version(meta), threshold_from=meta_path)
     except AnomalyzooError as exc:  # the score or threshold policy refused its stored settings
         if exc.path is not None:
             raise
         raise AnomalyzooError(exc.message, path=meta_path, key=exc.key) from None
+    # an export holds no calibration errors: its threshold is judged by its band alone
+    model.degenerate = degenerate(model.policy)
+    return model
 
 
 def load_deployed(directory) -> DeployedModel:

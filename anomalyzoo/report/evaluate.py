@@ -26,7 +26,7 @@ from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.runs.writing import atomic_write_text, make_dir, write_csv
 from anomalyzoo.scores import score_key
 from anomalyzoo.stream.detector import hysteresis
-from anomalyzoo.thresholds import build_threshold
+from anomalyzoo.thresholds import FORCE_DEGENERATE, build_threshold, degenerate
 from anomalyzoo.vocabulary import NORMAL
 
 log = logging.getLogger(__name__)
@@ -74,7 +74,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
     key = score_key(cfg.score)
     calib = store.errors("calib", key)
     test_err = store.errors("test", key)
-    meta = store.meta("test")
+    meta, cal = store.meta("test"), store.meta("calib")
     policy = build_threshold(cfg.threshold)
     small_calibration = policy.check_calibration(len(calib))  # also for a plugin's own fit
     val_mask = np.zeros(len(test_err), dtype=bool)
@@ -84,9 +84,8 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
         log.warning("threshold=%s USES LABELS of held-out validation video(s) %s: analysis only",
                     cfg.threshold.name, sorted(set(meta["videos"][val_mask].tolist())))
     elif policy.sequential:  # a per-video baseline: calibrated on each calibration video alone
-        policy.fit(calib, calib_videos=store.meta("calib")["videos"])
+        policy.fit(calib, calib_videos=cal["videos"])
     elif policy.timed:  # an alarm rate per hour: the calibration videos in time
-        cal = store.meta("calib")
         policy.fit(calib, calib_videos=cal["videos"], calib_frames=cal["frames"],
                    calib_fps=frame_rates(cal.get("fps"), len(calib))[0])
     else:
@@ -96,7 +95,11 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
     if not len(err):
         raise AnomalyzooError("the test split has no frame left to evaluate: every metric would "
                               "be meaningless", key="data")
-    warnings = ([w for w in (small_calibration,) if w] + policy.fit_warnings()
+    flags_all_or_none = degenerate(policy, calib, cal["videos"], cal["frames"])
+    if flags_all_or_none:  # the metrics below stay true to it: a warning here, a refusal at stream
+        flags_all_or_none = (f"threshold={policy.name} {flags_all_or_none}; task=stream refuses "
+                             f"to deploy it unless {FORCE_DEGENERATE}=true")
+    warnings = ([w for w in (small_calibration, flags_all_or_none) if w] + policy.fit_warnings()
                 + undefined_metrics(labels))
     for text in warnings:
         log.warning("%s", text)
@@ -123,7 +126,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
                               "error_p1": float(np.percentile(calib, 1)),
                               "error_p99": float(np.percentile(calib, 99))}
     # Why a threshold on this score can or cannot work: spread between/within videos vs shifts.
-    metrics["error_budget"] = error_budget(calib, store.meta("calib")["videos"], err, labels,
+    metrics["error_budget"] = error_budget(calib, cal["videos"], err, labels,
                                            types, videos)
     metrics.update(extra or {})
     return Evaluation(metrics, key, videos, frames, err, scores, labels, types)

@@ -52,6 +52,7 @@ from anomalyzoo.stream.observer import Guarded, StreamObserver
 from anomalyzoo.stream.smoothing import build_smoother
 from anomalyzoo.stream.sources import MultiSource, source_list
 from anomalyzoo.stream.writers import StreamWriter
+from anomalyzoo.thresholds import FORCE_DEGENERATE, describe
 
 log = logging.getLogger(__name__)
 MODES = ("realtime", "offline")
@@ -234,6 +235,23 @@ def stream_clip(model, stride: int) -> ClipSpec:
     return checked_span(ClipSpec(clip.length, native // stride), "stream.stride", "streamed frames")
 
 
+def _deploy_threshold(model, forced) -> None:
+    """The fitted threshold the stream labels frames with, logged with the file it came from;
+    one that flags every frame or none (thresholds.degenerate) is refused unless ``forced``."""
+    if not isinstance(forced, bool):
+        raise AnomalyzooError(f"must be true or false, got {forced!r}", key=FORCE_DEGENERATE)
+    name = model.threshold.get("name")
+    if model.degenerate and not forced:
+        raise AnomalyzooError(f"threshold={name} {model.degenerate}; refused: fit another "
+                              f"(task=test from_run=<run> threshold=..., then re-export), or "
+                              f"deploy it anyway with {FORCE_DEGENERATE}=true",
+                              path=model.threshold_from, key="threshold")
+    if model.degenerate:
+        log.warning("deploying threshold=%s, which %s, as %s=true asks", name, model.degenerate,
+                    FORCE_DEGENERATE)
+    log.info("deploying %s from %s", describe(model.threshold), model.threshold_from)
+
+
 def _map_scale(threshold: dict) -> float | None:
     """The anomaly map value shown at full heat: the threshold's high bound, when it has one."""
     high = threshold.get("high")
@@ -275,6 +293,8 @@ def stream(cfg: DictConfig) -> dict:
     sc = cfg.stream
     mode = _check_mode(str(sc.mode))
     model = load_deployed(from_run)
+    _deploy_threshold(model, sc.get("allow_degenerate_threshold", False))
+    model.cache_calibration_in(cfg.data.cache_dir)  # an int8 path quantized here, as task=export
     events_mode = _events_mode(sc)
     stride = int(sc.stride) if sc.stride is not None else model.stride
     clip = stream_clip(model, stride)

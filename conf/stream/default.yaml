@@ -15,3 +15,4 @@ dashboard: false       # true: serve the live dashboard (needs `pip install -e "
 dashboard_host: 127.0.0.1  # bind address; anything else exposes frames of the video to the network
 dashboard_port: 8765   # 0 = any free port (printed on start)
 events: per_source     # several sources (source=[a,b]): per_source = each source raises its own events | joint = one event stream, a frame index anomalous when any source's frame is (stream/joint.py)
+allow_degenerate_threshold: false  # true: stream with a threshold that flags every frame or none (thresholds.py degenerate), otherwise refused
