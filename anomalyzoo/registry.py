@@ -12,6 +12,8 @@ import fnmatch
 import importlib
 import importlib.util
 import logging
+import os
+import stat
 import sys
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -114,11 +116,24 @@ def _import_file(path: Path) -> None:
 
 def plugin_dirs() -> list[Path]:
     """``plugins/`` beside the project plus any in $ANOMALYZOO_PLUGINS (':'-separated)."""
-    import os
-
     dirs = [Path(__file__).resolve().parent.parent / "plugins"]
     dirs += [Path(p) for p in os.environ.get("ANOMALYZOO_PLUGINS", "").split(os.pathsep) if p]
     return [d for d in dirs if d.is_dir()]
+
+
+def _require_plain_file(path: Path) -> None:
+    """Importing a FIFO named ``x.py`` blocks until some writer appears (a device never ends),
+    and discovery runs before every command, ``--help`` included: anything but a regular file
+    (or a link to one) is refused from its stat. (runs/reading.py holds the general check;
+    the registry sits below runs/ and repeats the few lines it needs.)"""
+    try:
+        regular = stat.S_ISREG(os.stat(path).st_mode)
+    except OSError as exc:  # a dangling link, a loop, no permission
+        raise AnomalyzooError(f"cannot read plugin file: {exc.strerror}", path=path) from None
+    if not regular:
+        raise AnomalyzooError("plugin file is not a regular file (a FIFO, a device, a socket "
+                              "or a directory); refused, as importing it could block or never "
+                              "end", path=path)
 
 
 def plugin_files() -> list[Path]:
@@ -136,6 +151,7 @@ def plugin_files() -> list[Path]:
         for path in sorted(d.glob("*.py")):
             if path.name.startswith("_"):
                 continue
+            _require_plain_file(path)
             first = by_stem.setdefault(path.stem, path)
             if first.resolve() != path.resolve():
                 raise AnomalyzooError(f"plugin module name '{path.stem}' is already taken by "

@@ -10,14 +10,16 @@ deploy/export_meta.py; its ``io`` names the graph's outputs).
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import logging
+from pathlib import Path
 
 import torch
 from omegaconf import DictConfig
 
 from anomalyzoo.deploy.export_meta import FORMAT_VERSION, preprocessing
-from anomalyzoo.deploy.model import calibration_frames, load_run
+from anomalyzoo.deploy.model import DeployedModel, calibration_frames, load_run
 from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_MAP, export_onnx, onnx_outputs, quantize_int8
 from anomalyzoo.deploy.scorer_paths import refuse_int8
 from anomalyzoo.registry import TASKS
@@ -27,6 +29,7 @@ from anomalyzoo.runs.rundir import require_from_run
 from anomalyzoo.runs.writing import atomic_write_bytes, write_json
 
 log = logging.getLogger(__name__)
+EXPORT_FILES = (ONNX_MODEL, WEIGHTS, ONNX_INT8, EXPORT_META)  # every file an export writes
 
 
 @TASKS.register("export")
@@ -36,6 +39,19 @@ def export(cfg: DictConfig) -> dict:
     if model.scores_frames and cfg.export.int8:
         raise refuse_int8(model.model_name, key="export.int8")
     out = claim_run_dir(cfg.run_dir, "export")  # never into another run's or export's directory
+    try:
+        return _write_export(cfg, model, out)
+    except BaseException:
+        # the claim found no run here, so every export file there now is this call's partial
+        # output (a full disk mid-way, Ctrl-C): removed, so that the same command retried
+        # once there is space may use run_dir instead of finding "another run" in it
+        for name in EXPORT_FILES:
+            with contextlib.suppress(OSError):
+                (out / name).unlink(missing_ok=True)
+        raise
+
+
+def _write_export(cfg: DictConfig, model: DeployedModel, out: Path) -> dict:
     net, size = model.artifacts.net, model.image_size
     files = {"onnx": ONNX_MODEL, "weights": WEIGHTS}
     outputs = onnx_outputs(net, size)
@@ -50,10 +66,8 @@ def export(cfg: DictConfig) -> dict:
     atomic_write_bytes(out / files["weights"], buf.getvalue())
     if cfg.export.int8:
         files["onnx_int8"] = ONNX_INT8
-        # frames are cached where this command caches them, never where the run's file says
-        calib_source = model.calib_source.copy()
-        calib_source.cache_dir = cfg.data.cache_dir
-        quantize_int8(out / files["onnx"], calibration_frames(calib_source, model.clip),
+        model.cache_calibration_in(cfg.data.cache_dir)
+        quantize_int8(out / files["onnx"], calibration_frames(model.calib_source, model.clip),
                       out / files["onnx_int8"])
     meta = {
         "format_version": FORMAT_VERSION,

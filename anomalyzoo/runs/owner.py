@@ -25,12 +25,11 @@ from contextvars import ContextVar
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-import yaml
 from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.layout import CONFIG, LOCK, RUN_ENTRIES
-from anomalyzoo.runs.reading import optional_file
+from anomalyzoo.runs.reading import optional_file, read_yaml
 from anomalyzoo.runs.writing import writing
 
 
@@ -217,14 +216,15 @@ def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
         raise RunDirRefused(f"resume=true but run_dir holds no run to continue (no {CONFIG})",
                             path=saved_path.parent, key="resume")
     try:
-        # as saved (resolved when written): an interpolation planted in a shared run's file
-        # is compared as text, never resolved
-        saved = OmegaConf.to_container(OmegaConf.load(saved_path), resolve=False)
-    except (yaml.YAMLError, ValueError, UnicodeDecodeError, OSError) as exc:
-        raise RunDirRefused(f"cannot parse the run's config: {str(exc).splitlines()[0]}",
-                            path=saved_path) from None
+        # the plain data as saved (resolved when written): an interpolation planted in a shared
+        # run's file is compared as text, never resolved; its aliases are bounded (a 2 KB
+        # alias bomb would hang OmegaConf.load)
+        saved = read_yaml(saved_path, "the run's config", key="resume")
+    except AnomalyzooError as exc:
+        raise RunDirRefused(exc.message, path=exc.path, line=exc.line, key=exc.key) from None
     if not isinstance(saved, dict):
-        raise RunDirRefused("the run's config is not a mapping", path=saved_path)
+        raise RunDirRefused(f"the run's config holds a {type(saved).__name__}, not a mapping",
+                            path=saved_path, key="resume")
     old, new = dict(_flat(saved)), dict(_flat(OmegaConf.to_container(cfg, resolve=True)))
     keys = sorted(old.keys() | new.keys(), key=_order(list(old) + list(new)))
     for key in keys:

@@ -80,6 +80,85 @@ def read_text(path: str | Path, what: str = "file", key: str | None = None) -> s
                               key=key) from None
 
 
+# What a stored YAML file may grow to once its aliases are followed: a run's whole config is
+# a few hundred nodes, while a "billion laughs" file of 2 KB (anchors nested ten deep, each
+# alias used ten times) grows to 10^9, which OmegaConf.create would copy out node by node.
+MAX_YAML_NODES = 100_000
+
+
+def _yaml_children(node) -> list:
+    import yaml
+
+    if isinstance(node, yaml.MappingNode):
+        return [part for pair in node.value for part in pair]
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    return []
+
+
+def _check_expanded_size(root, path: str | Path, what: str) -> None:
+    """Refuse a YAML node graph that would expand past MAX_YAML_NODES, or that holds an alias
+    to a node that contains it. PyYAML composes an alias as the anchored node itself, so the
+    graph is no bigger than the text; each node's expanded size is counted once (memoised),
+    depth-first without recursion, and the count stops at the cap."""
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()  # the nodes whose subtree is being counted: ancestors
+    stack = [(root, False)]
+    while stack:
+        node, children_done = stack.pop()
+        key = id(node)
+        if children_done:
+            open_nodes.discard(key)
+            size = 1 + sum(sizes[id(child)] for child in _yaml_children(node))
+            if size > MAX_YAML_NODES:
+                raise AnomalyzooError(f"cannot parse {what}: its aliases (*name) would expand "
+                                      f"it past {MAX_YAML_NODES} nodes, more than any stored "
+                                      f"file here holds; refused", path=path)
+            sizes[key] = size
+        elif key in open_nodes:
+            raise AnomalyzooError(f"cannot parse {what}: it holds an alias to a node that "
+                                  f"contains it, which would expand forever; refused", path=path)
+        elif key not in sizes:
+            open_nodes.add(key)
+            stack.append((node, True))
+            stack.extend((child, False) for child in _yaml_children(node)
+                         if id(child) not in sizes)
+
+
+def parse_yaml(text: str, path: str | Path, what: str = "YAML file"):
+    """The plain data (dicts, lists, scalars; None when empty) of YAML ``text``, parsed as
+    ``OmegaConf.load`` parses (its loader: its float rule, duplicate keys refused), but with
+    aliases bounded (``_check_expanded_size``) before anything is built, so that handing the
+    data to ``OmegaConf.create`` cannot hang. A parse error is one line naming ``path``."""
+    import yaml
+    from omegaconf._utils import get_yaml_loader
+
+    loader = get_yaml_loader()(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_expanded_size(node, path, what)
+        return loader.construct_document(node)
+    except yaml.MarkedYAMLError as exc:  # its problem and line, not its multi-line context
+        mark = exc.problem_mark or exc.context_mark
+        raise AnomalyzooError(f"cannot parse {what}: {exc.problem or exc.context}", path=path,
+                              line=None if mark is None else mark.line + 1) from None
+    except yaml.YAMLError as exc:
+        raise AnomalyzooError(f"cannot parse {what}: {str(exc).splitlines()[0]}",
+                              path=path) from None
+    except RecursionError:  # PyYAML composes and constructs recursively
+        raise AnomalyzooError(f"cannot parse {what}: nested too deeply", path=path) from None
+    finally:
+        loader.dispose()
+
+
+def read_yaml(path: str | Path, what: str = "YAML file", key: str | None = None):
+    """A stored YAML file's plain data (``parse_yaml``); a FIFO, a device or non-UTF-8 text
+    is one line naming it, as every file read here."""
+    return parse_yaml(read_text(path, what, key), path, what)
+
+
 def _no_constant(name: str):
     raise ValueError(f"{name} is not a JSON value")
 

@@ -20,19 +20,18 @@ that run in ``from_run``, which holds the network (``trained_from``).
 """
 from __future__ import annotations
 
-import io
 import logging
 import traceback
 from pathlib import Path
 
-import yaml
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import check_ranges
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.runs.layout import BEST, CHECKPOINTS, CONFIG, ERRORS, FAILED, LAST, METRICS
-from anomalyzoo.runs.reading import optional_file, read_json_object, read_text
+from anomalyzoo.runs.reading import optional_file, read_json_object, read_yaml
 from anomalyzoo.runs.writing import atomic_write_text, make_dir, write_json
 
 log = logging.getLogger(__name__)
@@ -93,13 +92,17 @@ class RunDir:
         path = self.path / CONFIG
         if optional_file(path, CONFIG) is None:
             raise AnomalyzooError(f"not an anomalyzoo run directory (no {CONFIG})", path=self.path)
+        # aliases bounded before OmegaConf copies them out (a 2 KB alias bomb would hang it)
+        tree = read_yaml(path, "the run's config")
+        tree = {} if tree is None else tree  # an empty file: check_stored_config says so
+        if not isinstance(tree, dict):
+            raise AnomalyzooError(f"cannot parse the run's config: it holds a "
+                                  f"{type(tree).__name__}, not a mapping", path=path)
         try:
-            cfg = OmegaConf.load(io.StringIO(read_text(path, CONFIG)))
-        except (yaml.YAMLError, ValueError, OSError) as exc:  # OSError: OmegaConf on a scalar file
+            cfg = OmegaConf.create(tree)
+        except (OmegaConfBaseException, ValueError) as exc:  # a key or value OmegaConf refuses
             raise AnomalyzooError(f"cannot parse the run's config: {str(exc).splitlines()[0]}",
                                   path=path) from None
-        if not isinstance(cfg, DictConfig):
-            raise AnomalyzooError("the run's config is not a mapping", path=path)
         check_stored_config(OmegaConf.to_container(cfg, resolve=False), path)
         return cfg
 

@@ -8,7 +8,9 @@ frame is scored.
 """
 from __future__ import annotations
 
+import math
 import queue
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -42,10 +44,39 @@ class End:
     source: int = 0
 
 
+# OpenCV's own range: an index plus a backend's offset (CAP_V4L2 = 200 ... CAP_OBSENSOR = 2600)
+MAX_CAMERA_INDEX = 9999
+# A file replayed slower than this is no stream: its reader would sit for minutes per frame
+# (and a pace near zero overflows the wait), so the pace is refused before the source opens.
+MIN_PACE_FPS = 0.1
+
+
 def camera_index(source) -> int | None:
     """An int-like source (``0``, ``"1"``) names a camera; anything else is a file path."""
     text = str(source).strip()
-    return int(text) if text.lstrip("-").isdigit() else None
+    # ASCII digits only: str.isdigit() takes '²', which int() then refuses with a traceback
+    return int(text) if re.fullmatch(r"[+-]?[0-9]{1,18}", text) else None
+
+
+def checked_camera(cam: int) -> int:
+    """A camera index OpenCV can be handed: a negative one crashes it (a segfault in
+    ``cv2.VideoCapture(-1)``), a huge one overflows its C int."""
+    if not 0 <= cam <= MAX_CAMERA_INDEX:
+        raise AnomalyzooError(f"a camera index is 0 to {MAX_CAMERA_INDEX} (0 is the first "
+                              f"camera), got {cam}", key="source")
+    return cam
+
+
+def checked_pace(pace_fps) -> float | None:
+    """``stream.pace_fps``: None (the file's own fps) or a finite rate >= MIN_PACE_FPS."""
+    if pace_fps is None:
+        return None
+    if (isinstance(pace_fps, bool) or not isinstance(pace_fps, (int, float))
+            or not math.isfinite(pace_fps) or pace_fps < MIN_PACE_FPS):
+        raise AnomalyzooError(f"must be null (the file's fps) or a finite number of frames/s "
+                              f">= {MIN_PACE_FPS}, got {pace_fps!r}: a slower replay would wait "
+                              f"minutes or more for each frame", key="stream.pace_fps")
+    return float(pace_fps)
 
 
 def open_capture(source, *, pyav: bool = False) -> tuple[cv2.VideoCapture, int | None,
@@ -57,7 +88,7 @@ def open_capture(source, *, pyav: bool = False) -> tuple[cv2.VideoCapture, int |
         raise AnomalyzooError("task=stream needs source=<video file or camera index>", key="source")
     cam = camera_index(source)
     if cam is not None:
-        cap = cv2.VideoCapture(cam)
+        cap = cv2.VideoCapture(checked_camera(cam))
         if not cap.isOpened():
             raise AnomalyzooError(f"camera index {cam} cannot be opened (no such device, or it "
                                   f"is busy)", key="source")
@@ -90,6 +121,7 @@ class FrameReader(threading.Thread):
         if stride < 1:
             raise AnomalyzooError(f"must be >= 1, got {stride}", key="stream.stride")
         self.preprocess_version = checked_version(preprocess_version)  # before the source opens
+        pace_fps = checked_pace(pace_fps)
         self.cap, self.expected, fps, self.name = open_capture(
             source, pyav=uses_pyav(self.preprocess_version))
         self.frame_size = (int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or 854,

@@ -12,12 +12,11 @@ import logging
 import sys
 from pathlib import Path
 
-from omegaconf import OmegaConf
 
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.overrides import parse_overrides
 from anomalyzoo.runs.layout import FAILED, METRICS
-from anomalyzoo.runs.reading import read_json_object
+from anomalyzoo.runs.reading import read_json_object, read_yaml
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.report.common_frames import evaluate_on_common, run_warmup
 from anomalyzoo.sweep.summary import COST, NOT_A_CELL, Run, write_summary
@@ -28,7 +27,13 @@ log = logging.getLogger(__name__)
 
 def _read_overrides(job_dir: Path) -> dict[str, str]:
     path = job_dir / OVERRIDES
-    return parse_overrides(list(OmegaConf.load(path)), path)
+    lines = read_yaml(path, "the job's overrides")  # aliases bounded, a FIFO refused
+    if lines is None:
+        return {}
+    if not isinstance(lines, list):
+        raise AnomalyzooError(f"the job's overrides hold a {type(lines).__name__}, not a list "
+                              f"of overrides", path=path)
+    return parse_overrides(lines, path)
 
 
 def job_overrides(job_dir: Path) -> dict[str, str]:

@@ -10,6 +10,7 @@ import itertools
 import logging
 import re
 from abc import ABC, abstractmethod
+from collections import Counter
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -78,7 +79,14 @@ def id_list(value: Any, key: str) -> list[str] | None:
     if isinstance(value, str):
         value = [value]
     if isinstance(value, (list, tuple, ListConfig)):
-        return [i for v in value for i in expand_id_range(str(v), key)]
+        ids = [i for v in value for i in expand_id_range(str(v), key)]
+        # a video listed twice would be decoded and counted twice: [clip_0,clip_0] calibrates
+        # on twice the rows it has, and hides the small-sample warning
+        repeated = [i for i, n in Counter(ids).items() if n > 1]
+        if repeated:
+            raise AnomalyzooError(f"video(s) {', '.join(sorted(repeated))} listed more than "
+                                  f"once; list each video once", key=key)
+        return ids
     raise AnomalyzooError(f"expected a list of video ids, got {value!r}", key=key)
 
 
@@ -171,6 +179,19 @@ def video_frameset(cache: FrameCache, video: str, info: VideoInfo, length: int,
                     frame_index, {video: info.fps})
 
 
+def warn_spans_in_normal_splits(plan: VideoPlan) -> None:
+    """Train and calib hold normal frames only (``normal_only``): an annotated span in one of
+    their videos is left out of it, said once per span with its frames, file and line."""
+    for split in ("train", "calib"):
+        videos = set(plan.splits[split])
+        for s in plan.spans:
+            if s.video in videos:
+                log.warning("%s:%d: frames %d-%d of '%s' are annotated %s, and '%s' is in the "
+                            "%s split: those frames are left out of it (it trains or calibrates "
+                            "on normal frames only)", s.path, s.line, s.start, s.end, s.video,
+                            s.type, s.video, split)
+
+
 class VideoSource(ABC):
     """Base of sources made of videos; subclasses implement ``plan()``."""
 
@@ -185,6 +206,7 @@ class VideoSource(ABC):
 
     def load(self) -> dict[str, FrameSet]:
         plan = self.plan()
+        warn_spans_in_normal_splits(plan)
         videos = list(dict.fromkeys(v for ids in plan.splits.values() for v in ids))
         # OpenCV decodes and resizes without holding the GIL, so a first run's cache build
         # takes one thread per core (half the time on 2 cores). The first failure cancels
