@@ -28,6 +28,9 @@ CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "mot
 MAX_PREPROCESS_VERSION = 3
 MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording
 MAX_WINDOW = 10 ** 6    # frames of history a threshold policy keeps: 11 hours at 25 fps
+# a 95 % percentile interval's bounds are settled long before this; beyond it only time grows
+MAX_RESAMPLES = 10 ** 6
+GREY_LEVELS = 255.0     # the score's unit (scores.GREY; that module imports torch)
 RANGE_TEST = "tests/test_ranges.py::test_every_range_refuses_a_value_outside_it"
 RELATION_TEST = "tests/test_ranges.py::test_every_relation_refuses_a_value_that_breaks_it"
 
@@ -118,7 +121,8 @@ RANGES: tuple[Range, ...] = (
     # top level (conf/config.yaml)
     Range("seed", int, 0, SEED_MAX, why="seeds python, numpy and torch"),
     Range("threads", int, 1, also=(None,), why="0 was read as 'all cores'"),
-    Range("bootstrap.resamples", int, 0, why="0 = no intervals"),
+    Range("bootstrap.resamples", int, 0, MAX_RESAMPLES,
+          why="0 = no intervals; more resamples than this move no percentile, only the clock"),
     Range("bootstrap.seed", int, 0, SEED_MAX),
     Range("bootstrap.level", float, 0.0, 1.0, low_open=True, high_open=True,
           why="an interval's coverage"),
@@ -136,15 +140,17 @@ RANGES: tuple[Range, ...] = (
     Range("model.encoder.width", int, 1, 4096),
     Range("model.encoder.depth", int, 1, 16),
     Range("model.encoder.units", int, 1, 64),
-    Range("model.encoder.latent_channels", int, 1),
-    Range("model.decoder.skip_levels", int, 0, also=(None,), why="null = depth - 1"),
+    Range("model.encoder.latent_channels", int, 1, 4096),
+    Range("model.decoder.skip_levels", int, 0, 15, also=(None,),
+          why="null = depth - 1; at most depth - 1"),
     Range("model.kl_weight", float, 0.0),
-    Range("model.memory.slots", int, 1),
+    Range("model.memory.slots", int, 1, 10 ** 6, why="Gong et al. used 2000 for video"),
     Range("model.memory.shrink_threshold", float, 0.0, 1.0, high_open=True,
           why="0 disables shrinkage; addressing weights sum to 1"),
     Range("model.memory.temperature", float, 0.0, low_open=True),
     Range("model.memory.entropy_weight", float, 0.0),
-    Range("model.bins", int, 1, each=True, when=("colorhist",)),
+    Range("model.bins", int, 1, 256, each=True, when=("colorhist",),
+          why="an 8-bit channel has 256 levels: more bins stay empty"),
     Range("model.shrinkage", float, 0.0, 1.0, when=("colorhist",)),
     Range("model.clip.length", int, 1, 64, why="frames per clip, the scored one included "
           "(data/clips.py); each is 3 more input channels"),
@@ -155,9 +161,12 @@ RANGES: tuple[Range, ...] = (
           why="at most the tapped layers' channels (checked where the model is built)"),
     Range("model.dims", int, 1, also=(None,), when=("patchcore",),
           why="null = no projection; at most the tapped layers' channels"),
-    Range("model.eps", float, 0.0, low_open=True, when=("padim",),
-          why="0 leaves a position whose features never vary with a singular covariance"),
-    Range("model.blur_sigma", float, 0.0, when=("padim",), why="0 = no smoothing"),
+    Range("model.eps", float, 0.0, 10 ** 6, low_open=True, when=("padim",),
+          why="0 leaves a position whose features never vary with a singular covariance; "
+              "far above every feature's variance each distance rounds to 0"),
+    Range("model.blur_sigma", float, 0.0, 64.0, when=("padim",),
+          why="grid cells, 0 = no smoothing; a wider blur only flattens the map, and its "
+              "padding grows with it"),
     Range("model.coreset_size", int, 1, when=("patchcore",)),
     Range("threshold.budget_per_hour", float, 0.0, low_open=True, when=("budget",),
           why="false alarms per hour of normal video"),
@@ -187,8 +196,9 @@ RANGES: tuple[Range, ...] = (
     # loss, score
     Range("loss.terms.*", float, 0.0, why="weight of each term of loss=weighted"),
     Range("score.patch", int, 1, when=("patch_max",)),
-    Range("score.eps", float, 0.0, low_open=True, when=("detail_ratio",),
-          why="keeps a flat frame's ratio finite"),
+    Range("score.eps", float, 1e-3, GREY_LEVELS, when=("detail_ratio",),
+          why="grey levels; keeps a flat frame's ratio finite in float32 (a smaller eps rounds "
+              "to 0 there), and above the grey range every ratio is 1"),
     # threshold (conf/threshold/*.yaml): the same key means different things per policy
     Range("threshold.value", float, 0.0, also=(None,), when=("single",),
           why="errors are >= 0: a negative theta flags every frame"),
@@ -233,6 +243,9 @@ RELATIONS: tuple[Relation, ...] = (
              when=("dual", "percentile"), why="an empty or zero-width band"),
     Relation(("threshold.warmup", "threshold.window"), "warmup <= window", lambda w, n: w <= n,
              when=("adaptive",), why="a history never long enough to be used"),
+    Relation(("model.decoder.skip_levels", "model.encoder.depth"), "skip_levels <= depth - 1",
+             lambda levels, depth: levels <= depth - 1,
+             why="the bottleneck stage is never bypassed: a skip needs a shallower stage"),
 )
 
 # Numeric-looking settings with no range here, and why: tests/test_ranges.py fails on any

@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import compose_cfg
+from conftest import compose_cfg, config_leaves, every_choice, number_like
 from data_fixtures import write_saras
-from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 
 from anomalyzoo import ranges
@@ -106,6 +105,8 @@ def test_every_range_refuses_a_value_outside_it(r):
     (["threshold=dual", "threshold.low=65", "threshold.high=48"], "threshold.low"),
     (["threshold=percentile", "threshold.low=99", "threshold.high=1"], "threshold.low"),
     (["threshold=adaptive", "threshold.warmup=20", "threshold.window=10"], "threshold.warmup"),
+    (["model=resae", "model.encoder.depth=3", "model.decoder.skip_levels=3"],
+     "model.decoder.skip_levels"),
 ])
 def test_every_relation_refuses_a_value_that_breaks_it(overrides, key):
     with pytest.raises(AnomalyzooError) as err:
@@ -121,7 +122,7 @@ def test_every_relation_refuses_a_value_that_breaks_it(overrides, key):
 def every_config():
     """(overrides, composed config) per option of every group: composing is Hydra's ~0.2 s
     each, so the tests below share one pass."""
-    return [(overrides, compose_cfg(overrides)) for overrides in _every_choice()]
+    return [(overrides, compose_cfg(overrides)) for overrides in every_choice()]
 
 
 def test_the_shipped_configs_are_inside_every_range(every_config):
@@ -168,6 +169,12 @@ def test_input_size_and_image_size_must_agree_before_any_data_is_read(tmp_path):
     ranges.check_ranges(compose_cfg(["model=resae", "model.input_size=96"]))
 
 
+def test_the_score_unit_is_the_scores_module_s():
+    from anomalyzoo.scores import GREY
+
+    assert ranges.GREY_LEVELS == GREY  # ranges.py imports no torch, so it keeps its own copy
+
+
 def test_docs_show_the_generated_ranges_table():
     text = (ROOT / "docs" / "reliability.md").read_text()
     section = text.split("## Ranges and silent wrong answers", 1)[1].split("\n## ", 1)[0]
@@ -179,53 +186,18 @@ def test_docs_show_the_generated_ranges_table():
         "python -c 'from anomalyzoo.ranges import markdown_table; print(markdown_table())'")
 
 
-def _every_choice() -> list[list[str]]:
-    """One override list per option of every conf/ group and every published plugin config."""
-    choices = []
-    for group in sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "hydra"):
-        names = {p.stem for p in (CONF / group).glob("*.yaml")}
-        names |= {n.removesuffix(".yaml") for n in ConfigStore.instance().list(group)
-                  if n.endswith(".yaml")} if group in ConfigStore.instance().repo else set()
-        choices += [[f"{group}={n}"] for n in sorted(names)]
-    return choices
-
-
-def _leaves(node, prefix=""):
-    if isinstance(node, dict):
-        for k, v in node.items():
-            yield from _leaves(v, f"{prefix}.{k}" if prefix else str(k))
-    elif isinstance(node, list):
-        if node and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in node):
-            yield prefix, node  # a list of numbers (model.bins) is one setting
-        elif not node or any(isinstance(v, (dict, list)) for v in node):
-            for i, v in enumerate(node):
-                yield from _leaves(v, f"{prefix}.{i}")
-    else:
-        yield prefix, node
-
-
-def _number_like(value) -> bool:
-    """A number, a list of numbers, null (a number's 'unset'), ``???`` or an interpolation
-    (``${model.input_size}``): what could be a number the table must cover."""
-    if isinstance(value, bool):
-        return False
-    if isinstance(value, (int, float, list)) or value is None:
-        return True
-    return isinstance(value, str) and (value == "???" or value.startswith("${"))
-
-
 def test_every_numeric_option_is_ranged_or_exempt(every_config):
     seen: set[str] = set()
     uncovered = set()
     for overrides, composed in every_config:
         cfg = OmegaConf.to_container(composed, resolve=False)
-        for key, value in _leaves(cfg):
+        for key, value in config_leaves(cfg):
             seen.add(key)
-            if _number_like(value) and ranges.covered(key) is None:
+            if number_like(value) and ranges.covered(key) is None:
                 uncovered.add(f"{key} ({overrides[0]})")
     for path in sorted((CONF / "hydra").rglob("*.yaml")):  # Hydra's own: hydra.launcher.*
-        for key, value in _leaves(OmegaConf.to_container(OmegaConf.load(path))):
-            if _number_like(value) and ranges.covered(f"hydra.launcher.{key}") is None:
+        for key, value in config_leaves(OmegaConf.to_container(OmegaConf.load(path))):
+            if number_like(value) and ranges.covered(f"hydra.launcher.{key}") is None:
                 uncovered.add(f"hydra.launcher.{key} ({path.name})")
     assert not uncovered, (f"numeric settings with no range in anomalyzoo/ranges.py RANGES "
                            f"and no reason in EXEMPT: {sorted(uncovered)}")

@@ -1,12 +1,17 @@
 """LightningDataModule over the data layer's FrameSets (train / calib / test)."""
 from __future__ import annotations
 
+import logging
+
 import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, RandomSampler
 
 from anomalyzoo.data.frameset import FrameSet
+from anomalyzoo.hardware import cores
+
+log = logging.getLogger(__name__)
 
 
 class EpochShuffle(RandomSampler):
@@ -29,13 +34,25 @@ class EpochShuffle(RandomSampler):
         self.generator.manual_seed(((self.seed & 0xFFFFFFFF) << 32) | (epoch & 0xFFFFFFFF))
 
 
+def capped_workers(num_workers: int) -> int:
+    """``data.num_workers``, at most the cores: each worker is a process that imports torch,
+    so a thousand of them spend minutes starting before the first batch, and more workers
+    than cores decode no faster."""
+    have = cores()
+    if num_workers > have:
+        log.warning("data.num_workers=%d is more than this machine's %d cores: using %d",
+                    num_workers, have, have)
+        return have
+    return num_workers
+
+
 class FrameDataModule(L.LightningDataModule):
     def __init__(self, splits: dict[str, FrameSet], batch_size: int, num_workers: int = 0,
                  seed: int = 0, fit_split: str = "train", val_stride: int = 1):
         super().__init__()
         self.splits, self.fit_split = splits, fit_split
         self.val_stride = val_stride
-        self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
+        self.batch_size, self.num_workers, self.seed = batch_size, capped_workers(num_workers), seed
 
     def _loader(self, split: str, shuffle: bool, stride: int = 1) -> DataLoader:
         data = self.splits[split]

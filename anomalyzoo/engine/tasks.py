@@ -366,6 +366,8 @@ def run(cfg: DictConfig) -> dict:
     if HydraConfig.initialized():  # the real command line (tests compose configs directly)
         check_added_keys(list(HydraConfig.get().overrides.task))
     check_ranges(cfg)  # every number in its range before any task does work (anomalyzoo/ranges.py)
+    from anomalyzoo.engine.memory_check import check_machine
+    check_machine(cfg)  # and every size within this machine's memory and cores
     if cfg.get("threads"):
         # Parallel sweep jobs on few cores: one intra-op thread each avoids
         # OpenMP threads spin-waiting on each other (5x slower when oversubscribed).

@@ -1,0 +1,178 @@
+"""Settings that fit their range but not this machine: refused before any work, with the estimate.
+
+``check_ranges`` (anomalyzoo/ranges.py) holds every number to a range that is the same on
+every machine. Some settings inside their range still ask for more memory than the machine
+has (a 100-million-channel bottleneck, a stream batch of 10**8 frames), or for more cores
+than it has. ``check_machine(cfg)`` runs in ``engine.tasks.run`` right after
+``check_ranges``: a size whose estimate exceeds the machine's memory stops the command with
+one line naming the key, the estimate and the memory; ``threads`` above the cores is capped,
+with a warning (``data.num_workers`` is capped where its loaders are made, engine/datamodule.py).
+
+The estimates are cheap lower bounds: the network is built on torch's ``meta`` device, which
+allocates nothing, and batches count only the tensors that must exist at once. A lower bound
+never refuses a run that would fit; a run it lets through may still run out of memory later.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import warnings
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.hardware import cores
+from anomalyzoo.ranges import CLOSED_FORM
+
+log = logging.getLogger(__name__)
+
+FLOAT = 4        # bytes of a float32: weights, inputs and reconstructions
+# weights, their gradients and Adam's two moments: what a model trained by gradient holds
+TRAINED_COPIES = 4
+# a model whose network is other runs' (its members are finished runs, built from their files)
+BUILT_FROM_RUNS = ("fused",)
+# model settings that size the run, not the network: never the cause of a network too large
+NOT_NETWORK = ("model.batch_size", "model.epochs")
+_CGROUP_LIMITS = ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes")
+
+
+def machine_memory() -> int:
+    """Bytes this process may use: the physical memory, or a container's limit when lower."""
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    for path in _CGROUP_LIMITS:
+        try:
+            text = Path(path).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():  # "max" (cgroup v2) or a huge number (v1) means no limit
+            total = min(total, int(text))
+    return total
+
+
+def gib(n: float) -> str:
+    return f"{n / 2 ** 30:.3g} GiB"
+
+
+def network_size(model_cfg) -> tuple[int, int]:
+    """(parameters, bytes of parameters and buffers) of the network ``model_cfg`` names,
+    built on the meta device: the arithmetic of every layer, and not a byte allocated."""
+    from anomalyzoo.models.zoo import build_network
+
+    with torch.device("meta"), warnings.catch_warnings():
+        # a pretrained backbone's weights load as no-ops into meta tensors, each with a warning
+        warnings.simplefilter("ignore", UserWarning)
+        net = build_network(model_cfg)
+    params = sum(p.numel() for p in net.parameters())
+    held = sum(t.numel() * t.element_size() for t in [*net.parameters(), *net.buffers()])
+    return params, held
+
+
+def _network_bytes(model_cfg, trained: bool) -> int | None:
+    try:
+        _, held = network_size(model_cfg)
+    except AnomalyzooError:
+        raise  # the builder's own refusal: one line, before any work
+    except Exception as exc:  # noqa: BLE001 - the real build names what is wrong; never refuse here
+        log.debug("no estimate of model %s on the meta device: %s", model_cfg.get("name"), exc)
+        return None
+    return held * (TRAINED_COPIES if trained else 1)
+
+
+def _int_leaves(node, prefix: str) -> list[str]:
+    keys = []
+    for k, v in node.items():
+        key = f"{prefix}.{k}"
+        if isinstance(v, DictConfig):
+            keys += _int_leaves(v, key)
+        elif isinstance(v, int) and not isinstance(v, bool):
+            keys.append(key)
+    return keys
+
+
+def _largest_cause(model_cfg, trained: bool, need: int) -> str:
+    """The model key whose reduction to 1 shrinks the estimate the most: the one to name."""
+    best, best_need = "model", need
+    for key in (k for k in _int_leaves(model_cfg, "model") if k not in NOT_NETWORK):
+        trial = OmegaConf.to_container(model_cfg, resolve=True)
+        node = trial
+        *parents, leaf = key.split(".")[1:]
+        for part in parents:
+            node = node[part]
+        if node[leaf] <= 1:
+            continue
+        node[leaf] = 1
+        try:  # a trial the builder refuses (input_size 1 at depth 4) names nothing
+            smaller = _network_bytes(OmegaConf.create(trial), trained)
+        except AnomalyzooError:
+            continue
+        if smaller is not None and smaller < best_need:
+            best, best_need = key, smaller
+    return best
+
+
+def _select(cfg, key: str):
+    return OmegaConf.select(cfg, key, default=None)
+
+
+def _frame_bytes(cfg) -> int:
+    """float32 bytes of one model input and its output: a frame, or a clip's frames."""
+    size = int(_select(cfg, "model.input_size") or 1)
+    length = int(_select(cfg, "model.clip.length") or 1)
+    return size * size * 3 * FLOAT * (length + 1)
+
+
+def estimates(cfg) -> list[tuple[str, object, int, str]]:
+    """(key, value, bytes, what for) of every size ``cfg`` sets that can be estimated now."""
+    out = []
+    model = cfg.get("model")
+    trained = model is not None and str(model.get("name")) not in CLOSED_FORM
+    if (model is not None and str(cfg.get("task", "fit")) == "fit"
+            and str(model.get("name")) not in BUILT_FROM_RUNS):
+        need = _network_bytes(model, trained)
+        if need is not None:
+            what = ("the weights, their gradients and the optimiser's two moments" if trained
+                    else "the fitted statistics")
+            key = _largest_cause(model, trained, need) if need > machine_memory() else "model"
+            out.append((key, _select(cfg, key), need, what))
+    batch = _select(cfg, "model.batch_size")
+    if isinstance(batch, int):
+        out.append(("model.batch_size", batch, batch * _frame_bytes(cfg),
+                    "one batch of input and output frames"))
+    stream_batch = _select(cfg, "stream.batch_size")
+    if isinstance(stream_batch, int) and not isinstance(stream_batch, bool):
+        # the reader's queue holds two batches of decoded frames (uint8) beside the batch
+        size = int(_select(cfg, "model.input_size") or 1)
+        decoded = 2 * size * size * 3
+        out.append(("stream.batch_size", stream_batch,
+                    stream_batch * (_frame_bytes(cfg) + decoded),
+                    f"one batch and its queue of {size} px frames"))
+    resamples = _select(cfg, "bootstrap.resamples")
+    if isinstance(resamples, int):
+        from anomalyzoo.report.bootstrap import CI_METRICS, FPR_LEVELS
+
+        # per resample: one draw count per test video (at least one) and every metric's value
+        per = 8 * (1 + len(CI_METRICS) + len(FPR_LEVELS))
+        out.append(("bootstrap.resamples", resamples, resamples * per,
+                    "the resampled counts and metrics of one test video"))
+    return out
+
+
+def check_machine(cfg) -> None:
+    """Refuse a size that would need more memory than this machine has, naming the key and
+    the estimate; cap ``threads`` to the cores, with a warning. ``cfg`` has passed
+    ``check_ranges``."""
+    threads = cfg.get("threads")
+    have = cores()
+    if isinstance(threads, int) and threads > have:
+        # more intra-op threads than cores never speed a run and make OpenMP's workers take
+        # turns; a sweep written for a bigger machine should still run here, so cap, not refuse
+        log.warning("threads=%d is more than this machine's %d cores: using %d", threads, have, have)
+        with open_dict(cfg):
+            cfg.threads = have
+    memory = machine_memory()
+    for key, value, need, what in estimates(cfg):
+        if need > memory:
+            raise AnomalyzooError(f"{key}={value} would need ~{gib(need)} for {what}; this "
+                                  f"machine has {gib(memory)}", key=key)
