@@ -205,7 +205,7 @@ def _calibration(run_dir: RunDir, score_cfg) -> tuple:
 
 def _registered(registry, name, path: Path, key: str) -> None:
     """``name`` is registered, or the registry's one line naming ``path`` and ``key``."""
-    try:
+    try:  # a crafted name may be a list, which no registry can look up (unhashable)
         registry.get(name if isinstance(name, str) else repr(name))
     except AnomalyzooError as exc:
         raise AnomalyzooError(exc.message, path=path, key=key) from None
