@@ -154,11 +154,15 @@ def test_resume_of_a_run_stopped_before_its_first_epoch_ended_starts_it_over(
 
 @pytest.mark.slow  # builds the resumed fixture: 5 tiny trainings per precision
 def test_resume_with_fewer_epochs_than_last_ckpt_has_done_is_refused(resumed, tiny_saras):
+    """With the run's own precision: a resume whose config differs is refused for that first."""
+    import yaml
+
     target = resumed["straight"]
+    precision = yaml.safe_load((target / "config.yaml").read_text())["trainer"]["precision"]
     before = snapshot(target)
     with pytest.raises(AnomalyzooError, match="key 'model.epochs'.*last.ckpt has finished 3"):
         run(compose_cfg([*tiny(tiny_saras, target.parent), *DETERMINISTIC, f"run_dir={target}",
-                         "resume=true", "trainer.max_epochs=2"]))
+                         f"trainer.precision={precision}", "resume=true", "trainer.max_epochs=2"]))
     assert snapshot(target) == before
 
 

@@ -10,7 +10,13 @@ For a resumed run to equal an uninterrupted one, three more things are needed:
 - the global RNG states (torch, CUDA, numpy, Python), which ``RngState`` carries;
 - the best score after the directory moved: ModelCheckpoint keeps absolute paths and drops
   ``best_model_score`` when its ``dirpath`` changed, so the next epoch, however bad,
-  replaced best.ckpt. ``RunCheckpoint`` re-roots the saved paths instead.
+  replaced best.ckpt. ``RunCheckpoint`` rebuilds the saved paths from the run instead.
+
+A resumed last.ckpt may come from a shared run directory, and ModelCheckpoint later removes
+(``fs.rm(recursive=True)``) the paths its state names: ``RunCheckpoint`` keeps none of them,
+it rebuilds each from its own directory and refuses any that named something else, and it
+never removes anything but a file directly inside that directory (engine/resume_check.py
+checks the rest of the file before Lightning opens it).
 
 The shuffle needs nothing here: ``datamodule.EpochShuffle`` makes it a function of the epoch.
 
@@ -19,6 +25,7 @@ Checkpoints are written like every other result, whole or not at all (``AtomicCh
 from __future__ import annotations
 
 import io
+import os
 import random
 from pathlib import Path
 from typing import Any
@@ -28,6 +35,7 @@ import torch
 from lightning.fabric.plugins import TorchCheckpointIO
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
+from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_weights_only
 from anomalyzoo.runs.layout import BEST, LAST
 from anomalyzoo.runs.writing import atomic_write_bytes
@@ -63,8 +71,26 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         return load_weights_only(Path(path))
 
 
+# the ModelCheckpoint state fields that name a checkpoint file (best_k_models' keys do too)
+PATH_FIELDS = ("best_model_path", "kth_best_model_path", "last_model_path")
+SCORE_FIELDS = ("best_model_score", "current_score", "kth_value")
+
+
+def refused(key: str, message: str) -> AnomalyzooError:
+    """A field of the checkpoint being resumed from that is not what Lightning wrote; the
+    caller that knows the file's path (resume_check) adds it."""
+    return AnomalyzooError(f"{message}; refused (the checkpoint may be crafted)", key=key)
+
+
+def _plain_local(value: str) -> bool:
+    # a URL (local://, file://, s3://) or an fsspec chain skips ModelCheckpoint's own check
+    # that a removed path lies inside its directory
+    return "://" not in value and "::" not in value and ".." not in Path(value).parts
+
+
 class RunCheckpoint(ModelCheckpoint):
-    """A ModelCheckpoint whose saved paths follow its run directory when it is moved or copied."""
+    """A ModelCheckpoint whose saved paths are rebuilt from its run directory on resume, so a
+    moved or copied run keeps its best score, and that removes nothing outside that directory."""
 
     @property
     def state_key(self) -> str:
@@ -72,21 +98,72 @@ class RunCheckpoint(ModelCheckpoint):
         # RunCheckpoint keep their best score on resume, as Lightning matches callbacks by key
         return "ModelCheckpoint" + super().state_key.removeprefix(type(self).__qualname__)
 
-    def load_state_dict(self, state_dict: dict) -> None:
-        old = state_dict.get("dirpath")
-        if old and self.dirpath and old != self.dirpath:
-            def moved(path):
-                # only paths inside the old directory: anything else is left as Lightning saved it
-                if isinstance(path, str) and path and Path(path).parent == Path(old):
-                    return str(Path(self.dirpath) / Path(path).name)
-                return path
+    @property
+    def file_name(self) -> str:
+        """The one file this callback writes (best.ckpt or last.ckpt): no version counter."""
+        return f"{self.filename}{self.FILE_EXTENSION}"
 
-            state_dict = {**state_dict, "dirpath": self.dirpath,
-                          **{k: moved(state_dict.get(k)) for k in
-                             ("best_model_path", "kth_best_model_path", "last_model_path")},
-                          "best_k_models": {moved(p): v for p, v in
-                                            state_dict.get("best_k_models", {}).items()}}
-        super().load_state_dict(state_dict)
+    def checked_state(self, state: Any, key: str) -> dict:
+        """``state`` (this callback's entry of a checkpoint's ``callbacks``, under ``key``) with
+        every path rebuilt from this callback's directory; a path that named anything but this
+        callback's own file in the directory it was saved from is refused."""
+        if not isinstance(state, dict):
+            raise refused(key, "not a ModelCheckpoint state")
+        saved_dir = state.get("dirpath", self.dirpath)
+        if not (isinstance(saved_dir, str) and Path(saved_dir).is_absolute()
+                and _plain_local(saved_dir)):
+            raise refused(f"{key}.dirpath", f"{saved_dir!r} is not a local absolute directory")
+        own = Path(self.dirpath) / self.file_name
+
+        def rebuilt(field: str, value: Any) -> str:
+            if value == "":  # not written yet: Lightning's own default
+                return value
+            if not (isinstance(value, str) and _plain_local(value)
+                    and Path(value) == Path(saved_dir) / self.file_name):
+                raise refused(f"{key}.{field}", f"{value!r} is not {self.file_name} in the "
+                                                f"checkpoint's dirpath")
+            if own.is_symlink():
+                raise refused(f"{key}.{field}", f"{own} is a symlink")
+            return str(own)
+
+        for field in ("best_model_path", "best_model_score"):  # read without a default
+            if field not in state:
+                raise refused(f"{key}.{field}", "missing")
+        for field in SCORE_FIELDS:
+            score = state.get(field)
+            # a tensor of the monitored value's dtype: an int one for checkpoint.monitor=epoch
+            if not (score is None or isinstance(score, float)
+                    or (isinstance(score, torch.Tensor) and score.numel() == 1
+                        and score.dtype != torch.bool and not score.is_complex())):
+                raise refused(f"{key}.{field}", "not a score (a number or None)")
+        if not isinstance(state.get("monitor"), (str, type(None))):
+            raise refused(f"{key}.monitor", "not a metric name")
+        paths = {field: rebuilt(field, state.get(field, "")) for field in PATH_FIELDS}
+        best_k = state.get("best_k_models", {})
+        if not isinstance(best_k, dict):
+            raise refused(f"{key}.best_k_models", "not a mapping of paths to scores")
+        rebuilt_k = {}
+        for path, score in best_k.items():
+            if not (isinstance(score, torch.Tensor) and score.numel() == 1):
+                raise refused(f"{key}.best_k_models", f"the score of {path!r} is not a number")
+            rebuilt_k[rebuilt("best_k_models", path)] = score
+        return {**state, **paths, "dirpath": self.dirpath, "best_k_models": rebuilt_k}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        # the dirpath is now this callback's own, so Lightning keeps the best score too
+        super().load_state_dict(self.checked_state(state_dict, f"callbacks.{self.state_key}"))
+
+    def _remove_checkpoint(self, trainer, filepath: str) -> None:
+        # the last guard: whatever state a checkpoint brought, only a file directly inside this
+        # callback's directory is ever removed (Lightning's removal is recursive)
+        inside = (isinstance(filepath, str) and _plain_local(filepath)
+                  and not os.path.islink(filepath) and not os.path.isdir(filepath)
+                  and not os.path.islink(self.dirpath)
+                  and Path(filepath).resolve().parent == Path(self.dirpath).resolve())
+        if not inside:
+            raise AnomalyzooError(f"refused to remove {filepath!r}: not a checkpoint file "
+                                  f"directly inside {self.dirpath}", path=self.dirpath)
+        super()._remove_checkpoint(trainer, filepath)
 
 
 class RngState(Callback):
@@ -104,6 +181,7 @@ class RngState(Callback):
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}
 
     def load_state_dict(self, state: dict) -> None:
+        check_rng_state(state, f"callbacks.{self.state_key}")
         torch.set_rng_state(state["torch"])
         version, internal, gauss = state["python"]
         random.setstate((version, tuple(internal), gauss))
@@ -113,6 +191,44 @@ class RngState(Callback):
         cuda = state["cuda"]
         if cuda and torch.cuda.is_available() and torch.cuda.device_count() == len(cuda):
             torch.cuda.set_rng_state_all(cuda)
+
+
+_MT_WORDS = 624  # the Mersenne Twister's state: 624 32-bit words and a position in them
+
+
+def _words(value: Any, n: int) -> bool:
+    return (isinstance(value, (list, tuple)) and len(value) == n
+            and all(type(w) is int and 0 <= w < 2 ** 32 for w in value))
+
+
+def check_rng_state(state: Any, key: str) -> None:
+    """``state`` as ``RngState.state_dict`` writes it, before any of it reaches a generator
+    (which would fail with a ValueError, an IndexError or a RuntimeError of its own)."""
+    if not isinstance(state, dict) or not {"torch", "python", "numpy", "cuda"} <= state.keys():
+        raise refused(key, "not an RNG state (torch, python, numpy, cuda)")
+    t = state["torch"]
+    size = torch.get_rng_state().numel()
+    if not (isinstance(t, torch.Tensor) and t.dtype == torch.uint8 and t.dim() == 1
+            and t.numel() == size):
+        raise refused(f"{key}.torch", f"not torch's RNG state (a uint8 tensor of {size} bytes)")
+    py = state["python"]
+    if not (isinstance(py, (list, tuple)) and len(py) == 3 and type(py[0]) is int
+            and py[0] == random.Random.VERSION
+            and _words(py[1], _MT_WORDS + 1) and py[1][-1] <= _MT_WORDS
+            and (py[2] is None or isinstance(py[2], float))):
+        raise refused(f"{key}.python", f"not Python's RNG state (a version, {_MT_WORDS + 1} "
+                                       f"words ending in a position, a gauss)")
+    n = state["numpy"]
+    if not (isinstance(n, dict) and _words(n.get("keys"), _MT_WORDS)
+            and type(n.get("pos")) is int and 0 <= n["pos"] <= _MT_WORDS
+            and type(n.get("has_gauss")) is int and n["has_gauss"] in (0, 1)
+            and type(n.get("gauss")) in (int, float)):
+        raise refused(f"{key}.numpy", f"not numpy's RNG state ({_MT_WORDS} keys, pos, "
+                                      f"has_gauss, gauss)")
+    cuda = state["cuda"]
+    if not (isinstance(cuda, list) and all(isinstance(c, torch.Tensor) and c.dtype == torch.uint8
+                                           and c.dim() == 1 for c in cuda)):
+        raise refused(f"{key}.cuda", "not a list of CUDA RNG states (uint8 tensors)")
 
 
 def checkpoint_callbacks(dirpath: Path, monitor: str) -> tuple[ModelCheckpoint, list[Callback]]:

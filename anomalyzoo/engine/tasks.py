@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.data import build_splits, generate_dataset
 from anomalyzoo.data.clips import SINGLE_FRAME, clip_of, clip_splits
@@ -86,28 +86,70 @@ def test_stage_predictor(cfg: DictConfig, system, precision: str, path: str, sco
     return predictor(art, precision, path, score_fns, device_type=system.device.type)
 
 
-def _check_training_config(cfg: DictConfig) -> None:
+def _check_training_config(cfg: DictConfig) -> str | None:
     """What can be checked without data, before anything is decoded or trained. ``run``
     checks the ranges for every task; ``fit`` is also called directly (the quickstart
-    notebook), so it checks them itself (batch size, epochs, ... : a few dict lookups)."""
+    notebook), so it checks them itself (batch size, epochs, ... : a few dict lookups).
+    -> why a fit of ``cfg`` would train no weights (a debugging flag), or None."""
+    from anomalyzoo.engine.build import check_trainer
+
     check_ranges(cfg)
     build_threshold(cfg.threshold)  # percentiles and their order
     concrete_path(str(cfg.infer.path), "32-true")  # the test stage's path: a known name
+    return check_trainer(cfg)  # Lightning's own checks of its arguments, and ours
 
 
-def _resume_checkpoint(cfg: DictConfig) -> Path | None:
-    """``resume=true``: the run's last.ckpt, checked before Lightning unpickles it, or None
+def _resume_checkpoint(cfg: DictConfig, system) -> Path | None:
+    """``resume=true``: the run's last.ckpt, checked before Lightning opens it, or None
     when the run stopped before its first epoch ended (it then starts again from epoch 0).
     Whether run_dir holds this same run is the claim's question (runs/owner.py)."""
     last = RunDir(cfg.run_dir).checkpoint_dir / LAST
     # a FIFO or a device is refused: taken for "no last.ckpt", the run would start over
     if not cfg.get("resume") or optional_file(last, LAST, key="resume") is None:
         return None
-    done = int(load_checkpoint(last).get("epoch", -1)) + 1  # refuses a crafted or truncated file
+    from anomalyzoo.engine.resume_check import checked_last_checkpoint
+    from anomalyzoo.runs.owner import check_same_run
+
+    # the claim's own config check, first: another model's last.ckpt is that, not a crafted file
+    check_same_run(RunDir(cfg.run_dir).path / CONFIG, cfg)
+    # every field Lightning restores, against the system built from this config: a crafted,
+    # truncated or foreign file is one line naming the field, and its paths name only the run
+    done = checked_last_checkpoint(last, system, str(cfg.checkpoint.monitor))["epoch"] + 1
     if done > cfg.trainer.max_epochs:
         raise AnomalyzooError(f"resume=true with {cfg.trainer.max_epochs} epochs, but {LAST} has "
                               f"finished {done}: resume with at least as many", key="model.epochs")
     return last
+
+
+class TrainingDiverged(AnomalyzooError, FloatingPointError):
+    """A loss that stopped being finite, as one line: still a FloatingPointError to code that
+    catches one."""
+
+
+def _diverged(cfg: DictConfig, exc, precision: str) -> TrainingDiverged:
+    """``exc`` (engine/system.Diverged) with the settings that would tame it: the weight of
+    each loss term that is not finite itself (``model.kl_weight``), then the learning rate."""
+    weights = _term_weights(cfg.model, exc.terms)
+    tries = [f"{k} (now {OmegaConf.select(cfg, k)})" for k in (*weights, "model.optim.lr")]
+    other = ["+trainer.gradient_clip_val=1.0"] if cfg.trainer.get("gradient_clip_val") is None else []
+    if precision != "32-true":
+        other.append("trainer.precision=32-true")
+    terms = [t for t in exc.terms if t != "reconstruction"]
+    which = f" (its {' and '.join(terms)} term not finite)" if terms else ""
+    return TrainingDiverged(f"{exc}{which}: the fit diverged; lower {' or '.join(tries)}"
+                            + (f"; or try {' or '.join(other)}" if other else ""),
+                            key=weights[0] if weights else "model.optim.lr")
+
+
+def _term_weights(model_cfg: DictConfig, terms: list[str], prefix: str = "model.") -> list[str]:
+    """The keys under ``model`` that weigh the named loss terms (a term ``kl``: ``kl_weight``)."""
+    found = []
+    for key, value in model_cfg.items():
+        if isinstance(value, DictConfig):
+            found += _term_weights(value, terms, f"{prefix}{key}.")
+        elif str(key) in {f"{t}_weight" for t in terms}:
+            found.append(f"{prefix}{key}")
+    return found
 
 
 def _interrupted(out: Path, trainer: L.Trainer | None = None) -> KeyboardInterrupt:
@@ -140,14 +182,14 @@ def fit(cfg: DictConfig) -> dict:
         train_members(cfg, fit)
         L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     system = build_system(cfg)  # config mistakes surface before any decoding
-    _check_training_config(cfg)
-    resume_from = _resume_checkpoint(cfg)
+    untrained = _check_training_config(cfg)
+    resume_from = _resume_checkpoint(cfg, system)
     if not claimed:
         # the first write: refused in another run's directory, or on resume with another config
         claim_run_dir(cfg.run_dir, "fit", resuming=cfg if cfg.get("resume") else None)
     run = RunDir(cfg.run_dir)
     try:
-        return _train_and_evaluate(cfg, run, system, seed, resume_from)
+        return _train_and_evaluate(cfg, run, system, seed, resume_from, untrained)
     except KeyboardInterrupt as exc:
         if exc.args:  # already says where it stopped
             raise
@@ -155,11 +197,15 @@ def fit(cfg: DictConfig) -> dict:
 
 
 def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
-                        resume_from: Path | None) -> dict:
+                        resume_from: Path | None, untrained: str | None = None) -> dict:
+    """``untrained``: why this fit trains no weights (``+trainer.fast_dev_run``): Lightning still
+    runs its loops on the data, as a debugging flag does, and the run keeps nothing of it."""
     import lightning as L
+    from lightning.fabric.utilities.exceptions import MisconfigurationException
     from lightning.pytorch.loggers import TensorBoardLogger
 
-    from anomalyzoo.engine.build import count_parameters, trainer_kwargs
+    from anomalyzoo.engine.build import count_parameters, trainer_kwargs, trainer_refusal
+    from anomalyzoo.engine.system import Diverged
     from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callbacks
     from anomalyzoo.engine.datamodule import FrameDataModule
     from anomalyzoo.report.tensorboard import log_grids, log_hparams
@@ -172,25 +218,31 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     # the "merely small" warning is evaluate's, which records it in metrics.json
     build_threshold(cfg.threshold).check_calibration(len(splits["calib"]))
     # config.yaml only now: a run refused for its data leaves no run behind, so the same
-    # command can be retried into the same run_dir once the data is mended
-    RunDir.create(cfg)
-    choice, choice_record = _training_choice(cfg, run, system, splits, seed)
+    # command can be retried into the same run_dir once the data is mended; a debugging run
+    # writes none, so a real fit may follow it there
+    if untrained is None:
+        RunDir.create(cfg)
+    choice, choice_record = _training_choice(cfg, run, system, splits, seed,
+                                             save=untrained is None)
     precision = choice.precision
     if system.reconstructs:  # a frame scorer computes its features in fp32 NCHW
         system.set_channels_last(choice.channels_last)
     log.info("train %d / calib %d / test %d frames; precision=%s channels_last=%s threads=%d",
              len(splits["train"]), len(splits["calib"]), len(splits["test"]), precision,
              system.channels_last, choice.threads)
-    logger = TensorBoardLogger(save_dir=str(out), name=TENSORBOARD, version="", default_hp_metric=False)
-    best, callbacks = checkpoint_callbacks(run.checkpoint_dir, cfg.checkpoint.monitor)
-    if not system.reconstructs:  # it makes no optimiser step, so ModelCheckpoint would never save it
-        best, callbacks = None, []
-    try:
-        # AtomicCheckpointIO: a full disk leaves whole checkpoints and one line, not a cut-off one
-        trainer = L.Trainer(**trainer_kwargs(cfg, precision), logger=logger, callbacks=callbacks,
-                            plugins=[AtomicCheckpointIO()], default_root_dir=str(out))
-    except TypeError as exc:  # an unknown ++trainer.<key>: Trainer names it
-        raise AnomalyzooError(f"not a Trainer setting: {exc}", key="trainer") from None
+    if untrained is None:
+        logger = TensorBoardLogger(save_dir=str(out), name=TENSORBOARD, version="",
+                                   default_hp_metric=False)
+        best, callbacks = checkpoint_callbacks(run.checkpoint_dir, cfg.checkpoint.monitor)
+        if not system.reconstructs:  # it makes no optimiser step, so ModelCheckpoint would never save it
+            best, callbacks = None, []
+        kept = {"logger": logger, "callbacks": callbacks}
+    else:  # no logs and no checkpoints: Lightning's default ones would write into run_dir
+        best, kept = None, {"logger": False, "callbacks": [], "enable_checkpointing": False}
+    # the Trainer's arguments were checked before any data (check_trainer), at 32-true
+    kwargs = trainer_kwargs(cfg, precision)
+    # AtomicCheckpointIO: a full disk leaves whole checkpoints and one line, not a cut-off one
+    trainer = L.Trainer(**kwargs, **kept, plugins=[AtomicCheckpointIO()], default_root_dir=str(out))
     dm = FrameDataModule(splits, batch_size=int(cfg.model.batch_size),
                          num_workers=int(cfg.data.num_workers), seed=seed,
                          fit_split=getattr(system.net, "fit_split", "train"),
@@ -204,8 +256,23 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     except SystemExit:  # Lightning 2.6 turns Ctrl-C into sys.exit(1) after its own shutdown
         if not trainer.interrupted:
             raise
+    except Diverged as exc:
+        raise _diverged(cfg, exc, precision) from None
+    except MisconfigurationException as exc:
+        # what Lightning can judge only beside the data (limit_train_batches=0.01 of 20 batches)
+        refusal = trainer_refusal(exc, kwargs)
+        if refusal.key == "trainer":  # no Trainer setting named: not the user's to mend
+            raise
+        raise refusal from None
     if trainer.interrupted:  # never score half-trained weights
         raise _interrupted(out, trainer)
+    if untrained is None and system.reconstructs and trainer.global_step == 0:
+        untrained = "the fit ended before its first training step"  # e.g. trainer.max_time
+    if untrained is not None:  # never score untrained weights either
+        line = (f"{untrained}: no metrics.json, scores or errors were written, as they would "
+                f"come from untrained weights")
+        log.warning("%s", line)
+        return {"trained": False, "why": line}
     best_path = best.best_model_path if best is not None else ""
     if not system.reconstructs:  # its one epoch was its fit: that state is the best
         best_path = str(run.checkpoint_dir / BEST)
@@ -255,9 +322,9 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     return metrics
 
 
-def _training_choice(cfg: DictConfig, run: RunDir, system, splits, seed: int):
+def _training_choice(cfg: DictConfig, run: RunDir, system, splits, seed: int, save: bool = True):
     """The run's precision, layout and threads (engine/train_auto.py): a resumed run's own,
-    else measured (or fixed), written to the run before training so a resume keeps it."""
+    else measured (or fixed), written to the run before training (``save``) so a resume keeps it."""
     saved = run.path / TRAINING_CHOICE
     if cfg.get("resume") and (choice := load_choice(saved)) is not None:
         return choice, {"how": choice.how, "choice": choice.label(), "why": choice.why}
@@ -266,7 +333,8 @@ def _training_choice(cfg: DictConfig, run: RunDir, system, splits, seed: int):
     choice, record = choose_training(
         cfg, splits[getattr(system.net, "fit_split", "train")], seed=seed,
         rule_precision=runtime_precision(cfg), on_cpu=on_cpu and system.reconstructs)
-    save_choice(saved, choice)
+    if save:
+        save_choice(saved, choice)
     return choice, record
 
 
@@ -285,6 +353,9 @@ def test(cfg: DictConfig) -> dict:
     # threshold it names (unnamed, the run's own stay: the default detector's preset must
     # not re-score a run behind the user's back), the event hysteresis and the bootstrap
     eval_cfg = evaluation_config(cfg, run_cfg, command_line_settings())
+    # what is evaluated, before anything is written: run() checked this command's default model,
+    # and score.patch <= model.input_size holds or not for the run's own
+    check_ranges(eval_cfg)
     for group in ("score", "threshold"):
         cfg[group] = eval_cfg[group]  # the saved config.yaml says what was evaluated (stream/export read it)
     key = score_key(eval_cfg.score)

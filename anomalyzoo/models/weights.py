@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import pickle
+import re
 import zipfile
 from pathlib import Path
 
@@ -17,6 +18,10 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.rundir import RunDir
 
 log = logging.getLogger(__name__)
+
+# the global torch's weights_only unpickler refused, in either of its messages:
+# "GLOBAL posix.system whose module ..." or "GLOBAL eval was not an allowed global ..."
+_GLOBAL = re.compile(r"GLOBAL ([\w.]+)")
 
 
 class RefusedCheckpoint(AnomalyzooError):
@@ -37,10 +42,12 @@ def load_weights_only(path: Path):
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        # weights_only refuses any pickle that would call code (os.system, eval, ...); name what
-        # it wanted to call, not torch's advice to retry with weights_only=False
-        culprit = next((line.strip() for line in str(exc).splitlines() if "GLOBAL" in line),
-                       "objects other than tensors and plain data")
+        # weights_only refuses any pickle that would call code (os.system, eval, ...); name only
+        # what it wanted to call: torch's message goes on to advise weights_only=False or
+        # allow-listing that very global, advice never to give about a file a stranger sent
+        wanted = _GLOBAL.search(str(exc))
+        culprit = (f"it would call {wanted.group(1)}" if wanted
+                   else "it holds objects other than tensors and plain data")
         raise RefusedCheckpoint(f"refused to load, it may be crafted: {culprit}", path=path) from None
     except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as exc:
         raise AnomalyzooError(f"cannot read the checkpoint (truncated or corrupt?): "

@@ -1,0 +1,207 @@
+"""``resume=true``: every field of last.ckpt that Lightning will use, checked before it opens
+the file, so a crafted or foreign checkpoint is one line naming the field, not a traceback
+in the middle of a restore.
+
+A run directory may be shared, and its last.ckpt is then a stranger's data: it loads with
+``weights_only=True`` (models/weights.py), so it runs no code, but its strings and numbers
+still steer what Lightning restores, and what ModelCheckpoint later removes. The paths are
+rebuilt from the run by ``RunCheckpoint.checked_state``, the RNG states checked by
+``check_rng_state``; here the same two run first, beside everything else Lightning reads.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+from packaging.version import InvalidVersion, Version
+
+from anomalyzoo.engine.checkpointing import (
+    RngState,
+    RunCheckpoint,
+    check_rng_state,
+    checkpoint_callbacks,
+    refused,
+)
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.weights import load_checkpoint
+
+
+def checked_last_checkpoint(path: Path, system, monitor: str) -> dict:
+    """last.ckpt at ``path`` loaded, and checked against ``system`` (the system being resumed,
+    as built from the run's config) and the fit's checkpoint callbacks for ``monitor``."""
+    for link in (path.parent, path):
+        if link.is_symlink():  # its target is outside the run, where a resume writes and removes
+            raise AnomalyzooError("is a symlink; a resumed run's checkpoints must be its own "
+                                  "files", path=link, key="resume")
+    ckpt = load_checkpoint(path)
+    try:
+        _check(ckpt, system, path.parent, monitor)
+    except AnomalyzooError as exc:
+        raise AnomalyzooError(exc.message, path=path, key=exc.key) from None
+    return ckpt
+
+
+def _check(ckpt: dict, system, checkpoint_dir: Path, monitor: str) -> None:
+    version = ckpt.get("pytorch-lightning_version")
+    try:  # Lightning compares it with its own version to migrate the file
+        Version(version)
+    except (InvalidVersion, TypeError):
+        raise refused("pytorch-lightning_version", f"{version!r} is not a version") from None
+    for field in ("epoch", "global_step"):
+        value = ckpt.get(field)
+        if type(value) is not int or value < 0:
+            raise refused(field, f"{value!r} is not a count (an int >= 0)")
+    _check_weights(ckpt["state_dict"], system.state_dict())
+    _check_optimizers(ckpt, system)
+    _check_loops(ckpt.get("loops"))
+    _check_callbacks(ckpt.get("callbacks"), checkpoint_dir, monitor)
+
+
+def _check_weights(saved: dict, expected: dict) -> None:
+    """Lightning loads the state dict strictly: the same names, each of the same shape."""
+    missing = [name for name in expected if name not in saved]
+    if missing:
+        raise refused(f"state_dict.{missing[0]}", f"missing ({len(missing)} of the model's "
+                                                  f"{len(expected)} tensors are)")
+    extra = [name for name in saved if name not in expected]
+    if extra:
+        raise refused(f"state_dict.{extra[0]!s}", "not a tensor of the model being resumed")
+    for name, tensor in expected.items():
+        value = saved[name]
+        if not isinstance(value, torch.Tensor) or value.shape != tensor.shape:
+            got = tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
+            raise refused(f"state_dict.{name}", f"{got} where the model has shape "
+                                                f"{tuple(tensor.shape)}")
+
+
+def _check_optimizers(ckpt: dict, system) -> None:
+    """Each optimizer's state against a fresh copy of the one the system configures (it holds
+    the system's parameters, and loading into it changes nothing the fit uses)."""
+    from lightning.pytorch.core.optimizer import _configure_optimizers
+
+    states, schedulers = ckpt.get("optimizer_states"), ckpt.get("lr_schedulers")
+    for field, value in (("optimizer_states", states), ("lr_schedulers", schedulers)):
+        if not isinstance(value, list):  # Lightning reads both without a default
+            raise refused(field, "not a list")
+    conf = system.configure_optimizers()
+    if conf is None:  # a closed-form fit: Lightning zips the states with a no-op optimizer
+        return
+    optimizers, scheduler_configs, _ = _configure_optimizers(conf)
+    for field, saved, built in (("optimizer_states", states, optimizers),
+                                ("lr_schedulers", schedulers, scheduler_configs)):
+        if len(saved) != len(built):
+            raise refused(field, f"{len(saved)} entries where the model configures {len(built)}")
+    for i, state in enumerate(schedulers):
+        if not isinstance(state, dict):
+            raise refused(f"lr_schedulers.{i}", "not a scheduler state")
+    for i, (optimizer, state) in enumerate(zip(optimizers, states)):
+        _check_optimizer(optimizer, state, f"optimizer_states.{i}")
+
+
+def _check_optimizer(optimizer: torch.optim.Optimizer, saved: Any, key: str) -> None:
+    if not (isinstance(saved, dict) and isinstance(saved.get("state"), dict)
+            and isinstance(saved.get("param_groups"), list)):
+        raise refused(key, "not an optimizer state (state, param_groups)")
+    built = optimizer.param_groups
+    if len(saved["param_groups"]) != len(built):
+        raise refused(f"{key}.param_groups", f"{len(saved['param_groups'])} groups where the "
+                                             f"model's optimizer has {len(built)}")
+    params = {}
+    for g, (group, template) in enumerate(zip(saved["param_groups"], built)):
+        gkey = f"{key}.param_groups.{g}"
+        if not (isinstance(group, dict) and isinstance(group.get("params"), list)
+                and all(type(i) is int for i in group["params"])):
+            raise refused(gkey, "not a parameter group (its params as ints)")
+        if len(group["params"]) != len(template["params"]):
+            raise refused(f"{gkey}.params", f"{len(group['params'])} parameters where the "
+                                            f"model's optimizer has {len(template['params'])}")
+        for name, value in template.items():
+            if name != "params" and not (name in group and _same_kind(group[name], value)):
+                raise refused(f"{gkey}.{name}", f"{group.get(name)!r} where the optimizer "
+                                                f"takes a value like {value!r}")
+        params.update(zip(group["params"], template["params"]))
+    if len(params) != sum(len(g["params"]) for g in built):
+        raise refused(f"{key}.param_groups", "names a parameter twice")
+    for i, entry in saved["state"].items():
+        skey = f"{key}.state.{i}"
+        if i not in params or not isinstance(entry, dict):
+            raise refused(skey, "not the state of one of the model's parameters")
+        for name, value in entry.items():
+            if isinstance(value, torch.Tensor):
+                if value.dim() and value.shape != params[i].shape:  # 0-d: a step count
+                    raise refused(f"{skey}.{name}", f"shape {tuple(value.shape)} where the "
+                                                    f"parameter has {tuple(params[i].shape)}")
+            elif not _same_kind(value, 0.0):
+                raise refused(f"{skey}.{name}", f"{value!r} is not a tensor or a number")
+    try:  # what the structure above does not say: torch's own reading of the state
+        optimizer.load_state_dict(saved)
+    except (ValueError, TypeError, KeyError, IndexError, RuntimeError) as exc:
+        raise refused(key, f"does not load ({type(exc).__name__}: "
+                           f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+
+
+def _same_kind(value: Any, template: Any) -> bool:
+    """``value`` can stand where the optimizer holds ``template`` (its own hyper-parameter)."""
+    if isinstance(template, bool):
+        return type(value) is bool
+    if isinstance(template, (int, float)):
+        return type(value) in (int, float) and math.isfinite(value)
+    if isinstance(template, (tuple, list)):
+        return (isinstance(value, (tuple, list)) and len(value) == len(template)
+                and all(_same_kind(v, t) for v, t in zip(value, template)))
+    if template is None:  # foreach, fused: torch's choice, or the user's
+        return value is None or type(value) is bool
+    if isinstance(template, torch.Tensor):
+        return isinstance(value, torch.Tensor) and value.numel() == template.numel()
+    return type(value) is type(template)
+
+
+def _check_loops(loops: Any) -> None:
+    """The fit loop's progress against the structure a fresh fit loop saves: the same keys
+    (a key missing at the top is skipped, as Lightning skips it), a count where it has one."""
+    if loops is None:  # Lightning warns and restarts the loops
+        return
+    from lightning.pytorch.loops import _FitLoop
+
+    if not isinstance(loops, dict) or not isinstance(loops.get("fit_loop"), dict):
+        raise refused("loops.fit_loop", "not a loop state")
+    saved = loops["fit_loop"]
+    for name, template in _FitLoop(None).state_dict().items():
+        if name in saved:
+            _like(saved[name], template, f"loops.fit_loop.{name}")
+
+
+def _like(value: Any, template: Any, key: str) -> None:
+    if isinstance(template, dict):
+        if not isinstance(value, dict):
+            raise refused(key, "not a mapping")
+        for name, inner in template.items():
+            if name not in value:
+                raise refused(f"{key}.{name}", "missing")
+            _like(value[name], inner, f"{key}.{name}")
+    elif isinstance(template, bool):
+        if type(value) is not bool:
+            raise refused(key, f"{value!r} is not true or false")
+    elif isinstance(template, int) and (type(value) is not int or value < 0):
+        raise refused(key, f"{value!r} is not a count (an int >= 0)")
+
+
+def _check_callbacks(states: Any, checkpoint_dir: Path, monitor: str) -> None:
+    """Lightning hands each callback its state by key; the fit's own callbacks check theirs
+    (their paths rebuilt from ``checkpoint_dir``), any other entry is ignored by Lightning."""
+    if states is None:
+        return
+    if not isinstance(states, dict):
+        raise refused("callbacks", "not a mapping of callback states")
+    _, callbacks = checkpoint_callbacks(checkpoint_dir, monitor)
+    ours = {c.state_key: c for c in callbacks}
+    for key, state in states.items():
+        callback = ours.get(key)
+        if isinstance(callback, RunCheckpoint):
+            callback.checked_state(state, f"callbacks.{key}")
+        elif isinstance(callback, RngState):
+            check_rng_state(state, f"callbacks.{key}")
+        elif not isinstance(state, dict):
+            raise refused(f"callbacks.{key}", "not a callback state")
