@@ -28,6 +28,7 @@ from anomalyzoo.runs.owner import RunDirRefused, check_same_run
 from anomalyzoo.runs.reading import MAX_YAML_NODES, parse_yaml
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.stream.source import FrameReader, open_capture
+from anomalyzoo.stream.sources import MultiSource
 from anomalyzoo.sweep import results as sweep_results
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -184,8 +185,12 @@ def test_a_pace_near_zero_names_its_own_key(trained_run, tiny_saras, tmp_path):
                          "stream.pace_fps=1e-300"]))
     assert err.value.key == "stream.pace_fps" and "got 1e-300" in str(err.value)
     assert not (tmp_path / "stream").exists()  # refused before the claim
+    video = tiny_saras / "test" / "test_1.mp4"
     with pytest.raises(AnomalyzooError, match="finite number of frames/s >= 0.1"):
-        FrameReader(tiny_saras / "test" / "test_1.mp4", 16, realtime=True, pace_fps=0.05)
+        FrameReader(video, 16, realtime=True, pace_fps=0.05)
+    with pytest.raises(AnomalyzooError) as err:  # a stream's setting, not one source's fault
+        MultiSource([video, video], 16, realtime=True, pace_fps=1e-300)
+    assert str(err.value).startswith("key 'stream.pace_fps': must be null")
 
 
 def test_an_export_that_failed_on_a_full_disk_may_be_retried(trained_run, tmp_path, monkeypatch):

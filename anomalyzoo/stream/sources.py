@@ -16,7 +16,7 @@ from omegaconf import ListConfig
 
 from anomalyzoo.data.preprocess import PREPROCESS_VERSION
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.stream.source import End, FrameReader, queued_batches
+from anomalyzoo.stream.source import End, FrameReader, checked_pace, queued_batches
 
 MAX_SOURCES = 16  # decoder threads on one machine's cores; more is a mistake in the list
 
@@ -45,6 +45,7 @@ class MultiSource:
     def __init__(self, sources: list, image_size: int, *, stride: int = 1,
                  realtime: bool = False, queue_size: int = 8, pace_fps: float | None = None,
                  preprocess_version: int = PREPROCESS_VERSION):
+        pace_fps = checked_pace(pace_fps)  # a setting of the stream, not of source i: said so
         share = max(1, int(queue_size))
         # one queue, each source's frames in it held to its own share (a semaphore the
         # reader takes and batches() gives back), and room for every source's End
