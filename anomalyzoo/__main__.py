@@ -13,12 +13,13 @@ import itertools
 import logging
 import signal
 import sys
+import tempfile
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from anomalyzoo.config import CONFIG_NAME, CONF_DIR, VERSION_BASE, composing
 from anomalyzoo.errors import AnomalyzooError
@@ -157,12 +158,35 @@ def check_command_line(argv: list[str]) -> None:
             # each value alone: a group choice (model=resae,nope) can fail for one value only
             sweeps += [f"{override.get_key_element()}={v}" for v in override.sweep_string_iterator()]
     try:
-        with composing() as compose:
-            compose(fixed)
+        with composing(hydra_config=True) as compose:
+            cfg = compose(fixed)
             for one in sweeps:
                 compose([*fixed, one])
     except (HydraException, OmegaConfBaseException) as exc:
         raise composition_error(exc) from None
+    key = "hydra.sweep.dir" if multirun else "hydra.run.dir"
+    try:
+        out = OmegaConf.select(cfg, key, throw_on_resolution_failure=True)
+    except OmegaConfBaseException:  # it names Hydra's runtime (${hydra:job.name}): Hydra's to check
+        return
+    check_output_dir(Path(str(out)), key)
+
+
+def check_output_dir(path: Path, key: str) -> None:
+    """Hydra writes its own files (.hydra/, the job's log) into ``path`` before any hook of ours
+    runs, so a full disk or a read-only directory there would be its traceback: a small file is
+    written and removed first, in the nearest directory of ``path`` that exists (``path`` itself
+    is Hydra's to create, a moment later: named by the clock, it may be another name then)."""
+    where = path.absolute()
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        with tempfile.NamedTemporaryFile(dir=where, prefix=".anomalyzoo-probe-") as probe:
+            probe.write(bytes(4096))  # about what Hydra's config files take
+            probe.flush()
+    except OSError as exc:
+        raise AnomalyzooError(f"Hydra cannot write its output directory there: "
+                              f"{exc.strerror or exc}", path=where, key=key) from None
 
 
 def cli() -> None:

@@ -21,6 +21,19 @@ from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.scores import rmse_score
 
 
+class Diverged(FloatingPointError):
+    """The training loss stopped being a finite number; the fit (engine/tasks.py) says it in
+    one line with the settings to change, which it knows and the system does not."""
+
+    def __init__(self, epoch: int, step: int, loss: float, terms: list[str]):
+        self.epoch, self.step, self.loss = epoch, step, loss
+        self.terms = terms  # the loss terms that are not finite themselves ([]: only their sum)
+        super().__init__(f"training loss is {loss} in epoch {epoch}, step {step}")
+
+    def __reduce__(self):  # pickled whole (a spawned rank's error), not from its message
+        return Diverged, (self.epoch, self.step, self.loss, self.terms)
+
+
 class ReconstructionSystem(L.LightningModule):
     reconstructs = True  # gradient training, reconstruction grids and export apply
 
@@ -53,9 +66,11 @@ class ReconstructionSystem(L.LightningModule):
         inputs = batch["image"]
         x = last_frame(inputs)
         recon, aux = self.net.reconstruct(self._layout(inputs))
-        loss = self.loss_fn(recon, x) + sum(aux.values())
+        terms = {"reconstruction": self.loss_fn(recon, x), **aux}
+        loss = terms["reconstruction"] + sum(aux.values())
         if not torch.isfinite(loss):
-            raise FloatingPointError(f"training loss is {loss.item()} at step {self.global_step}")
+            bad = [name for name, t in terms.items() if not torch.isfinite(torch.as_tensor(t))]
+            raise Diverged(self.current_epoch, self.global_step, loss.detach().item(), bad)
         n = x.shape[0]
         # sync_dist: under DDP each epoch value is the frame-weighted mean over all
         # ranks, so the monitored value (and best checkpoint) is the same on every
