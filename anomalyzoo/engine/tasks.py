@@ -131,7 +131,8 @@ def _diverged(cfg: DictConfig, exc, precision: str) -> TrainingDiverged:
     each loss term that is not finite itself (``model.kl_weight``), then the learning rate."""
     weights = _term_weights(cfg.model, exc.terms)
     tries = [f"{k} (now {OmegaConf.select(cfg, k)})" for k in (*weights, "model.optim.lr")]
-    other = ["+trainer.gradient_clip_val=1.0"] if cfg.trainer.get("gradient_clip_val") is None else []
+    clipped = cfg.trainer.get("gradient_clip_val") is not None
+    other = [] if clipped else ["+trainer.gradient_clip_val=1.0"]
     if precision != "32-true":
         other.append("trainer.precision=32-true")
     terms = [t for t in exc.terms if t != "reconstruction"]
@@ -205,9 +206,9 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     from lightning.pytorch.loggers import TensorBoardLogger
 
     from anomalyzoo.engine.build import count_parameters, trainer_kwargs, trainer_refusal
-    from anomalyzoo.engine.system import Diverged
     from anomalyzoo.engine.checkpointing import AtomicCheckpointIO, checkpoint_callbacks
     from anomalyzoo.engine.datamodule import FrameDataModule
+    from anomalyzoo.engine.system import Diverged
     from anomalyzoo.report.tensorboard import log_grids, log_hparams
 
     out = run.path
@@ -234,7 +235,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
         logger = TensorBoardLogger(save_dir=str(out), name=TENSORBOARD, version="",
                                    default_hp_metric=False)
         best, callbacks = checkpoint_callbacks(run.checkpoint_dir, cfg.checkpoint.monitor)
-        if not system.reconstructs:  # it makes no optimiser step, so ModelCheckpoint would never save it
+        if not system.reconstructs:  # no optimiser step, so ModelCheckpoint would never save it
             best, callbacks = None, []
         kept = {"logger": logger, "callbacks": callbacks}
     else:  # no logs and no checkpoints: Lightning's default ones would write into run_dir
@@ -259,7 +260,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     except Diverged as exc:
         raise _diverged(cfg, exc, precision) from None
     except MisconfigurationException as exc:
-        # what Lightning can judge only beside the data (limit_train_batches=0.01 of 20 batches)
+        # what Lightning judges only beside the data (a limit_train_batches below one batch)
         refusal = trainer_refusal(exc, kwargs)
         if refusal.key == "trainer":  # no Trainer setting named: not the user's to mend
             raise
