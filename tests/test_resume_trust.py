@@ -1,7 +1,7 @@
 """A resumed last.ckpt is a stranger's data when the run directory was shared.
 
 Its paths are rebuilt from the run or refused, nothing outside the run is ever removed (the
-three crafted forms a probe found, against a victim that must survive byte for byte), and
+crafted forms a probe found, against a victim that must survive byte for byte), and
 every other field Lightning restores is checked first: one line naming the field.
 """
 import io
@@ -33,7 +33,7 @@ CRAFTED = "refused (the checkpoint may be crafted)"
 
 @pytest.fixture
 def shared(trained_run, tmp_path) -> Path:
-    """A copy of a 1-epoch run, as a stranger might hand it over, beside a victim directory."""
+    """A copy of trained_run, as a stranger might hand it over, beside a victim directory."""
     victim = tmp_path / "victim"
     (victim / "inner").mkdir(parents=True)
     (victim / "file.txt").write_text("the victim's own file")
@@ -83,7 +83,7 @@ def point_best_at(path: str, dirpath: str | None = None):
 def test_a_crafted_path_in_last_ckpt_is_refused_and_nothing_outside_the_run_changes(
         form, shared, trained_run, tiny_saras, tmp_path):
     victim = tmp_path / "victim"
-    # in place: the shared run's own directory, two levels below <tmp>
+    # in place: the shared run's own directory, <tmp>/shared/checkpoints
     dirpath = os.path.realpath(shared / "checkpoints")
     edit, field = {
         "absolute": (point_best_at(str(victim)), "best_model_path"),
@@ -199,7 +199,7 @@ def test_remove_checkpoint_removes_only_a_file_directly_inside_its_directory(tmp
     before, run_before = snapshot(victim), snapshot(tmp_path / "run")
     for path in (victim, victim / "file.txt", f"local://{victim}", f"file://{victim}/file.txt",
                  f"{ckpts}/..", f"{ckpts}/../../victim/file.txt", ckpts / "link.ckpt",
-                 ckpts / "sub", ckpts):
+                 ckpts / "sub", ckpts, f"{ckpts}/best.ckpt\0"):
         with pytest.raises(AnomalyzooError, match="refused to remove"):
             callback._remove_checkpoint(trainer, str(path))
     assert snapshot(victim) == before and snapshot(tmp_path / "run") == run_before
@@ -228,7 +228,8 @@ def _set(path: str, value):
     """An edit that sets ``ckpt[a][b]...`` for ``path`` 'a|b|...' (a callback by prefix)."""
     def key(node, part: str):
         # list positions and the optimizer state's parameter numbers are ints
-        return int(part) if part.isdigit() and (isinstance(node, list) or int(part) in node) else part
+        number = part.isdigit() and (isinstance(node, list) or int(part) in node)
+        return int(part) if number else part
 
     def edit(ckpt):
         *head, last = path.split("|")
@@ -294,6 +295,10 @@ FIELD_CASES = {
         state(c, BEST_STATE)["best_model_path"]: "x"}), "callbacks.{best}.best_k_models"),
     "last_model_path": (_set(f"{LAST_STATE}|last_model_path", "/etc"),
                         "callbacks.{last}.last_model_path"),
+    "best_path_not_a_string": (_set(f"{BEST_STATE}|best_model_path", torch.zeros(2)),
+                               "callbacks.{best}.best_model_path"),
+    "best_path_nul": (_set(f"{BEST_STATE}|kth_best_model_path", "/tmp/best.ckpt\0"),
+                      "callbacks.{best}.kth_best_model_path"),
 }
 
 
@@ -330,11 +335,12 @@ def test_a_crafted_field_of_last_ckpt_is_one_line_naming_it(case, system_and_las
 
 def test_a_crafted_epoch_stops_the_fit_before_the_run_is_touched(shared, trained_run,
                                                                   tiny_saras):
-    """The checks run from fit, before Lightning opens the file (it took int("1") as it
+    """The checks run from fit, before Lightning opens the file (it took the string as it
     came, a traceback later)."""
     last = edit_last(shared, _set("epoch", "1"))
     before = snapshot(shared)
-    with pytest.raises(AnomalyzooError, match="^" + re.escape(f"{last}, key 'epoch': '1' is not a count")):
+    line = f"{last}, key 'epoch': '1' is not a count"
+    with pytest.raises(AnomalyzooError, match="^" + re.escape(line)):
         resume(shared, trained_run, tiny_saras)
     assert snapshot(shared) == before
 

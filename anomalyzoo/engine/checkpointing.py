@@ -84,8 +84,9 @@ def refused(key: str, message: str) -> AnomalyzooError:
 
 def _plain_local(value: str) -> bool:
     # a URL (local://, file://, s3://) or an fsspec chain skips ModelCheckpoint's own check
-    # that a removed path lies inside its directory
-    return "://" not in value and "::" not in value and ".." not in Path(value).parts
+    # that a removed path lies inside its directory; a NUL byte is no file name at all
+    return ("://" not in value and "::" not in value and "\0" not in value
+            and ".." not in Path(value).parts)
 
 
 class RunCheckpoint(ModelCheckpoint):
@@ -116,7 +117,7 @@ class RunCheckpoint(ModelCheckpoint):
         own = Path(self.dirpath) / self.file_name
 
         def rebuilt(field: str, value: Any) -> str:
-            if value == "":  # not written yet: Lightning's own default
+            if isinstance(value, str) and not value:  # not written yet: Lightning's default
                 return value
             if not (isinstance(value, str) and _plain_local(value)
                     and Path(value) == Path(saved_dir) / self.file_name):
@@ -193,7 +194,7 @@ class RngState(Callback):
             torch.cuda.set_rng_state_all(cuda)
 
 
-_MT_WORDS = 624  # the Mersenne Twister's state: 624 32-bit words and a position in them
+_MT_WORDS = 624  # the Mersenne Twister's state: this many words, then a position in them
 
 
 def _words(value: Any, n: int) -> bool:

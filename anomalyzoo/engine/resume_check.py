@@ -130,7 +130,7 @@ def _check_optimizer(optimizer: torch.optim.Optimizer, saved: Any, key: str) -> 
             raise refused(skey, "not the state of one of the model's parameters")
         for name, value in entry.items():
             if isinstance(value, torch.Tensor):
-                if value.dim() and value.shape != params[i].shape:  # 0-d: a step count
+                if value.dim() and value.shape != params[i].shape:  # a scalar: a step count
                     raise refused(f"{skey}.{name}", f"shape {tuple(value.shape)} where the "
                                                     f"parameter has {tuple(params[i].shape)}")
             elif not _same_kind(value, 0.0):
