@@ -184,6 +184,25 @@ def shared_copy(directory: Path, dest: Path, edit_json: str | None = None, edit=
     return shared
 
 
+def refusals_of_every_task(tmp_path: Path, overrides: list[str]) -> dict:
+    """task -> the AnomalyzooError ``run`` raises for fit, test, stream and export on
+    ``overrides``, each before any work: data.root and from_run name nothing, and no
+    run_dir is created."""
+    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.errors import AnomalyzooError
+
+    errors = {}
+    for task in ("fit", "test", "stream", "export"):
+        cfg = compose_cfg([f"task={task}", f"data.root={tmp_path / 'missing'}",
+                           f"from_run={tmp_path / 'no_run'}", f"run_dir={tmp_path / 'run'}",
+                           *overrides])
+        with pytest.raises(AnomalyzooError) as err:
+            run(cfg)
+        assert not (tmp_path / "run").exists(), task
+        errors[task] = err.value
+    return errors
+
+
 def every_choice() -> list[list[str]]:
     """One override list per option of every conf/ group and every published plugin config."""
     from hydra.core.config_store import ConfigStore

@@ -18,7 +18,8 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
-from conftest import compose_cfg, config_leaves, every_choice, number_like
+from conftest import (compose_cfg, config_leaves, every_choice, number_like,
+                      refusals_of_every_task)
 from omegaconf import OmegaConf
 
 from anomalyzoo import ranges
@@ -161,7 +162,8 @@ def test_every_setting_at_an_extreme_is_one_line_or_harmless(table, cached_netwo
 
 
 @pytest.mark.parametrize("overrides, key, estimate", [
-    (["model.encoder.units=64", "model.encoder.width=512"], None, "for the weights"),
+    (["model=memae", "model.memory.slots=1000000", "model.encoder.latent_channels=4096"], None,
+     "weights, their gradients"),
     (["model.batch_size=100000000"], "model.batch_size", "one batch"),
     (["stream.batch_size=100000000"], "stream.batch_size", "one batch and its queue"),
     (["model=patchcore", "model.backbone=efficientnet_lite0_random",
@@ -172,24 +174,24 @@ def test_a_size_beyond_the_machine_is_refused_with_its_estimate(overrides, key, 
     ranges.check_ranges(cfg)  # inside every range: only the machine is too small
     if key is None and memory_check.network_size(cfg.model)[1] * memory_check.TRAINED_COPIES \
             <= memory_check.machine_memory():
-        pytest.skip("this machine holds 64 units of 512 channels per stage, trained")
+        pytest.skip("this machine holds a million slots of 4096 channels, trained")
     with pytest.raises(AnomalyzooError) as err:
         memory_check.check_machine(cfg)
     text = str(err.value)
     have = memory_check.gib(memory_check.machine_memory())
     assert estimate in text and f"this machine has {have}" in text and "\n" not in text
-    need = float(text.split("would need ~", 1)[1].split(" GiB", 1)[0])
+    need = float(text.split("would need ~", 1)[1].split(" GiB", 1)[0].replace(",", ""))
     assert need * 2 ** 30 > memory_check.machine_memory()
     if key is not None:
         assert err.value.key == key and f"{key}=" in text
     else:  # the network: the key named is one whose reduction shrinks it most
-        assert err.value.key.startswith("model.encoder.")
+        assert err.value.key in ("model.memory.slots", "model.encoder.latent_channels")
     # the same sizes at the shipped value pass
     memory_check.check_machine(compose_cfg([o for o in overrides if o.startswith("model=")
                                             or "backbone" in o]))
 
 
-def test_the_weights_estimate_is_the_built_network_s(tmp_path):
+def test_the_weights_estimate_is_the_built_network_s():
     cfg = compose_cfg(["model=resae"])
     params, held = memory_check.network_size(cfg.model)
     real = build_network(cfg.model)
@@ -213,3 +215,12 @@ def test_num_workers_above_the_cores_are_capped_with_a_warning(caplog):
         assert capped_workers(1000) == cores()
     assert "data.num_workers=1000" in caplog.text
     assert capped_workers(0) == 0 and capped_workers(cores()) == cores()
+
+
+@pytest.mark.parametrize("override, key", [
+    ("stream.batch_size=100000000", "stream.batch_size"),
+    ("model.batch_size=100000000", "model.batch_size"),
+])
+def test_a_size_beyond_the_machine_stops_every_task_before_any_work(tmp_path, override, key):
+    for task, err in refusals_of_every_task(tmp_path, [override]).items():
+        assert err.key == key and "would need" in str(err), (task, str(err))

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import compose_cfg, config_leaves, every_choice, number_like
+from conftest import (compose_cfg, config_leaves, every_choice, number_like,
+                      refusals_of_every_task)
 from data_fixtures import write_saras
 from omegaconf import OmegaConf
 
@@ -145,14 +146,8 @@ def test_the_shipped_configs_are_inside_every_range(every_config):
     ("data.calib_videos=-1", "data.calib_videos"),
 ])
 def test_a_value_outside_its_range_stops_every_task_before_any_work(tmp_path, override, key):
-    for task in ("fit", "test", "stream", "export"):
-        cfg = compose_cfg([f"task={task}", f"data.root={tmp_path / 'missing'}",
-                           f"from_run={tmp_path / 'no_run'}", f"run_dir={tmp_path / 'run'}",
-                           "threshold=single", override])
-        with pytest.raises(AnomalyzooError) as err:
-            run(cfg)
-        assert err.value.key == key, str(err.value)
-        assert not (tmp_path / "run").exists()
+    for err in refusals_of_every_task(tmp_path, ["threshold=single", override]).values():
+        assert err.key == key, str(err)
 
 
 def test_input_size_and_image_size_must_agree_before_any_data_is_read(tmp_path):

@@ -2,15 +2,18 @@
 
 ``check_ranges`` (anomalyzoo/ranges.py) holds every number to a range that is the same on
 every machine. Some settings inside their range still ask for more memory than the machine
-has (a 100-million-channel bottleneck, a stream batch of 10**8 frames), or for more cores
+has (a million memory slots of 4096 channels, a stream batch of 10**8 frames), or more cores
 than it has. ``check_machine(cfg)`` runs in ``engine.tasks.run`` right after
 ``check_ranges``: a size whose estimate exceeds the machine's memory stops the command with
 one line naming the key, the estimate and the memory; ``threads`` above the cores is capped,
 with a warning (``data.num_workers`` is capped where its loaders are made, engine/datamodule.py).
 
 The estimates are cheap lower bounds: the network is built on torch's ``meta`` device, which
-allocates nothing, and batches count only the tensors that must exist at once. A lower bound
-never refuses a run that would fit; a run it lets through may still run out of memory later.
+allocates nothing, and batches count only the tensors that must exist at once (the stream
+warms up on one full batch). A run they let through may still run out of memory later. One
+is a bound of what was asked rather than of what runs: a training batch larger than its
+split holds only the split, which is not known before the data is read; such a batch size
+is taken for a mistake.
 """
 from __future__ import annotations
 
@@ -29,7 +32,7 @@ from anomalyzoo.ranges import CLOSED_FORM
 log = logging.getLogger(__name__)
 
 FLOAT = 4        # bytes of a float32: weights, inputs and reconstructions
-# weights, their gradients and Adam's two moments: what a model trained by gradient holds
+# weights, their gradients and Adam's two moments (engine/system.py): what a fit holds
 TRAINED_COPIES = 4
 # a model whose network is other runs' (its members are finished runs, built from their files)
 BUILT_FROM_RUNS = ("fused",)
@@ -52,7 +55,8 @@ def machine_memory() -> int:
 
 
 def gib(n: float) -> str:
-    return f"{n / 2 ** 30:.3g} GiB"
+    g = n / 2 ** 30
+    return f"{g:.3g} GiB" if g < 1000 else f"{g:,.0f} GiB"
 
 
 def network_size(model_cfg) -> tuple[int, int]:
@@ -69,15 +73,16 @@ def network_size(model_cfg) -> tuple[int, int]:
     return params, held
 
 
-def _network_bytes(model_cfg, trained: bool) -> int | None:
+def _network_bytes(model_cfg, trained: bool) -> tuple[int, int] | None:
+    """(parameters, bytes a fit of the network holds), or None when no estimate is made."""
     try:
-        _, held = network_size(model_cfg)
+        params, held = network_size(model_cfg)
     except AnomalyzooError:
         raise  # the builder's own refusal: one line, before any work
     except Exception as exc:  # noqa: BLE001 - the real build names what is wrong; never refuse here
         log.debug("no estimate of model %s on the meta device: %s", model_cfg.get("name"), exc)
         return None
-    return held * (TRAINED_COPIES if trained else 1)
+    return params, held * (TRAINED_COPIES if trained else 1)
 
 
 def _int_leaves(node, prefix: str) -> list[str]:
@@ -107,8 +112,8 @@ def _largest_cause(model_cfg, trained: bool, need: int) -> str:
             smaller = _network_bytes(OmegaConf.create(trial), trained)
         except AnomalyzooError:
             continue
-        if smaller is not None and smaller < best_need:
-            best, best_need = key, smaller
+        if smaller is not None and smaller[1] < best_need:
+            best, best_need = key, smaller[1]
     return best
 
 
@@ -128,12 +133,15 @@ def estimates(cfg) -> list[tuple[str, object, int, str]]:
     out = []
     model = cfg.get("model")
     trained = model is not None and str(model.get("name")) not in CLOSED_FORM
+    # the network at fit only: test, stream and export build the run's model from its own
+    # config.yaml, not the command's
     if (model is not None and str(cfg.get("task", "fit")) == "fit"
             and str(model.get("name")) not in BUILT_FROM_RUNS):
-        need = _network_bytes(model, trained)
-        if need is not None:
-            what = ("the weights, their gradients and the optimiser's two moments" if trained
-                    else "the fitted statistics")
+        estimate = _network_bytes(model, trained)
+        if estimate is not None:
+            params, need = estimate
+            what = (f"{params:,} weights, their gradients and the optimiser's two moments"
+                    if trained else "the fitted statistics")
             key = _largest_cause(model, trained, need) if need > machine_memory() else "model"
             out.append((key, _select(cfg, key), need, what))
     batch = _select(cfg, "model.batch_size")
@@ -148,14 +156,6 @@ def estimates(cfg) -> list[tuple[str, object, int, str]]:
         out.append(("stream.batch_size", stream_batch,
                     stream_batch * (_frame_bytes(cfg) + decoded),
                     f"one batch and its queue of {size} px frames"))
-    resamples = _select(cfg, "bootstrap.resamples")
-    if isinstance(resamples, int):
-        from anomalyzoo.report.bootstrap import CI_METRICS, FPR_LEVELS
-
-        # per resample: one draw count per test video (at least one) and every metric's value
-        per = 8 * (1 + len(CI_METRICS) + len(FPR_LEVELS))
-        out.append(("bootstrap.resamples", resamples, resamples * per,
-                    "the resampled counts and metrics of one test video"))
     return out
 
 
@@ -168,7 +168,8 @@ def check_machine(cfg) -> None:
     if isinstance(threads, int) and threads > have:
         # more intra-op threads than cores never speed a run and make OpenMP's workers take
         # turns; a sweep written for a bigger machine should still run here, so cap, not refuse
-        log.warning("threads=%d is more than this machine's %d cores: using %d", threads, have, have)
+        log.warning("threads=%d is more than this machine's %d cores: using %d",
+                    threads, have, have)
         with open_dict(cfg):
             cfg.threads = have
     memory = machine_memory()
