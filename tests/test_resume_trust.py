@@ -86,13 +86,13 @@ def test_a_crafted_path_in_last_ckpt_is_refused_and_nothing_outside_the_run_chan
     # in place: the shared run's own directory, <tmp>/shared/checkpoints
     dirpath = os.path.realpath(shared / "checkpoints")
     edit, field = {
-        "absolute": (point_best_at(str(victim)), "best_model_path"),
+        "absolute": (point_best_at(str(victim), dirpath), "best_model_path"),
         # re-rooted as it stood, this named <run>/checkpoints/.., the run directory itself
         "dotdot_of_old_dir": (point_best_at("/old/checkpoints/..", "/old/checkpoints"),
                               "best_model_path"),
         "dotdot_in_place": (point_best_at(f"{dirpath}/../../victim/file.txt", dirpath),
                             "best_model_path"),
-        "local_url": (point_best_at(f"local://{victim}"), "best_model_path"),
+        "local_url": (point_best_at(f"local://{victim}", dirpath), "best_model_path"),
         "last_callback": (lambda c: state(c, LAST_STATE).update(best_model_path=str(victim)),
                           "best_model_path"),
     }[form]
@@ -100,13 +100,15 @@ def test_a_crafted_path_in_last_ckpt_is_refused_and_nothing_outside_the_run_chan
     ckpt = torch.load(last, weights_only=True)
     which = LAST_STATE if form == "last_callback" else BEST_STATE
     before_victim, before_run = snapshot(victim), snapshot(shared)
-    with pytest.raises(AnomalyzooError) as err:
+    try:
         resume(shared, trained_run, tiny_saras)
-    message = str(err.value)
-    assert "\n" not in message and message.endswith(CRAFTED)
-    assert message.startswith(f"{last}, key 'callbacks.{state_key(ckpt, which)}.{field}': ")
+        message = "(resumed)"
+    except AnomalyzooError as exc:
+        message = str(exc)
     assert snapshot(victim) == before_victim
     assert snapshot(shared) == before_run  # refused before the run is touched
+    assert "\n" not in message and message.endswith(CRAFTED), message
+    assert message.startswith(f"{last}, key 'callbacks.{state_key(ckpt, which)}.{field}': ")
 
 
 def _outside_removals(monkeypatch, *roots: Path) -> list[str]:
@@ -174,11 +176,15 @@ def test_the_removal_guard_holds_when_a_crafted_path_gets_past_the_checks(
     monkeypatch.setattr(RunCheckpoint, "checked_state", lambda self, s, key: dict(s))
     before = snapshot(victim)
     outside = _outside_removals(monkeypatch, shared, trained_run.parent / "cache")
-    with pytest.raises(AnomalyzooError, match="refused to remove .*: not a checkpoint file "
-                                              "directly inside") as err:
+    try:
         resume(shared, trained_run, tiny_saras)
-    assert "\n" not in str(err.value)
+        error = ""
+    except AnomalyzooError as exc:
+        error = str(exc)
+    # first: without the guard, Lightning's removal of the crafted path is recorded here
     assert outside == [] and snapshot(victim) == before
+    assert re.search("refused to remove .*: not a checkpoint file directly inside", error), error
+    assert "\n" not in error
 
 
 def test_remove_checkpoint_removes_only_a_file_directly_inside_its_directory(tmp_path):
