@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import fnmatch
 import functools
-import warnings
 from collections import Counter
 
 import numpy as np
@@ -24,7 +23,7 @@ from omegaconf import OmegaConf
 
 from anomalyzoo import ranges
 from anomalyzoo.engine import memory_check
-from anomalyzoo.engine.datamodule import capped_workers
+from anomalyzoo.engine.datamodule import FrameDataModule, capped_workers
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cores
 from anomalyzoo.models.zoo import build_network
@@ -100,10 +99,10 @@ def _harmless(cfg, key: str) -> None:
     group = key.split(".")[0]
     if group == "model" and str(cfg.task) == "fit" and cfg.model.name not in \
             memory_check.BUILT_FROM_RUNS:
-        with torch.device("meta"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # a backbone's weights: no-ops on meta
-            net = build_network(cfg.model)  # any exception here escaped the checks
-        held = sum(t.numel() * t.element_size() for t in [*net.parameters(), *net.buffers()])
+        # the meta build itself, which the check gives up on (and lets pass) for an exception
+        # other than ours: here any exception escaped the checks (test_the_weights_estimate_...
+        # holds network_size to the real network)
+        _, held = memory_check.network_size(cfg.model)
         assert held <= memory_check.machine_memory(), f"{key}: {held} bytes accepted"
     if group == "score":
         fn = build_score(cfg.score)
@@ -215,6 +214,8 @@ def test_num_workers_above_the_cores_are_capped_with_a_warning(caplog):
         assert capped_workers(1000) == cores()
     assert "data.num_workers=1000" in caplog.text
     assert capped_workers(0) == 0 and capped_workers(cores()) == cores()
+    # the data module, whose loaders start the workers, keeps the capped count
+    assert FrameDataModule({}, batch_size=1, num_workers=1000).num_workers == cores()
 
 
 @pytest.mark.parametrize("override, key", [
