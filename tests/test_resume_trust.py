@@ -287,6 +287,7 @@ FIELD_CASES = {
     "optimizer_unknown_param": (lambda c: c["optimizer_states"][0]["state"].update(
         {10 ** 6: {}}), "optimizer_states.0.state.1000000"),
     "schedulers": (_set("lr_schedulers", "x"), "lr_schedulers"),
+    "scaler": (_set("MixedPrecision", {"scale": "big"}), "MixedPrecision"),
     "loop_count": (_set("loops|fit_loop|epoch_progress|total|ready", "x"),
                    "loops.fit_loop.epoch_progress.total.ready"),
     "loop_missing": (lambda c: c["loops"]["fit_loop"]["epoch_progress"].pop("current"),

@@ -55,6 +55,7 @@ def _check(ckpt: dict, system, checkpoint_dir: Path, monitor: str) -> None:
             raise refused(field, f"{value!r} is not a count (an int >= 0)")
     _check_weights(ckpt["state_dict"], system.state_dict())
     _check_optimizers(ckpt, system)
+    _check_scaler(ckpt)
     _check_loops(ckpt.get("loops"))
     _check_callbacks(ckpt.get("callbacks"), checkpoint_dir, monitor)
 
@@ -140,6 +141,20 @@ def _check_optimizer(optimizer: torch.optim.Optimizer, saved: Any, key: str) -> 
     except (ValueError, TypeError, KeyError, IndexError, RuntimeError) as exc:
         raise refused(key, f"does not load ({type(exc).__name__}: "
                            f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+
+
+# what torch's GradScaler.state_dict holds, every one a number
+SCALER_FIELDS = ("scale", "growth_factor", "backoff_factor", "growth_interval", "_growth_tracker")
+
+
+def _check_scaler(ckpt: dict) -> None:
+    """The gradient scaler's state (16-mixed), under the precision plugin's key or its older
+    one: Lightning hands it to the scaler, which reads each field without a check."""
+    for field in ("MixedPrecision", "native_amp_scaling_state"):
+        state = ckpt.get(field, {})
+        if not isinstance(state, dict) or (state and not all(
+                type(state.get(name)) in (int, float) for name in SCALER_FIELDS)):
+            raise refused(field, f"not a gradient scaler's state ({', '.join(SCALER_FIELDS)})")
 
 
 def _same_kind(value: Any, template: Any) -> bool:
