@@ -28,6 +28,9 @@ CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "mot
 MAX_PREPROCESS_VERSION = 3
 MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording
 MAX_WINDOW = 10 ** 6    # frames of history a threshold policy keeps: 11 hours at 25 fps
+# A file replayed slower than this is no stream: its reader would sit for minutes per frame
+# (and a pace near zero overflows the wait). stream/source.py checks it too, for direct callers.
+MIN_PACE_FPS = 0.1
 # a 95 % percentile interval's bounds are settled long before this; beyond it only time grows
 MAX_RESAMPLES = 10 ** 6
 GREY_LEVELS = 255.0     # the score's unit (scores.GREY; that module imports torch)
@@ -221,8 +224,8 @@ RANGES: tuple[Range, ...] = (
     Range("stream.batch_size", int, 1, also=("auto",)),
     Range("stream.latency_budget_ms", float, 0.0, low_open=True, also=(None,)),
     Range("stream.queue_size", int, 1, why="0 made the realtime queue unbounded: it never dropped"),
-    Range("stream.pace_fps", float, 0.0, low_open=True, also=(None,),
-          why="null = the file's fps"),
+    Range("stream.pace_fps", float, MIN_PACE_FPS, also=(None,),
+          why="null = the file's fps; slower, a replay waits minutes per frame"),
     Range("stream.window", int, 1),
     Range("stream.alpha", float, 0.0, 1.0, low_open=True),
     Range("stream.open_frames", int, 1),
@@ -302,9 +305,13 @@ def _matches(cfg, pattern: str) -> list[tuple[str, Any]]:
     return [(f"{head}.{k}", v) for k, v in node.items()]
 
 
-def check_ranges(cfg) -> None:
+def check_ranges(cfg, *, own_model: bool = True) -> None:
     """Raise one AnomalyzooError for the first setting outside its range (``RANGES``), then
-    for the first broken rule between settings (``RELATIONS``)."""
+    for the first broken rule between settings (``RELATIONS``).
+
+    ``own_model=False``: ``cfg.model`` is the command's default, not the model the task runs
+    (a task that loads a run's model: test, stream, export, dashboard), so the rules that tie
+    a setting to ``model.*`` wait until the run's own config is checked."""
     for r in RANGES:
         if not r.applies(cfg):
             continue
@@ -312,7 +319,8 @@ def check_ranges(cfg) -> None:
             if not r.ok(value):
                 raise AnomalyzooError(f"got {value!r}; allowed: {r.describe()}", key=key)
     for rel in RELATIONS:
-        if not rel.applies(cfg):
+        if not rel.applies(cfg) or (not own_model and any(k.startswith("model.")
+                                                          for k in rel.keys)):
             continue
         values = [_select(cfg, k) for k in rel.keys]
         if any(v is None for v in values) or rel.holds(*values):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import shared_copy
+from conftest import compose_cfg, shared_copy
 
 from anomalyzoo.deploy.model import load_deployed
 from anomalyzoo.errors import AnomalyzooError
@@ -113,3 +113,27 @@ def test_an_unknown_stored_threshold_name_names_the_file_and_the_key(trained_run
     err = _refused(shared)
     assert err.path == str(shared / file) and err.key == "threshold.name"
     assert err.message.startswith("unknown threshold policy 'nope'; available: ")
+
+
+@pytest.mark.parametrize("group, value, key", [("threshold", "nope", "threshold.name"),
+                                               ("score", "nope", "score.name")])
+def test_re_evaluating_a_run_whose_config_names_an_unknown_part_names_config_yaml(
+        trained_run, tmp_path, monkeypatch, group, value, key):
+    """task=test keeps the run's own score and threshold when the command names none: an unknown
+    name there is the run file's fault, and the line says which file."""
+    from omegaconf import OmegaConf
+
+    from anomalyzoo.engine import tasks
+    from anomalyzoo.overrides import named_settings
+
+    # as the real command line that names no score and no threshold
+    monkeypatch.setattr(tasks, "command_line_settings", lambda: named_settings([]))
+    shared = shared_copy(trained_run, tmp_path / "shared")
+    saved = OmegaConf.load(shared / "config.yaml")
+    saved[group].name = value
+    (shared / "config.yaml").write_text(OmegaConf.to_yaml(saved))
+    out = tmp_path / "rescored"
+    with pytest.raises(AnomalyzooError) as info:
+        tasks.run(compose_cfg(["task=test", f"from_run={shared}", f"run_dir={out}"]))
+    assert info.value.path == str(shared / "config.yaml") and info.value.key == key
+    assert "\n" not in str(info.value) and not out.exists()

@@ -117,6 +117,21 @@ def test_rescoring_checks_ranges_against_the_runs_own_model(trained_run, tmp_pat
     assert not out.exists()
 
 
+@pytest.mark.parametrize("task", ["test", "stream", "export"])
+def test_a_run_s_model_is_not_held_to_the_command_s_default_model(tmp_path, task):
+    """score.patch=100 is above the default model's 64 px but fits a 128 px run: a task that
+    loads a run's model goes on to open that run (here missing), instead of refusing the patch
+    against a model it does not use."""
+    with pytest.raises(AnomalyzooError) as info:
+        run(compose_cfg([f"task={task}", f"from_run={tmp_path / 'no_run'}",
+                         f"run_dir={tmp_path / 'out'}", "score=patch_max", "score.patch=100"]))
+    assert info.value.key != "score.patch" and "no_run" in str(info.value)
+    with pytest.raises(AnomalyzooError) as info:  # a fit's model is the command's
+        run(compose_cfg(["task=fit", f"run_dir={tmp_path / 'fit'}", "score=patch_max",
+                         "score.patch=100"]))
+    assert info.value.key == "score.patch"
+
+
 @pytest.fixture
 def full_dir(tmp_path):
     """A directory that takes no file: a full tmpfs where this process may mount one (root),

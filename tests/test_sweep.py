@@ -95,7 +95,7 @@ def test_failed_runs_are_in_the_table_with_their_error(sweep, rows):
         if r["model.skip"] == "bogus":
             assert "unknown skip style 'bogus'" in r["error"]
         else:  # lr=1e30 diverges at the second step
-            assert r["error"].startswith("FloatingPointError: training loss is nan")
+            assert r["error"].startswith("TrainingDiverged: key 'model.optim.lr': training loss is nan")
         assert r["auroc"] is None
         record = json.loads((sweep / str(int(r["run"])) / FAILED).read_text())
         assert record["error"] == r["error"] and "Traceback" in record["traceback"]

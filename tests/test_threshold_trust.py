@@ -144,3 +144,38 @@ def test_the_stream_logs_the_threshold_it_deploys(which, trained_run, exported, 
 def test_the_forcing_key_is_a_boolean(trained_run, tiny_saras, tmp_path):
     with pytest.raises(AnomalyzooError, match=f"key '{FORCE}': must be true or false, got 'yes'"):
         _stream(trained_run, tiny_saras, tmp_path / "stream", f"{FORCE}=yes")
+
+
+def test_a_run_saved_before_the_forcing_key_still_resumes(trained_run, tmp_path):
+    """The forcing key is a stream setting: a run whose config.yaml predates it (no such key)
+    is the same run for resume=true, while another training setting still is not."""
+    from omegaconf import OmegaConf
+
+    from anomalyzoo.runs.owner import RunDirRefused, check_same_run
+
+    saved = OmegaConf.load(trained_run / "config.yaml")
+    del saved.stream["allow_degenerate_threshold"]
+    old = tmp_path / "config.yaml"
+    old.write_text(OmegaConf.to_yaml(saved))
+    now = OmegaConf.load(trained_run / "config.yaml")
+    check_same_run(old, now)
+    now.seed = int(now.seed) + 1
+    with pytest.raises(RunDirRefused, match="seed"):
+        check_same_run(old, now)
+
+
+def test_export_refuses_a_threshold_that_flags_every_calibration_normal_unless_forced(
+        trained_run, tmp_path):
+    """An export keeps no calibration errors, so a band that looks sound but flags every
+    calibration normal could no longer be told at its stream: task=export refuses it, naming
+    the forcing key, and exports it when that key is given."""
+    rescored = _re_evaluated(trained_run, tmp_path / "test", "threshold=single",
+                             "threshold.value=1e-6")
+    refused = tmp_path / "refused"
+    with pytest.raises(AnomalyzooError) as info:
+        run(compose_cfg(["task=export", f"from_run={rescored}", f"run_dir={refused}"]))
+    assert info.value.key == "threshold" and f"{FORCE}=true" in str(info.value)
+    assert "calibration frames" in str(info.value) and not refused.exists()
+    forced = tmp_path / "forced"
+    run(compose_cfg(["task=export", f"from_run={rescored}", f"run_dir={forced}", f"{FORCE}=true"]))
+    assert json.loads((forced / "export.json").read_text())["threshold"]["high"] == 1e-6

@@ -19,7 +19,7 @@ import torch
 from omegaconf import DictConfig
 
 from anomalyzoo.deploy.export_meta import FORMAT_VERSION, preprocessing
-from anomalyzoo.deploy.model import DeployedModel, calibration_frames, load_run
+from anomalyzoo.deploy.model import DeployedModel, calibration_frames, load_run, refuse_degenerate
 from anomalyzoo.deploy.onnx import ONNX_INPUT, ONNX_MAP, export_onnx, onnx_outputs, quantize_int8
 from anomalyzoo.deploy.scorer_paths import refuse_int8
 from anomalyzoo.registry import TASKS
@@ -36,6 +36,9 @@ EXPORT_FILES = (ONNX_MODEL, WEIGHTS, ONNX_INT8, EXPORT_META)  # every file an ex
 @owns_run_dir
 def export(cfg: DictConfig) -> dict:
     model = load_run(require_from_run(cfg, "export"))
+    # an export holds no calibration errors, so its stream can judge the threshold only by its
+    # bounds: one that flags every calibration normal is refused here, where that is known
+    refuse_degenerate(model, cfg.stream.get("allow_degenerate_threshold", False))
     if model.scores_frames and cfg.export.int8:
         raise refuse_int8(model.model_name, key="export.int8")
     out = claim_run_dir(cfg.run_dir, "export")  # never into another run's or export's directory

@@ -45,7 +45,7 @@ from anomalyzoo.runs.layout import CONFIG, EXPORT_META
 from anomalyzoo.runs.reading import optional_file
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import build_score, score_key
-from anomalyzoo.thresholds import ThresholdPolicy, degenerate, policy_from_state
+from anomalyzoo.thresholds import FORCE_DEGENERATE, ThresholdPolicy, degenerate, policy_from_state
 
 log = logging.getLogger(__name__)
 ERROR = "error"  # the key of the run's own score in a deployed model's Predictor
@@ -340,3 +340,16 @@ def load_deployed(directory) -> DeployedModel:
     if optional_file(path / EXPORT_META, EXPORT_META) is not None:
         return load_export(path)
     return load_run(path)
+
+
+def refuse_degenerate(model: DeployedModel, forced) -> None:
+    """A threshold that flags every frame or none (``model.degenerate``) is not deployed, by
+    the stream or into an export, unless ``forced`` (``stream.allow_degenerate_threshold``)."""
+    if not isinstance(forced, bool):
+        raise AnomalyzooError(f"must be true or false, got {forced!r}", key=FORCE_DEGENERATE)
+    if model.degenerate and not forced:
+        raise AnomalyzooError(f"threshold={model.threshold.get('name')} {model.degenerate}; "
+                              f"refused: fit another (task=test from_run=<run> threshold=..., "
+                              f"then re-export), or deploy it anyway with "
+                              f"{FORCE_DEGENERATE}=true", path=model.threshold_from,
+                              key="threshold")

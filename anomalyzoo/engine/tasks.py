@@ -354,9 +354,16 @@ def test(cfg: DictConfig) -> dict:
     # threshold it names (unnamed, the run's own stay: the default detector's preset must
     # not re-score a run behind the user's back), the event hysteresis and the bootstrap
     eval_cfg = evaluation_config(cfg, run_cfg, command_line_settings())
-    # what is evaluated, before anything is written: run() checked this command's default model,
-    # and score.patch <= model.input_size holds or not for the run's own
+    # what is evaluated, before anything is written: run() left the rules tied to the model
+    # (score.patch <= model.input_size) to the run's own model, here
     check_ranges(eval_cfg)
+    for group, build in (("score", build_score), ("threshold", build_threshold)):
+        try:
+            build(eval_cfg[group])
+        except AnomalyzooError as exc:  # the run's own setting: name the file it came from
+            if exc.path is None and eval_cfg[group] == run_cfg.get(group):
+                raise AnomalyzooError(exc.message, path=source.path / CONFIG, key=exc.key) from None
+            raise
     for group in ("score", "threshold"):
         cfg[group] = eval_cfg[group]  # the saved config.yaml says what was evaluated (stream/export read it)
     key = score_key(eval_cfg.score)
@@ -429,6 +436,10 @@ def generate(cfg: DictConfig) -> dict:
     return {"root": str(root)}
 
 
+# the tasks whose model is a finished run's (from_run= or run=), not the command's model=
+RUN_MODEL_TASKS = ("test", "stream", "export", "dashboard")
+
+
 def run(cfg: DictConfig) -> dict:
     """Dispatch on ``cfg.task``."""
     from hydra.core.hydra_config import HydraConfig
@@ -437,7 +448,9 @@ def run(cfg: DictConfig) -> dict:
 
     if HydraConfig.initialized():  # the real command line (tests compose configs directly)
         check_added_keys(list(HydraConfig.get().overrides.task))
-    check_ranges(cfg)  # every number in its range before any task does work (anomalyzoo/ranges.py)
+    # every number in its range before any task does work (anomalyzoo/ranges.py); a task that
+    # loads a run's model checks the rules tied to the model against that run's own config
+    check_ranges(cfg, own_model=str(cfg.task) not in RUN_MODEL_TASKS)
     from anomalyzoo.engine.memory_check import check_machine
     check_machine(cfg)  # and every size within this machine's memory and cores
     if cfg.get("threads"):

@@ -195,7 +195,8 @@ def _check_owner(path: Path, task: str, resuming: DictConfig | None) -> None:
 
 # What a resumed run may change (check_same_run says why)
 RESUME_MAY_DIFFER = ("run_dir", "resume", "threads", "model.epochs", "trainer.max_epochs",
-                     "trainer.enable_progress_bar", "data.cache_dir", "data.num_workers")
+                     "trainer.enable_progress_bar", "data.cache_dir", "data.num_workers",
+                     "stream.allow_degenerate_threshold")
 # Compared first, so a different model is named as ``model.name`` rather than through a
 # key it interpolates (``data.image_size: ${model.input_size}``).
 _DEFINING = ("task", "model", "data", "loss", "score", "threshold", "seed")
@@ -209,8 +210,10 @@ def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
     scored: where the run is (``run_dir``: a moved or copied run), ``resume`` itself, the
     thread count, the epoch count (``model.epochs``, which ``trainer.max_epochs``
     interpolates: a finished run may train on; fit refuses fewer epochs than last.ckpt has
-    done), the progress bar, and where and how frames are cached and loaded
-    (``data.cache_dir``, ``data.num_workers``). A key only one side has differs too.
+    done), the progress bar, where and how frames are cached and loaded
+    (``data.cache_dir``, ``data.num_workers``), and whether a stream may deploy a degenerate
+    threshold (a stream setting, absent from runs saved before it). A key only one side has
+    differs too.
     """
     if optional_file(saved_path, CONFIG, key="resume") is None:  # a FIFO is refused, not "missing"
         raise RunDirRefused(f"resume=true but run_dir holds no run to continue (no {CONFIG})",

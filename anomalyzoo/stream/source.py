@@ -24,6 +24,7 @@ from anomalyzoo.data.preprocess import (PREPROCESS_VERSION, checked_version, pre
                                         uses_pyav)
 from anomalyzoo.data.video import open_video
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.ranges import MIN_PACE_FPS
 from anomalyzoo.runs.reading import require_regular_file
 from anomalyzoo.stream.events import DEFAULT_FPS
 
@@ -46,9 +47,6 @@ class End:
 
 # OpenCV's own range: an index plus a backend's offset (CAP_V4L2 = 200 ... CAP_OBSENSOR = 2600)
 MAX_CAMERA_INDEX = 9999
-# A file replayed slower than this is no stream: its reader would sit for minutes per frame
-# (and a pace near zero overflows the wait), so the pace is refused before the source opens.
-MIN_PACE_FPS = 0.1
 
 
 def camera_index(source) -> int | None:

@@ -34,7 +34,7 @@ import torch
 from omegaconf import DictConfig
 
 from anomalyzoo.data.clips import ClipSpec, checked_span
-from anomalyzoo.deploy.model import load_deployed
+from anomalyzoo.deploy.model import load_deployed, refuse_degenerate
 from anomalyzoo.deploy.paths import path_threads
 from anomalyzoo.deploy.predictor import AUTO, FrameScorerView, concrete_path, machine_device
 from anomalyzoo.errors import AnomalyzooError
@@ -238,14 +238,8 @@ def stream_clip(model, stride: int) -> ClipSpec:
 def _deploy_threshold(model, forced) -> None:
     """The fitted threshold the stream labels frames with, logged with the file it came from;
     one that flags every frame or none (thresholds.degenerate) is refused unless ``forced``."""
-    if not isinstance(forced, bool):
-        raise AnomalyzooError(f"must be true or false, got {forced!r}", key=FORCE_DEGENERATE)
+    refuse_degenerate(model, forced)
     name = model.threshold.get("name")
-    if model.degenerate and not forced:
-        raise AnomalyzooError(f"threshold={name} {model.degenerate}; refused: fit another "
-                              f"(task=test from_run=<run> threshold=..., then re-export), or "
-                              f"deploy it anyway with {FORCE_DEGENERATE}=true",
-                              path=model.threshold_from, key="threshold")
     if model.degenerate:
         log.warning("deploying threshold=%s, which %s, as %s=true asks", name, model.degenerate,
                     FORCE_DEGENERATE)
