@@ -202,7 +202,12 @@ def test_live_page_shows_the_stream_as_it_runs(trained_run, clip, tmp_path, dash
         wait_for(lambda: driver.execute_script(
             "return window.dashboard.events.length > 0;"), 20, "a closed event")
         event = driver.execute_script("return window.dashboard.events[0];")
-        driver.find_element("css selector", f"#event-rows tr[data-event='{event['event']}']").click()
+        row = driver.find_element("css selector", f"#event-rows tr[data-event='{event['event']}']")
+        row.click()
+        # the click re-renders the table: the row is updated in place, never rebuilt, so a click
+        # landing between two updates still reaches it
+        assert driver.execute_script(
+            "return arguments[0].isConnected && arguments[0].classList.contains('picked');", row)
         title = driver.find_element("id", "picked-title").text
         assert f"Event {event['event']}: peak frame {event['peak_frame']}" in title
         for kind in ("input", "recon", "heat"):  # its peak frame's images loaded

@@ -203,7 +203,7 @@
   function setRow(body, key, cells, cls, onClick, before) {
     // looked up by value, not by a selector: a key holds a video name from the run's files,
     // and a quote in it would break the selector and stop the table
-    let tr = Array.from(body.children).find((row) => row.dataset.event === key);
+    let tr = Array.from(body.children).find((row) => row.dataset.event === String(key));
     if (!tr) {
       tr = document.createElement("tr");
       tr.dataset.event = key;
