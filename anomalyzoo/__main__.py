@@ -14,6 +14,7 @@ import logging
 import signal
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import hydra
@@ -38,7 +39,8 @@ def main(cfg: DictConfig):
     except KeyboardInterrupt as exc:  # Ctrl-C; a task that stopped cleanly says how (stream)
         # the task has stopped: a second Ctrl-C would only cut the exit short (an exit code
         # of -2, or a traceback from an atexit handler) instead of the one line and 130
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if threading.current_thread() is threading.main_thread():  # only there may it be set
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         text = str(exc) or "Ctrl-C"
         log.warning("interrupted: %s", text)
         print(f"interrupted: {text}", file=sys.stderr)

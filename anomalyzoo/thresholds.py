@@ -616,9 +616,11 @@ def degenerate(policy: ThresholdPolicy, calib_errors=None, calib_videos=None,
         if high <= 0:
             return (f"flags every frame with a non-zero error: its high bound {high:g} is <= 0, "
                     f"and per-frame errors are >= 0")
-        if low >= high:
+        if low == high:
             return (f"flags every frame whose error is not exactly {high:g}: its band "
                     f"[{low:g}, {high:g}] has zero width")
+        if low > high:
+            return f"flags every frame: its band [{low:g}, {high:g}] is empty (low > high)"
     if calib_errors is not None and len(calib_errors):
         e = np.asarray(calib_errors, dtype=np.float64)
         videos = np.zeros(len(e)) if calib_videos is None else calib_videos

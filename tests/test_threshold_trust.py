@@ -29,6 +29,7 @@ def _fitted(policy, errors=CALIB):
     (SingleThreshold(value=0.0), None, "flags every frame with a non-zero error: its high bound 0 is <= 0"),
     (DualThreshold(low=0.0, high=0.0), None, "flags every frame with a non-zero error"),
     (DualThreshold(low=0.8, high=0.8), None, r"not exactly 0.8: its band \[0.8, 0.8\] has zero width"),
+    (DualThreshold(low=0.9, high=0.8), None, r"flags every frame: its band \[0.9, 0.8\] is empty"),
     (SingleThreshold(value=math.inf), None, "flags no frame: no finite error is above its high bound inf"),
     (SingleThreshold(value=0.1), CALIB, "flags every frame: it flags all 50 calibration frames"),
     # a band with a sound shape can still flag every normal: only the calibration errors tell
