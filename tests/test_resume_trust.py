@@ -20,7 +20,12 @@ from conftest import compose_cfg
 from test_run_ownership import snapshot, tiny
 
 from anomalyzoo.engine.build import build_system
-from anomalyzoo.engine.checkpointing import RngState, RunCheckpoint
+from anomalyzoo.engine.checkpointing import (
+    RngState,
+    RunCheckpoint,
+    check_cuda_rng_states,
+    cuda_rng_sizes,
+)
 from anomalyzoo.engine.resume_check import checked_last_checkpoint
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
@@ -45,6 +50,22 @@ def shared(trained_run, tmp_path) -> Path:
 def resume(shared: Path, trained_run: Path, tiny_saras: Path, *extra: str) -> dict:
     return run(compose_cfg([*tiny(tiny_saras, trained_run.parent), f"run_dir={shared}",
                             "resume=true", "trainer.max_epochs=2", *extra]))
+
+
+def refused_untouched(shared: Path, trained_run: Path, tiny_saras: Path, victim: Path) -> str:
+    """The one line of a resume of ``shared`` that must be refused before it touches anything:
+    ``victim`` and the run are asserted byte-identical first, so a resume that went ahead
+    fails on what it changed."""
+    before_victim, before_run = snapshot(victim), snapshot(shared)
+    try:
+        resume(shared, trained_run, tiny_saras)
+        message = "(resumed)"
+    except AnomalyzooError as exc:
+        message = str(exc)
+    assert snapshot(victim) == before_victim
+    assert snapshot(shared) == before_run  # refused before the run is touched
+    assert "\n" not in message, message
+    return message
 
 
 def edit_last(shared: Path, edit) -> Path:
@@ -99,15 +120,8 @@ def test_a_crafted_path_in_last_ckpt_is_refused_and_nothing_outside_the_run_chan
     last = edit_last(shared, edit)
     ckpt = torch.load(last, weights_only=True)
     which = LAST_STATE if form == "last_callback" else BEST_STATE
-    before_victim, before_run = snapshot(victim), snapshot(shared)
-    try:
-        resume(shared, trained_run, tiny_saras)
-        message = "(resumed)"
-    except AnomalyzooError as exc:
-        message = str(exc)
-    assert snapshot(victim) == before_victim
-    assert snapshot(shared) == before_run  # refused before the run is touched
-    assert "\n" not in message and message.endswith(CRAFTED), message
+    message = refused_untouched(shared, trained_run, tiny_saras, victim)
+    assert message.endswith(CRAFTED), message
     assert message.startswith(f"{last}, key 'callbacks.{state_key(ckpt, which)}.{field}': ")
 
 
@@ -213,6 +227,25 @@ def test_remove_checkpoint_removes_only_a_file_directly_inside_its_directory(tmp
     assert not (ckpts / "best.ckpt").exists()
 
 
+def test_remove_checkpoint_refuses_a_directory_swapped_for_a_link_after_it_was_built(tmp_path):
+    """Its directory is Lightning's realpath, taken when the callback was built: a link put in
+    its place later (the file's resolved parent is then the link's target) is no match."""
+    from lightning.fabric.plugins import TorchCheckpointIO
+
+    ckpts, victim = tmp_path / "run" / "checkpoints", tmp_path / "victim"
+    ckpts.mkdir(parents=True)
+    victim.mkdir()
+    (victim / "best.ckpt").write_bytes(b"the victim's file of that name")
+    callback = RunCheckpoint(dirpath=ckpts, filename="best", enable_version_counter=False)
+    ckpts.rmdir()
+    ckpts.symlink_to(victim)
+    before = snapshot(victim)
+    with pytest.raises(AnomalyzooError, match="refused to remove"):
+        callback._remove_checkpoint(SimpleNamespace(strategy=TorchCheckpointIO()),
+                                    str(ckpts / "best.ckpt"))
+    assert snapshot(victim) == before
+
+
 @pytest.mark.parametrize("link", ["checkpoints", "last.ckpt"])
 def test_a_symlinked_checkpoint_dir_or_last_ckpt_is_refused(link, shared, trained_run, tiny_saras,
                                                             tmp_path):
@@ -226,6 +259,25 @@ def test_a_symlinked_checkpoint_dir_or_last_ckpt_is_refused(link, shared, traine
     with pytest.raises(AnomalyzooError, match=re.escape(f"{target}, key 'resume': is a symlink")):
         resume(shared, trained_run, tiny_saras)
     assert snapshot(elsewhere) == before
+
+
+@pytest.mark.parametrize("link", ["figures", "tb", "tb/hparams.yaml"])
+def test_a_symlinked_figures_or_tb_dir_is_refused_and_its_target_kept(
+        link, shared, trained_run, tiny_saras, tmp_path):
+    """figures/ (the PNGs renamed over same-named files at the target) or tb/ (event files
+    written there), linked to a victim directory that holds a file of a name the resume
+    writes; or tb/hparams.yaml linked to a file the victim lacks (TensorBoard writes it where
+    no file is, so through the link): refused before anything is written."""
+    victim = tmp_path / "victim"
+    (victim / "error_test_1.png").write_bytes(b"the victim's own picture")
+    (victim / "hparams.yaml").write_text("the victim's own: yaml\n")
+    assert (shared / "figures" / "error_test_1.png").is_file()  # the names a resume writes
+    assert (shared / "tb" / "hparams.yaml").is_file()
+    target = shared / link
+    shutil.rmtree(target) if target.is_dir() else target.unlink()
+    target.symlink_to(victim if target.name in ("figures", "tb") else victim / "planted.yaml")
+    message = refused_untouched(shared, trained_run, tiny_saras, victim)
+    assert message.startswith(f"{target}, key 'resume': is a symlink"), message
 
 
 # -- every other field, one line naming it ---------------------------------------------------
@@ -251,6 +303,24 @@ def _first_weight(ckpt):
     return next(iter(ckpt["state_dict"]))
 
 
+def _group(name: str, value):
+    """A case: the optimizer's first group's hyper-parameter ``name`` set to ``value``."""
+    return (_set(f"optimizer_states|0|param_groups|0|{name}", value),
+            f"optimizer_states.0.param_groups.0.{name}")
+
+
+def _entry(name: str, value):
+    """A case: the first parameter's Adam state ``name`` set to ``value``, or to
+    ``value(exp_avg)`` where it is a function (a value of the parameter's shape)."""
+    def edit(ckpt):
+        entry = ckpt["optimizer_states"][0]["state"][0]
+        entry[name] = value(entry["exp_avg"]) if callable(value) else value
+    return edit, f"optimizer_states.0.state.0.{name}"
+
+
+NAN, INF = float("nan"), float("inf")
+
+
 FIELD_CASES = {
     "python_rng_size": (_set("RngState|python", (3, tuple(range(10)), None)),
                         "callbacks.RngState.python"),
@@ -263,6 +333,10 @@ FIELD_CASES = {
     "torch_rng": (_set("RngState|torch", torch.zeros(7, dtype=torch.uint8)),
                   "callbacks.RngState.torch"),
     "rng_not_a_dict": (lambda c: c["callbacks"].update(RngState=[1, 2]), "callbacks.RngState"),
+    "cuda_rng_dtype": (_set("RngState|cuda", [torch.zeros(16, dtype=torch.int64)]),
+                       "callbacks.RngState.cuda"),
+    "cuda_rng_shape": (_set("RngState|cuda", [torch.zeros(4, 4, dtype=torch.uint8)]),
+                       "callbacks.RngState.cuda"),
     "epoch_string": (_set("epoch", "1"), "epoch"),
     "epoch_negative": (_set("epoch", -4), "epoch"),
     "global_step_float": (_set("global_step", 4.5), "global_step"),
@@ -282,6 +356,27 @@ FIELD_CASES = {
                                "optimizer_states.0.state.0.exp_avg"),
     "optimizer_lr": (_set("optimizer_states|0|param_groups|0|lr", "fast"),
                      "optimizer_states.0.param_groups.0.lr"),
+    # settings: each was loaded as saved, then failed at the first step (or silently changed it)
+    "optimizer_capturable": _group("capturable", True),
+    "optimizer_amsgrad": _group("amsgrad", True),
+    "optimizer_maximize": _group("maximize", True),
+    "optimizer_fused": _group("fused", True),
+    "optimizer_foreach": _group("foreach", False),
+    "optimizer_lr_nan": _group("lr", NAN),
+    "optimizer_lr_negative": _group("lr", -1.0),
+    "optimizer_betas_length": _group("betas", (0.9,)),
+    "optimizer_beta_one": _group("betas", (1.5, 0.999)),
+    "optimizer_eps_inf": _group("eps", INF),
+    # a parameter's state: the names Adam makes, a count, then moments of the parameter's shape
+    "optimizer_moment_0dim": _entry("exp_avg", torch.tensor(0.0)),
+    "optimizer_moment_int": _entry("exp_avg", lambda m: m.to(torch.int64)),
+    "optimizer_moment_number": _entry("exp_avg_sq", 0.0),
+    "optimizer_step_shape": _entry("step", torch.zeros_like),
+    "optimizer_step_negative": _entry("step", torch.tensor(-1.0)),
+    "optimizer_step_nan": _entry("step", NAN),
+    "optimizer_state_extra": _entry("max_exp_avg_sq", torch.zeros_like),
+    "optimizer_state_missing": (lambda c: c["optimizer_states"][0]["state"][0].pop("exp_avg_sq"),
+                                "optimizer_states.0.state.0.exp_avg_sq"),
     "optimizer_group_size": (_set("optimizer_states|0|param_groups|0|params", [0, 1]),
                              "optimizer_states.0.param_groups.0.params"),
     "optimizer_unknown_param": (lambda c: c["optimizer_states"][0]["state"].update(
@@ -297,9 +392,20 @@ FIELD_CASES = {
     "other_callback": (lambda c: c["callbacks"].update(Stranger=5), "callbacks.Stranger"),
     "best_score": (_set(f"{BEST_STATE}|best_model_score", "low"),
                    "callbacks.{best}.best_model_score"),
+    "best_score_nan": (_set(f"{BEST_STATE}|best_model_score", torch.tensor(NAN)),
+                       "callbacks.{best}.best_model_score"),
+    "best_score_minus_inf": (_set(f"{BEST_STATE}|best_model_score", torch.tensor(-INF)),
+                             "callbacks.{best}.best_model_score"),
+    "kth_value_minus_inf": (_set(f"{BEST_STATE}|kth_value", torch.tensor(-INF)),
+                            "callbacks.{best}.kth_value"),
+    "kth_value_nan": (_set(f"{LAST_STATE}|kth_value", torch.tensor(NAN)),
+                      "callbacks.{last}.kth_value"),
     "best_dirpath": (_set(f"{BEST_STATE}|dirpath", "relative/dir"), "callbacks.{best}.dirpath"),
     "best_k_score": (lambda c: state(c, BEST_STATE).update(best_k_models={
         state(c, BEST_STATE)["best_model_path"]: "x"}), "callbacks.{best}.best_k_models"),
+    "best_k_score_nan": (lambda c: state(c, BEST_STATE).update(best_k_models={
+        state(c, BEST_STATE)["best_model_path"]: torch.tensor(NAN)}),
+        "callbacks.{best}.best_k_models"),
     "last_model_path": (_set(f"{LAST_STATE}|last_model_path", "/etc"),
                         "callbacks.{last}.last_model_path"),
     "best_path_not_a_string": (_set(f"{BEST_STATE}|best_model_path", torch.zeros(2)),
@@ -363,6 +469,26 @@ def test_rng_state_load_checks_before_it_sets_anything():
     assert torch.equal(torch.get_rng_state(), expected[0])
     assert np.array_equal(np.random.get_state()[1], expected[1])
     assert random.getstate() == expected[2]
+
+
+def test_cuda_rng_states_are_checked_against_this_machine_s_byte_count():
+    """Where the states would be set (as many devices as saved), each must have the byte count
+    of that device's own state (torch refused another size mid-restore); without CUDA only
+    their kind is checked. The sizes are passed here, as ``cuda_rng_sizes`` would learn them."""
+    states = [torch.zeros(16, dtype=torch.uint8), torch.zeros(16, dtype=torch.uint8)]
+    check_cuda_rng_states(states, "callbacks.RngState.cuda", [16, 16])
+    check_cuda_rng_states(states, "callbacks.RngState.cuda", None)
+    check_cuda_rng_states([], "callbacks.RngState.cuda", None)
+    with pytest.raises(AnomalyzooError, match=re.escape(
+            "key 'callbacks.RngState.cuda.1': 16 bytes where this machine's CUDA RNG state "
+            "has 24")):
+        check_cuda_rng_states(states, "callbacks.RngState.cuda", [16, 24])
+    for bad in ([torch.zeros(16, dtype=torch.int64)], [torch.zeros(2, 8, dtype=torch.uint8)],
+                [b"\0" * 16], torch.zeros(16, dtype=torch.uint8)):
+        with pytest.raises(AnomalyzooError, match="key 'callbacks.RngState.cuda': not a list"):
+            check_cuda_rng_states(bad, "callbacks.RngState.cuda", None)
+    if not torch.cuda.is_available():
+        assert cuda_rng_sizes(1) is None
 
 
 # -- refusing a pickle never advises allow-listing it -----------------------------------------

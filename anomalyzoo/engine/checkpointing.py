@@ -25,6 +25,7 @@ Checkpoints are written like every other result, whole or not at all (``AtomicCh
 from __future__ import annotations
 
 import io
+import math
 import os
 import random
 from pathlib import Path
@@ -137,6 +138,14 @@ class RunCheckpoint(ModelCheckpoint):
                     or (isinstance(score, torch.Tensor) and score.numel() == 1
                         and score.dtype != torch.bool and not score.is_complex())):
                 raise refused(f"{key}.{field}", "not a score (a number or None)")
+            # NaN is never better, so no epoch would replace the best; a best of -inf is never
+            # beaten either. kth_value may still be the infinity Lightning starts from (the
+            # last-epoch callback, which keeps no top k, never moves it)
+            if not (score is None or math.isfinite(float(score))
+                    or (field == "kth_value" and float(score) == float(self.kth_value))):
+                start = f" (nor the {float(self.kth_value)} it starts from)" if (
+                    field == "kth_value") else ""
+                raise refused(f"{key}.{field}", f"{float(score)} is not a finite score{start}")
         if not isinstance(state.get("monitor"), (str, type(None))):
             raise refused(f"{key}.monitor", "not a metric name")
         paths = {field: rebuilt(field, state.get(field, "")) for field in PATH_FIELDS}
@@ -145,8 +154,11 @@ class RunCheckpoint(ModelCheckpoint):
             raise refused(f"{key}.best_k_models", "not a mapping of paths to scores")
         rebuilt_k = {}
         for path, score in best_k.items():
-            if not (isinstance(score, torch.Tensor) and score.numel() == 1):
-                raise refused(f"{key}.best_k_models", f"the score of {path!r} is not a number")
+            # finite too: Lightning takes the best and the k-th value from these scores
+            if not (isinstance(score, torch.Tensor) and score.numel() == 1
+                    and not score.is_complex() and math.isfinite(float(score))):
+                raise refused(f"{key}.best_k_models", f"the score of {path!r} is not a finite "
+                                                      f"number")
             rebuilt_k[rebuilt("best_k_models", path)] = score
         return {**state, **paths, "dirpath": self.dirpath, "best_k_models": rebuilt_k}
 
@@ -157,10 +169,12 @@ class RunCheckpoint(ModelCheckpoint):
     def _remove_checkpoint(self, trainer, filepath: str) -> None:
         # the last guard: whatever state a checkpoint brought, only a file directly inside this
         # callback's directory is ever removed (Lightning's removal is recursive)
+        # self.dirpath is Lightning's realpath of the directory this callback was built with
+        # (never a checkpoint's), so it is compared as it stands: were that directory swapped
+        # for a link since, its files would resolve elsewhere and be no match
         inside = (isinstance(filepath, str) and _plain_local(filepath)
                   and not os.path.islink(filepath) and not os.path.isdir(filepath)
-                  and not os.path.islink(self.dirpath)
-                  and Path(filepath).resolve().parent == Path(self.dirpath).resolve())
+                  and Path(filepath).resolve().parent == Path(self.dirpath))
         if not inside:
             raise AnomalyzooError(f"refused to remove {filepath!r}: not a checkpoint file "
                                   f"directly inside {self.dirpath}", path=self.dirpath)
@@ -182,7 +196,8 @@ class RngState(Callback):
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}
 
     def load_state_dict(self, state: dict) -> None:
-        check_rng_state(state, f"callbacks.{self.state_key}")
+        # the states are set next, so this may start CUDA to learn its state's size
+        check_rng_state(state, f"callbacks.{self.state_key}", may_init_cuda=True)
         torch.set_rng_state(state["torch"])
         version, internal, gauss = state["python"]
         random.setstate((version, tuple(internal), gauss))
@@ -202,9 +217,14 @@ def _words(value: Any, n: int) -> bool:
             and all(type(w) is int and 0 <= w < 2 ** 32 for w in value))
 
 
-def check_rng_state(state: Any, key: str) -> None:
+def check_rng_state(state: Any, key: str, *, may_init_cuda: bool = False) -> None:
     """``state`` as ``RngState.state_dict`` writes it, before any of it reaches a generator
-    (which would fail with a ValueError, an IndexError or a RuntimeError of its own)."""
+    (which would fail with a ValueError, an IndexError or a RuntimeError of its own).
+
+    ``may_init_cuda``: whether the CUDA states' sizes may be learnt by starting CUDA. The
+    process that launches a forked fit (``ddp_fork``) must not start it, so there the sizes
+    are checked only if CUDA has started already, and otherwise by ``RngState`` where it sets
+    the states."""
     if not isinstance(state, dict) or not {"torch", "python", "numpy", "cuda"} <= state.keys():
         raise refused(key, "not an RNG state (torch, python, numpy, cuda)")
     t = state["torch"]
@@ -227,9 +247,32 @@ def check_rng_state(state: Any, key: str) -> None:
         raise refused(f"{key}.numpy", f"not numpy's RNG state ({_MT_WORDS} keys, pos, "
                                       f"has_gauss, gauss)")
     cuda = state["cuda"]
+    sizes = None
+    if isinstance(cuda, list) and (may_init_cuda or torch.cuda.is_initialized()):
+        sizes = cuda_rng_sizes(len(cuda))
+    check_cuda_rng_states(cuda, f"{key}.cuda", sizes)
+
+
+def cuda_rng_sizes(count: int) -> list[int] | None:
+    """The byte count of each of this machine's CUDA RNG states, where ``count`` saved states
+    would be set (``RngState`` sets them only on as many devices as were saved), else None."""
+    if count and torch.cuda.is_available() and torch.cuda.device_count() == count:
+        return [torch.cuda.get_rng_state(i).numel() for i in range(count)]
+    return None
+
+
+def check_cuda_rng_states(cuda: Any, key: str, sizes: list[int] | None) -> None:
+    """``cuda``, the saved CUDA RNG states: a list of 1-D uint8 tensors, each of ``sizes``'
+    byte count where they would be set (``cuda_rng_sizes``; torch refuses another size with a
+    RuntimeError in the middle of the restore)."""
     if not (isinstance(cuda, list) and all(isinstance(c, torch.Tensor) and c.dtype == torch.uint8
                                            and c.dim() == 1 for c in cuda)):
-        raise refused(f"{key}.cuda", "not a list of CUDA RNG states (uint8 tensors)")
+        raise refused(key, "not a list of CUDA RNG states (uint8 tensors)")
+    if sizes is not None:
+        for i, (c, size) in enumerate(zip(cuda, sizes)):
+            if c.numel() != size:
+                raise refused(f"{key}.{i}", f"{c.numel()} bytes where this machine's CUDA RNG "
+                                            f"state has {size}")
 
 
 def checkpoint_callbacks(dirpath: Path, monitor: str) -> tuple[ModelCheckpoint, list[Callback]]:

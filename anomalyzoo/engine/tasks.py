@@ -103,12 +103,17 @@ def _resume_checkpoint(cfg: DictConfig, system) -> Path | None:
     """``resume=true``: the run's last.ckpt, checked before Lightning opens it, or None
     when the run stopped before its first epoch ended (it then starts again from epoch 0).
     Whether run_dir holds this same run is the claim's question (runs/owner.py)."""
+    if not cfg.get("resume"):
+        return None
+    from anomalyzoo.engine.resume_check import checked_last_checkpoint, refuse_linked_entries
+    from anomalyzoo.runs.owner import check_same_run
+
+    # first, with or without a last.ckpt: a shared run's figures/ or tb/ may link elsewhere
+    refuse_linked_entries(RunDir(cfg.run_dir).path)
     last = RunDir(cfg.run_dir).checkpoint_dir / LAST
     # a FIFO or a device is refused: taken for "no last.ckpt", the run would start over
-    if not cfg.get("resume") or optional_file(last, LAST, key="resume") is None:
+    if optional_file(last, LAST, key="resume") is None:
         return None
-    from anomalyzoo.engine.resume_check import checked_last_checkpoint
-    from anomalyzoo.runs.owner import check_same_run
 
     # the claim's own config check, first: another model's last.ckpt is that, not a crafted file
     check_same_run(RunDir(cfg.run_dir).path / CONFIG, cfg)
