@@ -96,6 +96,12 @@ def check_trainer(cfg: DictConfig) -> str | None:
     except (ValueError, TypeError, RuntimeError, ZeroDivisionError,
             MisconfigurationException) as exc:
         raise trainer_refusal(exc, kw) from None
+    except MemoryError:  # a count Lightning builds a list of (devices on the CPU: one each)
+        counts = {n: v for n, v in kw.items() if type(v) is int}
+        name = max(counts, key=counts.get, default=None)  # the largest count: the likely cause
+        shown = f"trainer.{name}={counts[name]}: " if name else ""
+        raise AnomalyzooError(f"{shown}Lightning ran out of memory building the Trainer",
+                              key=f"trainer.{name}" if name else "trainer") from None
     if trainer.fast_dev_run:
         return (f"trainer.fast_dev_run={kw['fast_dev_run']!r} is a debugging run of "
                 f"{int(trainer.fast_dev_run)} batch(es) per loop, not a training")

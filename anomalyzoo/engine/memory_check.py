@@ -13,7 +13,9 @@ allocates nothing, and batches count only the tensors that must exist at once (t
 warms up on one full batch). A run they let through may still run out of memory later. One
 is a bound of what was asked rather than of what runs: a training batch larger than its
 split holds only the split, which is not known before the data is read; such a batch size
-is taken for a mistake.
+is taken for a mistake. A task that runs a stored run's model (test, stream, export,
+dashboard) is sized by the run's own config, not the command's ``model.*``: only the stream
+batch is estimated there, at the smallest frame any run can have.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cores
-from anomalyzoo.ranges import CLOSED_FORM
+from anomalyzoo.ranges import CLOSED_FORM, RANGES
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +40,8 @@ TRAINED_COPIES = 4
 BUILT_FROM_RUNS = ("fused",)
 # model settings that size the run, not the network: never the cause of a network too large
 NOT_NETWORK = ("model.batch_size", "model.epochs")
+# the smallest input size a run can have been trained at: its range's low end
+_SMALLEST_FRAME = int(next(r.low for r in RANGES if r.key == "model.input_size"))
 _CGROUP_LIMITS = ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes")
 
 
@@ -121,21 +125,40 @@ def _select(cfg, key: str):
     return OmegaConf.select(cfg, key, default=None)
 
 
-def _frame_bytes(cfg) -> int:
+def _frame_bytes(size: int, length: int) -> int:
     """float32 bytes of one model input and its output: a frame, or a clip's frames."""
-    size = int(_select(cfg, "model.input_size") or 1)
-    length = int(_select(cfg, "model.clip.length") or 1)
     return size * size * 3 * FLOAT * (length + 1)
+
+
+def _stream_bytes(batch: int, size: int, length: int) -> int:
+    """One stream batch of ``size`` px frames (clips of ``length``) and the reader's queue,
+    which holds two batches of decoded frames (uint8) beside it."""
+    return batch * (_frame_bytes(size, length) + 2 * size * size * 3)
 
 
 def estimates(cfg) -> list[tuple[str, object, int, str]]:
     """(key, value, bytes, what for) of every size ``cfg`` sets that can be estimated now."""
+    from anomalyzoo.engine.tasks import RUN_MODEL_TASKS
+
     out = []
     model = cfg.get("model")
+    task = str(cfg.get("task", "fit"))
+    stream_batch = _select(cfg, "stream.batch_size")
+    if not isinstance(stream_batch, int) or isinstance(stream_batch, bool):
+        stream_batch = None  # auto
+    if task in RUN_MODEL_TASKS:
+        # the task runs a stored run's model (its config.yaml), not the command's default, so
+        # no estimate is sized by the command's model.* (as check_ranges(own_model=False)
+        # leaves the rules tied to it): the stream batch is bounded by the smallest frame a
+        # run's model.input_size admits. The exact bound, at the run's own size, would follow
+        # load_deployed in stream/task.py, but stream/ may not import engine/ (test_layering)
+        if stream_batch is not None:
+            out.append(("stream.batch_size", stream_batch,
+                        _stream_bytes(stream_batch, _SMALLEST_FRAME, 1),
+                        f"one batch and its queue even of {_SMALLEST_FRAME} px frames"))
+        return out
     trained = model is not None and str(model.get("name")) not in CLOSED_FORM
-    # the network at fit only: test, stream and export build the run's model from its own
-    # config.yaml, not the command's
-    if (model is not None and str(cfg.get("task", "fit")) == "fit"
+    if (model is not None and task == "fit"
             and str(model.get("name")) not in BUILT_FROM_RUNS):
         estimate = _network_bytes(model, trained)
         if estimate is not None:
@@ -144,17 +167,14 @@ def estimates(cfg) -> list[tuple[str, object, int, str]]:
                     if trained else "the fitted statistics")
             key = _largest_cause(model, trained, need) if need > machine_memory() else "model"
             out.append((key, _select(cfg, key), need, what))
+    size = int(_select(cfg, "model.input_size") or 1)
+    length = int(_select(cfg, "model.clip.length") or 1)
     batch = _select(cfg, "model.batch_size")
     if isinstance(batch, int):
-        out.append(("model.batch_size", batch, batch * _frame_bytes(cfg),
+        out.append(("model.batch_size", batch, batch * _frame_bytes(size, length),
                     "one batch of input and output frames"))
-    stream_batch = _select(cfg, "stream.batch_size")
-    if isinstance(stream_batch, int) and not isinstance(stream_batch, bool):
-        # the reader's queue holds two batches of decoded frames (uint8) beside the batch
-        size = int(_select(cfg, "model.input_size") or 1)
-        decoded = 2 * size * size * 3
-        out.append(("stream.batch_size", stream_batch,
-                    stream_batch * (_frame_bytes(cfg) + decoded),
+    if stream_batch is not None:
+        out.append(("stream.batch_size", stream_batch, _stream_bytes(stream_batch, size, length),
                     f"one batch and its queue of {size} px frames"))
     return out
 
