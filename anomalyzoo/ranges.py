@@ -197,7 +197,8 @@ RANGES: tuple[Range, ...] = (
     Range("data.split_fractions.*", float, 0.0, 1.0, why="they sum to 1 (checked with the images)"),
     Range("data.seed", int, 0, SEED_MAX),
     # loss, score
-    Range("loss.terms.*", float, 0.0, why="weight of each term of loss=weighted"),
+    Range("loss.terms.*", float, 0.0, 10 ** 6,
+          why="weight of each term of loss=weighted; far above, float32 holds no weighted loss"),
     Range("score.patch", int, 1, when=("patch_max",)),
     Range("score.eps", float, 1e-3, GREY_LEVELS, when=("detail_ratio",),
           why="grey levels; keeps a flat frame's ratio finite in float32 (a smaller eps rounds "

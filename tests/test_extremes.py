@@ -172,10 +172,7 @@ NOT_SHOWN = {
 
 # Accepted values whose show fails: harm the checks let through, for a fix outside this test
 # (ranges.py). The test expects the harm, so the entry goes when a fix refuses the value.
-KNOWN_HARM = {
-    ("loss.terms.*", 1e300): "a weight beyond float32's range makes the loss inf: the fit "
-                             "stops at its first step, after the data is read",
-}
+KNOWN_HARM: dict[tuple[str, float], str] = {}
 
 
 def _pattern(table: dict, key: str) -> str | None:
