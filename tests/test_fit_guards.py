@@ -52,6 +52,16 @@ def test_trainer_settings_are_checked_before_any_data(override, key, says, tiny_
     assert not (tmp_path / "cache").exists() and not (tmp_path / "run").exists()
 
 
+def test_more_cpu_devices_than_cores_are_refused_before_any_data(tiny_overrides, tmp_path):
+    """One process per CPU device: more than the cores only oversubscribe them, and a huge
+    count would fork that many processes."""
+    cores = os.cpu_count() or 1
+    with pytest.raises(AnomalyzooError) as info:
+        run(compose_cfg([*tiny_overrides, "trainer.accelerator=cpu", f"trainer.devices={cores + 1}"]))
+    assert info.value.key == "trainer.devices" and f"at most {cores}" in _one_line(info.value)
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "run").exists()
+
+
 def test_cli_refuses_a_zero_validation_interval_in_one_line(tiny_saras, tmp_path):
     res = _cli(["model=tiny_ae", f"data.root={tiny_saras}", f"data.cache_dir={tmp_path / 'cache'}",
                 "+trainer.check_val_every_n_epoch=0"], cwd=tmp_path)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import difflib
 import inspect
 import logging
+import os
 import re
 import warnings
 from contextlib import contextmanager
@@ -102,6 +103,13 @@ def check_trainer(cfg: DictConfig) -> str | None:
         shown = f"trainer.{name}={counts[name]}: " if name else ""
         raise AnomalyzooError(f"{shown}Lightning ran out of memory building the Trainer",
                               key=f"trainer.{name}" if name else "trainer") from None
+    cores = os.cpu_count() or 1
+    if trainer.accelerator.__class__.__name__ == "CPUAccelerator" and trainer.num_devices > cores:
+        # each CPU device is a process of its own: far more than the cores only oversubscribe
+        # them, and a huge count launches that many processes
+        raise AnomalyzooError(f"{trainer.num_devices} CPU devices (one process each) on a "
+                              f"machine with {cores} cores; at most {cores}",
+                              key="trainer.devices")
     if trainer.fast_dev_run:
         return (f"trainer.fast_dev_run={kw['fast_dev_run']!r} is a debugging run of "
                 f"{int(trainer.fast_dev_run)} batch(es) per loop, not a training")
