@@ -111,3 +111,46 @@ def stream_threads(setting) -> int:
     if setting:
         return int(setting)
     return max(1, cores() - 1)
+
+
+_CGROUP_LIMITS = ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes")
+FLOAT32 = 4  # bytes: weights, model inputs and reconstructions
+
+
+def machine_memory() -> int:
+    """Bytes this process may use: the physical memory, or a container's limit when lower."""
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    for path in _CGROUP_LIMITS:
+        try:
+            text = Path(path).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():  # "max" (cgroup v2) or a huge number (v1) means no limit
+            total = min(total, int(text))
+    return total
+
+
+def gib(n: float) -> str:
+    g = n / 2 ** 30
+    return f"{g:.3g} GiB" if g < 1000 else f"{g:,.0f} GiB"
+
+
+def frame_bytes(size: int, length: int) -> int:
+    """float32 bytes of one model input and its output: a frame, or a clip's frames."""
+    return size * size * 3 * FLOAT32 * (length + 1)
+
+
+def stream_batch_bytes(batch: int, size: int, length: int) -> int:
+    """One stream batch of ``size`` px frames (clips of ``length``) and the reader's queue,
+    which holds two batches of decoded frames (uint8) beside it."""
+    return batch * (frame_bytes(size, length) + 2 * size * size * 3)
+
+
+def check_stream_batch(batch: int, size: int, length: int) -> None:
+    """A stream batch that would need more memory than this machine has is one line naming
+    ``stream.batch_size`` (the stream calls it once the run's own frame size is known)."""
+    need, have = stream_batch_bytes(batch, size, length), machine_memory()
+    if need > have:
+        raise AnomalyzooError(f"stream.batch_size={batch} would need ~{gib(need)} for one batch "
+                              f"and its queue of {size} px frames; this machine has {gib(have)}",
+                              key="stream.batch_size")

@@ -33,9 +33,9 @@ from anomalyzoo.data.preprocess import checked_version
 from anomalyzoo.engine import build, memory_check
 from anomalyzoo.engine.build import TRAINER_RANGES
 from anomalyzoo.engine.datamodule import FrameDataModule, capped_workers
-from anomalyzoo.engine.tasks import RUN_MODEL_TASKS, _check_training_config
+from anomalyzoo.engine.tasks import RUN_MODEL_TASKS, _check_training_config, run
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.hardware import cores
+from anomalyzoo.hardware import FLOAT32, cores
 from anomalyzoo.losses import build_loss
 from anomalyzoo.models.zoo import build_network
 from anomalyzoo.report.bootstrap import CI_METRICS, FPR_LEVELS, Bootstrap, fpr_key, intervals
@@ -484,7 +484,7 @@ def test_a_size_beyond_the_machine_stops_every_task_before_any_work(tmp_path, ov
 def _per_frame(size: int) -> int:
     """stream.batch_size's bytes per frame, as memory_check counts them: the float32 input and
     output, and two uint8 frames queued."""
-    return size * size * 3 * memory_check.FLOAT * 2 + 2 * size * size * 3
+    return size * size * 3 * FLOAT32 * 2 + 2 * size * size * 3
 
 
 def test_a_stream_batch_is_sized_by_the_run_s_model_not_the_command_s():
@@ -506,3 +506,19 @@ def test_a_stream_batch_is_sized_by_the_run_s_model_not_the_command_s():
         with pytest.raises(AnomalyzooError) as err:  # beyond the machine at any size: refused
             memory_check.check_machine(cfg)
         assert err.value.key == "stream.batch_size" and "even of 1 px frames" in str(err.value)
+
+
+def test_the_stream_checks_its_batch_at_the_run_s_own_frame_size(trained_run, tiny_saras,
+                                                                  tmp_path):
+    """A batch that the run-model tasks' early bound (1 px frames) lets through, but that the
+    run's own 32 px frames would not fit: refused once the run is loaded, before any source
+    opens or run_dir is claimed."""
+    size = 32
+    batch = 2 * memory_check.machine_memory() // _per_frame(size)
+    out = tmp_path / "stream"
+    with pytest.raises(AnomalyzooError) as err:
+        run(compose_cfg(["task=stream", f"from_run={trained_run}", f"run_dir={out}",
+                         f"source={tiny_saras / 'test' / 'test_1.mp4'}", "infer.path=eager",
+                         f"stream.batch_size={batch}"]))
+    assert err.value.key == "stream.batch_size" and f"of {size} px frames" in str(err.value)
+    assert not out.exists()

@@ -20,20 +20,17 @@ batch is estimated there, at the smallest frame any run can have.
 from __future__ import annotations
 
 import logging
-import os
 import warnings
-from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.hardware import cores
+from anomalyzoo.hardware import cores, frame_bytes, gib, machine_memory, stream_batch_bytes
 from anomalyzoo.ranges import CLOSED_FORM, RANGES
 
 log = logging.getLogger(__name__)
 
-FLOAT = 4        # bytes of a float32: weights, inputs and reconstructions
 # weights, their gradients and Adam's two moments (engine/system.py): what a fit holds
 TRAINED_COPIES = 4
 # a model whose network is other runs' (its members are finished runs, built from their files)
@@ -42,25 +39,6 @@ BUILT_FROM_RUNS = ("fused",)
 NOT_NETWORK = ("model.batch_size", "model.epochs")
 # the smallest input size a run can have been trained at: its range's low end
 _SMALLEST_FRAME = int(next(r.low for r in RANGES if r.key == "model.input_size"))
-_CGROUP_LIMITS = ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes")
-
-
-def machine_memory() -> int:
-    """Bytes this process may use: the physical memory, or a container's limit when lower."""
-    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    for path in _CGROUP_LIMITS:
-        try:
-            text = Path(path).read_text().strip()
-        except OSError:
-            continue
-        if text.isdigit():  # "max" (cgroup v2) or a huge number (v1) means no limit
-            total = min(total, int(text))
-    return total
-
-
-def gib(n: float) -> str:
-    g = n / 2 ** 30
-    return f"{g:.3g} GiB" if g < 1000 else f"{g:,.0f} GiB"
 
 
 def network_size(model_cfg) -> tuple[int, int]:
@@ -125,17 +103,6 @@ def _select(cfg, key: str):
     return OmegaConf.select(cfg, key, default=None)
 
 
-def _frame_bytes(size: int, length: int) -> int:
-    """float32 bytes of one model input and its output: a frame, or a clip's frames."""
-    return size * size * 3 * FLOAT * (length + 1)
-
-
-def _stream_bytes(batch: int, size: int, length: int) -> int:
-    """One stream batch of ``size`` px frames (clips of ``length``) and the reader's queue,
-    which holds two batches of decoded frames (uint8) beside it."""
-    return batch * (_frame_bytes(size, length) + 2 * size * size * 3)
-
-
 def estimates(cfg) -> list[tuple[str, object, int, str]]:
     """(key, value, bytes, what for) of every size ``cfg`` sets that can be estimated now."""
     from anomalyzoo.engine.tasks import RUN_MODEL_TASKS
@@ -149,12 +116,12 @@ def estimates(cfg) -> list[tuple[str, object, int, str]]:
     if task in RUN_MODEL_TASKS:
         # the task runs a stored run's model (its config.yaml), not the command's default, so
         # no estimate is sized by the command's model.* (as check_ranges(own_model=False)
-        # leaves the rules tied to it): the stream batch is bounded by the smallest frame a
-        # run's model.input_size admits. The exact bound, at the run's own size, would follow
-        # load_deployed in stream/task.py, but stream/ may not import engine/ (test_layering)
+        # leaves the rules tied to it): the stream batch is bounded here by the smallest frame
+        # a run's model.input_size admits, and at the run's own size by the stream once it has
+        # loaded the run (hardware.check_stream_batch)
         if stream_batch is not None:
             out.append(("stream.batch_size", stream_batch,
-                        _stream_bytes(stream_batch, _SMALLEST_FRAME, 1),
+                        stream_batch_bytes(stream_batch, _SMALLEST_FRAME, 1),
                         f"one batch and its queue even of {_SMALLEST_FRAME} px frames"))
         return out
     trained = model is not None and str(model.get("name")) not in CLOSED_FORM
@@ -171,10 +138,10 @@ def estimates(cfg) -> list[tuple[str, object, int, str]]:
     length = int(_select(cfg, "model.clip.length") or 1)
     batch = _select(cfg, "model.batch_size")
     if isinstance(batch, int):
-        out.append(("model.batch_size", batch, batch * _frame_bytes(size, length),
+        out.append(("model.batch_size", batch, batch * frame_bytes(size, length),
                     "one batch of input and output frames"))
     if stream_batch is not None:
-        out.append(("stream.batch_size", stream_batch, _stream_bytes(stream_batch, size, length),
+        out.append(("stream.batch_size", stream_batch, stream_batch_bytes(stream_batch, size, length),
                     f"one batch and its queue of {size} px frames"))
     return out
 

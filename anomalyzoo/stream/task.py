@@ -38,6 +38,7 @@ from anomalyzoo.deploy.model import load_deployed, refuse_degenerate
 from anomalyzoo.deploy.paths import path_threads
 from anomalyzoo.deploy.predictor import AUTO, FrameScorerView, concrete_path, machine_device
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.hardware import check_stream_batch
 from anomalyzoo.registry import TASKS
 from anomalyzoo.runs.layout import STREAM_SUMMARY as SUMMARY_FILE
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
@@ -294,6 +295,7 @@ def stream(cfg: DictConfig) -> dict:
     clip = stream_clip(model, stride)
     sources = source_list(cfg.source)
     batch_size = _batch_size(sc.batch_size, mode, len(sources))
+    check_stream_batch(batch_size, model.image_size, clip.length)  # at the run's own frame size
     # open the source first: a missing camera or file fails before any model export or warm-up;
     # offline, the queue holds a full batch or two, so the model can take whole batches
     queue_size = int(sc.queue_size) if mode == "realtime" else max(int(sc.queue_size), 2 * batch_size)
