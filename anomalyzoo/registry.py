@@ -57,12 +57,14 @@ class Registry:
         ConfigStore.instance().store(group=self.group, name=name,
                                      node={"name": name, **config})
 
-    def get(self, name: str) -> Any:
+    def get(self, name: str, *, key: str | None = None, path=None) -> Any:
+        """The item registered as ``name``; unknown: one line listing the names that exist,
+        naming ``key`` (and the file ``path``) where the name was read, when the caller knows."""
         try:
             return self._items[name]
-        except KeyError:
+        except (KeyError, TypeError):  # TypeError: a crafted name that is a list, unhashable
             raise AnomalyzooError(f"unknown {self.kind} '{name}'; available: "
-                                  f"{', '.join(self.list())}") from None
+                                  f"{', '.join(self.list())}", key=key, path=path) from None
 
     def list(self, pattern: str = "*") -> list[str]:
         return sorted(n for n in self._items if fnmatch.fnmatch(n, pattern))

@@ -13,7 +13,6 @@ import torch
 import torch.nn.functional as F
 from omegaconf import OmegaConf
 
-from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import check_ranges
 from anomalyzoo.registry import SCORES
 
@@ -141,10 +140,7 @@ def build_score(cfg):
     system that holds it pickles (``trainer.strategy=ddp_spawn`` sends it to each
     rank). The kwargs become plain containers for the same reason.
     """
-    try:
-        fn = SCORES.get(cfg.name)
-    except AnomalyzooError as exc:
-        raise AnomalyzooError(exc.message, key="score.name") from None
+    fn = SCORES.get(cfg.name, key="score.name")
     node = OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
     # the score settings of a stored run or export come from a file, not through tasks.run
     check_ranges({"score": node})

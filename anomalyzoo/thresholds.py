@@ -569,10 +569,7 @@ class BudgetThreshold(ThresholdPolicy):
 
 
 def _policy_class(name) -> type[ThresholdPolicy]:
-    try:
-        return THRESHOLDS.get(name)  # an unknown name fails with the list of policies
-    except AnomalyzooError as exc:  # the registry names no key; a crafted file's name is at fault
-        raise AnomalyzooError(exc.message, key="threshold.name") from None
+    return THRESHOLDS.get(name, key="threshold.name")  # unknown: the list of policies
 
 
 def build_threshold(cfg) -> ThresholdPolicy:

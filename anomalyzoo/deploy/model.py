@@ -169,7 +169,8 @@ def load_run(run: Path) -> DeployedModel:
                          trained.checkpoint_dir)
     net = net.float().eval().to(memory_format=torch.contiguous_format)
     size = int(train_cfg.model.input_size)
-    _registered(SCORES, cfg.score.get("name"), run_dir.path / CONFIG, "score.name")
+    # a known score, or one line naming the run's config.yaml, before the model is built on it
+    SCORES.get(cfg.score.get("name"), key="score.name", path=run_dir.path / CONFIG)
     try:
         model = DeployedModel(
             model_name=str(train_cfg.model.name), image_size=size, stride=int(train_cfg.data.stride),
@@ -203,18 +204,10 @@ def _calibration(run_dir: RunDir, score_cfg) -> tuple:
     return store.errors("calib", key), meta["videos"], meta["frames"]
 
 
-def _registered(registry, name, path: Path, key: str) -> None:
-    """``name`` is registered, or the registry's one line naming ``path`` and ``key``."""
-    try:  # a crafted name may be a list, which no registry can look up (unhashable)
-        registry.get(name if isinstance(name, str) else repr(name))
-    except AnomalyzooError as exc:
-        raise AnomalyzooError(exc.message, path=path, key=key) from None
-
-
 def _build(model_cfg: DictConfig, config_path: Path, scores_frames: bool | None = None) -> nn.Module:
     """The network ``model_cfg`` (read from ``config_path``) builds, or one line naming that
     file and the key; ``scores_frames`` (exports): it must be of the kind io.output says."""
-    _registered(MODELS, model_cfg.get("name"), config_path, "model.name")
+    MODELS.get(model_cfg.get("name"), key="model.name", path=config_path)
     try:
         net = build_network(model_cfg)
     except AnomalyzooError as exc:
