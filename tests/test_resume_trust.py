@@ -5,6 +5,7 @@ crafted forms a probe found, against a victim that must survive byte for byte), 
 every other field Lightning restores is checked first: one line naming the field.
 """
 import io
+import json
 import os
 import random
 import re
@@ -506,3 +507,20 @@ def test_a_pickle_that_calls_eval_is_refused_naming_only_eval(tmp_path):
         load_weights_only(tmp_path / "evil.ckpt")
     assert str(err.value) == (f"{tmp_path / 'evil.ckpt'}: refused to load, it may be crafted: "
                               f"it would call eval")
+
+
+def test_a_run_at_either_precision_passes_the_checks_and_resumes(run_at_precision, tiny_saras,
+                                                                  tmp_path):
+    """precision=auto trains at bf16-mixed on a CPU with native bf16 and at 32-true on one
+    without: a run of each kind (forced, so both are tried on any machine) has a last.ckpt the
+    checks accept, and resumes in a copy to one more epoch."""
+    precision = json.loads((run_at_precision / "metrics.json").read_text())["params"]["precision"]
+    forced = f"trainer.precision={precision}"
+    cfg = compose_cfg([*tiny(tiny_saras, run_at_precision.parent, forced),
+                       f"run_dir={run_at_precision}"])
+    last = run_at_precision / "checkpoints" / "last.ckpt"
+    assert checked_last_checkpoint(last, build_system(cfg), str(cfg.checkpoint.monitor))["epoch"] == 0
+    copy = Path(shutil.copytree(run_at_precision, tmp_path / "copy"))
+    metrics = run(compose_cfg([*tiny(tiny_saras, run_at_precision.parent, forced),
+                               f"run_dir={copy}", "resume=true", "trainer.max_epochs=2"]))
+    assert metrics["params"]["precision"] == precision and metrics["params"]["epochs"] == 2
