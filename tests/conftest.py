@@ -156,6 +156,17 @@ def deadline(seconds: float) -> float:
     return seconds * machine_slowdown()
 
 
+def wait_for_first_frame(proc, out: Path) -> None:
+    """Until a stream started as ``proc`` has written a frame to ``out / "stream.jsonl"``; a
+    stream that exits first, or scores nothing in time for this machine, fails the test."""
+    give_up = time.monotonic() + deadline(120)
+    frames = out / "stream.jsonl"
+    while not (frames.is_file() and frames.stat().st_size > 0):
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        assert time.monotonic() < give_up, "no frame scored in time"
+        time.sleep(0.01)
+
+
 @pytest.fixture(scope="session")
 def tiny_saras(tmp_path_factory) -> Path:
     """4 normal train clips + 2 test clips with smoke / bleeding spans, 48x32 px."""

@@ -11,7 +11,7 @@ import sys
 import time
 
 import pytest
-from conftest import deadline
+from conftest import deadline, wait_for_first_frame
 
 
 @pytest.mark.slow
@@ -27,12 +27,7 @@ def test_a_second_ctrl_c_while_the_stream_stops_changes_nothing(trained_run, tin
          "threads=1"],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        give_up = time.monotonic() + deadline(120)
-        frames = out / "stream.jsonl"
-        while not (frames.is_file() and frames.stat().st_size > 0):
-            assert proc.poll() is None, proc.communicate()[1][-2000:]
-            assert time.monotonic() < give_up, "no frame scored in time"
-            time.sleep(0.01)
+        wait_for_first_frame(proc, out)
         proc.send_signal(signal.SIGINT)
         time.sleep(gap_s)
         proc.send_signal(signal.SIGINT)

@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import compose_cfg, deadline
+from conftest import compose_cfg, deadline, wait_for_first_frame
 from data_fixtures import SIZE, data_cfg, write_folder, write_saras, write_video
 
 from anomalyzoo.dashboard.replay import snapshot_of
@@ -83,12 +83,7 @@ def test_ctrl_c_on_a_realtime_stream_is_a_clean_stop_with_exit_130(trained_run, 
          "infer.path=eager", "threads=1"],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        give_up = time.monotonic() + deadline(120)
-        frames = out / "stream.jsonl"
-        while not (frames.is_file() and frames.stat().st_size > 0):
-            assert proc.poll() is None, proc.communicate()[1][-2000:]
-            assert time.monotonic() < give_up, "no frame scored in time"
-            time.sleep(0.05)
+        wait_for_first_frame(proc, out)
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
         _, stderr = proc.communicate(timeout=deadline(60))
@@ -99,7 +94,7 @@ def test_ctrl_c_on_a_realtime_stream_is_a_clean_stop_with_exit_130(trained_run, 
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("interrupted: stream stopped by Ctrl-C"), stderr
     summary = json.loads((out / "stream_summary.json").read_text())
-    rows = jsonl(frames)
+    rows = jsonl(out / "stream.jsonl")
     assert summary["completed"] is False and summary["stopped_by"] == "interrupt"
     assert summary["frames_scored"] == len(rows) and 0 < len(rows) < 200
     assert f"after {len(rows)} frames" in lines[0]
