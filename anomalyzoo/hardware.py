@@ -7,12 +7,15 @@ must check rather than assume.
 from __future__ import annotations
 
 import functools
+import logging
 import os
 from pathlib import Path
 
 import torch
 
 from anomalyzoo.errors import AnomalyzooError
+
+log = logging.getLogger(__name__)
 
 
 @functools.cache
@@ -101,6 +104,16 @@ def cores() -> int:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # not Linux
         return os.cpu_count() or 1
+
+
+def at_most_cores(key: str, count: int) -> int:
+    """``count`` (the setting ``key``: threads, worker processes), capped to ``cores()`` with a
+    warning: more than the cores only take turns on them."""
+    have = cores()
+    if count > have:
+        log.warning("%s=%d is more than this machine's %d cores: using %d", key, count, have, have)
+        return have
+    return count
 
 
 def stream_threads(setting) -> int:

@@ -34,6 +34,8 @@ MIN_PACE_FPS = 0.1
 # a 95 % percentile interval's bounds are settled long before this; beyond it only time grows
 MAX_RESAMPLES = 10 ** 6
 GREY_LEVELS = 255.0     # the score's unit (scores.GREY; that module imports torch)
+# the tasks whose model is a finished run's (from_run= or run=), not the command's model=
+RUN_MODEL_TASKS = ("test", "stream", "export", "dashboard")
 RANGE_TEST = "tests/test_ranges.py::test_every_range_refuses_a_value_outside_it"
 RELATION_TEST = "tests/test_ranges.py::test_every_relation_refuses_a_value_that_breaks_it"
 

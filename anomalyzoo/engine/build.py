@@ -4,7 +4,6 @@ from __future__ import annotations
 import difflib
 import inspect
 import logging
-import os
 import re
 import warnings
 from contextlib import contextmanager
@@ -14,7 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 from anomalyzoo.engine.ddp import resolve_strategy
 from anomalyzoo.engine.system import FrameScorerSystem, ReconstructionSystem
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.hardware import resolve_channels_last, runtime_precision
+from anomalyzoo.hardware import cores, resolve_channels_last, runtime_precision
 from anomalyzoo.losses import build_loss
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.models.weights import run_state_dict
@@ -103,12 +102,12 @@ def check_trainer(cfg: DictConfig) -> str | None:
         shown = f"trainer.{name}={counts[name]}: " if name else ""
         raise AnomalyzooError(f"{shown}Lightning ran out of memory building the Trainer",
                               key=f"trainer.{name}" if name else "trainer") from None
-    cores = os.cpu_count() or 1
-    if trainer.accelerator.__class__.__name__ == "CPUAccelerator" and trainer.num_devices > cores:
+    have = cores()
+    if trainer.accelerator.__class__.__name__ == "CPUAccelerator" and trainer.num_devices > have:
         # each CPU device is a process of its own: far more than the cores only oversubscribe
         # them, and a huge count launches that many processes
         raise AnomalyzooError(f"{trainer.num_devices} CPU devices (one process each) on a "
-                              f"machine with {cores} cores; at most {cores}",
+                              f"machine with {have} cores; at most {have}",
                               key="trainer.devices")
     if trainer.fast_dev_run:
         return (f"trainer.fast_dev_run={kw['fast_dev_run']!r} is a debugging run of "

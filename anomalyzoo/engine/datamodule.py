@@ -1,17 +1,13 @@
 """LightningDataModule over the data layer's FrameSets (train / calib / test)."""
 from __future__ import annotations
 
-import logging
-
 import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, RandomSampler
 
 from anomalyzoo.data.frameset import FrameSet
-from anomalyzoo.hardware import cores
-
-log = logging.getLogger(__name__)
+from anomalyzoo.hardware import at_most_cores
 
 
 class EpochShuffle(RandomSampler):
@@ -38,12 +34,7 @@ def capped_workers(num_workers: int) -> int:
     """``data.num_workers``, at most the cores: each worker is a process that imports torch,
     so a thousand of them spend minutes starting before the first batch, and more workers
     than cores decode no faster."""
-    have = cores()
-    if num_workers > have:
-        log.warning("data.num_workers=%d is more than this machine's %d cores: using %d",
-                    num_workers, have, have)
-        return have
-    return num_workers
+    return at_most_cores("data.num_workers", num_workers)
 
 
 class FrameDataModule(L.LightningDataModule):

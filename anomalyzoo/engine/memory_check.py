@@ -26,8 +26,8 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.hardware import cores, frame_bytes, gib, machine_memory, stream_batch_bytes
-from anomalyzoo.ranges import CLOSED_FORM, RANGES
+from anomalyzoo.hardware import at_most_cores, cores, frame_bytes, gib, machine_memory, stream_batch_bytes
+from anomalyzoo.ranges import CLOSED_FORM, RANGES, RUN_MODEL_TASKS
 
 log = logging.getLogger(__name__)
 
@@ -105,8 +105,6 @@ def _select(cfg, key: str):
 
 def estimates(cfg) -> list[tuple[str, object, int, str]]:
     """(key, value, bytes, what for) of every size ``cfg`` sets that can be estimated now."""
-    from anomalyzoo.engine.tasks import RUN_MODEL_TASKS
-
     out = []
     model = cfg.get("model")
     task = str(cfg.get("task", "fit"))
@@ -151,14 +149,11 @@ def check_machine(cfg) -> None:
     the estimate; cap ``threads`` to the cores, with a warning. ``cfg`` has passed
     ``check_ranges``."""
     threads = cfg.get("threads")
-    have = cores()
-    if isinstance(threads, int) and threads > have:
+    if isinstance(threads, int) and threads > cores():
         # more intra-op threads than cores never speed a run and make OpenMP's workers take
         # turns; a sweep written for a bigger machine should still run here, so cap, not refuse
-        log.warning("threads=%d is more than this machine's %d cores: using %d",
-                    threads, have, have)
         with open_dict(cfg):
-            cfg.threads = have
+            cfg.threads = at_most_cores("threads", threads)
     memory = machine_memory()
     for key, value, need, what in estimates(cfg):
         if need > memory:

@@ -23,13 +23,14 @@ from anomalyzoo.data.clips import SINGLE_FRAME, clip_of, clip_splits
 from anomalyzoo.deploy.model import calibration_sample
 from anomalyzoo.deploy.paths import INT8_PATHS, Artifacts
 from anomalyzoo.deploy.predictor import AUTO, Predictor, compute_errors, concrete_path, predictor
+from anomalyzoo.engine.memory_check import check_machine
 from anomalyzoo.engine.members import member_rows, members_to_train, train_members
 from anomalyzoo.engine.train_auto import choose_training, intra_op_threads, load_choice, save_choice
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import runtime_precision
 from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.overrides import check_added_keys, command_line_settings, evaluation_config
-from anomalyzoo.ranges import check_ranges
+from anomalyzoo.ranges import RUN_MODEL_TASKS, check_ranges
 from anomalyzoo.registry import SCORES, TASKS, load_all
 from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluation
 from anomalyzoo.report.metrics import summary_line
@@ -441,10 +442,6 @@ def generate(cfg: DictConfig) -> dict:
     return {"root": str(root)}
 
 
-# the tasks whose model is a finished run's (from_run= or run=), not the command's model=
-RUN_MODEL_TASKS = ("test", "stream", "export", "dashboard")
-
-
 def run(cfg: DictConfig) -> dict:
     """Dispatch on ``cfg.task``."""
     from hydra.core.hydra_config import HydraConfig
@@ -456,7 +453,6 @@ def run(cfg: DictConfig) -> dict:
     # every number in its range before any task does work (anomalyzoo/ranges.py); a task that
     # loads a run's model checks the rules tied to the model against that run's own config
     check_ranges(cfg, own_model=str(cfg.task) not in RUN_MODEL_TASKS)
-    from anomalyzoo.engine.memory_check import check_machine
     check_machine(cfg)  # and every size within this machine's memory and cores
     if cfg.get("threads"):
         # Parallel sweep jobs on few cores: one intra-op thread each avoids
