@@ -1,0 +1,228 @@
+"""Build the real development set from local checkouts of four public repositories.
+
+    git clone https://github.com/keellylu/cholect50-val            SRC/cholect50-val
+    git clone https://github.com/yiroup20/DeSmoke-LAP              SRC/DeSmoke-LAP
+    git clone https://github.com/riddhishb/Laproscopic-Image-Dehazing SRC/Laproscopic-Image-Dehazing
+    git clone https://github.com/AutoLaparo/AutoLaparo.github.io   SRC/AutoLaparo.github.io
+    python benchmarks/real/build.py --from SRC --out ~/real_dev
+
+Only cholect50-val is required; each other repository is used when present. The script
+reads only the folders named in SOURCES, checks that they hold exactly the files this
+project labelled (``cholect50_frames.csv`` lists every CholecT50 frame), and refuses
+anything else in one line. It writes (no frame is ever committed to this project: the
+licences are non-commercial)::
+
+    OUT/cholect50/VIDnn/NNNNNN.png     data=frames, fps 1 (frame number = seconds)
+    OUT/cholect50/anomalies.csv        the project's labels (benchmarks/real/anomalies.csv)
+    OUT/desmoke/input_N/NNNNNN.png     data=frames, fps 2: dense cautery smoke clips
+    OUT/desmoke/anomalies.csv          every frame smoke
+    OUT/dehaze/normal/*.png            data=folder: the clean and very clean stills
+    OUT/dehaze/anomalous/smoke/*.png   data=folder: the hazy stills
+    OUT/autolaparo/*.mp4               two 1080p25 hysterectomy clips (normal; for streaming)
+    OUT/SOURCES.md                     what came from where, under which licence
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import cv2
+
+HERE = Path(__file__).resolve().parent
+CHOLECT50_DIR = "cholect50-val/cholect50-challenge-val/videos"
+DESMOKE_DIR = "DeSmoke-LAP/video clips/Input"
+DEHAZE_DIR = "Laproscopic-Image-Dehazing/Haze-Removal/Project/Database"
+AUTOLAPARO_DIR = "AutoLaparo.github.io/files"
+AUTOLAPARO_CLIPS = ("Up-1_2.mp4", "Zoomin_2.mp4")
+DESMOKE_CLIPS = tuple(f"input_{n}.avi" for n in (2, 6, 7, 8, 9, 10, 11, 12, 16, 17))
+DESMOKE_FRAMES, DESMOKE_FPS = 50, 2.0
+DEHAZE_COUNTS = {"hazy": 50, "clean": 35, "veryclean": 20}
+DUPLICATE = re.compile(r"^\d{6} \(\d+\)\.png$")  # 'NNNNNN (1).png': a copy held twice
+FRAME_NAME = re.compile(r"^\d{6}\.png$")
+STILL_NAME = re.compile(r"^\d+\.png$")
+SOURCES = f"""# Sources of this folder
+
+| folder | repository | licence |
+|---|---|---|
+| cholect50/ | keellylu/cholect50-val (`{CHOLECT50_DIR}`): the CholecT50 challenge validation set, CAMMA, University of Strasbourg | CC BY-NC-SA 4.0 |
+| desmoke/ | yiroup20/DeSmoke-LAP (`{DESMOKE_DIR}`) | BSD-style (see its LICENSE) |
+| dehaze/ | riddhishb/Laproscopic-Image-Dehazing (`{DEHAZE_DIR}`) | none stated: internal use only |
+| autolaparo/ | AutoLaparo/AutoLaparo.github.io (`{AUTOLAPARO_DIR}`) | CC BY-NC-SA 4.0 |
+
+Labels (`anomalies.csv`) are anomalyzoo's own: docs/real_labels.md.
+"""
+
+
+class Refused(Exception):
+    """One line for the user, naming the file or folder at fault."""
+
+
+def place(src: Path, dst: Path) -> None:
+    """A hard link where the file system allows it (no second copy), else a copy."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if dst.exists():
+        dst.unlink()
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
+def regular_files(folder: Path) -> list[Path]:
+    if not folder.is_dir():
+        raise Refused(f"{folder}: not found (clone the repository under --from)")
+    entries = sorted(folder.iterdir())
+    for p in entries:
+        if p.is_symlink() or not (p.is_file() or p.is_dir()):
+            raise Refused(f"{p}: not a regular file; refused")
+    return [p for p in entries if p.is_file()]
+
+
+def expected_cholect50() -> dict[str, list[int]]:
+    frames: dict[str, list[int]] = {}
+    with open(HERE / "cholect50_frames.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            frames.setdefault(row["video"], []).append(int(row["frame"]))
+    return frames
+
+
+def build_cholect50(src: Path, out: Path, labels: Path) -> int:
+    expected = expected_cholect50()
+    for video, numbers in expected.items():
+        folder = src / CHOLECT50_DIR / video
+        found = {}
+        for p in regular_files(folder):
+            if DUPLICATE.match(p.name):
+                continue
+            if not FRAME_NAME.match(p.name):
+                raise Refused(f"{p}: not a CholecT50 frame (NNNNNN.png); refused")
+            found[int(p.stem)] = p
+        if sorted(found) != sorted(numbers):
+            missing = sorted(set(numbers) - set(found))[:3]
+            extra = sorted(set(found) - set(numbers))[:3]
+            raise Refused(f"{folder}: holds {len(found)} frames, the labels cover {len(numbers)} "
+                          f"(missing e.g. {missing}, unexpected e.g. {extra}); refused")
+        for n, p in found.items():
+            place(p, out / "cholect50" / video / p.name)
+    check_labels(labels, expected)
+    shutil.copyfile(labels, out / "cholect50" / "anomalies.csv")
+    return sum(map(len, expected.values()))
+
+
+def check_labels(labels: Path, expected: dict[str, list[int]]) -> None:
+    """Every span names a known video, and starts and ends on frames that exist."""
+    if not labels.is_file():
+        raise Refused(f"{labels}: label file not found")
+    with open(labels, newline="") as f:
+        for line, row in enumerate(csv.DictReader(f), start=2):
+            frames = set(expected.get(row["video"], []))
+            if not frames:
+                raise Refused(f"{labels}:{line}: unknown video {row['video']!r}")
+            for key in ("start_frame", "end_frame"):
+                if int(row[key]) not in frames:
+                    raise Refused(f"{labels}:{line}: {key} {row[key]} is not a frame of "
+                                  f"{row['video']}")
+
+
+def build_desmoke(src: Path, out: Path) -> int:
+    folder = src / DESMOKE_DIR
+    names = {p.name for p in regular_files(folder)}
+    if names != set(DESMOKE_CLIPS):
+        raise Refused(f"{folder}: expected exactly {', '.join(DESMOKE_CLIPS)}; found "
+                      f"{', '.join(sorted(names))}")
+    rows = []
+    for name in DESMOKE_CLIPS:
+        cap = cv2.VideoCapture(str(folder / name))
+        video = Path(name).stem
+        n = 0
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            target = out / "desmoke" / video / f"{n:06d}.png"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(target), frame)
+            n += 1
+        cap.release()
+        if n != DESMOKE_FRAMES:
+            raise Refused(f"{folder / name}: decoded {n} frames, expected {DESMOKE_FRAMES}")
+        rows.append((video, 0, n - 1, "smoke"))
+    with open(out / "desmoke" / "anomalies.csv", "w", newline="") as f:
+        csv.writer(f).writerows([("video", "start_frame", "end_frame", "type"), *rows])
+    return DESMOKE_FRAMES * len(DESMOKE_CLIPS)
+
+
+def build_dehaze(src: Path, out: Path) -> int:
+    root = src / DEHAZE_DIR
+    folders = {"hazy": root, "clean": root / "clean", "veryclean": root / "veryclean"}
+    total = 0
+    for kind, folder in folders.items():
+        stills = [p for p in regular_files(folder) if p.name != "haze_image_estimate.png"]
+        bad = [p for p in stills if not STILL_NAME.match(p.name)]
+        if bad:
+            raise Refused(f"{bad[0]}: not one of the dehazing stills (N.png); refused")
+        if len(stills) != DEHAZE_COUNTS[kind]:
+            raise Refused(f"{folder}: {len(stills)} stills, expected {DEHAZE_COUNTS[kind]}")
+        for p in stills:
+            if kind == "hazy":
+                place(p, out / "dehaze" / "anomalous" / "smoke" / f"hazy_{p.name}")
+            else:
+                place(p, out / "dehaze" / "normal" / f"{kind}_{p.name}")
+        total += len(stills)
+    return total
+
+
+def build_autolaparo(src: Path, out: Path) -> int:
+    folder = src / AUTOLAPARO_DIR
+    for name in AUTOLAPARO_CLIPS:
+        clip = folder / name
+        if not clip.is_file() or clip.is_symlink():
+            raise Refused(f"{clip}: not found (clone the repository with its video files)")
+        place(clip, out / "autolaparo" / name)
+    return len(AUTOLAPARO_CLIPS)
+
+
+def build(src: Path, out: Path, labels: Path) -> dict[str, int]:
+    src, out = src.expanduser().resolve(), out.expanduser().resolve()
+    if out == src or src in out.parents:
+        raise Refused(f"{out}: --out must lie outside --from")
+    out.mkdir(parents=True, exist_ok=True)
+    written = {"cholect50 frames": build_cholect50(src, out, labels)}
+    optional = {"desmoke frames": (DESMOKE_DIR, build_desmoke),
+                "dehaze stills": (DEHAZE_DIR, build_dehaze),
+                "autolaparo clips": (AUTOLAPARO_DIR, build_autolaparo)}
+    for what, (folder, step) in optional.items():
+        if (src / folder.split("/")[0]).is_dir():
+            written[what] = step(src, out)
+        else:
+            print(f"{src / folder.split('/')[0]}: not cloned; {what} left out")
+    (out / "SOURCES.md").write_text(SOURCES)
+    return written
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--from", dest="src", type=Path, required=True,
+                    help="folder holding the cloned repositories")
+    ap.add_argument("--out", type=Path, required=True, help="where to write the layout")
+    ap.add_argument("--labels", type=Path, default=HERE / "anomalies.csv",
+                    help="the CholecT50 labels (default: the project's own)")
+    args = ap.parse_args(argv)
+    try:
+        written = build(args.src, args.out, args.labels)
+    except Refused as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for what, n in written.items():
+        print(f"{what}: {n}")
+    print(f"-> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
