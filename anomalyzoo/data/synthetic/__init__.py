@@ -22,7 +22,9 @@ __all__ = ["generate", "DEFAULTS", "SUPPORTED_TYPES", "GENERATOR_VERSION"]
 #    1-7 %) and the pool is opaque past its rim; the other types render as in 2.
 # 4: a sixth type, out_of_body (the room or a slide, in focus); the sparse schedule and long
 #    calibration videos for the long protocol; the other types render as in 3.
-GENERATOR_VERSION = 4
+# 5: out_of_body's view is composed of real photographs (photos.py: a backdrop and one to
+#    three insets from scikit-image's bundled files), not drawn; the other types render as in 4.
+GENERATOR_VERSION = 5
 
 
 def generate(layout: str, root: str | Path, **params) -> Path:

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from .noise import fbm, smooth_signal, smoothstep
+from .photos import photo_view
 
 
 @dataclass(frozen=True)
@@ -254,11 +255,12 @@ class OutOfBody(CameraOut):
     """The scope is out of the body and held still: the room, in focus.
 
     Real out-of-body footage (the scope resting while its lens is cleaned, before insertion,
-    a recorded talk cutting to the room) is mostly sharp: people in gowns, caps and masks,
-    drapes, lamps, an instrument table, or a monitor showing a slide with text. It keeps or
-    adds fine structure, unlike camera_out's blurred pull-back, so a score that only sees
-    lost detail has a blind spot here. The trocar is passed quickly at both ends; in
-    between the view only drifts a little with the hand holding the scope.
+    a recorded talk cutting to the room) is mostly sharp: people, walls, tables, screens and
+    text. It keeps or adds fine structure, unlike camera_out's blurred pull-back, so a score
+    that only sees lost detail has a blind spot here. The view is composed of photographs
+    (photos.py), because a drawn room lacks the fine texture of a real one. The trocar is
+    passed quickly at both ends; in between the view only drifts a little with the hand
+    holding the scope.
     """
 
     steady_blur = 0.0
@@ -266,7 +268,7 @@ class OutOfBody(CameraOut):
 
     def outside_view(self, rng, scene, length):
         margin = max(2, int(0.06 * self.w))
-        room = _room_in_focus(rng, (self.h + 2 * margin, self.w + 2 * margin))
+        room = photo_view(rng, (self.h + 2 * margin, self.w + 2 * margin))
         # the room is lit by the ceiling lamps, not the scope: often brighter than tissue,
         # with highlights clipping; partial auto-exposure only half corrects it
         exposure = rng.uniform(0.85, 1.25)
@@ -330,150 +332,6 @@ def _operating_room(rng: np.random.Generator, shape: tuple[int, int], scale: flo
     img += 255 * (np.exp(-r ** 2) + 0.25 * np.exp(-r / 3))[..., None]
     img = cv2.GaussianBlur(img, (0, 0), 1.2 * scale + 0.3)  # a scope focused on the near field
     return np.clip(img, 0, 255).astype(np.uint8)
-
-
-_WORDS = ("Patient", "Trocar", "CO2", "mmHg", "Flow", "Case", "Results", "Methods", "Outcome",
-          "Cholecystectomy", "Phase", "Time", "Dose", "Lab", "Video", "Step", "Risk", "Table")
-
-
-def _room_in_focus(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
-    """A sharp view of the operating room: staff or a slide on a monitor, among equipment,
-    cables, drapes, a lamp and an instrument table."""
-    h, w = shape
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    wall = np.array([[170, 180, 160], [185, 185, 180], [150, 165, 150]], np.float32)[rng.integers(3)]
-    light = 0.85 + 0.2 * fbm(rng, shape, 1.5, octaves=2)  # uneven room light
-    img = wall * light[..., None]
-    tile = max(6, int(rng.uniform(0.05, 0.1) * h))       # tiled wall: sharp grout lines
-    ox, oy = rng.integers(tile, size=2)
-    grout = ((xx + ox) % tile < max(1, tile // 14)) | ((yy + oy) % tile < max(1, tile // 14))
-    img[grout] *= 0.78
-    horizon = int(rng.uniform(0.55, 0.8) * h)           # drapes over the table below it
-    drape = np.array([[150, 120, 40], [120, 130, 60], [160, 110, 70]], np.float32)[rng.integers(3)]
-    folds = fbm(rng, (h - horizon, w), 3, octaves=4, stretch=2.0)
-    weave = rng.normal(0, 1, (h - horizon, w)).astype(np.float32)  # the fabric's fine texture
-    creases = fbm(rng, (h - horizon, w), 12, octaves=2, stretch=3.0)  # sharp-edged small folds
-    img[horizon:] = drape * (0.8 + 0.15 * folds + 0.12 * np.tanh(3 * creases)
-                             + 0.04 * weave)[..., None]
-    # Walls and drapes are not flat colours: paint, scuffs, fabric grain and small reflections
-    # at every scale (an 1/f-like field); screens and the drawn objects stay clean.
-    img *= (1.0 + 0.08 * fbm(rng, shape, max(4.0, w / 48.0), octaves=4, persistence=0.7))[..., None]
-    img = np.clip(img, 0, 255).astype(np.uint8)  # cv2's drawing needs 8 bits
-    # A real room is cluttered: equipment towers with screens, knobs and labels, and cables.
-    for _ in range(int(rng.integers(1, 4))):
-        _equipment(rng, img, h, w, horizon)
-    for _ in range(int(rng.integers(3, 8))):
-        t = np.linspace(0, 1, 30)
-        x = w * (rng.uniform(-0.1, 1.1) + rng.uniform(-0.6, 0.6) * t)
-        y = h * (rng.uniform(0.2, 1.0) + rng.uniform(-0.5, 0.5) * t
-                 + 0.08 * np.sin(t * rng.uniform(2, 7) + rng.uniform(0, 6)))
-        colour = _bgr(np.array([[40, 40, 45], [200, 200, 200], [160, 110, 60]], np.float32)[rng.integers(3)])
-        cv2.polylines(img, [np.stack([x, y], 1).astype(np.int32)], False, colour,
-                      max(1, int(rng.uniform(0.004, 0.012) * h)), cv2.LINE_AA)
-    # a ceiling lamp behind the scene: a grey housing, a ring of bright LEDs, a clipped white centre
-    lx, ly, lr = rng.uniform(0.1, 0.9) * w, rng.uniform(0.0, 0.3) * h, rng.uniform(0.08, 0.15) * h
-    cv2.circle(img, (int(lx), int(ly)), int(lr * 1.3), (120, 125, 130), -1, cv2.LINE_AA)
-    cv2.circle(img, (int(lx), int(ly)), int(lr), (255, 255, 255), -1, cv2.LINE_AA)
-    for a in np.linspace(0, 2 * np.pi, 9)[:-1]:
-        cv2.circle(img, (int(lx + 0.65 * lr * np.cos(a)), int(ly + 0.65 * lr * np.sin(a))),
-                   max(1, int(0.12 * lr)), (200, 210, 215), -1, cv2.LINE_AA)
-    if rng.uniform() < 0.5:
-        _slide_on_monitor(rng, img, h, w)
-    else:
-        for _ in range(int(rng.integers(1, 4))):
-            _person(rng, img, h, w)
-    # an instrument table edge with steel instruments on it
-    ty = int(rng.uniform(0.82, 0.95) * h)
-    tx0, tx1 = sorted(rng.uniform(0, w, 2).astype(int))
-    cv2.rectangle(img, (tx0, ty), (tx1 + int(0.2 * w), h), (175, 175, 170), -1)
-    for _ in range(int(rng.integers(3, 8))):
-        x = int(rng.uniform(tx0, tx1 + 0.2 * w))
-        cv2.line(img, (x, ty + 2), (x + int(rng.uniform(-0.05, 0.05) * w), h), (90, 90, 95),
-                 max(1, int(0.006 * h)), cv2.LINE_AA)
-    glare = 60 * np.exp(-np.hypot(xx - lx, yy - ly) / (1.5 * lr))[..., None]
-    shading = 0.9 + 0.1 * fbm(rng, shape, 1.2, octaves=2)  # smooth: keeps it sharp
-    return np.clip(img * shading[..., None] + glare, 0, 255).astype(np.uint8)
-
-
-def _equipment(rng: np.random.Generator, img: np.ndarray, h: int, w: int, horizon: int) -> None:
-    """A device tower or an anaesthesia machine: a panel with a waveform screen, knobs, labels."""
-    bw, bh = int(rng.uniform(0.12, 0.3) * w), int(rng.uniform(0.25, 0.5) * h)
-    x0, y0 = int(rng.uniform(0, w - bw)), int(rng.uniform(0.1, 0.5) * h)
-    body = _bgr(np.array([[215, 215, 210], [160, 160, 165], [90, 90, 95]], np.float32)[rng.integers(3)])
-    cv2.rectangle(img, (x0, y0), (x0 + bw, min(h, y0 + bh)), body, -1)
-    cv2.rectangle(img, (x0, y0), (x0 + bw, min(h, y0 + bh)), (60, 60, 60), max(1, h // 300))
-    sx0, sy0, sw, sh = x0 + bw // 10, y0 + bh // 10, int(0.8 * bw), int(0.35 * bh)
-    cv2.rectangle(img, (sx0, sy0), (sx0 + sw, sy0 + sh), (20, 20, 15), -1)
-    t = np.linspace(0, 1, 60)
-    for k, colour in enumerate(((80, 230, 80), (60, 220, 240), (240, 200, 60))):  # vital signs
-        y = sy0 + sh * (k + 0.5) / 3.4 + sh / 10 * np.sin(2 * np.pi * t * rng.uniform(3, 9))
-        cv2.polylines(img, [np.stack([sx0 + 2 + (0.7 * sw) * t, y], 1).astype(np.int32)], False,
-                      colour, 1, cv2.LINE_AA)
-        cv2.putText(img, str(int(rng.integers(10, 160))), (sx0 + int(0.75 * sw), int(y[0]) + 4),
-                    cv2.FONT_HERSHEY_SIMPLEX, max(0.2, sh / 160), colour, 1, cv2.LINE_AA)
-    knob = max(1, int(0.03 * bw))
-    for r in range(int(rng.integers(2, 5))):  # rows of knobs and buttons under the screen
-        for c in range(int(rng.integers(3, 7))):
-            kx, ky = x0 + int((c + 1) * bw / 8), sy0 + sh + int((r + 1) * 0.12 * bh)
-            cv2.circle(img, (kx, ky), knob, (40, 40, 40) if (r + c) % 3 else (40, 40, 200), -1, cv2.LINE_AA)
-
-
-def _bgr(colour: np.ndarray) -> tuple[int, int, int]:
-    return tuple(int(c) for c in colour)
-
-
-def _person(rng: np.random.Generator, img: np.ndarray, h: int, w: int) -> None:
-    """A member of staff: gown, capped head, mask, eyes; drawn with hard edges."""
-    cx, head = rng.uniform(0.1, 0.9) * w, rng.uniform(0.07, 0.11) * h
-    top = rng.uniform(0.15, 0.45) * h
-    gown = np.array([[150, 110, 40], [120, 140, 70], [170, 150, 90]], np.float32)[rng.integers(3)]
-    shoulders = (int(cx), int(top + 2.6 * head))
-    cv2.ellipse(img, shoulders, (int(2.3 * head), int(1.2 * head)), 0, 180, 360, _bgr(gown), -1, cv2.LINE_AA)
-    cv2.rectangle(img, (int(cx - 2.3 * head), shoulders[1]), (int(cx + 2.3 * head), h), _bgr(gown), -1)
-    for _ in range(int(rng.integers(5, 12))):  # gown creases
-        x = int(cx + rng.uniform(-1.8, 1.8) * head)
-        cv2.line(img, (x, shoulders[1] + int(0.4 * head)), (x + int(rng.uniform(-0.5, 0.5) * head), h),
-                 _bgr(gown * 0.7), max(1, int(0.06 * head)), cv2.LINE_AA)
-    skin = np.array([[140, 170, 215], [110, 140, 190], [70, 100, 150]], np.float32)[rng.integers(3)]
-    centre = (int(cx), int(top + head))
-    cv2.ellipse(img, centre, (int(0.8 * head), int(head)), 0, 0, 360, _bgr(skin), -1, cv2.LINE_AA)
-    cap = np.array([[160, 120, 50], [120, 150, 80], [200, 200, 205]], np.float32)[rng.integers(3)]
-    cv2.ellipse(img, (centre[0], int(top + 0.75 * head)), (int(0.9 * head), int(0.75 * head)), 0, 180, 360,
-                _bgr(cap), -1, cv2.LINE_AA)
-    cv2.rectangle(img, (int(cx - 0.8 * head), int(top + 1.15 * head)),
-                  (int(cx + 0.8 * head), int(top + 1.9 * head)), (225, 205, 170), -1, cv2.LINE_AA)  # mask
-    for side in (-1, 1):
-        cv2.circle(img, (int(cx + side * 0.33 * head), int(top + 0.95 * head)), max(1, int(0.09 * head)),
-                   (40, 35, 30), -1, cv2.LINE_AA)
-
-
-def _slide_on_monitor(rng: np.random.Generator, img: np.ndarray, h: int, w: int) -> None:
-    """A wall monitor showing a slide: a bezel, a title, bullet lines of text, a chart."""
-    mw, mh = int(rng.uniform(0.5, 0.85) * w), int(rng.uniform(0.45, 0.75) * h)
-    x0, y0 = int(rng.uniform(0, w - mw)), int(rng.uniform(0, 0.8 * (h - mh)))
-    cv2.rectangle(img, (x0, y0), (x0 + mw, y0 + mh), (25, 25, 28), -1)
-    b = max(2, int(0.04 * mh))
-    dark = rng.uniform() < 0.4
-    background, ink = ((90, 40, 20), (240, 240, 240)) if dark else ((245, 245, 242), (40, 30, 30))
-    cv2.rectangle(img, (x0 + b, y0 + b), (x0 + mw - b, y0 + mh - b), background, -1)
-    size = mh / 420.0
-    line = max(4, int(0.075 * mh))
-    title = " ".join(rng.choice(_WORDS, 2))
-    cv2.putText(img, title, (x0 + 3 * b, y0 + b + line), cv2.FONT_HERSHEY_DUPLEX, 1.6 * size,
-                ink, max(1, int(2 * size)), cv2.LINE_AA)
-    for k in range(int(rng.integers(5, 10))):
-        y = y0 + b + line * (k + 2)
-        if y > y0 + mh - 2 * b:
-            break
-        text = "- " + " ".join(rng.choice(_WORDS, int(rng.integers(2, 5))))
-        cv2.putText(img, text, (x0 + 4 * b, y), cv2.FONT_HERSHEY_SIMPLEX, 0.8 * size, ink,
-                    max(1, int(1.5 * size)), cv2.LINE_AA)
-    if rng.uniform() < 0.6:  # a bar chart in the slide's right part
-        cx0, base = x0 + int(0.65 * mw), y0 + mh - 3 * b
-        for k in range(int(rng.integers(3, 6))):
-            top = base - int(rng.uniform(0.1, 0.45) * mh)
-            cv2.rectangle(img, (cx0 + k * 3 * b, top), (cx0 + k * 3 * b + 2 * b, base),
-                          (60, 120, 200) if k % 2 else (180, 110, 50), -1)
 
 
 class BlockedView(Effect):
