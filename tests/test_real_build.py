@@ -54,15 +54,17 @@ def test_the_layout_holds_every_frame_once_with_the_labels(tmp_path):
     first = build.expected_cholect50()["VID74"][0]
     lab = labels(tmp_path, [("VID74", first, first, "bleeding")])
     written = build.build(src, tmp_path / "out", lab)
-    assert written["cholect50 frames"] == 1223 and written["desmoke frames"] == 500
-    assert "dehaze stills" not in written  # not cloned: left out, said so
-    vid74 = sorted((tmp_path / "out" / "cholect50" / "VID74").iterdir())
+    assert written == {"patient": 5, "smoke_clip": 10, "still": 0}  # no dehazing clone: left out
+    frames = tmp_path / "out" / "frames"
+    vid74 = sorted((frames / "VID74").iterdir())
     assert len(vid74) == len(build.expected_cholect50()["VID74"])
     assert not any("(" in p.name for p in vid74)  # the duplicate copy is dropped
-    assert (tmp_path / "out" / "cholect50" / "anomalies.csv").read_text() == lab.read_text()
-    smoke = (tmp_path / "out" / "desmoke" / "anomalies.csv").read_text().splitlines()
-    assert smoke[1] == "input_2,0,49,smoke" and len(smoke) == 11
-    assert len(list((tmp_path / "out" / "desmoke" / "input_2").glob("*.png"))) == 50
+    rows = (frames / "anomalies.csv").read_text().splitlines()
+    assert rows[:3] == ["video,start_frame,end_frame,type", f"VID74,{first},{first},bleeding",
+                        "desmoke_2,0,49,smoke"] and len(rows) == 12
+    assert len(list((frames / "desmoke_2").glob("*.png"))) == 50
+    kinds = (frames / "sources.csv").read_text().splitlines()
+    assert "VID68,patient" in kinds and "desmoke_17,smoke_clip" in kinds
 
 
 @pytest.mark.parametrize("spoil", ["extra", "missing", "link", "label"])

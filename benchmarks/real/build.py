@@ -9,17 +9,19 @@
 Only cholect50-val is required; each other repository is used when present. The script
 reads only the folders named in SOURCES, checks that they hold exactly the files this
 project labelled (``cholect50_frames.csv`` lists every CholecT50 frame), and refuses
-anything else in one line. It writes (no frame is ever committed to this project: the
-licences are non-commercial)::
+anything else in one line. It writes one ``data=frames`` root (no frame is ever committed
+to this project: the licences are non-commercial)::
 
-    OUT/cholect50/VIDnn/NNNNNN.png     data=frames, fps 1 (frame number = seconds)
-    OUT/cholect50/anomalies.csv        the project's labels (benchmarks/real/anomalies.csv)
-    OUT/desmoke/input_N/NNNNNN.png     data=frames, fps 2: dense cautery smoke clips
-    OUT/desmoke/anomalies.csv          every frame smoke
-    OUT/dehaze/normal/*.png            data=folder: the clean and very clean stills
-    OUT/dehaze/anomalous/smoke/*.png   data=folder: the hazy stills
-    OUT/autolaparo/*.mp4               two 1080p25 hysterectomy clips (normal; for streaming)
-    OUT/SOURCES.md                     what came from where, under which licence
+    OUT/frames/VIDnn/NNNNNN.png          CholecT50 patients: frame number = seconds (fps 1)
+    OUT/frames/desmoke_N/NNNNNN.png      DeSmoke-LAP clip N, its frames in order (recorded
+                                         at 2 fps: read at fps 1, their clock runs 2x slow)
+    OUT/frames/haze_{hazy,clean,veryclean}_N/000000.png   each dehazing still, its own video
+    OUT/frames/anomalies.csv             the project's CholecT50 labels
+                                         (benchmarks/real/anomalies.csv), every DeSmoke-LAP
+                                         frame and every hazy still as smoke
+    OUT/frames/sources.csv               video,source,kind (patient | smoke_clip | still)
+    OUT/autolaparo/*.mp4                 two 1080p25 hysterectomy clips (normal; for streaming)
+    OUT/SOURCES.md                       what came from where, under which licence
 """
 from __future__ import annotations
 
@@ -49,9 +51,9 @@ SOURCES = f"""# Sources of this folder
 
 | folder | repository | licence |
 |---|---|---|
-| cholect50/ | keellylu/cholect50-val (`{CHOLECT50_DIR}`): the CholecT50 challenge validation set, CAMMA, University of Strasbourg | CC BY-NC-SA 4.0 |
-| desmoke/ | yiroup20/DeSmoke-LAP (`{DESMOKE_DIR}`) | BSD-style (see its LICENSE) |
-| dehaze/ | riddhishb/Laproscopic-Image-Dehazing (`{DEHAZE_DIR}`) | none stated: internal use only |
+| frames/VIDnn | keellylu/cholect50-val (`{CHOLECT50_DIR}`): the CholecT50 challenge validation set, CAMMA, University of Strasbourg | CC BY-NC-SA 4.0 |
+| frames/desmoke_N | yiroup20/DeSmoke-LAP (`{DESMOKE_DIR}`) | BSD-style (see its LICENSE) |
+| frames/haze_* | riddhishb/Laproscopic-Image-Dehazing (`{DEHAZE_DIR}`) | none stated: internal use only |
 | autolaparo/ | AutoLaparo/AutoLaparo.github.io (`{AUTOLAPARO_DIR}`) | CC BY-NC-SA 4.0 |
 
 Labels (`anomalies.csv`) are anomalyzoo's own: docs/real_labels.md.
@@ -91,7 +93,10 @@ def expected_cholect50() -> dict[str, list[int]]:
     return frames
 
 
-def build_cholect50(src: Path, out: Path, labels: Path) -> int:
+Row = tuple  # an anomalies.csv row: video, start_frame, end_frame, type
+
+
+def build_cholect50(src: Path, frames: Path, labels: Path) -> tuple[list[Row], dict[str, str]]:
     expected = expected_cholect50()
     for video, numbers in expected.items():
         folder = src / CHOLECT50_DIR / video
@@ -107,17 +112,16 @@ def build_cholect50(src: Path, out: Path, labels: Path) -> int:
             extra = sorted(set(found) - set(numbers))[:3]
             raise Refused(f"{folder}: holds {len(found)} frames, the labels cover {len(numbers)} "
                           f"(missing e.g. {missing}, unexpected e.g. {extra}); refused")
-        for n, p in found.items():
-            place(p, out / "cholect50" / video / p.name)
-    check_labels(labels, expected)
-    shutil.copyfile(labels, out / "cholect50" / "anomalies.csv")
-    return sum(map(len, expected.values()))
+        for p in found.values():
+            place(p, frames / video / p.name)
+    return read_labels(labels, expected), {v: "patient" for v in expected}
 
 
-def check_labels(labels: Path, expected: dict[str, list[int]]) -> None:
+def read_labels(labels: Path, expected: dict[str, list[int]]) -> list[Row]:
     """Every span names a known video, and starts and ends on frames that exist."""
     if not labels.is_file():
         raise Refused(f"{labels}: label file not found")
+    rows = []
     with open(labels, newline="") as f:
         for line, row in enumerate(csv.DictReader(f), start=2):
             frames = set(expected.get(row["video"], []))
@@ -127,40 +131,40 @@ def check_labels(labels: Path, expected: dict[str, list[int]]) -> None:
                 if int(row[key]) not in frames:
                     raise Refused(f"{labels}:{line}: {key} {row[key]} is not a frame of "
                                   f"{row['video']}")
+            rows.append((row["video"], int(row["start_frame"]), int(row["end_frame"]), row["type"]))
+    return rows
 
 
-def build_desmoke(src: Path, out: Path) -> int:
+def build_desmoke(src: Path, frames: Path) -> tuple[list[Row], dict[str, str]]:
     folder = src / DESMOKE_DIR
     names = {p.name for p in regular_files(folder)}
     if names != set(DESMOKE_CLIPS):
         raise Refused(f"{folder}: expected exactly {', '.join(DESMOKE_CLIPS)}; found "
                       f"{', '.join(sorted(names))}")
-    rows = []
+    rows, kinds = [], {}
     for name in DESMOKE_CLIPS:
+        video = "desmoke_" + Path(name).stem.split("_")[1]
         cap = cv2.VideoCapture(str(folder / name))
-        video = Path(name).stem
         n = 0
         while True:
             ok, frame = cap.read()
             if not ok:
                 break
-            target = out / "desmoke" / video / f"{n:06d}.png"
-            target.parent.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(str(target), frame)
+            (frames / video).mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(frames / video / f"{n:06d}.png"), frame)
             n += 1
         cap.release()
         if n != DESMOKE_FRAMES:
             raise Refused(f"{folder / name}: decoded {n} frames, expected {DESMOKE_FRAMES}")
         rows.append((video, 0, n - 1, "smoke"))
-    with open(out / "desmoke" / "anomalies.csv", "w", newline="") as f:
-        csv.writer(f).writerows([("video", "start_frame", "end_frame", "type"), *rows])
-    return DESMOKE_FRAMES * len(DESMOKE_CLIPS)
+        kinds[video] = "smoke_clip"
+    return rows, kinds
 
 
-def build_dehaze(src: Path, out: Path) -> int:
+def build_dehaze(src: Path, frames: Path) -> tuple[list[Row], dict[str, str]]:
     root = src / DEHAZE_DIR
     folders = {"hazy": root, "clean": root / "clean", "veryclean": root / "veryclean"}
-    total = 0
+    rows, kinds = [], {}
     for kind, folder in folders.items():
         stills = [p for p in regular_files(folder) if p.name != "haze_image_estimate.png"]
         bad = [p for p in stills if not STILL_NAME.match(p.name)]
@@ -169,39 +173,51 @@ def build_dehaze(src: Path, out: Path) -> int:
         if len(stills) != DEHAZE_COUNTS[kind]:
             raise Refused(f"{folder}: {len(stills)} stills, expected {DEHAZE_COUNTS[kind]}")
         for p in stills:
+            video = f"haze_{kind}_{int(p.stem):02d}"
+            place(p, frames / video / "000000.png")
+            kinds[video] = "still"
             if kind == "hazy":
-                place(p, out / "dehaze" / "anomalous" / "smoke" / f"hazy_{p.name}")
-            else:
-                place(p, out / "dehaze" / "normal" / f"{kind}_{p.name}")
-        total += len(stills)
-    return total
+                rows.append((video, 0, 0, "smoke"))
+    return rows, kinds
 
 
-def build_autolaparo(src: Path, out: Path) -> int:
+def build_autolaparo(src: Path, out: Path) -> None:
     folder = src / AUTOLAPARO_DIR
     for name in AUTOLAPARO_CLIPS:
         clip = folder / name
         if not clip.is_file() or clip.is_symlink():
             raise Refused(f"{clip}: not found (clone the repository with its video files)")
         place(clip, out / "autolaparo" / name)
-    return len(AUTOLAPARO_CLIPS)
+
+
+OPTIONAL = {"DeSmoke-LAP": build_desmoke, "Laproscopic-Image-Dehazing": build_dehaze}
 
 
 def build(src: Path, out: Path, labels: Path) -> dict[str, int]:
+    """Write the layout; -> videos per kind (and the AutoLaparo clips)."""
     src, out = src.expanduser().resolve(), out.expanduser().resolve()
     if out == src or src in out.parents:
         raise Refused(f"{out}: --out must lie outside --from")
-    out.mkdir(parents=True, exist_ok=True)
-    written = {"cholect50 frames": build_cholect50(src, out, labels)}
-    optional = {"desmoke frames": (DESMOKE_DIR, build_desmoke),
-                "dehaze stills": (DEHAZE_DIR, build_dehaze),
-                "autolaparo clips": (AUTOLAPARO_DIR, build_autolaparo)}
-    for what, (folder, step) in optional.items():
-        if (src / folder.split("/")[0]).is_dir():
-            written[what] = step(src, out)
+    frames = out / "frames"
+    frames.mkdir(parents=True, exist_ok=True)
+    rows, kinds = build_cholect50(src, frames, labels)
+    for repo, step in OPTIONAL.items():
+        if (src / repo).is_dir():
+            more_rows, more_kinds = step(src, frames)
+            rows += more_rows
+            kinds.update(more_kinds)
         else:
-            print(f"{src / folder.split('/')[0]}: not cloned; {what} left out")
+            print(f"{src / repo}: not cloned; left out")
+    with open(frames / "anomalies.csv", "w", newline="") as f:
+        csv.writer(f).writerows([("video", "start_frame", "end_frame", "type"), *rows])
+    with open(frames / "sources.csv", "w", newline="") as f:
+        csv.writer(f).writerows([("video", "kind"), *sorted(kinds.items())])
     (out / "SOURCES.md").write_text(SOURCES)
+    written = {kind: sum(k == kind for k in kinds.values())
+               for kind in ("patient", "smoke_clip", "still")}
+    if (src / AUTOLAPARO_DIR.split("/")[0]).is_dir():
+        build_autolaparo(src, out)
+        written["autolaparo clips"] = len(AUTOLAPARO_CLIPS)
     return written
 
 
@@ -219,7 +235,7 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for what, n in written.items():
-        print(f"{what}: {n}")
+        print(f"{what} videos: {n}" if "clips" not in what else f"{what}: {n}")
     print(f"-> {args.out}")
     return 0
 
