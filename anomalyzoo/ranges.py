@@ -28,6 +28,9 @@ CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "mot
 MAX_PREPROCESS_VERSION = 3
 MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording
 MAX_WINDOW = 10 ** 6    # frames of history a threshold policy keeps: 11 hours at 25 fps
+# seconds of threshold.adapt_reference_s: a longer reference keeps the calibration threshold for
+# most of a surgery, and its errors are held in memory until it ends
+MAX_REFERENCE_S = 3600.0
 # A file replayed slower than this is no stream: its reader would sit for minutes per frame
 # (and a pace near zero overflows the wait). stream/source.py checks it too, for direct callers.
 MIN_PACE_FPS = 0.1
@@ -222,6 +225,10 @@ RANGES: tuple[Range, ...] = (
     Range("threshold.window", int, 1, MAX_WINDOW, when=("adaptive",)),
     Range("threshold.warmup", int, 1, MAX_WINDOW, when=("adaptive",)),
     Range("threshold.val_videos", int, 1, when=("f1_optimal",)),
+    Range("threshold.adapt_reference_s", float, 0.0, MAX_REFERENCE_S, low_open=True, also=(None,),
+          why="seconds at each video's start taken as its normal; null = off (threshold=adaptive "
+              "takes only null); past an hour the calibration threshold holds for most of a "
+              "surgery"),
     # stream (conf/stream/default.yaml)
     Range("stream.stride", int, 1, MAX_STRIDE, also=(None,), why="null = the run's data.stride"),
     Range("stream.batch_size", int, 1, also=("auto",)),

@@ -13,8 +13,9 @@ from fractions import Fraction
 
 import numpy as np
 
-from anomalyzoo import alarm_budget
+from anomalyzoo import alarm_budget, patient_reference
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.patient_reference import PatientReference
 from anomalyzoo.ranges import MAX_WINDOW
 from anomalyzoo.registry import THRESHOLDS
 
@@ -64,6 +65,9 @@ class ThresholdPolicy:
     uses_labels = False  # True only for analysis policies fitted on labelled frames
     sequential = False   # True: a frame's score depends on the earlier frames of its video
     timed = False        # True: fit also takes the calibration frames' videos, indices and fps
+    # threshold.adapt_reference_s (anomalyzoo/patient_reference.py): each video's first seconds
+    # move the bounds; None: the bounds as fitted. Set by patient_reference.attach.
+    reference: PatientReference | None = None
 
     def hysteresis(self) -> tuple[int, int] | None:
         """(open_frames, close_frames) when the policy fitted its own event hysteresis: the
@@ -573,13 +577,32 @@ def _policy_class(name) -> type[ThresholdPolicy]:
 
 
 def build_threshold(cfg) -> ThresholdPolicy:
-    params = {k: v for k, v in cfg.items() if k != "name"}
+    """The policy ``cfg`` names, unfitted; ``adapt_reference_s`` is checked here, and joins
+    the policy once it is fitted (``fit_reference``)."""
+    params = {k: v for k, v in cfg.items() if k not in ("name", patient_reference.SECONDS)}
+    seconds = patient_reference.check_reference_s(cfg.get(patient_reference.SECONDS))
     cls = _policy_class(cfg.name)
     try:
-        return cls(**params)
+        policy = cls(**params)
     except TypeError as exc:
         raise AnomalyzooError(f"bad parameters for threshold '{cfg.name}': {exc}",
                               key="threshold") from None
+    patient_reference.check_policy(policy, seconds)  # before any work, not after training
+    return policy
+
+
+def fit_reference(policy: ThresholdPolicy, cfg, calib_errors) -> ThresholdPolicy:
+    """The fitted ``policy`` with ``cfg.adapt_reference_s``'s reference set against the
+    calibration errors (None: off)."""
+    return patient_reference.attach(
+        policy, PatientReference.fit(cfg.get(patient_reference.SECONDS), calib_errors))
+
+
+def stored_state(policy: ThresholdPolicy) -> dict:
+    """``policy.state()`` with its patient reference, when it has one: what metrics.json
+    stores and ``policy_from_state`` restores."""
+    state = policy.state()
+    return state if policy.reference is None else {**state, **policy.reference.state()}
 
 
 def policy_from_state(state: dict) -> ThresholdPolicy:
@@ -588,10 +611,11 @@ def policy_from_state(state: dict) -> ThresholdPolicy:
     name = state.get("name")
     cls = _policy_class(name)
     try:
-        return cls.from_state(state)
+        policy = cls.from_state(state)
     except (KeyError, TypeError, ValueError, NotImplementedError) as exc:
         raise AnomalyzooError(f"stored state of threshold policy '{name}' cannot be restored: "
                               f"{type(exc).__name__} {exc}", key="threshold") from None
+    return patient_reference.attach(policy, PatientReference.from_state(state))
 
 
 # The key that deploys a threshold ``degenerate`` judges to flag every frame or none: fit and
@@ -632,4 +656,7 @@ def describe(state: dict) -> str:
     """A stored policy in one phrase for the log: its name and the bounds it holds."""
     numbers = [f"{k}={state[k]:.6g}" for k in ("low", "high", "median", "scale", "z_low", "z_high")
                if isinstance(state.get(k), (int, float)) and not isinstance(state.get(k), bool)]
-    return " ".join([f"threshold={state.get('name')}", *numbers])
+    seconds = state.get(patient_reference.SECONDS)
+    adapted = ([f"(bounds move by each video's shift from calibration after its first "
+                f"{seconds:g} s)"] if isinstance(seconds, (int, float)) else [])
+    return " ".join([f"threshold={state.get('name')}", *numbers, *adapted])

@@ -14,6 +14,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.patient_reference import score_videos
 from anomalyzoo.report.bootstrap import Bootstrap
 from anomalyzoo.report.error_budget import error_budget
 from anomalyzoo.report.events_eval import event_metrics, frame_rates
@@ -26,7 +27,8 @@ from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.runs.writing import atomic_write_text, make_dir, write_csv
 from anomalyzoo.scores import score_key
 from anomalyzoo.stream.detector import hysteresis
-from anomalyzoo.thresholds import FORCE_DEGENERATE, build_threshold, degenerate
+from anomalyzoo.thresholds import (FORCE_DEGENERATE, build_threshold, degenerate, fit_reference,
+                                   stored_state)
 from anomalyzoo.vocabulary import NORMAL
 
 log = logging.getLogger(__name__)
@@ -90,6 +92,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
                    calib_fps=frame_rates(cal.get("fps"), len(calib))[0])
     else:
         policy.fit(calib)
+    fit_reference(policy, cfg.threshold, calib)  # threshold.adapt_reference_s; null: off
     keep = ~val_mask
     err, labels = test_err[keep], meta["labels"][keep]
     if not len(err):
@@ -104,17 +107,18 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
     for text in warnings:
         log.warning("%s", text)
     types, videos, frames = meta["types"][keep], meta["videos"][keep], meta["frames"][keep]
-    # each video in frame order, as the stream feeds it (matters for sequential policies)
-    scores = policy.score_videos(err, videos, frames)
+    fps = meta["fps"][keep] if "fps" in meta else None
+    # each video in frame order, as the stream feeds it (matters for sequential policies and
+    # for a patient reference, timed as events are: native index / fps)
+    scores = score_videos(policy, err, videos, frames, frames / frame_rates(fps, len(err))[0])
     preds = (scores > 0).astype(np.int64)
 
     metrics = detection_metrics(labels, scores, preds, types, videos, bootstrap=bootstrap)
     open_frames, close_frames = hysteresis(policy, cfg.stream.open_frames, cfg.stream.close_frames)
-    metrics["events"] = event_metrics(videos, frames, types, labels, preds, scores,
-                                      meta["fps"][keep] if "fps" in meta else None,
+    metrics["events"] = event_metrics(videos, frames, types, labels, preds, scores, fps,
                                       open_frames, close_frames, resamples=bootstrap.resamples,
                                       seed=bootstrap.seed, level=bootstrap.level)
-    metrics["threshold"] = policy.state()
+    metrics["threshold"] = stored_state(policy)
     if policy.hysteresis() is not None:  # the estimate beside the measurement, for README tables
         metrics["events"]["hysteresis_from"] = f"threshold={policy.name}"
         for key in ("budget_per_hour", "rate_per_hour", "rate_interval"):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from anomalyzoo.patient_reference import video_scorer
 from anomalyzoo.stream.events import END_OF_STREAM, Event, EventTracker
 from anomalyzoo.thresholds import ThresholdPolicy
 
@@ -50,10 +51,12 @@ class Detector:
     def __init__(self, policy: ThresholdPolicy, smoother, tracker: EventTracker | None,
                  source: int | None = None):
         self.policy, self.smoother, self.tracker, self.source = policy, smoother, tracker, source
-        self.score = policy.scorer()  # one video: a sequential policy keeps its history here
+        # one video: a sequential policy keeps its history here, a patient reference
+        # (threshold.adapt_reference_s) its reference errors and shift, as offline
+        self.score = video_scorer(policy)
 
     def step(self, frame: int, time: float, error: float) -> Step:
-        score = float(self.score(error))
+        score = float(self.score(error, time))
         smoothed = float(self.smoother(score))
         label = int(smoothed > 0)
         if self.tracker is None:

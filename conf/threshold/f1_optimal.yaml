@@ -3,3 +3,4 @@
 # of the reported test metrics. Not deployable; an upper bound for a single threshold.
 name: f1_optimal
 val_videos: 1
+adapt_reference_s: null  # seconds at the start of each video taken as its own normal; after them the bounds move by median(them) - median(calibration) (docs/evaluation.md); null = off
