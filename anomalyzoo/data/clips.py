@@ -8,8 +8,9 @@ oldest first: uint8 ``[S, S, 3*length]``, which ``to_input`` turns into the floa
 
 ``clip_view`` builds the clips of a split from the frame cache it already maps (the
 cache is strided at ``data.stride``; the clip stride counts cached frames), so nothing is
-decoded twice. A frame without a full history (the first ``span`` frames of each video)
-has no clip: it is *warming up*. It is left out of the split, offline, and marked as
+decoded twice. A frame without a full history (the first ``span`` frames of each video, and
+the first ``span`` frames after a gap in a frame sequence's sampling, data=frames) has no
+clip: it is *warming up*. It is left out of the split, offline, and marked as
 warming up in the stream (``ClipBuffer``), where it gets no score and no label. A clip holds
 frames of its split only: a normal-only split (train, calib) has no clip whose history holds
 an anomalous frame, so the normal model never learns the end of an anomaly as normal.
@@ -137,6 +138,21 @@ class ClipFrames:
         return out if dtype is None else out.astype(dtype)
 
 
+def nominal_step(frame_index: np.ndarray) -> int:
+    """The native frames between a video's consecutive kept frames: the most common
+    difference of its ``frame_index`` (the smallest on a tie; 1 for a single frame). For a
+    video file it is data.stride; a frame sequence's gaps (data=frames) are the exceptions."""
+    steps, counts = np.unique(np.diff(np.asarray(frame_index, np.int64)), return_counts=True)
+    return int(steps[np.argmax(counts)]) if len(steps) else 1
+
+
+def video_steps(videos: np.ndarray, frame_index: np.ndarray) -> np.ndarray:
+    """Each row's video's ``nominal_step``, the rows of one video taken in their order."""
+    ids, which = np.unique(np.asarray(videos), return_inverse=True)
+    per_video = [nominal_step(frame_index[which == k]) for k in range(len(ids))]
+    return np.asarray(per_video, np.int64)[which] if len(ids) else np.zeros(0, np.int64)
+
+
 def clip_view(frames, spec: ClipSpec, what: str = "split"):
     """The FrameSet of ``frames``' frames that have a full clip, each frame replaced by its clip;
     a one-frame spec returns ``frames`` itself. Refused for frames with no time order
@@ -154,9 +170,16 @@ def clip_view(frames, spec: ClipSpec, what: str = "split"):
     rows = stack.rows
     part = np.searchsorted(full._starts, rows, side="right") - 1
     ready = rows - full._starts[part] >= spec.span  # the history lies in the same video
-    # ... and in the split: a normal-only split's clips hold normal frames only
+    # ... and in the split (a normal-only split's clips hold normal frames only), each history
+    # frame exactly its steps back in native frames: no clip spans a gap in a frame sequence
+    order = np.argsort(rows, kind="stable")
+    sorted_rows = rows[order]
+    index = np.asarray(frames.frame_index, np.int64)
+    step = video_steps(frames.videos, index)
     for back in range(spec.stride, spec.span + 1, spec.stride):
-        ready &= np.isin(rows - back, rows)
+        at = np.minimum(np.searchsorted(sorted_rows, rows - back), max(len(rows) - 1, 0))
+        ready &= sorted_rows[at] == rows - back
+        ready &= index[order[at]] == index - back * step
     idx = np.flatnonzero(ready)
     return replace(frames, frames=ClipFrames(full, rows[idx], spec), labels=frames.labels[idx],
                    types=frames.types[idx], videos=frames.videos[idx],
@@ -172,9 +195,10 @@ class ClipBuffer:
     """The stream's ring buffer: the last ``span + 1`` frames of one source, ``step`` native
     frames apart (the stream's stride). ``push(image, index)`` returns the clip ending at the
     pushed frame, as ``ClipFrames`` builds it offline, or None while the buffer does not hold
-    every frame of that clip: at the start (warming up), and after a dropped frame (a
-    realtime stream that fell behind), until the buffer is whole again, so a clip never spans
-    more time than the model was trained on."""
+    every frame of that clip: at the start (warming up), after a dropped frame (a realtime
+    stream that fell behind) and after a gap in a frame sequence's sampling (data=frames),
+    until the buffer is whole again, so a clip never spans more time than the model was
+    trained on."""
 
     def __init__(self, spec: ClipSpec, step: int = 1):
         self.spec, self.step = spec, step
@@ -186,8 +210,10 @@ class ClipBuffer:
         if index is None:  # consecutive frames, none dropped
             index = self._frames[-1][0] + self.step if self._frames else 0
         self._frames.append((int(index), image))
-        if len(self._frames) <= self.spec.span or \
-                self._frames[0][0] != index - self.spec.span * self.step:
+        if len(self._frames) <= self.spec.span:
             return None
-        return np.concatenate([self._frames[i][1] for i in range(0, self.spec.span + 1,
-                                                                  self.spec.stride)], axis=-1)
+        used = range(0, self.spec.span + 1, self.spec.stride)
+        # each of the clip's frames exactly its steps back, as clip_view demands offline
+        if any(self._frames[i][0] != index - (self.spec.span - i) * self.step for i in used):
+            return None
+        return np.concatenate([self._frames[i][1] for i in used], axis=-1)

@@ -115,6 +115,47 @@ class PyAVCapture:
             self._container = None
 
 
+class ImageSequenceCapture:
+    """A video shipped as ordered images (data=frames), read like a ``cv2.VideoCapture``:
+    grab() steps to the next image, retrieve() reads it (BGR, as OpenCV reads a camera), and
+    ``frame_index`` holds each image's native index, from its file name, so a reader stamps
+    frames with their own times and sees the gaps in the sampling."""
+
+    def __init__(self, paths: list[Path], frame_index: np.ndarray, fps: float):
+        self.paths, self.frame_index, self.fps = list(paths), np.asarray(frame_index), fps
+        self._next_position = 0
+        first = cv2.imread(str(self.paths[0]), cv2.IMREAD_COLOR) if self.paths else None
+        self._size = (0, 0) if first is None else (first.shape[1], first.shape[0])
+
+    def isOpened(self) -> bool:
+        return bool(self.paths)
+
+    def grab(self) -> bool:
+        if self._next_position >= len(self.paths):
+            return False
+        self._next_position += 1
+        return True
+
+    def retrieve(self):
+        path = self.paths[self._next_position - 1]
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise AnomalyzooError("cannot read image (corrupt or unsupported)", path=path)
+        return True, image
+
+    def get(self, prop: int) -> float:
+        if prop == cv2.CAP_PROP_FPS:
+            return float(self.fps)
+        if prop == cv2.CAP_PROP_FRAME_COUNT:
+            return float(len(self.paths))
+        if prop in (cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT):
+            return float(self._size[0] if prop == cv2.CAP_PROP_FRAME_WIDTH else self._size[1])
+        raise ValueError(f"ImageSequenceCapture.get: property {prop} is not provided")
+
+    def release(self) -> None:
+        self._next_position = len(self.paths)
+
+
 def open_video(path: Path, *, pyav: bool = False, key: str | None = None):
     """An opened capture of the file at ``path`` (PyAV's for preprocessing version 3, else
     OpenCV's), or one line naming the file (and ``key``)."""

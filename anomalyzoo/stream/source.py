@@ -1,4 +1,5 @@
-"""The frame source: a background thread decoding a video file or camera into a bounded queue.
+"""The frame source: a background thread decoding a video file, a folder of ordered images
+(data=frames) or a camera into a bounded queue.
 
 Decoding and resizing run here while the model runs on the main thread (cv2
 releases the GIL), so the two overlap. In ``realtime`` mode the reader keeps
@@ -22,7 +23,8 @@ import numpy as np
 
 from anomalyzoo.data.preprocess import (PREPROCESS_VERSION, checked_version, preprocess_frame,
                                         uses_pyav)
-from anomalyzoo.data.video import open_video
+from anomalyzoo.data.clips import nominal_step
+from anomalyzoo.data.video import ImageSequenceCapture, open_video
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import MIN_PACE_FPS
 from anomalyzoo.runs.reading import require_regular_file
@@ -77,11 +79,14 @@ def checked_pace(pace_fps) -> float | None:
     return float(pace_fps)
 
 
-def open_capture(source, *, pyav: bool = False) -> tuple[cv2.VideoCapture, int | None,
-                                                          float | None, str]:
+def open_capture(source, *, pyav: bool = False, folder=None) -> tuple[cv2.VideoCapture,
+                                                                       int | None,
+                                                                       float | None, str]:
     """-> (capture, expected frame count or None, fps or None, a name for messages). A file is
     decoded by PyAV with ``pyav`` (preprocessing version 3, data/video.py); a camera always
-    by OpenCV, to BGR."""
+    by OpenCV, to BGR. A folder of images is read by ``folder`` (data/sources/frames.py:
+    folder -> its images in time order, their native indices and fps), which only
+    data=frames gives: its ``data.fps`` is the rate the frame numbers count."""
     if source is None:
         raise AnomalyzooError("task=stream needs source=<video file or camera index>", key="source")
     cam = camera_index(source)
@@ -93,6 +98,14 @@ def open_capture(source, *, pyav: bool = False) -> tuple[cv2.VideoCapture, int |
         fps = cap.get(cv2.CAP_PROP_FPS)
         return cap, None, fps if fps > 0 else None, f"camera {cam}"
     path = Path(str(source)).expanduser()
+    if path.is_dir():
+        if folder is None:
+            raise AnomalyzooError(f"{path} is a folder: a folder of images replays at data.fps, "
+                                  f"which only data=frames sets (add data=frames data.fps=<the "
+                                  f"rate the frame numbers count>)", key="source")
+        seq = folder(path)
+        return (ImageSequenceCapture(seq.paths, seq.frame_index, seq.fps), len(seq.paths),
+                seq.fps, str(path))
     if path.is_char_device():  # /dev/video0: a camera is named by its index here
         raise AnomalyzooError("a device, not a video file; for a camera pass its index, "
                               "e.g. source=0", path=path, key="source")
@@ -109,19 +122,25 @@ class FrameReader(threading.Thread):
     shared with other readers (a multi-source stream, stream/sources.py), whose frames carry
     ``source_id``; else its own of ``queue_size``. ``slots``: this reader's share of a shared
     queue (a semaphore of ``queue_size``, released by whoever takes its frame out), so one
-    source's burst never fills the others' room."""
+    source's burst never fills the others' room. ``folder``: how a folder of images is read
+    (``open_capture``); its frames carry the indices of their file names, the stride counts
+    images, and a realtime replay keeps the pace of those indices, gaps included."""
 
     def __init__(self, source, image_size: int, *, stride: int = 1, realtime: bool = False,
                  queue_size: int = 8, pace_fps: float | None = None,
                  preprocess_version: int = PREPROCESS_VERSION, source_id: int = 0,
-                 frames: queue.Queue | None = None, slots: threading.Semaphore | None = None):
+                 frames: queue.Queue | None = None, slots: threading.Semaphore | None = None,
+                 folder=None):
         super().__init__(name=f"anomalyzoo-frame-reader-{source_id}", daemon=True)
         if stride < 1:
             raise AnomalyzooError(f"must be >= 1, got {stride}", key="stream.stride")
         self.preprocess_version = checked_version(preprocess_version)  # before the source opens
         pace_fps = checked_pace(pace_fps)
         self.cap, self.expected, fps, self.name = open_capture(
-            source, pyav=uses_pyav(self.preprocess_version))
+            source, pyav=uses_pyav(self.preprocess_version), folder=folder)
+        # native index of each image of a frame sequence; a file's or camera's is its position
+        self.frame_index = (self.cap.frame_index if isinstance(self.cap, ImageSequenceCapture)
+                            else None)
         self.frame_size = (int(self.cap.get(cv2.CAP_PROP_FRAME_WIDTH)) or 854,
                            int(self.cap.get(cv2.CAP_PROP_FRAME_HEIGHT)) or 480)  # native w, h
         self.is_camera = self.expected is None and camera_index(source) is not None
@@ -135,6 +154,19 @@ class FrameReader(threading.Thread):
         self.dropped = 0
         self.read = 0               # native frames read, scored or not
         self._stop_event = threading.Event()
+
+    @property
+    def frame_step(self) -> int:
+        """Native frames between this reader's consecutive frames: the stride, or a frame
+        sequence's nominal step at that stride (data/clips.py)."""
+        if self.frame_index is None:
+            return self.stride
+        return nominal_step(self.frame_index[::self.stride])
+
+    def _native(self, position: int) -> int:
+        if self.frame_index is None:
+            return position
+        return int(self.frame_index[min(position, len(self.frame_index) - 1)])
 
     def stop(self, timeout: float = 2.0) -> None:
         """Stop reading and wait (up to ``timeout`` s, a camera's grab may hang) for the thread
@@ -156,10 +188,11 @@ class FrameReader(threading.Thread):
     def run(self) -> None:
         start = time.perf_counter()
         try:
-            index = 0
+            index = 0  # position in the source; its native index is _native(index)
+            first = self._native(0)
             while not self._stop_event.is_set():
                 if self.pace is not None:
-                    delay = start + index / self.pace - time.perf_counter()
+                    delay = start + (self._native(index) - first) / self.pace - time.perf_counter()
                     if delay > 0 and self._stop_event.wait(delay):
                         break
                 if not self.cap.grab():
@@ -167,7 +200,7 @@ class FrameReader(threading.Thread):
                     return
                 self.read = index + 1
                 if index % self.stride == 0:
-                    self._emit(index, start)
+                    self._emit(self._native(index), start)
                 index += 1
         except AnomalyzooError as exc:
             self._put(End(exc if exc.path else AnomalyzooError(exc.message, path=self.name,

@@ -44,7 +44,7 @@ class MultiSource:
 
     def __init__(self, sources: list, image_size: int, *, stride: int = 1,
                  realtime: bool = False, queue_size: int = 8, pace_fps: float | None = None,
-                 preprocess_version: int = PREPROCESS_VERSION):
+                 preprocess_version: int = PREPROCESS_VERSION, folder=None):
         pace_fps = checked_pace(pace_fps)  # a setting of the stream, not of source i: said so
         share = max(1, int(queue_size))
         # one queue, each source's frames in it held to its own share (a semaphore the
@@ -58,7 +58,8 @@ class MultiSource:
                                                 pace_fps=pace_fps,
                                                 preprocess_version=preprocess_version,
                                                 source_id=i, frames=frames,
-                                                slots=threading.Semaphore(share)))
+                                                slots=threading.Semaphore(share),
+                                                folder=folder))
         except BaseException as exc:  # release the sources already open (cameras) on any failure
             for reader in self.readers:
                 reader.cap.release()
@@ -75,6 +76,17 @@ class MultiSource:
 
     def __len__(self) -> int:
         return len(self.readers)
+
+    @property
+    def frame_step(self) -> int:
+        """Native frames between a source's consecutive frames (FrameReader.frame_step): what a
+        temporal model's ring buffer expects; the sources must agree on it."""
+        steps = sorted({r.frame_step for r in self.readers})
+        if len(steps) > 1:
+            raise AnomalyzooError(f"the sources' frames lie {' or '.join(map(str, steps))} "
+                                  f"native frames apart; stream sources sampled alike",
+                                  key="source")
+        return steps[0]
 
     @property
     def multi(self) -> bool:

@@ -34,6 +34,7 @@ import torch
 from omegaconf import DictConfig
 
 from anomalyzoo.data.clips import ClipSpec, checked_span
+from anomalyzoo.data.sources.frames import folder_reader
 from anomalyzoo.deploy.model import load_deployed, refuse_degenerate
 from anomalyzoo.deploy.paths import path_threads
 from anomalyzoo.deploy.predictor import AUTO, FrameScorerView, concrete_path, machine_device
@@ -304,7 +305,8 @@ def stream(cfg: DictConfig) -> dict:
                                   events_mode, lambda: reader.live)
     reader = MultiSource(sources, model.image_size, stride=stride,
                          realtime=mode == "realtime", queue_size=queue_size, pace_fps=sc.pace_fps,
-                         preprocess_version=model.preprocess_version)
+                         preprocess_version=model.preprocess_version,
+                         folder=folder_reader(cfg.data))  # a folder of images: data=frames
     # never into another run's or stream's directory; claimed before auto's timing probe
     out = claim_run_dir(cfg.run_dir, "stream")
     predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps, len(reader))
@@ -335,7 +337,7 @@ def stream(cfg: DictConfig) -> dict:
 
         try:
             error = score_stream(reader, predict, detectors, batch_size, tally, clip=clip,
-                                 frame_step=stride, writer=writer, observer=observer,
+                                 frame_step=reader.frame_step, writer=writer, observer=observer,
                                  status=status, batch_guard=ctrl_c.batch, joint=joint)
             stopped_by = "end" if error is None else "error"
         except KeyboardInterrupt:  # Ctrl-C: the way to stop a camera, a clean stop

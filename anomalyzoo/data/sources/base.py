@@ -119,6 +119,23 @@ def list_videos(folder: Path) -> dict[str, Path]:
     return {p.stem: require_regular_file(p, "video file") for p in sorted(folder.glob("*.mp4"))}
 
 
+def default_splits(declared: dict[str, list[str] | None], ids: Iterable[str],
+                   spans: list[AnomalySpan]) -> dict[str, list[str]]:
+    """The splits of a source of the user's own videos, where ``declared`` leaves them open:
+    test = the videos the anomalies csv names, calib = the last remaining video in sorted
+    order (when another is left to train on, or train is given), train = the rest."""
+    ids = sorted(ids)
+    train, calib, test = declared["train"], declared["calib"], declared["test"]
+    if test is None:
+        test = sorted({s.video for s in spans})
+    if calib is None:
+        left = [v for v in ids if v not in test and v not in (train or [])]
+        calib = left[-1:] if len(left) >= 2 or train else []
+    if train is None:
+        train = [v for v in ids if v not in test and v not in calib]
+    return {"train": train, "calib": calib, "test": test}
+
+
 def check_splits(splits: dict[str, list[str]], known: Iterable[str], key: str) -> None:
     """Every id exists, no video is in two splits, and there is something to train on."""
     known = set(known)
@@ -163,7 +180,8 @@ def normal_only(fs: FrameSet) -> FrameSet:
 
 @dataclass
 class VideoPlan:
-    infos: dict[str, VideoInfo]      # every video some split uses, probed
+    infos: dict[str, Any]            # every video some split uses, probed: a VideoInfo for a
+                                     # file, what the source's frameset() reads for others
     splits: dict[str, list[str]]     # split name -> video ids
     spans: list[AnomalySpan]         # already checked against the videos
     lengths: dict[str, int]          # usable native frames per video (label truncation)
@@ -204,6 +222,11 @@ class VideoSource(ABC):
     def plan(self) -> VideoPlan:
         """Validate every input and say which video goes where; decode nothing."""
 
+    def frameset(self, video: str, plan: VideoPlan) -> FrameSet:
+        """One video's frames, labelled, from the cache (decoded on the first call only)."""
+        return video_frameset(self.cache, video, plan.infos[video], plan.lengths[video],
+                              plan.spans)
+
     def load(self) -> dict[str, FrameSet]:
         plan = self.plan()
         warn_spans_in_normal_splits(plan)
@@ -213,9 +236,7 @@ class VideoSource(ABC):
         # the videos not yet started.
         pool = ThreadPoolExecutor(max(1, min(cores(), len(videos))))
         try:
-            per_video = dict(zip(videos, pool.map(
-                lambda v: video_frameset(self.cache, v, plan.infos[v], plan.lengths[v],
-                                         plan.spans), videos)))
+            per_video = dict(zip(videos, pool.map(lambda v: self.frameset(v, plan), videos)))
         finally:
             pool.shutdown(cancel_futures=True)
         # train and calib hold normal frames only; test keeps every frame with its label

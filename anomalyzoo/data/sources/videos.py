@@ -11,7 +11,7 @@ from pathlib import Path
 
 from anomalyzoo.data import annotations, video
 from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, config_value,
-                                          declared_splits)
+                                          declared_splits, default_splits)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import DATASETS
 from anomalyzoo.runs.reading import require_regular_file
@@ -48,16 +48,7 @@ class Videos(VideoSource):
         csv_path = self.cfg.get("anomalies")
         spans = annotations.read_anomalies(Path(str(csv_path)).expanduser()) if csv_path else []
         annotations.check_spans(spans, paths, {})
-        declared = declared_splits(self.cfg)
-        train, calib, test = declared["train"], declared["calib"], declared["test"]
-        if test is None:
-            test = sorted({s.video for s in spans})
-        if calib is None:
-            left = [v for v in sorted(paths) if v not in test and v not in (train or [])]
-            calib = left[-1:] if len(left) >= 2 or train else []
-        if train is None:
-            train = [v for v in sorted(paths) if v not in test and v not in calib]
-        splits = {"train": train, "calib": calib, "test": test}
+        splits = default_splits(declared_splits(self.cfg), paths, spans)
         check_splits(splits, paths, "data.splits")
         infos = {v: video.probe(paths[v]) for ids in splits.values() for v in ids}
         counts = {v: i.frame_count for v, i in infos.items()}
