@@ -14,10 +14,17 @@ deletes the temp file and stops the run with one line naming the entry. An
 entry that is damaged anyway (copied in part, overwritten) is found on reading,
 logged as a warning naming the file, and rebuilt. Concurrent runs build an
 entry once: a lock beside it makes the others wait and read it.
+
+Beside them, ``<name>.focus.npy`` (float32 ``[N]``) holds each kept frame's focus measured
+at its native size (preprocess.focus_measure), computed in the same pass that resizes the
+frame, because the resized frame has lost most of what blur takes away. It is written before
+the rename too; an entry from before it has none, is read as before, and gives no focus
+(``focus_of`` says which entry to delete to rebuild it).
 """
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import logging
 import os
@@ -31,8 +38,9 @@ import cv2
 import numpy as np
 
 from anomalyzoo.data import video as video_io
+from anomalyzoo.data.framestack import FrameStack, _file_view
 from anomalyzoo.data.preprocess import (LEGACY_VERSION, PREPROCESS_VERSION, checked_version,
-                                        preprocess_frame, uses_pyav)
+                                        focus_measure, preprocess_frame, uses_pyav)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.reading import parse_json
 from anomalyzoo.runs.writing import (atomic_file, atomic_write_bytes, exclusive_lock, make_dir,
@@ -52,12 +60,14 @@ _KEPT, _KEY = "no partial entry is kept", "data.cache_dir"
 # header is parsed by ast.literal_eval, which CPython 3.11 can fail from two threads at once
 # with a spurious "SystemError: AST constructor recursion depth mismatch" (python/cpython#106905).
 _HEADER_LOCK = threading.Lock()
+FOCUS_SUFFIX = ".focus.npy"  # the sidecar of native focus measures: <entry stem>.focus.npy
 
 
 @dataclass(frozen=True)
 class CachedFrames:
     frames: np.ndarray        # read-only memmap, uint8 RGB [N, S, S, 3]
     frame_index: np.ndarray   # int64 [N], native index of each kept frame
+    focus: np.ndarray | None = None  # float32 [N], native focus (None: an entry without it)
 
 
 def file_identity(path: Path) -> list:
@@ -87,23 +97,25 @@ class FrameCache:
         self.stride = int(stride)
         self.preprocess_version = checked_version(preprocess_version)
 
-    def _prepare(self, frame) -> np.ndarray:
-        return preprocess_frame(frame, self.image_size, self.preprocess_version)
+    def _prepare(self, frame) -> tuple[np.ndarray, float]:
+        """The model's input and the native focus, both from the one decoded frame."""
+        return (preprocess_frame(frame, self.image_size, self.preprocess_version),
+                focus_measure(frame))
 
     def video(self, path: Path) -> CachedFrames:
         """Every ``stride``-th frame of one video, decoded on the first call only."""
         path = Path(path)
         key = {"video": file_identity(path), "stride": self.stride}
 
-        def decode() -> Iterator[tuple[int, np.ndarray]]:
+        def decode() -> Iterator[tuple[int, np.ndarray, float]]:
             frames = video_io.iter_frames(path, self.stride,
                                           pyav=uses_pyav(self.preprocess_version))
             for index, frame in frames:
                 try:
-                    image = self._prepare(frame)
+                    image, focus = self._prepare(frame)
                 except AnomalyzooError as exc:  # the frame, not the cache, is at fault
                     raise AnomalyzooError(f"frame {index}: {exc.message}", path=path) from None
-                yield index, image
+                yield index, image, focus
 
         return self._get_or_build(path.stem, key, decode)
 
@@ -112,13 +124,13 @@ class FrameCache:
         key = {"images": [file_identity(p) for p in paths]}
         indices = list(indices)
 
-        def decode() -> Iterator[tuple[int, np.ndarray]]:
+        def decode() -> Iterator[tuple[int, np.ndarray, float]]:
             for index, path in zip(indices, paths):
                 bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
                 if bgr is None:
                     raise AnomalyzooError("cannot read image (corrupt or unsupported)",
                                           path=path)
-                yield index, self._prepare(bgr)
+                yield (index, *self._prepare(bgr))
 
         return self._get_or_build(name, key, decode)
 
@@ -176,20 +188,75 @@ class FrameCache:
                              f"not uint8 [N, {', '.join(map(str, expected))}]")
         if frame_index.shape != (len(frames),):
             raise ValueError(f"{len(frames)} frames but {frame_index.size} in {meta.name}")
-        return CachedFrames(frames, frame_index)
+        return CachedFrames(frames, frame_index, _read_focus(npy, len(frames)))
 
-    def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray]]) -> None:
+    def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray, float]]) -> None:
         make_dir(self.dir)
         with atomic_file(npy, kept=_KEPT, key=_KEY) as tmp:
             indices: list[int] = []
+            focus: list[float] = []
             with open(tmp, "wb") as f:
                 f.write(_npy_header(0, self.image_size))
-                for index, rgb in frames:
+                for index, rgb, sharpness in frames:
                     f.write(np.ascontiguousarray(rgb, dtype=np.uint8).tobytes())
                     indices.append(int(index))
+                    focus.append(sharpness)
                 f.seek(0)
                 f.write(_npy_header(len(indices), self.image_size))
                 f.flush()
                 os.fsync(f.fileno())
+            atomic_write_bytes(focus_path(npy), _npy_bytes(np.asarray(focus, np.float32)),
+                               kept=_KEPT, key=_KEY)
             atomic_write_bytes(npy.with_suffix(".json"), json.dumps({"frame_index": indices}).encode(),
                                kept=_KEPT, key=_KEY)
+
+
+def focus_path(npy: Path) -> Path:
+    """The focus sidecar of the entry ``npy``: same name and digest, its own suffix."""
+    return npy.with_name(npy.stem + FOCUS_SUFFIX)
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return buffer.getvalue()
+
+
+def _read_focus(npy: Path, n: int) -> np.ndarray | None:
+    """The entry's native focus, float32 [n]; None when the entry has none (built before
+    sidecars); one of ``_DAMAGE`` when it is damaged, so that the entry is rebuilt."""
+    path = focus_path(npy)
+    if not path.is_file():
+        return None
+    focus = np.load(path, allow_pickle=False)
+    if focus.dtype != np.float32 or focus.shape != (n,):
+        raise ValueError(f"{path.name} holds {focus.dtype} {list(focus.shape)}, not float32 [{n}]")
+    return focus
+
+
+def focus_of(frames) -> np.ndarray:
+    """float32 ``[N]``: the native focus of each frame of ``frames`` (a cache entry's memmap,
+    a slice of one, or a FrameStack over them, as FrameSets hold), read from the entries'
+    sidecars; one line naming the entry when one has none."""
+    stack = FrameStack.of(frames)
+    parts = []
+    for part in stack.parts:
+        view = _file_view(part)  # (kind, file, byte offset, shape, dtype) of a memmap view
+        if view is None:
+            raise AnomalyzooError("these frames are not read from the frame cache, so they carry "
+                                  "no native focus measure", key="model")
+        _, filename, offset, shape, _ = view
+        npy = Path(filename)
+        with _HEADER_LOCK:
+            entry = np.lib.format.open_memmap(npy, mode="r")
+        try:
+            focus = _read_focus(npy, len(entry))
+        except _DAMAGE as exc:
+            raise AnomalyzooError(f"focus sidecar damaged ({exc}); delete the entry to rebuild "
+                                  f"it", path=focus_path(npy)) from None
+        if focus is None:
+            raise AnomalyzooError("this cache entry was built without native focus measures; "
+                                  "delete it (and its .json) to rebuild it with them", path=npy)
+        first = (offset - int(entry.offset)) // int(np.prod(shape[1:]))
+        parts.append(focus[first:first + shape[0]])
+    return np.concatenate(parts)[stack.rows]

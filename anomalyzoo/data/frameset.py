@@ -12,6 +12,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from torch.utils.data import Dataset
 
+from anomalyzoo.errors import AnomalyzooError
+
+from .cache import focus_of
 from .clips import ClipFrames
 from .framestack import FrameStack
 from .preprocess import to_input
@@ -27,11 +30,14 @@ class FrameSet(Dataset):
     frame_index: np.ndarray             # int64 [N], frame index at native rate
     fps: dict[str, float] = field(default_factory=dict)  # video id -> native fps
     time_ordered: bool = True           # frames of videos in time order (data=folder: not)
+    # float32 [N], each frame's focus at its native size (data/cache.py); None: read from the
+    # cache entries' sidecars when asked (``native_focus``), so sources need not carry it
+    focus: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.frames)
-        for name in ("labels", "types", "videos", "frame_index"):
-            if len(getattr(self, name)) != n:
+        for name in ("labels", "types", "videos", "frame_index", "focus"):
+            if getattr(self, name) is not None and len(getattr(self, name)) != n:
                 raise ValueError(f"FrameSet.{name} has {len(getattr(self, name))} rows, "
                                  f"frames has {n}")
 
@@ -53,7 +59,20 @@ class FrameSet(Dataset):
         frames = (self.frames[idx] if isinstance(self.frames, ClipFrames)
                   else FrameStack.of(self.frames)[idx])
         return FrameSet(frames, self.labels[idx], self.types[idx], self.videos[idx],
-                        self.frame_index[idx], dict(self.fps), self.time_ordered)
+                        self.frame_index[idx], dict(self.fps), self.time_ordered,
+                        None if self.focus is None else self.focus[idx])
+
+    def native_focus(self) -> np.ndarray:
+        """float32 [N]: each frame's focus measured at its native size (preprocess.focus_measure),
+        before the resize averaged blur away; one line naming the cache entry without it."""
+        if self.focus is not None:
+            return self.focus
+        if isinstance(self.frames, ClipFrames):
+            raise AnomalyzooError("a clip view carries no native focus measure; the focus model "
+                                  "scores single frames", key="model.clip")
+        if len(self) == 0:
+            return np.zeros(0, np.float32)
+        return focus_of(self.frames)
 
     @property
     def image_size(self) -> int:
@@ -74,4 +93,5 @@ class FrameSet(Dataset):
             np.concatenate([p.frame_index for p in parts]),
             fps,
             all(p.time_ordered for p in parts),
+            None if any(p.focus is None for p in parts) else np.concatenate([p.focus for p in parts]),
         )

@@ -69,6 +69,34 @@ def preprocess_frame(frame, size: int, version: int = PREPROCESS_VERSION) -> np.
     return cv2.cvtColor(small, cv2.COLOR_BGR2RGB)
 
 
+def focus_measure(frame) -> float:
+    """A decoded frame's focus at its native size: the variance of the 3×3 Laplacian of its
+    luma (grey levels²). Blur and defocus lower it; the resize to the model's input averages
+    most of that loss away before any model sees it (benchmarks/native_focus.py measures how
+    much). ``frame``: what ``preprocess_frame`` takes. A video frame's luma is its decoder's Y
+    plane, read in place; a BGR array's is OpenCV's grey conversion; quarter turns leave the
+    measure as it is, so a container's display rotation needs no turn."""
+    laplacian = cv2.Laplacian(native_luma(frame), cv2.CV_16S, ksize=1)  # |value| <= 1020
+    _, std = cv2.meanStdDev(laplacian)
+    return float(std[0, 0]) ** 2
+
+
+# 8-bit formats whose first plane is the luma, one byte a pixel
+_LUMA_PLANE_FORMATS = frozenset({"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p",
+                                 "yuvj444p", "nv12", "nv21", "gray"})
+
+
+def native_luma(frame) -> np.ndarray:
+    """uint8 ``[H, W]`` luma of a decoded frame at its native size (see ``focus_measure``)."""
+    if isinstance(frame, av.VideoFrame):
+        if frame.format.name not in _LUMA_PLANE_FORMATS:
+            return frame.to_ndarray(format="gray")
+        plane = frame.planes[0]
+        rows = np.frombuffer(plane, np.uint8).reshape(plane.height, plane.line_size)
+        return rows[:, :plane.width]  # padded rows: OpenCV reads the view with its stride
+    return frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+
+
 def swscaled(frame: av.VideoFrame, size: int) -> np.ndarray:
     """Version 3 of a PyAV frame: one swscale call to ``size``² RGB, on this thread only
     (swscale's own threads would add core time beside the model, not save it), then the

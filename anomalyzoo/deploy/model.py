@@ -37,6 +37,7 @@ from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
 from anomalyzoo.deploy.scorer_paths import refuse_int8
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import resolve_precision
+from anomalyzoo.models.focus import reads_focus
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.models.weights import load_checkpoint, network_state
 from anomalyzoo.models.zoo import build_network
@@ -167,6 +168,11 @@ def load_run(run: Path) -> DeployedModel:
     train_cfg = trained.config()
     net = fitted_network(train_cfg.model, network_state(trained), trained.path / CONFIG,
                          trained.checkpoint_dir)
+    if reads_focus(net):  # the stream's frames and an export's inputs are pixels only
+        raise AnomalyzooError(f"model '{train_cfg.model.name}' scores each frame's native focus "
+                              f"measure, which the stream and export do not carry yet; its "
+                              f"runs are evaluated by the test stage (task=fit or test)",
+                              path=trained.path / CONFIG, key="model")
     net = net.float().eval().to(memory_format=torch.contiguous_format)
     size = int(train_cfg.model.input_size)
     # a known score, or one line naming the run's config.yaml, before the model is built on it

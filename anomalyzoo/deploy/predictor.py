@@ -39,6 +39,7 @@ from anomalyzoo.deploy.paths import (Artifacts, INFER_PATHS, Reconstruct, precis
                                      require_onnxruntime_for_v1)
 from anomalyzoo.deploy.scorer_paths import ScoreFrames, scorer_path
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.focus import reads_focus
 from anomalyzoo.registry import SCORES
 
 AUTO = "auto"
@@ -62,17 +63,20 @@ class Predictor:
 
     def __init__(self, path: str, score_fns: ScoreFns, reconstruct: Reconstruct | None = None,
                  score_frames: ScoreFrames | None = None, has_map: bool = False,
-                 clip: ClipSpec = SINGLE_FRAME):
+                 clip: ClipSpec = SINGLE_FRAME, reads_focus: bool = False):
         self.path, self.score_fns, self.clip = path, score_fns, clip
+        self.reads_focus = reads_focus  # its errors need the frames' native focus (models/focus.py)
         self._reconstruct, self._score_frames = reconstruct, score_frames
         self.view = ("reconstruction" if score_frames is None
                      else "anomaly_map" if has_map else None)
 
-    def __call__(self, x: torch.Tensor, with_map: bool = False) -> Scored:
+    def __call__(self, x: torch.Tensor, with_map: bool = False,
+                 focus: torch.Tensor | None = None) -> Scored:
         """float ``[B, 3, S, S]`` in [0, 1] (clips: ``[B, 3*length, S, S]``) -> Scored;
-        ``with_map``: a FrameScorer's map too."""
+        ``with_map``: a FrameScorer's map too; ``focus``: the frames' native focus ``[B]``,
+        which a model that ``reads_focus`` needs."""
         if self._score_frames is not None:
-            err, amap = self._score_frames(x, with_map)
+            err, amap = self._score_frames(x, with_map, focus)
             err = err.double().cpu().numpy()
             return Scored({name: err for name in self.score_fns}, None, amap)
         recon = self._reconstruct(x)
@@ -167,7 +171,7 @@ def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AU
         name = getattr(art.net, "name", None) or "frame scorer"
         path, score_frames, has_map = scorer_path(art, infer_path, device_type, name)
         return Predictor(path, score_fns, score_frames=score_frames, has_map=has_map,
-                         clip=art.input_clip)
+                         clip=art.input_clip, reads_focus=reads_focus(art.net))
     path = concrete_path(infer_path, precision, device_type, art.onnx_only)
     return Predictor(path, score_fns, reconstruct=INFER_PATHS.get(path)(art), clip=art.input_clip)
 
@@ -175,7 +179,13 @@ def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AU
 def compute_errors(predict: Predictor, frames, *, batch_size: int = 64) -> dict[str, np.ndarray]:
     """A FrameSet's frames in order -> {score key: float64 [N]} for every score of ``predict``."""
     out: dict[str, list[np.ndarray]] = {name: [] for name in predict.score_fns}
+    # the frames' native focus (data/cache.py's sidecars), read once, cut batch by batch
+    focus = torch.from_numpy(np.asarray(frames.native_focus())) if predict.reads_focus else None
+    start = 0
     for batch in DataLoader(frames, batch_size=batch_size, shuffle=False):
-        for name, v in predict(batch["image"]).errors.items():
+        n = len(batch["image"])
+        part = None if focus is None else focus[start:start + n]
+        start += n
+        for name, v in predict(batch["image"], focus=part).errors.items():
             out[name].append(v)
     return {name: (np.concatenate(v) if v else np.zeros(0)) for name, v in out.items()}

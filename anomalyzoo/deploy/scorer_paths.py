@@ -16,9 +16,12 @@ import torch
 from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP, example_input
 from anomalyzoo.deploy.paths import INT8_PATHS, Artifacts, fp32_onnx, ort_session, precision_path
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.focus import reads_focus
 
-# float [B, 3, S, S] in [0, 1], whether the map is wanted -> (errors [B], map [B, h, w] or None)
-ScoreFrames = Callable[[torch.Tensor, bool], tuple[torch.Tensor, torch.Tensor | None]]
+# float [B, 3, S, S] in [0, 1], whether the map is wanted, the frames' native focus [B] (a model
+# that reads_focus, models/focus.py; else None) -> (errors [B], map [B, h, w] or None)
+ScoreFrames = Callable[[torch.Tensor, bool, torch.Tensor | None],
+                       tuple[torch.Tensor, torch.Tensor | None]]
 ONNX = "onnx"
 
 
@@ -38,18 +41,20 @@ def scorer_paths(device: str) -> tuple[str, str]:
 
 def _torch_scorer(net, device: str, image_size: int | None) -> tuple[ScoreFrames, bool]:
     net = net.to(device)
+    focused = reads_focus(net)
 
     @torch.inference_mode()
-    def score(x: torch.Tensor, with_map: bool):
+    def score(x: torch.Tensor, with_map: bool, focus: torch.Tensor | None = None):
         # features in fp32 whatever the run's precision: histograms need exact values
         with torch.autocast(device, enabled=False):
             x = x.to(device).float()
-            errors = net.frame_errors(x).float().cpu()
+            errors = (net.frame_errors(x, focus) if focused else net.frame_errors(x)).float().cpu()
             amap = net.anomaly_map(x) if with_map else None
             return errors, None if amap is None else amap.float().cpu()
 
     has_map = (image_size is not None
-               and score(torch.zeros_like(example_input(net, image_size, 1)), True)[1] is not None)
+               and score(torch.zeros_like(example_input(net, image_size, 1)), True,
+                         torch.ones(1) if focused else None)[1] is not None)
     return score, has_map
 
 
@@ -61,7 +66,7 @@ def _onnx_scorer(art: Artifacts) -> tuple[ScoreFrames, bool]:
                               key="io.output")
     has_map = ONNX_MAP in names
 
-    def score(x: torch.Tensor, with_map: bool):
+    def score(x: torch.Tensor, with_map: bool, focus: torch.Tensor | None = None):
         wanted = [ONNX_ERRORS, ONNX_MAP] if with_map and has_map else [ONNX_ERRORS]
         out = session.run(wanted, {ONNX_INPUT: x.float().numpy()})
         return torch.from_numpy(out[0]), torch.from_numpy(out[1]) if len(out) > 1 else None
@@ -77,6 +82,10 @@ def scorer_path(art: Artifacts, infer_path: str, device: str, model_name: str
     if infer_path in INT8_PATHS:
         raise refuse_int8(model_name)
     if infer_path == onnx:
+        if reads_focus(art.net):  # its graph would take the pixels only
+            raise AnomalyzooError(f"model '{model_name}' reads each frame's native focus "
+                                  f"measure, which its ONNX graph does not take; use "
+                                  f"infer.path={reference} or auto", key="infer.path")
         return (onnx, *_onnx_scorer(art))
     if infer_path not in ("auto", reference):
         raise AnomalyzooError(f"a model that scores frames directly runs in fp32 on {reference} "

@@ -22,6 +22,7 @@ of it that its own clip needs -- a frame model the last frame only.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
@@ -29,12 +30,17 @@ from torch import nn
 
 from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, clip_of, last_frame
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.focus import reads_focus
 from anomalyzoo.models.gaussian import oas_shrinkage
 from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.registry import FUSION_RULES, MODELS
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import build_score
 
+# The Lightning fitting epoch (engine/system.py) hands a FrameScorer the pixels only
+FOCUS_MEMBER = ("a model=focus member scores the frames' native focus measure, which the "
+                "fitting epoch and the stream do not hand to model=fused yet; fit it with "
+                "FusedDetector.fit(frames), or leave model=focus out of the members")
 MAD_TO_SIGMA = 1.4826  # MAD of a normal distribution times this is its standard deviation
 KEY = "model.members"
 
@@ -100,13 +106,16 @@ class Member(nn.Module):
         self.scores_frames = isinstance(net, FrameScorer)
         self.score_fn = None if self.scores_frames else build_score(OmegaConf.create(score_cfg))
         self.two_sided = two_sided
+        self.reads_focus = reads_focus(net)  # model=focus: the frames' native focus, not pixels
 
-    def errors(self, x: torch.Tensor) -> torch.Tensor:
-        """The fused clip ``[B, 3*L, S, S]`` -> this member's errors ``[B]``, from the last
-        frames of it that the member's own clip holds."""
+    def errors(self, x: torch.Tensor, focus: torch.Tensor | None = None) -> torch.Tensor:
+        """The fused clip ``[B, 3*L, S, S]`` (and the frames' native focus ``[B]``) -> this
+        member's errors ``[B]``, from the last frames of it that the member's own clip holds."""
         x = x[:, -clip_of(self.net).channels:]
         if self.shrink > 1:
             x = F.avg_pool2d(x, self.shrink)
+        if self.reads_focus:
+            return self.net.frame_errors(x, focus)
         if self.scores_frames:
             return self.net.frame_errors(x)
         return self.score_fn(self.net(x), last_frame(x))
@@ -129,13 +138,21 @@ class FusedDetector(FrameScorer):
     def train(self, mode: bool = True) -> "FusedDetector":
         return super().train(False)  # frozen members: BatchNorm keeps its trained statistics
 
-    def member_errors(self, x: torch.Tensor) -> torch.Tensor:
-        """[B, 3, S, S] (the fused clip: [B, 3*L, S, S]) -> [B, M]: each member's raw error."""
-        return torch.stack([m.errors(x.float()).float() for m in self.members], 1)
+    @property
+    def reads_focus(self) -> bool:
+        """A model=focus member needs the frames' native focus beside the pixels."""
+        return any(m.reads_focus for m in self.members)
 
-    def z_scores(self, x: torch.Tensor) -> torch.Tensor:
+    def member_errors(self, x: torch.Tensor, focus: torch.Tensor | None = None) -> torch.Tensor:
+        """[B, 3, S, S] (the fused clip: [B, 3*L, S, S]) and the frames' native focus [B]
+        (for a model=focus member) -> [B, M]: each member's raw error."""
+        if focus is None and self.reads_focus:
+            raise AnomalyzooError(FOCUS_MEMBER, key=KEY)
+        return torch.stack([m.errors(x.float(), focus).float() for m in self.members], 1)
+
+    def z_scores(self, x: torch.Tensor, focus: torch.Tensor | None = None) -> torch.Tensor:
         """[B, 3, S, S] -> [B, M]: each member's robust z (|z| for a two-sided member)."""
-        return self._normalise(self.member_errors(x))
+        return self._normalise(self.member_errors(x, focus))
 
     def _normalise(self, raw: torch.Tensor) -> torch.Tensor:
         z = (raw - self.center) / self.scale
@@ -143,8 +160,8 @@ class FusedDetector(FrameScorer):
         return torch.where(two, z.abs(), z)
 
     @torch.no_grad()
-    def observe(self, x):
-        self._observed.append(self.member_errors(x).double().cpu())
+    def observe(self, x, focus=None):
+        self._observed.append(self.member_errors(x, focus).double().cpu())
 
     @torch.no_grad()
     def fit_observed(self, sync=lambda t: t):
@@ -171,10 +188,23 @@ class FusedDetector(FrameScorer):
         self.rule.fit(self._normalise(raw.float()))
         self.fitted.fill_(True)
 
-    def frame_errors(self, x):
+    def frame_errors(self, x, focus=None):
         if not self.fitted:
             raise AnomalyzooError("model=fused has not been fitted; call fit(frames) first")
-        return self.rule(self.z_scores(x))
+        return self.rule(self.z_scores(x, focus))
+
+    @torch.no_grad()
+    def fit(self, frames, batch_size: int = 64) -> None:
+        """FrameScorer.fit, handing a model=focus member the frames' native focus."""
+        if not self.reads_focus:
+            return super().fit(frames, batch_size)
+        device = next(self.parameters()).device
+        focus = torch.from_numpy(np.asarray(frames.native_focus()))
+        for start in range(0, len(frames), batch_size):
+            rows = range(start, min(start + batch_size, len(frames)))
+            x = torch.stack([frames[i]["image"] for i in rows]).to(device)
+            self.observe(x, focus[start:start + len(rows)].to(device))
+        self.fit_observed()
 
 
 def _member_entries(cfg: DictConfig) -> list:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from omegaconf import DictConfig
 
+from anomalyzoo.models import focus  # noqa: F401  (registration: model=focus)
 from anomalyzoo.models.autoencoder import build_autoencoder
 from anomalyzoo.registry import MODELS
 

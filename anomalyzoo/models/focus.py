@@ -1,0 +1,72 @@
+"""``model=focus``: a frame's anomaly is how far its native focus has fallen.
+
+Blur and defocus take away the finest detail, which the resize to the model's input
+(64 or 128 px) averages away as well: a 1080p frame seen at 64 px looks as sharp blurred as
+not. The frame cache therefore measures each frame's focus before the resize, at its native
+size (data/preprocess.focus_measure: the variance of the Laplacian of the luma), and keeps it
+beside the frame (data/cache.py); this model scores a frame by that measure alone, ignoring
+its pixels: ``error = -ln(focus + 1)``, which rises as focus falls. The +1 (one grey level²)
+keeps a flat frame finite.
+
+There is nothing to learn: the fitting epoch only counts the normal frames, and the run's
+threshold policy is fitted on the calibration errors, as for every model. As a member of
+``model=fused`` its error becomes a robust z on the calibration normals like any member's.
+
+What reads the measure says so with ``reads_focus``: the test stage hands such a model the
+frames' measures (deploy/predictor.compute_errors). The stream and export do not carry
+them yet, and refuse such a model with one line naming ``model``.
+"""
+from __future__ import annotations
+
+import torch
+from omegaconf import DictConfig
+
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.protocols import FrameScorer
+from anomalyzoo.registry import MODELS
+
+NO_FOCUS = ("model=focus scores each frame's native focus measure, and none was given with "
+            "these frames")
+
+
+def reads_focus(net) -> bool:
+    """Whether ``net``'s errors need the frames' native focus (``focus=`` beside the pixels)."""
+    return bool(getattr(net, "reads_focus", False))
+
+
+def focus_error(focus: torch.Tensor) -> torch.Tensor:
+    """Native focus ``[B]`` (grey levels², >= 0) -> error ``[B]``: higher as focus falls."""
+    return -torch.log1p(focus.double().clamp_min(0)).float()
+
+
+class NativeFocusScorer(FrameScorer):
+    name = "focus"
+    reads_focus = True
+
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("observed", torch.zeros((), dtype=torch.float64))
+
+    def observe(self, x, focus=None):
+        self.observed += len(x)
+
+    def fit_observed(self, sync=lambda t: t):
+        if float(sync(self.observed.clone())) < 1:
+            raise AnomalyzooError("model=focus observed no normal frames", key="data.splits.train")
+
+    def frame_errors(self, x, focus=None):
+        if focus is None:
+            raise AnomalyzooError(NO_FOCUS, key="model")
+        if len(focus) != len(x):
+            raise ValueError(f"{len(focus)} focus measures for {len(x)} frames")
+        return focus_error(torch.as_tensor(focus, device=x.device))
+
+    @torch.no_grad()
+    def fit(self, frames, batch_size: int = 64) -> None:
+        self.observed.fill_(len(frames))  # the pixels are never read
+        self.fit_observed()
+
+
+@MODELS.register("focus")
+def build_focus(cfg: DictConfig) -> NativeFocusScorer:
+    return NativeFocusScorer()

@@ -1,0 +1,16 @@
+# Native focus: MODELS['focus'] in anomalyzoo/models/focus.py. A frame's error is
+# -ln(1 + its focus measure), the variance of the Laplacian of its luma at the NATIVE size,
+# measured where the frame is decoded (data/cache.py, beside the cache entry), before the
+# resize to input_size averages blur away. The pixels at input_size are never read, so
+# input_size only sets the cache entry the frames come with (the smallest cache: 32; 64 lets
+# it join model=fused_best's 128 px members).
+# Nothing is learned: the one fitting epoch counts the normal frames; the threshold is fitted
+# on the calibration errors as for every model, and in model=fused its error is a robust z
+# like any member's. The stream and export refuse it: they do not carry the measure yet.
+name: focus
+input_size: 64
+batch_size: 64
+epochs: 1           # one pass over the normal frames: nothing to fit
+optim:              # read by the shared system builder; unused by this model (ranges.py checks
+  lr: 1.0e-3        # lr > 0 for models its CLOSED_FORM does not list)
+  weight_decay: 0.0

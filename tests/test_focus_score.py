@@ -1,0 +1,100 @@
+"""The native focus measure (data/preprocess.focus_measure), its cache sidecar, and model=focus."""
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from conftest import compose_cfg, train_tiny
+
+from anomalyzoo.data.cache import FrameCache, focus_path
+from anomalyzoo.data.frameset import FrameSet
+from anomalyzoo.data.preprocess import focus_measure, preprocess_frame
+from anomalyzoo.data.synthetic.anomalies import Span
+from anomalyzoo.data.synthetic.render import STYLES, Scene
+from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.focus import NativeFocusScorer
+
+
+@pytest.fixture(scope="module")
+def sharp_frame() -> np.ndarray:
+    """One generated endoscopic frame at a native size, with its full detail (BGR)."""
+    scene = Scene((3,), STYLES["saras"], (774, 434), 25.0, 1, [], 1.0)  # SARAS's native size
+    return next(scene.frames()).image
+
+
+def test_blur_lowers_the_native_measure_where_the_64_px_frame_hides_it(sharp_frame):
+    # a defocus of 1 native pixel (the generator's Defocus ramps through it to 2.7 px here)
+    blurred = cv2.GaussianBlur(sharp_frame, (0, 0), 1.0)
+    native = focus_measure(sharp_frame), focus_measure(blurred)
+    assert native[1] < 0.4 * native[0]  # measured: 0.29
+    small = [focus_measure(cv2.cvtColor(preprocess_frame(f, 64), cv2.COLOR_RGB2BGR))
+             for f in (sharp_frame, blurred)]
+    assert small[1] > 0.85 * small[0]  # measured: 0.93; the resize averaged the blur away
+
+
+def test_the_video_decoder_s_luma_gives_the_measure_of_the_grey_frame(sharp_frame):
+    import av
+
+    frame = av.VideoFrame.from_ndarray(sharp_frame, format="bgr24").reformat(format="yuv420p")
+    y = frame.to_ndarray()[:frame.height]  # the Y plane of PyAV's yuv420p array
+    assert focus_measure(frame) == pytest.approx(focus_measure(np.ascontiguousarray(y)))
+    assert focus_measure(np.rot90(sharp_frame).copy()) == pytest.approx(focus_measure(sharp_frame))
+
+
+def test_the_cache_writes_the_focus_beside_each_entry_and_frame_sets_read_it(tmp_path,
+                                                                              sharp_frame):
+    sharp = sharp_frame[100:164, 300:396]  # small images: a detailed part of the frame
+    images = [sharp, cv2.GaussianBlur(sharp, (0, 0), 2.0), sharp[::-1].copy()]
+    (tmp_path / "imgs").mkdir()
+    paths = [tmp_path / "imgs" / f"img_{i}.png" for i in range(3)]
+    for path, image in zip(paths, images):
+        cv2.imwrite(str(path), image)
+    cache = FrameCache(tmp_path / "cache", 16, 1)
+    entry = cache.images(paths, [0, 1, 2], "normal")
+    want = [focus_measure(cv2.imread(str(p))) for p in paths]
+    assert entry.focus.dtype == np.float32
+    np.testing.assert_allclose(entry.focus, want, rtol=1e-6)
+    npy = cache.entry_path("normal", {"images": [[str(p.resolve()), p.stat().st_size,
+                                                  p.stat().st_mtime_ns] for p in paths]})
+    assert focus_path(npy).is_file() and json.loads(npy.with_suffix(".json").read_text())
+    assert entry.focus[1] < entry.focus[0]  # the blurred copy
+    # read again (memory-mapped): a FrameSet over a subset of the entry finds its frames' focus
+    again = cache.images(paths, [0, 1, 2], "normal")
+    n = len(again.frames)
+    fs = FrameSet(again.frames, np.zeros(n, np.int64), np.full(n, "normal"), np.full(n, "v"),
+                  again.frame_index)
+    picked = FrameSet.concat([fs.subset(np.array([False, True, True])), fs])
+    np.testing.assert_allclose(picked.native_focus(), np.asarray(want)[[1, 2, 0, 1, 2]], rtol=1e-6)
+    # an entry from before sidecars is read as before, and says which file lacks the focus
+    focus_path(npy).unlink()
+    old = cache.images(paths, [0, 1, 2], "normal")
+    assert old.focus is None and old.frames.shape == (3, 16, 16, 3)
+    with pytest.raises(AnomalyzooError, match="without native focus") as err:
+        FrameSet(old.frames, np.zeros(3, np.int64), np.full(3, "normal"), np.full(3, "v"),
+                 old.frame_index).native_focus()
+    assert err.value.path == str(npy)
+
+
+def test_the_focus_score_rises_as_focus_falls():
+    net = NativeFocusScorer()
+    errors = net.frame_errors(torch.zeros(3, 3, 8, 8), torch.tensor([400.0, 40.0, 0.0]))
+    assert errors.tolist() == pytest.approx([-np.log(401.0), -np.log(41.0), 0.0])
+    with pytest.raises(AnomalyzooError, match="native focus") as err:
+        net.frame_errors(torch.zeros(1, 3, 8, 8))
+    assert err.value.key == "model"
+
+
+def test_model_focus_fits_and_tests_and_the_stream_refuses_it(tiny_saras, tmp_path):
+    run_dir = train_tiny(tiny_saras, tmp_path, "model=focus", "model.input_size=32")
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["threshold"]
+    rows = np.load(run_dir / "errors.npz") if (run_dir / "errors.npz").is_file() else None
+    assert rows is not None
+    from anomalyzoo.engine.tasks import run
+
+    with pytest.raises(AnomalyzooError, match="native focus") as err:
+        run(compose_cfg(["task=export", f"from_run={run_dir}", f"run_dir={tmp_path / 'exp'}"]))
+    assert err.value.key == "model"
