@@ -201,6 +201,8 @@ RANGES: tuple[Range, ...] = (
     Range("data.calib_fraction", float, 0.0, 1.0, low_open=True, high_open=True),
     Range("data.split_fractions.*", float, 0.0, 1.0, why="they sum to 1 (checked with the images)"),
     Range("data.seed", int, 0, SEED_MAX),
+    Range("data.fps", float, 0.0, low_open=True, when=("frames",),
+          why="the rate the frame numbers count: a frame's time is its index / fps"),
     # loss, score
     Range("loss.terms.*", float, 0.0, 10 ** 6,
           why="weight of each term of loss=weighted; far above, float32 holds no weighted loss"),
@@ -269,6 +271,7 @@ EXEMPT: dict[str, str] = {
     "data.root": "a path (null = the synthetic copy)",
     "data.anomalies": "a path (null = no annotations)",
     "data.paths": "a video file, a glob or a list of them",
+    "data.timestamps": "a path (null = the frame numbers of the file names)",
     "data.cache_dir": "a path",
     "data.splits.*": "lists of video ids (null = the source's default)",
     "run_dir": "a path",
