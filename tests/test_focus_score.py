@@ -9,7 +9,7 @@ import pytest
 import torch
 from conftest import compose_cfg, train_tiny
 
-from anomalyzoo.data.cache import FrameCache, focus_path
+from anomalyzoo.data.cache import FrameCache
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.data.preprocess import focus_measure, preprocess_frame
 from anomalyzoo.data.synthetic.anomalies import Span
@@ -44,7 +44,7 @@ def test_the_video_decoder_s_luma_gives_the_measure_of_the_grey_frame(sharp_fram
     assert focus_measure(np.rot90(sharp_frame).copy()) == pytest.approx(focus_measure(sharp_frame))
 
 
-def test_the_cache_writes_the_focus_beside_each_entry_and_frame_sets_read_it(tmp_path,
+def test_the_cache_index_holds_each_frame_s_native_focus_and_frame_sets_read_it(tmp_path,
                                                                               sharp_frame):
     sharp = sharp_frame[100:164, 300:396]  # small images: a detailed part of the frame
     images = [sharp, cv2.GaussianBlur(sharp, (0, 0), 2.0), sharp[::-1].copy()]
@@ -59,7 +59,9 @@ def test_the_cache_writes_the_focus_beside_each_entry_and_frame_sets_read_it(tmp
     np.testing.assert_allclose(entry.focus, want, rtol=1e-6)
     npy = cache.entry_path("normal", {"images": [[str(p.resolve()), p.stat().st_size,
                                                   p.stat().st_mtime_ns] for p in paths]})
-    assert focus_path(npy).is_file() and json.loads(npy.with_suffix(".json").read_text())
+    index = json.loads(npy.with_suffix(".json").read_text())
+    assert index["focus"] == [float(np.float32(f)) for f in want]  # beside the frame indices
+    assert sorted(p.name for p in npy.parent.iterdir()) == [npy.stem + ".json", npy.name]
     assert entry.focus[1] < entry.focus[0]  # the blurred copy
     # read again (memory-mapped): a FrameSet over a subset of the entry finds its frames' focus
     again = cache.images(paths, [0, 1, 2], "normal")
@@ -68,8 +70,9 @@ def test_the_cache_writes_the_focus_beside_each_entry_and_frame_sets_read_it(tmp
                   again.frame_index)
     picked = FrameSet.concat([fs.subset(np.array([False, True, True])), fs])
     np.testing.assert_allclose(picked.native_focus(), np.asarray(want)[[1, 2, 0, 1, 2]], rtol=1e-6)
-    # an entry from before sidecars is read as before, and says which file lacks the focus
-    focus_path(npy).unlink()
+    # an entry from before the measure is read as before, and says which entry lacks it
+    del index["focus"]
+    npy.with_suffix(".json").write_text(json.dumps(index))
     old = cache.images(paths, [0, 1, 2], "normal")
     assert old.focus is None and old.frames.shape == (3, 16, 16, 3)
     with pytest.raises(AnomalyzooError, match="without native focus") as err:

@@ -15,16 +15,15 @@ entry that is damaged anyway (copied in part, overwritten) is found on reading,
 logged as a warning naming the file, and rebuilt. Concurrent runs build an
 entry once: a lock beside it makes the others wait and read it.
 
-Beside them, ``<name>.focus.npy`` (float32 ``[N]``) holds each kept frame's focus measured
-at its native size (preprocess.focus_measure), computed in the same pass that resizes the
-frame, because the resized frame has lost most of what blur takes away. It is written before
-the rename too; an entry from before it has none, is read as before, and gives no focus
-(``focus_of`` says which entry to delete to rebuild it).
+The index also holds each kept frame's focus measured at its native size (``"focus"``,
+float32 values; preprocess.focus_measure), computed in the same pass that resizes the frame,
+because the resized frame has lost most of what blur takes away. The entry's name is as
+before; an entry from before the measure has none in its index, is read as before, and gives
+no focus (``focus_of`` says which entry to delete to rebuild it).
 """
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import logging
 import os
@@ -60,7 +59,6 @@ _KEPT, _KEY = "no partial entry is kept", "data.cache_dir"
 # header is parsed by ast.literal_eval, which CPython 3.11 can fail from two threads at once
 # with a spurious "SystemError: AST constructor recursion depth mismatch" (python/cpython#106905).
 _HEADER_LOCK = threading.Lock()
-FOCUS_SUFFIX = ".focus.npy"  # the sidecar of native focus measures: <entry stem>.focus.npy
 
 
 @dataclass(frozen=True)
@@ -181,14 +179,15 @@ class FrameCache:
         # .npy only (np.load would also take a zip as an .npz); checks that all the data is there
         with _HEADER_LOCK:
             frames = np.lib.format.open_memmap(npy, mode="r")
-        frame_index = np.asarray(parse_json(meta.read_text())["frame_index"], dtype=np.int64)
+        index = parse_json(meta.read_text())
+        frame_index = np.asarray(index["frame_index"], dtype=np.int64)
         expected = (self.image_size, self.image_size, 3)
         if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != expected:
             raise ValueError(f"holds {frames.dtype} {list(frames.shape)}, "
                              f"not uint8 [N, {', '.join(map(str, expected))}]")
         if frame_index.shape != (len(frames),):
             raise ValueError(f"{len(frames)} frames but {frame_index.size} in {meta.name}")
-        return CachedFrames(frames, frame_index, _read_focus(npy, len(frames)))
+        return CachedFrames(frames, frame_index, _index_focus(index, len(frames), meta))
 
     def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray, float]]) -> None:
         make_dir(self.dir)
@@ -205,39 +204,28 @@ class FrameCache:
                 f.write(_npy_header(len(indices), self.image_size))
                 f.flush()
                 os.fsync(f.fileno())
-            atomic_write_bytes(focus_path(npy), _npy_bytes(np.asarray(focus, np.float32)),
+            # float32 values, written as the float64 numbers that hold them exactly
+            index = {"frame_index": indices,
+                     "focus": np.asarray(focus, np.float32).astype(np.float64).tolist()}
+            atomic_write_bytes(npy.with_suffix(".json"), json.dumps(index).encode(),
                                kept=_KEPT, key=_KEY)
-            atomic_write_bytes(npy.with_suffix(".json"), json.dumps({"frame_index": indices}).encode(),
-                               kept=_KEPT, key=_KEY)
 
 
-def focus_path(npy: Path) -> Path:
-    """The focus sidecar of the entry ``npy``: same name and digest, its own suffix."""
-    return npy.with_name(npy.stem + FOCUS_SUFFIX)
-
-
-def _npy_bytes(array: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    np.save(buffer, array, allow_pickle=False)
-    return buffer.getvalue()
-
-
-def _read_focus(npy: Path, n: int) -> np.ndarray | None:
-    """The entry's native focus, float32 [n]; None when the entry has none (built before
-    sidecars); one of ``_DAMAGE`` when it is damaged, so that the entry is rebuilt."""
-    path = focus_path(npy)
-    if not path.is_file():
+def _index_focus(index: dict, n: int, meta: Path) -> np.ndarray | None:
+    """The entry's native focus, float32 [n]; None for an entry from before the measure; one
+    of ``_DAMAGE`` when it does not fit the entry, so that the entry is rebuilt."""
+    if "focus" not in index:
         return None
-    focus = np.load(path, allow_pickle=False)
-    if focus.dtype != np.float32 or focus.shape != (n,):
-        raise ValueError(f"{path.name} holds {focus.dtype} {list(focus.shape)}, not float32 [{n}]")
+    focus = np.asarray(index["focus"], dtype=np.float32)
+    if focus.shape != (n,):
+        raise ValueError(f"{n} frames but {focus.size} focus values in {meta.name}")
     return focus
 
 
 def focus_of(frames) -> np.ndarray:
     """float32 ``[N]``: the native focus of each frame of ``frames`` (a cache entry's memmap,
     a slice of one, or a FrameStack over them, as FrameSets hold), read from the entries'
-    sidecars; one line naming the entry when one has none."""
+    indexes; one line naming the entry when one has none."""
     stack = FrameStack.of(frames)
     parts = []
     for part in stack.parts:
@@ -249,11 +237,12 @@ def focus_of(frames) -> np.ndarray:
         npy = Path(filename)
         with _HEADER_LOCK:
             entry = np.lib.format.open_memmap(npy, mode="r")
+        meta = npy.with_suffix(".json")
         try:
-            focus = _read_focus(npy, len(entry))
+            focus = _index_focus(parse_json(meta.read_text()), len(entry), meta)
         except _DAMAGE as exc:
-            raise AnomalyzooError(f"focus sidecar damaged ({exc}); delete the entry to rebuild "
-                                  f"it", path=focus_path(npy)) from None
+            raise AnomalyzooError(f"cache index damaged ({exc}); delete the entry to rebuild "
+                                  f"it", path=meta) from None
         if focus is None:
             raise AnomalyzooError("this cache entry was built without native focus measures; "
                                   "delete it (and its .json) to rebuild it with them", path=npy)

@@ -31,7 +31,7 @@ class FrameSet(Dataset):
     fps: dict[str, float] = field(default_factory=dict)  # video id -> native fps
     time_ordered: bool = True           # frames of videos in time order (data=folder: not)
     # float32 [N], each frame's focus at its native size (data/cache.py); None: read from the
-    # cache entries' sidecars when asked (``native_focus``), so sources need not carry it
+    # cache entries' indexes when asked (``native_focus``), so sources need not carry it
     focus: np.ndarray | None = None
 
     def __post_init__(self) -> None:

@@ -179,7 +179,7 @@ def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AU
 def compute_errors(predict: Predictor, frames, *, batch_size: int = 64) -> dict[str, np.ndarray]:
     """A FrameSet's frames in order -> {score key: float64 [N]} for every score of ``predict``."""
     out: dict[str, list[np.ndarray]] = {name: [] for name in predict.score_fns}
-    # the frames' native focus (data/cache.py's sidecars), read once, cut batch by batch
+    # the frames' native focus (data/cache.py's entry indexes), read once, cut batch by batch
     focus = torch.from_numpy(np.asarray(frames.native_focus())) if predict.reads_focus else None
     start = 0
     for batch in DataLoader(frames, batch_size=batch_size, shuffle=False):
