@@ -90,14 +90,55 @@ def test_the_focus_score_rises_as_focus_falls():
     assert err.value.key == "model"
 
 
-def test_model_focus_fits_and_tests_and_the_stream_refuses_it(tiny_saras, tmp_path):
-    run_dir = train_tiny(tiny_saras, tmp_path, "model=focus", "model.input_size=32")
-    metrics = json.loads((run_dir / "metrics.json").read_text())
-    assert metrics["threshold"]
-    rows = np.load(run_dir / "errors.npz") if (run_dir / "errors.npz").is_file() else None
-    assert rows is not None
-    from anomalyzoo.engine.tasks import run
+def test_a_focus_member_joins_model_fused_by_robust_z(tmp_path, sharp_frame):
+    from anomalyzoo.deploy.paths import Artifacts
+    from anomalyzoo.deploy.predictor import compute_errors, predictor
+    from anomalyzoo.models.fused import FusedDetector, MaxZ, Member
 
+    sharp = cv2.resize(sharp_frame, (194, 108), interpolation=cv2.INTER_AREA)  # small, detailed
+    paths = []
+    rng = np.random.default_rng(0)
+    for i, sigma in enumerate([0, 0, 0.7, 0, 3.0]):  # frames 2 and 4 blurred
+        paths.append(tmp_path / f"img_{i}.png")
+        image = cv2.GaussianBlur(sharp, (0, 0), sigma) if sigma else sharp
+        noise = rng.integers(-1, 2, image.shape)  # each frame its own sensor noise
+        cv2.imwrite(str(paths[-1]), np.clip(image + noise, 0, 255).astype(np.uint8))
+    entry = FrameCache(tmp_path / "cache", 16, 1).images(paths, range(5), "v")
+    fs = FrameSet(entry.frames, np.zeros(5, np.int64), np.full(5, "normal"), np.full(5, "v"),
+                  entry.frame_index)
+    fused = FusedDetector([Member(NativeFocusScorer(), None, False)], MaxZ(1))
+    fused.fit(fs)  # outside Lightning: the members read the frames' native focus
+    raw = -np.log1p(fs.native_focus().astype(np.float64))
+    mad = 1.4826 * np.median(np.abs(raw - np.median(raw)))
+    want = (raw - np.median(raw)) / mad
+    errors = compute_errors(predictor(Artifacts(fused, 16), "32-true", score_fns={"e": None}), fs)
+    np.testing.assert_allclose(errors["e"], want, rtol=1e-3)  # the member errors are float32
+    z = errors["e"]
+    assert z[4] > z[2] > 100 and np.abs(z[[0, 1, 3]]).max() < 1  # measured: 597, 324; <= 0.67
+    # the Lightning fitting epoch hands pixels only: one line naming the members, not a traceback
+    with pytest.raises(AnomalyzooError, match="model=focus member") as err:
+        fused.observe(torch.zeros(2, 3, 16, 16))
+    assert err.value.key == "model.members"
+
+
+def test_model_focus_fits_and_tests_and_the_stream_refuses_it(tiny_saras, tmp_path):
+    from omegaconf import OmegaConf
+
+    from anomalyzoo.data import build_splits
+    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.runs.errors_store import ErrorStore
+
+    run_dir = train_tiny(tiny_saras, tmp_path, "model=focus", "model.input_size=32")
+    assert json.loads((run_dir / "metrics.json").read_text())["threshold"]
+    # every stored error is the score of that frame's native focus, in the split's order
+    splits = build_splits(OmegaConf.load(run_dir / "config.yaml").data)
+    store = ErrorStore.load(run_dir)
+    for split in ("calib", "test"):
+        focus = splits[split].native_focus()
+        assert len(focus) == len(splits[split]) > 0
+        for key in store.score_keys(split):
+            np.testing.assert_allclose(store.errors(split, key), -np.log1p(focus.astype(np.float64)),
+                                       rtol=1e-6)
     with pytest.raises(AnomalyzooError, match="native focus") as err:
         run(compose_cfg(["task=export", f"from_run={run_dir}", f"run_dir={tmp_path / 'exp'}"]))
     assert err.value.key == "model"
