@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 from fractions import Fraction
+from typing import Callable
 
 import numpy as np
 
-from anomalyzoo import alarm_budget, patient_reference
+from anomalyzoo import alarm_budget
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.patient_reference import PatientReference
-from anomalyzoo.ranges import MAX_WINDOW
+from anomalyzoo.ranges import MAX_REFERENCE_S, MAX_WINDOW
 from anomalyzoo.registry import THRESHOLDS
 
 
@@ -65,8 +66,8 @@ class ThresholdPolicy:
     uses_labels = False  # True only for analysis policies fitted on labelled frames
     sequential = False   # True: a frame's score depends on the earlier frames of its video
     timed = False        # True: fit also takes the calibration frames' videos, indices and fps
-    # threshold.adapt_reference_s (anomalyzoo/patient_reference.py): each video's first seconds
-    # move the bounds; None: the bounds as fitted. Set by patient_reference.attach.
+    # threshold.adapt_reference_s (PatientReference, below): each video's first seconds
+    # move the bounds; None: the bounds as fitted. Set by attach_reference.
     reference: PatientReference | None = None
 
     def hysteresis(self) -> tuple[int, int] | None:
@@ -138,12 +139,19 @@ class ThresholdPolicy:
         if not self.sequential:
             return self.score(errors)
         out = np.empty(len(errors), dtype=np.float64)
-        for v in dict.fromkeys(np.asarray(videos).tolist()):
-            idx = np.flatnonzero(np.asarray(videos) == v)
-            idx = idx[np.argsort(np.asarray(frames)[idx], kind="stable")]
+        for idx in each_video_in_order(videos, frames):
             score = self.scorer()
             out[idx] = [score(e) for e in errors[idx]]
         return out
+
+
+def each_video_in_order(videos, frames):
+    """Each video's row indices in frame order, videos as they first appear: how the stream
+    feeds a policy."""
+    videos, frames = np.asarray(videos), np.asarray(frames)
+    for v in dict.fromkeys(videos.tolist()):
+        idx = np.flatnonzero(videos == v)
+        yield idx[np.argsort(frames[idx], kind="stable")]
 
 
 @THRESHOLDS.register("single")
@@ -572,6 +580,133 @@ class BudgetThreshold(ThresholdPolicy):
         return policy
 
 
+# ------------------------------ a patient's own normal reference (threshold.adapt_reference_s)
+# The threshold follows the shift of a new patient's normal errors, without labels. A
+# threshold fitted on the calibration patients may flag most normal frames of a new patient,
+# or almost none, when that patient's normal errors sit higher or lower (tissue, lighting,
+# camera). The first ``reference_s`` seconds of each video are taken as that patient's normal:
+#
+# - during them the calibration threshold applies unchanged, so a stream can alarm from its
+#   first frame, and their errors are kept;
+# - from the first frame past them, every bound of the policy moves by
+#   ``shift = median(reference errors) - median(calibration errors)``, for the rest of the video.
+#
+# The median keeps a few anomalous reference frames from moving the bounds much. An anomaly
+# that fills most of the reference window moves them with it: that anomaly, and later ones of
+# the same size, are then missed (docs/evaluation.md).
+#
+# Time is the video's own clock, native frame index / fps (as events are timed), counted from
+# its first scored frame. ``video_scorer`` is the one place the rule lives: the offline
+# evaluation (``score_as_streamed``) and the stream's Detector both score through it.
+
+REFERENCE_KEY = "threshold.adapt_reference_s"
+# the config key's and the stored state's fields (metrics.json, export.json); absent from the
+# state when the rule is off
+REFERENCE_S, CALIB_MEDIAN = "adapt_reference_s", "adapt_calib_median"
+
+
+def check_reference_s(value, key: str = REFERENCE_KEY) -> float | None:
+    """``value`` as seconds in (0, MAX_REFERENCE_S], or None (off)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not 0 < value <= MAX_REFERENCE_S:  # NaN fails every comparison
+        raise AnomalyzooError(f"must be a number of seconds in (0, {MAX_REFERENCE_S:g}] or null "
+                              f"(off), got {value!r}", key=key)
+    return float(value)
+
+
+@dataclass(frozen=True)
+class PatientReference:
+    seconds: float       # the reference window at the start of each video
+    calib_median: float  # the calibration normals' median error, what the reference is set against
+
+    @classmethod
+    def fit(cls, seconds, calib_errors: np.ndarray) -> "PatientReference | None":
+        seconds = check_reference_s(seconds)
+        if seconds is None:
+            return None
+        return cls(seconds, float(np.median(np.asarray(calib_errors, dtype=np.float64))))
+
+    def state(self) -> dict:
+        return {REFERENCE_S: self.seconds, CALIB_MEDIAN: self.calib_median}
+
+    @classmethod
+    def from_state(cls, state: dict) -> "PatientReference | None":
+        """The reference a stored policy state holds (None: the rule is off)."""
+        if state.get(REFERENCE_S) is None:
+            return None
+        median = state.get(CALIB_MEDIAN)
+        if isinstance(median, bool) or not isinstance(median, (int, float)) \
+                or not math.isfinite(median):
+            raise AnomalyzooError(f"stored {CALIB_MEDIAN} must be a finite number, got {median!r}",
+                                  key=f"threshold.{CALIB_MEDIAN}")
+        return cls(check_reference_s(state[REFERENCE_S], f"threshold.{REFERENCE_S}"), float(median))
+
+
+def check_reference_policy(policy: ThresholdPolicy, seconds: float | None) -> None:
+    """Refuse a reference for a sequential policy (threshold=adaptive): its own per-video
+    baseline already follows the patient, and a step in its input at the reference's end
+    would read as an anomaly."""
+    if seconds is not None and policy.sequential:
+        raise AnomalyzooError(f"threshold={policy.name} already follows each video's own normal "
+                              f"error: {REFERENCE_KEY} must be null", key=REFERENCE_KEY)
+
+
+def attach_reference(policy: ThresholdPolicy,
+                     reference: PatientReference | None) -> ThresholdPolicy:
+    """``policy`` deciding with ``reference`` (None: as fitted); -> the policy."""
+    check_reference_policy(policy, None if reference is None else reference.seconds)
+    policy.reference = reference
+    return policy
+
+
+def video_scorer(policy: ThresholdPolicy) -> Callable[[float, float], float]:
+    """One video's scorer, fed ``(error, seconds)`` frame by frame in time order -> the
+    policy's score (> 0 anomalous), with the bounds moved by the patient's shift after the
+    reference window (``policy.reference``; None: ``policy.scorer()`` as it is). The one
+    place the rule lives: ``score_as_streamed`` (task=test) and the stream's Detector call it."""
+    score = policy.scorer()
+    reference: PatientReference | None = policy.reference
+    if reference is None:
+        return lambda error, seconds: float(score(error))
+    kept: list[float] = []
+    start: float | None = None  # the video's first frame time
+    shift: float | None = None  # set once, at the first frame past the reference
+
+    def step(error: float, seconds: float) -> float:
+        nonlocal start, shift
+        if start is None:
+            start = float(seconds)
+        if shift is None and seconds - start < reference.seconds:
+            kept.append(float(error))
+            return float(score(error))
+        if shift is None:
+            # An additive shift, in the score's own units: it is defined for every score,
+            # RMSE-like (>= 0) and z-like (either sign, median near 0) alike, where a ratio
+            # of medians is undefined or explodes; a bound b moved to b + shift is the error
+            # moved to error - shift, so every policy's bounds (one or two) move alike.
+            shift = float(np.median(kept)) - reference.calib_median
+        return float(score(float(error) - shift))
+
+    return step
+
+
+def score_as_streamed(policy: ThresholdPolicy, errors: np.ndarray, videos: np.ndarray,
+                      frames: np.ndarray, seconds: np.ndarray) -> np.ndarray:
+    """A test set's scores, each video fed to its own ``video_scorer`` in frame order, as the
+    stream feeds it; ``seconds``: each frame's time (native index / fps). Off: the policy's
+    own ``score_videos``, unchanged."""
+    if policy.reference is None:
+        return policy.score_videos(errors, videos, frames)
+    errors, seconds = np.asarray(errors, dtype=np.float64), np.asarray(seconds, dtype=np.float64)
+    out = np.empty(len(errors), dtype=np.float64)
+    for idx in each_video_in_order(videos, frames):
+        score = video_scorer(policy)
+        out[idx] = [score(e, t) for e, t in zip(errors[idx], seconds[idx])]
+    return out
+
+
 def _policy_class(name) -> type[ThresholdPolicy]:
     return THRESHOLDS.get(name, key="threshold.name")  # unknown: the list of policies
 
@@ -579,23 +714,22 @@ def _policy_class(name) -> type[ThresholdPolicy]:
 def build_threshold(cfg) -> ThresholdPolicy:
     """The policy ``cfg`` names, unfitted; ``adapt_reference_s`` is checked here, and joins
     the policy once it is fitted (``fit_reference``)."""
-    params = {k: v for k, v in cfg.items() if k not in ("name", patient_reference.SECONDS)}
-    seconds = patient_reference.check_reference_s(cfg.get(patient_reference.SECONDS))
+    params = {k: v for k, v in cfg.items() if k not in ("name", REFERENCE_S)}
+    seconds = check_reference_s(cfg.get(REFERENCE_S))
     cls = _policy_class(cfg.name)
     try:
         policy = cls(**params)
     except TypeError as exc:
         raise AnomalyzooError(f"bad parameters for threshold '{cfg.name}': {exc}",
                               key="threshold") from None
-    patient_reference.check_policy(policy, seconds)  # before any work, not after training
+    check_reference_policy(policy, seconds)  # before any work, not after training
     return policy
 
 
 def fit_reference(policy: ThresholdPolicy, cfg, calib_errors) -> ThresholdPolicy:
     """The fitted ``policy`` with ``cfg.adapt_reference_s``'s reference set against the
     calibration errors (None: off)."""
-    return patient_reference.attach(
-        policy, PatientReference.fit(cfg.get(patient_reference.SECONDS), calib_errors))
+    return attach_reference(policy, PatientReference.fit(cfg.get(REFERENCE_S), calib_errors))
 
 
 def stored_state(policy: ThresholdPolicy) -> dict:
@@ -615,7 +749,7 @@ def policy_from_state(state: dict) -> ThresholdPolicy:
     except (KeyError, TypeError, ValueError, NotImplementedError) as exc:
         raise AnomalyzooError(f"stored state of threshold policy '{name}' cannot be restored: "
                               f"{type(exc).__name__} {exc}", key="threshold") from None
-    return patient_reference.attach(policy, PatientReference.from_state(state))
+    return attach_reference(policy, PatientReference.from_state(state))
 
 
 # The key that deploys a threshold ``degenerate`` judges to flag every frame or none: fit and
@@ -656,7 +790,7 @@ def describe(state: dict) -> str:
     """A stored policy in one phrase for the log: its name and the bounds it holds."""
     numbers = [f"{k}={state[k]:.6g}" for k in ("low", "high", "median", "scale", "z_low", "z_high")
                if isinstance(state.get(k), (int, float)) and not isinstance(state.get(k), bool)]
-    seconds = state.get(patient_reference.SECONDS)
+    seconds = state.get(REFERENCE_S)
     adapted = ([f"(bounds move by each video's shift from calibration after its first "
                 f"{seconds:g} s)"] if isinstance(seconds, (int, float)) else [])
     return " ".join([f"threshold={state.get('name')}", *numbers, *adapted])

@@ -1,5 +1,6 @@
-"""threshold.adapt_reference_s (anomalyzoo/patient_reference.py): each video's first seconds are
-its patient's normal reference; after them the bounds move by median(reference) - median(calib).
+"""threshold.adapt_reference_s (anomalyzoo/thresholds.py PatientReference): each video's first
+seconds are its patient's normal reference; after them the bounds move by median(reference) -
+median(calibration).
 
 Generated errors only: calibration normals N(10, 1), test videos at 25 fps.
 """
@@ -12,7 +13,6 @@ import pytest
 from omegaconf import OmegaConf
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.patient_reference import score_videos
 from anomalyzoo.ranges import check_ranges
 from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.runs.errors_store import ErrorStore
@@ -20,7 +20,7 @@ from anomalyzoo.stream.detector import Detector
 from anomalyzoo.stream.events import EventTracker
 from anomalyzoo.stream.smoothing import NoSmoothing
 from anomalyzoo.thresholds import (build_threshold, fit_reference, policy_from_state,
-                                   stored_state)
+                                   score_as_streamed, stored_state)
 
 CONF = Path(__file__).resolve().parent.parent / "conf" / "threshold"
 FPS, SECONDS, REFERENCE_S = 25.0, 60, 10.0
@@ -37,9 +37,13 @@ def _fitted(name: str = "single", reference_s=REFERENCE_S):
     return fit_reference(policy, cfg, CALIB)
 
 
+def _scores(policy, errors: np.ndarray) -> np.ndarray:
+    """One video of N frames at FPS, scored as task=test scores it."""
+    return score_as_streamed(policy, errors, np.zeros(N), FRAMES, FRAMES / FPS)
+
+
 def _flags(policy, errors: np.ndarray) -> np.ndarray:
-    one = np.zeros(len(errors))
-    return score_videos(policy, errors, one, FRAMES[:len(errors)], FRAMES[:len(errors)] / FPS) > 0
+    return _scores(policy, errors) > 0
 
 
 def _patient(seed: int, offset: float = 0.0) -> np.ndarray:
@@ -54,15 +58,14 @@ def test_a_shifted_patient_is_flagged_at_about_the_calibration_rate(name):
     assert adapted[AFTER].mean() < 0.04        # ~1 % above (+ ~1 % below for dual) after it
     assert np.array_equal(adapted[~AFTER], fixed[~AFTER])  # the reference: calibration's band
     policy = _fitted(name)
-    scores = score_videos(policy, errors, np.zeros(N), FRAMES, FRAMES / FPS)
+    scores = _scores(policy, errors)
     # above the band's middle a score is (error - shift - high) / width, for both policies
     upper = AFTER & (errors > np.median(errors[AFTER]) + 0.5)
     width = policy.high - policy.low if name == "dual" else 1.0
     shift = errors[upper] - policy.high - scores[upper] * width
     assert np.allclose(shift, shift[0]) and abs(shift[0] - 4.0) < 0.2  # the bounds moved by ~4
     if name == "dual":  # the low bound moved too: a frame 4 below the patient's normal is flagged
-        assert score_videos(policy, np.r_[errors[:-1], 10.0], np.zeros(N), FRAMES,
-                            FRAMES / FPS)[-1] > 0 > policy.score(np.array([10.0]))[0]
+        assert _scores(policy, np.r_[errors[:-1], 10.0])[-1] > 0 > policy.score(np.array([10.0]))[0]
 
 
 def test_an_anomaly_filling_the_reference_raises_the_threshold_and_is_missed():
@@ -77,7 +80,7 @@ def test_an_anomaly_filling_the_reference_raises_the_threshold_and_is_missed():
     assert adapted[start & AFTER].mean() < 0.02  # its rest, past the reference: missed
     assert adapted[later].mean() < 0.02          # and the later anomaly: missed
     policy = _fitted()
-    score = score_videos(policy, errors, np.zeros(N), FRAMES, FRAMES / FPS)
+    score = _scores(policy, errors)
     assert abs((errors - score)[AFTER][0] - policy.high - 6.0) < 0.2  # the bound rose by ~6
 
 
@@ -86,7 +89,7 @@ def test_a_few_anomalous_reference_frames_barely_move_the_threshold():
     errors[np.arange(0, int(REFERENCE_S * FPS), 20)] = 40.0  # 5 % of the reference, far out
     errors[(FRAMES / FPS >= 30) & (FRAMES / FPS < 35)] += 6.0
     policy = _fitted()
-    score = score_videos(policy, errors, np.zeros(N), FRAMES, FRAMES / FPS)
+    score = _scores(policy, errors)
     shift = (errors - score)[AFTER][0] - policy.high
     assert abs(shift) < 0.2                    # the median barely moves (the mean moved ~1.5)
     later = (FRAMES / FPS >= 30) & (FRAMES / FPS < 35)
@@ -142,8 +145,8 @@ def test_null_leaves_every_policy_as_it_was(name):
     assert policy.reference is None
     if name in ("single", "dual", "percentile"):
         errors = _patient(6, offset=3.0)
-        before = build_threshold(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "adapt_reference_s"]))
-        before.fit(CALIB)
+        today = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "adapt_reference_s"])
+        before = build_threshold(today).fit(CALIB)
         fit_reference(policy.fit(CALIB), cfg, CALIB)
         assert np.array_equal(_flags(policy, errors), before.predict(errors))
         assert stored_state(policy) == before.state()  # metrics.json as today

@@ -14,7 +14,6 @@ import numpy as np
 from omegaconf import DictConfig
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.patient_reference import score_videos
 from anomalyzoo.report.bootstrap import Bootstrap
 from anomalyzoo.report.error_budget import error_budget
 from anomalyzoo.report.events_eval import event_metrics, frame_rates
@@ -28,7 +27,7 @@ from anomalyzoo.runs.writing import atomic_write_text, make_dir, write_csv
 from anomalyzoo.scores import score_key
 from anomalyzoo.stream.detector import hysteresis
 from anomalyzoo.thresholds import (FORCE_DEGENERATE, build_threshold, degenerate, fit_reference,
-                                   stored_state)
+                                   score_as_streamed, stored_state)
 from anomalyzoo.vocabulary import NORMAL
 
 log = logging.getLogger(__name__)
@@ -110,7 +109,7 @@ def evaluate(cfg: DictConfig, store: ErrorStore, extra: dict | None = None) -> E
     fps = meta["fps"][keep] if "fps" in meta else None
     # each video in frame order, as the stream feeds it (matters for sequential policies and
     # for a patient reference, timed as events are: native index / fps)
-    scores = score_videos(policy, err, videos, frames, frames / frame_rates(fps, len(err))[0])
+    scores = score_as_streamed(policy, err, videos, frames, frames / frame_rates(fps, len(err))[0])
     preds = (scores > 0).astype(np.int64)
 
     metrics = detection_metrics(labels, scores, preds, types, videos, bootstrap=bootstrap)

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from anomalyzoo.patient_reference import video_scorer
 from anomalyzoo.stream.events import END_OF_STREAM, Event, EventTracker
-from anomalyzoo.thresholds import ThresholdPolicy
+from anomalyzoo.thresholds import ThresholdPolicy, video_scorer
 
 
 @dataclass(frozen=True)
