@@ -12,7 +12,7 @@ Default: a small synthetic set rendered in memory (``--videos`` scenes of ``--fr
 data=frames layout (one folder of images per video, ``anomalies.csv`` with type ``blur``),
 measured straight from the image files; frames of other anomaly types are left out.
 
-    python benchmarks/native_focus.py [--videos 8] [--frames 40] [--size 774x434]
+    python benchmarks/native_focus.py [--videos 12] [--frames 40] [--size 774x434]
     python benchmarks/native_focus.py --root DIR [--type blur] [--every 1]
 """
 from __future__ import annotations
@@ -96,7 +96,7 @@ def main() -> None:
     ap.add_argument("--root", type=Path, help="a data=frames layout (default: synthetic)")
     ap.add_argument("--type", default="blur", help="anomaly type of --root's blurred frames")
     ap.add_argument("--every", type=int, default=1, help="every n-th image of --root's videos")
-    ap.add_argument("--videos", type=int, default=8)
+    ap.add_argument("--videos", type=int, default=12)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", default="774x434", help="synthetic native WxH")
     args = ap.parse_args()
