@@ -27,6 +27,9 @@ CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "mot
 # data/preprocess.py's newest version (that module imports torch; a test holds the two equal)
 MAX_PREPROCESS_VERSION = 3
 MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording
+# frames/s that data=frames's numbers may count: above any camera's, and a frame time stays
+# far above float64's resolution
+MAX_FPS = 10 ** 6
 MAX_WINDOW = 10 ** 6    # frames of history a threshold policy keeps: 11 hours at 25 fps
 # seconds of threshold.adapt_reference_s: a longer reference keeps the calibration threshold for
 # most of a surgery, and its errors are held in memory until it ends
@@ -201,7 +204,7 @@ RANGES: tuple[Range, ...] = (
     Range("data.calib_fraction", float, 0.0, 1.0, low_open=True, high_open=True),
     Range("data.split_fractions.*", float, 0.0, 1.0, why="they sum to 1 (checked with the images)"),
     Range("data.seed", int, 0, SEED_MAX),
-    Range("data.fps", float, 0.0, low_open=True, when=("frames",),
+    Range("data.fps", float, 0.0, MAX_FPS, low_open=True, when=("frames",),
           why="the rate the frame numbers count: a frame's time is its index / fps"),
     # loss, score
     Range("loss.terms.*", float, 0.0, 10 ** 6,

@@ -31,9 +31,11 @@ from anomalyzoo.data.sources.base import (VideoPlan, VideoSource, check_splits, 
                                           read_anomalies_if_present)
 from anomalyzoo.data.sources.folder import list_images
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.ranges import MAX_FPS
 from anomalyzoo.registry import DATASETS
 
 FRAME_NUMBERS = ("name", "order")
+MAX_INDEX = 10 ** 18  # 18 digits, as anomalies.csv's frame numbers: they fit int64
 TIMESTAMPS_HEADER = ("video", "file", "seconds")
 _DIGITS = re.compile(r"[0-9]+")
 # video -> file (relative to its folder) -> (seconds, csv line)
@@ -57,9 +59,9 @@ class FrameSequence:
 def positive_fps(cfg: DictConfig) -> float:
     value = config_value(cfg, "fps")
     if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(value) or value <= 0:
-        raise AnomalyzooError(f"must be a finite number > 0 (the rate the frame numbers "
-                              f"count), got {value!r}", key="data.fps")
+            or not 0 < value <= MAX_FPS:  # NaN fails this comparison too
+        raise AnomalyzooError(f"must be a number in (0, {MAX_FPS}] (the rate the frame "
+                              f"numbers count), got {value!r}", key="data.fps")
     return float(value)
 
 
@@ -90,8 +92,10 @@ def read_timestamps(path: Path, fps: float) -> Timestamps:
             seconds = float(text)
         except ValueError:
             seconds = math.nan
-        if not math.isfinite(seconds) or seconds < 0 or not math.isfinite(seconds * fps):
-            raise AnomalyzooError(f"seconds must be a finite number >= 0, got {text!r}",
+        # NaN fails both comparisons; an index must fit the int64 frame_index arrays
+        if not (seconds >= 0 and seconds * fps < MAX_INDEX):
+            raise AnomalyzooError(f"seconds must be a number >= 0 whose frame index "
+                                  f"(seconds x data.fps) is below {MAX_INDEX:.0e}, got {text!r}",
                                   path=path, line=line)
         files = table.setdefault(video, {})
         if file in files:
@@ -107,6 +111,8 @@ def name_number(path: Path) -> int:
         raise AnomalyzooError("no frame number in the file name; name the images by frame "
                               "number, or set data.frame_numbers=order or data.timestamps",
                               path=path)
+    if int(numbers[-1]) >= MAX_INDEX:
+        raise AnomalyzooError(f"frame number {numbers[-1]} has more than 18 digits", path=path)
     return int(numbers[-1])
 
 
