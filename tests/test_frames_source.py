@@ -6,6 +6,7 @@ Each image of a fixture video encodes its own frame number (data_fixtures.encode
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import cv2
@@ -16,9 +17,11 @@ from data_fixtures import data_cfg, encode_frame, frame_ids, write_anomalies
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.clips import ClipBuffer, ClipSpec, clip_view
+from anomalyzoo.data.sources.frames import sequence_reader
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.events_eval import event_metrics, video_alarms
+from anomalyzoo.stream.source import End, FrameReader
 
 # frame numbers in seconds at 1 fps: a run, a gap of 4 s, another run (as CholecT50's names)
 VID01 = [0, 1, 2, 3, 4, 5, 10, 11, 12, 13]
@@ -134,6 +137,20 @@ def test_event_times_come_from_the_frame_numbers_across_a_gap(frames_root, tmp_p
                              np.ones(len(index)), 1, 1)
     assert (events[0].start_frame, events[0].end_frame) == (3, 21)
     assert events[0].end_time - events[0].start_time == pytest.approx(9.0)
+
+
+def test_a_realtime_replay_keeps_the_pace_of_the_names(tmp_path):
+    folder = write_frames(tmp_path / "VID01", [0, 1, 10])
+    reader = FrameReader(folder, 16, realtime=True, folder=sequence_reader(
+        data_cfg("frames", tmp_path, root=str(tmp_path), fps=20)))
+    started = time.perf_counter()
+    reader.start()
+    frames = [f for batch in reader.batches(8) if not isinstance(batch, End) for f in batch]
+    took = time.perf_counter() - started
+    assert [(f.index, f.timestamp) for f in frames] == [(0, 0.0), (1, 0.05), (10, 0.5)]
+    assert frame_ids(np.stack([f.image for f in frames])) == [0, 1, 10]
+    assert took >= 0.5  # frame 10 waits for its time, 0.5 s at 20 fps, not 3 / 20 s
+    assert reader.frame_step == 1
 
 
 def test_stream_replays_a_frame_folder_with_the_names_indices(trained_run, tmp_path):

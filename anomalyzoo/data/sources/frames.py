@@ -173,7 +173,9 @@ class Frames(VideoSource):
         if not root.is_dir():
             raise AnomalyzooError("data root does not exist", path=root, key="data.root")
         read = sequence_reader(self.cfg)
-        folders = {p.name: p for p in sorted(root.iterdir()) if p.is_dir()}
+        # a hidden folder (.ipynb_checkpoints, .DS_Store's kin) is no video
+        folders = {p.name: p for p in sorted(root.iterdir())
+                   if p.is_dir() and not p.name.startswith(".")}
         if not folders:
             raise AnomalyzooError("no video folders (one sub-folder of images per video)",
                                   path=root, key="data.root")
