@@ -159,7 +159,7 @@ def test_stream_replays_a_frame_folder_with_the_names_indices(trained_run, tmp_p
     summary = run(compose_cfg(["task=stream", f"from_run={trained_run}", f"source={folder}",
                                f"run_dir={out}", "stream.console=false", "threads=1",
                                "infer.path=eager", "stream.stride=1", "data=frames",
-                               "data.fps=2", "data.root=unused"]))
+                               "data.fps=2"]))
     frames = [json.loads(line) for line in (out / "stream.jsonl").read_text().splitlines()]
     assert [f["frame"] for f in frames] == [16, 17, 18, 23, 24, 33]
     assert [f["time"] for f in frames] == pytest.approx([8.0, 8.5, 9.0, 11.5, 12.0, 16.5])
