@@ -156,10 +156,15 @@ def test_a_run_saved_before_the_forcing_key_still_resumes(trained_run, tmp_path)
 
     saved = OmegaConf.load(trained_run / "config.yaml")
     del saved.stream["allow_degenerate_threshold"]
+    del saved.threshold["adapt_reference_s"]  # added later too; null now is the run it was
     old = tmp_path / "config.yaml"
     old.write_text(OmegaConf.to_yaml(saved))
     now = OmegaConf.load(trained_run / "config.yaml")
     check_same_run(old, now)
+    now.threshold.adapt_reference_s = 60.0  # the key on: a new decision, not the saved run
+    with pytest.raises(RunDirRefused, match="adapt_reference_s"):
+        check_same_run(old, now)
+    now.threshold.adapt_reference_s = None
     now.seed = int(now.seed) + 1
     with pytest.raises(RunDirRefused, match="seed"):
         check_same_run(old, now)

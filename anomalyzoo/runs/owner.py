@@ -197,6 +197,9 @@ def _check_owner(path: Path, task: str, resuming: DictConfig | None) -> None:
 RESUME_MAY_DIFFER = ("run_dir", "resume", "threads", "model.epochs", "trainer.max_epochs",
                      "trainer.enable_progress_bar", "data.cache_dir", "data.num_workers",
                      "stream.allow_degenerate_threshold")
+# Keys added after runs were saved whose null is the behaviour those runs had: absent from the
+# saved config and null now is the same run.
+NULL_WHEN_ABSENT = ("threshold.adapt_reference_s",)
 # Compared first, so a different model is named as ``model.name`` rather than through a
 # key it interpolates (``data.image_size: ${model.input_size}``).
 _DEFINING = ("task", "model", "data", "loss", "score", "threshold", "seed")
@@ -213,7 +216,7 @@ def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
     done), the progress bar, where and how frames are cached and loaded
     (``data.cache_dir``, ``data.num_workers``), and whether a stream may deploy a degenerate
     threshold (a stream setting, absent from runs saved before it). A key only one side has
-    differs too.
+    differs too, except a ``NULL_WHEN_ABSENT`` key that is null now.
     """
     if optional_file(saved_path, CONFIG, key="resume") is None:  # a FIFO is refused, not "missing"
         raise RunDirRefused(f"resume=true but run_dir holds no run to continue (no {CONFIG})",
@@ -233,7 +236,10 @@ def check_same_run(saved_path: Path, cfg: DictConfig) -> None:
     for key in keys:
         if any(key == k or key.startswith(k + ".") for k in RESUME_MAY_DIFFER):
             continue
-        if old.get(key, _ABSENT) != new.get(key, _ABSENT):
+        before = old.get(key, _ABSENT)
+        if before is _ABSENT and key in NULL_WHEN_ABSENT and new.get(key, _ABSENT) is None:
+            continue
+        if before != new.get(key, _ABSENT):
             raise RunDirRefused(f"resume=true with a config that differs from the run's: "
                                 f"saved {_show(old.get(key, _ABSENT))}, now "
                                 f"{_show(new.get(key, _ABSENT))}; resume with the run's "
