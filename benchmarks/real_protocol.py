@@ -207,7 +207,7 @@ def rate_interval(flags: np.ndarray, units: np.ndarray, seed: int = 0) -> tuple[
     return float(np.mean(flags)), lo, hi
 
 
-def fold_tables(runs: dict[str, dict], kinds: dict[str, str], adapt_s: float | None):
+def fold_tables(runs: dict[str, dict], kinds: dict[str, str], adapted: dict | None):
     """-> per-type Strata, per-patient FPR rows, extra smoke Strata, for one candidate/seed."""
     types: dict[str, Strata] = defaultdict(Strata)
     extra: dict[str, Strata] = defaultdict(Strata)
@@ -224,9 +224,8 @@ def fold_tables(runs: dict[str, dict], kinds: dict[str, str], adapt_s: float | N
                                             s["score"][normal], units[normal])
         fpr[patient] = {"rate": rate_interval(s["prediction"][normal], units[normal]),
                         "normals": int(normal.sum())}
-        if adapt_s is not None:
-            flags = adapted_predictions(runs[patient], patient, adapt_s)
-            fpr[patient]["adapted"] = rate_interval(flags[normal], units[normal])
+        if adapted is not None:
+            fpr[patient]["adapted"] = rate_interval(adapted[patient][normal], units[normal])
         kind = np.array([kinds.get(v, "?") for v in s["video"]])
         hazy = (kind == "still") & np.char.startswith(s["video"], "haze_hazy")
         clean = (kind == "still") & ~np.char.startswith(s["video"], "haze_hazy")
@@ -239,14 +238,20 @@ def fold_tables(runs: dict[str, dict], kinds: dict[str, str], adapt_s: float | N
     return types, fpr, extra
 
 
-def adapted_predictions(s: dict[str, np.ndarray], patient: str, adapt_s: float) -> np.ndarray:
-    """The flags under the patient-adaptive threshold, applied per video in time order."""
-    from anomalyzoo.thresholds import adaptive_flags  # the rule the stream applies too
-    flags = s["prediction"].copy()
-    rows = np.flatnonzero(s["video"] == patient)
-    rows = rows[np.argsort(s["frame"][rows])]
-    flags[rows] = adaptive_flags(s["score"][rows], s["frame"][rows] / 1.0, adapt_s)
-    return flags
+def adapted_predictions(run_dir: Path, s: dict[str, np.ndarray], adapt_s: float) -> np.ndarray:
+    """The flags of the rows of ``s`` under the patient-adaptive threshold: the run's stored
+    errors re-evaluated with ``threshold.adapt_reference_s`` (what ``task=test
+    from_run=RUN threshold.adapt_reference_s=S`` computes), nothing retrained or written."""
+    from anomalyzoo.report.evaluate import evaluate
+    from anomalyzoo.runs.rundir import RunDir
+
+    run = RunDir.open(run_dir)
+    cfg = run.config()
+    cfg.threshold.adapt_reference_s = float(adapt_s)
+    cfg.bootstrap.resamples = 0
+    ev = evaluate(cfg, run.errors())
+    flag = {(str(v), int(f)): int(p) for v, f, p in zip(ev.videos, ev.frames, ev.predictions)}
+    return np.array([flag[(v, int(f))] for v, f in zip(s["video"], s["frame"])])
 
 
 # ---------------------------------------------------------------------------- the table
@@ -267,10 +272,12 @@ def table(root: Path, work: Path, candidates: list[str], seeds: list[int],
     for spec in candidates:
         name, _ = candidate_overrides(spec)
         for seed in seeds:
-            runs = {p: read_scores(work / name / f"s{seed}" / p) for p in PATIENTS
-                    if (work / name / f"s{seed}" / p / "scores.csv").exists()}
+            dirs = {p: work / name / f"s{seed}" / p for p in PATIENTS}
+            runs = {p: read_scores(d) for p, d in dirs.items() if (d / "scores.csv").exists()}
             if len(runs) == len(PATIENTS):
-                results[(name, seed)] = fold_tables(runs, kinds, adapt_s)
+                adapted = None if adapt_s is None else {
+                    p: adapted_predictions(dirs[p], runs[p], adapt_s) for p in PATIENTS}
+                results[(name, seed)] = fold_tables(runs, kinds, adapted)
             else:
                 print(f"{name} seed {seed}: {len(runs)} of {len(PATIENTS)} folds done; left out")
     if not results:
