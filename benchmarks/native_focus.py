@@ -1,11 +1,12 @@
 """Does the focus measured at the native size separate blur that the 64/128 px frame hides?
 
-Frame-level AUROC of ``-ln(1 + measure)`` (what model=focus scores) for blurred frames against
-normal frames, with the measure taken on the native frame and on the same frame prepared as
-a model sees it (data/preprocess.preprocess_frame at 128 and 64 px). Two measures: the
-variance of the Laplacian of the luma (data/preprocess.focus_measure, model=focus's) and the
-high-frequency energy ratio, the Laplacian's variance over the luma's (less sensitive to
-brightness and contrast, more to content).
+Frame-level AUROC of ``-ln(1 + measure)`` (which ranks frames as model=focus's error does,
+models/focus.py) for blurred frames against normal frames, with the measure taken on the
+native frame and on the same frame prepared as a model sees it (data/preprocess.
+preprocess_frame at 128 and 64 px). Two measures: the variance of the Laplacian of the luma
+(data/preprocess.focus_measure, model=focus's) and the high-frequency energy ratio, the
+Laplacian's variance over the luma's (less sensitive to brightness and contrast, more to
+content).
 
 Default: a small synthetic set rendered in memory (``--videos`` scenes of ``--frames`` frames at
 ``--size``, each with one ``defocus`` span; frames outside it are the normals). ``--root``: a

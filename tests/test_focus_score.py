@@ -84,7 +84,9 @@ def test_the_cache_index_holds_each_frame_s_native_focus_and_frame_sets_read_it(
 def test_the_focus_score_rises_as_focus_falls():
     net = NativeFocusScorer()
     errors = net.frame_errors(torch.zeros(3, 3, 8, 8), torch.tensor([400.0, 40.0, 0.0]))
-    assert errors.tolist() == pytest.approx([-np.log(401.0), -np.log(41.0), 0.0])
+    top = np.log1p(1020.0 ** 2)  # the sharpest an 8-bit frame's Laplacian can be: error 0
+    assert errors.tolist() == pytest.approx([top - np.log(401.0), top - np.log(41.0), top])
+    assert net.frame_errors(torch.zeros(1, 3, 8, 8), torch.tensor([1020.0 ** 2])).item() == 0
     with pytest.raises(AnomalyzooError, match="native focus") as err:
         net.frame_errors(torch.zeros(1, 3, 8, 8))
     assert err.value.key == "model"
@@ -108,7 +110,7 @@ def test_a_focus_member_joins_model_fused_by_robust_z(tmp_path, sharp_frame):
                   entry.frame_index)
     fused = FusedDetector([Member(NativeFocusScorer(), None, False)], MaxZ(1))
     fused.fit(fs)  # outside Lightning: the members read the frames' native focus
-    raw = -np.log1p(fs.native_focus().astype(np.float64))
+    raw = np.log1p(1020.0 ** 2) - np.log1p(fs.native_focus().astype(np.float64))
     mad = 1.4826 * np.median(np.abs(raw - np.median(raw)))
     want = (raw - np.median(raw)) / mad
     errors = compute_errors(predictor(Artifacts(fused, 16), "32-true", score_fns={"e": None}), fs)
@@ -129,7 +131,8 @@ def test_model_focus_fits_and_tests_and_the_stream_refuses_it(tiny_saras, tmp_pa
     from anomalyzoo.runs.errors_store import ErrorStore
 
     run_dir = train_tiny(tiny_saras, tmp_path, "model=focus", "model.input_size=32")
-    assert json.loads((run_dir / "metrics.json").read_text())["threshold"]
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["threshold"]["name"] == "single" and not metrics["warnings"]
     # every stored error is the score of that frame's native focus, in the split's order
     splits = build_splits(OmegaConf.load(run_dir / "config.yaml").data)
     store = ErrorStore.load(run_dir)
@@ -137,8 +140,8 @@ def test_model_focus_fits_and_tests_and_the_stream_refuses_it(tiny_saras, tmp_pa
         focus = splits[split].native_focus()
         assert len(focus) == len(splits[split]) > 0
         for key in store.score_keys(split):
-            np.testing.assert_allclose(store.errors(split, key), -np.log1p(focus.astype(np.float64)),
-                                       rtol=1e-6)
+            want = np.log1p(1020.0 ** 2) - np.log1p(focus.astype(np.float64))
+            np.testing.assert_allclose(store.errors(split, key), want, rtol=1e-6)
     with pytest.raises(AnomalyzooError, match="native focus") as err:
         run(compose_cfg(["task=export", f"from_run={run_dir}", f"run_dir={tmp_path / 'exp'}"]))
     assert err.value.key == "model"

@@ -5,11 +5,13 @@ Blur and defocus take away the finest detail, which the resize to the model's in
 not. The frame cache therefore measures each frame's focus before the resize, at its native
 size (data/preprocess.focus_measure: the variance of the Laplacian of the luma), and keeps it
 beside the frame (data/cache.py); this model scores a frame by that measure alone, ignoring
-its pixels: ``error = -ln(focus + 1)``, which rises as focus falls. The +1 (one grey level²)
-keeps a flat frame finite.
+its pixels: ``error = ln((1 + MAX_FOCUS) / (1 + focus))``, which rises as focus falls, from 0
+(the sharpest an 8-bit frame can be) to 13.9 (a flat frame: the +1, one grey level², keeps it
+finite). Errors are >= 0, as every threshold policy expects.
 
 There is nothing to learn: the fitting epoch only counts the normal frames, and the run's
-threshold policy is fitted on the calibration errors, as for every model. As a member of
+threshold policy is fitted on the calibration errors, as for every model (one-sided:
+``threshold=single`` in conf/model/focus.yaml, since only a loss of focus is the anomaly). As a member of
 ``model=fused`` its error becomes a robust z on the calibration normals like any member's.
 
 What reads the measure says so with ``reads_focus``: the test stage hands such a model the
@@ -18,6 +20,8 @@ them yet, and refuse such a model with one line naming ``model``.
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from omegaconf import DictConfig
 
@@ -25,6 +29,8 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.registry import MODELS
 
+# the 3x3 Laplacian of 8-bit luma lies in [-1020, 1020], so its variance is at most 1020²
+MAX_FOCUS = 1020.0 ** 2
 NO_FOCUS = ("model=focus scores each frame's native focus measure, and none was given with "
             "these frames")
 
@@ -35,8 +41,10 @@ def reads_focus(net) -> bool:
 
 
 def focus_error(focus: torch.Tensor) -> torch.Tensor:
-    """Native focus ``[B]`` (grey levels², >= 0) -> error ``[B]``: higher as focus falls."""
-    return -torch.log1p(focus.double().clamp_min(0)).float()
+    """Native focus ``[B]`` (grey levels², in [0, MAX_FOCUS]) -> error ``[B]`` >= 0: higher as
+    focus falls."""
+    focus = focus.double().clamp(0, MAX_FOCUS)
+    return (math.log1p(MAX_FOCUS) - torch.log1p(focus)).float()
 
 
 class NativeFocusScorer(FrameScorer):
