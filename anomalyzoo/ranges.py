@@ -23,7 +23,7 @@ from anomalyzoo.errors import AnomalyzooError
 SEED_MAX = 2 ** 32 - 1  # numpy's and Lightning's seeds are unsigned 32-bit
 MAX_IMAGE_SIZE = 4096   # a side above this is a typo: one 8192 px RGB frame batch fills a machine
 # the models fitted in one epoch of statistics, with no optimiser (models/protocols.FrameScorer)
-CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "motion_gauss")
+CLOSED_FORM = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "motion_gauss", "focus")
 # data/preprocess.py's newest version (that module imports torch; a test holds the two equal)
 MAX_PREPROCESS_VERSION = 3
 MAX_STRIDE = 10 ** 6    # native frames: 11 hours at 25 fps, longer than any recording

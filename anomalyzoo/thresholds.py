@@ -667,7 +667,8 @@ def video_scorer(policy: ThresholdPolicy) -> Callable[[float, float], float]:
     reference window (``policy.reference``; None: ``policy.scorer()`` as it is). The one
     place the rule lives: ``score_as_streamed`` (task=test) and the stream's Detector call it."""
     score = policy.scorer()
-    reference: PatientReference | None = policy.reference
+    # a policy from a plugin that predates the key has no such attribute: off
+    reference: PatientReference | None = getattr(policy, "reference", None)
     if reference is None:
         return lambda error, seconds: float(score(error))
     kept: list[float] = []
@@ -697,7 +698,7 @@ def score_as_streamed(policy: ThresholdPolicy, errors: np.ndarray, videos: np.nd
     """A test set's scores, each video fed to its own ``video_scorer`` in frame order, as the
     stream feeds it; ``seconds``: each frame's time (native index / fps). Off: the policy's
     own ``score_videos``, unchanged."""
-    if policy.reference is None:
+    if getattr(policy, "reference", None) is None:
         return policy.score_videos(errors, videos, frames)
     errors, seconds = np.asarray(errors, dtype=np.float64), np.asarray(seconds, dtype=np.float64)
     out = np.empty(len(errors), dtype=np.float64)
@@ -736,7 +737,8 @@ def stored_state(policy: ThresholdPolicy) -> dict:
     """``policy.state()`` with its patient reference, when it has one: what metrics.json
     stores and ``policy_from_state`` restores."""
     state = policy.state()
-    return state if policy.reference is None else {**state, **policy.reference.state()}
+    reference = getattr(policy, "reference", None)
+    return state if reference is None else {**state, **reference.state()}
 
 
 def policy_from_state(state: dict) -> ThresholdPolicy:

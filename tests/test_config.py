@@ -12,6 +12,7 @@ from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.losses import build_loss
+from anomalyzoo.models.focus import reads_focus
 from anomalyzoo.registry import DATASETS, LOSSES, MODELS, SCORES, SKIPS, THRESHOLDS
 from anomalyzoo.scores import build_score
 from anomalyzoo.thresholds import build_threshold
@@ -65,10 +66,15 @@ def test_every_model_instantiates_and_reconstructs(model):
     with torch.no_grad():
         if not system.reconstructs:  # a FrameScorer (colorhist)
             pixels = np.random.default_rng(0).random((8, size, size, channels))
+            focus = np.linspace(1.0, 50.0, 8, dtype=np.float32)  # model=focus reads it
             normal = FrameSet((pixels * 255).astype(np.uint8),
-                              np.zeros(8, np.int64), np.full(8, "normal"), np.full(8, "v"), np.arange(8))
+                              np.zeros(8, np.int64), np.full(8, "normal"), np.full(8, "v"),
+                              np.arange(8), focus=focus)
             system.net.fit(normal)
-            assert system.net.frame_errors(x).shape == (2,)
+            if reads_focus(system.net):
+                assert system.net.frame_errors(x, torch.ones(2)).shape == (2,)
+            else:
+                assert system.net.frame_errors(x).shape == (2,)
         else:
             assert system(x).shape == (2, 3, size, size)  # a frame predictor: the last frame
 

@@ -23,7 +23,7 @@ CONF = Path(CONF_DIR)
 ZOO = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
 # frame scorers (fused ones need finished members: tests/test_fused.py); best: a preset
 FRAME_SCORERS = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "fused_best",
-                 "motion_gauss")
+                 "motion_gauss", "focus")
 DEEP = [m for m in ZOO if m not in FRAME_SCORERS + ("best",)]
 # Small enough to run in milliseconds, same architecture otherwise.
 TINY = ["model.input_size=32", "model.encoder.width=4", "model.encoder.depth=2"]

@@ -16,6 +16,6 @@ name: focus
 input_size: 64
 batch_size: 64
 epochs: 1           # one pass over the normal frames: nothing to fit
-optim:              # read by the shared system builder; unused by this model (ranges.py checks
-  lr: 1.0e-3        # lr > 0 for models its CLOSED_FORM does not list)
+optim:              # read by the shared system builder; unused: nothing is fitted by gradient
+  lr: 0.0
   weight_decay: 0.0
