@@ -87,3 +87,14 @@ def test_anything_else_is_refused_in_one_line(tmp_path, spoil, capsys):
     assert code == 2 and len(err.splitlines()) == 1
     expected = {"extra": "notes.png", "missing": "VID68", "link": "zz.png", "label": "labels.csv"}
     assert expected[spoil] in err
+
+
+def test_the_settled_labels_are_spans_that_never_cross_a_gap():
+    agreement = load("agreement")
+    known = [("V", 1), ("V", 2), ("V", 4), ("V", 5), ("W", 6)]
+    labels = {("V", 1): "smoke", ("V", 2): "smoke", ("V", 4): "smoke", ("V", 5): "bleeding",
+              ("W", 6): "normal"}
+    assert agreement.spans(labels, known) == [("V", 1, 2, "smoke"), ("V", 4, 4, "smoke"),
+                                              ("V", 5, 5, "bleeding")]
+    assert agreement.kappa([True, False, False, True], [True, False, False, True]) == 1.0
+    assert agreement.kappa([True, False], [False, True]) < 0
