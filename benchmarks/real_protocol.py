@@ -2,8 +2,11 @@
 ``benchmarks/real/build.py`` writes.
 
     python benchmarks/real_protocol.py --root ~/real_dev [--work ~/real_runs] \
-        [--candidates best resae colorhist fused_best "best_v1:model=best data.preprocess_version=1"] \
+        [--candidates best colorhist feature_gauss "$FUSED" "best_v1:model=best data.preprocess_version=1"] \
         [--seeds 0] [--adapt-s 60] [--table-only]
+
+    FUSED='fused:model=fused model.input_size=128 model.members=[{work}/best/s{seed}/{test},{work}/feature_gauss/s{seed}/{test},{work}/colorhist/s{seed}/{test}]'
+
 
 Fold k trains on three patients, calibrates on the next one and tests on the fifth, so every
 patient is unseen once; every fold's test split also holds the DeSmoke-LAP clips and the
@@ -57,10 +60,13 @@ def folds() -> list[dict[str, list[str]]]:
     return out
 
 
-def candidate_overrides(spec: str) -> tuple[str, list[str]]:
-    """``best`` -> model=best; ``name:override override ...`` -> those overrides."""
+def candidate_overrides(spec: str, **fold) -> tuple[str, list[str]]:
+    """``best`` -> model=best; ``name:override override ...`` -> those overrides, where
+    ``{work}``, ``{seed}`` and ``{test}`` name this fold's runs (a fused detector over the
+    fold's member runs: ``model.members=[{work}/best/s{seed}/{test},...]``)."""
     name, sep, rest = spec.partition(":")
-    return name, (rest.split() if sep else [f"model={name}"])
+    overrides = rest.split() if sep else [f"model={name}"]
+    return name, [o.format(**fold) for o in overrides] if fold else overrides
 
 
 def read_kinds(frames: Path) -> dict[str, str]:
@@ -93,9 +99,10 @@ def run_folds(root: Path, work: Path, candidates: list[str], seeds: list[int]) -
         if new:
             writer.writerow(["candidate", "seed", "test_patient", "wall_s", "load_1min_before", "rc"])
         for spec in candidates:
-            name, overrides = candidate_overrides(spec)
             for seed in seeds:
                 for fold in folds():
+                    name, overrides = candidate_overrides(spec, work=work, seed=seed,
+                                                          test=fold["test"][0])
                     run_dir = work / name / f"s{seed}" / fold["test"][0]
                     if (run_dir / "metrics.json").exists():
                         continue
