@@ -1,6 +1,7 @@
 """The native focus measure (data/preprocess.focus_measure), its cache sidecar, and model=focus."""
 from __future__ import annotations
 
+import csv
 import json
 
 import cv2
@@ -117,14 +118,67 @@ def test_a_focus_member_joins_model_fused_by_robust_z(tmp_path, sharp_frame):
     np.testing.assert_allclose(errors["e"], want, rtol=1e-3)  # the member errors are float32
     z = errors["e"]
     assert z[4] > z[2] > 100 and np.abs(z[[0, 1, 3]]).max() < 1  # measured: 597, 324; <= 0.67
-    # the Lightning fitting epoch hands pixels only: one line naming the members, not a traceback
+    # pixels alone (an ONNX graph's input): one line naming the members, not a traceback
     with pytest.raises(AnomalyzooError, match="model=focus member") as err:
         fused.observe(torch.zeros(2, 3, 16, 16))
     assert err.value.key == "model.members"
 
 
-def test_model_focus_fits_and_tests_and_the_stream_refuses_it(tiny_saras, tmp_path):
+def robust_z(calib: np.ndarray, errors: np.ndarray) -> np.ndarray:
+    """model=fused's normalisation of one member's errors by its calibration errors; its
+    medians are torch's, the lower middle value of an even count."""
+    def median(x):
+        return np.sort(x)[(len(x) - 1) // 2]
+
+    center = median(calib)
+    return (errors - center) / (1.4826 * median(np.abs(calib - center)))
+
+
+def test_a_fused_fit_with_a_focus_member_trains_it_and_streams_as_its_test_stage(tiny_saras,
+                                                                                 tmp_path):
+    from test_stream import read_jsonl, stream_run
+
+    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.runs.errors_store import ErrorStore
+
+    members = ("model.members=[{model: colorhist, overrides: ['model.input_size=32']}, "
+               "{model: focus, overrides: ['model.input_size=32']}]")
+    # what cannot work is refused before any member trains: the ONNX graph takes pixels only
+    with pytest.raises(AnomalyzooError, match="native focus") as err:
+        train_tiny(tiny_saras, tmp_path / "onnx", "model=fused", "model.input_size=32",
+                   members, "infer.path=onnx")
+    assert err.value.key == "infer.path" and not (tmp_path / "onnx" / "run" / "members").exists()
+    fused = train_tiny(tiny_saras, tmp_path, "model=fused", "model.input_size=32", members)
+    assert sorted(p.name for p in (fused / "members").iterdir()) == ["0_colorhist", "1_focus"]
+    # max_z over each member's robust z, fitted on its calibration errors (its own run's)
+    z = []
+    for member in ("0_colorhist", "1_focus"):
+        store = ErrorStore.load(fused / "members" / member)
+        key = store.score_keys("test")[0]
+        z.append(robust_z(store.errors("calib", key), store.errors("test", key)))
+    got = ErrorStore.load(fused)
+    got = got.errors("test", got.score_keys("test")[0])
+    np.testing.assert_allclose(got, np.maximum(*z), rtol=1e-4, atol=1e-4)
+    assert (z[1] > z[0]).any()  # the focus member decides some frames
+    # the stream from the run directory measures each decoded frame: the test stage's errors
+    stream_run(fused, tiny_saras / "test" / "test_2.mp4", tmp_path / "stream",
+               "stream.smoothing=none")
+    rows = read_jsonl(tmp_path / "stream" / "stream.jsonl")
+    with open(fused / "scores.csv") as f:
+        stage = {int(r["frame"]): float(r["error"]) for r in csv.DictReader(f)
+                 if r["video"] == "test_2"}
+    assert sorted(r["frame"] for r in rows) == sorted(stage) and len(rows) > 0
+    np.testing.assert_allclose([r["error"] for r in rows], [stage[r["frame"]] for r in rows],
+                               rtol=1e-4, atol=1e-5)
+    with pytest.raises(AnomalyzooError, match="native focus") as err:
+        run(compose_cfg(["task=export", f"from_run={fused}", f"run_dir={tmp_path / 'exp'}"]))
+    assert err.value.key == "model" and not (tmp_path / "exp").exists()
+
+
+def test_model_focus_fits_tests_and_streams_and_export_refuses_it(tiny_saras, tmp_path):
     from omegaconf import OmegaConf
+    from test_frames_source import write_frames
+    from test_stream import read_jsonl, stream_run
 
     from anomalyzoo.data import build_splits
     from anomalyzoo.engine.tasks import run
@@ -142,6 +196,30 @@ def test_model_focus_fits_and_tests_and_the_stream_refuses_it(tiny_saras, tmp_pa
         for key in store.score_keys(split):
             want = np.log1p(1020.0 ** 2) - np.log1p(focus.astype(np.float64))
             np.testing.assert_allclose(store.errors(split, key), want, rtol=1e-6)
+    # the stream measures each decoded frame in its reader: the test stage's errors exactly
+    summary = stream_run(run_dir, tiny_saras / "test" / "test_1.mp4", tmp_path / "stream",
+                         "stream.smoothing=none")
+    assert summary["completed"] and summary["infer_path"] == "eager"
+    rows = read_jsonl(tmp_path / "stream" / "stream.jsonl")
+    with open(run_dir / "scores.csv") as f:
+        stage = [r for r in csv.DictReader(f) if r["video"] == "test_1"]
+    assert [r["frame"] for r in rows] == [int(r["frame"]) for r in stage] and len(rows) > 0
+    np.testing.assert_allclose([r["error"] for r in rows], [float(r["error"]) for r in stage],
+                               rtol=1e-6)
+    assert [r["label"] for r in rows] == [int(r["prediction"]) for r in stage]
+    # a frame folder (data=frames) is measured on its images as the frame cache reads them
+    folder = write_frames(tmp_path / "VID07", [3, 4, 9])
+    stream_run(run_dir, folder, tmp_path / "folder", "data=frames", "data.fps=1",
+               "stream.stride=1")
+    rows = read_jsonl(tmp_path / "folder" / "stream.jsonl")
+    focus = [focus_measure(cv2.imread(str(folder / f"{n:06d}.png"))) for n in (3, 4, 9)]
+    assert [r["frame"] for r in rows] == [3, 4, 9]
+    np.testing.assert_allclose([r["error"] for r in rows],
+                               np.log1p(1020.0 ** 2) - np.log1p(np.float32(focus)), rtol=1e-6)
+    with pytest.raises(AnomalyzooError, match="infer.path=eager") as err:
+        stream_run(run_dir, folder, tmp_path / "onnx", "data=frames", "data.fps=1",
+                   "infer.path=onnx")
+    assert err.value.key == "infer.path"
     with pytest.raises(AnomalyzooError, match="native focus") as err:
         run(compose_cfg(["task=export", f"from_run={run_dir}", f"run_dir={tmp_path / 'exp'}"]))
     assert err.value.key == "model"

@@ -4,7 +4,9 @@ An entry is ``<name>.npy`` (frames, uint8 RGB ``[N, S, S, 3]``) plus
 ``<name>.json`` (the native index of each kept frame). The name carries a hash of
 the source files' identity (resolved path, size, mtime_ns), the image size, the
 stride, the preprocessing version (data/preprocess.py) and CACHE_VERSION, so an
-edited video, a new size/stride or another preprocessing never hits a stale entry.
+edited video, a new size/stride or another preprocessing never hits a stale entry; an
+image list's also carries its frame indices unless they are 0 .. n-1, so another
+``frame_numbers`` or ``timestamps`` setting never reads stale indices.
 
 Writes are atomic: frames stream into a temp file in the cache dir, the json is
 written next, and only then is the temp file renamed onto ``<name>.npy``. A
@@ -118,9 +120,13 @@ class FrameCache:
         return self._get_or_build(path.stem, key, decode)
 
     def images(self, paths: list[Path], indices: Iterable[int], name: str) -> CachedFrames:
-        """One entry for a list of image files; ``indices`` become its frame_index."""
+        """One entry for a list of image files; ``indices`` become its frame_index, and its key
+        unless they are 0 .. n-1 (the key entries had before indices were in it). An entry
+        whose index holds other indices (one from before) is rebuilt, never read with them."""
+        indices = [int(i) for i in indices]
         key = {"images": [file_identity(p) for p in paths]}
-        indices = list(indices)
+        if indices != list(range(len(paths))):  # data=frames' frame numbers, data=folder's stride
+            key["indices"] = indices
 
         def decode() -> Iterator[tuple[int, np.ndarray, float]]:
             for index, path in zip(indices, paths):
@@ -130,7 +136,7 @@ class FrameCache:
                                           path=path)
                 yield (index, *self._prepare(bgr))
 
-        return self._get_or_build(name, key, decode)
+        return self._get_or_build(name, key, decode, indices)
 
     def entry_path(self, stem: str, key: dict) -> Path:
         key = {**key, "size": self.image_size, "version": CACHE_VERSION}
@@ -139,10 +145,12 @@ class FrameCache:
         digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
         return self.dir / f"{stem}-{self.image_size}px-s{self.stride}-{digest}.npy"
 
-    def _get_or_build(self, stem: str, key: dict, decode) -> CachedFrames:
+    def _get_or_build(self, stem: str, key: dict, decode,
+                      indices: list[int] | None = None) -> CachedFrames:
+        """``indices``: the frame_index the entry must hold (None: whatever it holds)."""
         npy = self.entry_path(stem, key)
         try:
-            cached = self._read(npy)
+            cached = self._read(npy, indices)
         except _DAMAGE as exc:
             log.warning("frame cache: %s is damaged (%s); rebuilding it", npy, exc)
             cached = None
@@ -153,7 +161,7 @@ class FrameCache:
         with writing(npy, _KEPT, key=_KEY), \
                 exclusive_lock(npy.with_name(f".{npy.name}.lock")):
             try:
-                cached = self._read(npy)
+                cached = self._read(npy, indices)
             except _DAMAGE:  # as it was a moment ago, warned about above
                 cached = None
             if cached is None:
@@ -166,8 +174,9 @@ class FrameCache:
                                           f"written ({exc})", path=npy) from exc
         return cached
 
-    def _read(self, npy: Path) -> CachedFrames | None:
-        """The entry; None when it is missing; one of ``_DAMAGE`` when it is damaged.
+    def _read(self, npy: Path, indices: list[int] | None = None) -> CachedFrames | None:
+        """The entry; None when it is missing; one of ``_DAMAGE`` when it is damaged (or holds
+        other frame indices than ``indices``).
 
         Damage (a truncated or overwritten file, an index from another build) is
         found here from the header, the file size and the index, not by a
@@ -187,6 +196,8 @@ class FrameCache:
                              f"not uint8 [N, {', '.join(map(str, expected))}]")
         if frame_index.shape != (len(frames),):
             raise ValueError(f"{len(frames)} frames but {frame_index.size} in {meta.name}")
+        if indices is not None and frame_index.tolist() != indices:
+            raise ValueError(f"{meta.name} holds other frame indices than these images'")
         return CachedFrames(frames, frame_index, _index_focus(index, len(frames), meta))
 
     def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray, float]]) -> None:

@@ -12,8 +12,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from torch.utils.data import Dataset
 
-from anomalyzoo.errors import AnomalyzooError
-
 from .cache import focus_of
 from .clips import ClipFrames
 from .framestack import FrameStack
@@ -45,13 +43,16 @@ class FrameSet(Dataset):
         return len(self.frames)
 
     def __getitem__(self, i: int) -> dict:
-        return {
+        item = {
             "image": to_input(self.frames[i]),
             "label": int(self.labels[i]),
             "type": str(self.types[i]),
             "video": str(self.videos[i]),
             "frame": int(self.frame_index[i]),
         }
+        if self.focus is not None:  # a model that reads it (models/focus.py) fits on batches
+            item["focus"] = float(self.focus[i])
+        return item
 
     def subset(self, mask: np.ndarray) -> "FrameSet":
         idx = np.flatnonzero(mask)
@@ -64,14 +65,14 @@ class FrameSet(Dataset):
 
     def native_focus(self) -> np.ndarray:
         """float32 [N]: each frame's focus measured at its native size (preprocess.focus_measure),
-        before the resize averaged blur away; one line naming the cache entry without it."""
+        before the resize averaged blur away (a clip's: its last frame's); one line naming the
+        cache entry without it."""
         if self.focus is not None:
             return self.focus
-        if isinstance(self.frames, ClipFrames):
-            raise AnomalyzooError("a clip view carries no native focus measure; the focus model "
-                                  "scores single frames", key="model.clip")
         if len(self) == 0:
             return np.zeros(0, np.float32)
+        if isinstance(self.frames, ClipFrames):  # a clip's: its last frame's, the one it scores
+            return focus_of(self.frames.source)[self.frames.last]
         return focus_of(self.frames)
 
     @property

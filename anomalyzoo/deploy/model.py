@@ -94,6 +94,11 @@ class DeployedModel:
         return self.artifacts.input_clip
 
     @property
+    def reads_focus(self) -> bool:
+        """Its errors need each frame's native focus beside the pixels (models/focus.py)."""
+        return reads_focus(self.artifacts.net)
+
+    @property
     def scores_frames(self) -> bool:
         """A FrameScorer (from a run or an export): fp32 on eager or onnx only."""
         return self.artifacts.frame_scorer
@@ -150,9 +155,12 @@ def calibration_sample(frames) -> np.ndarray:
     return np.asarray(frames[take])
 
 
-def load_run(run: Path) -> DeployedModel:
+def load_run(run: Path, focus_frames: bool = False) -> DeployedModel:
     """A training run, or a ``task=test`` re-evaluation of one: the score and fitted threshold
-    come from ``run``, the network and preprocessing from the run that trained it."""
+    come from ``run``, the network and preprocessing from the run that trained it.
+    ``focus_frames``: the caller hands the predictor each frame's native focus (the stream
+    does); else (an export, whose ONNX graph takes the pixels only) a model that reads it is
+    refused with one line naming ``model``."""
     load_all()  # plugin models (e.g. tiny_ae) must be registered before the build
     run_dir = RunDir.open(run)
     cfg = run_dir.config()
@@ -168,10 +176,11 @@ def load_run(run: Path) -> DeployedModel:
     train_cfg = trained.config()
     net = fitted_network(train_cfg.model, network_state(trained), trained.path / CONFIG,
                          trained.checkpoint_dir)
-    if reads_focus(net):  # the stream's frames and an export's inputs are pixels only
+    if reads_focus(net) and not focus_frames:
         raise AnomalyzooError(f"model '{train_cfg.model.name}' scores each frame's native focus "
-                              f"measure, which the stream and export do not carry yet; its "
-                              f"runs are evaluated by the test stage (task=fit or test)",
+                              f"measure, which an ONNX graph does not take (it takes the pixels "
+                              f"only): stream the run directory itself (task=stream "
+                              f"from_run=<run> infer.path=auto or eager)",
                               path=trained.path / CONFIG, key="model")
     net = net.float().eval().to(memory_format=torch.contiguous_format)
     size = int(train_cfg.model.input_size)
@@ -330,15 +339,16 @@ def load_export(export_dir: Path) -> DeployedModel:
     return model
 
 
-def load_deployed(directory) -> DeployedModel:
+def load_deployed(directory, focus_frames: bool = False) -> DeployedModel:
     """A run directory or an export directory (one holding export.json: a FIFO or a device
-    there is refused, never taken for a run directory without one)."""
+    there is refused, never taken for a run directory without one); ``focus_frames``: as
+    ``load_run``'s (an export never holds a model that reads the native focus)."""
     path = Path(directory)
     if not path.is_dir():
         raise AnomalyzooError("run or export directory does not exist", path=path, key="from_run")
     if optional_file(path / EXPORT_META, EXPORT_META) is not None:
         return load_export(path)
-    return load_run(path)
+    return load_run(path, focus_frames)
 
 
 def refuse_degenerate(model: DeployedModel, forced) -> None:

@@ -84,15 +84,16 @@ class Predictor:
         return Scored({name: fn(recon, target).double().numpy()
                        for name, fn in self.score_fns.items()}, recon)
 
-    def images(self, images: np.ndarray, with_map: bool = False) -> Scored:
+    def images(self, images: np.ndarray, with_map: bool = False, focus=None) -> Scored:
         """uint8 RGB ``[B, S, S, 3]`` (clips: ``[B, S, S, 3*length]``), already preprocessed
-        (data/preprocess.py) -> Scored."""
-        return self(to_input(images), with_map)
+        (data/preprocess.py), and their native focus ``[B]`` where the model reads it (the
+        stream's frames carry it: stream/source.Frame) -> Scored."""
+        focus = None if focus is None else torch.as_tensor(np.asarray(focus, np.float64))
+        return self(to_input(images), with_map, focus)
 
     def warm_up(self, image_size: int, batch_sizes) -> None:
         """Run once at each batch size, so compilation and allocation happen before timing."""
-        for n in sorted(set(batch_sizes)):
-            self.images(np.zeros((n, image_size, image_size, self.clip.channels), np.uint8))
+        warm_up(self, image_size, batch_sizes)
 
 
 class FrameScorerView:
@@ -108,12 +109,13 @@ class FrameScorerView:
     def __init__(self, predict: Predictor, image_size: int, scale: float | None):
         self.predict, self.image_size, self.scale = predict, image_size, scale
         self.path, self.score_fns, self.view = predict.path, predict.score_fns, predict.view
-        self.clip = predict.clip
+        self.clip, self.reads_focus = predict.clip, predict.reads_focus
 
-    def images(self, images: np.ndarray) -> Scored:
+    def images(self, images: np.ndarray, focus=None) -> Scored:
         if self.view is None:  # the frame itself (a clip's last frame)
-            return replace(self.predict.images(images), recon=last_frame(to_input(images)))
-        scored = self.predict.images(images, with_map=True)
+            return replace(self.predict.images(images, focus=focus),
+                           recon=last_frame(to_input(images)))
+        scored = self.predict.images(images, with_map=True, focus=focus)
         amap = torch.nn.functional.interpolate(scored.anomaly_map[:, None].float(),
                                                size=(self.image_size,) * 2, mode="bilinear",
                                                align_corners=False)
@@ -121,8 +123,15 @@ class FrameScorerView:
         return replace(scored, recon=(amap / scale).clamp(0, 1).expand(-1, 3, -1, -1))
 
     def warm_up(self, image_size: int, batch_sizes) -> None:
-        for n in sorted(set(batch_sizes)):
-            self.images(np.zeros((n, image_size, image_size, self.clip.channels), np.uint8))
+        warm_up(self, image_size, batch_sizes)
+
+
+def warm_up(predict: Predictor | FrameScorerView, image_size: int, batch_sizes) -> None:
+    """Score black frames once at each batch size (with a focus measure where the model reads
+    one), so compilation and allocation happen before timing."""
+    for n in sorted(set(batch_sizes)):
+        images = np.zeros((n, image_size, image_size, predict.clip.channels), np.uint8)
+        predict.images(images, focus=np.zeros(n) if predict.reads_focus else None)
 
 
 def machine_device() -> str:

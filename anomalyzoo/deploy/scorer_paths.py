@@ -34,6 +34,16 @@ def refuse_int8(model_name: str, key: str = "infer.path") -> AnomalyzooError:
                            key=key)
 
 
+def refuse_focus_path(infer_path: str, model_name: str, reference: str = "eager") -> None:
+    """A model that reads each frame's native focus (models/focus.py) runs on its fp32 torch
+    path only: an ONNX graph takes the pixels alone, and no other path is a FrameScorer's.
+    One line naming ``infer.path`` for any other path."""
+    if infer_path != "auto" and infer_path not in {precision_path("32-true", d) for d in ("cpu", "cuda")}:
+        raise AnomalyzooError(f"model '{model_name}' reads each frame's native focus measure, "
+                              f"which only its torch path takes (an ONNX graph takes the pixels "
+                              f"alone); use infer.path={reference} or auto", key="infer.path")
+
+
 def scorer_paths(device: str) -> tuple[str, str]:
     """The paths a FrameScorer runs on: its fp32 reference path on ``device``, and onnx."""
     return precision_path("32-true", device), ONNX
@@ -82,10 +92,8 @@ def scorer_path(art: Artifacts, infer_path: str, device: str, model_name: str
     if infer_path in INT8_PATHS:
         raise refuse_int8(model_name)
     if infer_path == onnx:
-        if reads_focus(art.net):  # its graph would take the pixels only
-            raise AnomalyzooError(f"model '{model_name}' reads each frame's native focus "
-                                  f"measure, which its ONNX graph does not take; use "
-                                  f"infer.path={reference} or auto", key="infer.path")
+        if reads_focus(art.net):
+            refuse_focus_path(infer_path, model_name, reference)
         return (onnx, *_onnx_scorer(art))
     if infer_path not in ("auto", reference):
         raise AnomalyzooError(f"a model that scores frames directly runs in fp32 on {reference} "

@@ -18,6 +18,8 @@ from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from anomalyzoo.config import compose
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.data.clips import clip_spec
+from anomalyzoo.deploy.scorer_paths import refuse_focus_path
+from anomalyzoo.models.focus import model_reads_focus
 from anomalyzoo.models.fused import fused_clip
 from anomalyzoo.report.common_frames import evaluate_on_common, run_warmup
 from anomalyzoo.runs.layout import MEMBERS
@@ -37,6 +39,28 @@ def members_to_train(cfg: DictConfig) -> list[tuple[int, DictConfig]]:
         return []
     return [(i, e) for i, e in enumerate(members)
             if isinstance(e, DictConfig) and isinstance(e.get("model"), str) and "run" not in e]
+
+
+def _member_model_name(entry) -> str | None:
+    """The model a member entry names, or its finished run's (None where that run cannot be
+    read: models/fused.py says why when it builds the member)."""
+    if isinstance(entry, DictConfig) and "model" in entry:
+        return str(entry.model if isinstance(entry.model, str) else entry.model.get("name"))
+    run = entry.get("run") if isinstance(entry, DictConfig) else entry
+    try:
+        return str(RunDir.open(str(run)).trained_from().config().model.name)
+    except AnomalyzooError:
+        return None
+
+
+def check_focus_members(cfg: DictConfig) -> None:
+    """Before any member trains: a member that reads the frames' native focus (model=focus)
+    runs on its torch path only, so an ONNX or int8 ``infer.path``, which would stop the fused
+    run's test stage after every member has trained, is refused now."""
+    for i, entry in enumerate(cfg.model.get("members") or []):
+        name = _member_model_name(entry)
+        if name is not None and model_reads_focus(name):
+            refuse_focus_path(str(cfg.infer.path), f"fused (member {i}: {name})")
 
 
 def member_config(cfg: DictConfig, entry: DictConfig, out: Path, index: int) -> DictConfig:

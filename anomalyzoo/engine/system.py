@@ -17,6 +17,7 @@ import lightning as L
 import torch
 
 from anomalyzoo.data.clips import last_frame
+from anomalyzoo.models.focus import reads_focus
 from anomalyzoo.models.protocols import FrameScorer, Reconstructor
 from anomalyzoo.scores import rmse_score
 
@@ -110,12 +111,17 @@ class FrameScorerSystem(L.LightningModule):
         self.net = net
         self.channels_last = False
         self.automatic_optimization = False  # closed-form fit: no optimiser steps
+        # model=focus, or model=fused with a focus member: its errors need the native focus
+        self.reads_focus = reads_focus(net)
         self.save_hyperparameters(hparams or {}, logger=False)
 
     def training_step(self, batch, batch_idx):
         # features in fp32 whatever trainer.precision is: histograms need exact values
         with torch.autocast(self.device.type, enabled=False):
-            self.net.observe(batch["image"].float())
+            if self.reads_focus:  # the fit split carries each frame's native focus (tasks.py)
+                self.net.observe(batch["image"].float(), batch["focus"])
+            else:
+                self.net.observe(batch["image"].float())
 
     def on_train_epoch_end(self):
         self.net.fit_observed(sync=lambda t: self.trainer.strategy.reduce(t, reduce_op="sum"))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -24,7 +25,8 @@ from anomalyzoo.deploy.model import calibration_sample
 from anomalyzoo.deploy.paths import INT8_PATHS, Artifacts
 from anomalyzoo.deploy.predictor import AUTO, Predictor, compute_errors, concrete_path, predictor
 from anomalyzoo.engine.memory_check import check_machine
-from anomalyzoo.engine.members import member_rows, members_to_train, train_members
+from anomalyzoo.engine.members import (check_focus_members, member_rows, members_to_train,
+                                       train_members)
 from anomalyzoo.engine.train_auto import choose_training, intra_op_threads, load_choice, save_choice
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import runtime_precision
@@ -181,6 +183,7 @@ def fit(cfg: DictConfig) -> dict:
     claimed = False
     if members_to_train(cfg):  # a fused model's own members: fitted first, into its run_dir
         _check_training_config(cfg)
+        check_focus_members(cfg)
         if cfg.get("resume"):
             raise AnomalyzooError("a fused model that trains its members does not resume; "
                                   "rerun it into a new run_dir", key="resume")
@@ -221,6 +224,9 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     # validates every file before training starts; a temporal model's frames become clips
     splits = clip_splits(build_splits(cfg.data), clip_of(system.net))
     _check_splits(splits, clip_of(system.net))
+    fit_split = getattr(system.net, "fit_split", "train")
+    if getattr(system, "reads_focus", False):  # its batches carry each frame's native focus
+        splits[fit_split] = replace(splits[fit_split], focus=splits[fit_split].native_focus())
     # the threshold's calibration minimum, before the training it would otherwise follow;
     # the "merely small" warning is evaluate's, which records it in metrics.json
     build_threshold(cfg.threshold).check_calibration(len(splits["calib"]))
@@ -252,7 +258,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     trainer = L.Trainer(**kwargs, **kept, plugins=[AtomicCheckpointIO()], default_root_dir=str(out))
     dm = FrameDataModule(splits, batch_size=int(cfg.model.batch_size),
                          num_workers=int(cfg.data.num_workers), seed=seed,
-                         fit_split=getattr(system.net, "fit_split", "train"),
+                         fit_split=fit_split,
                          val_stride=int(cfg.fast.val_stride))
     t0 = time.perf_counter()
     if resume_from is not None:

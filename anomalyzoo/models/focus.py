@@ -14,9 +14,11 @@ threshold policy is fitted on the calibration errors, as for every model (one-si
 ``threshold=single`` in conf/model/focus.yaml, since only a loss of focus is the anomaly). As a member of
 ``model=fused`` its error becomes a robust z on the calibration normals like any member's.
 
-What reads the measure says so with ``reads_focus``: the test stage hands such a model the
-frames' measures (deploy/predictor.compute_errors). The stream and export do not carry
-them yet, and refuse such a model with one line naming ``model``.
+What reads the measure says so with ``reads_focus``: the fitting epoch's batches carry the
+measures of the fit split (engine/tasks.py, engine/system.py), the test stage hands them to
+the predictor (deploy/predictor.compute_errors), and the stream from a run directory measures
+each decoded frame in its reader thread (stream/source.FrameReader). An ONNX graph takes the
+pixels only, so ``task=export`` and ``infer.path=onnx`` refuse such a model with one line.
 """
 from __future__ import annotations
 
@@ -38,6 +40,12 @@ NO_FOCUS = ("model=focus scores each frame's native focus measure, and none was 
 def reads_focus(net) -> bool:
     """Whether ``net``'s errors need the frames' native focus (``focus=`` beside the pixels)."""
     return bool(getattr(net, "reads_focus", False))
+
+
+def model_reads_focus(name: str) -> bool:
+    """Whether the model registered as ``name`` reads the native focus, known without building
+    it: its builder says so (``reads_focus``, as ``build_focus`` below; a plugin's may too)."""
+    return name in MODELS and bool(getattr(MODELS.get(name), "reads_focus", False))
 
 
 def focus_error(focus: torch.Tensor) -> torch.Tensor:
@@ -78,3 +86,6 @@ class NativeFocusScorer(FrameScorer):
 @MODELS.register("focus")
 def build_focus(cfg: DictConfig) -> NativeFocusScorer:
     return NativeFocusScorer()
+
+
+build_focus.reads_focus = True  # model_reads_focus: a fused fit checks its members by name

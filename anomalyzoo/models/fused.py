@@ -22,11 +22,13 @@ of it that its own clip needs -- a frame model the last frame only.
 """
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import replace
+
 import torch
 import torch.nn.functional as F
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from torch import nn
+from torch.utils.data import DataLoader
 
 from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, clip_of, last_frame
 from anomalyzoo.errors import AnomalyzooError
@@ -37,10 +39,11 @@ from anomalyzoo.registry import FUSION_RULES, MODELS
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import build_score
 
-# The Lightning fitting epoch (engine/system.py) hands a FrameScorer the pixels only
-FOCUS_MEMBER = ("a model=focus member scores the frames' native focus measure, which the "
-                "fitting epoch and the stream do not hand to model=fused yet; fit it with "
-                "FusedDetector.fit(frames), or leave model=focus out of the members")
+# the fitting epoch, the test stage and the stream from a run directory hand it over beside
+# the pixels; an ONNX graph (task=export, infer.path=onnx) takes the pixels only
+FOCUS_MEMBER = ("a model=focus member scores each frame's native focus measure, and none was "
+                "given with these frames (an ONNX graph takes the pixels only: score the run "
+                "on infer.path=eager or auto)")
 MAD_TO_SIGMA = 1.4826  # MAD of a normal distribution times this is its standard deviation
 KEY = "model.members"
 
@@ -199,11 +202,9 @@ class FusedDetector(FrameScorer):
         if not self.reads_focus:
             return super().fit(frames, batch_size)
         device = next(self.parameters()).device
-        focus = torch.from_numpy(np.asarray(frames.native_focus()))
-        for start in range(0, len(frames), batch_size):
-            rows = range(start, min(start + batch_size, len(frames)))
-            x = torch.stack([frames[i]["image"] for i in rows]).to(device)
-            self.observe(x, focus[start:start + len(rows)].to(device))
+        frames = replace(frames, focus=frames.native_focus())  # its batches carry "focus"
+        for batch in DataLoader(frames, batch_size=batch_size, shuffle=False):
+            self.observe(batch["image"].to(device), batch["focus"].to(device))
         self.fit_observed()
 
 

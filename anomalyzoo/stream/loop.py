@@ -120,7 +120,10 @@ def score_stream(reader, predict: Predictor, detector: Detector | list[Detector]
                 continue
             images = np.stack([c for c in clips if c is not None])
             t = time.perf_counter()
-            scored = predict.images(images)
+            if batch[0].focus is None:
+                scored = predict.images(images)
+            else:  # a model that reads the native focus: measured by the reader, a clip's last frame's
+                scored = predict.images(images, focus=[f.focus for f in batch])
             done = time.perf_counter()
             tally.model_s += done - t
             recon_u8 = None

@@ -21,8 +21,8 @@ import av
 import cv2
 import numpy as np
 
-from anomalyzoo.data.preprocess import (PREPROCESS_VERSION, checked_version, preprocess_frame,
-                                        uses_pyav)
+from anomalyzoo.data.preprocess import (PREPROCESS_VERSION, checked_version, focus_measure,
+                                        preprocess_frame, uses_pyav)
 from anomalyzoo.data.clips import nominal_step
 from anomalyzoo.data.video import ImageSequenceCapture, open_video
 from anomalyzoo.errors import AnomalyzooError
@@ -38,6 +38,9 @@ class Frame:
     captured: float     # time.perf_counter() when decoded, for latency
     image: np.ndarray   # uint8 RGB [S, S, 3], preprocessed as for training
     source: int = 0     # which of a multi-source stream's sources (stream/sources.py)
+    # the decoded frame's native focus (preprocess.focus_measure, float32 as the frame cache
+    # keeps it), for a model that reads it (models/focus.py); None: not measured
+    focus: float | None = None
 
 
 @dataclass
@@ -124,13 +127,16 @@ class FrameReader(threading.Thread):
     queue (a semaphore of ``queue_size``, released by whoever takes its frame out), so one
     source's burst never fills the others' room. ``folder``: how a folder of images is read
     (``open_capture``); its frames carry the indices of their file names, the stride counts
-    images, and a realtime replay keeps the pace of those indices, gaps included."""
+    images, and a realtime replay keeps the pace of those indices, gaps included.
+    ``measure_focus``: each frame also carries its native focus, measured here on the decoded
+    frame before the resize, as the frame cache measures it (set for a model that reads it;
+    no cost to any other)."""
 
     def __init__(self, source, image_size: int, *, stride: int = 1, realtime: bool = False,
                  queue_size: int = 8, pace_fps: float | None = None,
                  preprocess_version: int = PREPROCESS_VERSION, source_id: int = 0,
                  frames: queue.Queue | None = None, slots: threading.Semaphore | None = None,
-                 folder=None):
+                 folder=None, measure_focus: bool = False):
         super().__init__(name=f"anomalyzoo-frame-reader-{source_id}", daemon=True)
         if stride < 1:
             raise AnomalyzooError(f"must be >= 1, got {stride}", key="stream.stride")
@@ -151,6 +157,7 @@ class FrameReader(threading.Thread):
         self.queue: queue.Queue = frames if frames is not None else queue.Queue(
             maxsize=max(1, int(queue_size)))
         self.source_id, self.slots = source_id, slots
+        self.measure_focus = measure_focus
         self.dropped = 0
         self.read = 0               # native frames read, scored or not
         self._stop_event = threading.Event()
@@ -219,7 +226,8 @@ class FrameReader(threading.Thread):
         now = time.perf_counter()
         timestamp = now - start if self.is_camera else index / self.fps
         image = preprocess_frame(decoded, self.image_size, self.preprocess_version)
-        frame = Frame(index, timestamp, now, image, self.source_id)
+        focus = float(np.float32(focus_measure(decoded))) if self.measure_focus else None
+        frame = Frame(index, timestamp, now, image, self.source_id, focus)
         if not self.realtime:
             if self._slot(wait=True):
                 self._put(frame)  # offline: wait for the model, never drop

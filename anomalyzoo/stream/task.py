@@ -288,7 +288,7 @@ def stream(cfg: DictConfig) -> dict:
     from_run = require_from_run(cfg, "stream", "run or export directory")
     sc = cfg.stream
     mode = _check_mode(str(sc.mode))
-    model = load_deployed(from_run)
+    model = load_deployed(from_run, focus_frames=True)  # the readers measure it (below)
     _deploy_threshold(model, sc.get("allow_degenerate_threshold", False))
     model.cache_calibration_in(cfg.data.cache_dir)  # an int8 path quantized here, as task=export
     events_mode = _events_mode(sc)
@@ -307,6 +307,8 @@ def stream(cfg: DictConfig) -> dict:
                          realtime=mode == "realtime", queue_size=queue_size, pace_fps=sc.pace_fps,
                          preprocess_version=model.preprocess_version,
                          folder=folder_reader(cfg.data))  # a folder of images: data=frames
+    for source in reader.readers:  # model=focus: each decoded frame's native focus, only then
+        source.measure_focus = model.reads_focus
     # never into another run's or stream's directory; claimed before auto's timing probe
     out = claim_run_dir(cfg.run_dir, "stream")
     predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps, len(reader))
