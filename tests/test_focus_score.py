@@ -10,10 +10,9 @@ import pytest
 import torch
 from conftest import compose_cfg, train_tiny
 
-from anomalyzoo.data.cache import FrameCache
+from anomalyzoo.data.cache import FrameCache, file_identity
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.data.preprocess import focus_measure, preprocess_frame
-from anomalyzoo.data.synthetic.anomalies import Span
 from anomalyzoo.data.synthetic.render import STYLES, Scene
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.focus import NativeFocusScorer
@@ -80,6 +79,23 @@ def test_the_cache_index_holds_each_frame_s_native_focus_and_frame_sets_read_it(
         FrameSet(old.frames, np.zeros(3, np.int64), np.full(3, "normal"), np.full(3, "v"),
                  old.frame_index).native_focus()
     assert err.value.path == str(npy)
+
+
+def test_an_image_list_entry_is_keyed_by_its_frame_indices(tmp_path, sharp_frame):
+    paths = [tmp_path / f"{n}.png" for n in (5, 6)]
+    for path in paths:
+        cv2.imwrite(str(path), sharp_frame[:32, :32])
+    cache = FrameCache(tmp_path / "cache", 8, 1)
+    numbered = cache.images(paths, [5, 6], "v")  # frame numbers from the names
+    ordered = cache.images(paths, [0, 1], "v")   # the same images in order: the key of before
+    assert numbered.frame_index.tolist() == [5, 6] and ordered.frame_index.tolist() == [0, 1]
+    assert len(list(cache.dir.glob("*.npy"))) == 2
+    # an entry of before, under the 0..n-1 key, that holds other indices is rebuilt, not read
+    old = cache.entry_path("v", {"images": [file_identity(p) for p in paths]}).with_suffix(".json")
+    index = json.loads(old.read_text())
+    old.write_text(json.dumps({**index, "frame_index": [5, 6]}))
+    assert cache.images(paths, [0, 1], "v").frame_index.tolist() == [0, 1]
+    assert json.loads(old.read_text())["frame_index"] == [0, 1]
 
 
 def test_the_focus_score_rises_as_focus_falls():
@@ -219,7 +235,7 @@ def test_model_focus_fits_tests_and_streams_and_export_refuses_it(tiny_saras, tm
     with pytest.raises(AnomalyzooError, match="infer.path=eager") as err:
         stream_run(run_dir, folder, tmp_path / "onnx", "data=frames", "data.fps=1",
                    "infer.path=onnx")
-    assert err.value.key == "infer.path"
+    assert err.value.key == "infer.path" and not (tmp_path / "onnx").exists()
     with pytest.raises(AnomalyzooError, match="native focus") as err:
         run(compose_cfg(["task=export", f"from_run={run_dir}", f"run_dir={tmp_path / 'exp'}"]))
     assert err.value.key == "model"

@@ -38,7 +38,8 @@ def refuse_focus_path(infer_path: str, model_name: str, reference: str = "eager"
     """A model that reads each frame's native focus (models/focus.py) runs on its fp32 torch
     path only: an ONNX graph takes the pixels alone, and no other path is a FrameScorer's.
     One line naming ``infer.path`` for any other path."""
-    if infer_path != "auto" and infer_path not in {precision_path("32-true", d) for d in ("cpu", "cuda")}:
+    torch_paths = {precision_path("32-true", device) for device in ("cpu", "cuda")}
+    if infer_path != "auto" and infer_path not in torch_paths:
         raise AnomalyzooError(f"model '{model_name}' reads each frame's native focus measure, "
                               f"which only its torch path takes (an ONNX graph takes the pixels "
                               f"alone); use infer.path={reference} or auto", key="infer.path")

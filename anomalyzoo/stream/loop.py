@@ -122,7 +122,7 @@ def score_stream(reader, predict: Predictor, detector: Detector | list[Detector]
             t = time.perf_counter()
             if batch[0].focus is None:
                 scored = predict.images(images)
-            else:  # a model that reads the native focus: measured by the reader, a clip's last frame's
+            else:  # a model that reads it: each frame's (a clip's last) native focus
                 scored = predict.images(images, focus=[f.focus for f in batch])
             done = time.perf_counter()
             tally.model_s += done - t

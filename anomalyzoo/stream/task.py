@@ -38,6 +38,7 @@ from anomalyzoo.data.sources.frames import folder_reader
 from anomalyzoo.deploy.model import load_deployed, refuse_degenerate
 from anomalyzoo.deploy.paths import path_threads
 from anomalyzoo.deploy.predictor import AUTO, FrameScorerView, concrete_path, machine_device
+from anomalyzoo.deploy.scorer_paths import refuse_focus_path
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import check_stream_batch
 from anomalyzoo.registry import TASKS
@@ -289,6 +290,8 @@ def stream(cfg: DictConfig) -> dict:
     sc = cfg.stream
     mode = _check_mode(str(sc.mode))
     model = load_deployed(from_run, focus_frames=True)  # the readers measure it (below)
+    if model.reads_focus:  # on its torch path only: refused before the run dir is claimed
+        refuse_focus_path(str(cfg.infer.path), model.model_name)
     _deploy_threshold(model, sc.get("allow_degenerate_threshold", False))
     model.cache_calibration_in(cfg.data.cache_dir)  # an int8 path quantized here, as task=export
     events_mode = _events_mode(sc)
