@@ -11,6 +11,7 @@ import torch
 from conftest import compose_cfg, train_tiny
 
 from anomalyzoo.data.cache import FrameCache, file_identity
+from anomalyzoo.data.clips import ClipSpec, clip_view
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.data.preprocess import focus_measure, preprocess_frame
 from anomalyzoo.data.synthetic.render import STYLES, Scene
@@ -70,6 +71,9 @@ def test_the_cache_index_holds_each_frame_s_native_focus_and_frame_sets_read_it(
                   again.frame_index)
     picked = FrameSet.concat([fs.subset(np.array([False, True, True])), fs])
     np.testing.assert_allclose(picked.native_focus(), np.asarray(want)[[1, 2, 0, 1, 2]], rtol=1e-6)
+    # a temporal model's clips (a fused model's clip): each clip's last frame's focus
+    clips = clip_view(fs, ClipSpec(2, 1))
+    np.testing.assert_allclose(clips.native_focus(), np.asarray(want)[[1, 2]], rtol=1e-6)
     # an entry from before the measure is read as before, and says which entry lacks it
     del index["focus"]
     npy.with_suffix(".json").write_text(json.dumps(index))
