@@ -44,7 +44,8 @@ class MultiSource:
 
     def __init__(self, sources: list, image_size: int, *, stride: int = 1,
                  realtime: bool = False, queue_size: int = 8, pace_fps: float | None = None,
-                 preprocess_version: int = PREPROCESS_VERSION, folder=None):
+                 preprocess_version: int = PREPROCESS_VERSION, folder=None,
+                 measure_focus: bool = False):
         pace_fps = checked_pace(pace_fps)  # a setting of the stream, not of source i: said so
         share = max(1, int(queue_size))
         # one queue, each source's frames in it held to its own share (a semaphore the
@@ -59,6 +60,7 @@ class MultiSource:
                                                 preprocess_version=preprocess_version,
                                                 source_id=i, frames=frames,
                                                 slots=threading.Semaphore(share),
+                                                measure_focus=measure_focus,
                                                 folder=folder))
         except BaseException as exc:  # release the sources already open (cameras) on any failure
             for reader in self.readers:

@@ -309,9 +309,8 @@ def stream(cfg: DictConfig) -> dict:
     reader = MultiSource(sources, model.image_size, stride=stride,
                          realtime=mode == "realtime", queue_size=queue_size, pace_fps=sc.pace_fps,
                          preprocess_version=model.preprocess_version,
-                         folder=folder_reader(cfg.data))  # a folder of images: data=frames
-    for source in reader.readers:  # model=focus: each decoded frame's native focus, only then
-        source.measure_focus = model.reads_focus
+                         folder=folder_reader(cfg.data),  # a folder of images: data=frames
+                         measure_focus=model.reads_focus)  # model=focus: only then measured
     # never into another run's or stream's directory; claimed before auto's timing probe
     out = claim_run_dir(cfg.run_dir, "stream")
     predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps, len(reader))

@@ -7,7 +7,8 @@
 # it join model=fused_best's 128 px members).
 # Nothing is learned: the one fitting epoch counts the normal frames; the threshold is fitted
 # on the calibration errors as for every model, and in model=fused its error is a robust z
-# like any member's. The stream and export refuse it: they do not carry the measure yet.
+# like any member's. The stream measures it in its reader thread; an export and the ONNX
+# paths refuse it (their graph takes pixels only).
 # Only a loss of focus is the anomaly (a sharper view than usual is not): one threshold.
 defaults:
   - override /threshold@_global_.threshold: single
