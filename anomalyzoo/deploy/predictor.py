@@ -76,7 +76,9 @@ class Predictor:
         ``with_map``: a FrameScorer's map too; ``focus``: the frames' native focus ``[B]``,
         which a model that ``reads_focus`` needs."""
         if self._score_frames is not None:
-            err, amap = self._score_frames(x, with_map, focus)
+            # focus only for a model that reads it: a ScoreFrames of two arguments stays valid
+            err, amap = (self._score_frames(x, with_map, focus) if self.reads_focus
+                         else self._score_frames(x, with_map))
             err = err.double().cpu().numpy()
             return Scored({name: err for name in self.score_fns}, None, amap)
         recon = self._reconstruct(x)
