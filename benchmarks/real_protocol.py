@@ -214,11 +214,12 @@ def rate_interval(flags: np.ndarray, units: np.ndarray, seed: int = 0) -> tuple[
     return float(np.mean(flags)), lo, hi
 
 
-def fold_tables(runs: dict[str, dict], kinds: dict[str, str], adapted: dict | None):
-    """-> per-type Strata, per-patient FPR rows, extra smoke Strata, for one candidate/seed."""
+def fold_tables(runs: dict[str, dict], kinds: dict[str, str]):
+    """-> per-type Strata, per-patient FPR and per-type recall, extra smoke Strata, for one
+    candidate and seed."""
     types: dict[str, Strata] = defaultdict(Strata)
     extra: dict[str, Strata] = defaultdict(Strata)
-    fpr = {}
+    fpr, flagged = {}, defaultdict(list)
     for patient, s in runs.items():
         units = clusters(s["video"], s["frame"])
         own = s["video"] == patient
@@ -226,13 +227,12 @@ def fold_tables(runs: dict[str, dict], kinds: dict[str, str], adapted: dict | No
         for t in set(s["type"][own]) - {"normal"}:
             pos = own & (s["type"] == t)
             types[t].add(s["score"][pos], units[pos], s["score"][normal], units[normal])
+            flagged[t].append(s["prediction"][pos])
         anomalous = own & (s["type"] != "normal") & (s["type"] != "censored")
         types["all (censored left out)"].add(s["score"][anomalous], units[anomalous],
                                             s["score"][normal], units[normal])
         fpr[patient] = {"rate": rate_interval(s["prediction"][normal], units[normal]),
                         "normals": int(normal.sum())}
-        if adapted is not None:
-            fpr[patient]["adapted"] = rate_interval(adapted[patient][normal], units[normal])
         kind = np.array([kinds.get(v, "?") for v in s["video"]])
         hazy = (kind == "still") & np.char.startswith(s["video"], "haze_hazy")
         clean = (kind == "still") & ~np.char.startswith(s["video"], "haze_hazy")
@@ -242,13 +242,14 @@ def fold_tables(runs: dict[str, dict], kinds: dict[str, str], adapted: dict | No
                                ("hazy stills vs unseen patient's normals", hazy, normal),
                                ("smoke clips vs unseen patient's normals", clip, normal)):
             extra[name].add(s["score"][pos], units[pos], s["score"][neg], units[neg])
-    return types, fpr, extra
+    recall = {t: float(np.mean(np.concatenate(v))) for t, v in flagged.items()}
+    return types, {"fpr": fpr, "recall": recall}, extra
 
 
-def adapted_predictions(run_dir: Path, s: dict[str, np.ndarray], adapt_s: float) -> np.ndarray:
-    """The flags of the rows of ``s`` under the patient-adaptive threshold: the run's stored
-    errors re-evaluated with ``threshold.adapt_reference_s`` (what ``task=test
-    from_run=RUN threshold.adapt_reference_s=S`` computes), nothing retrained or written."""
+def adapted(run_dir: Path, s: dict[str, np.ndarray], adapt_s: float) -> dict[str, np.ndarray]:
+    """The rows of ``s`` scored under the patient-adaptive threshold: the run's stored errors
+    re-evaluated with ``threshold.adapt_reference_s`` (what ``task=test from_run=RUN
+    threshold.adapt_reference_s=S`` computes), nothing retrained or written."""
     from anomalyzoo.report.evaluate import evaluate
     from anomalyzoo.runs.rundir import RunDir
 
@@ -257,8 +258,9 @@ def adapted_predictions(run_dir: Path, s: dict[str, np.ndarray], adapt_s: float)
     cfg.threshold.adapt_reference_s = float(adapt_s)
     cfg.bootstrap.resamples = 0
     ev = evaluate(cfg, run.errors())
-    flag = {(str(v), int(f)): int(p) for v, f, p in zip(ev.videos, ev.frames, ev.predictions)}
-    return np.array([flag[(v, int(f))] for v, f in zip(s["video"], s["frame"])])
+    row = {(str(v), int(f)): k for k, (v, f) in enumerate(zip(ev.videos, ev.frames))}
+    rows = np.array([row[(v, int(f))] for v, f in zip(s["video"], s["frame"])])
+    return {**s, "score": ev.scores[rows], "prediction": ev.predictions[rows]}
 
 
 # ---------------------------------------------------------------------------- the table
@@ -272,8 +274,9 @@ def ci(lo_hi) -> str:
     return f"[{fmt(lo_hi[0])}, {fmt(lo_hi[1])}]"
 
 
-def table(root: Path, work: Path, candidates: list[str], seeds: list[int],
-          adapt_s: float | None) -> None:
+def collect(root: Path, work: Path, candidates: list[str], seeds: list[int],
+            adapt_s: float | None) -> dict:
+    """(candidate label, seed) -> fold_tables, the adaptive variant beside each candidate."""
     kinds = read_kinds(root / "frames")
     results = {}
     for spec in candidates:
@@ -281,43 +284,46 @@ def table(root: Path, work: Path, candidates: list[str], seeds: list[int],
         for seed in seeds:
             dirs = {p: work / name / f"s{seed}" / p for p in PATIENTS}
             runs = {p: read_scores(d) for p, d in dirs.items() if (d / "scores.csv").exists()}
-            if len(runs) == len(PATIENTS):
-                adapted = None if adapt_s is None else {
-                    p: adapted_predictions(dirs[p], runs[p], adapt_s) for p in PATIENTS}
-                results[(name, seed)] = fold_tables(runs, kinds, adapted)
-            else:
+            if len(runs) < len(PATIENTS):
                 print(f"{name} seed {seed}: {len(runs)} of {len(PATIENTS)} folds done; left out")
+                continue
+            results[(name, seed)] = fold_tables(runs, kinds)
+            if adapt_s is not None:
+                moved = {p: adapted(dirs[p], runs[p], adapt_s) for p in PATIENTS}
+                results[(f"{name} + adaptive ({adapt_s:g} s)", seed)] = fold_tables(moved, kinds)
+    return results
+
+
+def table(root: Path, work: Path, candidates: list[str], seeds: list[int],
+          adapt_s: float | None) -> None:
+    results = collect(root, work, candidates, seeds, adapt_s)
     if not results:
         return
     type_names = [t for t in (*HEADLINE_TYPES, "censored", "all (censored left out)")
                   if any(t in r[0] for r in results.values())]
-    print("\n### Per type: AUROC over the unseen patients [95 % CI], anomalous frames\n")
-    print("| candidate | seed | " + " | ".join(type_names) + " | worst headline type |")
+    headline = [t for t in HEADLINE_TYPES if t in type_names]
+    print("\n### Per type: AUROC over the unseen patients [95 % CI] (anomalous frames)\n")
+    print("| candidate | seed | " + " | ".join(type_names) + " | mean of the headline types |")
     print("|---|---|" + "---|" * (len(type_names) + 1))
     for (name, seed), (types, _, _) in results.items():
-        cells, worst = [], None
-        for t in type_names:
-            if t not in types:
-                cells.append("n/a")
-                continue
-            a = types[t].auroc()
-            cells.append(f"{fmt(a)} {ci(types[t].interval())} ({types[t].n_pos})")
-            if t in HEADLINE_TYPES and (worst is None or a < worst[1]):
-                worst = (t, a)
-        print(f"| {name} | {seed} | " + " | ".join(cells) +
-              f" | {worst[0]} {fmt(worst[1])} |" if worst else " | n/a |")
-    print("\n### False-positive rate on each unseen patient's normal frames at the operating "
-          "point [95 % CI]\n")
-    head = "| candidate | seed | " + " | ".join(PATIENTS) + " |"
-    print(head + "\n|---|---|" + "---|" * len(PATIENTS))
-    for (name, seed), (_, fpr, _) in results.items():
+        cells = [f"{fmt(types[t].auroc())} {ci(types[t].interval())} ({types[t].n_pos})"
+                 if t in types else "n/a" for t in type_names]
+        mean = np.mean([types[t].auroc() for t in headline if t in types])
+        print(f"| {name} | {seed} | " + " | ".join(cells) + f" | {fmt(mean)} |")
+    print("\n### At the operating point: false-positive rate on each unseen patient's normal "
+          "frames [95 % CI], and the share of each type's frames flagged\n")
+    print("| candidate | seed | " + " | ".join(PATIENTS) + " | mean FPR | " +
+          " | ".join(f"{t} flagged" for t in headline) + " |")
+    print("|---|---|" + "---|" * (len(PATIENTS) + 1 + len(headline)))
+    for (name, seed), (_, op, _) in results.items():
+        rates = [op["fpr"][p] for p in PATIENTS]
         cells = [f"{100 * r['rate'][0]:.1f} % [{100 * r['rate'][1]:.1f}, {100 * r['rate'][2]:.1f}] "
-                 f"of {r['normals']}" for r in (fpr[p] for p in PATIENTS)]
-        print(f"| {name} | {seed} | " + " | ".join(cells) + " |")
-        if adapt_s is not None:
-            cells = [f"{100 * r['adapted'][0]:.1f} % [{100 * r['adapted'][1]:.1f}, "
-                     f"{100 * r['adapted'][2]:.1f}]" for r in (fpr[p] for p in PATIENTS)]
-            print(f"| {name} + adaptive ({adapt_s:g} s) | {seed} | " + " | ".join(cells) + " |")
+                 f"of {r['normals']}" for r in rates]
+        mean = 100 * np.mean([r["rate"][0] for r in rates])
+        flagged = [f"{100 * op['recall'][t]:.0f} %" if t in op["recall"] else "n/a"
+                   for t in headline]
+        print(f"| {name} | {seed} | " + " | ".join(cells) + f" | {mean:.1f} % | " +
+              " | ".join(flagged) + " |")
     print("\n### Extra smoke tests: AUROC [95 % CI] over the folds' models\n")
     names = list(next(iter(results.values()))[2])
     print("| candidate | seed | " + " | ".join(names) + " |\n|---|---|" + "---|" * len(names))

@@ -46,3 +46,22 @@ def test_intervals_resample_whole_runs_and_cover_the_estimate():
     assert units.tolist() == [0, 0, 1, 2, 2]  # a gap (2 -> 4) starts a new run
     rate, lo, hi = protocol.rate_interval(np.array([1, 0, 0, 0] * 25), np.arange(100) // 4)
     assert rate == 0.25 and lo == hi == 0.25  # every run holds one flag: no spread at all
+
+
+def test_a_folds_table_counts_only_its_own_patients_frames():
+    # fold VID68: its own frames, plus a smoke clip and two stills in the same test split
+    s = {"video": np.array(["VID68"] * 4 + ["desmoke_2"] * 2 + ["haze_hazy_01", "haze_clean_01"]),
+         "frame": np.array([1, 2, 3, 4, 0, 1, 0, 0]),
+         "score": np.array([-1.0, -2.0, 3.0, 0.5, 2.0, 2.5, 1.0, -1.0]),
+         "type": np.array(["normal", "normal", "bleeding", "normal", "smoke", "smoke", "smoke",
+                           "normal"]),
+         "prediction": np.array([0, 0, 1, 1, 1, 1, 1, 0])}
+    kinds = {"VID68": "patient", "desmoke_2": "smoke_clip", "haze_hazy_01": "still",
+             "haze_clean_01": "still"}
+    types, op, extra = protocol.fold_tables({"VID68": s}, kinds)
+    assert set(types) == {"bleeding", "all (censored left out)"}  # the clips' smoke is extra
+    assert types["bleeding"].auroc() == 1.0 and types["bleeding"].n_pos == 1
+    assert op["fpr"]["VID68"]["rate"][0] == 1 / 3 and op["fpr"]["VID68"]["normals"] == 3
+    assert op["recall"] == {"bleeding": 1.0}
+    assert extra["hazy stills vs clean stills (same camera)"].auroc() == 1.0
+    assert extra["smoke clips vs unseen patient's normals"].auroc() == 1.0
