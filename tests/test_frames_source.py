@@ -168,3 +168,30 @@ def test_stream_replays_a_frame_folder_with_the_names_indices(trained_run, tmp_p
         run(compose_cfg(["task=stream", f"from_run={trained_run}", f"source={folder}",
                          f"run_dir={tmp_path / 'refused'}", "stream.console=false"]))
     assert err.value.key == "source" and not (tmp_path / "refused").exists()
+
+
+def test_a_frame_folder_streams_as_its_runs_own_path_at_either_precision(run_at_precision,
+                                                                         tmp_path):
+    """precision=auto trains in bf16 on a CPU with native bf16 and in fp32 without: forced
+    here, each run's folder stream under infer.path=auto picks a path of the run's precision
+    and scores each frame as the run's own test-stage path does."""
+    from anomalyzoo.stream.auto_path import BF16_PATHS, FP32_PATHS, PARITY_REL_TOL
+
+    precision = json.loads((run_at_precision / "metrics.json").read_text())["params"]["precision"]
+    own = {"32-true": "eager", "bf16-mixed": "bf16"}[precision]
+    folder = write_frames(tmp_path / "VID68", [16, 17, 18, 23, 24, 33])
+    rows, paths = {}, {}
+    for path in ("auto", own):
+        out = tmp_path / path
+        summary = run(compose_cfg(["task=stream", f"from_run={run_at_precision}",
+                                   f"source={folder}", f"run_dir={out}", "stream.console=false",
+                                   "threads=1", f"infer.path={path}", "stream.stride=1",
+                                   "stream.smoothing=none", "data=frames", "data.fps=2"]))
+        rows[path] = [json.loads(line) for line in (out / "stream.jsonl").read_text().splitlines()]
+        paths[path] = summary["infer_path"]
+    assert [r["frame"] for r in rows["auto"]] == [16, 17, 18, 23, 24, 33] == \
+        [r["frame"] for r in rows[own]]
+    family = BF16_PATHS if precision == "bf16-mixed" else FP32_PATHS
+    assert paths[own] == own and paths["auto"] in family, paths
+    assert [r["error"] for r in rows["auto"]] == pytest.approx(
+        [r["error"] for r in rows[own]], rel=2 * PARITY_REL_TOL)
