@@ -195,7 +195,8 @@ def test_a_fused_fit_with_a_focus_member_trains_it_and_streams_as_its_test_stage
     assert err.value.key == "model" and not (tmp_path / "exp").exists()
 
 
-def test_model_focus_fits_tests_and_streams_and_export_refuses_it(tiny_saras, tmp_path):
+@pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])  # what auto picks without/with bf16
+def test_model_focus_fits_tests_and_streams_and_export_refuses_it(tiny_saras, tmp_path, precision):
     from omegaconf import OmegaConf
     from test_frames_source import write_frames
     from test_stream import read_jsonl, stream_run
@@ -204,7 +205,8 @@ def test_model_focus_fits_tests_and_streams_and_export_refuses_it(tiny_saras, tm
     from anomalyzoo.engine.tasks import run
     from anomalyzoo.runs.errors_store import ErrorStore
 
-    run_dir = train_tiny(tiny_saras, tmp_path, "model=focus", "model.input_size=32")
+    run_dir = train_tiny(tiny_saras, tmp_path, "model=focus", "model.input_size=32",
+                         f"trainer.precision={precision}")
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["threshold"]["name"] == "single" and not metrics["warnings"]
     # every stored error is the score of that frame's native focus, in the split's order
