@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
-import re
 import time
 from pathlib import Path
 
@@ -30,13 +28,14 @@ import numpy as np
 
 from anomalyzoo.data.annotations import label_frames, read_anomalies
 from anomalyzoo.data.preprocess import focus_measure, native_luma, preprocess_frame
+from anomalyzoo.data.sources.frames import read_sequence
 from anomalyzoo.data.synthetic.anomalies import Span
 from anomalyzoo.data.synthetic.render import STYLES, Scene
 from anomalyzoo.report.metrics import _auroc
+from anomalyzoo.runs.probe_cache import cpu_model
 from anomalyzoo.vocabulary import NORMAL
 
 SIZES = ("native", 128, 64)
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 
 
 def energy_ratio(bgr: np.ndarray) -> float:
@@ -66,30 +65,19 @@ def synthetic(videos: int, frames: int, size: tuple[int, int]):
 
 
 def from_root(root: Path, kind: str, every: int):
-    """(BGR image, label) per image of a data=frames layout; other anomaly types left out."""
+    """(BGR image, label) per image of a data=frames layout, its videos and frame numbers read
+    as data=frames reads them; other anomaly types left out."""
     csv = root / "anomalies.csv"
     spans = read_anomalies(csv) if csv.is_file() else []
-    for folder in sorted(p for p in root.iterdir() if p.is_dir()):
-        paths = sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
-                       key=lambda p: int(re.findall(r"[0-9]+", p.stem)[-1]))[::every]
-        index = np.array([int(re.findall(r"[0-9]+", p.stem)[-1]) for p in paths])
-        labels, types = label_frames(spans, folder.name, index)
-        for path, label, t in zip(paths, labels, types):
+    for folder in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        seq = read_sequence(folder, fps=1.0).strided(every)  # fps: only times, unused here
+        labels, types = label_frames(spans, folder.name, seq.frame_index)
+        for path, label, t in zip(seq.paths, labels, types):
             if t not in (NORMAL, kind):
                 continue
             bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
             if bgr is not None:
                 yield bgr, int(label)
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def main() -> None:
@@ -101,7 +89,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--size", default="774x434", help="synthetic native WxH")
     args = ap.parse_args()
-    print(f"CPU: {cpu_name()}, {os.cpu_count()} logical cores; load average "
+    print(f"CPU: {cpu_model()}, {os.cpu_count()} logical cores; load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     t0 = time.perf_counter()
     if args.root:

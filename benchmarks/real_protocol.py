@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -41,6 +40,8 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+from anomalyzoo.runs.probe_cache import cpu_model
 
 PATIENTS = ("VID68", "VID70", "VID73", "VID74", "VID75")
 HEADLINE_TYPES = ("bleeding", "smoke", "camera_out", "blocked_view", "defocus")
@@ -333,15 +334,7 @@ def table(root: Path, work: Path, candidates: list[str], seeds: list[int],
 
 
 def machine_line() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}"
+    return f"{cpu_model()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}"
 
 
 def main() -> None:
