@@ -10,6 +10,11 @@ through a Predictor, so ``infer.path`` means the same in each of them:
   runs and what the stream's measuring auto checks its choice against. A version-1
   export, whose network only ONNX Runtime can run, takes ``onnx``.
 
+A fused model (models/fused.py) runs each member on its own path and fuses their errors in
+fp32 (deploy/member_paths.py): its ``path`` names the path every member runs on, else is a
+label such as ``members:onnx,eager``; its ``member_paths`` are the members' concrete paths
+(``auto``: ``eager`` for every member).
+
 A Predictor scores both model kinds (models/protocols.py): a Reconstructor runs on the
 path and every score function compares its reconstruction with the input's last frame
 (``target``: the input itself for an autoencoder; for a frame predictor, whose input is a
@@ -35,9 +40,10 @@ from torch.utils.data import DataLoader
 
 from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, last_frame
 from anomalyzoo.data.preprocess import to_input
-from anomalyzoo.deploy.paths import (Artifacts, INFER_PATHS, Reconstruct, precision_path,
-                                     require_onnxruntime_for_v1)
-from anomalyzoo.deploy.scorer_paths import ScoreFrames, scorer_path
+from anomalyzoo.deploy.member_paths import MEMBERS_KEY, is_fused, members_scorer
+from anomalyzoo.deploy.paths import (Artifacts, INFER_PATHS, INT8_PATHS, Reconstruct,
+                                     precision_path, require_onnxruntime_for_v1)
+from anomalyzoo.deploy.scorer_paths import ScoreFrames, refuse_int8, scorer_path
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.focus import reads_focus
 from anomalyzoo.registry import SCORES
@@ -63,8 +69,11 @@ class Predictor:
 
     def __init__(self, path: str, score_fns: ScoreFns, reconstruct: Reconstruct | None = None,
                  score_frames: ScoreFrames | None = None, has_map: bool = False,
-                 clip: ClipSpec = SINGLE_FRAME, reads_focus: bool = False):
+                 clip: ClipSpec = SINGLE_FRAME, reads_focus: bool = False,
+                 member_paths: list[str] | None = None):
         self.path, self.score_fns, self.clip = path, score_fns, clip
+        # a fused model's: each member's concrete path (deploy/member_paths.py); None otherwise
+        self.member_paths = member_paths
         self.reads_focus = reads_focus  # its errors need the frames' native focus (models/focus.py)
         self._reconstruct, self._score_frames = reconstruct, score_frames
         self.view = ("reconstruction" if score_frames is None
@@ -169,18 +178,32 @@ def concrete_path(infer_path: str, precision: str, device_type: str = "cpu",
 
 
 def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AUTO,
-              score_fns: ScoreFns | None = None, device_type: str | None = None) -> Predictor:
+              score_fns: ScoreFns | None = None, device_type: str | None = None,
+              members=None) -> Predictor:
     """A Predictor for a network or an export's Artifacts, at the Lightning ``precision`` the
     run was evaluated at; ``score_fns`` defaults to every registered score. ``device_type``
-    ("cpu", "cuda") is where ``auto``'s reference path runs; None: see ``_device_type``."""
+    ("cpu", "cuda") is where ``auto``'s reference path runs; None: see ``_device_type``.
+    ``members``: a fused model's ``infer.members`` pins (deploy/member_paths.py)."""
     art = model if isinstance(model, Artifacts) else Artifacts(model)
     score_fns = score_fns or {name: SCORES.get(name) for name in SCORES.list()}
     device_type = device_type or _device_type(art.net)
     if art.threads:
         torch.set_num_threads(int(art.threads))
-    if art.frame_scorer:  # fp32 whatever the run's precision: deploy/scorer_paths.py
+    fused = is_fused(art)
+    if members is not None and not fused:
+        raise AnomalyzooError("pins the members of a model=fused whose network loads (not a "
+                              "version-1 export); this model has none: set infer.path", key=MEMBERS_KEY)
+    if fused:  # each member on its own path, the fusion in fp32: deploy/member_paths.py
+        if infer_path in INT8_PATHS:
+            raise refuse_int8("fused")
+        if infer_path != AUTO and infer_path not in INFER_PATHS:
+            concrete_path(infer_path, precision)  # one line naming infer.path and the paths
+        scorer = members_scorer(art, infer_path, device_type, members)
+        return Predictor(scorer.label, score_fns, score_frames=scorer, clip=art.input_clip,
+                         reads_focus=scorer.reads_focus, member_paths=scorer.paths)
+    if art.frame_scorer:  # fp32, or bf16 features at a bf16 precision: deploy/scorer_paths.py
         name = getattr(art.net, "name", None) or "frame scorer"
-        path, score_frames, has_map = scorer_path(art, infer_path, device_type, name)
+        path, score_frames, has_map = scorer_path(art, infer_path, device_type, name, precision)
         return Predictor(path, score_fns, score_frames=score_frames, has_map=has_map,
                          clip=art.input_clip, reads_focus=reads_focus(art.net))
     path = concrete_path(infer_path, precision, device_type, art.onnx_only)

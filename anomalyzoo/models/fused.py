@@ -100,9 +100,11 @@ class GaussZ(FusionRule):
 class Member(nn.Module):
     """One fused member: a trained network and how its error is read."""
 
-    def __init__(self, net: nn.Module, score_cfg: dict | None, two_sided: bool, shrink: int = 1):
+    def __init__(self, net: nn.Module, score_cfg: dict | None, two_sided: bool, shrink: int = 1,
+                 model_name: str = "member"):
         super().__init__()
         self.net = net.eval().requires_grad_(False)
+        self.model_name = model_name  # its model config's name: what infer.members may pin
         # a member trained on smaller frames sees the fused input area-averaged down to its size
         # (an integer factor: what INTER_AREA would make of the fused input, up to rounding)
         self.shrink = shrink
@@ -111,12 +113,16 @@ class Member(nn.Module):
         self.two_sided = two_sided
         self.reads_focus = reads_focus(net)  # model=focus: the frames' native focus, not pixels
 
+    def member_input(self, x: torch.Tensor) -> torch.Tensor:
+        """The fused clip ``[B, 3*L, S, S]`` -> what this member sees: the last frames of it
+        that its own clip holds, area-averaged down to its size."""
+        x = x[:, -clip_of(self.net).channels:]
+        return F.avg_pool2d(x, self.shrink) if self.shrink > 1 else x
+
     def errors(self, x: torch.Tensor, focus: torch.Tensor | None = None) -> torch.Tensor:
         """The fused clip ``[B, 3*L, S, S]`` (and the frames' native focus ``[B]``) -> this
         member's errors ``[B]``, from the last frames of it that the member's own clip holds."""
-        x = x[:, -clip_of(self.net).channels:]
-        if self.shrink > 1:
-            x = F.avg_pool2d(x, self.shrink)
+        x = self.member_input(x)
         if self.reads_focus:
             return self.net.frame_errors(x, focus)
         if self.scores_frames:
@@ -281,7 +287,8 @@ def build_fused(cfg: DictConfig) -> FusedDetector:
         if load:  # a saved fused run's checkpoint brings every member's weights
             _load_member_weights(net, entry.run, i)
         members.append(Member(net, OmegaConf.to_container(entry.score, resolve=True),
-                              bool(entry.two_sided), shrink=fused_size // size))
+                              bool(entry.two_sided), shrink=fused_size // size,
+                              model_name=str(entry.model.name)))
     rule = FUSION_RULES.get(str(cfg.rule))(len(members))
     return FusedDetector(members, rule, fused_clip([clip_of(m.net) for m in members]))
 

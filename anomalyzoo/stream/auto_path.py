@@ -36,7 +36,10 @@ import cv2
 import numpy as np
 import torch
 
-from anomalyzoo.data.preprocess import uses_pyav
+from anomalyzoo.data.clips import clip_of
+from anomalyzoo.data.preprocess import to_input, uses_pyav
+from anomalyzoo.deploy.member_paths import (MembersScorer, member_path_names, member_pins,
+                                            member_run, member_size, scratch_dirs)
 from anomalyzoo.deploy.model import ERROR
 from anomalyzoo.deploy.paths import (GRAPH_PATHS, INT8_PATHS, OPENVINO_PATHS, path_threads,
                                      require_onnxruntime_for_v1)
@@ -100,19 +103,30 @@ def _installed(package: str) -> bool:
 
 def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
                onnx_only: bool = False, scores_frames: bool = False,
-               have_openvino: bool = False) -> tuple[list[str], dict]:
+               have_openvino: bool = False, bf16_features: bool = False) -> tuple[list[str], dict]:
     """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``;
     ``onnx_only``: a version-1 export, whose network only ONNX Runtime can run;
-    ``scores_frames``: a FrameScorer, which runs in fp32 on eager or onnx only;
+    ``scores_frames``: a FrameScorer, which runs on its reference path, onnx or openvino
+    (``bf16_features``: one whose features run in bf16, deploy/scorer_paths.py);
     ``have_openvino``: whether the openvino package is installed."""
-    if scores_frames:
-        why = "a model that scores frames runs in fp32 on eager or onnx only"
-        pruned = {p: why for p in FP32_PATHS + BF16_PATHS + COMPILED if p not in ("onnx", "eager")}
+    if scores_frames:  # deploy/scorer_paths.py: fp32 graphs, or bf16 features at a bf16 run
+        fp32, bf16 = ["onnx", "openvino", "eager"], ["openvino_bf16", "bf16"]
+        at_bf16 = bf16_features and precision.startswith("bf16")
+        keep, other = (bf16, fp32) if at_bf16 else (fp32, bf16)
+        why = "a model that scores frames runs on its reference path, onnx or openvino"
+        pruned = {p: why for p in FP32_PATHS + BF16_PATHS + COMPILED if p not in fp32 + bf16}
+        pruned.update({p: _other_precision(precision) if bf16_features else
+                       "its features run in fp32 (exact values)" for p in other})
         pruned.update({p: "int8 would clip a frame scorer's errors to the normal frames' range"
                        for p in INT8_PATHS})
-        if not have_onnxruntime:
+        if not have_onnxruntime and "onnx" in keep:
             pruned["onnx"] = "onnxruntime is not installed"
-        return (["onnx", "eager"] if have_onnxruntime else ["eager"]), pruned
+        if not have_openvino:
+            pruned.update({p: "openvino is not installed (pip install anomalyzoo[openvino])"
+                           for p in keep if p.startswith("openvino")})
+        if at_bf16 and not native_bf16:  # the test stage's own path stays: it has its labels
+            pruned["openvino_bf16"] = "no native bf16 on this CPU: skipped, not parity-tested"
+        return [p for p in keep if p not in pruned], pruned
     if onnx_only:
         require_onnxruntime_for_v1(have_onnxruntime)
         why = ("a version-1 export has no weights a torch path can load safely; re-export it "
@@ -222,7 +236,8 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     paths, pruned = candidates(model.precision, cpu_has_bf16(), _installed("onnxruntime"),
                                onnx_only=model.artifacts.onnx_only,
                                scores_frames=model.scores_frames,
-                               have_openvino=_installed("openvino"))
+                               have_openvino=_installed("openvino"),
+                               bf16_features=model.bf16_features)
     mode = "realtime" if realtime else "offline"
     budget = budget_ms if realtime else None
     rank = "model_fps" if realtime else "fps"  # realtime fps is the source's pace for every path
@@ -314,4 +329,146 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
         "pruned": pruned, "parity_rel_deviation": parity, "reference_path": reference,
         "cache": "hit" if hit else "fresh probe", "cache_file": str(file), "key": key,
         "measured_at": cached.get("measured_at"), "probe_s": cached.get("probe_s"),
+        "auto_s": time.perf_counter() - t0}
+
+
+# ---- a fused model: one path per member (deploy/member_paths.py) ----
+MEMBER_PROBE_S = 0.5  # per member and candidate, after its warm-up
+
+
+def member_candidates(member, native_bf16: bool, have_onnxruntime: bool,
+                      have_openvino: bool) -> tuple[list[str], dict]:
+    """-> (the paths to measure for one fused member, {pruned path: why}), its reference
+    (eager) first: a Reconstructor member's fp32 paths (and bf16 ones on a native bf16 CPU:
+    candidates, kept only when they agree with eager), a FrameScorer member's scorer paths,
+    a model=focus member's eager only; never torch.compile or int8."""
+    names = member_path_names(member)
+    if member.scores_frames:
+        keep, pruned = list(names), {}
+    else:
+        keep = ["eager"] + [p for p in FP32_PATHS + BF16_PATHS if p != "eager"]
+        pruned = {p: "torch.compile takes longer than the probe (pin it to use it)" for p in COMPILED}
+        pruned.update({p: "int8 has no calibration frames of a member's" for p in INT8_PATHS})
+    if not native_bf16:
+        pruned.update({p: "no native bf16 on this CPU (emulated, slower than fp32)"
+                       for p in keep if "bf16" in p})
+    if not have_onnxruntime and "onnx" in keep:
+        pruned["onnx"] = "onnxruntime is not installed"
+    if not have_openvino:
+        pruned.update({p: "openvino is not installed (pip install anomalyzoo[openvino])"
+                       for p in keep if p.startswith("openvino") and p not in pruned})
+    return [p for p in keep if p not in pruned], pruned
+
+
+def member_cache_key(member, size: int, batch_size: int, threads) -> str:
+    """What one member's timings depend on: the machine, the member's network and size, the batch."""
+    return (f"{cpu_model()} | {cores()} cores | torch {torch.__version__} | fused member "
+            f"{member.model_name} {size}px | b{batch_size} | {threads} threads")
+
+
+def time_member(run, member, size: int, batch_size: int, seconds: float) -> float:
+    """Median ms per frame of ``run`` on random member-sized batches, after a warm-up."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(batch_size, clip_of(member.net).channels, size, size, generator=g)
+    focus = torch.rand(batch_size, generator=g) if member.reads_focus else None
+    run(x, focus)  # warm-up: allocation, ONNX Runtime's and OpenVINO's first call
+    times: list[float] = []
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end or len(times) < 3:
+        t = time.perf_counter()
+        run(x, focus)
+        times.append(time.perf_counter() - t)
+    return 1000.0 * float(np.median(times)) / batch_size
+
+
+def _member_probe(member, size: int, paths: list[str], build, batch_size: int, threads,
+                  pruned: dict) -> tuple[dict, str]:
+    """-> ({path: ms per frame}, "hit" | "fresh probe") from the cache, else measured now."""
+    file = cache_path()
+    key = member_cache_key(member, size, batch_size, threads or "default")
+    cached = read_cache(file).get(key)
+    if isinstance(cached, dict) and cached.get("paths") == paths and \
+            isinstance(cached.get("candidates"), dict) and \
+            all(isinstance(v, (int, float)) for v in cached["candidates"].values()):
+        return {p: float(v) for p, v in cached["candidates"].items() if p in paths}, "hit"
+    measured = {}
+    for path in paths:
+        try:
+            run = build(path)
+            measured[path] = time_member(run, member, size, batch_size, MEMBER_PROBE_S)
+        except RefusedCheckpoint:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a path that cannot run here is not a candidate
+            pruned[path] = f"failed to build: {exc}"
+    write_cache(file, key, {"candidates": measured, "paths": paths, "key": key,
+                            "measured_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+    return measured, "fresh probe"
+
+
+def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str, Predictor, dict]:
+    """``auto`` for a fused DeployedModel on a CPU: per member, its candidate paths timed on
+    member-sized batches (cached per machine and member), each checked against the member's
+    eager errors on ``check_frames`` (PARITY_REL_TOL); the fastest agreeing path wins, a
+    pinned member (``infer.members``) keeps its pin. -> (the Predictor's path label, the
+    composed Predictor, what the summary records)."""
+    t0 = time.perf_counter()
+    fused = model.artifacts.network()
+    pinned = member_pins(fused, pins)
+    torch_threads = path_threads(threads, "eager")
+    torch.set_num_threads(torch_threads)
+    x = to_input(check_frames(model))
+    focus = torch.ones(len(x), dtype=torch.float64) if fused.reads_focus else None
+    dirs = scratch_dirs(fused, model.artifacts.workdir)
+    native, have_ort, have_ov = cpu_has_bf16(), _installed("onnxruntime"), _installed("openvino")
+    runs, records = [], []
+    for i, (member, pin, workdir) in enumerate(zip(fused.members, pinned, dirs)):
+        size = member_size(model.image_size, member)
+        built: dict = {}
+
+        def build(path: str, member=member, size=size, workdir=workdir, built=built):
+            if path not in built:
+                built[path] = member_run(member, size, path, threads=path_threads(threads, path),
+                                         workdir=workdir)
+            return built[path]
+
+        xm = member.member_input(x)
+        reference = build("eager")(xm, focus).double().numpy()
+        if pin is not None:
+            paths, pruned = [pin], {}
+        else:
+            paths, pruned = member_candidates(member, native, have_ort, have_ov)
+        timings, cache = _member_probe(member, size, paths, build, batch_size, threads, pruned)
+        parity = {}
+        for path in timings:
+            try:
+                parity[path] = deviation(build(path)(xm, focus).double().numpy(), reference)
+            except Exception as exc:  # noqa: BLE001 - a cached path that cannot build now
+                pruned[path] = f"failed to build: {exc}"
+        agreeing = [p for p in parity if p == "eager" or parity[p] <= PARITY_REL_TOL]
+        for p in parity:
+            if p not in agreeing:
+                pruned[p] = (f"its errors differ from eager's by up to {parity[p]:.1e} "
+                             f"(relative; more than {PARITY_REL_TOL:g})")
+        choice = pin if pin is not None else min(agreeing, key=lambda p: timings[p], default="eager")
+        runs.append(build(choice))
+        records.append({"member": i, "model": member.model_name, "path": choice,
+                        "pinned": pin is not None, "candidates": timings, "pruned": pruned,
+                        "parity": parity, "cache": cache})
+        log.info("member %d %s: %s (%s ms/frame; parity %s) of %s%s", i, member.model_name, choice,
+                 f"{timings[choice]:.2f}" if choice in timings else "?",
+                 f"{parity.get(choice, 0.0):.0e}", ", ".join(timings) or "none",
+                 " (pinned: infer.members)" if pin is not None else "")
+    scorer = MembersScorer(fused, runs, [r["path"] for r in records])
+    eager = MembersScorer(fused, [member_run(m, member_size(model.image_size, m), "eager")
+                                  for m in fused.members], ["eager"] * len(fused.members))
+    fused_deviation = deviation(scorer(x, False, focus)[0].double().numpy(),
+                                eager(x, False, focus)[0].double().numpy())
+    log.info("infer.path=auto: %s; the fused score deviates from all-eager's by %.1e (relative, "
+             "on %d check frames)", scorer.label, fused_deviation, len(x))
+    predict = Predictor(scorer.label, {ERROR: model.score_fn}, score_frames=scorer,
+                        clip=model.clip, reads_focus=scorer.reads_focus, member_paths=scorer.paths)
+    return scorer.label, predict, {
+        "choice": scorer.label, "why": "per member: the fastest path whose errors agree with eager's",
+        "member_paths": records, "fused_parity_rel_deviation": fused_deviation,
+        "reference_path": "eager", "cache_file": str(cache_path()),
         "auto_s": time.perf_counter() - t0}

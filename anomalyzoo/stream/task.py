@@ -28,6 +28,7 @@ import sys
 import threading
 import time
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -35,9 +36,11 @@ from omegaconf import DictConfig
 
 from anomalyzoo.data.clips import ClipSpec, checked_span
 from anomalyzoo.data.sources.frames import folder_reader
-from anomalyzoo.deploy.model import load_deployed, refuse_degenerate
+from anomalyzoo.deploy.member_paths import is_fused, member_pins, member_records
+from anomalyzoo.deploy.model import ERROR, load_deployed, refuse_degenerate
 from anomalyzoo.deploy.paths import path_threads
-from anomalyzoo.deploy.predictor import AUTO, FrameScorerView, concrete_path, machine_device
+from anomalyzoo.deploy.predictor import (AUTO, FrameScorerView, concrete_path, machine_device,
+                                         predictor)
 from anomalyzoo.deploy.scorer_paths import refuse_focus_path
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import check_stream_batch
@@ -46,7 +49,7 @@ from anomalyzoo.runs.layout import STREAM_SUMMARY as SUMMARY_FILE
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
 from anomalyzoo.runs.rundir import require_from_run
 from anomalyzoo.runs.writing import write_json
-from anomalyzoo.stream.auto_path import auto_path
+from anomalyzoo.stream.auto_path import auto_path, fused_auto_path
 from anomalyzoo.stream.detector import Detector, hysteresis
 from anomalyzoo.stream.events import DEFAULT_FPS, END_OF_STREAM, EventNumbers, EventTracker, INTERRUPTED
 from anomalyzoo.stream.joint import JOINT, MAX_PENDING, JointEvents
@@ -203,15 +206,26 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
     """-> (its Predictor, warmed up (compile, ORT allocation) before the clock starts, how
     ``auto`` chose its path or None). ``auto`` on a CPU measures (stream/auto_path.py);
     elsewhere, and for a model that scores frames from its run directory (which has no ONNX
-    graph to measure without exporting one first), it is the reference path. Several
+    graph to measure without exporting one first), it is the reference path; a fused model's
+    auto measures each member (stream/auto_path.fused_auto_path). Several
     sources are probed as one feed at their summed rate: the load the model will see."""
     sc = cfg.stream
     # one `threads` setting for torch and ONNX Runtime; unset, torch paths leave the decode
     # thread a core and ONNX Runtime keeps its own (non-spinning) pool: path_threads
     threads = cfg.get("threads")
     path, auto = str(cfg.infer.path), None
+    pins = cfg.infer.get("members")
+    fused = is_fused(model.artifacts)
     measurable = not (model.scores_frames and model.artifacts.onnx_file is None)
-    if path == AUTO and not torch.cuda.is_available() and measurable:
+    # a fused model's members are measured one by one, each on its own network (ONNX graphs
+    # exported on first use), from its run directory as from its export
+    if path == AUTO and not torch.cuda.is_available() and fused:
+        path, predict, auto = fused_auto_path(model, threads=threads, batch_size=batch_size,
+                                              pins=pins)
+    elif fused or pins is not None:  # pins for a model that is not fused: one line, here
+        predict = predictor(replace(model.artifacts_for(path), threads=path_threads(threads, "eager")),
+                            model.precision, path, {ERROR: model.score_fn}, members=pins)
+    elif path == AUTO and not torch.cuda.is_available() and measurable:
         path, predict, auto = auto_path(
             model, threads=threads, batch_size=batch_size, realtime=str(sc.mode) == "realtime",
             pace=float(sc.pace_fps or fps) * sources, budget_ms=_budget(sc.get("latency_budget_ms")),
@@ -290,7 +304,9 @@ def stream(cfg: DictConfig) -> dict:
     sc = cfg.stream
     mode = _check_mode(str(sc.mode))
     model = load_deployed(from_run, focus_frames=True)  # the readers measure it (below)
-    if model.reads_focus:  # on its torch path only: refused before the run dir is claimed
+    # on its torch path only: refused before the run dir is claimed (a fused model's focus
+    # member stays on eager whatever the path: deploy/member_paths.py)
+    if model.reads_focus and not is_fused(model.artifacts):
         refuse_focus_path(str(cfg.infer.path), model.model_name)
     _deploy_threshold(model, sc.get("allow_degenerate_threshold", False))
     model.cache_calibration_in(cfg.data.cache_dir)  # an int8 path quantized here, as task=export
@@ -314,7 +330,7 @@ def stream(cfg: DictConfig) -> dict:
     # never into another run's or stream's directory; claimed before auto's timing probe
     out = claim_run_dir(cfg.run_dir, "stream")
     predict, auto = _predictor(cfg, model, batch_size, reader.frame_size, reader.fps, len(reader))
-    path_name = predict.path
+    path_name, member_list = predict.path, predict.member_paths
     if sc.get("dashboard") and model.scores_frames:  # its anomaly map beside each frame
         predict = FrameScorerView(predict, model.image_size, _map_scale(model.threshold))
 
@@ -357,7 +373,7 @@ def stream(cfg: DictConfig) -> dict:
         events = joint.events if joint is not None else sum(d.events for d in detectors)
         summary = _summary(cfg, reader, mode, path_name, model, stride, clip, batch_size, tally,
                            detectors, events, events_mode, time.perf_counter() - tally.started,
-                           auto, stopped_by, error)
+                           auto, stopped_by, error, member_list)
         write_json(out / SUMMARY_FILE, summary)
     observer.finished(summary)
     console.update(f"{tally.scored} frames scored, {reader.dropped} dropped, "
@@ -377,7 +393,7 @@ def stream(cfg: DictConfig) -> dict:
 def _summary(cfg: DictConfig, reader: MultiSource, mode: str, path_name: str, model, stride: int,
              clip: ClipSpec, batch_size: int, tally: Tally, detectors: list[Detector], events: int,
              events_mode: str, wall: float, auto, stopped_by: str,
-             error: AnomalyzooError | None) -> dict:
+             error: AnomalyzooError | None, member_list: list[str] | None = None) -> dict:
     """What stream_summary.json holds: the whole stream's counts, and each source's."""
     return {
         "source": reader.name, "sources": _per_source(reader, tally, detectors),
@@ -399,7 +415,19 @@ def _summary(cfg: DictConfig, reader: MultiSource, mode: str, path_name: str, mo
         "completed": stopped_by == "end", "stopped_by": stopped_by,
         "error": None if error is None else str(error),
         "infer_auto": auto,  # infer.path=auto: the candidates measured, the prunes, the choice
+        "member_paths": _member_paths(cfg, model, auto, member_list),
     }
+
+
+def _member_paths(cfg: DictConfig, model, auto, paths: list[str] | None) -> list[dict] | None:
+    """A fused model's members: each one's path, whether infer.members pinned it, and what
+    auto measured (deploy/member_paths.py); None for any other model."""
+    if paths is None:
+        return None
+    if auto is not None and "member_paths" in auto:
+        return auto["member_paths"]
+    fused = model.artifacts.network()
+    return member_records(fused, paths, member_pins(fused, cfg.infer.get("members")))
 
 
 def _per_source(reader: MultiSource, tally: Tally, detectors: list[Detector]) -> list[dict]:

@@ -11,6 +11,13 @@
 # path is run. stream_summary.json (infer_auto) says what was measured and why it won.
 # With a GPU: cuda_bf16 / cuda_fp16 / cuda, the run's precision.
 path: auto             # auto | eager | channels_last | fused | bf16 | bf16_weights | compile | compile_bf16 | onnx | int8 | cuda | cuda_fp16 | cuda_bf16
+# members: model=fused only (anomalyzoo/deploy/member_paths.py): each member runs on its own path,
+# the fusion in fp32. infer.path=P runs every member on P where it can, else on its reference
+# (eager: the fused test stage's); auto in the test stage: eager for every member; auto in
+# task=stream on a CPU: measured per member, the fastest path agreeing with eager.
+# null: no pin. A list with one path or null per member ('infer.members=[onnx,null]'), or a
+# mapping from a member's index or model name to a path ('infer.members={feature_gauss: onnx}').
+members: null
 # threads: the top-level `threads` setting (conf/config.yaml) sets torch's and ONNX Runtime's
 # intra-op threads for every task. Unset (null), the stream gives its path all cores but one:
 # the decode thread keeps its core. `python -m anomalyzoo` sets OMP_WAIT_POLICY=PASSIVE
