@@ -2,6 +2,7 @@
 per-frame errors, and the export streams on eager and onnx with the run's test-stage errors
 and labels, at both forced precisions (a FrameScorer runs in fp32 whatever the run's)."""
 import csv
+import importlib.util
 import json
 import shutil
 
@@ -123,7 +124,9 @@ def test_feature_gauss_export_streams_on_onnx_and_auto_measures_both(feature_gau
     monkeypatch.setattr(auto_path, "PROBE_S", 0.2)  # which paths are measured, not how fast
     summary = stream_run(export, video, tmp_path / "auto", "infer.path=auto")
     auto = summary["infer_auto"]
-    assert set(auto["candidates"]) == {"onnx", "eager"} and summary["infer_path"] in ("onnx", "eager")
+    # its fp32 paths (the export was trained at 32-true): ONNX Runtime's and OpenVINO's graphs
+    expected = {"onnx", "eager"} | ({"openvino"} if importlib.util.find_spec("openvino") else set())
+    assert set(auto["candidates"]) == expected and summary["infer_path"] in expected
     assert auto["reference_path"] == "eager" and "bf16" in auto["pruned"] and "int8" in auto["pruned"]
 
 
@@ -173,8 +176,8 @@ def test_int8_is_refused_for_a_frame_scorer_with_one_line(feature_gauss, tmp_pat
         run(compose_cfg(["task=export", f"from_run={trained}", f"run_dir={tmp_path / 'x'}",
                          "export.int8=true"]))
     assert err.value.key == "export.int8" and not (tmp_path / "x").exists()
-    for path in ("channels_last", "bf16"):
-        with pytest.raises(AnomalyzooError, match="runs in fp32 on eager"):
+    for path in ("channels_last", "compile"):  # reconstruction layouts: not a scorer's paths
+        with pytest.raises(AnomalyzooError, match="directly runs on eager, onnx, openvino"):
             load_deployed(export).predictor(path)
 
 

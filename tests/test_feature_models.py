@@ -63,7 +63,9 @@ def test_feature_gauss_fits_rescores_and_streams_as_its_test_stage(tiny_saras, t
                          "model.input_size=32", "model.backbone=efficientnet_lite0_random",
                          "model.layers=[stage2,stage3]")
     metrics = json.loads((trained / "metrics.json").read_text())
-    assert metrics["params"]["infer_path"] == "eager" and metrics["auroc"] is not None
+    # precision=auto: bf16 features where the CPU has native bf16 (deploy/scorer_paths.py)
+    reference = "bf16" if metrics["params"]["precision"].startswith("bf16") else "eager"
+    assert metrics["params"]["infer_path"] == reference and metrics["auroc"] is not None
     retested = run(compose_cfg(["task=test", "model=feature_gauss", f"from_run={trained}",
                                 f"run_dir={tmp_path / 'test'}", "threshold=single",
                                 "bootstrap.resamples=0"]))
@@ -75,7 +77,10 @@ def test_feature_gauss_fits_rescores_and_streams_as_its_test_stage(tiny_saras, t
     summary = stream_run(trained, tiny_saras / "test" / "test_2.mp4", tmp_path / "stream",
                          "infer.path=auto")
     rows = read_jsonl(tmp_path / "stream" / "stream.jsonl")
-    assert summary["infer_path"] == "eager" and sorted(r["frame"] for r in rows) == sorted(stage)
+    auto = summary["infer_auto"]  # measured, or (nothing to measure) the reference itself
+    assert summary["infer_path"] == reference if auto is None else (
+        auto["reference_path"] == reference and summary["infer_path"] in auto["candidates"])
+    assert sorted(r["frame"] for r in rows) == sorted(stage)
     np.testing.assert_allclose([r["error"] for r in rows], [stage[r["frame"]] for r in rows],
                                rtol=1e-5)
 

@@ -108,10 +108,17 @@ def test_auto_measures_openvino_in_its_precisions_family_and_prunes_it_with_a_re
     for precision, path in (("32-true", "openvino"), ("bf16-mixed", "openvino_bf16")):
         paths, pruned = candidates(precision, True, True, have_openvino=False)
         assert path not in paths and pruned[path] == NOT_INSTALLED
-    # a FrameScorer runs on eager or onnx; a version-1 export on ONNX Runtime only
-    for kw in ({"scores_frames": True}, {"onnx_only": True}):
-        paths, pruned = candidates("32-true", True, True, have_openvino=True, **kw)
-        assert {"openvino", "openvino_bf16"} <= set(pruned) and "openvino" not in paths
+    # a FrameScorer's errors graph runs on OpenVINO in its run's precision family (bf16 only
+    # for one whose features run in bf16); a version-1 export on ONNX Runtime only
+    paths, pruned = candidates("32-true", True, True, have_openvino=True, scores_frames=True)
+    assert "openvino" in paths and "openvino_bf16" in pruned
+    paths, pruned = candidates("bf16-mixed", True, True, have_openvino=True, scores_frames=True,
+                               bf16_features=True)
+    assert paths == ["openvino_bf16", "bf16"] and "run's precision" in pruned["openvino"]
+    paths, pruned = candidates("bf16-mixed", True, True, have_openvino=True, scores_frames=True)
+    assert "openvino" in paths and "exact values" in pruned["openvino_bf16"]
+    paths, pruned = candidates("32-true", True, True, have_openvino=True, onnx_only=True)
+    assert {"openvino", "openvino_bf16"} <= set(pruned) and "openvino" not in paths
 
 
 def _openvino_fastest(monkeypatch, path: str) -> None:

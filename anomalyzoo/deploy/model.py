@@ -34,7 +34,7 @@ from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, 
 from anomalyzoo.deploy.onnx import ONNX_ERRORS
 from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, INT8_PATHS, precision_path
 from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
-from anomalyzoo.deploy.scorer_paths import refuse_int8
+from anomalyzoo.deploy.scorer_paths import refuse_int8, runs_bf16, scorer_path_names
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import resolve_precision
 from anomalyzoo.models.focus import reads_focus
@@ -84,9 +84,14 @@ class DeployedModel:
     @property
     def reference_path(self) -> str:
         """What ``auto``'s candidates must agree with on a CPU (stream/auto_path.py); a
-        FrameScorer's is fp32 whatever the run's precision."""
-        return self.test_path or precision_path("32-true" if self.scores_frames else self.precision,
-                                                "cpu")
+        FrameScorer's is fp32, or bf16 for one whose features run in bf16 at a bf16 precision
+        (deploy/scorer_paths.py)."""
+        if self.test_path:
+            return self.test_path
+        if self.scores_frames:
+            net = None if self.artifacts.onnx_only else self.artifacts.network()
+            return scorer_path_names(net, self.precision if net is not None else "32-true")[0]
+        return precision_path(self.precision, "cpu")
 
     @property
     def clip(self) -> ClipSpec:
@@ -97,6 +102,12 @@ class DeployedModel:
     def reads_focus(self) -> bool:
         """Its errors need each frame's native focus beside the pixels (models/focus.py)."""
         return reads_focus(self.artifacts.net)
+
+    @property
+    def bf16_features(self) -> bool:
+        """A FrameScorer whose features run in bf16 at a bf16 precision (deploy/scorer_paths.py)."""
+        return (self.scores_frames and not self.artifacts.onnx_only
+                and runs_bf16(self.artifacts.network(), self.precision))
 
     @property
     def scores_frames(self) -> bool:

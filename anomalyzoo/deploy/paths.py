@@ -312,12 +312,18 @@ def openvino_reconstruct(compiled) -> Reconstruct:
 
 
 def _openvino_predictor(art: Artifacts, bf16: bool) -> Reconstruct:
-    if bf16 and not cpu_has_bf16():
-        # the plugin would quietly run f32 or emulate bf16: neither is the path that was asked for
-        raise AnomalyzooError("infer.path=openvino_bf16 needs native bf16 (AMX / AVX512-BF16), "
-                              "which this CPU lacks; use infer.path=openvino", key="infer.path")
+    if bf16:
+        require_native_bf16("openvino_bf16")
     _openvino()  # missing: one line, before the ONNX file is exported
     return openvino_reconstruct(openvino_compiled(fp32_onnx(art), art.threads, bf16))
+
+
+def require_native_bf16(path: str) -> None:
+    """OpenVINO's plugin would quietly run f32 or emulate bf16 on a CPU without native bf16:
+    neither is the path that was asked for, so ``path`` is refused there with one line."""
+    if not cpu_has_bf16():
+        raise AnomalyzooError(f"infer.path={path} needs native bf16 (AMX / AVX512-BF16), which "
+                              f"this CPU lacks; use infer.path=openvino", key="infer.path")
 
 
 @INFER_PATHS.register("openvino")

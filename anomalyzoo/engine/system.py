@@ -13,6 +13,8 @@ Method order follows Lightning's style guide. ``forward`` is inference only.
 """
 from __future__ import annotations
 
+import contextlib
+
 import lightning as L
 import torch
 
@@ -116,8 +118,10 @@ class FrameScorerSystem(L.LightningModule):
         self.save_hyperparameters(hparams or {}, logger=False)
 
     def training_step(self, batch, batch_idx):
-        # features in fp32 whatever trainer.precision is: histograms need exact values
-        with torch.autocast(self.device.type, enabled=False):
+        # features in fp32 whatever trainer.precision is (histograms need exact values), except a
+        # model whose features run under the run's bf16 autocast (a backbone: bf16_features)
+        with torch.autocast(self.device.type, enabled=False) if not self.net.bf16_features \
+                else contextlib.nullcontext():
             if self.reads_focus:  # the fit split carries each frame's native focus (tasks.py)
                 self.net.observe(batch["image"].float(), batch["focus"])
             else:

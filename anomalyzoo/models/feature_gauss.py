@@ -24,6 +24,9 @@ from anomalyzoo.registry import BACKBONES, MODELS
 
 class FeatureGaussian(GaussianOneClass):
     name = "feature_gauss"
+    # the backbone dominates its cost, and bf16 runs it faster on a CPU with native bf16
+    # (benchmarks/feature_precision.py); the Gaussian stays fp64/fp32
+    bf16_features = True
 
     def __init__(self, backbone: nn.Module, shrinkage: float | str):
         super().__init__(sum(backbone.channels()), shrinkage)
@@ -31,8 +34,8 @@ class FeatureGaussian(GaussianOneClass):
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """[B, 3, S, S] in [0, 1] -> [B, D]: each tapped layer average-pooled, concatenated."""
-        maps = self.backbone(x.float())
-        return torch.cat([maps[name].mean((2, 3)) for name in self.backbone.layers], 1)
+        maps = self.backbone(x.float())  # bf16 under a bf16 autocast (bf16_features)
+        return torch.cat([maps[name].float().mean((2, 3)) for name in self.backbone.layers], 1)
 
 
 def _shrinkage(value):

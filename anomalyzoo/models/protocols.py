@@ -32,6 +32,10 @@ class FrameScorer(nn.Module):
     # the split whose normal frames the fitting epoch observes: "train", or "calib" for a
     # model built from trained members (model=fused), whose training errors are biased low
     fit_split = "train"
+    # its features may run under bf16 autocast at a bf16 run precision (a backbone's
+    # convolutions), while its statistics and distances stay in fp32/fp64; False: fp32 whatever
+    # the precision (a histogram bins exact pixel values)
+    bf16_features = False
 
     def observe(self, x: torch.Tensor) -> None:
         """Accumulate the fit's statistics over a float batch ``[B, 3, S, S]`` of normal frames."""
