@@ -31,6 +31,7 @@ import logging
 import os
 import struct
 import threading
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -87,37 +88,44 @@ def _npy_header(n: int, size: int) -> bytes:
     return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(body)) + body
 
 
+@dataclass(frozen=True)
+class _Entry:
+    """One entry a decode writes: the cache of its size, and its file."""
+    cache: FrameCache
+    npy: Path
+
+
 class FrameCache:
-    """Decoded frames of videos / image lists at one image size and stride."""
+    """Decoded frames of videos / image lists at one image size and stride; with
+    ``also_sizes``, a build writes the same entries at those sizes too (``also_at``)."""
 
     def __init__(self, cache_dir: str | Path, image_size: int, stride: int,
-                 preprocess_version: int = PREPROCESS_VERSION):
+                 preprocess_version: int = PREPROCESS_VERSION, also_sizes: Iterable[int] = ()):
         self.dir = Path(cache_dir).expanduser() / "frames"
         self.image_size = int(image_size)
         self.stride = int(stride)
         self.preprocess_version = checked_version(preprocess_version)
+        self.also_sizes = tuple(sorted({int(s) for s in also_sizes} - {self.image_size}))
 
-    def _prepare(self, frame) -> tuple[np.ndarray, float]:
-        """The model's input and the native focus, both from the one decoded frame."""
-        return (preprocess_frame(frame, self.image_size, self.preprocess_version),
-                focus_measure(frame))
+    def at_size(self, image_size: int) -> FrameCache:
+        """The same cache (directory, stride, preprocessing) at another size, alone."""
+        return FrameCache(self.dir.parent, image_size, self.stride, self.preprocess_version)
+
+    def also_at(self, sizes: Iterable[int]) -> FrameCache:
+        """This cache, whose builds also write each entry at ``sizes`` from the same decode."""
+        return FrameCache(self.dir.parent, self.image_size, self.stride,
+                          self.preprocess_version, sizes)
 
     def video(self, path: Path) -> CachedFrames:
         """Every ``stride``-th frame of one video, decoded on the first call only."""
         path = Path(path)
         key = {"video": file_identity(path), "stride": self.stride}
 
-        def decode() -> Iterator[tuple[int, np.ndarray, float]]:
-            frames = video_io.iter_frames(path, self.stride,
-                                          pyav=uses_pyav(self.preprocess_version))
-            for index, frame in frames:
-                try:
-                    image, focus = self._prepare(frame)
-                except AnomalyzooError as exc:  # the frame, not the cache, is at fault
-                    raise AnomalyzooError(f"frame {index}: {exc.message}", path=path) from None
-                yield index, image, focus
+        def decode() -> Iterator[tuple[int, object]]:
+            return video_io.iter_frames(path, self.stride,
+                                        pyav=uses_pyav(self.preprocess_version))
 
-        return self._get_or_build(path.stem, key, decode)
+        return self._get_or_build(path.stem, key, decode, frames_of=path)
 
     def images(self, paths: list[Path], indices: Iterable[int], name: str) -> CachedFrames:
         """One entry for a list of image files; ``indices`` become its frame_index, and its key
@@ -128,13 +136,13 @@ class FrameCache:
         if indices != list(range(len(paths))):  # data=frames' frame numbers, data=folder's stride
             key["indices"] = indices
 
-        def decode() -> Iterator[tuple[int, np.ndarray, float]]:
+        def decode() -> Iterator[tuple[int, np.ndarray]]:
             for index, path in zip(indices, paths):
                 bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
                 if bgr is None:
                     raise AnomalyzooError("cannot read image (corrupt or unsupported)",
                                           path=path)
-                yield (index, *self._prepare(bgr))
+                yield index, bgr
 
         return self._get_or_build(name, key, decode, indices)
 
@@ -145,34 +153,70 @@ class FrameCache:
         digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
         return self.dir / f"{stem}-{self.image_size}px-s{self.stride}-{digest}.npy"
 
-    def _get_or_build(self, stem: str, key: dict, decode,
-                      indices: list[int] | None = None) -> CachedFrames:
-        """``indices``: the frame_index the entry must hold (None: whatever it holds)."""
-        npy = self.entry_path(stem, key)
+    def _get_or_build(self, stem: str, key: dict, decode, indices: list[int] | None = None,
+                      frames_of: Path | None = None) -> CachedFrames:
+        """This size's entry, built (with every ``also_sizes`` entry missing beside it) from
+        one pass of ``decode()``: native frames ``(index, frame)``. ``indices``: the
+        frame_index the entries must hold (None: whatever they hold); ``frames_of``: the video
+        a frame's preprocessing error names."""
+        wanted = [_Entry(c, c.entry_path(stem, key))
+                  for c in (self, *map(self.at_size, self.also_sizes))]
+        missing = [e for e in wanted if self._readable(e, indices, warn=True) is None]
+        if missing:
+            self._build_missing(stem, missing, decode, indices, frames_of)
+        return self._readable(wanted[0], indices) or self._written(wanted[0])
+
+    def _readable(self, entry: _Entry, indices: list[int] | None,
+                  warn: bool = False) -> CachedFrames | None:
+        """The entry, or None when it is missing or damaged (warned about with ``warn``)."""
         try:
-            cached = self._read(npy, indices)
+            return entry.cache._read(entry.npy, indices)
         except _DAMAGE as exc:
-            log.warning("frame cache: %s is damaged (%s); rebuilding it", npy, exc)
-            cached = None
-        if cached is not None:
-            return cached
+            if warn:
+                log.warning("frame cache: %s is damaged (%s); rebuilding it", entry.npy, exc)
+            return None
+
+    def _build_missing(self, stem: str, missing: list[_Entry], decode,
+                       indices: list[int] | None, frames_of: Path | None) -> None:
         # Concurrent runs on one cache decode an entry once: the others wait, then read it.
-        # Creating the lock file or the cache directory on a full disk is the entry's one line too.
-        with writing(npy, _KEPT, key=_KEY), \
-                exclusive_lock(npy.with_name(f".{npy.name}.lock")):
+        # Locks are taken in path order, so two runs wanting overlapping sizes never deadlock.
+        # Creating a lock file or the cache directory on a full disk is the entry's one line too.
+        with ExitStack() as held:
+            for e in sorted(missing, key=lambda e: str(e.npy)):
+                held.enter_context(writing(e.npy, _KEPT, key=_KEY))
+                held.enter_context(exclusive_lock(e.npy.with_name(f".{e.npy.name}.lock")))
+            # another run may have built some while this one waited
+            todo = [e for e in missing if self._readable(e, indices) is None]
+            if not todo:
+                return
+            for e in todo:
+                log.info("frame cache: decoding %s -> %s", stem, e.npy)
+            self._build(todo, self._prepared(decode(), [e.cache for e in todo], frames_of))
+            for e in todo:
+                self._written(e)
+
+    @staticmethod
+    def _written(entry: _Entry) -> CachedFrames:
+        try:
+            return entry.cache._read(entry.npy)
+        except _DAMAGE as exc:
+            raise AnomalyzooError(f"frame cache entry unreadable right after it was "
+                                  f"written ({exc})", path=entry.npy) from exc
+
+    @staticmethod
+    def _prepared(frames, caches: list[FrameCache], frames_of: Path | None):
+        """``(index, [model input at each cache's size], native focus)`` of each decoded
+        frame: every size from the one decoded frame."""
+        for index, frame in frames:
             try:
-                cached = self._read(npy, indices)
-            except _DAMAGE:  # as it was a moment ago, warned about above
-                cached = None
-            if cached is None:
-                log.info("frame cache: decoding %s -> %s", stem, npy)
-                self._build(npy, decode())
-                try:
-                    cached = self._read(npy)
-                except _DAMAGE as exc:
-                    raise AnomalyzooError(f"frame cache entry unreadable right after it was "
-                                          f"written ({exc})", path=npy) from exc
-        return cached
+                images = [preprocess_frame(frame, c.image_size, c.preprocess_version)
+                          for c in caches]
+                focus = focus_measure(frame)
+            except AnomalyzooError as exc:  # the frame, not the cache, is at fault
+                if frames_of is None:
+                    raise
+                raise AnomalyzooError(f"frame {index}: {exc.message}", path=frames_of) from None
+            yield index, images, focus
 
     def _read(self, npy: Path, indices: list[int] | None = None) -> CachedFrames | None:
         """The entry; None when it is missing; one of ``_DAMAGE`` when it is damaged (or holds
@@ -200,26 +244,36 @@ class FrameCache:
             raise ValueError(f"{meta.name} holds other frame indices than these images'")
         return CachedFrames(frames, frame_index, _index_focus(index, len(frames), meta))
 
-    def _build(self, npy: Path, frames: Iterator[tuple[int, np.ndarray, float]]) -> None:
-        make_dir(self.dir)
-        with atomic_file(npy, kept=_KEPT, key=_KEY) as tmp:
+    def _build(self, entries: list[_Entry],
+               frames: Iterator[tuple[int, list[np.ndarray], float]]) -> None:
+        """Stream ``frames`` into each entry's temp file (``frames`` holds one image per
+        entry); every entry's files are renamed into place only once all are written."""
+        make_dir(entries[0].npy.parent)
+        with ExitStack() as stack:
+            tmps = [stack.enter_context(atomic_file(e.npy, kept=_KEPT, key=_KEY))
+                    for e in entries]
+            files = [stack.enter_context(open(tmp, "wb")) for tmp in tmps]
             indices: list[int] = []
             focus: list[float] = []
-            with open(tmp, "wb") as f:
-                f.write(_npy_header(0, self.image_size))
-                for index, rgb, sharpness in frames:
+            for f, e in zip(files, entries):
+                f.write(_npy_header(0, e.cache.image_size))
+            for index, images, sharpness in frames:
+                for f, rgb in zip(files, images):
                     f.write(np.ascontiguousarray(rgb, dtype=np.uint8).tobytes())
-                    indices.append(int(index))
-                    focus.append(sharpness)
+                indices.append(int(index))
+                focus.append(sharpness)
+            for f, e in zip(files, entries):
                 f.seek(0)
-                f.write(_npy_header(len(indices), self.image_size))
+                f.write(_npy_header(len(indices), e.cache.image_size))
                 f.flush()
                 os.fsync(f.fileno())
+                f.close()
             # float32 values, written as the float64 numbers that hold them exactly
-            index = {"frame_index": indices,
-                     "focus": np.asarray(focus, np.float32).astype(np.float64).tolist()}
-            atomic_write_bytes(npy.with_suffix(".json"), json.dumps(index).encode(),
-                               kept=_KEPT, key=_KEY)
+            index = json.dumps({"frame_index": indices,
+                                "focus": np.asarray(focus, np.float32).astype(np.float64).tolist()})
+            for e in entries:
+                atomic_write_bytes(e.npy.with_suffix(".json"), index.encode(),
+                                   kept=_KEPT, key=_KEY)
 
 
 def _index_focus(index: dict, n: int, meta: Path) -> np.ndarray | None:

@@ -6,18 +6,32 @@ config ``python -m anomalyzoo model=<model> <overrides>`` composes, on the fused
 seed, precision and inference settings. Its own test stage runs too, so each member's
 metrics.json is the fused run's ablation row for that member. The entry then names the
 member's run, and models/fused.py reads it from there like any finished run.
+
+Two things are done once for all members rather than once per member:
+
+- decoding: before any member trains, every frame-cache entry the fused run will read (each
+  member's size and the fused size) is built from one decode of each source
+  (``build_splits(..., also_sizes=...)``, data/cache.py);
+- the closed-form fit: members fitted by one epoch of sums (FrameScorers such as
+  feature_gauss and colorhist) that read the same frames in the same batches (``pass_key``)
+  observe one pass over them together (engine/shared_pass.py), each batch read once; each
+  member's fit then skips Lightning's fitting epoch and writes its run as before. A
+  gradient-trained member (an autoencoder) trains its own epochs: each epoch's batches
+  depend on its weights after the previous step, so no pass can be shared with it.
 """
 from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Callable
+from dataclasses import dataclass
+from typing import Any, Callable
 
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from anomalyzoo.config import compose
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.data.clips import clip_spec
+from anomalyzoo.data import build_splits
+from anomalyzoo.data.clips import clip_of, clip_spec
 from anomalyzoo.deploy.scorer_paths import refuse_focus_path
 from anomalyzoo.models.focus import model_reads_focus
 from anomalyzoo.models.fused import fused_clip
@@ -81,16 +95,54 @@ def member_config(cfg: DictConfig, entry: DictConfig, out: Path, index: int) -> 
     return member
 
 
-def train_members(cfg: DictConfig, fit: Callable[[DictConfig], dict]) -> None:
-    """Fit every member ``cfg`` names by model, and point its entry at the run."""
+@dataclass(frozen=True)
+class ObservedFit:
+    """A member's system fitted by a pass it shared (engine/shared_pass.py): its fit keeps the
+    system, and records the pass's epochs and seconds as its own."""
+    system: Any  # the FrameScorerSystem, fitted
+    epochs: int
+    seconds: float
+
+
+def pass_key(member: DictConfig, system) -> tuple | None:
+    """Members with one key see the same batches in their fitting epoch (same frames, size,
+    batch size, split, clip and shuffle seed), so one pass can fit them all; None: the member
+    fits alone (a gradient-trained model, or a run on several devices, whose ranks would
+    keep the statistics a pass in this process must hand over)."""
+    trainer = member.trainer
+    if system.reconstructs or str(trainer.devices) != "1" or int(trainer.get("num_nodes", 1)) != 1:
+        return None
+    clip = clip_of(system.net).as_dict(int(member.data.stride))
+    return (int(member.data.image_size), int(member.model.batch_size), int(member.seed),
+            getattr(system.net, "fit_split", "train"), tuple(sorted(clip.items())))
+
+
+def _decode_once(cfg: DictConfig, members: list[DictConfig]) -> None:
+    """Every cache entry the fused run reads -- each member's size and its own, every split --
+    built from one decode of each source; entries already there are read, not rebuilt."""
+    sizes = sorted({int(m.data.image_size) for m in members} | {int(cfg.data.image_size)})
+    if len(sizes) > 1:
+        build_splits(cfg.data, also_sizes=sizes)
+
+
+def train_members(cfg: DictConfig, fit: Callable[[DictConfig, ObservedFit | None], dict],
+                  observe_together: Callable[[list[DictConfig]], list[ObservedFit | None]]
+                  ) -> None:
+    """Fit every member ``cfg`` names by model, and point its entry at the run.
+    ``observe_together``: the members' configs -> each one's system if a shared pass fitted it."""
+    planned = []
     for i, entry in members_to_train(cfg):
         unknown = sorted(set(entry) - {"model", "overrides", "score", "two_sided"})
         if unknown:
             raise AnomalyzooError(f"unknown member key {unknown[0]!r}; known: model, overrides, "
                                   f"score, two_sided (or run)", key=f"{KEY}[{i}]")
         out = Path(cfg.run_dir) / MEMBERS / f"{i}_{entry.model}"
+        planned.append((i, entry, out, member_config(cfg, entry, out, i)))
+    configs = [member for *_, member in planned]
+    _decode_once(cfg, configs)
+    for (i, entry, out, member), observed in zip(planned, observe_together(configs)):
         log.info("model=fused: training member %d (model=%s) into %s", i, entry.model, out)
-        fit(member_config(cfg, entry, out, i))
+        fit(member, observed)
         with open_dict(entry):
             entry.run = str(out)
             del entry["model"]

@@ -10,6 +10,7 @@ generate, dashboard) start without it.
 """
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import replace
@@ -25,8 +26,8 @@ from anomalyzoo.deploy.model import calibration_sample
 from anomalyzoo.deploy.paths import INT8_PATHS, Artifacts
 from anomalyzoo.deploy.predictor import AUTO, Predictor, compute_errors, concrete_path, predictor
 from anomalyzoo.engine.memory_check import check_machine
-from anomalyzoo.engine.members import (check_focus_members, member_rows, members_to_train,
-                                       train_members)
+from anomalyzoo.engine.members import (ObservedFit, check_focus_members, member_rows,
+                                       members_to_train, train_members)
 from anomalyzoo.engine.train_auto import choose_training, intra_op_threads, load_choice, save_choice
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import runtime_precision
@@ -175,9 +176,20 @@ def _interrupted(out: Path, trainer: L.Trainer | None = None) -> KeyboardInterru
 @owns_run_dir
 def fit(cfg: DictConfig) -> dict:
     """Train on normal frames, calibrate on held-out normals, evaluate on test videos."""
+    return _fit(cfg)
+
+
+def _fit_member(cfg: DictConfig, observed: ObservedFit | None = None) -> dict:
+    """A fused run's member, fitted as ``fit`` fits it; ``observed``: its system, already
+    fitted by the pass it shared with other members (engine/shared_pass.py)."""
+    return owns_run_dir(functools.partial(_fit, observed=observed))(cfg)
+
+
+def _fit(cfg: DictConfig, observed: ObservedFit | None = None) -> dict:
     import lightning as L
 
     from anomalyzoo.engine.build import build_system
+    from anomalyzoo.engine.shared_pass import observe_together
 
     seed = L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     claimed = False
@@ -189,9 +201,10 @@ def fit(cfg: DictConfig) -> dict:
                                   "rerun it into a new run_dir", key="resume")
         claim_run_dir(cfg.run_dir, "fit")
         claimed = True
-        train_members(cfg, fit)
+        train_members(cfg, _fit_member, observe_together)
         L.seed_everything(int(cfg.seed), workers=True, verbose=False)
-    system = build_system(cfg)  # config mistakes surface before any decoding
+    # config mistakes surface before any decoding
+    system = observed.system if observed is not None else build_system(cfg)
     untrained = _check_training_config(cfg)
     resume_from = _resume_checkpoint(cfg, system)
     if not claimed:
@@ -199,17 +212,32 @@ def fit(cfg: DictConfig) -> dict:
         claim_run_dir(cfg.run_dir, "fit", resuming=cfg if cfg.get("resume") else None)
     run = RunDir(cfg.run_dir)
     try:
-        return _train_and_evaluate(cfg, run, system, seed, resume_from, untrained)
+        return _train_and_evaluate(cfg, run, system, seed, resume_from, untrained, observed)
     except KeyboardInterrupt as exc:
         if exc.args:  # already says where it stopped
             raise
         raise _interrupted(run.path) from None
 
 
+def fit_splits(cfg: DictConfig, net, reads_focus: bool) -> tuple[dict, str]:
+    """The fit's splits (a temporal model's frames become clips, every file validated before
+    training starts) and the name of the one it fits on, whose batches carry each frame's
+    native focus where ``reads_focus``."""
+    splits = clip_splits(build_splits(cfg.data), clip_of(net))
+    _check_splits(splits, clip_of(net))
+    fit_split = getattr(net, "fit_split", "train")
+    if reads_focus:
+        splits[fit_split] = replace(splits[fit_split], focus=splits[fit_split].native_focus())
+    return splits, fit_split
+
+
 def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
-                        resume_from: Path | None, untrained: str | None = None) -> dict:
+                        resume_from: Path | None, untrained: str | None = None,
+                        observed: ObservedFit | None = None) -> dict:
     """``untrained``: why this fit trains no weights (``+trainer.fast_dev_run``): Lightning still
-    runs its loops on the data, as a debugging flag does, and the run keeps nothing of it."""
+    runs its loops on the data, as a debugging flag does, and the run keeps nothing of it.
+    ``observed``: the system was fitted by a pass shared with other members, so Lightning's
+    fitting epoch is skipped (no batch is read again); its epochs and time are the pass's."""
     import lightning as L
     from lightning.fabric.utilities.exceptions import MisconfigurationException
     from lightning.pytorch.loggers import TensorBoardLogger
@@ -221,12 +249,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     from anomalyzoo.report.tensorboard import log_grids, log_hparams
 
     out = run.path
-    # validates every file before training starts; a temporal model's frames become clips
-    splits = clip_splits(build_splits(cfg.data), clip_of(system.net))
-    _check_splits(splits, clip_of(system.net))
-    fit_split = getattr(system.net, "fit_split", "train")
-    if getattr(system, "reads_focus", False):  # its batches carry each frame's native focus
-        splits[fit_split] = replace(splits[fit_split], focus=splits[fit_split].native_focus())
+    splits, fit_split = fit_splits(cfg, system.net, getattr(system, "reads_focus", False))
     # the threshold's calibration minimum, before the training it would otherwise follow;
     # the "merely small" warning is evaluate's, which records it in metrics.json
     build_threshold(cfg.threshold).check_calibration(len(splits["calib"]))
@@ -235,7 +258,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     # writes none, so a real fit may follow it there
     if untrained is None:
         RunDir.create(cfg)
-    choice, choice_record = _training_choice(cfg, run, system, splits, seed,
+    choice, choice_record = training_choice(cfg, run, system, splits, seed,
                                              save=untrained is None)
     precision = choice.precision
     if system.reconstructs:  # a frame scorer computes its features in fp32 NCHW
@@ -254,6 +277,8 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
         best, kept = None, {"logger": False, "callbacks": [], "enable_checkpointing": False}
     # the Trainer's arguments were checked before any data (check_trainer), at 32-true
     kwargs = trainer_kwargs(cfg, precision)
+    if observed is not None:  # attached and checkpointed as any fit, with no batch to read
+        kwargs["limit_train_batches"] = 0
     # AtomicCheckpointIO: a full disk leaves whole checkpoints and one line, not a cut-off one
     trainer = L.Trainer(**kwargs, **kept, plugins=[AtomicCheckpointIO()], default_root_dir=str(out))
     dm = FrameDataModule(splits, batch_size=int(cfg.model.batch_size),
@@ -290,7 +315,8 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     if not system.reconstructs:  # its one epoch was its fit: that state is the best
         best_path = str(run.checkpoint_dir / BEST)
         trainer.save_checkpoint(best_path)
-    train_time = time.perf_counter() - t0
+    train_time = time.perf_counter() - t0 if observed is None else observed.seconds
+    epochs = trainer.current_epoch if observed is None else observed.epochs
     if not trainer.is_global_zero:
         # `ddp` and SLURM with tasks_per_node > 1 run this whole command once per rank:
         # only rank 0 evaluates and writes metrics.json, the report and TensorBoard grids
@@ -311,7 +337,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
                    "infer_path": predict.path,
                    **({"member_paths": predict.member_paths} if predict.member_paths else {}),
                    "clip": clip_of(system.net).as_dict(int(cfg.data.stride)),
-                   "parameters": count_parameters(system.net), "epochs": trainer.current_epoch,
+                   "parameters": count_parameters(system.net), "epochs": epochs,
                    "best_checkpoint": Path(best_path).name if best_path else None},
         "train_time_s": train_time, "infer_fps": fps, "training_choice": choice_record,
         "best_epoch_error": (float(best.best_model_score)
@@ -336,7 +362,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     return metrics
 
 
-def _training_choice(cfg: DictConfig, run: RunDir, system, splits, seed: int, save: bool = True):
+def training_choice(cfg: DictConfig, run: RunDir, system, splits, seed: int, save: bool = True):
     """The run's precision, layout and threads (engine/train_auto.py): a resumed run's own,
     else measured (or fixed), written to the run before training (``save``) so a resume keeps it."""
     saved = run.path / TRAINING_CHOICE
