@@ -259,7 +259,7 @@ def _train_and_evaluate(cfg: DictConfig, run: RunDir, system, seed: int,
     if untrained is None:
         RunDir.create(cfg)
     choice, choice_record = training_choice(cfg, run, system, splits, seed,
-                                             save=untrained is None)
+                                            save=untrained is None)
     precision = choice.precision
     if system.reconstructs:  # a frame scorer computes its features in fp32 NCHW
         system.set_channels_last(choice.channels_last)
