@@ -22,6 +22,12 @@ float32 values; preprocess.focus_measure), computed in the same pass that resize
 because the resized frame has lost most of what blur takes away. The entry's name is as
 before; an entry from before the measure has none in its index, is read as before, and gives
 no focus (``focus_of`` says which entry to delete to rebuild it).
+
+A cache may also write other sizes (``also_at``): the decode that builds a missing entry then
+writes the same source's missing entries at each of those sizes too, one decode for all, each
+entry as its single-size build writes it (same name, bytes and index, focus included), so a
+later run at one size reads it. A run that reads one source at several sizes (model=fused
+with members at their own sizes) thus decodes each source once.
 """
 from __future__ import annotations
 
