@@ -3,6 +3,7 @@ every path auto would measure here gives the test stage's errors and labels, inf
 pins members, a bad pin is one line, auto records each member's choice, an export streams
 its members alike."""
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -33,10 +34,23 @@ def _paths_auto_measures() -> list[str]:
     return fp32 + (["bf16", "openvino_bf16"] if cpu_has_bf16() else [])
 
 
+def _fused(tiny_saras, tmp, precision):
+    return train_tiny(tiny_saras, tmp, "model=fused", "model.input_size=32",
+                      f"trainer.precision={precision}", MEMBERS)
+
+
+@pytest.fixture(scope="module")
+def fused_run(tiny_saras, tmp_path_factory):
+    return _fused(tiny_saras, tmp_path_factory.mktemp("fused"), "32-true")
+
+
 @pytest.fixture(scope="module", params=["32-true", "bf16-mixed"])
-def fused_run(request, tiny_saras, tmp_path_factory):
-    return train_tiny(tiny_saras, tmp_path_factory.mktemp("fused_" + request.param), "model=fused",
-                      "model.input_size=32", f"trainer.precision={request.param}", MEMBERS)
+def fused_at_precision(request, fused_run, tiny_saras, tmp_path_factory):
+    """The members trained at each forced precision (bf16 emulated, and tiny, where the CPU
+    has no native bf16); the fusion is scored in fp32 either way."""
+    if request.param == "32-true":
+        return fused_run
+    return _fused(tiny_saras, tmp_path_factory.mktemp("fused_bf16"), request.param)
 
 
 @pytest.fixture(autouse=True)
@@ -44,26 +58,45 @@ def short_probe(monkeypatch):
     monkeypatch.setattr(auto_path, "MEMBER_PROBE_S", 0.02)
 
 
+def _scratch(run):
+    """One members' scratch directory per trained run, for every test that scores it (its
+    export holds the same weights): each member's ONNX graph is exported once (seconds
+    each), not per path or stream."""
+    return run.parent / "members_scratch"
+
+
+@pytest.fixture
+def shared_scratch(monkeypatch, fused_run):
+    from anomalyzoo.deploy import member_paths
+
+    base = _scratch(fused_run)
+    scratch = member_paths.scratch_dirs
+    for module in (member_paths, auto_path):
+        monkeypatch.setattr(module, "scratch_dirs", lambda fused, given: scratch(fused, given or base))
+
+
 def _close(got, want, tol):
     return np.abs(np.asarray(got) - np.asarray(want)) <= tol * np.maximum(1.0, np.abs(want))
 
 
-def test_every_member_path_scores_as_the_test_stage(fused_run):
+def test_every_member_path_scores_as_the_test_stage(fused_at_precision):
     """Every path auto would measure here, at either run precision: the fused errors within
     the path's tolerance of scores.csv; the labels equal where the path agrees (fp32)."""
-    params = json.loads((fused_run / "metrics.json").read_text())["params"]
+    run = fused_at_precision
+    params = json.loads((run / "metrics.json").read_text())["params"]
     assert params["infer_path"] == "eager" and params["member_paths"] == ["eager", "eager"]
-    model = load_deployed(fused_run)
-    test = build_splits(RunDir(fused_run).config().data)["test"]
-    stage, labels = _stage(fused_run)
-    rows = np.flatnonzero(test.videos == VIDEO)
-    frames = [int(test.frame_index[i]) for i in rows]
+    model = load_deployed(run)
+    art = replace(model.artifacts, workdir=_scratch(run))  # ONNX graphs: once for onnx, openvino
+    test = build_splits(RunDir(run).config().data)["test"]
+    test = test.subset(test.videos == VIDEO)
+    stage, labels = _stage(run)
+    frames = [int(f) for f in test.frame_index]
     for path in _paths_auto_measures():
-        predict = predictor(model.artifacts, model.precision, path, {ERROR: model.score_fn})
+        predict = predictor(art, model.precision, path, {ERROR: model.score_fn})
         # tiny_ae runs every path; colorhist its scorer paths, else eager
         want = [path, path if path in ("eager", "onnx", "openvino") else "eager"]
         assert predict.member_paths == want, path
-        errors = compute_errors(predict, test)[ERROR][rows]
+        errors = compute_errors(predict, test)[ERROR]
         expected = np.array([stage[f] for f in frames])
         assert _close(errors, expected, TOLERANCE.get(path, FP32_TOLERANCE)).all(), path
         if path not in TOLERANCE:
@@ -72,15 +105,15 @@ def test_every_member_path_scores_as_the_test_stage(fused_run):
 
 def test_pinned_members_stream_on_their_paths(fused_run, tiny_saras, tmp_path):
     video = tiny_saras / "test" / f"{VIDEO}.mp4"
-    summary = stream_run(fused_run, video, tmp_path / "list", "infer.members=[onnx,null]",
+    summary = stream_run(fused_run, video, tmp_path / "list", "infer.members=[channels_last,null]",
                          "stream.smoothing=none")
-    assert summary["infer_path"] == "members:onnx,eager"
+    assert summary["infer_path"] == "members:channels_last,eager"
     assert [(m["model"], m["path"], m["pinned"]) for m in summary["member_paths"]] == \
-        [("tiny_ae", "onnx", True), ("colorhist", "eager", False)]
-    # by model name, on a path the other member falls back from: onnx where it can run
+        [("tiny_ae", "channels_last", True), ("colorhist", "eager", False)]
+    # by model name, beside a path the other member cannot run (it falls back to eager)
     summary = stream_run(fused_run, video, tmp_path / "name", "infer.path=channels_last",
-                         "infer.members={colorhist: onnx}", "stream.smoothing=none")
-    assert summary["infer_path"] == "members:channels_last,onnx"
+                         "infer.members={tiny_ae: fused}", "stream.smoothing=none")
+    assert summary["infer_path"] == "members:fused,eager"
     errors, labels = _stage(fused_run)
     rows = read_jsonl(tmp_path / "name" / "stream.jsonl")
     assert _close([r["error"] for r in rows], [errors[r["frame"]] for r in rows], FP32_TOLERANCE).all()
@@ -101,7 +134,7 @@ def test_a_bad_pin_is_one_line_naming_the_entry(fused_run, tiny_saras, tmp_path,
     assert err.value.key == key and "\n" not in str(err.value)
 
 
-def test_auto_measures_each_member_and_records_it(fused_run, tiny_saras, tmp_path):
+def test_auto_measures_each_member_and_records_it(fused_run, tiny_saras, tmp_path, shared_scratch):
     summary = stream_run(fused_run, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "auto",
                          "infer.path=auto", "stream.smoothing=none")
     members = summary["member_paths"]
@@ -119,13 +152,14 @@ def test_auto_measures_each_member_and_records_it(fused_run, tiny_saras, tmp_pat
     errors, labels = _stage(fused_run)
     rows = read_jsonl(tmp_path / "auto" / "stream.jsonl")
     assert [r["label"] for r in rows] == [labels[r["frame"]] for r in rows]
-    # the second stream reads every member's timings from the cache
-    again = stream_run(fused_run, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "again",
-                       "infer.path=auto", "stream.smoothing=none")
-    assert [m["cache"] for m in again["member_paths"]] == ["hit", "hit"]
+    # cached per member: a second probe reads every member's timings back
+    cached = json.loads(auto_path.cache_path().read_text())
+    assert any("fused member tiny_ae 16px" in key for key in cached)
+    assert any("fused member colorhist 32px" in key for key in cached)
 
 
-def test_an_export_streams_each_member_on_its_own_graph(fused_run, tiny_saras, tmp_path):
+def test_an_export_streams_each_member_on_its_own_graph(fused_run, tiny_saras, tmp_path,
+                                                       shared_scratch):
     export = _export(fused_run, tmp_path / "export")
     summary = stream_run(export, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "onnx",
                          "infer.path=onnx", "stream.smoothing=none")
@@ -137,3 +171,19 @@ def test_an_export_streams_each_member_on_its_own_graph(fused_run, tiny_saras, t
     assert _close([r["error"] for r in rows], [errors[r["frame"]] for r in rows], FP32_TOLERANCE).all()
     assert [r["label"] for r in rows] == [labels[r["frame"]] for r in rows]
     assert (export / "model.onnx").is_file()  # the whole graph stays for other consumers
+
+
+def test_a_members_timings_are_probed_once_per_machine(fused_run):
+    member = load_deployed(fused_run).artifacts.network().members[1]
+    built = []
+
+    def build(path):
+        built.append(path)
+        return lambda x, focus: x.mean((1, 2, 3))
+
+    first = auto_path._member_probe(member, 32, ["eager", "onnx"], build, 4, None, {})
+    again = auto_path._member_probe(member, 32, ["eager", "onnx"], build, 4, None, {})
+    assert first[1] == "fresh probe" and again == (first[0], "hit") and built == ["eager", "onnx"]
+    assert all(ms > 0 for ms in first[0].values())
+    # other candidates (another machine's libraries) probe again
+    assert auto_path._member_probe(member, 32, ["eager"], build, 4, None, {})[1] == "fresh probe"

@@ -20,6 +20,13 @@ count, torch version, network, input size, precision, mode, batch size, threads 
 source size in ``$ANOMALYZOO_CACHE`` (else ``~/.cache/anomalyzoo``)/``infer_auto.json``,
 so the probe runs once per machine and model; the parity check runs every time (it
 depends on the weights). ``stream_summary.json`` records it all.
+
+A fused model (models/fused.py) is measured per member instead (``fused_auto_path``): each
+member's candidates (``member_candidates``) are timed on member-sized random batches for
+``MEMBER_PROBE_S`` each (the model's time alone, cached per member), checked against the
+member's eager errors on the check frames, and the fastest agreeing one runs; the composed
+fused score is then compared with the all-eager fused score (recorded, not a gate: fused
+z-scores sit around 0, where a relative deviation says little).
 """
 from __future__ import annotations
 
