@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import compose_cfg, train_tiny
+from conftest import train_tiny
 from test_export_framescorer import VIDEO, _export, _stage
 from test_stream import read_jsonl, stream_run
 
@@ -23,10 +23,10 @@ from anomalyzoo.stream import auto_path
 MEMBERS = ("model.members=[{model: tiny_ae, overrides: ['model.input_size=16']}, "
            "{model: colorhist, overrides: ['model.input_size=32']}]")
 # z-scores sit around 0: absolute where small. fp32 paths order float sums their own way
-# (ONNX Runtime, OpenVINO, oneDNN's NHWC kernels): about 1e-5 relative at most; bf16 keeps
-# 8 mantissa bits, which the z of a member with a small calibration MAD magnifies
-TOLERANCE = {"bf16": 0.1, "openvino_bf16": 0.1}
-FP32_TOLERANCE = 5e-5
+# (ONNX Runtime, OpenVINO, oneDNN's NHWC kernels): measured up to 1.3e-6 here, and the files
+# round to 1e-6; bf16 keeps 8 mantissa bits: measured 5.3e-3 (bf16), 1.5e-4 (openvino_bf16)
+TOLERANCE = {"bf16": 2e-2, "openvino_bf16": 2e-2}
+FP32_TOLERANCE = 2e-5
 
 
 def _paths_auto_measures() -> list[str]:
