@@ -61,7 +61,17 @@ def is_fused(art: Artifacts) -> bool:
     version-1 export's network cannot be loaded: its whole ONNX graph runs instead)."""
     if art.onnx_only or not art.frame_scorer:
         return False
+    if art.net is None and _export_model_name(art) not in (None, FusedDetector.name):
+        return False  # another FrameScorer's export: its ONNX paths never read weights.pt
     return isinstance(art.network(), FusedDetector)  # an export's: weights.pt, weights_only
+
+
+def _export_model_name(art: Artifacts) -> str | None:
+    """An export's model name from the model config its loader builds (deploy/model.py's
+    ``functools.partial(load_network, model, ...)``), without loading the weights; None
+    when the loader is not such a partial."""
+    args = getattr(art.load_net, "args", ())
+    return args[0].get("name") if args and isinstance(args[0], dict) else None
 
 
 def member_reference(device: str) -> str:
