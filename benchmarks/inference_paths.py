@@ -62,9 +62,9 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import cv2
 import numpy as np
@@ -392,9 +392,9 @@ def video_size(text: str) -> tuple[int, int]:
     return int(w), int(h)
 
 
-@dataclass
-class Bench:
-    """One thing benchmarked: a random-weight --model or a --run, with its paths."""
+class Bench(NamedTuple):
+    """One thing benchmarked: a random-weight --model or a --run, with its paths (a NamedTuple:
+    tests load this script without registering it as a module, which a dataclass needs)."""
 
     label: str
     model: DeployedModel
