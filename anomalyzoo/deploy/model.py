@@ -34,6 +34,7 @@ from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, 
 from anomalyzoo.deploy.onnx import ONNX_ERRORS
 from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, INT8_PATHS, precision_path
 from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
+from anomalyzoo.deploy.member_paths import LABEL as MEMBERS_LABEL
 from anomalyzoo.deploy.scorer_paths import refuse_int8, runs_bf16, scorer_path_names
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import resolve_precision
@@ -145,9 +146,14 @@ class DeployedModel:
 def cpu_test_path(recorded, path: Path) -> str | None:
     """The inference path a run's test stage recorded, when it is one a CPU runs (a GPU run's
     cuda path is not: its CPU stream checks against the precision's reference); refused when
-    it names no path (one line naming the file)."""
+    it names no path (one line naming the file). A fused run's ``members:a,b`` (each member
+    on its own path, deploy/member_paths.py) gives None: its members' references are their own."""
     if recorded is None:
         return None
+    if isinstance(recorded, str) and recorded.startswith(MEMBERS_LABEL):
+        members = recorded[len(MEMBERS_LABEL):].split(",")
+        if all(m in INFER_PATHS for m in members):
+            return None
     if not isinstance(recorded, str) or recorded not in INFER_PATHS:
         raise AnomalyzooError(f"infer_path {recorded!r} names no inference path; available: "
                               f"{', '.join(INFER_PATHS.list())}", path=path, key="infer_path")
