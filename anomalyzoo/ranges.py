@@ -281,6 +281,9 @@ EXEMPT: dict[str, str] = {
     "from_run": "a path",
     "source": "a video path or a camera index: the stream's reader checks it when it opens",
     "run": "a path",
+    "infer.members": "one inference path per fused member, a list or a mapping (null = each "
+                     "member's reference): deploy/member_paths.member_pins checks every entry, "
+                     "naming infer.members[...]",
     "hydra.*": "Hydra's own settings (conf/hydra/launcher/): the launcher plugin checks them",
 }
 

@@ -14,10 +14,11 @@ import pytest
 import torch
 from conftest import compose_cfg, rank_bf16_first
 from data_fixtures import data_cfg, frame_ids, write_folder
-from test_stream import read_jsonl, stream_run
+from test_stream import BF16_REL_TOLERANCE, read_jsonl, stream_run
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.clips import ClipBuffer, ClipSpec, clip_view
+from anomalyzoo.engine.build import load_system
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.common_frames import evaluate_on_common
@@ -300,7 +301,14 @@ def test_a_fused_detector_takes_its_temporal_members_clip(temporal_runs, trained
     # between batch sizes moves a z by up to 1e-5 of the largest z (0.1 at a z of 6e4)
     got = np.array([r["error"] for r in rows])
     want = np.array([stage[r["frame"]] for r in rows])
-    np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-5 * np.abs(want).max())
+    atol = 1e-5 * np.abs(want).max()
+    if "bf16" in metrics["params"]["member_paths"]:
+        # the frame member scored in bf16 (its run's precision=auto on a native bf16 CPU): its
+        # errors move by up to BF16_REL_TOLERANCE between batch sizes, its z by that much of
+        # (error / scale) = z + center / scale
+        net = load_system(RunDir(fused)).net
+        atol += BF16_REL_TOLERANCE * float((net.center / net.scale).abs().max())
+    np.testing.assert_allclose(got, want, rtol=BF16_REL_TOLERANCE, atol=atol)
 
 
 def test_fused_temporal_members_must_share_a_clip_stride(temporal_runs, tiny_saras, tmp_path):

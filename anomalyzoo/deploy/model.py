@@ -112,7 +112,7 @@ class DeployedModel:
 
     @property
     def scores_frames(self) -> bool:
-        """A FrameScorer (from a run or an export): fp32 on eager or onnx only."""
+        """A FrameScorer (from a run or an export): its scorer paths (deploy/scorer_paths.py)."""
         return self.artifacts.frame_scorer
 
     def predictor(self, infer_path: str = AUTO, threads: int | None = None) -> Predictor:

@@ -19,9 +19,10 @@ A Predictor scores both model kinds (models/protocols.py): a Reconstructor runs 
 path and every score function compares its reconstruction with the input's last frame
 (``target``: the input itself for an autoencoder; for a frame predictor, whose input is a
 clip, the frame it predicted); a
-FrameScorer gives its own per-frame error under every score key (it runs in fp32, as it
-was fitted: on its reference path or ONNX Runtime, deploy/scorer_paths.py), and its
-anomaly map when asked (``with_map``: the stream's dashboard).
+FrameScorer gives its own per-frame error under every score key (at the precision it was
+fitted at: on its torch reference path, ONNX Runtime or OpenVINO, deploy/scorer_paths.py;
+a fused model's members each on its own path, deploy/member_paths.py), and its anomaly map
+when asked (``with_map``: the stream's dashboard).
 
 All built-in scores are computed in one pass and stored with the run, so a model
 trained once can be re-evaluated with another ``score=`` or ``threshold=`` without

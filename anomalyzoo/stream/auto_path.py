@@ -7,8 +7,9 @@ emulate it), paths whose library is missing (onnxruntime, openvino), torch.compi
 (compiling takes longer than the whole probe; name the path to use it), every
 torch path on a version-1 export, which holds no weights they can load safely (it
 streams on ONNX Runtime; re-export it for the others; openvino too, which no torch
-path could check), and for a FrameScorer every
-path but its two fp32 ones, eager and onnx (deploy/scorer_paths.py). The probe
+path could check), and for a FrameScorer every path but its scorer paths of the run's
+precision (deploy/scorer_paths.py: eager, onnx, openvino; bf16, openvino_bf16 for one whose
+features run in bf16 at a bf16 precision). The probe
 then runs the stream's own loop (stream/loop.py) on a synthetic decode-like feed
 (``SyntheticFeed``: the decode thread runs, as it does in the stream) through every
 remaining path for ``PROBE_S`` seconds each,
