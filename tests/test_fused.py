@@ -1,6 +1,5 @@
 """``model=fused``: members from finished runs, normalised on calibration normals only, one
 self-contained run that re-scores without its members."""
-import copy
 import csv
 import json
 import shutil
@@ -12,7 +11,6 @@ import torch.nn.functional as F
 from conftest import compose_cfg, train_tiny
 
 from anomalyzoo.data import build_splits
-from anomalyzoo.deploy.paths import INFER_PATHS, Artifacts
 from anomalyzoo.engine.build import load_system
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
@@ -104,14 +102,10 @@ def test_a_smaller_member_sees_the_frame_area_averaged_to_its_size(trained_run):
                                      f"model.members=[{trained_run}]"]).model)
     member = net.members[0]
     assert member.shrink == 2
-    # scored at its own run's precision, on the path its own test stage ran
-    params = json.loads((trained_run / "metrics.json").read_text())["params"]
-    assert member.precision == params["precision"]
-    reconstruct = INFER_PATHS.get(params["infer_path"])(Artifacts(copy.deepcopy(member.net), 32))
     x = torch.rand(2, 3, 64, 64)
-    small = F.avg_pool2d(x, 2)
     with torch.no_grad():
-        torch.testing.assert_close(member.errors(x), member.score_fn(reconstruct(small), small))
+        torch.testing.assert_close(member.errors(x),
+                                   member.score_fn(member.net(F.avg_pool2d(x, 2)), F.avg_pool2d(x, 2)))
 
 
 def test_the_fused_run_exports_and_streams_as_its_test_stage(fused_run, tiny_saras, tmp_path):
@@ -135,24 +129,14 @@ def test_the_fused_run_exports_and_streams_as_its_test_stage(fused_run, tiny_sar
 
 
 @pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])
-def test_a_member_trains_at_the_forced_precision_and_the_fusion_scores_it_there(
+def test_a_member_trains_at_the_forced_precision_and_the_fusion_scores_in_fp32(
         precision, tiny_saras, tmp_path):
     """Either kind of CPU: the member follows trainer.precision (bf16 is emulated, and tiny,
-    where the CPU has no native bf16), and the fused test stage scores it on its own run's
-    path: the member's raw errors inside the fusion are its own run's."""
+    where the CPU has no native bf16); the fused model scores in fp32 whatever it is."""
     fused = train_tiny(tiny_saras, tmp_path, "model=fused", "model.input_size=32",
                        f"trainer.precision={precision}", "model.members=[{model: tiny_ae}]")
     member = json.loads((fused / "members" / "0_tiny_ae" / "metrics.json").read_text())
     assert member["params"]["precision"] == precision
     metrics = json.loads((fused / "metrics.json").read_text())
-    path = "bf16" if precision == "bf16-mixed" else "eager"
-    assert metrics["params"]["member_paths"] == [path] and metrics["params"]["infer_path"] == path
-    assert member["params"]["infer_path"] == path and metrics["auroc"] is not None
-    # one one-sided member under max_z: the fused error is its z, so z * scale + center is the
-    # raw error, which must be the member's own scores.csv (files round to 1e-6)
-    net = load_system(RunDir(fused)).net
-    own, z = scores_csv(fused / "members" / "0_tiny_ae"), scores_csv(fused)
-    assert own.keys() == z.keys()
-    raw = {k: v * float(net.scale[0]) + float(net.center[0]) for k, v in z.items()}
-    np.testing.assert_allclose([raw[k] for k in own], [own[k] for k in own], rtol=1e-4, atol=1e-5)
+    assert metrics["params"]["infer_path"] == "eager" and metrics["auroc"] is not None
     assert np.isfinite(list(scores_csv(fused).values())).all()

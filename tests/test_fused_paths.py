@@ -47,7 +47,7 @@ def fused_run(tiny_saras, tmp_path_factory):
 @pytest.fixture(scope="module", params=["32-true", "bf16-mixed"])
 def fused_at_precision(request, fused_run, tiny_saras, tmp_path_factory):
     """The members trained at each forced precision (bf16 emulated, and tiny, where the CPU
-    has no native bf16); each member is scored at its own run's precision."""
+    has no native bf16); the fusion is scored in fp32 either way."""
     if request.param == "32-true":
         return fused_run
     return _fused(tiny_saras, tmp_path_factory.mktemp("fused_bf16"), request.param)
@@ -84,12 +84,7 @@ def test_every_member_path_scores_as_the_test_stage(fused_at_precision):
     the path's tolerance of scores.csv; the labels equal where the path agrees (fp32)."""
     run = fused_at_precision
     params = json.loads((run / "metrics.json").read_text())["params"]
-    # each member scored at its own run's precision: tiny_ae at bf16 in a bf16 run, colorhist's
-    # histograms in fp32 whatever it is
-    bf16_run = params["precision"].startswith("bf16")
-    reference = "bf16" if bf16_run else "eager"
-    assert params["member_paths"] == [reference, "eager"]
-    assert params["infer_path"] == ("members:bf16,eager" if bf16_run else "eager")
+    assert params["infer_path"] == "eager" and params["member_paths"] == ["eager", "eager"]
     model = load_deployed(run)
     art = replace(model.artifacts, workdir=_scratch(run))  # ONNX graphs: once for onnx, openvino
     test = build_splits(RunDir(run).config().data)["test"]
@@ -103,10 +98,8 @@ def test_every_member_path_scores_as_the_test_stage(fused_at_precision):
         assert predict.member_paths == want, path
         errors = compute_errors(predict, test)[ERROR]
         expected = np.array([stage[f] for f in frames])
-        # the test stage's own path, or an fp32 path beside an fp32 stage: float order only
-        exact = path == reference or (not bf16_run and path not in TOLERANCE)
-        assert _close(errors, expected, FP32_TOLERANCE if exact else 2e-2).all(), path
-        if exact:
+        assert _close(errors, expected, TOLERANCE.get(path, FP32_TOLERANCE)).all(), path
+        if path not in TOLERANCE:
             assert list(model.policy.predict(errors)) == [labels[f] for f in frames], path
 
 

@@ -15,14 +15,10 @@ The fused model's arithmetic stays its own: member ``i`` sees the fused input's 
 - a model=focus member reads the frames' native focus, which only its torch path takes:
   it runs on its reference path only.
 
-**Each member is scored at the precision its own run was evaluated at** (``Member.precision``,
-copied from the member run's metrics.json when the fused run is built): its reference path is
-the one its own test stage ran, fp32 ``eager``, or ``bf16`` for a bf16 run's reconstructor and
-for a bf16 run's FrameScorer whose features run in bf16 (``cuda``/``cuda_bf16`` on a GPU). So
-the fused test stage (``infer.path=auto``) scores each member as its own run did, and records
-the paths in metrics.json (``params.member_paths``); the stream's ``auto`` measures each member
-among the paths of its own precision (``member_family``), as a single model's auto keeps its
-run's. A fused run built before members carried a precision scores every member in fp32.
+**The member reference path is ``eager`` (``cuda`` on a GPU) for every member**: the fused
+test stage evaluates in fp32 whatever the run's precision, so ``infer.path=auto`` in the
+test stage runs every member there and the fused scores are those the whole fused network
+gives. The test stage records the paths it ran in metrics.json (``params.member_paths``).
 
 ``infer.path=P`` runs every member on ``P`` where ``P`` is one of that member's paths, else
 on the member's reference path (logged once per build, with why). ``infer.members`` pins
@@ -56,10 +52,6 @@ log = logging.getLogger(__name__)
 
 MEMBERS_KEY = "infer.members"
 LABEL = "members:"  # Predictor.path (and metrics.json infer_path) when members' paths differ
-# a reconstructor member's paths at each precision (compile and int8 only by name or pin)
-FP32_FAMILY = ("onnx", "openvino", "channels_last", "fused", "eager")
-BF16_FAMILY = ("bf16", "bf16_weights", "openvino_bf16")
-
 # a member's input [B, C, s, s] on the CPU and the frames' native focus [B] (or None) -> errors [B]
 MemberRun = Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor]
 
@@ -82,40 +74,22 @@ def _export_model_name(art: Artifacts) -> str | None:
     return args[0].get("name") if args and isinstance(args[0], dict) else None
 
 
-def member_reference(member: Member, device: str = "cpu") -> str:
-    """A member's reference path: where its own run's test stage scored it, at the precision it
-    was evaluated at (``Member.precision``): fp32 torch, or bf16 for a bf16 run's reconstructor
-    and for a bf16 run's FrameScorer whose features run in bf16; fp32 torch for a focus member."""
-    if member.reads_focus:
-        return precision_path("32-true", device)
-    if member.scores_frames:
-        return scorer_path_names(member.net, member.precision, device)[0]
-    return precision_path(member.precision, device)
-
-
-def member_family(member: Member, device: str = "cpu") -> tuple[str, ...]:
-    """The paths of the member's own precision, its reference first: what ``auto`` measures
-    (stream/auto_path.py), as a single model's auto keeps its run's precision."""
-    reference = member_reference(member, device)
-    if member.reads_focus:
-        return (reference,)
-    if member.scores_frames:
-        return scorer_path_names(member.net, member.precision, device)
-    bf16 = precision_path("bf16-mixed", device) == reference
-    family = BF16_FAMILY if bf16 else FP32_FAMILY
-    return (reference,) + tuple(p for p in family if p != reference)
+def member_reference(device: str) -> str:
+    """Every member's reference path: fp32 torch (the fused test stage's arithmetic)."""
+    return precision_path("32-true", device)
 
 
 def member_path_names(member: Member, device: str = "cpu") -> tuple[str, ...]:
-    """Every path ``member`` runs on when named, its reference first."""
-    reference = member_reference(member, device)
+    """The paths ``member`` runs on, its reference first."""
+    reference = member_reference(device)
     if member.reads_focus:
         return (reference,)
     if member.scores_frames:
-        names = (reference,) + scorer_path_names(member.net, "32-true", device)
+        names = scorer_path_names(member.net, "32-true", device)
         if getattr(member.net, "bf16_features", False):
-            names += scorer_path_names(member.net, "bf16-mixed", device)
-        return tuple(dict.fromkeys(names))
+            names += tuple(p for p in scorer_path_names(member.net, "bf16-mixed", device)
+                           if p not in names)
+        return names
     return (reference,) + tuple(p for p in INFER_PATHS.list()
                                 if p not in INT8_PATHS and p != reference)
 
@@ -182,21 +156,21 @@ def member_choices(fused: FusedDetector, infer_path: str, pins: list[str | None]
                    device: str = "cpu") -> list[str]:
     """Each member's path for ``infer.path`` (auto: the reference): a pin, else ``infer_path``
     where the member runs it, else its reference; the fallbacks are logged in one line."""
+    reference = member_reference(device)
     paths, fell_back = [], []
     for i, (member, pin) in enumerate(zip(fused.members, pins)):
-        names, reference = member_path_names(member, device), member_reference(member, device)
+        names = member_path_names(member, device)
         if pin is not None:
             paths.append(pin)
-        elif infer_path == "auto" or infer_path in names:
+        elif infer_path in ("auto", reference) or infer_path in names:
             paths.append(reference if infer_path == "auto" else infer_path)
         else:
             paths.append(reference)
             why = ("reads the native focus: its torch path only" if member.reads_focus
                    else f"runs on {', '.join(names)}")
-            fell_back.append(f"member {i} {member.model_name} on {reference} ({why})")
+            fell_back.append(f"member {i} {member.model_name} ({why})")
     if fell_back:
-        log.info("infer.path=%s: its reference path instead for %s", infer_path,
-                 "; ".join(fell_back))
+        log.info("infer.path=%s: on %s instead for %s", infer_path, reference, "; ".join(fell_back))
     return paths
 
 
@@ -209,10 +183,10 @@ def member_run(member: Member, size: int, path: str, *, device: str = "cpu",
     """``member`` on ``path``: its raw errors from its own input (``member.member_input``).
     Any path but the reference runs a copy of its network (channels_last, folding and the
     ONNX export convert a module in place); ``workdir`` holds its on-demand ONNX file."""
-    net = member.net if path == precision_path("32-true", device) else copy.deepcopy(member.net)
+    net = member.net if path == member_reference(device) else copy.deepcopy(member.net)
     art = Artifacts(net, size, threads=threads, workdir=workdir)
     if member.scores_frames:
-        _, score, _ = scorer_path(art, path, device, member.model_name, member.precision)
+        _, score, _ = scorer_path(art, path, device, member.model_name, "32-true")
         if member.reads_focus:
             return lambda x, focus: score(x, False, focus)[0]
         return lambda x, focus: score(x, False)[0]

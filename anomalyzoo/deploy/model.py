@@ -146,13 +146,12 @@ class DeployedModel:
 def cpu_test_path(recorded, path: Path) -> str | None:
     """The inference path a run's test stage recorded, when it is one a CPU runs (a GPU run's
     cuda path is not: its CPU stream checks against the precision's reference); refused when
-    it names no path (one line naming the file). A fused run's ``members:a,b`` (each member
-    on its own path, deploy/member_paths.py) gives None: its members' references are their own."""
+    it names no path (one line naming the file). A fused run's ``members:a,b`` (its members on
+    different paths, deploy/member_paths.py) gives None: each member has its own reference."""
     if recorded is None:
         return None
     if isinstance(recorded, str) and recorded.startswith(MEMBERS_LABEL):
-        members = recorded[len(MEMBERS_LABEL):].split(",")
-        if all(m in INFER_PATHS for m in members):
+        if all(m in INFER_PATHS for m in recorded[len(MEMBERS_LABEL):].split(",")):
             return None
     if not isinstance(recorded, str) or recorded not in INFER_PATHS:
         raise AnomalyzooError(f"infer_path {recorded!r} names no inference path; available: "

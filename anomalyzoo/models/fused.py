@@ -101,13 +101,10 @@ class Member(nn.Module):
     """One fused member: a trained network and how its error is read."""
 
     def __init__(self, net: nn.Module, score_cfg: dict | None, two_sided: bool, shrink: int = 1,
-                 model_name: str = "member", precision: str = "32-true"):
+                 model_name: str = "member"):
         super().__init__()
         self.net = net.eval().requires_grad_(False)
         self.model_name = model_name  # its model config's name: what infer.members may pin
-        # the precision its own run was evaluated at: the fused run scores it there too
-        # (deploy/member_paths.py), so a bf16 member's errors are its own run's
-        self.precision = precision
         # a member trained on smaller frames sees the fused input area-averaged down to its size
         # (an integer factor: what INTER_AREA would make of the fused input, up to rounding)
         self.shrink = shrink
@@ -126,27 +123,11 @@ class Member(nn.Module):
         """The fused clip ``[B, 3*L, S, S]`` (and the frames' native focus ``[B]``) -> this
         member's errors ``[B]``, from the last frames of it that the member's own clip holds."""
         x = self.member_input(x)
-        # a bf16 member as its own test stage ran it (deploy/paths.py bf16, scorer_paths.py):
-        # a reconstructor in NHWC under bf16 autocast, its score in fp32; a FrameScorer's
-        # features under bf16 autocast. Never inside an ONNX export: model.onnx is fp32.
-        bf16 = self.runs_bf16 and not torch.onnx.is_in_onnx_export()
-        if bf16 and not self.scores_frames:
-            self.net.to(memory_format=torch.channels_last)
-            x = x.contiguous(memory_format=torch.channels_last)
-        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
-            if self.reads_focus:
-                return self.net.frame_errors(x, focus)
-            if self.scores_frames:
-                return self.net.frame_errors(x).float()
-            recon = self.net(x)
-        return self.score_fn(recon.float(), last_frame(x))
-
-    @property
-    def runs_bf16(self) -> bool:
-        """Its errors are computed in bf16: a bf16 run's reconstructor, or a bf16 run's
-        FrameScorer whose features run in bf16 (models/protocols.py bf16_features)."""
-        bf16 = self.precision.startswith("bf16") and not self.reads_focus
-        return bf16 and (not self.scores_frames or bool(getattr(self.net, "bf16_features", False)))
+        if self.reads_focus:
+            return self.net.frame_errors(x, focus)
+        if self.scores_frames:
+            return self.net.frame_errors(x)
+        return self.score_fn(self.net(x), last_frame(x))
 
 
 class FusedDetector(FrameScorer):
@@ -254,7 +235,7 @@ def embed_members(cfg: DictConfig) -> None:
         if not isinstance(entry, dict) or "run" not in entry:
             raise AnomalyzooError(f"member {i} must be a run directory or a mapping with run:",
                                   key=f"{KEY}[{i}]")
-        unknown = sorted(set(entry) - {"run", "model", "score", "two_sided", "precision"})
+        unknown = sorted(set(entry) - {"run", "model", "score", "two_sided"})
         if unknown:
             raise AnomalyzooError(f"unknown member key {unknown[0]!r}; known: run, score, "
                                   f"two_sided", key=f"{KEY}[{i}]")
@@ -265,7 +246,6 @@ def embed_members(cfg: DictConfig) -> None:
                 raise AnomalyzooError(exc.message, path=exc.path or entry["run"],
                                       key=f"{KEY}[{i}]") from None
             run_cfg = trained.config()
-            entry["precision"] = _evaluated_at(entry["run"], i)
             entry["run"] = str(trained.path.resolve())
             entry["model"] = OmegaConf.to_container(run_cfg.model, resolve=True)
             score = entry.get("score") or OmegaConf.to_container(run_cfg.score, resolve=True)
@@ -274,18 +254,6 @@ def embed_members(cfg: DictConfig) -> None:
         entries.append(entry)
     with open_dict(cfg):
         cfg.members = entries
-
-
-def _evaluated_at(run: str, index: int) -> str:
-    """The precision a member run's test stage scored at (metrics.json params.precision);
-    32-true for a run that records none."""
-    run_dir = RunDir.open(run)
-    params = (run_dir.metrics() if run_dir.has_metrics() else {}).get("params") or {}
-    precision = params.get("precision", "32-true") if isinstance(params, dict) else "32-true"
-    if not isinstance(precision, str):
-        raise AnomalyzooError(f"params.precision must be a string, got {precision!r:.40}",
-                              path=run_dir.metrics_path, key=f"{KEY}[{index}]")
-    return precision
 
 
 def _load_member_weights(net: nn.Module, run: str, index: int) -> None:
@@ -320,8 +288,7 @@ def build_fused(cfg: DictConfig) -> FusedDetector:
             _load_member_weights(net, entry.run, i)
         members.append(Member(net, OmegaConf.to_container(entry.score, resolve=True),
                               bool(entry.two_sided), shrink=fused_size // size,
-                              model_name=str(entry.model.name),
-                              precision=str(entry.get("precision", "32-true"))))
+                              model_name=str(entry.model.name)))
     rule = FUSION_RULES.get(str(cfg.rule))(len(members))
     return FusedDetector(members, rule, fused_clip([clip_of(m.net) for m in members]))
 

@@ -23,12 +23,11 @@ so the probe runs once per machine and model; the parity check runs every time (
 depends on the weights). ``stream_summary.json`` records it all.
 
 A fused model (models/fused.py) is measured per member instead (``fused_auto_path``): each
-member's candidates (``member_candidates``: the paths of its own precision) are timed on
-member-sized random batches for ``MEMBER_PROBE_S`` each (the model's time alone, cached per
-member), checked against the errors of the member's reference path (its own test stage's) on
-the check frames, and the fastest agreeing one runs; the composed fused score is then compared
-with the test stage's fused score (recorded, not a gate: fused z-scores sit around 0, where a
-relative deviation says little).
+member's candidates (``member_candidates``) are timed on member-sized random batches for
+``MEMBER_PROBE_S`` each (the model's time alone, cached per member), checked against the
+member's eager errors on the check frames, and the fastest agreeing one runs; the composed
+fused score is then compared with the all-eager fused score (recorded, not a gate: fused
+z-scores sit around 0, where a relative deviation says little).
 """
 from __future__ import annotations
 
@@ -47,9 +46,8 @@ import torch
 
 from anomalyzoo.data.clips import clip_of
 from anomalyzoo.data.preprocess import to_input, uses_pyav
-from anomalyzoo.deploy.member_paths import (MembersScorer, member_family, member_path_names,
-                                            member_pins, member_reference, member_run,
-                                            member_size, scratch_dirs)
+from anomalyzoo.deploy.member_paths import (MembersScorer, member_path_names, member_pins,
+                                            member_run, member_size, scratch_dirs)
 from anomalyzoo.deploy.model import ERROR
 from anomalyzoo.deploy.paths import (GRAPH_PATHS, INT8_PATHS, OPENVINO_PATHS, path_threads,
                                      require_onnxruntime_for_v1)
@@ -348,22 +346,20 @@ MEMBER_PROBE_S = 0.5  # per member and candidate, after its warm-up
 
 def member_candidates(member, native_bf16: bool, have_onnxruntime: bool,
                       have_openvino: bool) -> tuple[list[str], dict]:
-    """-> (the paths to measure for one fused member, {pruned path: why}), its reference first:
-    the paths of the member's own precision (deploy/member_paths.member_family: a bf16 member's
-    bf16 paths, an fp32 member's fp32 ones, a FrameScorer's scorer paths, a focus member's
-    reference only); the other precision's are pruned, as a single model's auto prunes them;
-    never torch.compile or int8."""
-    family = member_family(member)
-    keep, reference = list(family), family[0]
-    others = [p for p in member_path_names(member) if p not in family]
-    pruned = {p: f"not the member's precision ({member.precision}): its own run's errors are "
-                 f"the fused test stage's" for p in others}
-    pruned.update({p: "torch.compile takes longer than the probe (pin it to use it)"
-                   for p in COMPILED if p in others})
-    pruned.update({p: "int8 has no calibration frames of a member's" for p in INT8_PATHS})
-    if not native_bf16:  # the member's own bf16 reference stays: it has the test stage's errors
+    """-> (the paths to measure for one fused member, {pruned path: why}), its reference
+    (eager) first: a Reconstructor member's fp32 paths (and bf16 ones on a native bf16 CPU:
+    candidates, kept only when they agree with eager), a FrameScorer member's scorer paths,
+    a model=focus member's eager only; never torch.compile or int8."""
+    names = member_path_names(member)
+    if member.scores_frames:
+        keep, pruned = list(names), {}
+    else:
+        keep = ["eager"] + [p for p in FP32_PATHS + BF16_PATHS if p != "eager"]
+        pruned = {p: "torch.compile takes longer than the probe (pin it to use it)" for p in COMPILED}
+        pruned.update({p: "int8 has no calibration frames of a member's" for p in INT8_PATHS})
+    if not native_bf16:
         pruned.update({p: "no native bf16 on this CPU (emulated, slower than fp32)"
-                       for p in keep if "bf16" in p and p != reference})
+                       for p in keep if "bf16" in p})
     if not have_onnxruntime and "onnx" in keep:
         pruned["onnx"] = "onnxruntime is not installed"
     if not have_openvino:
@@ -444,8 +440,7 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
             return built[path]
 
         xm = member.member_input(x)
-        reference_path = member_reference(member)  # what the fused test stage ran it on
-        reference = build(reference_path)(xm, focus).double().numpy()
+        reference = build("eager")(xm, focus).double().numpy()
         if pin is not None:
             paths, pruned = [pin], {}
         else:
@@ -457,16 +452,14 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
                 parity[path] = deviation(build(path)(xm, focus).double().numpy(), reference)
             except Exception as exc:  # noqa: BLE001 - a cached path that cannot build now
                 pruned[path] = f"failed to build: {exc}"
-        agreeing = [p for p in parity if p == reference_path or parity[p] <= PARITY_REL_TOL]
+        agreeing = [p for p in parity if p == "eager" or parity[p] <= PARITY_REL_TOL]
         for p in parity:
             if p not in agreeing:
-                pruned[p] = (f"its errors differ from {reference_path}'s by up to {parity[p]:.1e} "
+                pruned[p] = (f"its errors differ from eager's by up to {parity[p]:.1e} "
                              f"(relative; more than {PARITY_REL_TOL:g})")
-        choice = pin if pin is not None else min(agreeing, key=lambda p: timings[p],
-                                                 default=reference_path)
+        choice = pin if pin is not None else min(agreeing, key=lambda p: timings[p], default="eager")
         runs.append(build(choice))
         records.append({"member": i, "model": member.model_name, "path": choice,
-                        "precision": member.precision, "reference_path": reference_path,
                         "pinned": pin is not None, "candidates": timings, "pruned": pruned,
                         "parity": parity, "cache": cache})
         log.info("member %d %s: %s (%s ms/frame; parity %s) of %s%s", i, member.model_name, choice,
@@ -474,18 +467,16 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
                  f"{parity.get(choice, 0.0):.0e}", ", ".join(timings) or "none",
                  " (pinned: infer.members)" if pin is not None else "")
     scorer = MembersScorer(fused, runs, [r["path"] for r in records])
-    references = [member_reference(m) for m in fused.members]
-    stage = MembersScorer(fused, [member_run(m, member_size(model.image_size, m), p)
-                                  for m, p in zip(fused.members, references)], references)
+    eager = MembersScorer(fused, [member_run(m, member_size(model.image_size, m), "eager")
+                                  for m in fused.members], ["eager"] * len(fused.members))
     fused_deviation = deviation(scorer(x, False, focus)[0].double().numpy(),
-                                stage(x, False, focus)[0].double().numpy())
-    log.info("infer.path=auto: %s; the fused score deviates from the test stage's (%s) by %.1e "
-             "(relative, on %d check frames)", scorer.label, stage.label, fused_deviation, len(x))
+                                eager(x, False, focus)[0].double().numpy())
+    log.info("infer.path=auto: %s; the fused score deviates from all-eager's by %.1e (relative, "
+             "on %d check frames)", scorer.label, fused_deviation, len(x))
     predict = Predictor(scorer.label, {ERROR: model.score_fn}, score_frames=scorer,
                         clip=model.clip, reads_focus=scorer.reads_focus, member_paths=scorer.paths)
     return scorer.label, predict, {
-        "choice": scorer.label,
-        "why": "per member: the fastest path of its precision whose errors agree with its reference's",
+        "choice": scorer.label, "why": "per member: the fastest path whose errors agree with eager's",
         "member_paths": records, "fused_parity_rel_deviation": fused_deviation,
-        "reference_path": stage.label, "cache_file": str(cache_path()),
+        "reference_path": "eager", "cache_file": str(cache_path()),
         "auto_s": time.perf_counter() - t0}
