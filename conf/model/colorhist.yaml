@@ -18,7 +18,7 @@
 # holds the same distance.
 name: colorhist
 input_size: 128
-batch_size: 64
+batch_size: 16      # as feature_gauss's: members that read the same batches share one fitting pass
 epochs: 1           # one pass over the normal frames: the fit is closed form
 space: hsv          # hsv | rgb
 bins: [16, 8, 8]    # histogram bins per channel (hue, saturation, value or R, G, B)

@@ -12,7 +12,7 @@ defaults:
   - _self_
 name: feature_gauss
 input_size: 128
-batch_size: 64
+batch_size: 16                     # fit and test-stage batches: a backbone runs fastest at 16 on CPU (benchmarks/feature_precision.py)
 epochs: 1                          # one pass over the normal frames: the fit is closed form
 backbone: efficientnet_lite0       # efficientnet_lite0 (ImageNet) | efficientnet_lite0_random (tests)
 layers: [stage3, stage5, stage6]   # 40 + 112 + 192 = 344 features; stage1 ... stage7 (backbones.py)

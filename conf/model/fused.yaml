@@ -15,7 +15,7 @@ defaults:
   - _self_
 name: fused
 input_size: 128      # a multiple of every member's: a smaller member sees the frame area-averaged down
-batch_size: 64
+batch_size: 16       # its test stage runs every member at this batch: a backbone is fastest at 16 on CPU
 epochs: 1            # one pass over the calibration normals: the fit is closed form
 members: []          # required: finished run directories (see above)
 rule: max_z          # max_z (one surprised member is enough) | mean_z | gauss_z (learned on calibration normals)
