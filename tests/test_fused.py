@@ -116,15 +116,17 @@ def test_the_fused_run_exports_and_streams_as_its_test_stage(fused_run, tiny_sar
     meta = json.loads((export / "export.json").read_text())
     assert meta["io"]["output"] == "errors"
     assert [m["model"]["name"] for m in meta["model"]["members"]] == ["tiny_ae", "colorhist"]
-    stream_run(export, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "onnx", "infer.path=onnx",
+    # the export's weights.pt rebuilt on eager (each member's own ONNX graph from an export:
+    # tests/test_fused_paths.py)
+    stream_run(export, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "eager", "infer.path=eager",
                "stream.smoothing=none")
-    rows = read_jsonl(tmp_path / "onnx" / "stream.jsonl")
+    rows = read_jsonl(tmp_path / "eager" / "stream.jsonl")
     errors, labels = _stage(fused_run)
     assert sorted(r["frame"] for r in rows) == sorted(errors)
     # z-scores sit around 0, so the tolerance is absolute where they are small (files round
-    # to 1e-6); ONNX Runtime's float sums differ from torch's by about 1e-5 relative
+    # to 1e-6)
     got, want = np.array([r["error"] for r in rows]), np.array([errors[r["frame"]] for r in rows])
-    assert np.all(np.abs(got - want) <= 5e-5 * np.maximum(1.0, np.abs(want)))
+    assert np.all(np.abs(got - want) <= 1e-5 * np.maximum(1.0, np.abs(want)))
     assert [r["label"] for r in rows] == [labels[r["frame"]] for r in rows]
 
 
