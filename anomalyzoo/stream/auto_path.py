@@ -428,7 +428,7 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
     focus = torch.ones(len(x), dtype=torch.float64) if fused.reads_focus else None
     dirs = scratch_dirs(fused, model.artifacts.workdir)
     native, have_ort, have_ov = cpu_has_bf16(), _installed("onnxruntime"), _installed("openvino")
-    runs, records = [], []
+    runs, records, references = [], [], []
     for i, (member, pin, workdir) in enumerate(zip(fused.members, pinned, dirs)):
         size = member_size(model.image_size, member)
         built: dict = {}
@@ -441,6 +441,7 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
 
         xm = member.member_input(x)
         reference = build("eager")(xm, focus).double().numpy()
+        references.append(reference)
         if pin is not None:
             paths, pruned = [pin], {}
         else:
@@ -467,10 +468,10 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
                  f"{parity.get(choice, 0.0):.0e}", ", ".join(timings) or "none",
                  " (pinned: infer.members)" if pin is not None else "")
     scorer = MembersScorer(fused, runs, [r["path"] for r in records])
-    eager = MembersScorer(fused, [member_run(m, member_size(model.image_size, m), "eager")
-                                  for m in fused.members], ["eager"] * len(fused.members))
+    # the all-eager fused score from the members' eager errors measured above, fused alike
+    all_eager = scorer.fuse(torch.from_numpy(np.stack(references, 1)))
     fused_deviation = deviation(scorer(x, False, focus)[0].double().numpy(),
-                                eager(x, False, focus)[0].double().numpy())
+                                all_eager.double().numpy())
     log.info("infer.path=auto: %s; the fused score deviates from all-eager's by %.1e (relative, "
              "on %d check frames)", scorer.label, fused_deviation, len(x))
     predict = Predictor(scorer.label, {ERROR: model.score_fn}, score_frames=scorer,
