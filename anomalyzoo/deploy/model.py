@@ -35,7 +35,7 @@ from anomalyzoo.deploy.onnx import ONNX_ERRORS
 from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, INT8_PATHS, precision_path
 from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
 from anomalyzoo.deploy.member_paths import LABEL as MEMBERS_LABEL
-from anomalyzoo.deploy.scorer_paths import refuse_int8, runs_bf16, scorer_path_names
+from anomalyzoo.deploy.scorer_paths import refuse_int8, runs_bf16
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import resolve_precision
 from anomalyzoo.models.focus import reads_focus
@@ -90,8 +90,7 @@ class DeployedModel:
         if self.test_path:
             return self.test_path
         if self.scores_frames:
-            net = None if self.artifacts.onnx_only else self.artifacts.network()
-            return scorer_path_names(net, self.precision if net is not None else "32-true")[0]
+            return precision_path("bf16-mixed" if self.bf16_features else "32-true", "cpu")
         return precision_path(self.precision, "cpu")
 
     @property
@@ -107,8 +106,9 @@ class DeployedModel:
     @property
     def bf16_features(self) -> bool:
         """A FrameScorer whose features run in bf16 at a bf16 precision (deploy/scorer_paths.py)."""
-        return (self.scores_frames and not self.artifacts.onnx_only
-                and runs_bf16(self.artifacts.network(), self.precision))
+        # the precision first: an fp32 export's ONNX paths never load its weights.pt
+        return (self.scores_frames and self.precision.startswith("bf16")
+                and not self.artifacts.onnx_only and runs_bf16(self.artifacts.network(), self.precision))
 
     @property
     def scores_frames(self) -> bool:
