@@ -92,7 +92,7 @@ _BUILTIN_MODULES = (
     "anomalyzoo.models",
     "anomalyzoo.losses",
     "anomalyzoo.scores",
-    "anomalyzoo.thresholds",
+    "anomalyzoo.decision.thresholds",
     "anomalyzoo.data",
     "anomalyzoo.engine",
     "anomalyzoo.deploy",

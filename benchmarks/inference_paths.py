@@ -85,10 +85,10 @@ from anomalyzoo.hardware import cores, cpu_has_bf16, stream_threads
 from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.models.zoo import build_network
 from anomalyzoo.stream.auto_path import check_frames, fused_auto_path, time_member
-from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.decision.detector import Detector
+from anomalyzoo.decision.events import EventTracker
 from anomalyzoo.stream.loop import Tally, score_stream
-from anomalyzoo.stream.smoothing import build_smoother
+from anomalyzoo.decision.smoothing import build_smoother
 from anomalyzoo.stream.source import End, FrameReader
 from anomalyzoo.stream.task import OFFLINE_BATCH
 

@@ -60,10 +60,10 @@ from anomalyzoo.deploy.model import load_deployed
 from anomalyzoo.deploy.paths import path_threads
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cores, cpu_has_bf16
-from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.decision.detector import Detector
+from anomalyzoo.decision.events import EventTracker
 from anomalyzoo.stream.loop import Tally, score_stream
-from anomalyzoo.stream.smoothing import build_smoother
+from anomalyzoo.decision.smoothing import build_smoother
 from anomalyzoo.stream.sources import MultiSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from anomalyzoo.alarm_budget import poisson_interval
+from anomalyzoo.decision.alarm_budget import poisson_interval
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.common_frames import evaluate_on_common, on_common_frames, run_warmup
 from anomalyzoo.report.events_eval import event_metrics

@@ -1,4 +1,4 @@
-"""threshold.adapt_reference_s (anomalyzoo/thresholds.py PatientReference): each video's first
+"""threshold.adapt_reference_s (anomalyzoo/decision/thresholds.py PatientReference): each video's first
 seconds are its patient's normal reference; after them the bounds move by median(reference) -
 median(calibration).
 
@@ -16,10 +16,10 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import check_ranges
 from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.runs.errors_store import ErrorStore
-from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import EventTracker
-from anomalyzoo.stream.smoothing import NoSmoothing
-from anomalyzoo.thresholds import (build_threshold, fit_reference, policy_from_state,
+from anomalyzoo.decision.detector import Detector
+from anomalyzoo.decision.events import EventTracker
+from anomalyzoo.decision.smoothing import NoSmoothing
+from anomalyzoo.decision.thresholds import (build_threshold, fit_reference, policy_from_state,
                                    score_as_streamed, stored_state)
 
 CONF = Path(__file__).resolve().parent.parent / "conf" / "threshold"

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from anomalyzoo import alarm_budget as ab
+from anomalyzoo.decision import alarm_budget as ab
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.report.events_eval import event_metrics, false_alarm_summary, video_alarms
 from anomalyzoo.runs.errors_store import ErrorStore
-from anomalyzoo.stream.detector import Detector, hysteresis
-from anomalyzoo.stream.events import EventTracker
-from anomalyzoo.stream.smoothing import build_smoother
-from anomalyzoo.thresholds import BudgetThreshold, build_threshold, policy_from_state
+from anomalyzoo.decision.detector import Detector, hysteresis
+from anomalyzoo.decision.events import EventTracker
+from anomalyzoo.decision.smoothing import build_smoother
+from anomalyzoo.decision.thresholds import BudgetThreshold, build_threshold, policy_from_state
 
 FPS, STRIDE = 25.0, 2  # 12.5 scored frames per second
 

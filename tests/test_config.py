@@ -15,7 +15,7 @@ from anomalyzoo.losses import build_loss
 from anomalyzoo.models.focus import reads_focus
 from anomalyzoo.registry import DATASETS, LOSSES, MODELS, SCORES, SKIPS, THRESHOLDS
 from anomalyzoo.scores import build_score
-from anomalyzoo.thresholds import build_threshold
+from anomalyzoo.decision.thresholds import build_threshold
 
 GROUPS = {"model": MODELS, "loss": LOSSES, "score": SCORES, "threshold": THRESHOLDS, "data": DATASETS}
 

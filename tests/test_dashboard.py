@@ -348,8 +348,8 @@ def test_a_lagging_browser_is_resynced_not_buffered():
 
 def test_observer_calls_only_queue(tmp_path):
     """What the stream thread does per frame: append to a deque; the loop does the rest."""
-    from anomalyzoo.stream.detector import Step
-    from anomalyzoo.stream.events import Event
+    from anomalyzoo.decision.detector import Step
+    from anomalyzoo.decision.events import Event
 
     dash = live.LiveDashboard(port=0, run_dir=tmp_path)
     try:

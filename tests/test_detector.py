@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import EventTracker
-from anomalyzoo.stream.smoothing import build_smoother
-from anomalyzoo.thresholds import DualThreshold, SingleThreshold
+from anomalyzoo.decision.detector import Detector
+from anomalyzoo.decision.events import EventTracker
+from anomalyzoo.decision.smoothing import build_smoother
+from anomalyzoo.decision.thresholds import DualThreshold, SingleThreshold
 
 
 def detector(policy, smoothing="none", window=3, open_frames=1, close_frames=1):

@@ -43,7 +43,7 @@ from anomalyzoo.scores import build_score
 from anomalyzoo.stream.source import End
 from anomalyzoo.stream.sources import MultiSource
 from anomalyzoo.stream.task import _batch_size, _budget, _detectors
-from anomalyzoo.thresholds import build_threshold
+from anomalyzoo.decision.thresholds import build_threshold
 
 HUGE = (10 ** 12, 1e300)
 EXTREMES = (0, -1, *HUGE)

@@ -37,10 +37,10 @@ from anomalyzoo.runs.reading import read_json_object
 from anomalyzoo.runs.writing import save_npz, write_csv, write_json
 from anomalyzoo.stream import task as stream_task
 from anomalyzoo.stream import writers
-from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import END_OF_STREAM, EventTracker, INTERRUPTED
+from anomalyzoo.decision.detector import Detector
+from anomalyzoo.decision.events import END_OF_STREAM, EventTracker, INTERRUPTED
 from anomalyzoo.stream.observer import StreamObserver
-from anomalyzoo.stream.smoothing import build_smoother
+from anomalyzoo.decision.smoothing import build_smoother
 
 ROOT = Path(__file__).resolve().parent.parent
 ENOSPC = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

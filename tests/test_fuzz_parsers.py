@@ -29,7 +29,7 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.evaluate import evaluate, write_evaluation
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.runs.stream_files import CLOSED_BY, EVENT_FIELDS
-from anomalyzoo.thresholds import policy_from_state
+from anomalyzoo.decision.thresholds import policy_from_state
 from anomalyzoo.vocabulary import NORMAL
 from conftest import compose_cfg
 from data_fixtures import data_cfg

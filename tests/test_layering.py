@@ -13,7 +13,9 @@ this test (which reads only Import/ImportFrom nodes) does not see it.
 
 Bottom to top, as README's package table says (``MAY_IMPORT`` below is that table):
 errors, vocabulary < ranges, registry, hardware, overrides < runs < data < models, losses,
-scores, thresholds < dashboard < deploy < stream < report < engine < sweep < config, __main__.
+scores < decision < dashboard < deploy < {stream, report} < engine < sweep < config, __main__.
+stream/ (live) and report/ (offline) are siblings: both build on decision/, neither imports
+the other.
 """
 from __future__ import annotations
 
@@ -35,7 +37,7 @@ PKG_DIR = ROOT / PKG
 
 # --- what is allowed ------------------------------------------------------------------
 
-LOW = ("data", "models", "losses", "scores", "thresholds", "alarm_budget")
+LOW = ("data", "models", "losses", "scores", "decision")
 ABOVE_LOW = ("engine", "deploy", "stream", "dashboard", "report", "sweep")
 # runs/ may import, from anomalyzoo, only these units (itself included)
 RUNS_MAY_IMPORT = ("errors", "ranges", "vocabulary", "runs")
@@ -48,18 +50,20 @@ DEPLOY_NEVER = ("engine", "stream", "report", "sweep", "dashboard")
 # README's package table: what each unit may import from anomalyzoo (besides itself)
 BASE = {"errors", "vocabulary"}
 CORE = BASE | {"ranges", "registry", "hardware", "overrides"}
-SCORING = {"models", "losses", "scores", "thresholds", "alarm_budget"}
-BELOW_DEPLOY = CORE | {"runs", "data"} | SCORING
+SCORING = {"models", "losses", "scores"}
+BELOW_DEPLOY = CORE | {"runs", "data", "decision"} | SCORING
 MAY_IMPORT = {
     "errors": set(), "vocabulary": set(),
     "ranges": BASE, "registry": BASE, "hardware": BASE, "overrides": BASE,
     "runs": {"errors", "ranges", "vocabulary"},
     "data": CORE | {"runs"},
     **{u: CORE | {"runs", "data"} | SCORING for u in SCORING},
+    # score -> alarm: thresholds, alarm budget, smoothing, events, the detector step
+    "decision": CORE | {"runs"},
     "dashboard": CORE | {"runs"},
     "deploy": BELOW_DEPLOY,
     "stream": BELOW_DEPLOY | {"deploy", "dashboard"},
-    "report": BELOW_DEPLOY | {"stream"},
+    "report": BELOW_DEPLOY,            # offline: never the live stream (a sibling)
     "engine": BELOW_DEPLOY | {"deploy", "report", "config"},  # config: a fused model's members
     "sweep": CORE | {"runs", "report"},
     # the top: config composes (registry.load_all imports every package to register it)
@@ -261,6 +265,13 @@ def test_deploy_never_imports_engine_stream_report_sweep():
     bad = [e for e in _unit_edges()
            if unit(e.src) == "deploy" and unit(e.dst) in DEPLOY_NEVER]
     _fail(f"deploy/ must not import {'/'.join(DEPLOY_NEVER)}", bad)
+
+
+def test_report_and_stream_never_import_each_other():
+    """Offline evaluation and the live stream share decision/, not each other."""
+    siblings = {("report", "stream"), ("stream", "report")}
+    bad = [e for e in _unit_edges() if (unit(e.src), unit(e.dst)) in siblings]
+    _fail("report/ and stream/ are siblings above decision/: neither may import the other", bad)
 
 
 def test_nothing_imports_main():

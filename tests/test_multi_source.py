@@ -1,4 +1,4 @@
-"""Several sources in one stream (stream/sources.py, stream/joint.py): per-source records,
+"""Several sources in one stream (stream/sources.py, decision/joint.py): per-source records,
 events, drops and latency; joint events; one ring buffer per source; the dashboard's lanes."""
 from dataclasses import replace
 from pathlib import Path
@@ -11,11 +11,11 @@ from anomalyzoo.data.clips import ClipSpec
 from anomalyzoo.deploy.model import ERROR
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.stream_files import read_events
-from anomalyzoo.stream.detector import Detector, Step
-from anomalyzoo.stream.events import EventNumbers, EventTracker
-from anomalyzoo.stream.joint import JOINT, Held, JointEvents
+from anomalyzoo.decision.detector import Detector, Step
+from anomalyzoo.decision.events import EventNumbers, EventTracker
+from anomalyzoo.decision.joint import JOINT, Held, JointEvents
 from anomalyzoo.stream.loop import Tally, finish_stream, score_stream
-from anomalyzoo.stream.smoothing import build_smoother
+from anomalyzoo.decision.smoothing import build_smoother
 from anomalyzoo.stream.source import End, Frame
 from anomalyzoo.stream.sources import source_list
 from conftest import deadline
@@ -247,7 +247,7 @@ def test_realtime_counts_each_sources_drops(trained_run, tiny_saras, tmp_path):
 
 def test_the_live_board_keeps_one_lane_per_source(tmp_path):
     from anomalyzoo.dashboard.live import LiveBoard
-    from anomalyzoo.stream.events import Event
+    from anomalyzoo.decision.events import Event
 
     board = LiveBoard()
     img = np.zeros((8, 8, 3), np.uint8)
@@ -282,7 +282,7 @@ def test_event_numbers_are_shared_by_a_streams_trackers():
 
 def test_a_multi_source_events_file_reads_back(tmp_path: Path):
     from anomalyzoo.stream.writers import StreamWriter
-    from anomalyzoo.stream.events import Event
+    from anomalyzoo.decision.events import Event
 
     writer = StreamWriter(tmp_path, with_source=True)
     writer.event(Event(1, 0, 3, 0.0, 0.12, 2, 1.5, 4, "normal frames", source=JOINT))

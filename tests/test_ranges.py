@@ -33,7 +33,7 @@ from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluat
 from anomalyzoo.report.metrics import summary_line
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.scores import build_score
-from anomalyzoo.thresholds import (AdaptiveBand, DualThreshold, F1OptimalThreshold, MAX_FLOOR_FPR,
+from anomalyzoo.decision.thresholds import (AdaptiveBand, DualThreshold, F1OptimalThreshold, MAX_FLOOR_FPR,
                                    PercentileThreshold, SingleThreshold, WARN_FLOOR_FPR)
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -17,7 +17,7 @@ from anomalyzoo.overrides import check_added_keys
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.runs.layout import LOCK
-from anomalyzoo.thresholds import DualThreshold, SingleThreshold
+from anomalyzoo.decision.thresholds import DualThreshold, SingleThreshold
 
 ROOT = Path(__file__).resolve().parent.parent
 

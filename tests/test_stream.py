@@ -14,9 +14,9 @@ from data_fixtures import write_video
 from anomalyzoo.stream import task as stream_task
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.decision.events import EventTracker
 from anomalyzoo.stream.observer import Guarded, StreamObserver
-from anomalyzoo.stream.smoothing import build_smoother
+from anomalyzoo.decision.smoothing import build_smoother
 
 def stream_run(from_dir, source, out: Path, *overrides) -> dict:
     # one intra-op thread: tiny models on a shared 2-core CI box run faster without OpenMP

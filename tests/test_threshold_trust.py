@@ -13,7 +13,7 @@ from conftest import compose_cfg, shared_copy, train_tiny
 
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.thresholds import (AdaptiveBand, DualThreshold, PercentileThreshold, SingleThreshold,
+from anomalyzoo.decision.thresholds import (AdaptiveBand, DualThreshold, PercentileThreshold, SingleThreshold,
                                    degenerate)
 
 FORCE = "stream.allow_degenerate_threshold"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.thresholds import (DualThreshold, F1OptimalThreshold, PercentileThreshold,
+from anomalyzoo.decision.thresholds import (DualThreshold, F1OptimalThreshold, PercentileThreshold,
                                    SingleThreshold, policy_from_state)
 
 CALIB = np.arange(1, 101, dtype=float)  # 1..100
@@ -74,7 +74,7 @@ def _offset_videos(rng, offsets, n=200, noise=1.0):
 
 
 def test_adaptive_band_follows_a_new_patients_offset_where_a_fixed_band_alarms():
-    from anomalyzoo.thresholds import AdaptiveBand, DualThreshold
+    from anomalyzoo.decision.thresholds import AdaptiveBand, DualThreshold
 
     rng = np.random.default_rng(0)
     calib, calib_videos = _offset_videos(rng, [10.0, 11.0, 12.0])
@@ -92,7 +92,7 @@ def test_adaptive_band_follows_a_new_patients_offset_where_a_fixed_band_alarms()
 
 
 def test_adaptive_band_scores_offline_as_the_stream_does_and_round_trips():
-    from anomalyzoo.thresholds import AdaptiveBand
+    from anomalyzoo.decision.thresholds import AdaptiveBand
 
     rng = np.random.default_rng(1)
     calib, calib_videos = _offset_videos(rng, [5.0, 7.0])
@@ -113,7 +113,7 @@ def test_adaptive_band_scores_offline_as_the_stream_does_and_round_trips():
                                         ({"low_percentile": 99.0}, "threshold.low_percentile"),
                                         ({"high_percentile": 101}, "threshold.high_percentile")])
 def test_adaptive_band_settings_are_checked_when_built(kwargs, key):
-    from anomalyzoo.thresholds import AdaptiveBand
+    from anomalyzoo.decision.thresholds import AdaptiveBand
 
     with pytest.raises(AnomalyzooError, match=key):
         AdaptiveBand(**kwargs)

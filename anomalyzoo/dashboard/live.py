@@ -72,7 +72,7 @@ def data_url(body: bytes) -> str:
 
 
 def event_row(event) -> dict:
-    """A closed event (stream/events.Event) as the page's row; a multi-source stream's
+    """A closed event (decision/events.Event) as the page's row; a multi-source stream's
     says its source (an index, or "joint")."""
     row = dict(zip(EVENT_FIELDS, event.row()))
     row["duration_s"] = round(event.end_time - event.start_time, 4)

@@ -29,7 +29,7 @@ from anomalyzoo.registry import MODELS
 from anomalyzoo.runs.layout import EXPORT_META
 from anomalyzoo.runs.reading import optional_file, read_json_object
 from anomalyzoo.runs.rundir import interpolations
-from anomalyzoo.thresholds import policy_from_state
+from anomalyzoo.decision.thresholds import policy_from_state
 
 # 4 records preprocessing.version: an anomalyzoo that reads only up to 3 refuses such an
 # export rather than resizing its frames the version-1 way

@@ -47,7 +47,7 @@ from anomalyzoo.runs.layout import CONFIG, EXPORT_META
 from anomalyzoo.runs.reading import optional_file
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import build_score, score_key
-from anomalyzoo.thresholds import FORCE_DEGENERATE, ThresholdPolicy, degenerate, policy_from_state
+from anomalyzoo.decision.thresholds import FORCE_DEGENERATE, ThresholdPolicy, degenerate, policy_from_state
 
 log = logging.getLogger(__name__)
 ERROR = "error"  # the key of the run's own score in a deployed model's Predictor

@@ -43,7 +43,7 @@ from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
 from anomalyzoo.runs.reading import optional_file
 from anomalyzoo.runs.rundir import RunDir, require_from_run
 from anomalyzoo.scores import build_score, score_key
-from anomalyzoo.thresholds import build_threshold
+from anomalyzoo.decision.thresholds import build_threshold
 
 if TYPE_CHECKING:
     import lightning as L

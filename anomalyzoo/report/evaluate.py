@@ -25,8 +25,8 @@ from anomalyzoo.runs.layout import FIGURES, REPORT, SCORES_COLUMNS, SCORES_CSV
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.runs.writing import atomic_write_text, make_dir, write_csv
 from anomalyzoo.scores import score_key
-from anomalyzoo.stream.detector import hysteresis
-from anomalyzoo.thresholds import (FORCE_DEGENERATE, build_threshold, degenerate, fit_reference,
+from anomalyzoo.decision.detector import hysteresis
+from anomalyzoo.decision.thresholds import (FORCE_DEGENERATE, build_threshold, degenerate, fit_reference,
                                    score_as_streamed, stored_state)
 from anomalyzoo.vocabulary import NORMAL
 

@@ -1,7 +1,7 @@
 """Event-level scoring: in surgery a missed event matters, not a missed frame.
 
 Per test video, the run's per-frame predictions go through the stream's own
-hysteresis (``anomalyzoo.stream.events.EventTracker``), frame by frame as
+hysteresis (``anomalyzoo.decision.events.EventTracker``), frame by frame as
 ``task=stream`` feeds it, so offline evaluation and live streaming raise the same
 alarms. A frame is *alarmed* when an event is open after it: what the stream writes
 as the frame's ``event`` in stream.jsonl, and what an operator would see. An event
@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from anomalyzoo.alarm_budget import poisson_interval
-from anomalyzoo.stream.events import DEFAULT_FPS, Event, EventTracker
+from anomalyzoo.decision.alarm_budget import poisson_interval
+from anomalyzoo.decision.events import DEFAULT_FPS, Event, EventTracker
 from anomalyzoo.vocabulary import NORMAL
 
 

@@ -17,7 +17,7 @@ from anomalyzoo.runs.reading import cell, csv_rows, field, parse_json, read_text
 
 log = logging.getLogger(__name__)
 
-# stream.jsonl's fields (stream/detector.Step.record() and the frame's latency), and what
+# stream.jsonl's fields (decision/detector.Step.record() and the frame's latency), and what
 # each holds (runs/reading.field's kinds)
 FRAME_KINDS = {"frame": "index", "time": "number", "error": "number", "score": "number",
                "smoothed": "number", "label": "flag", "event": "index or null",

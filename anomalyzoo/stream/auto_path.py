@@ -57,10 +57,10 @@ from anomalyzoo.hardware import cores, cpu_has_bf16
 from anomalyzoo.runs import probe_cache
 from anomalyzoo.models.weights import RefusedCheckpoint
 from anomalyzoo.runs.probe_cache import cpu_model
-from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import EventTracker
+from anomalyzoo.decision.detector import Detector
+from anomalyzoo.decision.events import EventTracker
 from anomalyzoo.stream.loop import Tally, score_stream
-from anomalyzoo.stream.smoothing import build_smoother
+from anomalyzoo.decision.smoothing import build_smoother
 from anomalyzoo.stream.source import SyntheticFeed
 
 log = logging.getLogger(__name__)

@@ -19,9 +19,9 @@ from anomalyzoo.data.clips import CHANNELS, ClipBuffer, ClipSpec
 from anomalyzoo.deploy.model import ERROR
 from anomalyzoo.deploy.predictor import Predictor
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.stream.detector import Detector
-from anomalyzoo.stream.events import Event
-from anomalyzoo.stream.joint import Held, JointEvents
+from anomalyzoo.decision.detector import Detector
+from anomalyzoo.decision.events import Event
+from anomalyzoo.decision.joint import Held, JointEvents
 from anomalyzoo.stream.observer import StreamObserver
 from anomalyzoo.stream.source import End
 
@@ -85,7 +85,7 @@ def score_stream(reader, predict: Predictor, detector: Detector | list[Detector]
 
     ``detector``: the source's, or one per source of a multi-source stream (stream/sources.py;
     a frame goes to its ``Frame.source``'s), each with its own ring buffer and tally lane;
-    ``joint`` (stream/joint.py): the sources' events raised jointly, their records held
+    ``joint`` (decision/joint.py): the sources' events raised jointly, their records held
     until their rig frame is decided.
     ``clip``: the clip the model scores, its stride in the reader's frames (default: the
     predictor's): a temporal model's frames pass through a ring buffer (data/clips.ClipBuffer;

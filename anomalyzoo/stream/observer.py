@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from anomalyzoo.stream.detector import Step
-from anomalyzoo.stream.events import Event
+from anomalyzoo.decision.detector import Step
+from anomalyzoo.decision.events import Event
 
 
 class StreamObserver:

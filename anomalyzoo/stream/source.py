@@ -28,7 +28,7 @@ from anomalyzoo.data.video import ImageSequenceCapture, open_video
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import MIN_PACE_FPS
 from anomalyzoo.runs.reading import require_regular_file
-from anomalyzoo.stream.events import DEFAULT_FPS
+from anomalyzoo.decision.events import DEFAULT_FPS
 
 
 @dataclass

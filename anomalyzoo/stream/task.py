@@ -7,7 +7,7 @@
 Several sources (stream/sources.py) share one process and one model, their ready frames
 batched together; each has its own detector, ring buffer, drops and latency, and raises
 its own events (``stream.events=per_source``) or one joint stream of events
-(``stream.events=joint``, stream/joint.py). Their records say their source.
+(``stream.events=joint``, decision/joint.py). Their records say their source.
 
 Frames pass through the run's own preprocessing, score and fitted threshold,
 so with ``stream.smoothing=none`` the per-frame labels equal the run's
@@ -50,15 +50,15 @@ from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
 from anomalyzoo.runs.rundir import require_from_run
 from anomalyzoo.runs.writing import write_json
 from anomalyzoo.stream.auto_path import auto_path, fused_auto_path
-from anomalyzoo.stream.detector import Detector, hysteresis
-from anomalyzoo.stream.events import DEFAULT_FPS, END_OF_STREAM, EventNumbers, EventTracker, INTERRUPTED
-from anomalyzoo.stream.joint import JOINT, MAX_PENDING, JointEvents
+from anomalyzoo.decision.detector import Detector, hysteresis
+from anomalyzoo.decision.events import DEFAULT_FPS, END_OF_STREAM, EventNumbers, EventTracker, INTERRUPTED
+from anomalyzoo.decision.joint import JOINT, MAX_PENDING, JointEvents
 from anomalyzoo.stream.loop import Tally, finish_stream, score_stream
 from anomalyzoo.stream.observer import Guarded, StreamObserver
-from anomalyzoo.stream.smoothing import build_smoother
+from anomalyzoo.decision.smoothing import build_smoother
 from anomalyzoo.stream.sources import MultiSource, source_list
 from anomalyzoo.stream.writers import StreamWriter
-from anomalyzoo.thresholds import FORCE_DEGENERATE, describe
+from anomalyzoo.decision.thresholds import FORCE_DEGENERATE, describe
 
 log = logging.getLogger(__name__)
 MODES = ("realtime", "offline")

@@ -19,7 +19,7 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.layout import STREAM_EVENTS, STREAM_FRAMES
 from anomalyzoo.runs.stream_files import EVENT_FIELDS, SOURCE
 from anomalyzoo.runs.writing import make_dir, write_failed
-from anomalyzoo.stream.events import Event
+from anomalyzoo.decision.events import Event
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-# THRESHOLDS['adaptive'] (anomalyzoo/thresholds.py AdaptiveBand): a dual band around each
+# THRESHOLDS['adaptive'] (anomalyzoo/decision/thresholds.py AdaptiveBand): a dual band around each
 # video's own recent normal error, causal (past frames of the same video only), so a new
 # patient's offset of the error does not alarm. Scored frame by frame, offline and in the
 # stream alike.

@@ -1,4 +1,4 @@
-# THRESHOLDS['budget'] (anomalyzoo/thresholds.py BudgetThreshold, anomalyzoo/alarm_budget.py):
+# THRESHOLDS['budget'] (anomalyzoo/decision/thresholds.py BudgetThreshold, anomalyzoo/decision/alarm_budget.py):
 # the threshold AND the event hysteresis, fitted together on calibration normals so that normal
 # video raises at most budget_per_hour false alarms (counted on long calibration, else
 # extrapolated from a generalised Pareto tail, SPOT). The chosen open_frames / close_frames

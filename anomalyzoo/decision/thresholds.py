@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from anomalyzoo import alarm_budget
+from anomalyzoo.decision import alarm_budget
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.ranges import MAX_REFERENCE_S, MAX_WINDOW
 from anomalyzoo.registry import THRESHOLDS
@@ -458,7 +458,7 @@ def _grid(values, key: str) -> tuple[int, ...]:
 @THRESHOLDS.register("budget")
 class BudgetThreshold(ThresholdPolicy):
     """Anomalous above theta, with theta, open_frames and close_frames fitted together so that
-    normal video raises at most ``budget_per_hour`` false alarms (anomalyzoo/alarm_budget.py
+    normal video raises at most ``budget_per_hour`` false alarms (anomalyzoo/decision/alarm_budget.py
     says how the rate is estimated: counted, or extrapolated from a GPD tail).
 
     For each (open_frames, close_frames) of the grid, the lowest theta within budget; of

@@ -4,7 +4,7 @@ The sources' frames with one native index are one *rig frame* (the two views of 
 endoscope at one instant). A rig frame is anomalous when any source's frame is (its score
 the highest of theirs), and one EventTracker over the rig frames raises the events, so an
 anomaly seen by both cameras is one alarm, not two. Each source keeps its own threshold
-state and smoothing (stream/detector.Detector without a tracker).
+state and smoothing (decision/detector.Detector without a tracker).
 
 A rig frame is decided once every source still streaming has delivered a frame at or past
 its index (a frame one source dropped is decided without it). Its sources' records are
@@ -20,8 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from anomalyzoo.stream.detector import Step
-from anomalyzoo.stream.events import END_OF_STREAM, Event, EventTracker
+from anomalyzoo.decision.detector import Step
+from anomalyzoo.decision.events import END_OF_STREAM, Event, EventTracker
 
 JOINT = "joint"      # events.csv's source of a joint event
 MAX_PENDING = 64     # realtime: rig frames held back waiting for a slower source

@@ -1,7 +1,7 @@
 """How often normal video raises an alarm at a threshold u: what ``threshold=budget``
 (thresholds.BudgetThreshold) fits its threshold and hysteresis by.
 
-An alarm is an event of ``stream/events.py``: it opens after ``open_frames`` consecutive
+An alarm is an event of ``decision/events.py``: it opens after ``open_frames`` consecutive
 anomalous frames and closes after ``close_frames`` normal ones. The rate of events at u, per hour of normal video, is estimated one of two ways:
 
 - **counted**, when the calibration is long enough to expect at least ``MIN_COUNTED``

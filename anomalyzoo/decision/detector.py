@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from anomalyzoo.stream.events import END_OF_STREAM, Event, EventTracker
-from anomalyzoo.thresholds import ThresholdPolicy, video_scorer
+from anomalyzoo.decision.events import END_OF_STREAM, Event, EventTracker
+from anomalyzoo.decision.thresholds import ThresholdPolicy, video_scorer
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ def hysteresis(policy: ThresholdPolicy, open_frames, close_frames) -> tuple[int,
 
 class Detector:
     """One source's decisions. ``tracker`` None: labels only, the events raised elsewhere
-    (stream/joint.py, a multi-source stream's joint events)."""
+    (decision/joint.py, a multi-source stream's joint events)."""
 
     def __init__(self, policy: ThresholdPolicy, smoother, tracker: EventTracker | None,
                  source: int | None = None):
