@@ -5,7 +5,7 @@ range stops the command with one line naming the key, the value and the range, b
 decoded or a weight is trained. A number that only looks wrong later (``threshold.value=-5`` flags
 every frame; ``stream.queue_size=0`` became an unbounded queue) is a silent wrong answer, so
 every numeric key of every ``conf/`` group and every published plugin config is either in
-``RANGES`` or named in ``EXEMPT`` with a reason (tests/test_ranges.py holds both lists to the
+``RANGES`` or named in ``EXEMPT`` with a reason (tests/config/test_ranges.py holds both lists to the
 composed configs). docs/reliability.md shows ``markdown_table()``, checked against it by a test.
 
 Torch-free: it reads a config and nothing else.
@@ -42,8 +42,8 @@ MAX_RESAMPLES = 10 ** 6
 GREY_LEVELS = 255.0     # the score's unit (scores.GREY; that module imports torch)
 # the tasks whose model is a finished run's (from_run= or run=), not the command's model=
 RUN_MODEL_TASKS = ("test", "stream", "export", "dashboard")
-RANGE_TEST = "tests/test_ranges.py::test_every_range_refuses_a_value_outside_it"
-RELATION_TEST = "tests/test_ranges.py::test_every_relation_refuses_a_value_that_breaks_it"
+RANGE_TEST = "tests/config/test_ranges.py::test_every_range_refuses_a_value_outside_it"
+RELATION_TEST = "tests/config/test_ranges.py::test_every_relation_refuses_a_value_that_breaks_it"
 
 
 @dataclass(frozen=True)
@@ -266,7 +266,7 @@ RELATIONS: tuple[Relation, ...] = (
              why="the bottleneck stage is never bypassed: a skip needs a shallower stage"),
 )
 
-# Numeric-looking settings with no range here, and why: tests/test_ranges.py fails on any
+# Numeric-looking settings with no range here, and why: tests/config/test_ranges.py fails on any
 # numeric (or null, or interpolated) key of a composed config that is in neither table.
 EXEMPT: dict[str, str] = {
     "data.synthetic.*": "the generator's own parameters: data/synthetic/params.py resolve() "

@@ -19,6 +19,13 @@ import numpy as np
 import pytest
 import torch
 
+import sys
+
+# Transitional: test modules that still import another test module (``from test_stream import
+# ...``) find it in any folder of tests/ until that shared code lives in tests/helpers/.
+sys.path[1:1] = [str(d) for d in sorted(Path(__file__).resolve().parent.iterdir())
+                 if d.is_dir() and d.name not in ("__pycache__", "helpers")]
+
 from anomalyzoo.config import CONF_DIR, compose  # noqa: F401  (CONF_DIR: tests that read conf/)
 from anomalyzoo.registry import load_all
 
@@ -32,7 +39,17 @@ if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
 
 # Test files that reuse another file's expensive work through the worker's basetemp run on
 # the same xdist worker (else each worker builds it): the notebooks read test_sweep's sweep.
-SAME_WORKER_AS = {"test_notebooks.py": "test_sweep.py"}
+# Paths below tests/.
+SAME_WORKER_AS = {"project/test_notebooks.py": "sweep/test_sweep.py"}
+
+
+def worker_group(test_file: str) -> str:
+    """The path of the file whose worker a test file (a node id's path part, as
+    ``tests/project/test_notebooks.py``) runs on: its SAME_WORKER_AS partner, else itself."""
+    for file, partner in SAME_WORKER_AS.items():
+        if test_file == file or test_file.endswith("/" + file):
+            return test_file[: len(test_file) - len(file)] + partner
+    return test_file
 
 
 def scene_images(style: str, n: int) -> list[np.ndarray]:
@@ -102,11 +119,7 @@ def pytest_xdist_make_scheduler(config, log):
 
     class LoadFileWithPartners(LoadFileScheduling):
         def _split_scope(self, nodeid: str) -> str:
-            scope = super()._split_scope(nodeid)
-            head, _, name = scope.rpartition("/")
-            if name not in SAME_WORKER_AS:
-                return scope
-            return f"{head}/{SAME_WORKER_AS[name]}" if head else SAME_WORKER_AS[name]
+            return worker_group(super()._split_scope(nodeid))
 
     return LoadFileWithPartners(config, log)
 
@@ -118,7 +131,7 @@ def pytest_collection_modifyitems(config, items):
     quick files fill in behind them, instead of a long file starting last."""
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         return
-    group = {item: SAME_WORKER_AS.get(item.path.name, item.path.name) for item in items}
+    group = {item: worker_group(item.nodeid.partition("::")[0]) for item in items}
     slow = {group[item] for item in items if item.get_closest_marker("slow")}
     first: dict[str, int] = {}
     for i, item in enumerate(items):
@@ -314,7 +327,7 @@ def quiet_load_bucket():
     """Training's precision=auto caches its probe per load bucket (engine/train_auto.py): the
     suite's own other worker would move fits between buckets, and two fits a test compares
     could then train at different precisions. Every fit in the suite sees a quiet machine;
-    tests/test_train_auto.py pins other loads itself and measures the real one."""
+    tests/engine/test_train_auto.py pins other loads itself and measures the real one."""
     from anomalyzoo.engine import train_auto
 
     with pytest.MonkeyPatch.context() as mp:

@@ -108,7 +108,7 @@ def swscaled(frame: av.VideoFrame, size: int) -> np.ndarray:
     defines version 3, for about 25 % less time at 1080p -> 128² (14 % at 64²). Shorter
     frames take rgb24 itself: there the two outputs round 0.1-0.2 % of pixels 1 level apart
     (measured; the packed writer likely has its own paths for vertical filters of one or two
-    taps). tests/test_preprocess.py pins both sides of the line equal to rgb24."""
+    taps). tests/data/test_preprocess.py pins both sides of the line equal to rgb24."""
     out = "gbrp" if frame.height >= PLANAR_FROM * size else "rgb24"
     try:
         rgb = frame.reformat(size, size, out, interpolation=SWSCALE_FLAGS,

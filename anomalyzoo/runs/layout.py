@@ -1,7 +1,7 @@
 """Every file name of a run, stream and export directory: its one owner.
 
 Every reader and writer, the dashboard included, spells a name through these
-constants; ``tests/test_run_ownership.py`` checks that every file a task writes is
+constants; ``tests/runs/test_run_ownership.py`` checks that every file a task writes is
 in RUN_ENTRIES, so a new output cannot slip past the owner check (runs/owner.py).
 """
 from __future__ import annotations

@@ -3,7 +3,7 @@
 #   trainer.accelerator=gpu trainer.devices=2 trainer.strategy=ddp_spawn
 # The ranks are spawned for training only: the launching process gets rank 0's
 # weights, epoch count and best checkpoint back, then evaluates once and writes
-# the one metrics.json (tested on 2 CPU ranks: tests/test_scaleout.py).
+# the one metrics.json (tested on 2 CPU ranks: tests/engine/test_scaleout.py).
 # model.batch_size is per rank: halve it to keep the single-device effective batch.
 max_epochs: ${model.epochs}   # each model config states the epochs it needs
 accelerator: auto

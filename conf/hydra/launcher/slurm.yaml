@@ -8,7 +8,7 @@
 #   ... hydra/launcher=slurm hydra.launcher.gpus_per_node=4 \
 #       trainer.accelerator=gpu trainer.devices=4 trainer.strategy=ddp_spawn
 # The same sweep runs locally, one process per run, with hydra/launcher=submitit_local
-# (the plugin's local executor; tested in tests/test_scaleout.py).
+# (the plugin's local executor; tested in tests/engine/test_scaleout.py).
 # (`hydra/launcher=submitit_slurm` is the plugin's own config, with no resources set.)
 defaults:
   - submitit_slurm

@@ -21,7 +21,7 @@ from data_fixtures import write_saras
 load_all()
 CONF = Path(CONF_DIR)
 ZOO = sorted(p.stem for p in (CONF / "model").glob("*.yaml"))
-# frame scorers (fused ones need finished members: tests/test_fused.py); best: a preset
+# frame scorers (fused ones need finished members: tests/models/test_fused.py); best: a preset
 FRAME_SCORERS = ("colorhist", "feature_gauss", "padim", "patchcore", "fused", "fused_best",
                  "motion_gauss", "focus")
 DEEP = [m for m in ZOO if m not in FRAME_SCORERS + ("best",)]

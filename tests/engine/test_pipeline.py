@@ -13,7 +13,7 @@ from conftest import compose_cfg, deadline
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.runs.errors_store import ErrorStore
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -355,7 +355,7 @@ def test_export_json_numbers_are_in_range(exported, tmp_path, edit, message):
 def test_the_export_ranges_docs_list_are_the_codes():
     from anomalyzoo.deploy.export_meta import EXPORT_RANGES
 
-    docs = (Path(__file__).resolve().parent.parent / "docs" / "reliability.md").read_text()
+    docs = (Path(__file__).resolve().parents[2] / "docs" / "reliability.md").read_text()
     assert EXPORT_RANGES
     for r in EXPORT_RANGES:
         assert f"`{r.key}`: {r.describe()}" in docs, r.key

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-REAL = Path(__file__).resolve().parent.parent / "benchmarks" / "real"
+REAL = Path(__file__).resolve().parents[2] / "benchmarks" / "real"
 
 
 def load(name: str):

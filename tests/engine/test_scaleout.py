@@ -20,7 +20,7 @@ from anomalyzoo.losses import build_loss
 from anomalyzoo.sweep import summary
 from anomalyzoo.scores import build_score
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 # Tiny tensors on a 2-core machine: one OpenMP thread per process, or the ranks spin-wait.
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
 EPOCHS = 2

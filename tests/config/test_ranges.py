@@ -36,7 +36,7 @@ from anomalyzoo.scores import build_score
 from anomalyzoo.decision.thresholds import (AdaptiveBand, DualThreshold, F1OptimalThreshold, MAX_FLOOR_FPR,
                                    PercentileThreshold, SingleThreshold, WARN_FLOOR_FPR)
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CONF = Path(CONF_DIR)
 
 

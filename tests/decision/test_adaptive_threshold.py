@@ -22,7 +22,7 @@ from anomalyzoo.decision.smoothing import NoSmoothing
 from anomalyzoo.decision.thresholds import (build_threshold, fit_reference, policy_from_state,
                                    score_as_streamed, stored_state)
 
-CONF = Path(__file__).resolve().parent.parent / "conf" / "threshold"
+CONF = Path(__file__).resolve().parents[2] / "conf" / "threshold"
 FPS, SECONDS, REFERENCE_S = 25.0, 60, 10.0
 N = int(FPS * SECONDS)
 FRAMES = np.arange(N)

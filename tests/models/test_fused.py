@@ -117,7 +117,7 @@ def test_the_fused_run_exports_and_streams_as_its_test_stage(fused_run, tiny_sar
     assert meta["io"]["output"] == "errors"
     assert [m["model"]["name"] for m in meta["model"]["members"]] == ["tiny_ae", "colorhist"]
     # the export's weights.pt rebuilt on eager (each member's own ONNX graph from an export:
-    # tests/test_fused_paths.py)
+    # tests/deploy/test_fused_paths.py)
     stream_run(export, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "eager", "infer.path=eager",
                "stream.smoothing=none")
     rows = read_jsonl(tmp_path / "eager" / "stream.jsonl")

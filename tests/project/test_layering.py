@@ -31,7 +31,7 @@ from pathlib import Path
 import pytest
 from conftest import deadline
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PKG = "anomalyzoo"
 PKG_DIR = ROOT / PKG
 

@@ -65,7 +65,7 @@ def test_the_benchmark_reads_a_run_without_torch(tmp_path):
     blocked = ("import runpy, sys; sys.modules['torch'] = None; sys.argv = sys.argv[1:]; "
                "runpy.run_path(sys.argv[0], run_name='__main__')")
     done = subprocess.run([sys.executable, "-c", blocked, str(BENCHMARKS / "error_budget.py"),
-                           str(run)], capture_output=True, text=True, cwd=Path(__file__).parent,
+                           str(run)], capture_output=True, text=True, cwd=Path(__file__).parents[1],
                           timeout=deadline(120))
     assert done.returncode == 0, done.stderr[-2000:]
     assert f"run {run}, score rmse" in done.stdout and "between" in done.stdout

@@ -18,7 +18,7 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.layout import CONFIG, METRICS
 from anomalyzoo.runs.owner import run_entries
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _cli(args, cwd, timeout=240):

@@ -153,7 +153,7 @@ def test_score_key_names_only_settings_that_differ_from_the_defaults():
 def test_training_is_channels_last_and_a_diverging_rate_fails_at_either_precision(
         precision, tiny_saras, tmp_path):
     """fast.channels_last=auto builds the system channels-last at either precision (a fit's
-    probe then measures both layouts: tests/test_train_auto.py), and the sweep tests'
+    probe then measures both layouts: tests/engine/test_train_auto.py), and the sweep tests'
     diverging cell (lr=1e30) stops at a non-finite loss at both forced precisions, the probe
     refusing nothing when there is no finite reference (bf16 is emulated, and tiny, where the
     CPU has no native bf16)."""

@@ -19,7 +19,7 @@ from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.runs.layout import LOCK
 from anomalyzoo.decision.thresholds import DualThreshold, SingleThreshold
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize("override,key", [
@@ -132,7 +132,7 @@ def test_an_interrupted_fit_resumes_to_the_same_epochs(tiny_saras, tmp_path, sig
 def test_resume_of_a_finished_stage_matches_an_uninterrupted_run(tiny_saras, tmp_path):
     """1 epoch, then resume to 2, against 2 epochs straight, at the default settings: the
     shuffle is a function of the epoch and the RNG states travel in last.ckpt, so the weights
-    agree, not only the epoch and step counts (tests/test_run_ownership.py compares more)."""
+    agree, not only the epoch and step counts (tests/runs/test_run_ownership.py compares more)."""
     straight = train_tiny(tiny_saras, tmp_path / "a", "trainer.max_epochs=2")
     split = train_tiny(tiny_saras, tmp_path / "b", "trainer.max_epochs=1")
     train_tiny(tiny_saras, tmp_path / "b", "trainer.max_epochs=2", "resume=true")

@@ -25,7 +25,7 @@ from anomalyzoo.report.paper_tables import render_report
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.runs.rundir import RunDir
 
-BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
 
 
 def one_video(seed: int, n: int = 40):

@@ -54,7 +54,7 @@ def test_resae_is_the_papers_configuration():
     assert cfg.model.encoder.unit == "residual"
 
 
-# fused needs finished member runs to build: tests/test_fused.py
+# fused needs finished member runs to build: tests/models/test_fused.py
 @pytest.mark.parametrize("model", [m for m in MODELS.list() if m != "fused"])
 def test_every_model_instantiates_and_reconstructs(model):
     cfg = compose_cfg([f"model={model}"])

@@ -42,7 +42,7 @@ from anomalyzoo.decision.events import END_OF_STREAM, EventTracker, INTERRUPTED
 from anomalyzoo.stream.observer import StreamObserver
 from anomalyzoo.decision.smoothing import build_smoother
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 ENOSPC = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
 

@@ -29,7 +29,7 @@ from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.runs.layout import LOCK, RUN_ENTRIES
 from anomalyzoo.runs.owner import RunDirRefused, claim_run_dir, owns_run_dir
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 HYDRA_OWN = {".hydra", "__main__.log"}  # what Hydra writes into its output dir before a task runs
 
 

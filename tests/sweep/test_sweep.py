@@ -18,7 +18,7 @@ from conftest import deadline
 from data_fixtures import write_saras
 
 load_all()
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CONF = Path(CONF_DIR)
 # Tiny tensors: one thread each, so a busy 2-core machine does not stall on spin-waits.
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}

@@ -9,7 +9,7 @@ import pytest
 from anomalyzoo import registry
 from anomalyzoo.errors import AnomalyzooError
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 # The real entry point, with the composed config printed instead of run: model=tiny_ae needs
 # plugins/, hydra/launcher=joblib needs the installed hydra_plugins package.
 PRINT_CFG = ["model=tiny_ae", "hydra/launcher=joblib", "--cfg", "all", "-p", "hydra.launcher._target_"]

@@ -17,7 +17,7 @@ from anomalyzoo.vocabulary import NORMAL
 from conftest import deadline
 from data_fixtures import data_cfg, encode_frame, frame_ids
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def write_images(folder: Path, n: int) -> None:

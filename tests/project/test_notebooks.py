@@ -8,7 +8,7 @@ from nbclient import NotebookClient
 from conftest import deadline
 from test_sweep import run_tiny_sweep, tiny_data_overrides
 
-NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
+NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 pytestmark = pytest.mark.slow  # each notebook runs in a fresh kernel; the second needs the sweep
 
 

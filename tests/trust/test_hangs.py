@@ -31,7 +31,7 @@ from anomalyzoo.stream.source import FrameReader, open_capture
 from anomalyzoo.stream.sources import MultiSource
 from anomalyzoo.sweep import results as sweep_results
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def alias_bomb(levels: int, fan: int = 10) -> str:

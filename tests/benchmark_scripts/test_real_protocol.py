@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-path = Path(__file__).resolve().parent.parent / "benchmarks" / "real_protocol.py"
+path = Path(__file__).resolve().parents[2] / "benchmarks" / "real_protocol.py"
 spec = importlib.util.spec_from_file_location("real_protocol", path)
 protocol = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(protocol)
