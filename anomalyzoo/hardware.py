@@ -1,8 +1,8 @@
 """Which fast paths this machine supports: bf16 autocast and channels-last.
 
 bf16 is only a win where the CPU has native bf16 (AVX512-BF16 / AMX); on
-other CPUs it is emulated and can be >100x slower than fp32, so ``auto``
-must check rather than assume.
+other CPUs it is emulated and far slower than fp32 (benchmarks/inference_paths.py prints
+both matmul rates), so ``auto`` must check rather than assume.
 """
 from __future__ import annotations
 
@@ -89,10 +89,9 @@ def runtime_precision(cfg) -> str:
 
 def resolve_channels_last(setting) -> bool:
     """``auto``: on. oneDNN's channels-last convolutions train faster at every precision
-    measured (2-core Xeon, resae_lite 64 px, batch 64: fp32 1.18x quiet and 1.28x beside a
-    busy process, bf16 1.7x; benchmarks/train_throughput.py; on an AMD EPYC without bf16 the
-    channels_last inference path ran 1.14-1.33x eager: benchmarks/NOTES.md), and CUDA's tensor
-    cores want it."""
+    measured, quiet and beside a busy process (benchmarks/train_throughput.py), the
+    channels_last inference path runs faster than eager (benchmarks/inference_paths.py), and
+    CUDA's tensor cores want it."""
     if setting == "auto":
         return True
     return bool(setting)

@@ -69,9 +69,8 @@ def ssim(recon, target) -> torch.Tensor:
     """Per-frame SSIM of images in [0, 1], [B, C, H, W] -> [B]: torchmetrics' definition
     (11-tap Gaussian window, sigma 1.5, reflect padding, k1 0.01, k2 0.03, the mean over
     the whole map; tests/models/test_models.py checks it against torchmetrics to 1e-5). The
-    window runs as two matrix products instead of a grouped 11x11 convolution: 163 -> 19 ms
-    per 64 frames of 64 px on the 2-core Xeon, and the test stage scores every frame with
-    every score."""
+    window runs as two matrix products instead of a grouped 11x11 convolution, which on CPU
+    is the slow op of a test stage that scores every frame with every score."""
     with torch.autocast(recon.device.type, enabled=False):  # the window's sums in fp32
         return _ssim(recon.float(), target.float())
 

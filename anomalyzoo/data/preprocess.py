@@ -47,7 +47,7 @@ def preprocess_frame(frame, size: int, version: int = PREPROCESS_VERSION) -> np.
     this) or, at version 3, PyAV's ``av.VideoFrame`` of a video file.
 
     Version 1 is one INTER_AREA resize, then the colour swap (fewer pixels to touch). Its
-    non-integer scales take OpenCV's slow generic path (about 4 core-ms at 1080p). Version 2
+    non-integer scales take OpenCV's slow generic path (benchmarks/preprocess_profile.py). Version 2
     first takes exact 2×2 means (INTER_AREA at exactly half size: a vectorised path near
     memory speed) while both sides are even and the halved frame keeps at least ``2·size`` on
     each side, then the same INTER_AREA to ``size``²; it differs from version 1 by rounding

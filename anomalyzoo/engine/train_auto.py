@@ -1,12 +1,13 @@
 """``trainer.precision=auto``, ``fast.channels_last=auto`` and ``threads: null`` of a training run
 on a CPU: chosen by measurement, not by rule.
 
-Why measure: which configuration trains fastest depends on the load. On a quiet 2-core Xeon
-with AMX, bf16 trains ~2x faster than fp32; beside one busy process the same bf16 step with
-two OpenMP threads loses five sixths of its speed (every parallel region waits at its barrier
-for the preempted thread) and with one thread keeps over 90 % (docs/benchmarks.md, "Where a
-training step's time goes"). A rule that picks bf16 on AMX picks the configuration that
-degrades most on the shared machines where sweeps run.
+Why measure: which configuration trains fastest depends on the load. On a quiet CPU with
+AMX, bf16 trains faster than fp32; beside one busy process the same bf16 step with two
+OpenMP threads loses most of its speed (every parallel region waits at its barrier for the
+preempted thread) and with one thread keeps nearly all of it (benchmarks/train_throughput.py
+and benchmarks/train_profile.py; docs/benchmarks.md, "Training throughput"). A rule that
+picks bf16 on AMX picks the configuration that degrades most on the shared machines where
+sweeps run.
 
 The probe: per candidate, a copy of the run's own network (built afresh from the run's seed,
 the global RNG left as it was), its loss and Adam, on one batch of the run's own training
@@ -16,7 +17,7 @@ timed by its median step.
 Candidates, each setting that is ``auto``:
 
 - precision: ``32-true`` and ``bf16-mixed`` (fp32 master weights, bf16 autocast); bf16 only
-  where the CPU has native bf16 (emulated bf16 is over 100x slower: never probed). Not
+  where the CPU has native bf16 (emulated bf16 is far slower than fp32: never probed). Not
   ``bf16-true``: its weights and Adam state are bf16, so an update smaller than half a bf16
   step of the weight (lr 1e-3 against a weight of 0.5 is one) is lost, a drift that a probe's
   few steps cannot see;

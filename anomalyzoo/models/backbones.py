@@ -8,8 +8,9 @@ time. The weights load with ``torch.load(weights_only=True)`` (models/weights.py
 library's own ``from_pretrained``, which would fetch a URL, is never called.
 ``efficientnet_lite0_random`` is the same network with random weights, for tests.
 
-Why this one: 4.7 M parameters and 0.13 GFLOP at 128 px run at stream rate on two cores, and
-the wheel's state dict is plain tensors. timm's ``efficientnet_lite0`` would need timm and
+Why this one: small enough (4.7 M parameters) to stream in real time on two cores
+(benchmarks/inference_paths.py --model feature_gauss), and the wheel's state dict is plain
+tensors. timm's ``efficientnet_lite0`` would need timm and
 torchvision, and a torchvision that does not pair with the pinned torch pulls a CUDA build.
 
 Layers are named by stage (the last block of each): ``stage1`` 16 channels at 1/2 of the

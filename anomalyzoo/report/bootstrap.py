@@ -11,10 +11,11 @@ with per-video tallies made once from the frames sorted by score:
 - AP sums precision over the score levels that hold a positive;
 - TPR at FPR <= 5 % looks only at the levels some video's own top 5 % reaches.
 
-This is exact: it equals torchmetrics on the repeated frames (to its float32 rounding).
-Measured on 12 videos x 400 frames with 4 types (5 scopes, 1000 resamples): 0.08 s
-with one BLAS thread (0.4 s with OpenBLAS's threads on a loaded 2-core box), where
-torchmetrics' AUROC and AP alone, called per resample and scope, take about 12 s.
+This is exact: it equals torchmetrics on the repeated frames (to its float32 rounding;
+tests/report/test_benchmark_metrics.py). Why the tallies: every run bootstraps a thousand
+resamples for each scope (all frames, each type), and torchmetrics' AUROC and AP called per
+resample and scope would make the intervals the slowest part of a test stage; a resample
+here is a few small matrix products.
 """
 from __future__ import annotations
 

@@ -155,8 +155,9 @@ def evaluation_title(cfg: DictConfig) -> str:
             f"threshold={cfg.threshold.name}")
 
 
-# Error-over-time figures are drawn for at most this many test videos (about 0.1 s each):
-# the powered synthetic protocol has 96, a real test set a handful. scores.csv has every frame.
+# Error-over-time figures are drawn for at most this many test videos (each costs a
+# matplotlib render): the synthetic protocol has 96, a real test set a handful, and
+# scores.csv has every frame.
 MAX_FIGURES = 24
 
 
