@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -45,17 +44,7 @@ import numpy as np
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.vocabulary import NORMAL
-
-
-def cpu_name() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown CPU"
+from common.measure import cpu_name
 
 
 def auroc(positive: np.ndarray, negative: np.ndarray) -> float:
@@ -129,7 +118,7 @@ def paired_effects(run: RunDir, score: str, types: list[str] | None = None) -> l
     from anomalyzoo.data.synthetic.writer import plan_jobs
     from anomalyzoo.deploy.predictor import predictor
     from anomalyzoo.engine.build import load_system
-    from anomalyzoo.engine.tasks import score_functions
+    from anomalyzoo.engine.test_stage import score_functions
     from anomalyzoo.registry import load_all
 
     load_all()  # plugin models and scores register before the run's network is built
@@ -223,7 +212,7 @@ def train(args) -> Path:
     generator's size parameters are not all listed in the data configs.
     """
     from anomalyzoo.config import compose
-    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.tasks import run
 
     out = Path(args.out)
     run_dir = out / f"{args.model}-seed{args.seed}-e{args.epochs}"

@@ -5,7 +5,7 @@
 
 One markdown table from one run. Each model is trained for one epoch on a tiny generated
 SARAS layout (weights do not change the cost), then ``task=stream`` scores the shared
-854x480 25 fps clip (benchmarks/decode_cache.py) in offline mode (as fast as it can:
+854x480 25 fps clip (benchmarks/common/video.py) in offline mode (as fast as it can:
 any per-frame cost of the dashboard shows in full), batch 1, stride 1, three ways:
   * off: ``stream.dashboard=false``;
   * on, no browser: the server runs, nobody watches;
@@ -29,16 +29,12 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "benchmarks"))
-sys.path.insert(0, str(ROOT / "tests"))
-from data_fixtures import write_saras  # noqa: E402  (the tests' tiny SARAS layout)
-from decode_cache import write_test_video  # noqa: E402  (the shared 854x480 clip)
-from inference_paths import cpu_name  # noqa: E402
-
-from anomalyzoo.config import compose  # noqa: E402
-from anomalyzoo.dashboard import live  # noqa: E402
-from anomalyzoo.engine.tasks import run  # noqa: E402
+from anomalyzoo.config import compose
+from anomalyzoo.dashboard import live
+from anomalyzoo.data.synthetic import generate
+from anomalyzoo.tasks import run
+from common.measure import cpu_name
+from common.video import write_test_video
 
 WAYS = ("off", "on, no browser", "on + browser")
 
@@ -125,8 +121,8 @@ def main() -> None:
     live.LiveDashboard = Watched  # stream/task.py imports the class when the stream starts
     torch.set_num_threads(args.threads)
     tmp = Path(tempfile.mkdtemp(prefix="dashboard_overhead_"))
-    data = write_saras(tmp / "saras", {f"clip_{i}": 40 for i in range(4)}, {"test_1": 40},
-                       [("test_1", 10, 20, "smoke")])
+    data = generate("saras", tmp / "saras", width=64, height=64, normal_videos=4, test_videos=1,
+                    frames=40, test_frames=40, workers=1)
     clip = tmp / "clip.mp4"
     write_test_video(clip, args.frames)
     driver = browser()

@@ -19,7 +19,7 @@ from anomalyzoo.data.sources.base import id_list
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.runs.rundir import RunDir
-from select_detector import candidate_cfg  # benchmarks/: the same score/threshold swap
+from common.stored import candidate_cfg
 
 DETECTORS = (("rmse", "dual"), ("detail_ratio", "single"))
 

@@ -2,8 +2,8 @@
 
     python benchmarks/decode_cache.py [--frames 500] [--repeats 3] [--size 128]
 
-Writes a cv2-drawn 854x480, 25 fps mp4 (moving texture and a moving "instrument"),
-then times, each as the median over --repeats runs:
+Writes the shared cv2-drawn 854x480, 25 fps mp4 (benchmarks/common/video.py: moving texture
+and a moving "instrument"), then times, each as the median over --repeats runs:
   * baseline: decode + preprocess_frame at the newest preprocessing version (its decoder:
     PyAV's for version 3), no cache;
   * cache build (first pass): the same, streamed into a fresh FrameCache entry;
@@ -29,23 +29,9 @@ import torch
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.cache import FrameCache
 from anomalyzoo.data.preprocess import PREPROCESS_VERSION, preprocess_frame, uses_pyav
+from common.video import HEIGHT, WIDTH, write_test_video
 
-WIDTH, HEIGHT, FPS, BATCH = 854, 480, 25.0, 64
-
-
-def write_test_video(path: Path, n_frames: int) -> None:
-    rng = np.random.default_rng(0)
-    texture = cv2.resize(rng.integers(0, 255, (120, 214, 3), dtype=np.uint8), (WIDTH * 2, HEIGHT * 2),
-                         interpolation=cv2.INTER_CUBIC)
-    scope = np.zeros((HEIGHT, WIDTH, 1), np.uint8)  # endoscope view: black outside a circle
-    cv2.circle(scope, (WIDTH // 2, HEIGHT // 2), 260, 1, -1)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (WIDTH, HEIGHT))
-    for i in range(n_frames):
-        x, y = int(200 + 150 * np.sin(i / 40)), int(100 + 80 * np.cos(i / 55))  # slow camera drift
-        frame = texture[y:y + HEIGHT, x:x + WIDTH].copy()
-        cv2.line(frame, (WIDTH, HEIGHT), (300 + i % 200, 200), (170, 170, 175), 18)  # instrument
-        writer.write(frame * scope)
-    writer.release()
+BATCH = 64
 
 
 def median_seconds(fn, repeats: int) -> float:

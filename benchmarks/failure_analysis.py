@@ -6,7 +6,7 @@ of each member's score over one event, and a table of each member's per-type AUR
 
 Each RUN_DIR is a finished run on the same data (its own score, as in its config). Every
 member's errors become a robust z on that run's calibration normals only (median, 1.4826 x
-MAD: benchmarks/fuse_scores.robust_z, the fused model's own normalisation), so one axis holds
+MAD: benchmarks/common/stored.robust_z, the fused model's own normalisation), so one axis holds
 them all; the dashed line is each member's 99th calibration percentile, the single policy's
 threshold. The event shown per type is chosen by a fixed rule, not by eye: the test video of
 that type at the median of the first member's mean in-span z (a typical event for the
@@ -27,7 +27,7 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.metrics import _auroc
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import score_key
-from fuse_scores import fuse_check, robust_z  # benchmarks/: the fused model's normalisation
+from common.stored import fuse_check, robust_z
 
 LINE_PERCENTILE = 99.0
 

@@ -7,7 +7,7 @@ bf16 run precision (``bf16_features``: `precision=auto` picks bf16 on a CPU with
 This times its ``features`` on random frames at batch 1, 16 and 64, in fp32 (NCHW) and under
 bf16 autocast, as the median ms per frame over as many calls as fit in --budget-s, and prints
 the largest relative distance between the two precisions' feature vectors. One markdown table,
-with the CPU, its fp32/bf16 matmul rates (benchmarks/inference_paths.py) and the load average
+with the CPU, its fp32/bf16 matmul rates (benchmarks/common/measure.py) and the load average
 before and after. The backbone's weights are the pinned ImageNet ones (the `features` extra).
 """
 from __future__ import annotations
@@ -19,16 +19,13 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as `python -m anomalyzoo`
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import torch
 
 from anomalyzoo.config import compose
 from anomalyzoo.hardware import cores, cpu_has_bf16
 from anomalyzoo.models.zoo import build_network
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from inference_paths import cpu_name, loadavg, matmul_rates, median_time  # noqa: E402
+from common.measure import cpu_name, loadavg, matmul_rates, median_time
 
 BATCHES = (1, 16, 64)
 

@@ -23,37 +23,9 @@ from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.evaluate import evaluate, write_evaluation
 from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.runs.rundir import RunDir
-from select_detector import candidate_cfg  # benchmarks/: the same score/threshold swap
+from common.stored import candidate_cfg, fuse_check, robust_z
 
 CARRIER = "rmse"  # evaluate() reads a registered score's key; the fused values travel under it
-
-
-def robust_scale(calib: np.ndarray) -> tuple[float, float]:
-    """(median, 1.4826 MAD) of calibration errors: what a robust z subtracts and divides by."""
-    med = float(np.median(calib))
-    mad = 1.4826 * float(np.median(np.abs(calib - med)))
-    floor = 1e-6 * max(1.0, abs(med))  # a (near-)constant calibration score: the std, then 1
-    return med, mad if mad > floor else (float(np.std(calib)) if np.std(calib) > floor else 1.0)
-
-
-def robust_z(store: ErrorStore, key: str, two_sided: bool) -> dict[str, np.ndarray]:
-    med, mad = robust_scale(store.errors("calib", key))
-    out = {split: (store.errors(split, key) - med) / mad for split in ("calib", "test")}
-    return {k: np.abs(v) if two_sided else v for k, v in out.items()}
-
-
-def fuse_check(sources: list[tuple[RunDir, str, bool]]) -> list[ErrorStore]:
-    """The sources' stores; refused unless every run scored the same frames."""
-    stores = [run.errors() for run, _, _ in sources]
-    first = stores[0]
-    for (run, _, _), store in zip(sources[1:], stores[1:]):
-        for split in ("calib", "test"):
-            for m in ("videos", "frames"):
-                if not np.array_equal(first.meta(split)[m], store.meta(split)[m]):
-                    raise AnomalyzooError(f"{run.path} scored other {split} frames than "
-                                          f"{sources[0][0].path}: fusion needs one data set",
-                                          key=f"{split}/{m}")
-    return stores
 
 
 def fuse(sources: list[tuple[RunDir, str, bool]]) -> ErrorStore:

@@ -44,9 +44,7 @@ from pathlib import Path
 import torch
 
 from anomalyzoo.hardware import cores, cpu_has_bf16
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from inference_paths import cpu_name, loadavg, matmul_rates  # noqa: E402
+from common.measure import cpu_name, loadavg, matmul_rates
 
 RUNS = (("best", "best"), ("fused", "fused_best"))  # (run_dir name, model=)
 MEMBER_LINE = re.compile(r"model=fused: training member (\d+)")

@@ -51,49 +51,42 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as `python -m anomalyzoo` does, before torch
 
 import argparse
-import contextlib
 import copy
-import functools
 import importlib.util
 import json
-import platform
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Callable, NamedTuple
 
-import cv2
 import numpy as np
 import torch
-from omegaconf import DictConfig
 from torch.utils.flop_counter import FlopCounterMode
 
-from anomalyzoo.config import compose
-from anomalyzoo.data.clips import ClipBuffer, clip_of
-from anomalyzoo.data.preprocess import PREPROCESS_VERSION, to_input
+from anomalyzoo.data.clips import clip_of
+from anomalyzoo.data.preprocess import to_input
+from anomalyzoo.decision.detector import Detector
+from anomalyzoo.decision.events import EventTracker
+from anomalyzoo.decision.smoothing import build_smoother
 from anomalyzoo.deploy.member_paths import MembersScorer, is_fused, member_size
 from anomalyzoo.deploy.model import DeployedModel, load_deployed
-from anomalyzoo.deploy.paths import INFER_PATHS, Artifacts, path_threads
+from anomalyzoo.deploy.paths import INFER_PATHS, path_threads
 from anomalyzoo.deploy.predictor import Predictor
 from anomalyzoo.deploy.scorer_paths import scorer_path_names
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cores, cpu_has_bf16, stream_threads
 from anomalyzoo.models.protocols import FrameScorer
-from anomalyzoo.models.zoo import build_network
-from anomalyzoo.stream.auto_path import check_frames, fused_auto_path, time_member
-from anomalyzoo.decision.detector import Detector
-from anomalyzoo.decision.events import EventTracker
+from anomalyzoo.stream.auto_path import time_member
 from anomalyzoo.stream.loop import Tally, score_stream
-from anomalyzoo.decision.smoothing import build_smoother
-from anomalyzoo.stream.source import End, FrameReader
+from anomalyzoo.stream.source import FrameReader
 from anomalyzoo.stream.task import OFFLINE_BATCH
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from decode_cache import write_test_video  # noqa: E402  (the shared 854x480 test clip)
+from common.measure import cpu_name, loadavg, matmul_rates, timed
+from common.streaming import (auto_choice, bench_model, ceiling, drained, fused_auto, network,
+                              path_predictor)
+from common.video import video_size, write_video
 
 CPU_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "compile", "compile_bf16",
              "onnx", "int8", "openvino", "openvino_bf16"]
@@ -108,26 +101,12 @@ FUSED_PATHS = ["eager", "channels_last", "fused", "onnx", "openvino", "bf16", "b
 MEMBER_TIMING_S = 0.5  # per member and fused row: its ms/frame on its path, batch 16
 
 
-@functools.lru_cache(maxsize=None)
-def model_config(model: str) -> DictConfig:
-    """``model=<model>`` as the command line composes it (plugin models included)."""
-    return compose([f"model={model}"]).model
-
-
 def runnable(path: str, native_bf16: bool) -> bool:
     """Whether ``path`` runs here as named: its package installed, and openvino_bf16 on native
     bf16 only (refused elsewhere); the default --paths skip the others."""
     if path in OPTIONAL and importlib.util.find_spec(OPTIONAL[path]) is None:
         return False
     return path != "openvino_bf16" or native_bf16
-
-
-def network(model: str = "resae") -> tuple[torch.nn.Module, int]:
-    """The model's network with seed-0 random weights (a FrameScorer's pretrained backbone
-    keeps its weights: the speed is the same), and its input size."""
-    cfg = model_config(model)
-    torch.manual_seed(0)
-    return build_network(cfg).eval(), int(cfg.input_size)
 
 
 def fitted(net: FrameScorer, images: np.ndarray) -> FrameScorer:
@@ -149,64 +128,6 @@ def gflop_per_frame(net, size: int, focus: bool = False) -> float:
     with FlopCounterMode(display=False) as counter, torch.no_grad():
         forward(net)(*((x, torch.ones(1, dtype=torch.float64)) if focus else (x,)))
     return counter.get_total_flops() / 1e9
-
-
-def timed(fn, budget_s: float, min_calls: int = 3, warmup: int = 2) -> tuple[float, float]:
-    """-> (median wall s per call, mean process CPU s per call) over as many calls as fit."""
-    for _ in range(warmup):
-        fn()
-    times, start, cpu = [], time.perf_counter(), time.process_time()
-    while len(times) < min_calls or time.perf_counter() - start < budget_s:
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-        if len(times) >= 200:
-            break
-    return statistics.median(times), (time.process_time() - cpu) / len(times)
-
-
-def median_time(fn, budget_s: float, min_calls: int = 3, warmup: int = 2) -> float:
-    return timed(fn, budget_s, min_calls, warmup)[0]
-
-
-def matmul_gflops(n: int, dtype: torch.dtype, budget_s: float) -> float:
-    a, b = torch.rand(n, n).to(dtype), torch.rand(n, n).to(dtype)
-    return 2 * n ** 3 / median_time(lambda: a @ b, budget_s, min_calls=1, warmup=1) / 1e9
-
-
-def matmul_rates(budget_s: float, native_bf16: bool) -> dict:
-    """fp32 2048^3 and bf16 matmul GFLOP/s (bf16 at 512^3 when emulated, with fp32 at 512^3)."""
-    fp32 = matmul_gflops(2048, torch.float32, budget_s)
-    n = 2048 if native_bf16 else 512
-    return {"fp32": fp32, "bf16": matmul_gflops(n, torch.bfloat16, budget_s), "bf16_n": n,
-            "fp32_same_n": fp32 if n == 2048 else matmul_gflops(n, torch.float32, budget_s)}
-
-
-def write_video(path: Path, frames: int, size: tuple[int, int]) -> Path:
-    """The shared 854x480 clip, resized to ``size`` (w, h) when another size is asked for."""
-    if size == (854, 480):
-        write_test_video(path, frames)
-        return path
-    small = path.with_name("clip_854x480.mp4")
-    write_test_video(small, frames)
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, size)
-    for frame in upscaled(small, size):
-        out.write(frame)
-    out.release()
-    return path
-
-
-def upscaled(path: Path, size: tuple[int, int]):
-    """Each frame of the video at ``path``, resized to ``size`` (w, h) by INTER_CUBIC."""
-    cap = cv2.VideoCapture(str(path))
-    try:
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                return
-            yield cv2.resize(frame, size, interpolation=cv2.INTER_CUBIC)
-    finally:
-        cap.release()
 
 
 def streamed(model: DeployedModel, predict: Predictor, reader: FrameReader, batch: int) -> Tally:
@@ -243,66 +164,12 @@ def decode_cost(video: Path, size: int) -> tuple[float, float]:
     return statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
 
 
-def drained(reader) -> tuple[float, float]:
-    """Start a reader (FrameReader, MultiSource) and read it to its end, nothing scored:
-    (frames/s, core-s/frame)."""
-    start, cpu, n = time.perf_counter(), time.process_time(), 0
-    reader.start()
-    for frames in reader.batches(64):
-        if isinstance(frames, End):
-            break
-        n += len(frames)
-    return n / (time.perf_counter() - start), (time.process_time() - cpu) / n
-
-
-def ceiling(decode_fps: float, decode_cs: float, model_cs: float) -> float:
-    """The pipeline ceiling: cores / (decode + model core-s/frame), capped by decode alone."""
-    return min(decode_fps, cores() / (decode_cs + model_cs))
-
-
 def realtime_latencies(model: DeployedModel, predict: Predictor, video: Path, fps: float = 25.0):
     """Per-frame latency (decoded -> scored, ms) of a realtime replay at ``fps``, batch 1, as the
     stream measures it (the same loop); -> (latencies, frames dropped)."""
     reader = FrameReader(video, model.image_size, stride=1, realtime=True, queue_size=8, pace_fps=fps,
                          preprocess_version=model.preprocess_version)
     return streamed(model, predict, reader, 1).latencies, reader.dropped
-
-
-def _first_frames(video: Path, size: int, n: int):
-    reader = FrameReader(video, size, stride=1, realtime=False, queue_size=n + 1)
-    reader.start()
-    frames = []
-    for batch in reader.batches(n):
-        if isinstance(batch, End) or len(frames) >= n:
-            break
-        frames.extend(batch)
-    reader.stop()
-    return frames[:n]
-
-
-def bench_model(name: str, net, size: int, work: Path, video: Path, threads: int | None) -> DeployedModel:
-    """Random weights as a deployed model (score rmse, a dual band), int8 calibrated on the
-    clip's first frames (a temporal model's: its clips of them, data/clips.py)."""
-    ring = ClipBuffer(clip_of(net))
-    clips = [ring.push(f.image, f.index) for f in _first_frames(video, size, 64 + clip_of(net).span)]
-    clips = [c for c in clips if c is not None]
-    if not clips:
-        sys.exit(f"error: the clip has no frame beyond the model's warm-up of "
-                 f"{clip_of(net).span}: use a longer --video-frames")
-    calib = np.stack(clips)
-    return DeployedModel(name, size, 1, {"name": "rmse"}, {"name": "dual", "low": 40.0, "high": 60.0},
-                         Artifacts(net, size, calib_images=calib, threads=threads, workdir=work),
-                         origin=work, weights_from=work, precision="32-true",
-                         preprocess_version=PREPROCESS_VERSION)  # a new run's
-
-
-def path_predictor(model: DeployedModel, path: str, threads: int | None,
-                   net: torch.nn.Module | None = None) -> Predictor:
-    """The model's Predictor on ``path`` (DeployedModel.predictor: the stream's entry), on a
-    fresh copy of the network when given (channels_last and CUDA convert it in place)."""
-    if net is not None:
-        model = replace(model, artifacts=replace(model.artifacts, net=net))
-    return model.predictor(path, threads)
 
 
 # (label, OMP_WAIT_POLICY or None for libgomp's default, intra-op threads: all cores or cores - 1)
@@ -372,24 +239,6 @@ def latency_table(args) -> None:
         print(f"| {path} | {results[i][0]['threads']} / {label} | {'1 busy process' if busy else 'none'} "
               f"| {med['p50']:.1f} | {med['p90']:.1f} | {med['p99']:.1f} | {med['dropped']:.0f} |")
     print(f"\nLoad average after: {loadavg()}")
-
-
-def cpu_name() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        return next(line.split(":", 1)[1].strip() for line in out.splitlines()
-                    if line.startswith("Model name"))
-    except (OSError, subprocess.CalledProcessError, StopIteration):
-        return platform.processor() or "unknown CPU"
-
-
-def loadavg() -> str:
-    return ", ".join(f"{v:.1f}" for v in os.getloadavg())
-
-
-def video_size(text: str) -> tuple[int, int]:
-    w, h = text.lower().split("x")
-    return int(w), int(h)
 
 
 class Bench(NamedTuple):
@@ -510,39 +359,6 @@ def bench_rows(bench: Bench, args, native_bf16: bool, video: Path, decode) -> li
     if bench.fused and not torch.cuda.is_available():
         rows.append(auto_row(bench, args, native_bf16, video, decode))
     return rows
-
-
-@contextlib.contextmanager
-def probe_cache(shared: bool):
-    """Where auto's probe cache lives meanwhile (runs/probe_cache.py reads $ANOMALYZOO_CACHE):
-    the user's, as the stream uses it (``shared``), else a fresh temporary directory, so that
-    auto measures now and this run's timings never land in the user's cache."""
-    if shared:
-        yield
-        return
-    before = os.environ.get("ANOMALYZOO_CACHE")
-    with tempfile.TemporaryDirectory(prefix="anomalyzoo-probe-") as fresh:
-        os.environ["ANOMALYZOO_CACHE"] = fresh
-        try:
-            yield
-        finally:
-            if before is None:
-                del os.environ["ANOMALYZOO_CACHE"]
-            else:
-                os.environ["ANOMALYZOO_CACHE"] = before
-
-
-def fused_auto(model: DeployedModel, threads: int | None, batch: int, shared_cache: bool):
-    """stream/auto_path.fused_auto_path as task=stream calls it -> (label, Predictor, record)."""
-    with probe_cache(shared_cache):
-        return fused_auto_path(model, threads=threads, batch_size=batch)
-
-
-def auto_choice(record: dict) -> str:
-    """Each member's chosen path and what was measured, in one line."""
-    return "; ".join(f"member {r['member']} {r['model']}: {r['path']} ({r.get('cache', 'pinned')}; "
-                     + ", ".join(f"{p} {ms:.2f}" for p, ms in r["candidates"].items())
-                     + " ms/frame)" for r in record["member_paths"])
 
 
 def auto_row(bench: Bench, args, native_bf16: bool, video: Path, decode) -> dict:

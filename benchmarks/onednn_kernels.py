@@ -2,9 +2,9 @@
 
     python benchmarks/onednn_kernels.py [--model resae_lite] [--batch 64] [--steps 3]
 
-Runs the plain training step of benchmarks/train_throughput.py (the run's network, loss and
-Adam) in a child process per configuration with ``ONEDNN_VERBOSE=1`` (set before torch loads
-oneDNN), over --steps steps after one warm-up step, and tables oneDNN's own log: per primitive
+Runs the plain training step that benchmarks/train_throughput.py times (benchmarks/common/
+training.py: the run's network, loss and Adam) in a child process per configuration with
+``ONEDNN_VERBOSE=1`` (set before torch loads oneDNN), over --steps steps after one warm-up step, and tables oneDNN's own log: per primitive
 (convolution, reorder, ...), direction (forward, backward_data, backward_weights) and
 implementation (e.g. ``brg_conv_bwd_w:avx512_core_amx_bf16``, ``jit:avx512_core``, ``gemm``,
 ``ref``), how many calls and their milliseconds per step. A ``ref`` or ``gemm`` kernel, or
@@ -22,16 +22,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from inference_paths import cpu_name, loadavg  # noqa: E402
-from train_throughput import CONFIGS  # noqa: E402
+from anomalyzoo.hardware import cpu_has_bf16
+from common.measure import cpu_name, loadavg
+from common.training import CONFIGS
 
-from anomalyzoo.hardware import cpu_has_bf16  # noqa: E402
-
+# run with benchmarks/ as its working directory: ``python -c`` puts that first on the path
 CHILD = """
-import sys, torch
-sys.path.insert(0, {bench!r})
-from train_throughput import Frames, config, plain_step
+from common.training import Frames, config, plain_step
 cfg = config({model!r}, {precision!r}, {cl!r})
 size = int(cfg.model.input_size)
 step = plain_step(cfg, {cl!r})
@@ -46,11 +43,10 @@ for _ in range({steps}):
 def kernels(model: str, precision: str, cl: bool, batch: int, steps: int) -> dict:
     """{(primitive, direction, implementation): [calls, ms]} per step, from oneDNN's log of the
     timed steps (after the warm-up step's marker)."""
-    code = CHILD.format(bench=str(Path(__file__).resolve().parent), model=model,
-                        precision=precision, cl=cl, batch=batch, steps=steps)
+    code = CHILD.format(model=model, precision=precision, cl=cl, batch=batch, steps=steps)
     env = {**os.environ, "ONEDNN_VERBOSE": "1", "DNNL_VERBOSE": "1"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                         check=True).stdout
+                         check=True, cwd=Path(__file__).resolve().parent).stdout
     table: dict = collections.defaultdict(lambda: [0, 0.0])
     timed = False
     for line in out.splitlines():

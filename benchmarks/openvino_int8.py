@@ -36,9 +36,7 @@ from anomalyzoo.deploy.paths import fp32_onnx, openvino_compiled, openvino_recon
 from anomalyzoo.deploy.predictor import Predictor
 from anomalyzoo.hardware import cores, cpu_has_bf16, stream_threads
 from anomalyzoo.runs.rundir import RunDir
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from inference_paths import cpu_name, timed  # noqa: E402  (the same timing and machine line)
+from common.measure import cpu_name, timed
 
 BATCHES = (1, 16)
 NNCF_INT8 = "openvino int8 (NNCF)"

@@ -47,7 +47,6 @@ import os
 import shutil
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -59,10 +58,7 @@ import numpy as np
 from anomalyzoo.data.preprocess import PREPROCESS_VERSIONS, preprocess_frame, uses_pyav
 from anomalyzoo.data.synthetic.render import STYLES, Scene
 from anomalyzoo.hardware import cores, cpu_has_bf16
-from anomalyzoo.runs.probe_cache import cpu_model
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from inference_paths import matmul_rates  # noqa: E402
+from common.measure import cpu_name, matmul_rates
 
 RESOLUTIONS = {"720p": (1280, 720), "1080p": (1920, 1080), "4K": (3840, 2160)}
 SIZES = (64, 128)
@@ -342,7 +338,7 @@ def main() -> None:
     args = parser.parse_args()
     h264 = has_libx264()
     default_threads = cv2.getNumThreads()
-    print(f"CPU: {cpu_model()}, {cores()} cores; OpenCV {cv2.__version__}, "
+    print(f"CPU: {cpu_name()}, {cores()} cores; OpenCV {cv2.__version__}, "
           f"cv2.getNumThreads() = {default_threads}; load average before: "
           f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
     rates = matmul_rates(0.5, cpu_has_bf16())

@@ -14,39 +14,19 @@ the best one are marked "not separable".
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 from pathlib import Path
 
 import numpy as np
-from omegaconf import DictConfig
 
-from anomalyzoo.config import compose
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.overrides import evaluation_config
 from anomalyzoo.report.evaluate import evaluate
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.scores import score_key
+from common.stored import candidate_cfg
 
 DEFAULT_CANDIDATES = ("rmse/dual", "rmse/adaptive", "detail_ratio/single", "detail_ratio/adaptive",
                       "ssim/dual", "patch_max/single")
-
-
-@functools.lru_cache(maxsize=None)
-def _composed(score: str, threshold: str) -> DictConfig:
-    """``score=<score> threshold=<threshold>`` composed as the command line composes it: the
-    defaults lists apply and plugin-published configs are found (anomalyzoo.config)."""
-    return compose(["task=test", f"score={score}", f"threshold={threshold}"])
-
-
-def candidate_cfg(run_cfg: DictConfig, candidate: str) -> DictConfig:
-    """The run's config evaluated with ``candidate`` ("score/threshold"), as
-    ``task=test from_run=RUN score=<score> threshold=<threshold>`` evaluates it."""
-    score, _, threshold = candidate.partition("/")
-    if not score or not threshold:
-        raise AnomalyzooError(f"a candidate is score/threshold, got {candidate!r}",
-                              key="--candidates")
-    return evaluation_config(_composed(score, threshold), run_cfg, named=None)
 
 
 def evaluate_candidate(run: RunDir, candidate: str) -> dict | None:

@@ -18,7 +18,7 @@ it, the stream's own default (deploy/paths.path_threads).
 
 A stereo endoscope delivers two views at 1080p and 50-60 fps as H.264. This writes two such
 files with Debian's ffmpeg, else PyAV (libx264, yuv420p, a keyframe a second): the shared 854x480 test
-clip (benchmarks/decode_cache.py) upscaled, the right view shifted by a 24 px disparity.
+clip (benchmarks/common/video.py) upscaled, the right view shifted by a 24 px disparity.
 (--sources 1: the left view only). Then, per model and inference path, each in a fresh process:
   * realtime: the files replayed at --fps through one multi-source stream
     (stream/sources.MultiSource: one reader thread per source into one queue, the
@@ -30,7 +30,7 @@ clip (benchmarks/decode_cache.py) upscaled, the right view shifted by a 24 px di
     (the FrameReader alone), and the pipeline ceiling for all the sources:
     cores / (decode core-ms/frame + model core-ms/frame), capped by decode alone.
 Medians over --rounds interleaved rounds; the load average before and after is printed,
-and the CPU with its fp32/bf16 matmul rates. --model: random weights (benchmarks/inference_paths.py
+and the CPU with its fp32/bf16 matmul rates. --model: random weights (benchmarks/common/streaming.py
 bench_model): timing does not depend on what the network learnt.
 """
 from __future__ import annotations
@@ -65,12 +65,10 @@ from anomalyzoo.decision.events import EventTracker
 from anomalyzoo.stream.loop import Tally, score_stream
 from anomalyzoo.decision.smoothing import build_smoother
 from anomalyzoo.stream.sources import MultiSource
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from decode_cache import write_test_video  # noqa: E402
-from inference_paths import (auto_choice, bench_model, ceiling, cpu_name, drained,  # noqa: E402
-                             fused_auto, loadavg, matmul_rates, network, path_predictor, upscaled,
-                             video_size)
+from common.measure import cpu_name, loadavg, matmul_rates
+from common.streaming import (auto_choice, bench_model, ceiling, drained, fused_auto, network,
+                              path_predictor)
+from common.video import upscaled, video_size, write_test_video
 
 DISPARITY = 24  # px the right view is shifted by
 LANES = {1: ("single",), 2: ("left", "right")}

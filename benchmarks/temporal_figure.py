@@ -28,7 +28,7 @@ from anomalyzoo.report.common_frames import run_warmup  # noqa: E402
 from anomalyzoo.runs.rundir import RunDir  # noqa: E402
 from anomalyzoo.scores import score_key  # noqa: E402
 from anomalyzoo.vocabulary import NORMAL  # noqa: E402
-from fuse_scores import robust_scale  # noqa: E402  (benchmarks/: the fused model's robust z)
+from common.stored import robust_scale  # noqa: E402
 
 WINDOW_S = (3.0, 6.0)   # seconds drawn before and after the aligned frame (--window)
 

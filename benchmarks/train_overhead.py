@@ -37,13 +37,11 @@ from anomalyzoo.config import compose
 from anomalyzoo.data import build_splits
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.engine.datamodule import FrameDataModule
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.engine.train_auto import intra_op_threads, plain_step
 from anomalyzoo.losses import build_loss
 from anomalyzoo.registry import load_all
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from inference_paths import cpu_name, loadavg, matmul_rates  # noqa: E402
+from common.measure import cpu_name, loadavg, matmul_rates
 
 
 class Clock(L.Callback):

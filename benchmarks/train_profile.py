@@ -3,8 +3,8 @@
     python benchmarks/train_profile.py [--model resae_lite] [--batch 64] [--steps 10] [--busy] [--threads N]
         [--configs "fp32,fp32 channels-last,bf16-mixed (channels-last),bf16-true (channels-last)"]
 
-The plain training step of benchmarks/train_throughput.py (the run's own network, loss and
-Adam; forward, loss, backward, step), profiled with torch.profiler over --steps steps after
+The plain training step that benchmarks/train_throughput.py times (benchmarks/common/training.py:
+the run's own network, loss and Adam; forward, loss, backward, step), profiled with torch.profiler over --steps steps after
 warm-up. Each aten op's self CPU time is put in one bucket: convolution forward, convolution
 backward, BatchNorm forward / backward, activations (forward and backward), dtype casts and
 copies, the optimiser's update, and the rest (the loss, views, allocation). One markdown table
@@ -18,17 +18,14 @@ import argparse
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import torch
 from torch.profiler import ProfilerActivity, profile
 from torch.utils.data import DataLoader
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from inference_paths import cpu_name, loadavg, matmul_rates  # noqa: E402
-from train_throughput import CONFIGS, Frames, config, plain_step  # noqa: E402
-
-from anomalyzoo.hardware import cores, cpu_has_bf16  # noqa: E402
+from anomalyzoo.hardware import cores, cpu_has_bf16
+from common.measure import cpu_name, loadavg, matmul_rates
+from common.training import CONFIGS, Frames, config, plain_step
 
 # op-name fragment -> bucket; the first match wins, so the specific names come first
 BUCKETS = [

@@ -15,7 +15,7 @@ the training FLOPs of one frame (torch.utils.flop_counter over forward + backwar
 given against the matmul rate of the precision the row computes in. Steps are timed after
 --warmup steps (setup, first allocations and oneDNN kernel choice excluded), as the median
 frames/s of --repeats repeats of --steps steps. The CPU and its fp32 and bf16 matmul rates are
-printed (measured in this run, benchmarks/inference_paths.py's helper). --variants adds
+printed (measured in this run, benchmarks/common/measure.py). --variants adds
 plain-torch-only rows Lightning has no precision for: bf16 weights with an fp32 master copy
 in the optimiser, bf16-true with BatchNorm kept fp32, and torch.compile of the network
 (fp32 and bf16-mixed channels-last; compile time excluded, printed). --busy runs it all beside
@@ -34,59 +34,27 @@ import statistics
 import subprocess
 import sys
 import time
-import tempfile
 import warnings
-from pathlib import Path
 
 import lightning as L
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader
 from torch.utils.flop_counter import FlopCounterMode
 
 from anomalyzoo.config import compose
-from anomalyzoo.data.clips import clip_spec, last_frame
+from anomalyzoo.data.clips import last_frame
 from anomalyzoo.engine import train_auto
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.hardware import cores, cpu_has_bf16
 from anomalyzoo.losses import build_loss
+from common.measure import cpu_name, loadavg, matmul_rates, probe_cache
+from common.training import CONFIGS, Frames, config, input_channels, plain_step
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from inference_paths import cpu_name, loadavg, matmul_rates  # noqa: E402
-
-# (label, Lightning precision, fast.channels_last)
-CONFIGS = [("fp32", "32-true", False), ("fp32 channels-last", "32-true", True),
-           ("bf16-mixed (channels-last)", "bf16-mixed", True),
-           ("bf16-true (channels-last)", "bf16-true", True)]
 # plain-torch only (--variants): (label, kind, channels_last)
 VARIANTS = [("bf16 weights, fp32 master (channels-last)", "bf16_master", True),
             ("bf16-true, BatchNorm fp32 (channels-last)", "bf16_bn_fp32", True),
             ("compiled fp32 channels-last", "compile_fp32", True),
             ("compiled bf16-mixed (channels-last)", "compile_bf16", True)]
-
-
-def input_channels(cfg) -> int:
-    """3, or a temporal model's clip of 3 * length channels (data/clips.py)."""
-    return clip_spec(cfg.model).channels
-
-
-class Frames(Dataset):
-    """Fixed random frames as the DataModule yields them: {"image": float [C, S, S] in [0, 1]}
-    (C = 3, or a clip's 3 * length)."""
-
-    def __init__(self, n: int, size: int, channels: int = 3):
-        self.images = torch.rand(n, channels, size, size,
-                                 generator=torch.Generator().manual_seed(0))
-
-    def __len__(self):
-        return len(self.images)
-
-    def __getitem__(self, i):
-        return {"image": self.images[i]}
-
-
-def config(model: str, precision: str, channels_last: bool):
-    return compose([f"model={model}", f"trainer.precision={precision}",
-                    f"fast.channels_last={channels_last}", "trainer.accelerator=cpu"])
 
 
 class StepClock(L.Callback):
@@ -114,15 +82,6 @@ def framework(cfg, loader, steps: int, warmup: int, batch: int) -> float:
         warnings.simplefilter("ignore")  # Lightning's notes about workers and log intervals
         trainer.fit(system, loader)
     return fps(clock.times, warmup, batch)
-
-
-def plain_step(cfg, channels_last: bool, precision: str | None = None):
-    """The plain-torch training step (engine/train_auto.plain_step, as the precision=auto probe
-    runs it) over the run's network (seed-0 weights), loss and Adam; ``step(images)`` runs one."""
-    torch.manual_seed(0)
-    net = build_system(cfg).net  # the same network, same seed, as the framework run
-    return train_auto.plain_step(net, build_loss(cfg.loss), float(cfg.model.optim.lr),
-                                 precision or str(cfg.trainer.precision), channels_last)
 
 
 def variant_step(cfg, kind: str):
@@ -197,17 +156,9 @@ def auto_choice(model: str, loader) -> tuple[train_auto.TrainingChoice, dict]:
     fresh cache on the run's batch size (this loader's frames stand in for the run's)."""
     cfg = compose([f"model={model}", "trainer.accelerator=cpu"])
     cfg.model.batch_size = loader.batch_size
-    with tempfile.TemporaryDirectory() as cache:
-        before = os.environ.get("ANOMALYZOO_CACHE")
-        os.environ["ANOMALYZOO_CACHE"] = cache
-        try:
-            return train_auto.choose_training(cfg, loader.dataset, rule_precision="32-true",
-                                              seed=0, on_cpu=True)
-        finally:
-            if before is None:
-                os.environ.pop("ANOMALYZOO_CACHE")
-            else:
-                os.environ["ANOMALYZOO_CACHE"] = before
+    with probe_cache(shared=False):
+        return train_auto.choose_training(cfg, loader.dataset, rule_precision="32-true",
+                                          seed=0, on_cpu=True)
 
 
 def compute_rate(label: str, rates: dict) -> float:
