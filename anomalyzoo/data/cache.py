@@ -28,6 +28,10 @@ writes the same source's missing entries at each of those sizes too, one decode 
 entry as its single-size build writes it (same name, bytes and index, focus included), so a
 later run at one size reads it. A run that reads one source at several sizes (model=fused
 with members at their own sizes) thus decodes each source once.
+
+A source's load reads its videos inside ``decoding(total)``: the decodes it needs, from any
+thread, advance one progress bar over the ``total`` videos, and one line says what was decoded
+when it is done (a decode outside it says so in a line of its own).
 """
 from __future__ import annotations
 
@@ -37,7 +41,8 @@ import logging
 import os
 import struct
 import threading
-from contextlib import ExitStack
+import time
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -47,6 +52,7 @@ import numpy as np
 
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.framestack import FrameStack, _file_view
+from anomalyzoo.data.progress import Progress
 from anomalyzoo.data.preprocess import (LEGACY_VERSION, PREPROCESS_VERSION, checked_version,
                                         focus_measure, preprocess_frame, uses_pyav)
 from anomalyzoo.errors import AnomalyzooError
@@ -101,6 +107,44 @@ class _Entry:
     npy: Path
 
 
+class _Decodes:
+    """What one load read, from any thread: its videos, a bar shown from its first decode on
+    (a load that finds every entry cached shows none), and the line saying what it decoded."""
+
+    def __init__(self, total: int, cache: FrameCache):
+        self.total, self.cache = total, cache
+        self.read = self.decoded = self.frames = 0
+        self.bar: Progress | None = None
+        self._start = time.perf_counter()
+        self._lock = threading.Lock()
+
+    def decode_starts(self) -> None:
+        with self._lock:
+            if self.bar is None:
+                self.bar = Progress(self.total, "video", "frame cache", initial=self.read)
+
+    def video_read(self, frames: int | None) -> None:
+        """One more video read; ``frames``: it was decoded, into that many frames."""
+        with self._lock:
+            self.read += 1
+            if frames is not None:
+                self.decoded += 1
+                self.frames += frames
+            if self.bar is not None:
+                self.bar.advance()
+
+    def close(self) -> None:
+        if self.bar is None:
+            log.debug("frame cache: all %d videos read from %s", self.read, self.cache.dir)
+            return
+        self.bar.close()
+        if self.decoded:  # else another run decoded them while this one waited for it
+            log.info("frame cache: decoded %d video%s (%d frames at %s px) in %.0f s -> %s",
+                     self.decoded, "" if self.decoded == 1 else "s", self.frames,
+                     ", ".join(map(str, self.cache.sizes)), time.perf_counter() - self._start,
+                     self.cache.dir)
+
+
 class FrameCache:
     """Decoded frames of videos / image lists at one image size and stride; with
     ``also_sizes``, a build writes the same entries at those sizes too (``also_at``)."""
@@ -112,6 +156,26 @@ class FrameCache:
         self.stride = int(stride)
         self.preprocess_version = checked_version(preprocess_version)
         self.also_sizes = tuple(sorted({int(s) for s in also_sizes} - {self.image_size}))
+        self._decodes: _Decodes | None = None
+
+    @property
+    def sizes(self) -> tuple[int, ...]:
+        """Every size a build writes: this cache's, then ``also_sizes``."""
+        return (self.image_size, *self.also_sizes)
+
+    @contextmanager
+    def decoding(self, total: int):
+        """Reads of ``total`` videos (from any thread) share one progress bar and one summary
+        line of what they decoded, said when they are done."""
+        if self._decodes is not None:  # inside a load already: its bar counts these too
+            yield
+            return
+        self._decodes = _Decodes(total, self)
+        try:
+            yield
+        finally:
+            decodes, self._decodes = self._decodes, None
+            decodes.close()
 
     def at_size(self, image_size: int) -> FrameCache:
         """The same cache (directory, stride, preprocessing) at another size, alone."""
@@ -168,8 +232,12 @@ class FrameCache:
         wanted = [_Entry(c, c.entry_path(stem, key))
                   for c in (self, *map(self.at_size, self.also_sizes))]
         missing = [e for e in wanted if self._readable(e, indices, warn=True) is None]
-        if missing:
-            self._build_missing(stem, missing, decode, indices, frames_of)
+        frames = self._build_missing(stem, missing, decode, indices, frames_of) if missing else None
+        if self._decodes is not None:
+            self._decodes.video_read(frames)
+        elif frames is not None:
+            log.info("frame cache: decoded %s (%d frames at %s px) -> %s", stem, frames,
+                     ", ".join(map(str, self.sizes)), self.dir)
         return self._readable(wanted[0], indices) or self._written(wanted[0])
 
     def _readable(self, entry: _Entry, indices: list[int] | None,
@@ -183,7 +251,8 @@ class FrameCache:
             return None
 
     def _build_missing(self, stem: str, missing: list[_Entry], decode,
-                       indices: list[int] | None, frames_of: Path | None) -> None:
+                       indices: list[int] | None, frames_of: Path | None) -> int | None:
+        """-> how many frames it decoded; None: every entry was built by another run."""
         # Concurrent runs on one cache decode an entry once: the others wait, then read it.
         # Locks are taken in path order, so two runs wanting overlapping sizes never deadlock.
         # Creating a lock file or the cache directory on a full disk is the entry's one line too.
@@ -194,12 +263,16 @@ class FrameCache:
             # another run may have built some while this one waited
             todo = [e for e in missing if self._readable(e, indices) is None]
             if not todo:
-                return
+                return None
             for e in todo:
-                log.info("frame cache: decoding %s -> %s", stem, e.npy)
-            self._build(todo, self._prepared(decode(), [e.cache for e in todo], frames_of))
+                log.debug("frame cache: decoding %s -> %s", stem, e.npy)
+            if self._decodes is not None:
+                self._decodes.decode_starts()
+            frames = self._build(todo, self._prepared(decode(), [e.cache for e in todo],
+                                                      frames_of))
             for e in todo:
                 self._written(e)
+            return frames
 
     @staticmethod
     def _written(entry: _Entry) -> CachedFrames:
@@ -251,9 +324,10 @@ class FrameCache:
         return CachedFrames(frames, frame_index, _index_focus(index, len(frames), meta))
 
     def _build(self, entries: list[_Entry],
-               frames: Iterator[tuple[int, list[np.ndarray], float]]) -> None:
+               frames: Iterator[tuple[int, list[np.ndarray], float]]) -> int:
         """Stream ``frames`` into each entry's temp file (``frames`` holds one image per
-        entry); every entry's files are renamed into place only once all are written."""
+        entry); every entry's files are renamed into place only once all are written.
+        -> how many frames each entry holds."""
         make_dir(entries[0].npy.parent)
         with ExitStack() as stack:
             tmps = [stack.enter_context(atomic_file(e.npy, kept=_KEPT, key=_KEY))
@@ -280,6 +354,7 @@ class FrameCache:
             for e in entries:
                 atomic_write_bytes(e.npy.with_suffix(".json"), index.encode(),
                                    kept=_KEPT, key=_KEY)
+        return len(indices)
 
 
 def _index_focus(index: dict, n: int, meta: Path) -> np.ndarray | None:

@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.fit_log import FitClock
 from anomalyzoo.models.protocols import FrameScorer
 
 OAS = "oas"
@@ -41,6 +42,7 @@ class GaussianOneClass(FrameScorer):
         self.mean = nn.Parameter(torch.zeros(dim), requires_grad=False)
         self.precision = nn.Parameter(torch.eye(dim), requires_grad=False)
         self.register_buffer("fitted", torch.tensor(False))
+        self._clock = FitClock()
         self._reset_statistics()
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
@@ -55,6 +57,7 @@ class GaussianOneClass(FrameScorer):
 
     @torch.no_grad()
     def observe(self, x: torch.Tensor) -> None:
+        self._clock.observed()
         feats = self.features(x.float()).double()
         device = feats.device
         self._count = self._count.to(device) + len(feats)
@@ -77,6 +80,7 @@ class GaussianOneClass(FrameScorer):
         self.precision.copy_(torch.linalg.inv(cov))
         self.fitted.fill_(True)
         self._reset_statistics()
+        self._clock.done(self.name, f"a Gaussian to {int(n)} frames' {len(mean)}-dim features")
 
     def frame_errors(self, x: torch.Tensor) -> torch.Tensor:
         """[B, 3, H, W] -> [B] Mahalanobis distance of each frame to the normal Gaussian."""

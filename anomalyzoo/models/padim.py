@@ -31,6 +31,7 @@ from omegaconf import DictConfig
 from torch import nn
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.fit_log import FitClock
 from anomalyzoo.models.patch_features import grid_size, on_finest_grid
 from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.registry import BACKBONES, MODELS
@@ -68,6 +69,7 @@ class PaDiM(FrameScorer):
         self.mean = nn.Parameter(torch.zeros(positions, dims), requires_grad=False)
         self.precision = nn.Parameter(torch.eye(dims).repeat(positions, 1, 1), requires_grad=False)
         self.register_buffer("fitted", torch.tensor(False))
+        self._clock = FitClock()
         self._reset_statistics()
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
@@ -91,6 +93,7 @@ class PaDiM(FrameScorer):
 
     @torch.no_grad()
     def observe(self, x: torch.Tensor) -> None:
+        self._clock.observed()
         feats = self.features(x).double()
         if self._sum is None:
             self._allocate(feats.device)
@@ -114,6 +117,9 @@ class PaDiM(FrameScorer):
         self.precision.copy_(torch.linalg.inv(cov))
         self.fitted.fill_(True)
         self._reset_statistics()
+        positions, dims = self.mean.shape
+        self._clock.done("padim", f"{positions} per-position Gaussians ({dims} dims) to {int(n)} "
+                                  f"frames")
 
     @torch.no_grad()
     def anomaly_map(self, x: torch.Tensor) -> torch.Tensor:

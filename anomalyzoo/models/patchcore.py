@@ -37,6 +37,7 @@ from omegaconf import DictConfig
 from torch import nn
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.models.fit_log import FitClock
 from anomalyzoo.models.patch_features import grid_size, on_finest_grid
 from anomalyzoo.models.protocols import FrameScorer
 from anomalyzoo.registry import BACKBONES, MODELS
@@ -101,6 +102,7 @@ class PatchCore(FrameScorer):
         self.bank = nn.Parameter(torch.zeros(coreset_size, dims or channels), requires_grad=False)
         self.register_buffer("fitted", torch.tensor(False))
         self._patches: list[torch.Tensor] = []  # not state_dict: the fit's candidates
+        self._clock = FitClock()
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """[B, 3, S, S] in [0, 1] -> [B, positions, dims]: each position's patch feature."""
@@ -114,6 +116,7 @@ class PatchCore(FrameScorer):
 
     @torch.no_grad()
     def observe(self, x: torch.Tensor) -> None:
+        self._clock.observed()
         feats = self.features(x)
         b, positions, dims = feats.shape
         keep = min(self.patches_per_frame, positions)
@@ -140,6 +143,8 @@ class PatchCore(FrameScorer):
                      "them all", len(patches), size)
             self.bank.copy_(patches.repeat(-(-size // len(patches)), 1)[:size])
         self.fitted.fill_(True)
+        self._clock.done("patchcore", f"a bank of {size} patches chosen from {len(patches)} "
+                                      f"(up to {self.patches_per_frame} per frame)")
 
     @torch.no_grad()
     def anomaly_map(self, x: torch.Tensor) -> torch.Tensor:

@@ -236,7 +236,8 @@ class VideoSource(ABC):
         # the videos not yet started.
         pool = ThreadPoolExecutor(max(1, min(cores(), len(videos))))
         try:
-            per_video = dict(zip(videos, pool.map(lambda v: self.frameset(v, plan), videos)))
+            with self.cache.decoding(len(videos)):  # one progress bar, one line when done
+                per_video = dict(zip(videos, pool.map(lambda v: self.frameset(v, plan), videos)))
         finally:
             pool.shutdown(cancel_futures=True)
         # train and calib hold normal frames only; test keeps every frame with its label

@@ -121,6 +121,15 @@ def _check_sparse(cfg: dict) -> None:
                               f"{worst:.0f} s", key="test_frames")
 
 
+def video_frames(cfg: dict) -> list[int]:
+    """The frame count of each video of a resolved ``cfg``, in the order the videos are
+    planned: the normal videos (the last ``calib_videos`` of them calibrate), then the tests."""
+    n_normal, n_calib = cfg["normal_videos"], cfg["calib_videos"]
+    calib = cfg["calib_frames"] or cfg["frames"]
+    return ([cfg["frames"]] * (n_normal - n_calib) + [calib] * n_calib
+            + [cfg["test_frames"]] * cfg["test_videos"])
+
+
 def copy_identity(layout: str, cfg: dict) -> str:
     """What a synthetic copy holds, as JSON: its layout, ``GENERATOR_VERSION`` and every
     resolved parameter but ``workers`` (how many processes render it does not change the

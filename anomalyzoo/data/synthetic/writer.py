@@ -19,16 +19,19 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
 
+from anomalyzoo.data.progress import Progress
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.reading import parse_json, read_text
 from anomalyzoo.runs.writing import exclusive_lock, make_dir
 
+from .announce import announce, worker_count
 from .anomalies import Span
-from .params import copy_identity
+from .params import copy_identity, video_frames
 from .render import STYLES, Scene
 from .schedule import (assign_types, place_sparse_spans, place_spans,
                        sparse_events_per_video, spans_per_video)
@@ -37,6 +40,10 @@ from .workflow import TOOLS
 log = logging.getLogger(__name__)
 
 LAYOUT_SEED = {"cholec80": 80, "saras": 5}
+# A worker reports its frames on stdout every this many (and at each video's end), one line
+# each, prefixed so that stray library output there is never taken for progress.
+PROGRESS_EVERY = 25
+PROGRESS_PREFIX = "anomalyzoo-progress "
 
 
 @dataclass(frozen=True)
@@ -71,7 +78,9 @@ class VideoResult:
         return cls([tuple(p) for p in d["phases"]], [frozenset(t) for t in d["tools"]])
 
 
-def render_job(job: VideoJob, root: str) -> VideoResult:
+def render_job(job: VideoJob, root: str,
+               on_frames: Callable[[int], None] = lambda n: None) -> VideoResult:
+    """Render and write one video; ``on_frames(n)``: n more frames written."""
     scene = Scene(job.seed, STYLES[job.style], job.frame_size, job.fps, job.n_frames,
                   list(job.spans), job.intensity)
     path = Path(root) / job.path
@@ -84,21 +93,25 @@ def render_job(job: VideoJob, root: str) -> VideoResult:
         for frame in scene.frames():
             writer.write(frame.image)
             tools.append(frame.tools)
+            if len(tools) % PROGRESS_EVERY == 0:
+                on_frames(PROGRESS_EVERY)
     finally:
         writer.release()
+    on_frames(len(tools) % PROGRESS_EVERY)
     return VideoResult(scene.phases, tools)
 
 
-def render_all(jobs: list[VideoJob], root: Path, workers: int | None) -> list[VideoResult]:
-    workers = min(workers or os.cpu_count() or 1, len(jobs))
+def render_all(jobs: list[VideoJob], root: Path, workers: int | None,
+               progress: Progress) -> list[VideoResult]:
+    workers = worker_count(workers, len(jobs))
     if workers <= 1:
-        return [render_job(job, str(root)) for job in jobs]
+        return [render_job(job, str(root), progress.advance) for job in jobs]
     # Deal the longest videos out first so the batches take about equally long.
     order = sorted(range(len(jobs)), key=lambda k: -jobs[k].n_frames)
     batches = [order[b::workers] for b in range(workers)]
     with ThreadPoolExecutor(workers) as pool:
-        done = list(pool.map(lambda batch: _render_in_child([jobs[k] for k in batch], root),
-                             batches))
+        done = list(pool.map(lambda batch: _render_in_child([jobs[k] for k in batch], root,
+                                                            progress), batches))
     results: list[VideoResult] = [None] * len(jobs)  # type: ignore[list-item]
     for batch, batch_results in zip(batches, done):
         for k, result in zip(batch, batch_results):
@@ -106,21 +119,42 @@ def render_all(jobs: list[VideoJob], root: Path, workers: int | None) -> list[Vi
     return results
 
 
-def _render_in_child(jobs: list[VideoJob], root: Path) -> list[VideoResult]:
+def _render_in_child(jobs: list[VideoJob], root: Path, progress: Progress) -> list[VideoResult]:
     # JSON, not pickle, both ways: the results file could then change at most some labels,
     # never run code. It sits in a directory only this user can enter (mkdtemp: mode 0700,
     # an unpredictable name), not in the shared data cache, so no one else can plant it.
+    # The child's stdout carries only its progress; its stderr goes to a file there, so
+    # neither pipe can fill up while the other is read.
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
     with tempfile.TemporaryDirectory(prefix="anomalyzoo-worker-") as private:
         result_path = Path(private) / "results.json"
         payload = {"jobs": [asdict(job) for job in jobs], "root": str(root),
                    "results": str(result_path)}
-        child = subprocess.run([sys.executable, "-m", "anomalyzoo.data.synthetic.worker"],
-                               input=json.dumps(payload).encode(), env=env, capture_output=True)
-        if child.returncode != 0:
-            raise RuntimeError("synthetic video worker failed:\n"
-                               + child.stderr.decode(errors="replace")[-2000:])
+        with open(Path(private) / "stderr.txt", "w+b") as err:
+            child = subprocess.Popen([sys.executable, "-m", "anomalyzoo.data.synthetic.worker"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err,
+                                     env=env)
+            with child:
+                try:
+                    child.stdin.write(json.dumps(payload).encode())
+                    child.stdin.close()
+                    for line in child.stdout:
+                        progress.advance(_progress_frames(line))
+                except BaseException:  # as subprocess.run does: no orphan renders on
+                    child.kill()
+                    raise
+            if child.returncode != 0:
+                err.seek(0)
+                raise RuntimeError("synthetic video worker failed:\n"
+                                   + err.read().decode(errors="replace")[-2000:])
         return [VideoResult.from_json(r) for r in parse_json(read_text(result_path))]
+
+
+def _progress_frames(line: bytes) -> int:
+    """The frame count a worker's progress line reports; 0 for any other line."""
+    text = line.decode(errors="replace")
+    count = text[len(PROGRESS_PREFIX):].strip() if text.startswith(PROGRESS_PREFIX) else ""
+    return int(count) if count.isdigit() else 0
 
 
 def plan_jobs(layout: str, cfg: dict) -> list[VideoJob]:
@@ -133,7 +167,7 @@ def plan_jobs(layout: str, cfg: dict) -> list[VideoJob]:
     size = (cfg["width"], cfg["height"])
     jobs = []
     n_normal = cfg["normal_videos"]
-    for index in range(n_normal + cfg["test_videos"]):
+    for index, n in enumerate(video_frames(cfg)):
         test = index >= n_normal
         if layout == "cholec80":
             name = f"video{index + 1:02d}"
@@ -141,11 +175,6 @@ def plan_jobs(layout: str, cfg: dict) -> list[VideoJob]:
         else:
             name = f"test_{index - n_normal + 1:02d}" if test else f"clip_{index + 1:02d}"
             path = f"{'test' if test else 'train'}/{name}.mp4"
-        n = cfg["frames"]
-        if test:
-            n = cfg["test_frames"]
-        elif index >= n_normal - cfg["calib_videos"]:  # the last normal videos calibrate
-            n = cfg["calib_frames"] or cfg["frames"]
         spans: tuple[Span, ...] = ()
         if test and sparse:
             spans = tuple(place_sparse_spans(rng, n, fps, test_types[index - n_normal],
@@ -219,7 +248,9 @@ def write_dataset(layout: str, root: Path, cfg: dict) -> Path:
         make_dir(staging)
         try:
             jobs = plan_jobs(layout, cfg)
-            results = render_all(jobs, staging, cfg["workers"])
+            announce(layout, root, cfg)  # before the first frame: generating takes a while
+            with Progress(sum(j.n_frames for j in jobs), "frame", f"synthetic {layout}") as bar:
+                results = render_all(jobs, staging, cfg["workers"], bar)
             write_annotations(layout, staging, jobs, results, cfg["fps"])
             (staging / MARKER).write_text(copy_identity(layout, cfg))  # last: the copy is complete
             if root.exists():
@@ -228,4 +259,6 @@ def write_dataset(layout: str, root: Path, cfg: dict) -> Path:
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
+    log.info("synthetic %s: generated %d videos (%d frames) in %.0f s -> %s", layout, len(jobs),
+             bar.count, bar.seconds, root)
     return root

@@ -1,0 +1,74 @@
+"""The line said before a synthetic copy's first frame: what is generated, where, about how long.
+
+``announce`` is said by the writer, right before it renders; ``announce_first_use`` lets the
+command line say it seconds after it starts, before the training stack's imports and checks
+(several seconds more) run ahead of the generator. Either says it once per copy and process.
+"""
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+from omegaconf import DictConfig
+from omegaconf.errors import OmegaConfBaseException
+
+from anomalyzoo.errors import AnomalyzooError
+
+from .params import resolve, video_frames
+
+log = logging.getLogger(__name__)
+
+# One worker's CPU time per frame (render + mp4v write) per megapixel of frame, and the time a
+# worker process takes to start (its imports): `python benchmarks/synthetic_rate.py` on the
+# 2-core development machine measured 9.9 ms of CPU per 720x480 frame (0.0288 s per
+# megapixel-frame) and a 3.7 s start, with other work running beside it.
+SECONDS_PER_MEGAPIXEL_FRAME = 0.0288
+WORKER_START_S = 3.7
+
+_said: set[str] = set()
+
+
+def worker_count(workers: int | None, videos: int) -> int:
+    """How many processes render ``videos`` videos (``workers`` None: one per core)."""
+    return max(1, min(workers or os.cpu_count() or 1, videos))
+
+
+def estimate_s(cfg: dict) -> float:
+    """About how long rendering a resolved ``cfg`` takes on a machine like the benchmark's."""
+    frames = video_frames(cfg)
+    workers = worker_count(cfg["workers"], len(frames))
+    cpu = sum(frames) * cfg["width"] * cfg["height"] / 1e6 * SECONDS_PER_MEGAPIXEL_FRAME
+    return cpu / workers + (WORKER_START_S if workers > 1 else 0.0)
+
+
+def announce(layout: str, root: Path, cfg: dict) -> None:
+    """Log what rendering a resolved ``cfg`` into ``root`` writes and about how long it takes;
+    said once per ``root`` in this process."""
+    if str(root) in _said:
+        return
+    _said.add(str(root))
+    frames = video_frames(cfg)
+    workers = worker_count(cfg["workers"], len(frames))
+    log.info("synthetic %s: generating %d videos (%d frames, %dx%d) into %s: about %.0f s on %d "
+             "process%s, once (later runs reuse the copy)", layout, len(frames), sum(frames),
+             cfg["width"], cfg["height"], root, estimate_s(cfg), workers,
+             "" if workers == 1 else "es")
+
+
+def announce_first_use(data_cfg: DictConfig) -> None:
+    """Announce the synthetic copy ``data_cfg`` reads (``data.root`` null) when it does not exist
+    yet. Anything wrong in the config is left for the task to report, with its key."""
+    from anomalyzoo.data.sources.roots import SYNTHETIC_LAYOUTS, synthetic_params, synthetic_root
+
+    try:
+        layout = data_cfg.get("name")
+        if data_cfg.get("root") is not None or layout not in SYNTHETIC_LAYOUTS:
+            return
+        root = synthetic_root(data_cfg, layout)
+        if root.is_dir():
+            return
+        cfg = resolve(layout, synthetic_params(data_cfg))
+    except (AnomalyzooError, OmegaConfBaseException, OSError, TypeError, ValueError):
+        return
+    announce(layout, root, cfg)
