@@ -19,13 +19,6 @@ import numpy as np
 import pytest
 import torch
 
-import sys
-
-# Transitional: test modules that still import another test module (``from test_stream import
-# ...``) find it in any folder of tests/ until that shared code lives in tests/helpers/.
-sys.path[1:1] = [str(d) for d in sorted(Path(__file__).resolve().parent.iterdir())
-                 if d.is_dir() and d.name not in ("__pycache__", "helpers")]
-
 from anomalyzoo.config import CONF_DIR, compose  # noqa: F401  (CONF_DIR: tests that read conf/)
 from anomalyzoo.registry import load_all
 
@@ -274,6 +267,13 @@ def tiny_overrides(tiny_saras, tmp_path) -> list[str]:
             "trainer.max_epochs=1", "trainer.enable_progress_bar=false"]
 
 
+def tiny_train_overrides(tiny_saras: Path, tmp: Path, *overrides: str) -> list[str]:
+    """train_tiny's overrides (its run in ``tmp / 'run'``), less run_dir."""
+    return ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",
+            f"data.cache_dir={tmp / 'cache'}", "trainer.max_epochs=1",
+            "trainer.enable_progress_bar=false", *overrides]
+
+
 def train_tiny(tiny_saras: Path, tmp: Path, *overrides: str) -> Path:
     """A tiny trained run (tiny_ae, 1 epoch, stride 2) in ``tmp / 'run'``."""
     from anomalyzoo.engine.tasks import run
@@ -281,10 +281,8 @@ def train_tiny(tiny_saras: Path, tmp: Path, *overrides: str) -> Path:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a 1-epoch 32x32 model trains faster without OpenMP contention
     try:
-        run(compose_cfg(["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2",
-                         "data.calib_videos=1", f"data.cache_dir={tmp / 'cache'}",
-                         f"run_dir={tmp / 'run'}", "trainer.max_epochs=1",
-                         "trainer.enable_progress_bar=false", *overrides]))
+        run(compose_cfg([*tiny_train_overrides(tiny_saras, tmp), f"run_dir={tmp / 'run'}",
+                         *overrides]))
     finally:  # a run that fails on purpose leaves the thread count as it was too
         torch.set_num_threads(threads)
     return tmp / "run"

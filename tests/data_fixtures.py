@@ -44,6 +44,14 @@ def write_video(path: Path, n_frames: int, fps: float = 25.0, fourcc: str = "mp4
     return path
 
 
+def write_frames(folder: Path, numbers, pattern: str = "{:06d}.png") -> Path:
+    """A folder of frame images: frame ``n`` as ``pattern.format(n)``, encoding ``n``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for n in numbers:
+        cv2.imwrite(str(folder / pattern.format(n)), encode_frame(n))
+    return folder
+
+
 def write_anomalies(path: Path, rows: list[tuple]) -> Path:
     lines = ["video,start_frame,end_frame,type"] + [",".join(map(str, r)) for r in rows]
     path.write_text("\n".join(lines) + "\n")

@@ -156,7 +156,7 @@ def robust_z(calib: np.ndarray, errors: np.ndarray) -> np.ndarray:
 
 def test_a_fused_fit_with_a_focus_member_trains_it_and_streams_as_its_test_stage(tiny_saras,
                                                                                  tmp_path):
-    from test_stream import read_jsonl, stream_run
+    from helpers.streams import read_jsonl, stream_run
 
     from anomalyzoo.engine.tasks import run
     from anomalyzoo.runs.errors_store import ErrorStore
@@ -198,8 +198,8 @@ def test_a_fused_fit_with_a_focus_member_trains_it_and_streams_as_its_test_stage
 @pytest.mark.parametrize("precision", ["32-true", "bf16-mixed"])  # what auto picks without/with bf16
 def test_model_focus_fits_tests_and_streams_and_export_refuses_it(tiny_saras, tmp_path, precision):
     from omegaconf import OmegaConf
-    from test_frames_source import write_frames
-    from test_stream import read_jsonl, stream_run
+    from data_fixtures import write_frames
+    from helpers.streams import read_jsonl, stream_run
 
     from anomalyzoo.data import build_splits
     from anomalyzoo.engine.tasks import run

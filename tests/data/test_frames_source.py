@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 from conftest import compose_cfg
-from data_fixtures import data_cfg, encode_frame, frame_ids, write_anomalies
+from data_fixtures import data_cfg, encode_frame, frame_ids, write_anomalies, write_frames
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.clips import ClipBuffer, ClipSpec, clip_view
@@ -27,13 +27,6 @@ from anomalyzoo.stream.source import End, FrameReader
 VID01 = [0, 1, 2, 3, 4, 5, 10, 11, 12, 13]
 VID02 = [3, 4, 5, 6]
 VID03 = [0, 1, 2, 3, 20, 21, 22, 23]
-
-
-def write_frames(folder: Path, numbers, pattern: str = "{:06d}.png") -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    for n in numbers:
-        cv2.imwrite(str(folder / pattern.format(n)), encode_frame(n))
-    return folder
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import onnxruntime as ort
 import pytest
 import torch
 from omegaconf import OmegaConf
-from test_stream import read_jsonl, stream_run
+from helpers.streams import read_jsonl, stream_run
 
 from anomalyzoo.deploy.model import ERROR, load_deployed
 from anomalyzoo.engine.build import load_system

@@ -1,7 +1,6 @@
 """task=export of models that score frames directly (FrameScorers): the ONNX graph gives
 per-frame errors, and the export streams on eager and onnx with the run's test-stage errors
 and labels, at both forced precisions (a FrameScorer runs in fp32 whatever the run's)."""
-import csv
 import importlib.util
 import json
 import shutil
@@ -11,7 +10,7 @@ import onnx
 import pytest
 import torch
 from conftest import compose_cfg, train_tiny
-from test_stream import read_jsonl, stream_run
+from helpers.streams import VIDEO, export_run, read_jsonl, stage_of, stream_run
 
 from anomalyzoo.dashboard.live import LiveBoard
 from anomalyzoo.deploy.model import ERROR, load_deployed
@@ -22,7 +21,6 @@ from anomalyzoo.models.weights import network_state
 from anomalyzoo.runs.rundir import RunDir
 from anomalyzoo.stream import auto_path
 
-VIDEO = "test_2"
 # fp32 on both sides, at every precision: eager from weights.pt is the run's network bit for
 # bit; ONNX Runtime orders float sums its own way (measured at 32 px: up to 5e-7 relative for
 # colorhist; 1.1e-5 for feature_gauss, whose Mahalanobis distance with 20 normal frames
@@ -30,11 +28,6 @@ VIDEO = "test_2"
 TOLERANCE = {"eager": 1e-5, "onnx": 5e-5}
 FEATURES = ("model=feature_gauss", "model.input_size=32", "model.backbone=efficientnet_lite0_random",
             "model.layers=[stage1]")
-
-
-def _export(trained, out):
-    run(compose_cfg(["task=export", f"from_run={trained}", f"run_dir={out}"]))
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +41,7 @@ def colorhist_runs(tiny_saras, tmp_path_factory) -> dict:
         runs[precision] = (train_tiny(tiny_saras, tmp, "model=colorhist", "model.input_size=32",
                                       f"trainer.precision={precision}"), tmp / "export")
     fp32, bf16 = (runs[p][0] for p in ("32-true", "bf16-mixed"))
-    _export(fp32, runs["32-true"][1])
+    export_run(fp32, runs["32-true"][1])
     # a FrameScorer is fitted in fp32 at every precision (engine/system.FrameScorerSystem): the
     # bf16 run's network is the fp32 run's bit for bit, so its export copies that graph
     # instead of tracing it again (5 s); everything else of the export is its own
@@ -57,7 +50,7 @@ def colorhist_runs(tiny_saras, tmp_path_factory) -> dict:
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(export_task, "export_onnx",
                    lambda net, size, path, name=None: shutil.copy(runs["32-true"][1] / "model.onnx", path))
-        _export(bf16, runs["bf16-mixed"][1])
+        export_run(bf16, runs["bf16-mixed"][1])
     return runs
 
 
@@ -65,20 +58,13 @@ def colorhist_runs(tiny_saras, tmp_path_factory) -> dict:
 def feature_gauss(tiny_saras, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("feature_gauss")
     trained = train_tiny(tiny_saras, tmp, *FEATURES, "trainer.precision=32-true")
-    return trained, _export(trained, tmp / "export")
-
-
-def _stage(trained) -> tuple[dict[int, float], dict[int, int]]:
-    with open(trained / "scores.csv") as f:
-        rows = [r for r in csv.DictReader(f) if r["video"] == VIDEO]
-    return ({int(r["frame"]): float(r["error"]) for r in rows},
-            {int(r["frame"]): int(r["prediction"]) for r in rows})
+    return trained, export_run(trained, tmp / "export")
 
 
 def _streams_as_its_test_stage(trained, export, video, out, path):
     summary = stream_run(export, video, out, f"infer.path={path}", "stream.smoothing=none")
     rows = read_jsonl(out / "stream.jsonl")
-    errors, labels = _stage(trained)
+    errors, labels = stage_of(trained)
     assert summary["infer_path"] == path and sorted(r["frame"] for r in rows) == sorted(errors)
     got = np.array([r["error"] for r in rows])
     want = np.array([errors[r["frame"]] for r in rows])

@@ -8,8 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import train_tiny
-from test_export_framescorer import VIDEO, _export, _stage
-from test_stream import read_jsonl, stream_run
+from helpers.streams import VIDEO, export_run, read_jsonl, stage_of, stream_run
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.deploy.model import ERROR, load_deployed
@@ -89,7 +88,7 @@ def test_every_member_path_scores_as_the_test_stage(fused_at_precision):
     art = replace(model.artifacts, workdir=_scratch(run))  # ONNX graphs: once for onnx, openvino
     test = build_splits(RunDir(run).config().data)["test"]
     test = test.subset(test.videos == VIDEO)
-    stage, labels = _stage(run)
+    stage, labels = stage_of(run)
     frames = [int(f) for f in test.frame_index]
     for path in _paths_auto_measures():
         predict = predictor(art, model.precision, path, {ERROR: model.score_fn})
@@ -114,7 +113,7 @@ def test_pinned_members_stream_on_their_paths(fused_run, tiny_saras, tmp_path):
     summary = stream_run(fused_run, video, tmp_path / "name", "infer.path=channels_last",
                          "infer.members={tiny_ae: fused}", "stream.smoothing=none")
     assert summary["infer_path"] == "members:fused,eager"
-    errors, labels = _stage(fused_run)
+    errors, labels = stage_of(fused_run)
     rows = read_jsonl(tmp_path / "name" / "stream.jsonl")
     assert _close([r["error"] for r in rows], [errors[r["frame"]] for r in rows], FP32_TOLERANCE).all()
     assert [r["label"] for r in rows] == [labels[r["frame"]] for r in rows]
@@ -149,7 +148,7 @@ def test_auto_measures_each_member_and_records_it(fused_run, tiny_saras, tmp_pat
     assert summary["infer_path"] in ({members[0]["path"]} |
                                      {f"members:{members[0]['path']},{members[1]['path']}"})
     assert summary["infer_auto"]["fused_parity_rel_deviation"] >= 0.0
-    errors, labels = _stage(fused_run)
+    errors, labels = stage_of(fused_run)
     rows = read_jsonl(tmp_path / "auto" / "stream.jsonl")
     assert [r["label"] for r in rows] == [labels[r["frame"]] for r in rows]
     # cached per member: a second probe reads every member's timings back
@@ -160,12 +159,12 @@ def test_auto_measures_each_member_and_records_it(fused_run, tiny_saras, tmp_pat
 
 def test_an_export_streams_each_member_on_its_own_graph(fused_run, tiny_saras, tmp_path,
                                                        shared_scratch):
-    export = _export(fused_run, tmp_path / "export")
+    export = export_run(fused_run, tmp_path / "export")
     summary = stream_run(export, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "onnx",
                          "infer.path=onnx", "stream.smoothing=none")
     assert summary["infer_path"] == "onnx"
     assert [m["path"] for m in summary["member_paths"]] == ["onnx", "onnx"]
-    errors, labels = _stage(fused_run)
+    errors, labels = stage_of(fused_run)
     rows = read_jsonl(tmp_path / "onnx" / "stream.jsonl")
     assert sorted(r["frame"] for r in rows) == sorted(errors)
     assert _close([r["error"] for r in rows], [errors[r["frame"]] for r in rows], FP32_TOLERANCE).all()

@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 import torch
-from test_stream import (BF16_REL_TOLERANCE, assert_stream_matches_stage, read_jsonl,
-                         run_precision, stage_rows, stream_run)
+from helpers.streams import (BF16_REL_TOLERANCE, assert_stream_matches_stage, read_jsonl,
+                             run_precision, stage_rows, stream_run)
 
 from anomalyzoo.config import compose
 from anomalyzoo.deploy.model import load_deployed

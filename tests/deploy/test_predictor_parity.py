@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 from conftest import compose_cfg
-from test_stream import read_jsonl, stream_run
+from helpers.streams import read_jsonl, stream_run
 
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.stream import auto_path

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 from conftest import train_tiny
-from test_fused import scores_csv
+from helpers.streams import scores_csv
 
 from anomalyzoo.data import video as video_io
 from anomalyzoo.data.frameset import FrameSet

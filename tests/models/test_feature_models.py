@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import compose_cfg, train_tiny
-from test_stream import read_jsonl, stream_run
+from helpers.streams import read_jsonl, stream_run
 
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError

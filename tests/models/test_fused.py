@@ -1,6 +1,5 @@
 """``model=fused``: members from finished runs, normalised on calibration normals only, one
 self-contained run that re-scores without its members."""
-import csv
 import json
 import shutil
 
@@ -9,6 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 from conftest import compose_cfg, train_tiny
+from helpers.streams import scores_csv
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.engine.build import load_system
@@ -16,11 +16,6 @@ from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import FUSION_RULES
 from anomalyzoo.runs.rundir import RunDir
-
-
-def scores_csv(run_dir):
-    with open(run_dir / "scores.csv") as f:
-        return {(r["video"], int(r["frame"])): float(r["error"]) for r in csv.DictReader(f)}
 
 
 @pytest.fixture(scope="module")
@@ -109,10 +104,9 @@ def test_a_smaller_member_sees_the_frame_area_averaged_to_its_size(trained_run):
 
 
 def test_the_fused_run_exports_and_streams_as_its_test_stage(fused_run, tiny_saras, tmp_path):
-    from test_export_framescorer import VIDEO, _export, _stage
-    from test_stream import read_jsonl, stream_run
+    from helpers.streams import VIDEO, export_run, read_jsonl, stage_of, stream_run
 
-    export = _export(fused_run, tmp_path / "export")
+    export = export_run(fused_run, tmp_path / "export")
     meta = json.loads((export / "export.json").read_text())
     assert meta["io"]["output"] == "errors"
     assert [m["model"]["name"] for m in meta["model"]["members"]] == ["tiny_ae", "colorhist"]
@@ -121,7 +115,7 @@ def test_the_fused_run_exports_and_streams_as_its_test_stage(fused_run, tiny_sar
     stream_run(export, tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path / "eager", "infer.path=eager",
                "stream.smoothing=none")
     rows = read_jsonl(tmp_path / "eager" / "stream.jsonl")
-    errors, labels = _stage(fused_run)
+    errors, labels = stage_of(fused_run)
     assert sorted(r["frame"] for r in rows) == sorted(errors)
     # z-scores sit around 0, so the tolerance is absolute where they are small (files round
     # to 1e-6)

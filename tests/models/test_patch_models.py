@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import compose_cfg, train_tiny
-from test_stream import read_jsonl, stream_run
+from helpers.streams import read_jsonl, stream_run
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.engine.build import load_system

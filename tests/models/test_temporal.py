@@ -14,7 +14,7 @@ import pytest
 import torch
 from conftest import compose_cfg, rank_bf16_first
 from data_fixtures import data_cfg, frame_ids, write_folder
-from test_stream import BF16_REL_TOLERANCE, read_jsonl, stream_run
+from helpers.streams import BF16_REL_TOLERANCE, read_jsonl, stream_run
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.clips import ClipBuffer, ClipSpec, clip_view
@@ -336,7 +336,7 @@ def test_a_comparison_scores_every_detector_on_the_frames_the_longest_clip_score
 
 def test_a_sweep_over_the_clip_length_tabulates_every_run_on_common_frames(tiny_saras, tmp_path,
                                                                           monkeypatch):
-    from test_sweep import anomalyzoo_in_process
+    from helpers.sweeps import anomalyzoo_in_process
 
     from anomalyzoo.sweep import summary
     from anomalyzoo.sweep.results import find_runs
@@ -363,12 +363,12 @@ def test_the_dashboard_sees_each_scored_frame_and_its_prediction(temporal_runs, 
                                                                  tmp_path, monkeypatch):
     """An observer (the live dashboard) gets every scored frame, never a warming-up one, with
     the clip's last frame and the frame predictor's prediction as its two RGB images."""
-    from test_stream import _Recorder
+    from helpers.streams import Recorder
 
     from anomalyzoo.stream import task as stream_task
     from anomalyzoo.stream.observer import Guarded
 
-    seen = _Recorder()
+    seen = Recorder()
     monkeypatch.setattr(stream_task, "_observer", lambda cfg, out: Guarded(seen, stream_task.log))
     stream_run(temporal_runs("framepred-32-true"), tiny_saras / "test" / f"{VIDEO}.mp4", tmp_path)
     rows = [r for r in read_jsonl(tmp_path / "stream.jsonl") if not r.get("warming_up")]

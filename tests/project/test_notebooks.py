@@ -6,7 +6,7 @@ import pytest
 from nbclient import NotebookClient
 
 from conftest import deadline
-from test_sweep import run_tiny_sweep, tiny_data_overrides
+from helpers.sweeps import run_tiny_sweep, tiny_data_overrides
 
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 pytestmark = pytest.mark.slow  # each notebook runs in a fresh kernel; the second needs the sweep
@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow  # each notebook runs in a fresh kernel; the secon
 
 def execute(name: str, cwd: Path, monkeypatch, **env: str) -> nbformat.NotebookNode:
     """Run a notebook in a fresh kernel that inherits ``env``; a failing cell raises."""
-    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # tiny tensors: see test_sweep.ENV
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # tiny tensors: see helpers.sweeps.ENV
     for key, value in env.items():
         monkeypatch.setenv(key, value)
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)

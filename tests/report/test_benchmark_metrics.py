@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import compose_cfg
+from helpers.stored_runs import one_video, small_store, stored_run
 from torchmetrics.functional.classification import (binary_auroc, binary_average_precision,
                                                     binary_roc)
 
@@ -26,16 +27,6 @@ from anomalyzoo.runs.errors_store import ErrorStore
 from anomalyzoo.runs.rundir import RunDir
 
 BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
-
-
-def one_video(seed: int, n: int = 40):
-    """Scores, labels, predictions and types of one video with smoke and bleeding frames."""
-    rng = np.random.default_rng(seed)
-    types = np.array(["normal"] * n, dtype=object)
-    types[5:12], types[25:30] = "smoke", "bleeding"
-    labels = (types != "normal").astype(int)
-    scores = np.round(rng.normal(size=n) + labels, 1)  # rounded: ties across classes
-    return scores, labels, (scores > 0.8).astype(int), types.astype(str)
 
 
 def stack(parts, names):
@@ -233,26 +224,6 @@ def test_summary_line_and_report_show_intervals_and_events():
     assert summary_line({"auroc": None}).startswith("auroc=n/a tpr@5%fpr=n/a")
 
 
-def small_store() -> ErrorStore:
-    """Stored rmse errors of one calibration and one test video, without fps (an older file)."""
-    rng = np.random.default_rng(0)
-    _, labels, _, types = one_video(0)
-    return ErrorStore({"calib/rmse": rng.uniform(0.9, 1.1, 40), "calib/labels": np.zeros(40, int),
-                       "calib/types": np.full(40, "normal"), "calib/videos": np.full(40, "c"),
-                       "calib/frames": np.arange(40), "test/rmse": 1 + labels * rng.uniform(0, 1, 40),
-                       "test/labels": labels, "test/types": types.astype(str),
-                       "test/videos": np.full(40, "t"), "test/frames": 2 * np.arange(40)})
-
-
-def stored_run(path: Path, *overrides: str) -> Path:
-    """A finished run's files without training: config.yaml (tiny_ae, composed), errors.npz
-    (small_store) and a metrics.json naming its score."""
-    run = RunDir.create(compose_cfg(["model=tiny_ae", f"run_dir={path}", *overrides]))
-    run.save_errors(small_store())
-    run.write_metrics({"score": "rmse", "threshold": {"name": "dual"}})
-    return path
-
-
 def test_an_errors_file_without_fps_still_evaluates(tmp_path):
     store = small_store()
     assert "fps" not in store.meta("test") and store.score_keys("test") == ["rmse"]
@@ -268,7 +239,7 @@ def test_an_errors_file_without_fps_still_evaluates(tmp_path):
 
 @pytest.mark.parametrize("run_at_precision", ["32-true"], indirect=True)
 def test_offline_events_equal_the_streams_on_one_video(run_at_precision, tiny_saras, tmp_path):
-    from test_stream import read_jsonl, stage_rows, stream_run
+    from helpers.streams import read_jsonl, stage_rows, stream_run
 
     run_dir = run_at_precision
     summary = stream_run(run_dir, tiny_saras / "test" / "test_1.mp4", tmp_path,

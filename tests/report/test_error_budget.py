@@ -59,12 +59,13 @@ def test_the_benchmark_reads_a_run_without_torch(tmp_path):
     import sys
     from pathlib import Path
 
-    from test_benchmark_metrics import BENCHMARKS, stored_run
+    from helpers.stored_runs import stored_run
 
     run = stored_run(tmp_path / "run")
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "error_budget.py"
     blocked = ("import runpy, sys; sys.modules['torch'] = None; sys.argv = sys.argv[1:]; "
                "runpy.run_path(sys.argv[0], run_name='__main__')")
-    done = subprocess.run([sys.executable, "-c", blocked, str(BENCHMARKS / "error_budget.py"),
+    done = subprocess.run([sys.executable, "-c", blocked, str(script),
                            str(run)], capture_output=True, text=True, cwd=Path(__file__).parents[1],
                           timeout=deadline(120))
     assert done.returncode == 0, done.stderr[-2000:]

@@ -5,7 +5,6 @@ process is turned away by the first one's flock; last.ckpt is the last epoch; a 
 in place or in a copied directory, ends where an uninterrupted run ends.
 """
 import fcntl
-import hashlib
 import json
 import os
 import random
@@ -19,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import compose_cfg, train_tiny
+from conftest import compose_cfg, tiny_train_overrides, train_tiny
+from helpers.run_dirs import snapshot
 
 from anomalyzoo.engine.checkpointing import RngState
 from anomalyzoo.engine.datamodule import EpochShuffle
@@ -31,19 +31,6 @@ from anomalyzoo.runs.owner import RunDirRefused, claim_run_dir, owns_run_dir
 
 ROOT = Path(__file__).resolve().parents[2]
 HYDRA_OWN = {".hydra", "__main__.log"}  # what Hydra writes into its output dir before a task runs
-
-
-def snapshot(root: Path) -> dict[str, str]:
-    """Every file and directory under ``root``, with each file's sha256."""
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            if p.is_file() else "dir" for p in sorted(root.rglob("*"))}
-
-
-def tiny(tiny_saras, tmp: Path, *overrides: str) -> list[str]:
-    """train_tiny's overrides (its run in ``tmp / 'run'``), less run_dir."""
-    return ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",
-            f"data.cache_dir={tmp / 'cache'}", "trainer.max_epochs=1",
-            "trainer.enable_progress_bar=false", *overrides]
 
 
 # -- what "holds a run" means -------------------------------------------------------------
@@ -107,7 +94,7 @@ def test_a_task_refuses_another_run_s_directory_and_leaves_it_byte_identical(
         task, victim, written, trained_run, tiny_saras, tmp_path):
     target = Path(shutil.copytree(written[victim], tmp_path / victim))
     before = snapshot(target)
-    overrides = {"fit": tiny(tiny_saras, tmp_path),
+    overrides = {"fit": tiny_train_overrides(tiny_saras, tmp_path),
                  "test": [f"from_run={trained_run}", "score=patch_max"],  # would recompute errors
                  "export": [f"from_run={trained_run}"],
                  "stream": [f"from_run={trained_run}", "infer.path=eager", "stream.console=false",
@@ -129,8 +116,8 @@ def test_resume_with_another_config_is_refused_before_anything_is_written(
     trained_run's, the message would name that key instead."""
     target = Path(shutil.copytree(trained_run, tmp_path / "run"))
     before = snapshot(target)
-    cfg = compose_cfg([*tiny(tiny_saras, trained_run.parent), f"run_dir={target}", "resume=true",
-                       "trainer.max_epochs=2", override])
+    cfg = compose_cfg([*tiny_train_overrides(tiny_saras, trained_run.parent), f"run_dir={target}",
+                       "resume=true", "trainer.max_epochs=2", override])
     with pytest.raises(AnomalyzooError, match=f"key '{key}': resume=true with a config that "
                                               f"differs from the run's"):
         run(cfg)
@@ -144,8 +131,9 @@ def test_resume_of_a_run_stopped_before_its_first_epoch_ended_starts_it_over(
     target = tmp_path / "run"
     target.mkdir()
     shutil.copy(trained_run / "config.yaml", target / "config.yaml")
-    metrics = run(compose_cfg([*tiny(tiny_saras, trained_run.parent), f"run_dir={target}",
-                               "resume=true", "threads=1"]))  # train_tiny's thread count
+    metrics = run(compose_cfg([*tiny_train_overrides(tiny_saras, trained_run.parent),
+                               f"run_dir={target}", "resume=true",
+                               "threads=1"]))  # train_tiny's thread count
     assert load_checkpoint(target / "checkpoints" / "last.ckpt")["epoch"] == 0
     expected = json.loads((trained_run / "metrics.json").read_text())
     assert metrics["auroc"] == pytest.approx(expected["auroc"], abs=1e-6)
@@ -161,8 +149,9 @@ def test_resume_with_fewer_epochs_than_last_ckpt_has_done_is_refused(resumed, ti
     precision = yaml.safe_load((target / "config.yaml").read_text())["trainer"]["precision"]
     before = snapshot(target)
     with pytest.raises(AnomalyzooError, match="key 'model.epochs'.*last.ckpt has finished 3"):
-        run(compose_cfg([*tiny(tiny_saras, target.parent), *DETERMINISTIC, f"run_dir={target}",
-                         f"trainer.precision={precision}", "resume=true", "trainer.max_epochs=2"]))
+        run(compose_cfg([*tiny_train_overrides(tiny_saras, target.parent), *DETERMINISTIC,
+                         f"run_dir={target}", f"trainer.precision={precision}", "resume=true",
+                         "trainer.max_epochs=2"]))
     assert snapshot(target) == before
 
 
@@ -220,7 +209,7 @@ def test_a_failed_sweep_job_records_failed_json_only_in_its_own_directory(traine
     job = Path(shutil.copytree(trained_run, tmp_path / "0"))
     before = snapshot(job)
     with pytest.raises(RunDirRefused) as refused:
-        run(compose_cfg([*tiny(tiny_saras, tmp_path), f"run_dir={job}"]))
+        run(compose_cfg([*tiny_train_overrides(tiny_saras, tmp_path), f"run_dir={job}"]))
     assert sweep_job_failed(refused.value, job) == {"status": "failed", "error": str(refused.value)}
     sweep_job_failed(AnomalyzooError("a mistake found before the claim"), job)  # not a refusal
     assert snapshot(job) == before

@@ -97,7 +97,7 @@ def test_the_key_names_the_machine_and_the_workload():
 
 def test_stream_summary_explains_a_measured_choice_then_a_cached_one(run_at_precision, tiny_saras,
                                                                      tmp_path, monkeypatch):
-    from test_stream import read_jsonl, stream_run
+    from helpers.streams import read_jsonl, stream_run
 
     monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(auto_path, "PROBE_S", 0.3)

@@ -3,7 +3,7 @@ decoded once and resized once (the fused size; a smaller member area-averages th
 a model=focus member reads the native focus measured on the same decoded frame)."""
 import pytest
 from conftest import train_tiny
-from test_stream import read_jsonl, stream_run
+from helpers.streams import read_jsonl, stream_run
 
 from anomalyzoo.stream import source as stream_source
 

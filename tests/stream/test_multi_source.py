@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_stream import read_jsonl, stream_run
+from helpers.streams import read_jsonl, stream_run
 
 from anomalyzoo.data.clips import ClipSpec
 from anomalyzoo.deploy.model import ERROR

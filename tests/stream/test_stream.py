@@ -1,62 +1,23 @@
 """task=stream on tiny videos: equality with the test stage, events, dropped frames, broken sources.
 
-``trained_run`` and ``exported`` are session fixtures shared with test_export.py and
-test_infer_paths.py (they import them): one tiny_ae run and one export, built once.
+``trained_run`` and ``exported`` are conftest's session fixtures: one tiny_ae run and one
+export, built once per worker and shared with the deploy tests.
 """
 import csv
 import json
-from pathlib import Path
 
 import pytest
 from conftest import compose_cfg
 from data_fixtures import write_video
+from helpers.streams import (BF16_REL_TOLERANCE, Recorder, assert_stream_matches_stage,
+                             read_jsonl, run_precision, stage_rows, stream_run)
 
 from anomalyzoo.stream import task as stream_task
 from anomalyzoo.engine.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.decision.events import EventTracker
-from anomalyzoo.stream.observer import Guarded, StreamObserver
+from anomalyzoo.stream.observer import Guarded
 from anomalyzoo.decision.smoothing import build_smoother
-
-def stream_run(from_dir, source, out: Path, *overrides) -> dict:
-    # one intra-op thread: tiny models on a shared 2-core CI box run faster without OpenMP
-    # contention; eager unless a test picks a path (auto would export ONNX first, seconds)
-    path = [] if any(o.startswith("infer.path=") for o in overrides) else ["infer.path=eager"]
-    return run(compose_cfg(["task=stream", f"from_run={from_dir}", f"source={source}",
-                            f"run_dir={out}", "stream.console=false", "threads=1",
-                            *path, *overrides]))
-
-
-def read_jsonl(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines()]
-
-
-def stage_rows(trained_run, video):
-    with open(trained_run / "scores.csv") as f:
-        return [r for r in csv.DictReader(f) if r["video"] == video]
-
-
-def run_precision(run: Path) -> str:
-    return json.loads((run / "metrics.json").read_text())["params"]["precision"]
-
-
-# bf16 keeps 8 mantissa bits (a relative step of 2^-8 per value); a frame's error averages
-# thousands of such values, so bf16 and fp32 errors of one frame agree to this fraction
-# (measured: 2e-4 at 32x32 between bf16 at batch 16 and fp32 at batch 1)
-BF16_REL_TOLERANCE = 2e-3
-
-
-def assert_stream_matches_stage(rows, expected, rel_tol: float, threshold: dict):
-    assert [r["frame"] for r in rows] == [int(e["frame"]) for e in expected]
-    bounds = [v for k, v in threshold.items() if k in ("high", "low") and v is not None]
-    for r, e in zip(rows, expected):
-        error = float(e["error"])
-        tol = rel_tol * abs(error)
-        assert r["error"] == pytest.approx(error, abs=max(tol, 1e-3))
-        assert r["time"] == pytest.approx(r["frame"] / 25.0)
-        # a label may differ only for a frame closer to a threshold than the error tolerance
-        if all(abs(error - b) > tol for b in bounds):
-            assert r["label"] == int(e["prediction"])
 
 
 def test_an_fp32_path_on_a_bf16_run_agrees_within_the_bf16_tolerance(run_at_precision, tiny_saras,
@@ -190,36 +151,9 @@ def test_reevaluation_refuses_to_write_into_the_run_it_reads(trained_run):
         run(compose_cfg(["task=test", f"from_run={trained_run}", f"run_dir={trained_run}"]))
 
 
-class _Recorder(StreamObserver):
-    """Records what a viewer sees; images every 3rd frame, like a rate-limited dashboard."""
-
-    def __init__(self, fail_on_frame=None):
-        self.calls, self.frames, self.images, self.events = [], [], [], []
-        self.fail_on_frame = fail_on_frame
-
-    def started(self, info):
-        self.calls.append(("started", info))
-
-    def wants_images(self, step):
-        return step.frame % 3 == 0
-
-    def frame(self, step, latency_ms, image, recon):
-        if step.frame == self.fail_on_frame:
-            raise ConnectionResetError("browser went away")
-        self.frames.append(step.record())
-        if image is not None:
-            self.images.append((image.shape, image.dtype, recon.shape, recon.dtype))
-
-    def event(self, event):
-        self.events.append(event.row())
-
-    def finished(self, summary):
-        self.calls.append(("finished", summary))
-
-
 def test_an_observer_sees_every_frame_and_event_the_files_hold(trained_run, tiny_saras, tmp_path,
                                                                monkeypatch):
-    seen = _Recorder()
+    seen = Recorder()
     monkeypatch.setattr(stream_task, "_observer", lambda cfg, out: Guarded(seen, stream_task.log))
     stream_run(trained_run, tiny_saras / "test" / "test_2.mp4", tmp_path, "stream.open_frames=1",
                "stream.close_frames=1")
@@ -235,7 +169,7 @@ def test_an_observer_sees_every_frame_and_event_the_files_hold(trained_run, tiny
 
 def test_an_observer_that_fails_is_switched_off_and_the_stream_goes_on(trained_run, tiny_saras,
                                                                        tmp_path, monkeypatch):
-    seen = _Recorder(fail_on_frame=4)
+    seen = Recorder(fail_on_frame=4)
     monkeypatch.setattr(stream_task, "_observer", lambda cfg, out: Guarded(seen, stream_task.log))
     summary = stream_run(trained_run, tiny_saras / "test" / "test_2.mp4", tmp_path)
     rows = read_jsonl(tmp_path / "stream.jsonl")

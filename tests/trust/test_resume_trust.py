@@ -17,8 +17,8 @@ import fsspec.implementations.local
 import numpy as np
 import pytest
 import torch
-from conftest import compose_cfg
-from test_run_ownership import snapshot, tiny
+from conftest import compose_cfg, tiny_train_overrides
+from helpers.run_dirs import snapshot
 
 from anomalyzoo.engine.build import build_system
 from anomalyzoo.engine.checkpointing import (
@@ -49,8 +49,8 @@ def shared(trained_run, tmp_path) -> Path:
 
 
 def resume(shared: Path, trained_run: Path, tiny_saras: Path, *extra: str) -> dict:
-    return run(compose_cfg([*tiny(tiny_saras, trained_run.parent), f"run_dir={shared}",
-                            "resume=true", "trainer.max_epochs=2", *extra]))
+    return run(compose_cfg([*tiny_train_overrides(tiny_saras, trained_run.parent),
+                            f"run_dir={shared}", "resume=true", "trainer.max_epochs=2", *extra]))
 
 
 def refused_untouched(shared: Path, trained_run: Path, tiny_saras: Path, victim: Path) -> str:
@@ -419,7 +419,8 @@ FIELD_CASES = {
 @pytest.fixture(scope="module")
 def system_and_last(trained_run, tiny_saras):
     """The system a resume of trained_run builds, and trained_run's own last.ckpt."""
-    cfg = compose_cfg([*tiny(tiny_saras, trained_run.parent), f"run_dir={trained_run}"])
+    cfg = compose_cfg([*tiny_train_overrides(tiny_saras, trained_run.parent),
+                       f"run_dir={trained_run}"])
     return build_system(cfg), str(cfg.checkpoint.monitor), trained_run / "checkpoints" / "last.ckpt"
 
 
@@ -516,11 +517,11 @@ def test_a_run_at_either_precision_passes_the_checks_and_resumes(run_at_precisio
     checks accept, and resumes in a copy to one more epoch."""
     precision = json.loads((run_at_precision / "metrics.json").read_text())["params"]["precision"]
     forced = f"trainer.precision={precision}"
-    cfg = compose_cfg([*tiny(tiny_saras, run_at_precision.parent, forced),
+    cfg = compose_cfg([*tiny_train_overrides(tiny_saras, run_at_precision.parent, forced),
                        f"run_dir={run_at_precision}"])
     last = run_at_precision / "checkpoints" / "last.ckpt"
     assert checked_last_checkpoint(last, build_system(cfg), str(cfg.checkpoint.monitor))["epoch"] == 0
     copy = Path(shutil.copytree(run_at_precision, tmp_path / "copy"))
-    metrics = run(compose_cfg([*tiny(tiny_saras, run_at_precision.parent, forced),
+    metrics = run(compose_cfg([*tiny_train_overrides(tiny_saras, run_at_precision.parent, forced),
                                f"run_dir={copy}", "resume=true", "trainer.max_epochs=2"]))
     assert metrics["params"]["precision"] == precision and metrics["params"]["epochs"] == 2
