@@ -1,8 +1,8 @@
 """Which way does each anomaly type move the model's error, and how far?
 
 Real Cholec80 footage shows the directions a stand-in must reproduce: cautery
-haze LOWERS the per-frame RMSE of the paper's skip autoencoder (one-sided AUROC
-0.05) and camera-out RAISES it. This script trains the paper's model on a
+haze LOWERS the per-frame RMSE of the paper's skip autoencoder and camera-out
+RAISES it (docs/synthetic.md gives the figures). This script trains the paper's model on a
 synthetic set (or reads a finished run's errors.npz) and prints, per anomaly
 type, the effect on the stored score against the normal frames of the test
 videos:

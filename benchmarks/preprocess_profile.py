@@ -16,8 +16,9 @@ has one, else OpenCV's mp4v (the output says which). Then, per frame:
   * decode + preprocess, the reader thread's whole work, per version, each with its decoder,
     and what version 3 adds in the reader (decode + v3 less PyAV's decode alone, per round:
     there the frame is still warm in cache from the decoder);
-  * a host probe: a fixed pure-Python loop, ms per call. Shared cloud cores change speed by
-    up to 2x within minutes (a busy hyperthread sibling, the host's clock, nothing of ours);
+  * a host probe: a fixed pure-Python loop, ms per call. Shared cloud cores change speed
+    within minutes (a busy hyperthread sibling, the host's clock; docs/benchmarks.md has a
+    host that does);
     the probe's range over the rounds shows how far it moved during the run;
   * version 3 by host state: for --state-seconds per resolution and size, short chunks of
     PyAV decode, v3 and decode + v3 in turn, each between two host probes. A chunk counts
@@ -26,7 +27,7 @@ has one, else OpenCV's mp4v (the output says which). Then, per frame:
     between them, or both fell between the bounds), so each state's medians come from
     chunks that ran wholly in it. "Full speed" is relative to this run's fastest probe
     (printed): a run slowed throughout would call its chunks full speed, so compare that
-    probe across runs (6.3-7.7 ms on the 2.6 GHz Xeon of docs/benchmarks.md). Probes are
+    probe across runs (docs/benchmarks.md gives its full-speed range on one host). Probes are
     timed on the wall clock, chunks in core time: a chunk whose process was descheduled
     reads slowed though its core time did not change.
 Every measurement of one resolution and size runs once per round, in turn, for --rounds
@@ -234,8 +235,8 @@ def print_criterion(criterion, rounds: int) -> None:
 
 
 FULL_SPEED, SLOWED = 1.25, 1.6  # probe time against the run's fastest: the two states' bounds
-# frames per bracketed chunk: about 2 ms (720p, v3) to 140 ms (4K, decode + v3) at full
-# speed, short enough that most chunks run in one host state (the table counts the rest)
+# frames per bracketed chunk: a few milliseconds at 720p, a fraction of a second at 4K,
+# short enough that most chunks run in one host state (the table counts the rest)
 CHUNK = 6
 
 

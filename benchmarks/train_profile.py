@@ -80,7 +80,7 @@ def main() -> None:
     chosen = [c for c in CONFIGS if args.configs is None or c[0] in args.configs.split(",")]
     if args.threads:
         torch.set_num_threads(args.threads)
-    if not cpu_has_bf16():  # emulated bf16 is two orders slower: not a configuration to profile
+    if not cpu_has_bf16():  # emulated bf16 is far slower: not a configuration to profile
         chosen = [c for c in chosen if not c[1].startswith("bf16")]
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.busy else None
     try:

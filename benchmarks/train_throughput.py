@@ -186,7 +186,7 @@ def main() -> None:
     native_bf16 = cpu_has_bf16()
     wanted = None if args.configs is None else args.configs.split(",")
     chosen = [c for c in CONFIGS if wanted is None or c[0] in wanted]
-    if not native_bf16:  # emulated bf16 is two orders slower: not measured
+    if not native_bf16:  # emulated bf16 is far slower (docs/benchmarks.md): not measured
         chosen = [c for c in chosen if not c[1].startswith("bf16")]
     variants = [v for v in VARIANTS if native_bf16 or "bf16" not in v[0]] if args.variants else []
     cfg0 = config(args.model, "32-true", False)
