@@ -56,8 +56,8 @@ def test_generation_is_announced_before_its_first_frame_and_summed_up_when_done(
     generate("saras", root, **SMALL)
     (first, on_disk_then), (last, on_disk_at_end) = synthetic_lines[0], synthetic_lines[-1]
     assert on_disk_then == []  # said before any frame was written
-    assert f"generating 3 videos (40 frames, 32x32) into {root}:" in first
-    seconds = float(re.search(r"about (\d+) s on 1 process,", first).group(1))
+    assert f"generating 3 videos (40 frames, 32x32) into {root}, once" in first
+    seconds = float(re.search(r"about (\d+) s with 1 worker process on idle cores", first).group(1))
     assert seconds == round(estimate_s(resolve("saras", SMALL)))
     assert last.startswith("synthetic saras: generated 3 videos (40 frames) in ")
     assert last.endswith(f"-> {root}")

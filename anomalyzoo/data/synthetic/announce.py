@@ -14,17 +14,19 @@ from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from anomalyzoo.errors import AnomalyzooError
+from anomalyzoo.hardware import cores
 
 from .params import resolve, video_frames
 
 log = logging.getLogger(__name__)
 
-# One worker's CPU time per frame (render + mp4v write) per megapixel of frame, and the time a
-# worker process takes to start (its imports): `python benchmarks/synthetic_rate.py` on the
-# 2-core development machine measured 9.9 ms of CPU per 720x480 frame (0.0288 s per
-# megapixel-frame) and a 3.7 s start, with other work running beside it.
-SECONDS_PER_MEGAPIXEL_FRAME = 0.0288
-WORKER_START_S = 3.7
+# One worker's CPU time per frame (render + mp4v write) per megapixel of frame, and the CPU
+# time a worker process takes to start (its imports): `python benchmarks/synthetic_rate.py`
+# on the 2-core development machine (AMD EPYC) measured 8.5 ms per 720x480 frame over the
+# default plan's mix of normal and anomalous frames (0.0247 s per megapixel-frame) and a
+# 2.6 s start.
+SECONDS_PER_MEGAPIXEL_FRAME = 0.0247
+WORKER_START_S = 2.6
 
 _said: set[str] = set()
 
@@ -35,11 +37,12 @@ def worker_count(workers: int | None, videos: int) -> int:
 
 
 def estimate_s(cfg: dict) -> float:
-    """About how long rendering a resolved ``cfg`` takes on a machine like the benchmark's."""
+    """About how long rendering a resolved ``cfg`` takes on idle cores like the benchmark's:
+    its CPU time shared by the workers, as many at once as there are cores."""
     frames = video_frames(cfg)
     workers = worker_count(cfg["workers"], len(frames))
     cpu = sum(frames) * cfg["width"] * cfg["height"] / 1e6 * SECONDS_PER_MEGAPIXEL_FRAME
-    return cpu / workers + (WORKER_START_S if workers > 1 else 0.0)
+    return cpu / min(workers, cores()) + (WORKER_START_S if workers > 1 else 0.0)
 
 
 def announce(layout: str, root: Path, cfg: dict) -> None:
@@ -50,10 +53,10 @@ def announce(layout: str, root: Path, cfg: dict) -> None:
     _said.add(str(root))
     frames = video_frames(cfg)
     workers = worker_count(cfg["workers"], len(frames))
-    log.info("synthetic %s: generating %d videos (%d frames, %dx%d) into %s: about %.0f s on %d "
-             "process%s, once (later runs reuse the copy)", layout, len(frames), sum(frames),
-             cfg["width"], cfg["height"], root, estimate_s(cfg), workers,
-             "" if workers == 1 else "es")
+    log.info("synthetic %s: generating %d videos (%d frames, %dx%d) into %s, once (later runs "
+             "reuse it): about %.0f s with %d worker process%s on idle cores", layout,
+             len(frames), sum(frames), cfg["width"], cfg["height"], root, estimate_s(cfg),
+             workers, "" if workers == 1 else "es")
 
 
 def announce_first_use(data_cfg: DictConfig) -> None:
