@@ -54,9 +54,19 @@ def announce(layout: str, root: Path, cfg: dict) -> None:
     frames = video_frames(cfg)
     workers = worker_count(cfg["workers"], len(frames))
     log.info("synthetic %s: generating %d videos (%d frames, %dx%d) into %s, once (later runs "
-             "reuse it): about %.0f s with %d worker process%s on idle cores", layout,
+             "reuse it): about %.0f s with %d worker process%s on idle cores%s", layout,
              len(frames), sum(frames), cfg["width"], cfg["height"], root, estimate_s(cfg),
-             workers, "" if workers == 1 else "es")
+             workers, "" if workers == 1 else "es", _busy_note())
+
+
+def _busy_note() -> str:
+    """What the estimate leaves out: the other work on the cores now, where it fills them."""
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # not available here
+        return ""
+    have = cores()
+    return f" (the load average is {load:.1f} on {have} cores now: longer)" if load > have else ""
 
 
 def announce_first_use(data_cfg: DictConfig) -> None:
