@@ -31,7 +31,7 @@ log = logging.getLogger("anomalyzoo")
 
 @hydra.main(config_path=CONF_DIR, config_name=CONFIG_NAME, version_base=VERSION_BASE)
 def main(cfg: DictConfig):
-    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.tasks import run
 
     try:
         load_all()  # launcher workers (joblib, submitit) are fresh processes

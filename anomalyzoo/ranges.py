@@ -1,6 +1,6 @@
 """Every number a user can set in the config, with its allowed range: one table, checked once.
 
-``check_ranges(cfg)`` runs in ``engine.tasks.run`` before any task starts, so a value outside its
+``check_ranges(cfg)`` runs in ``anomalyzoo.tasks.run`` before any task starts, so a value outside its
 range stops the command with one line naming the key, the value and the range, before a frame is
 decoded or a weight is trained. A number that only looks wrong later (``threshold.value=-5`` flags
 every frame; ``stream.queue_size=0`` became an unbounded queue) is a silent wrong answer, so

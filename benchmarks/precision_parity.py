@@ -22,7 +22,7 @@ import numpy as np
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.engine.build import load_system
-from anomalyzoo.engine.tasks import measure_errors, test_stage_predictor
+from anomalyzoo.engine.test_stage import measure_errors, test_stage_predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cpu_has_bf16
 from anomalyzoo.registry import load_all

@@ -15,7 +15,7 @@ defaults:
   - _self_
   - optional experiment: null  # last: an experiment overrides this file's own keys too (e.g. checkpoint)
 
-task: fit          # fit | test | generate (anomalyzoo/engine/tasks.py) | stream (anomalyzoo/stream/task.py) | export (anomalyzoo/deploy/export_task.py) | dashboard (anomalyzoo/dashboard/replay.py)
+task: fit          # fit (anomalyzoo/engine/fit.py) | test (anomalyzoo/engine/reevaluate.py) | generate (anomalyzoo/data/generate_task.py) | stream (anomalyzoo/stream/task.py) | export (anomalyzoo/deploy/export_task.py) | dashboard (anomalyzoo/dashboard/replay.py)
 seed: 0            # seeds python/numpy/torch and dataloader workers; recorded in metrics.json
 threads: null      # torch and ONNX Runtime intra-op threads, every task; null = all cores (a fit on a CPU: all, or fewer when other processes keep cores busy, measured: engine/train_auto.py; task=stream: torch paths all but the decoder's core, ONNX Runtime its own pool; the CLI sets OMP_WAIT_POLICY=PASSIVE unless set). 1 per job for parallel sweeps
 from_run: null     # task=test: the finished run directory to re-evaluate

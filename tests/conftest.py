@@ -205,7 +205,7 @@ def refusals_of_every_task(tmp_path: Path, overrides: list[str]) -> dict:
     """task -> the AnomalyzooError ``run`` raises for fit, test, stream and export on
     ``overrides``, each before any work: data.root and from_run name nothing, and no
     run_dir is created."""
-    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.tasks import run
     from anomalyzoo.errors import AnomalyzooError
 
     errors = {}
@@ -276,7 +276,7 @@ def tiny_train_overrides(tiny_saras: Path, tmp: Path, *overrides: str) -> list[s
 
 def train_tiny(tiny_saras: Path, tmp: Path, *overrides: str) -> Path:
     """A tiny trained run (tiny_ae, 1 epoch, stride 2) in ``tmp / 'run'``."""
-    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.tasks import run
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # a 1-epoch 32x32 model trains faster without OpenMP contention
@@ -305,7 +305,7 @@ def run_at_precision(request, tiny_saras, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def exported(trained_run, tmp_path_factory) -> Path:
-    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.tasks import run
 
     out = tmp_path_factory.mktemp("stream_export")
     run(compose_cfg(["task=export", f"from_run={trained_run}", f"run_dir={out}", "export.int8=true"]))

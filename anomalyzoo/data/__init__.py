@@ -1,7 +1,7 @@
 """The data layer: decode, cache, label and split frames into FrameSets.
 
 ``import anomalyzoo.data`` registers the sources ``cholec80``, ``saras``,
-``videos`` and ``folder`` in ``DATASETS`` (the ``data=`` config group).
+``videos`` and ``folder`` in ``DATASETS`` (the ``data=`` config group), and ``task=generate``.
 """
 # No `from __future__ import annotations` here: it would bind the name `annotations`
 # in this package and shadow the `anomalyzoo.data.annotations` submodule.
@@ -10,6 +10,7 @@ from typing import Iterable
 
 from omegaconf import DictConfig
 
+from anomalyzoo.data import generate_task  # noqa: F401  (registers task=generate)
 from anomalyzoo.data import sources  # noqa: F401  (registers the sources)
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.data.sources.roots import generate_synthetic

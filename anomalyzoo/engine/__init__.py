@@ -1,2 +1,3 @@
-"""Training: the Lightning systems, the data module, DDP, and the fit/test/generate tasks."""
-from anomalyzoo.engine import tasks  # noqa: F401  (registers TASKS)
+"""Training and its evaluation: the Lightning systems, the data module, DDP, and the fit and
+test tasks (task=generate is the data layer's, data/generate_task.py)."""
+from anomalyzoo.engine import fit, reevaluate  # noqa: F401  (register task=fit, task=test)

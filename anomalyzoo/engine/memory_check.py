@@ -3,7 +3,7 @@
 ``check_ranges`` (anomalyzoo/ranges.py) holds every number to a range that is the same on
 every machine. Some settings inside their range still ask for more memory than the machine
 has (a million memory slots of 4096 channels, a stream batch of 10**8 frames), or more cores
-than it has. ``check_machine(cfg)`` runs in ``engine.tasks.run`` right after
+than it has. ``check_machine(cfg)`` runs in ``anomalyzoo.tasks.run`` right after
 ``check_ranges``: a size whose estimate exceeds the machine's memory stops the command with
 one line naming the key, the estimate and the memory; ``threads`` above the cores is capped,
 with a warning (``data.num_workers`` is capped where its loaders are made, engine/datamodule.py).

@@ -6,7 +6,7 @@ A FrameScorer (feature_gauss, colorhist) is fitted by one Lightning epoch of flo
 systems runs each one's own ``training_step`` on every batch and each one's own epoch end, so
 each batch is read from the cache once and every member sees it under the same precision,
 autocast and threads as its own fit would. Each member's fit then keeps the fitted system and
-skips its own epoch (engine/tasks.py ``observed``).
+skips its own epoch (engine/train.py ``observed``).
 
 A gradient-trained member (an autoencoder) cannot join: its batches feed steps that depend on
 the previous ones, epoch after epoch.
@@ -22,7 +22,7 @@ from omegaconf import DictConfig
 from anomalyzoo.engine.build import build_system, trainer_kwargs
 from anomalyzoo.engine.datamodule import FrameDataModule
 from anomalyzoo.engine.members import ObservedFit, pass_key
-from anomalyzoo.engine.tasks import fit_splits, training_choice
+from anomalyzoo.engine.train import fit_splits, training_choice
 from anomalyzoo.engine.train_auto import intra_op_threads
 from anomalyzoo.runs.rundir import RunDir
 

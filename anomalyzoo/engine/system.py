@@ -25,7 +25,7 @@ from anomalyzoo.scores import rmse_score
 
 
 class Diverged(FloatingPointError):
-    """The training loss stopped being a finite number; the fit (engine/tasks.py) says it in
+    """The training loss stopped being a finite number; the fit (engine/train.py) says it in
     one line with the settings to change, which it knows and the system does not."""
 
     def __init__(self, epoch: int, step: int, loss: float, terms: list[str]):

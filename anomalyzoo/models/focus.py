@@ -15,7 +15,7 @@ threshold policy is fitted on the calibration errors, as for every model (one-si
 ``model=fused`` its error becomes a robust z on the calibration normals like any member's.
 
 What reads the measure says so with ``reads_focus``: the fitting epoch's batches carry the
-measures of the fit split (engine/tasks.py, engine/system.py), the test stage hands them to
+measures of the fit split (engine/train.py, engine/system.py), the test stage hands them to
 the predictor (deploy/predictor.compute_errors), and the stream from a run directory measures
 each decoded frame in its reader thread (stream/source.FrameReader). An ONNX graph takes the
 pixels only, so ``task=export`` and ``infer.path=onnx`` refuse such a model with one line.

@@ -27,7 +27,7 @@ from anomalyzoo.config import CONF_DIR
 from anomalyzoo.__main__ import check_command_line
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.annotations import AnomalySpan, label_frames, read_anomalies
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.evaluate import evaluate, evaluation_title, write_evaluation
 from anomalyzoo.report.metrics import summary_line

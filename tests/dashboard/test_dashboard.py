@@ -28,7 +28,7 @@ pytest.importorskip("uvicorn", reason="the dashboard extra is not installed")
 from anomalyzoo.dashboard import live, server as dash_server  # noqa: E402
 from anomalyzoo.dashboard.replay import (dashboard as dashboard_task, serve_directory,
                                          snapshot_of)  # noqa: E402
-from anomalyzoo.engine.tasks import run  # noqa: E402
+from anomalyzoo.tasks import run  # noqa: E402
 from anomalyzoo.errors import AnomalyzooError  # noqa: E402
 
 NOISE = (range(40, 60), range(90, 105))  # native frames of the two noise bursts

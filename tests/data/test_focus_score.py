@@ -158,7 +158,7 @@ def test_a_fused_fit_with_a_focus_member_trains_it_and_streams_as_its_test_stage
                                                                                  tmp_path):
     from helpers.streams import read_jsonl, stream_run
 
-    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.tasks import run
     from anomalyzoo.runs.errors_store import ErrorStore
 
     members = ("model.members=[{model: colorhist, overrides: ['model.input_size=32']}, "
@@ -202,7 +202,7 @@ def test_model_focus_fits_tests_and_streams_and_export_refuses_it(tiny_saras, tm
     from helpers.streams import read_jsonl, stream_run
 
     from anomalyzoo.data import build_splits
-    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.tasks import run
     from anomalyzoo.runs.errors_store import ErrorStore
 
     run_dir = train_tiny(tiny_saras, tmp_path, "model=focus", "model.input_size=32",

@@ -18,7 +18,7 @@ from data_fixtures import data_cfg, encode_frame, frame_ids, write_anomalies, wr
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.clips import ClipBuffer, ClipSpec, clip_view
 from anomalyzoo.data.sources.frames import sequence_reader
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.events_eval import event_metrics, video_alarms
 from anomalyzoo.stream.source import End, FrameReader

@@ -123,17 +123,18 @@ def test_re_evaluating_a_run_whose_config_names_an_unknown_part_names_config_yam
     name there is the run file's fault, and the line says which file."""
     from omegaconf import OmegaConf
 
-    from anomalyzoo.engine import tasks
+    from anomalyzoo.engine import reevaluate
     from anomalyzoo.overrides import named_settings
+    from anomalyzoo.tasks import run
 
     # as the real command line that names no score and no threshold
-    monkeypatch.setattr(tasks, "command_line_settings", lambda: named_settings([]))
+    monkeypatch.setattr(reevaluate, "command_line_settings", lambda: named_settings([]))
     shared = shared_copy(trained_run, tmp_path / "shared")
     saved = OmegaConf.load(shared / "config.yaml")
     saved[group].name = value
     (shared / "config.yaml").write_text(OmegaConf.to_yaml(saved))
     out = tmp_path / "rescored"
     with pytest.raises(AnomalyzooError) as info:
-        tasks.run(compose_cfg(["task=test", f"from_run={shared}", f"run_dir={out}"]))
+        run(compose_cfg(["task=test", f"from_run={shared}", f"run_dir={out}"]))
     assert info.value.path == str(shared / "config.yaml") and info.value.key == key
     assert "\n" not in str(info.value) and not out.exists()

@@ -67,7 +67,7 @@ def test_stream_from_export_gives_the_checkpoints_labels(exported, trained_run, 
 def test_export_needs_a_run(tmp_path):
     from conftest import compose_cfg
 
-    from anomalyzoo.engine.tasks import run
+    from anomalyzoo.tasks import run
 
     with pytest.raises(AnomalyzooError, match="from_run"):
         run(compose_cfg(["task=export", f"run_dir={tmp_path}"]))

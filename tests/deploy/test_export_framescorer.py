@@ -15,7 +15,7 @@ from helpers.streams import VIDEO, export_run, read_jsonl, stage_of, stream_run
 from anomalyzoo.dashboard.live import LiveBoard
 from anomalyzoo.deploy.model import ERROR, load_deployed
 from anomalyzoo.deploy.predictor import FrameScorerView, Predictor
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import network_state
 from anomalyzoo.runs.rundir import RunDir

@@ -14,7 +14,7 @@ import pytest
 from conftest import compose_cfg
 from helpers.streams import read_jsonl, stream_run
 
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.stream import auto_path
 
 # auto's measured choice agrees with the reference within auto_path.PARITY_REL_TOL per frame;

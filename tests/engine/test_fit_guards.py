@@ -13,10 +13,11 @@ from pathlib import Path
 import pytest
 from conftest import compose_cfg, train_tiny
 
-from anomalyzoo.engine.tasks import TrainingDiverged, run
+from anomalyzoo.engine.train import TrainingDiverged
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.runs.layout import CONFIG, METRICS
 from anomalyzoo.runs.owner import run_entries
+from anomalyzoo.tasks import run
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -86,7 +87,7 @@ def test_a_run_that_would_not_train_runs_but_writes_no_metrics(override, why, ke
     assert result["trained"] is False and result["why"].startswith(why)
     assert "no metrics.json" in result["why"]
     assert [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING
-            and r.name == "anomalyzoo.engine.tasks"] == [result["why"]]
+            and r.name == "anomalyzoo.engine.fit"] == [result["why"]]
     out = tmp_path / "run"
     assert not (out / METRICS).exists() and not (out / "errors.npz").exists()
     assert run_entries(out) == kept

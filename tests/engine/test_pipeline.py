@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import compose_cfg, deadline
 
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.runs.errors_store import ErrorStore
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from conftest import compose_cfg
 
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.stream.observer import StreamObserver
 
 # the test video whose stage rows the export and fused tests compare a stream with

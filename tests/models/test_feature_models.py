@@ -11,7 +11,7 @@ import torch
 from conftest import compose_cfg, train_tiny
 from helpers.streams import read_jsonl, stream_run
 
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.backbones import LITE0_STAGES
 from anomalyzoo.models.gaussian import oas_shrinkage

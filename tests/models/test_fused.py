@@ -12,7 +12,7 @@ from helpers.streams import scores_csv
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.engine.build import load_system
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import FUSION_RULES
 from anomalyzoo.runs.rundir import RunDir

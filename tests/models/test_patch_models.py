@@ -11,7 +11,7 @@ from helpers.streams import read_jsonl, stream_run
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.engine.build import load_system
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.padim import gaussian_blur
 from anomalyzoo.models.patchcore import greedy_k_center

@@ -19,7 +19,7 @@ from helpers.streams import BF16_REL_TOLERANCE, read_jsonl, stream_run
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.clips import ClipBuffer, ClipSpec, clip_view
 from anomalyzoo.engine.build import load_system
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.report.common_frames import evaluate_on_common
 from anomalyzoo.runs.rundir import RunDir

@@ -11,7 +11,7 @@ from anomalyzoo.config import CONF_DIR, compose
 from anomalyzoo.data.clips import clip_of, last_frame
 from anomalyzoo.data.frameset import FrameSet
 from anomalyzoo.engine.build import load_system
-from anomalyzoo.engine.tasks import fit
+from anomalyzoo.engine.fit import fit
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.colorhist import rgb_to_hsv
 from anomalyzoo.models.memae import hard_shrink_relu

@@ -13,9 +13,10 @@ this test (which reads only Import/ImportFrom nodes) does not see it.
 
 Bottom to top, as README's package table says (``MAY_IMPORT`` below is that table):
 errors, vocabulary < ranges, registry, hardware, overrides < runs < data < models, losses,
-scores < decision < dashboard < deploy < {stream, report} < engine < sweep < config, __main__.
-stream/ (live) and report/ (offline) are siblings: both build on decision/, neither imports
-the other.
+scores < decision < dashboard < deploy < {stream, report} < engine < sweep < config, tasks
+< __main__. ``tasks`` is the dispatcher (``run(cfg)``), the only unit ``__main__`` reaches the
+tasks through; engine/ keeps training. stream/ (live) and report/ (offline) are siblings: both
+build on decision/, neither imports the other.
 """
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ PKG_DIR = ROOT / PKG
 # --- what is allowed ------------------------------------------------------------------
 
 LOW = ("data", "models", "losses", "scores", "decision")
-ABOVE_LOW = ("engine", "deploy", "stream", "dashboard", "report", "sweep")
+ABOVE_LOW = ("engine", "deploy", "stream", "dashboard", "report", "sweep", "tasks")
 # runs/ may import, from anomalyzoo, only these units (itself included)
 RUNS_MAY_IMPORT = ("errors", "ranges", "vocabulary", "runs")
 # torch and the packages built on it (plus cv2): runs/ must not reach any of them
@@ -66,8 +67,10 @@ MAY_IMPORT = {
     "report": BELOW_DEPLOY,            # offline: never the live stream (a sibling)
     "engine": BELOW_DEPLOY | {"deploy", "report", "config"},  # config: a fused model's members
     "sweep": CORE | {"runs", "report"},
-    # the top: config composes (registry.load_all imports every package to register it)
-    "config": CORE, "__main__": CORE | {"config", "runs", "engine"},
+    # the top: config composes (registry.load_all imports every package to register it);
+    # tasks dispatches (engine: its memory_check sizes every task against the machine)
+    "config": CORE, "tasks": CORE | {"engine"},
+    "__main__": CORE | {"config", "runs", "tasks"},
     PKG: set(),
 }
 
@@ -375,15 +378,16 @@ def test_import_loads_no_torch(modules):
 
 
 def test_the_dispatcher_and_every_registered_task_load_no_lightning():
-    """Lightning (with torch._dynamo) is ~2 s of a command's start: engine/tasks.py imports it
-    only in the tasks that train or load a LightningModule, so the dispatcher's checks and
-    the tasks that do not train start without it. Here: every task registered (run's
-    load_all), then a range refusal through run()."""
+    """Lightning (with torch._dynamo) is a large part of a command's start (``python -X
+    importtime -c 'import lightning'``): engine/ imports it only in the tasks that train or
+    load a LightningModule, so the dispatcher's checks (anomalyzoo/tasks.py) and the tasks
+    that do not train start without it. Here: every task registered (run's load_all), then a
+    range refusal through run()."""
     code = textwrap.dedent("""
         import sys
         from anomalyzoo.config import compose
-        from anomalyzoo.engine.tasks import run
         from anomalyzoo.errors import AnomalyzooError
+        from anomalyzoo.tasks import run
         try:
             run(compose(["model.epochs=0"]))
         except AnomalyzooError as e:

@@ -12,7 +12,7 @@ import pytest
 import torch
 from conftest import compose_cfg, deadline, train_tiny
 
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.overrides import check_added_keys
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
@@ -153,8 +153,8 @@ def test_an_unknown_trainer_setting_is_one_line(tiny_overrides):
 def test_ctrl_c_before_config_yaml_says_to_rerun_not_to_resume(tmp_path):
     """A fit stopped in its data checks (decoding, caching) wrote no config.yaml, so
     resume=true would find no run: the line says to run the same command again."""
-    from anomalyzoo.engine.tasks import _interrupted
+    from anomalyzoo.engine.train import interrupted
 
-    assert "rerun the same command" in str(_interrupted(tmp_path))
+    assert "rerun the same command" in str(interrupted(tmp_path))
     (tmp_path / "config.yaml").write_text("task: fit\n")
-    assert f"resume=true run_dir={tmp_path.resolve()}" in str(_interrupted(tmp_path))
+    assert f"resume=true run_dir={tmp_path.resolve()}" in str(interrupted(tmp_path))

@@ -23,7 +23,7 @@ from helpers.run_dirs import snapshot
 
 from anomalyzoo.engine.checkpointing import RngState
 from anomalyzoo.engine.datamodule import EpochShuffle
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.runs.layout import LOCK, RUN_ENTRIES

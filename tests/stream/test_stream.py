@@ -13,7 +13,7 @@ from helpers.streams import (BF16_REL_TOLERANCE, Recorder, assert_stream_matches
                              read_jsonl, run_precision, stage_rows, stream_run)
 
 from anomalyzoo.stream import task as stream_task
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.decision.events import EventTracker
 from anomalyzoo.stream.observer import Guarded

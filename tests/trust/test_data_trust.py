@@ -12,7 +12,7 @@ from conftest import compose_cfg
 from data_fixtures import data_cfg, frame_ids, write_saras
 
 from anomalyzoo.data import build_splits
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 
 

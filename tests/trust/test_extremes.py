@@ -33,7 +33,7 @@ from anomalyzoo.data.preprocess import checked_version
 from anomalyzoo.engine import build, memory_check
 from anomalyzoo.engine.build import TRAINER_RANGES
 from anomalyzoo.engine.datamodule import FrameDataModule, capped_workers
-from anomalyzoo.engine.tasks import RUN_MODEL_TASKS, _check_training_config, run
+from anomalyzoo.engine.fit import _check_training_config
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import FLOAT32, cores
 from anomalyzoo.losses import build_loss
@@ -44,6 +44,8 @@ from anomalyzoo.stream.source import End
 from anomalyzoo.stream.sources import MultiSource
 from anomalyzoo.stream.task import _batch_size, _budget, _detectors
 from anomalyzoo.decision.thresholds import build_threshold
+from anomalyzoo.ranges import RUN_MODEL_TASKS
+from anomalyzoo.tasks import run
 
 HUGE = (10 ** 12, 1e300)
 EXTREMES = (0, -1, *HUGE)
@@ -131,10 +133,10 @@ def _restore(cfg, key: str, value) -> None:
 
 
 def _checks_before_work(cfg) -> None:
-    """What a task runs before any work: engine/tasks.run's range and machine checks (the
-    rules tied to model.* left to the run's own model on a task that loads one), the
-    threshold's builder, and for task=fit its own check after run's (tasks.fit calls
-    _check_training_config: the ranges again, the threshold, infer.path and the Trainer)."""
+    """What a task runs before any work: the dispatcher's (anomalyzoo/tasks.run) range and
+    machine checks (the rules tied to model.* left to the run's own model on a task that loads
+    one), the threshold's builder, and for task=fit its own check after run's (engine/fit.fit
+    calls _check_training_config: the ranges again, the threshold, infer.path and the Trainer)."""
     ranges.check_ranges(cfg, own_model=str(cfg.task) not in RUN_MODEL_TASKS)
     memory_check.check_machine(cfg)
     build_threshold(cfg.threshold)

@@ -29,7 +29,7 @@ from data_fixtures import SIZE, data_cfg, write_folder, write_saras, write_video
 from anomalyzoo.dashboard.replay import snapshot_of
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.cache import FrameCache
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import load_checkpoint
 from anomalyzoo.runs import stream_files

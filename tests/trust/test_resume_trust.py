@@ -28,7 +28,7 @@ from anomalyzoo.engine.checkpointing import (
     cuda_rng_sizes,
 )
 from anomalyzoo.engine.resume_check import checked_last_checkpoint
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import RefusedCheckpoint, load_weights_only
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import compose_cfg, shared_copy, train_tiny
 
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.decision.thresholds import (AdaptiveBand, DualThreshold, PercentileThreshold, SingleThreshold,
                                    degenerate)

@@ -14,7 +14,7 @@ import yaml
 from conftest import compose_cfg
 
 from anomalyzoo.deploy.paths import GRAPH_PATHS
-from anomalyzoo.engine.tasks import run
+from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import run_state_dict
 from anomalyzoo.runs.rundir import RunDir
