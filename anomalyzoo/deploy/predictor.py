@@ -1,6 +1,6 @@
 """The one entry to inference: ``predictor(model, precision, infer_path, score_fns)``.
 
-The test stage (engine/tasks.py), re-scoring, TensorBoard grids, the stream
+The test stage (engine/test_stage.py), re-scoring, TensorBoard grids, the stream
 (stream/task.py) and its measuring ``auto`` (stream/auto_path.py) all score frames
 through a Predictor, so ``infer.path`` means the same in each of them:
 
