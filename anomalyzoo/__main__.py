@@ -191,8 +191,44 @@ def check_output_dir(path: Path, key: str) -> None:
                               f"{exc.strerror or exc}", path=where, key=key) from None
 
 
+# Hydra's default console format, for the one line said before Hydra sets logging up
+EARLY_FORMAT = "[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"
+
+
+def announce_generation(argv: list[str]) -> None:
+    """A fit on a fresh cache first generates its synthetic data, a minute or more: say so
+    seconds in, before load_all's imports and Hydra's logging, from this command's config
+    composed without the plugins. A command that composes only with them, or that has a Hydra
+    flag (-m, --cfg, ...), is announced by the generator itself when it starts."""
+    if any(arg.startswith("-") for arg in argv):
+        return
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        with initialize_config_dir(config_dir=CONF_DIR, version_base=VERSION_BASE):
+            cfg = compose(config_name=CONFIG_NAME, overrides=list(argv))
+    except (HydraException, OmegaConfBaseException, ValueError):
+        return  # composed again with the plugins next, and a mistake reported there
+    if cfg.get("task") != "fit":
+        return
+    from anomalyzoo.data.synthetic import announce
+
+    handler = logging.StreamHandler(sys.stdout)
+    handler.setFormatter(logging.Formatter(EARLY_FORMAT))
+    announce.log.addHandler(handler)
+    announce.log.setLevel(logging.INFO)
+    try:
+        announce.announce_first_use(cfg.data)
+    finally:
+        announce.log.removeHandler(handler)
+        announce.log.setLevel(logging.NOTSET)
+
+
 def cli() -> None:
     drop_cwd_from_sys_path()
+    announce_generation(sys.argv[1:])
     # Plugins register before Hydra composes, so their components are config choices.
     try:
         load_all()

@@ -14,6 +14,7 @@ import torch
 from conftest import compose_cfg
 from data_fixtures import data_cfg, write_saras
 
+from anomalyzoo.__main__ import announce_generation
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.progress import Progress
 from anomalyzoo.data.sources.roots import synthetic_root
@@ -77,6 +78,22 @@ def test_the_command_line_announces_a_missing_copy_once_and_the_generator_does_n
     assert [line for line, _ in synthetic_lines][1].startswith("synthetic saras: generated 3 ")
     announce_first_use(cfg)  # the copy exists now
     assert len(synthetic_lines) == 2
+
+
+def test_the_command_line_says_it_before_loading_anything_and_only_for_a_fit(
+        tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "cache"))
+    sizes = [f"+data.synthetic.{key}={value}" for key, value in SMALL.items()]
+    for quiet in (["task=stream", *sizes], ["-m", *sizes], ["model=nope", *sizes]):
+        announce_generation(quiet)  # no fit, a Hydra flag, a config only the task composes
+        assert capsys.readouterr().out == ""
+    announce_generation(sizes)
+    line = capsys.readouterr().out
+    assert re.fullmatch(r"\[\d{4}-\d\d-\d\d [\d:,]+\]\[anomalyzoo\.data\.synthetic\.announce\]\[INFO\] - "
+                        r"synthetic saras: generating 3 videos \(40 frames, 32x32\) into "
+                        + re.escape(str(tmp_path / "cache" / "synthetic")) + r"/saras-\w+, .*\n",
+                        line)
+    assert not (tmp_path / "cache").exists()  # said only
 
 
 def test_a_load_decodes_under_one_summary_line_and_none_per_video(tmp_path, caplog, capsys):

@@ -70,7 +70,7 @@ MAY_IMPORT = {
     # the top: config composes (registry.load_all imports every package to register it);
     # tasks dispatches (engine: its memory_check sizes every task against the machine)
     "config": CORE, "tasks": CORE | {"engine"},
-    "__main__": CORE | {"config", "runs", "tasks"},
+    "__main__": CORE | {"config", "runs", "tasks", "data"},  # data: a first run's announcement
     PKG: set(),
 }
 
