@@ -140,7 +140,7 @@ def _render_in_child(jobs: list[VideoJob], root: Path, progress: Progress) -> li
                     child.stdin.close()
                     for line in child.stdout:
                         progress.advance(_progress_frames(line))
-                except BaseException:  # as subprocess.run does: no orphan renders on
+                except BaseException:  # as subprocess.run does: no render left running
                     child.kill()
                     raise
             if child.returncode != 0:
