@@ -7,11 +7,11 @@ The fused model's arithmetic stays its own: member ``i`` sees the fused input's 
 ``center``/``scale``. Only where each member's network runs changes:
 
 - a Reconstructor member runs on a reconstruction path of deploy/paths.py (``INFER_PATHS``:
-  every one but int8, which has no calibration frames of the member's) and its own score
-  compares the reconstruction with the last frame;
-- a FrameScorer member (colorhist, feature_gauss) runs on a FrameScorer path
-  (deploy/scorer_paths.py: fp32 eager, onnx, openvino; bf16 and openvino_bf16 for one whose
-  features may run in bf16);
+  every one whose declaration admits a member, ``InferPath.member``: all but int8, which has
+  no calibration frames of the member's) and its own score compares the reconstruction with the last frame;
+- a FrameScorer member (colorhist, feature_gauss) runs on a FrameScorer path (the paths
+  declared ``frame_scorer``, deploy/scorer_paths.py: fp32 eager, onnx, openvino; bf16 and
+  openvino_bf16 for one whose features may run in bf16);
 - a model=focus member reads the frames' native focus, which only its torch path takes:
   it runs on its reference path only.
 
@@ -43,7 +43,7 @@ import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from anomalyzoo.data.clips import last_frame
-from anomalyzoo.deploy.paths import INFER_PATHS, INT8_PATHS, Artifacts, precision_path
+from anomalyzoo.deploy.paths import AUTO, INFER_PATHS, Artifacts, precision_path
 from anomalyzoo.deploy.scorer_paths import scorer_path, scorer_path_names
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.fused import FOCUS_MEMBER, KEY as MEMBERS_MODEL_KEY, FusedDetector, Member
@@ -91,7 +91,7 @@ def member_path_names(member: Member, device: str = "cpu") -> tuple[str, ...]:
                            if p not in names)
         return names
     return (reference,) + tuple(p for p in INFER_PATHS.list()
-                                if p not in INT8_PATHS and p != reference)
+                                if INFER_PATHS.get(p).member and p != reference)
 
 
 def _entries(setting) -> list | dict | None:
@@ -138,7 +138,7 @@ def member_pins(fused: FusedDetector, setting, device: str = "cpu") -> list[str 
                               key=MEMBERS_KEY)
     pins: list[str | None] = [None] * n
     for label, indices, path in pairs:
-        if path is None or path == "auto":
+        if path is None or path == AUTO:
             continue
         for i in indices:
             names = member_path_names(fused.members[i], device)
@@ -162,8 +162,8 @@ def member_choices(fused: FusedDetector, infer_path: str, pins: list[str | None]
         names = member_path_names(member, device)
         if pin is not None:
             paths.append(pin)
-        elif infer_path in ("auto", reference) or infer_path in names:
-            paths.append(reference if infer_path == "auto" else infer_path)
+        elif infer_path in (AUTO, reference) or infer_path in names:
+            paths.append(reference if infer_path == AUTO else infer_path)
         else:
             paths.append(reference)
             why = ("reads the native focus: its torch path only" if member.reads_focus

@@ -32,8 +32,8 @@ from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, 
                                            export_clip, export_file, export_preprocess_version,
                                            read_export_meta)
 from anomalyzoo.deploy.onnx import ONNX_ERRORS
-from anomalyzoo.deploy.paths import Artifacts, INFER_PATHS, INT8_PATHS, precision_path
-from anomalyzoo.deploy.predictor import AUTO, Predictor, predictor
+from anomalyzoo.deploy.paths import AUTO, Artifacts, INFER_PATHS, is_int8, resolve_path
+from anomalyzoo.deploy.predictor import Predictor, predictor
 from anomalyzoo.deploy.member_paths import LABEL as MEMBERS_LABEL
 from anomalyzoo.deploy.scorer_paths import refuse_int8, runs_bf16
 from anomalyzoo.errors import AnomalyzooError
@@ -86,12 +86,11 @@ class DeployedModel:
     def reference_path(self) -> str:
         """What ``auto``'s candidates must agree with on a CPU (stream/auto_path.py); a
         FrameScorer's is fp32, or bf16 for one whose features run in bf16 at a bf16 precision
-        (deploy/scorer_paths.py)."""
+        (deploy/scorer_paths.py): ``auto``'s torch path on a CPU (deploy/paths.resolve_path)."""
         if self.test_path:
             return self.test_path
-        if self.scores_frames:
-            return precision_path("bf16-mixed" if self.bf16_features else "32-true", "cpu")
-        return precision_path(self.precision, "cpu")
+        return resolve_path(AUTO, self.precision, "cpu", scores_frames=self.scores_frames,
+                            bf16_features=self.bf16_features)
 
     @property
     def clip(self) -> ClipSpec:
@@ -133,9 +132,9 @@ class DeployedModel:
     def artifacts_for(self, path: str) -> Artifacts:
         """The artifacts, with calibration frames loaded when int8 has to be quantized here."""
         art = self.artifacts
-        if path in INT8_PATHS and self.scores_frames:
+        if is_int8(path) and self.scores_frames:
             raise refuse_int8(self.model_name)
-        if path in INT8_PATHS and art.int8_file is None and art.calib_images is None:
+        if is_int8(path) and art.int8_file is None and art.calib_images is None:
             if self.calib_source is None:
                 raise AnomalyzooError("this export has no int8 model; re-export with "
                                       "export.int8=true", path=self.origin, key="infer.path")
@@ -156,7 +155,7 @@ def cpu_test_path(recorded, path: Path) -> str | None:
     if not isinstance(recorded, str) or recorded not in INFER_PATHS:
         raise AnomalyzooError(f"infer_path {recorded!r} names no inference path; available: "
                               f"{', '.join(INFER_PATHS.list())}", path=path, key="infer_path")
-    return None if recorded.startswith("cuda") else recorded
+    return recorded if INFER_PATHS.get(recorded).device == "cpu" else None
 
 
 def calibration_frames(data_cfg, clip: ClipSpec = SINGLE_FRAME) -> np.ndarray:

@@ -2,19 +2,24 @@
 
 Every path turns a float batch ``[B, 3, S, S]`` in [0, 1] into a float32
 reconstruction on the CPU, so scores and thresholds downstream never know which
-path ran. The ONNX Runtime and OpenVINO paths (``GRAPH_PATHS``) run an ONNX file: an
-export's own spares loading its torch network. A FrameScorer, which gives errors
-instead, has its own two paths (deploy/scorer_paths.py), built from the same
-Artifacts. ``precision_path`` names the reference path of a precision: what the test
-stage runs for ``infer.path=auto``, and what the stream's measuring ``auto``
-(stream/auto_path.py) checks every other path against. deploy/predictor.py is the
-one entry that builds a path and scores frames with it.
+path ran. Each path is registered (``INFER_PATHS``, in the table at the end of this
+module) as an ``InferPath``: how it is built, and what it is: its precision family, its
+library, where it runs, whether it is a precision's reference, compiled, a FrameScorer's
+path too, in need of native bf16. Everything that picks paths reads these declarations:
+``resolve_path`` (what ``infer.path`` names, ``auto`` included: the reference path of the
+precision), the FrameScorer rule (deploy/scorer_paths.py), a fused detector's member paths
+(deploy/member_paths.py), the int8 refusal (deploy/model.py) and the stream's measuring
+``auto`` (stream/auto_path.py), so a path a plugin registers takes part wherever its
+declaration fits. The ONNX Runtime and OpenVINO paths (``graph``) run an ONNX file: an
+export's own spares loading its torch network. deploy/predictor.py is the one entry that
+builds a path and scores frames with it.
 """
 from __future__ import annotations
 
 import contextlib
 import copy
 import functools
+import importlib.util
 import logging
 import tempfile
 from dataclasses import dataclass
@@ -35,10 +40,100 @@ from anomalyzoo.runs.layout import ONNX_INT8, ONNX_MODEL
 
 log = logging.getLogger(__name__)
 
-INFER_PATHS = Registry("inference path")
 # a path: float [B, 3, S, S] in [0, 1] (a clip model's [B, 3*length, S, S]) -> float32
 # reconstruction (a frame predictor's prediction of the last frame) [B, 3, S, S] on the CPU
 Reconstruct = Callable[[torch.Tensor], torch.Tensor]
+AUTO = "auto"  # infer.path=auto: not a path; resolve_path (and the stream's measuring auto) choose
+FP32, BF16, FP16, INT8 = "fp32", "bf16", "fp16", "int8"    # precision families
+TORCH, ONNXRUNTIME, OPENVINO = "torch", "onnxruntime", "openvino"  # libraries
+LIBRARY_PACKAGES = {ONNXRUNTIME: "onnxruntime", OPENVINO: "openvino"}  # what auto checks is installed
+
+
+@dataclass(frozen=True)
+class InferPath:
+    """A registered inference path: ``build`` (Artifacts -> Reconstruct) and what it is.
+
+    Calling it builds it, so ``INFER_PATHS.get(name)(art)`` is the path's Reconstruct. A
+    FrameScorer never calls ``build``: on a path declared ``frame_scorer`` it runs through
+    deploy/scorer_paths.py's runner for the path's library and precision."""
+
+    build: Callable[["Artifacts"], Reconstruct]
+    precision: str               # its precision family: fp32 | bf16 | fp16 | int8
+    library: str                 # torch | onnxruntime | openvino
+    device: str = "cpu"          # where torch runs it (cpu | cuda); a graph's runtime picks its own
+    # the path the test stage runs at its precision on its device (``infer.path=auto`` there),
+    # and what every other path of that precision is checked against
+    reference: bool = False
+    compiled: bool = False       # torch.compile: compiling outlasts auto's probe; run by name only
+    frame_scorer: bool = False   # a FrameScorer (a fused detector's FrameScorer member too) runs on it
+    # refused on a CPU without native bf16 (AMX / AVX512-BF16), where the library would quietly
+    # run f32 or emulate bf16; the torch bf16 paths run there, emulated and slow, and warn
+    native_bf16: bool = False
+
+    def __call__(self, art: "Artifacts") -> Reconstruct:
+        return self.build(art)
+
+    @property
+    def int8(self) -> bool:
+        """Statically quantized, calibrated on normal frames: never another path's precision,
+        never a FrameScorer's (deploy/scorer_paths.refuse_int8)."""
+        return self.precision == INT8
+
+    @property
+    def graph(self) -> bool:
+        """Runs an ONNX file: an export's never loads its torch network for it."""
+        return self.library != TORCH
+
+    @property
+    def member(self) -> bool:
+        """A fused detector's Reconstructor member runs on it: every path but int8, which has no
+        calibration frames of the member's (deploy/member_paths.py)."""
+        return not self.int8
+
+
+class PathRegistry(Registry):
+    """The inference paths: a Registry whose entries are InferPaths (what each path is), kept
+    in registration order, the order the stream's ``auto`` measures a precision's paths in."""
+
+    def register(self, name: str, *, config: dict | None = None) -> Callable[[InferPath], InferPath]:
+        add = super().register(name, config=config)
+
+        def declared(path: InferPath) -> InferPath:
+            if not isinstance(path, InferPath):
+                raise AnomalyzooError(f"inference path '{name}' must be registered as an "
+                                      f"InferPath (deploy/paths.py: how it is built and what it "
+                                      f"is), got {path!r:.80}")
+            return add(path)
+
+        return declared
+
+    def declared(self) -> dict[str, InferPath]:
+        """Every path's declaration, in registration order."""
+        return dict(self._items)
+
+    def declaration(self, name) -> InferPath | None:
+        """``name``'s declaration; None for a name that is no path (``auto``, a fused label)."""
+        return self._items.get(name) if isinstance(name, str) else None
+
+
+INFER_PATHS = PathRegistry("inference path")
+
+
+def is_int8(name: str) -> bool:
+    """Whether ``name`` is a statically quantized path (InferPath.int8)."""
+    path = INFER_PATHS.declaration(name)
+    return path is not None and path.int8
+
+
+def is_graph(name: str) -> bool:
+    """Whether ``name`` runs an ONNX file (InferPath.graph)."""
+    path = INFER_PATHS.declaration(name)
+    return path is not None and path.graph
+
+
+def precision_family(precision: str) -> str:
+    """A Lightning ``precision`` -> the precision family of the paths that run it."""
+    return BF16 if precision.startswith("bf16") else FP16 if precision.startswith("16") else FP32
 
 
 @dataclass(frozen=True)
@@ -111,13 +206,11 @@ def _torch_predictor(net: nn.Module, channels_last: bool, autocast) -> Reconstru
     return reconstruct
 
 
-@INFER_PATHS.register("eager")
 def eager(art: Artifacts) -> Reconstruct:
     """fp32 PyTorch, NCHW: the reference every other path is checked against."""
     return _torch_predictor(art.network(), False, contextlib.nullcontext)
 
 
-@INFER_PATHS.register("channels_last")
 def channels_last(art: Artifacts) -> Reconstruct:
     """fp32 PyTorch, NHWC: oneDNN's blocked conv kernels instead of the slow NCHW ones at batch 1."""
     return _torch_predictor(art.network(), True, contextlib.nullcontext)
@@ -139,13 +232,11 @@ def fold_batchnorm(net: nn.Module) -> nn.Module:
         return net
 
 
-@INFER_PATHS.register("fused")
 def fused(art: Artifacts) -> Reconstruct:
     """channels_last with BatchNorm folded into the convolutions: one op fewer per conv."""
     return _torch_predictor(fold_batchnorm(art.network()), True, contextlib.nullcontext)
 
 
-@INFER_PATHS.register("bf16")
 def bf16(art: Artifacts) -> Reconstruct:
     """NHWC + bf16 autocast: a win only with AMX / AVX512-BF16."""
     _warn_emulated_bf16("bf16")
@@ -174,21 +265,18 @@ def _bf16_predictor(net: nn.Module) -> Reconstruct:
     return reconstruct
 
 
-@INFER_PATHS.register("bf16_weights")
 def bf16_weights(art: Artifacts) -> Reconstruct:
     """bf16 weights and activations throughout, NHWC (no autocast casts per op): AMX only."""
     _warn_emulated_bf16("bf16_weights")
     return _bf16_predictor(_bf16_network(art))
 
 
-@INFER_PATHS.register("compile_bf16")
 def compile_bf16(art: Artifacts) -> Reconstruct:
     """torch.compile (Inductor) of bf16_weights: fused bf16 kernels around oneDNN's AMX convs."""
     _warn_emulated_bf16("compile_bf16")
     return _bf16_predictor(torch.compile(_bf16_network(art)))
 
 
-@INFER_PATHS.register("compile")
 def compiled(art: Artifacts) -> Reconstruct:
     """torch.compile (Inductor) of the NHWC fp32 network: fuses BN+ReLU+add around the convs."""
     # default dynamic=None: a second batch size recompiles once with a symbolic batch, not per size
@@ -207,11 +295,6 @@ def _cuda_path(dtype: torch.dtype | None) -> Callable[[Artifacts], Reconstruct]:
                     else lambda: torch.autocast("cuda", dtype=dtype))
         return _torch_predictor(art.network().cuda(), True, autocast)
     return build
-
-
-INFER_PATHS.register("cuda")(_cuda_path(None))
-INFER_PATHS.register("cuda_fp16")(_cuda_path(torch.float16))
-INFER_PATHS.register("cuda_bf16")(_cuda_path(torch.bfloat16))
 
 
 def ort_session(model_file: Path, threads: int | None):
@@ -258,24 +341,14 @@ def int8_model(art: Artifacts) -> Path:
                       lambda path: quantize_int8(fp32_onnx(art), art.calib_images, path))
 
 
-@INFER_PATHS.register("onnx")
 def onnx_runtime(art: Artifacts) -> Reconstruct:
     """ONNX Runtime on the fp32 export (CUDA provider when installed, else CPU)."""
     return _ort_predictor(fp32_onnx(art), art.threads)
 
 
-@INFER_PATHS.register("int8")
 def int8(art: Artifacts) -> Reconstruct:
     """ONNX Runtime on a static int8 model: check AUROC against eager before deploying it."""
     return _ort_predictor(int8_model(art), art.threads)
-
-
-ONNX_PATHS = ("onnx", "int8")
-OPENVINO_PATHS = ("openvino", "openvino_bf16", "openvino_int8")
-# the statically quantized paths: calibrated on normal frames, never another path's precision
-INT8_PATHS = ("int8", "openvino_int8")
-# the paths that run an ONNX file: an export's never loads its torch network for them
-GRAPH_PATHS = ONNX_PATHS + OPENVINO_PATHS
 
 
 def _openvino():
@@ -326,23 +399,21 @@ def require_native_bf16(path: str) -> None:
                               f"this CPU lacks; use infer.path=openvino", key="infer.path")
 
 
-@INFER_PATHS.register("openvino")
 def openvino_fp32(art: Artifacts) -> Reconstruct:
     """OpenVINO's CPU plugin on the fp32 export, in f32."""
     return _openvino_predictor(art, bf16=False)
 
 
-@INFER_PATHS.register("openvino_bf16")
 def openvino_bf16(art: Artifacts) -> Reconstruct:
     """OpenVINO's CPU plugin on the fp32 export, computing in bf16: native bf16 CPUs only."""
     return _openvino_predictor(art, bf16=True)
 
 
-@INFER_PATHS.register("openvino_int8")
 def openvino_int8(art: Artifacts) -> Reconstruct:
     """OpenVINO's CPU plugin on the static int8 model (the ``int8`` path's QDQ file, the same
-    calibration): its int8 kernels, 1.4-1.9x ONNX Runtime's at batch 16 here, and the only
-    fast path on a CPU without native bf16; like int8, check AUROC against eager first."""
+    calibration), with OpenVINO's int8 kernels: a fast path on a CPU without native bf16 (its
+    speed against ONNX Runtime's int8: benchmarks/openvino_int8.py, docs/benchmarks.md);
+    like int8, check AUROC against eager first."""
     _openvino()
     return openvino_reconstruct(openvino_compiled(int8_model(art), art.threads, bf16=False))
 
@@ -350,26 +421,15 @@ def openvino_int8(art: Artifacts) -> Reconstruct:
 def path_threads(setting, path: str) -> int | None:
     """The stream's intra-op threads for ``path``: the ``threads`` setting when given; else
     cores - 1 for torch paths (the decoder keeps a core: hardware.stream_threads) and
-    ONNX Runtime's default (all cores) for its paths, whose idle threads sleep: measured
-    lower latency with 2 threads than 1 beside the decoder on 2 cores (docs/benchmarks.md).
+    ONNX Runtime's default (all cores) for its paths, whose idle threads sleep.
     OpenVINO's paths count as torch paths here: its latency hint pins one worker per core
-    (ENABLE_CPU_PINNING), so all cores leave the decoder none: beside a busy process p99
-    49 ms on 2 threads against 3.2 ms on 1 (docs/benchmarks.md, OpenVINO paths)."""
-    if setting or path not in ONNX_PATHS:
+    (ENABLE_CPU_PINNING), so all cores would leave the decoder none. Why, in latency beside
+    the decoder: docs/benchmarks.md (Threads and OpenMP waiting; OpenVINO paths), measured by
+    benchmarks/inference_paths.py. A name that is no path (a fused label) counts as torch's."""
+    declared = INFER_PATHS.declaration(path)
+    if setting or declared is None or declared.library != ONNXRUNTIME:
         return stream_threads(setting)
     return None
-
-
-def precision_path(precision: str, device_type: str) -> str:
-    """The inference path that runs a network at a Lightning ``precision`` on ``device_type``:
-    what the test stage runs, and whose precision ``auto`` keeps."""
-    bf16, fp16 = precision.startswith("bf16"), precision.startswith("16")
-    if device_type == "cuda":
-        return "cuda_bf16" if bf16 else "cuda_fp16" if fp16 else "cuda"
-    if fp16:
-        raise AnomalyzooError(f"precision '{precision}' needs a GPU; on a CPU use bf16-mixed or "
-                              f"32-true", key="trainer.precision")
-    return "bf16" if bf16 else "eager"
 
 
 def require_onnxruntime_for_v1(have_onnxruntime: bool) -> None:
@@ -377,3 +437,80 @@ def require_onnxruntime_for_v1(have_onnxruntime: bool) -> None:
     if not have_onnxruntime:
         raise AnomalyzooError("a version-1 export streams on ONNX Runtime only: `pip install "
                               "anomalyzoo[export]`, or re-export it", key="infer.path")
+
+
+# What each path is, in registration order: the order auto measures a precision's paths in
+# (stream/auto_path.py). Every reader of a path's kind reads these declarations.
+for _name, _declared in (
+    ("onnx", InferPath(onnx_runtime, FP32, ONNXRUNTIME, frame_scorer=True)),
+    ("openvino", InferPath(openvino_fp32, FP32, OPENVINO, frame_scorer=True)),
+    ("channels_last", InferPath(channels_last, FP32, TORCH)),
+    ("fused", InferPath(fused, FP32, TORCH)),
+    ("eager", InferPath(eager, FP32, TORCH, reference=True, frame_scorer=True)),
+    ("bf16", InferPath(bf16, BF16, TORCH, reference=True, frame_scorer=True)),
+    ("bf16_weights", InferPath(bf16_weights, BF16, TORCH)),
+    ("openvino_bf16", InferPath(openvino_bf16, BF16, OPENVINO, frame_scorer=True, native_bf16=True)),
+    ("int8", InferPath(int8, INT8, ONNXRUNTIME)),
+    ("openvino_int8", InferPath(openvino_int8, INT8, OPENVINO)),
+    ("compile", InferPath(compiled, FP32, TORCH, compiled=True)),
+    ("compile_bf16", InferPath(compile_bf16, BF16, TORCH, compiled=True)),
+    ("cuda", InferPath(_cuda_path(None), FP32, TORCH, "cuda", reference=True, frame_scorer=True)),
+    ("cuda_fp16", InferPath(_cuda_path(torch.float16), FP16, TORCH, "cuda", reference=True)),
+    ("cuda_bf16", InferPath(_cuda_path(torch.bfloat16), BF16, TORCH, "cuda", reference=True,
+                            frame_scorer=True)),
+):
+    INFER_PATHS.register(_name)(_declared)
+del _name, _declared
+
+# The built-in paths' groups, read by tests and benchmarks (the code reads the declarations,
+# so that a plugin's paths join them)
+INT8_PATHS = tuple(n for n, p in INFER_PATHS.declared().items() if p.int8)
+GRAPH_PATHS = tuple(n for n, p in INFER_PATHS.declared().items() if p.graph)
+# a version-1 export's network: its fp32 ONNX graph (model.onnx), on ONNX Runtime only
+V1_PATH = "onnx"
+
+
+def torch_device(device_type: str) -> str:
+    """Where a torch path runs for a tensor's ``device_type``: cuda, else the CPU's paths."""
+    return "cuda" if device_type == "cuda" else "cpu"
+
+
+def reference_path(family: str, device_type: str = "cpu") -> str | None:
+    """The declared reference path of a precision ``family`` on ``device_type``; None: none."""
+    device = torch_device(device_type)
+    return next((n for n, p in INFER_PATHS.declared().items()
+                 if p.reference and p.precision == family and p.device == device), None)
+
+
+def precision_path(precision: str, device_type: str) -> str:
+    """The inference path that runs a network at a Lightning ``precision`` on ``device_type``:
+    what the test stage runs, and whose precision ``auto`` keeps (the declared reference)."""
+    path = reference_path(precision_family(precision), device_type)
+    if path is None:
+        raise AnomalyzooError(f"precision '{precision}' needs a GPU; on a CPU use bf16-mixed or "
+                              f"32-true", key="trainer.precision")
+    return path
+
+
+def resolve_path(infer_path: str, precision: str, device_type: str = "cpu", onnx_only: bool = False,
+                 *, scores_frames: bool = False, bf16_features: bool = False) -> str:
+    """The concrete path ``infer.path`` names, the same for fit's test stage, ``task=test`` and
+    ``task=stream``: a named path is checked against the registered ones and kept (what it
+    cannot run is refused where it is built); ``auto`` is the reference path (declared
+    ``reference``) of the precision the model runs at on ``device_type``: a Reconstructor's
+    at the run's ``precision``; a FrameScorer's (``scores_frames``) in fp32, or in bf16 for one
+    whose features run in bf16 (``bf16_features``) at a bf16 precision (deploy/scorer_paths.py);
+    a version-1 export's (``onnx_only``), whose network only ONNX Runtime runs: V1_PATH. On a
+    CPU the stream's ``auto`` measures instead (stream/auto_path.py), among the paths whose
+    errors agree with the one the test stage ran."""
+    if infer_path != AUTO:
+        if infer_path not in INFER_PATHS:
+            raise AnomalyzooError(f"unknown inference path {infer_path!r}; available: auto, "
+                                  f"{', '.join(INFER_PATHS.list())}", key="infer.path")
+        return infer_path
+    if onnx_only:
+        require_onnxruntime_for_v1(importlib.util.find_spec("onnxruntime") is not None)
+        return V1_PATH
+    if scores_frames:
+        precision = "bf16-mixed" if bf16_features and precision.startswith("bf16") else "32-true"
+    return precision_path(precision, device_type)

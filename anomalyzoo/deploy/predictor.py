@@ -5,10 +5,11 @@ The test stage (engine/test_stage.py), re-scoring, TensorBoard grids, the stream
 through a Predictor, so ``infer.path`` means the same in each of them:
 
 - a named path runs as named, in the test stage as in the stream;
-- ``auto`` here is the reference path of the run's precision (``precision_path``:
-  ``32-true`` -> eager, ``bf16-mixed`` -> bf16, cuda_* on a GPU), what the test stage
-  runs and what the stream's measuring auto checks its choice against. A version-1
-  export, whose network only ONNX Runtime can run, takes ``onnx``.
+- ``auto`` here is the reference path of the precision the model runs at
+  (deploy/paths.resolve_path, the one function that reads ``infer.path``: ``32-true`` ->
+  eager, ``bf16-mixed`` -> bf16, cuda_* on a GPU), what the test stage runs and what the
+  stream's measuring auto checks its choice against. A version-1 export, whose network only
+  ONNX Runtime can run, takes ``onnx``.
 
 A fused model (models/fused.py) runs each member on its own path and fuses their errors in
 fp32 (deploy/member_paths.py): its ``path`` names the path every member runs on, else is a
@@ -30,7 +31,7 @@ touching the network again.
 """
 from __future__ import annotations
 
-import importlib.util
+import importlib.util  # tests patch importlib.util.find_spec (resolve_path) through here
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -42,14 +43,12 @@ from torch.utils.data import DataLoader
 from anomalyzoo.data.clips import SINGLE_FRAME, ClipSpec, last_frame
 from anomalyzoo.data.preprocess import to_input
 from anomalyzoo.deploy.member_paths import MEMBERS_KEY, is_fused, members_scorer
-from anomalyzoo.deploy.paths import (Artifacts, INFER_PATHS, INT8_PATHS, Reconstruct,
-                                     precision_path, require_onnxruntime_for_v1)
+from anomalyzoo.deploy.paths import AUTO, Artifacts, INFER_PATHS, Reconstruct, is_int8, resolve_path
 from anomalyzoo.deploy.scorer_paths import ScoreFrames, refuse_int8, scorer_path
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.focus import reads_focus
 from anomalyzoo.registry import SCORES
 
-AUTO = "auto"
 ScoreFns = dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]]
 
 
@@ -163,19 +162,7 @@ def _device_type(net: nn.Module | None) -> str:
     return machine_device()
 
 
-def concrete_path(infer_path: str, precision: str, device_type: str = "cpu",
-                  onnx_only: bool = False) -> str:
-    """The path ``infer_path`` names: ``auto`` -> the precision's reference path (``onnx`` for a
-    version-1 export); any other name checked against the registered paths and kept."""
-    if infer_path != AUTO:
-        if infer_path not in INFER_PATHS:
-            raise AnomalyzooError(f"unknown inference path {infer_path!r}; available: auto, "
-                                  f"{', '.join(INFER_PATHS.list())}", key="infer.path")
-        return infer_path
-    if onnx_only:
-        require_onnxruntime_for_v1(importlib.util.find_spec("onnxruntime") is not None)
-        return "onnx"
-    return precision_path(precision, device_type)
+concrete_path = resolve_path  # infer.path -> a path (deploy/paths.py), importable from here too
 
 
 def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AUTO,
@@ -195,10 +182,10 @@ def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AU
         raise AnomalyzooError("pins the members of a model=fused whose network loads (not a "
                               "version-1 export); this model has none: set infer.path", key=MEMBERS_KEY)
     if fused:  # each member on its own path, the fusion in fp32: deploy/member_paths.py
-        if infer_path in INT8_PATHS:
+        if is_int8(infer_path):
             raise refuse_int8("fused")
-        if infer_path != AUTO and infer_path not in INFER_PATHS:
-            concrete_path(infer_path, precision)  # one line naming infer.path and the paths
+        if infer_path != AUTO:
+            resolve_path(infer_path, precision)  # an unknown name: one line naming infer.path
         scorer = members_scorer(art, infer_path, device_type, members)
         return Predictor(scorer.label, score_fns, score_frames=scorer, clip=art.input_clip,
                          reads_focus=scorer.reads_focus, member_paths=scorer.paths)
@@ -207,7 +194,7 @@ def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AU
         path, score_frames, has_map = scorer_path(art, infer_path, device_type, name, precision)
         return Predictor(path, score_fns, score_frames=score_frames, has_map=has_map,
                          clip=art.input_clip, reads_focus=reads_focus(art.net))
-    path = concrete_path(infer_path, precision, device_type, art.onnx_only)
+    path = resolve_path(infer_path, precision, device_type, art.onnx_only)
     return Predictor(path, score_fns, reconstruct=INFER_PATHS.get(path)(art), clip=art.input_clip)
 
 

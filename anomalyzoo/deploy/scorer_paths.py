@@ -1,14 +1,16 @@
 """A FrameScorer's inference paths: its torch network, or its ONNX errors graph.
 
 A FrameScorer (models/protocols.py) gives its errors itself, fitted on exact feature values
-(colour histograms bin pixel values), so it runs in fp32 whatever the run's precision: on its
-reference path (``eager``, ``cuda`` on a GPU), on ONNX Runtime (``onnx``: the export's graph,
-else one exported on first use) or on OpenVINO (``openvino``: the same graph). A model whose
-features may run in bf16 (``bf16_features``: a backbone's convolutions) is fitted and tested in
-bf16 at a bf16 run precision: its reference path is then ``bf16`` (``cuda_bf16`` on a GPU: the
-features under bf16 autocast, the distance in fp32), and ``openvino_bf16`` computes its graph in
-bf16. The reconstruction paths' layouts (channels_last, compile ...) are not offered, and int8
-is refused (``refuse_int8``).
+(colour histograms bin pixel values), so it runs in fp32 whatever the run's precision. It
+runs on the paths declared ``frame_scorer`` (deploy/paths.py) of its precision family: its
+reference path (``eager``, ``cuda`` on a GPU), ONNX Runtime (``onnx``: the export's graph, else
+one exported on first use) or OpenVINO (``openvino``: the same graph), each through this
+module's runner for the path's library and precision. A model whose features may run in bf16
+(``bf16_features``: a backbone's convolutions) is fitted and tested in bf16 at a bf16 run
+precision: its paths are then the bf16 ones (``bf16``, ``cuda_bf16`` on a GPU: the features under
+bf16 autocast, the distance in fp32; ``openvino_bf16`` computes its graph in bf16). The
+reconstruction paths' layouts (channels_last, compile ...) are not offered, and int8 is refused
+(``refuse_int8``).
 """
 from __future__ import annotations
 
@@ -17,8 +19,10 @@ from typing import Callable
 import torch
 
 from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP, example_input
-from anomalyzoo.deploy.paths import (INT8_PATHS, Artifacts, fp32_onnx, openvino_compiled,
-                                     ort_session, precision_path, require_native_bf16)
+from anomalyzoo.deploy.paths import (AUTO, BF16, FP32, INFER_PATHS, ONNXRUNTIME, Artifacts,
+                                     fp32_onnx, is_int8, openvino_compiled, ort_session,
+                                     precision_path, reference_path, resolve_path,
+                                     require_native_bf16, torch_device)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.focus import reads_focus
 
@@ -26,7 +30,6 @@ from anomalyzoo.models.focus import reads_focus
 # that reads_focus, models/focus.py; else None) -> (errors [B], map [B, h, w] or None)
 ScoreFrames = Callable[[torch.Tensor, bool, torch.Tensor | None],
                        tuple[torch.Tensor, torch.Tensor | None]]
-ONNX, OPENVINO, OPENVINO_BF16 = "onnx", "openvino", "openvino_bf16"
 
 
 def refuse_int8(model_name: str, key: str = "infer.path") -> AnomalyzooError:
@@ -38,12 +41,13 @@ def refuse_int8(model_name: str, key: str = "infer.path") -> AnomalyzooError:
                            key=key)
 
 
-def refuse_focus_path(infer_path: str, model_name: str, reference: str = "eager") -> None:
+def refuse_focus_path(infer_path: str, model_name: str, reference: str | None = None) -> None:
     """A model that reads each frame's native focus (models/focus.py) runs on its fp32 torch
-    path only: an ONNX graph takes the pixels alone, and no other path is a FrameScorer's.
-    One line naming ``infer.path`` for any other path."""
+    path only (``reference``; None: the CPU's): an ONNX graph takes the pixels alone, and no
+    other path is a FrameScorer's. One line naming ``infer.path`` for any other path."""
+    reference = reference or precision_path("32-true", "cpu")
     torch_paths = {precision_path("32-true", device) for device in ("cpu", "cuda")}
-    if infer_path != "auto" and infer_path not in torch_paths:
+    if infer_path != AUTO and infer_path not in torch_paths:
         raise AnomalyzooError(f"model '{model_name}' reads each frame's native focus measure, "
                               f"which only its torch path takes (an ONNX graph takes the pixels "
                               f"alone); use infer.path={reference} or auto", key="infer.path")
@@ -54,13 +58,21 @@ def runs_bf16(net, precision: str) -> bool:
     return bool(getattr(net, "bf16_features", False)) and precision.startswith("bf16")
 
 
+def scorer_paths(family: str, device: str = "cpu") -> tuple[str, ...]:
+    """The FrameScorer rule: the paths declared ``frame_scorer`` of a precision ``family``,
+    torch's on ``device``, its reference (what the test stage runs) first."""
+    on = torch_device(device)
+    names = [n for n, p in INFER_PATHS.declared().items() if p.frame_scorer and p.precision == family
+             and (p.graph or p.device == on)]
+    reference = reference_path(family, device)
+    return tuple(sorted(names, key=lambda n: n != reference))
+
+
 def scorer_path_names(net, precision: str = "32-true", device: str = "cpu") -> tuple[str, ...]:
-    """The paths a FrameScorer runs on at a run ``precision``, its reference (what the test
-    stage runs) first: the fp32 reference, onnx and openvino; for a model whose features run
-    in bf16 at a bf16 precision, its bf16 reference and openvino_bf16."""
-    if runs_bf16(net, precision):
-        return precision_path("bf16-mixed", device), OPENVINO_BF16
-    return precision_path("32-true", device), ONNX, OPENVINO
+    """The paths a FrameScorer runs on at a run ``precision``, its reference first: the fp32
+    reference, onnx and openvino; for a model whose features run in bf16 at a bf16
+    precision, its bf16 reference and openvino_bf16 (``scorer_paths``)."""
+    return scorer_paths(BF16 if runs_bf16(net, precision) else FP32, device)
 
 
 def _named_paths(net, device: str) -> tuple[str, ...]:
@@ -106,9 +118,9 @@ def _onnx_scorer(art: Artifacts) -> tuple[ScoreFrames, bool]:
     return score, has_map
 
 
-def _openvino_scorer(art: Artifacts, bf16: bool) -> tuple[ScoreFrames, bool]:
-    if bf16:
-        require_native_bf16(OPENVINO_BF16)
+def _openvino_scorer(art: Artifacts, path: str, bf16: bool) -> tuple[ScoreFrames, bool]:
+    if INFER_PATHS.get(path).native_bf16:
+        require_native_bf16(path)
     compiled = openvino_compiled(fp32_onnx(art), art.threads, bf16)
     names = [o.get_any_name() for o in compiled.outputs]
     if ONNX_ERRORS not in names:
@@ -129,21 +141,24 @@ def scorer_path(art: Artifacts, infer_path: str, device: str, model_name: str,
                 precision: str = "32-true") -> tuple[str, ScoreFrames, bool]:
     """-> (the concrete path, its ScoreFrames, whether it gives an anomaly map) for
     ``infer_path`` (auto: the reference path at the run's ``precision``)."""
-    if infer_path in INT8_PATHS:
+    if is_int8(infer_path):
         raise refuse_int8(model_name)
-    if infer_path in (ONNX, OPENVINO, OPENVINO_BF16):  # an export's graph: no network loaded
+    declared = INFER_PATHS.declaration(infer_path)
+    if declared is not None and declared.graph and declared.frame_scorer:
+        # an export's graph: no network loaded
         if reads_focus(art.net):
             refuse_focus_path(infer_path, model_name, precision_path("32-true", device))
-        if infer_path == ONNX:
-            return (ONNX, *_onnx_scorer(art))
-        return (infer_path, *_openvino_scorer(art, bf16=infer_path == OPENVINO_BF16))
+        if declared.library == ONNXRUNTIME:
+            return (infer_path, *_onnx_scorer(art))
+        return (infer_path, *_openvino_scorer(art, infer_path, bf16=declared.precision == BF16))
     net = art.network()
-    if infer_path == "auto":
-        infer_path = scorer_path_names(net, precision, device)[0]
+    if infer_path == AUTO:
+        infer_path = resolve_path(AUTO, precision, device, scores_frames=True,
+                                  bf16_features=getattr(net, "bf16_features", False))
     named = _named_paths(net, device)
     if infer_path not in named:
         raise AnomalyzooError(f"a model that scores frames directly runs on "
                               f"{', '.join(named)} (or auto), not infer.path={infer_path}",
                               key="infer.path")
-    bf16 = infer_path != precision_path("32-true", device)
+    bf16 = INFER_PATHS.get(infer_path).precision == BF16
     return (infer_path, *_torch_scorer(net, device, art.image_size, bf16))

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from anomalyzoo.deploy.predictor import concrete_path
+from anomalyzoo.deploy.paths import resolve_path
 from anomalyzoo.engine.members import (ObservedFit, check_focus_members, members_to_train,
                                        train_members)
 from anomalyzoo.engine.record import record
@@ -88,7 +88,7 @@ def _check_training_config(cfg: DictConfig) -> str | None:
 
     check_ranges(cfg)
     build_threshold(cfg.threshold)  # percentiles and their order
-    concrete_path(str(cfg.infer.path), "32-true")  # the test stage's path: a known name
+    resolve_path(str(cfg.infer.path), "32-true")  # the test stage's path: a known name
     return check_trainer(cfg)  # Lightning's own checks of its arguments, and ours
 
 

@@ -14,7 +14,8 @@ from omegaconf import DictConfig
 
 from anomalyzoo.data import build_splits
 from anomalyzoo.data.clips import clip_of, clip_splits
-from anomalyzoo.deploy.predictor import AUTO, compute_errors, concrete_path
+from anomalyzoo.deploy.paths import AUTO, resolve_path
+from anomalyzoo.deploy.predictor import compute_errors
 from anomalyzoo.engine.test_stage import score_functions, test_stage_predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import runtime_precision
@@ -70,7 +71,7 @@ def test(cfg: DictConfig) -> dict:
     stored_path = params.get("infer_path")
     named = str(cfg.infer.path)
     if named != AUTO:
-        concrete_path(named, precision)  # a known name, before anything is written
+        resolve_path(named, precision)  # a known name, before anything is written
     other_path = named not in (AUTO, stored_path)
     claim_run_dir(cfg.run_dir, "test")  # the first write: never into another run's directory
     rescored = other_path or not store.has("test", key)

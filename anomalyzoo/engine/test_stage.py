@@ -7,13 +7,13 @@ predictor when it re-scores a finished run (engine/reevaluate.py).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from omegaconf import DictConfig
 
 from anomalyzoo.deploy.model import calibration_sample
-from anomalyzoo.deploy.paths import INT8_PATHS, Artifacts
+from anomalyzoo.deploy.paths import Artifacts, is_int8, resolve_path
 from anomalyzoo.deploy.predictor import Predictor, compute_errors, predictor
 from anomalyzoo.engine.train import Trained
 from anomalyzoo.models.weights import load_checkpoint
@@ -50,12 +50,16 @@ def measure_errors(cfg, predict: Predictor, splits) -> tuple[ErrorStore, float]:
 
 def test_stage_predictor(cfg: DictConfig, system, precision: str, path: str, score_fns: dict,
                          calib) -> Predictor:
-    """The test stage's Predictor: the system's network on ``path`` (``infer.path``; auto: the
-    precision's reference path), as the stream runs it (deploy/predictor.py). ``calib``, the
-    calibration FrameSet, is what int8 quantizes on when that path is named."""
+    """The test stage's Predictor: the system's network on the path ``path`` (``infer.path``)
+    names (deploy/paths.resolve_path; auto: the reference path of the precision the model
+    runs at), as the stream runs it (deploy/predictor.py). ``calib``, the calibration
+    FrameSet, is what int8 quantizes on when that path is named."""
     system.eval()
-    calib_images = calibration_sample(calib.frames) if path in INT8_PATHS else None
-    art = Artifacts(system.net, int(cfg.model.input_size), calib_images=calib_images)
+    art = Artifacts(system.net, int(cfg.model.input_size))
+    path = resolve_path(path, precision, system.device.type, scores_frames=art.frame_scorer,
+                        bf16_features=getattr(system.net, "bf16_features", False))
+    if is_int8(path):
+        art = replace(art, calib_images=calibration_sample(calib.frames))
     return predictor(art, precision, path, score_fns, device_type=system.device.type)
 
 

@@ -1,15 +1,18 @@
 """``infer.path=auto`` on a CPU: rules prune the candidate paths, a probe measures the rest.
 
-Rules only remove paths that cannot be right here: those of another precision than
-the run was evaluated at (the stream's labels must equal its test stage), bf16 paths
-on a CPU without native bf16 (openvino_bf16 too: OpenVINO would quietly run f32 or
-emulate it), paths whose library is missing (onnxruntime, openvino), torch.compile
-(compiling takes longer than the whole probe; name the path to use it), every
-torch path on a version-1 export, which holds no weights they can load safely (it
-streams on ONNX Runtime; re-export it for the others; openvino too, which no torch
-path could check), and for a FrameScorer every path but its scorer paths of the run's
-precision (deploy/scorer_paths.py: eager, onnx, openvino; bf16, openvino_bf16 for one whose
-features run in bf16 at a bf16 precision). The probe
+The candidates are the registered CPU paths (deploy/paths.py, a plugin's included), and
+the rules read what each path declares there. They only remove paths that cannot be right
+here: those of another precision family than the run was evaluated at (the stream's
+labels must equal its test stage; int8 is never another path's precision), bf16 paths
+other than the reference on a CPU without native bf16 (emulated; one declared
+``native_bf16``, openvino_bf16, would quietly run f32 or emulate it), paths whose library
+is missing (onnxruntime, openvino), compiled ones (torch.compile takes longer than the
+whole probe; name the path to use it), every path but ``onnx`` (``V1_PATH``) on a version-1
+export, which holds no weights a torch path can load safely (re-export it for the others;
+openvino too, which no torch path could check), and for a FrameScorer every path but its
+scorer paths of the run's precision (the FrameScorer rule, deploy/scorer_paths.py: eager,
+onnx, openvino; bf16, openvino_bf16 for one whose features run in bf16 at a bf16
+precision). The probe
 then runs the stream's own loop (stream/loop.py) on a synthetic decode-like feed
 (``SyntheticFeed``: the decode thread runs, as it does in the stream) through every
 remaining path for ``PROBE_S`` seconds each,
@@ -36,6 +39,7 @@ import importlib.util
 import logging
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Callable
@@ -47,13 +51,16 @@ import torch
 from anomalyzoo.data.clips import clip_of
 from anomalyzoo.data.preprocess import to_input, uses_pyav
 from anomalyzoo.deploy.member_paths import (MembersScorer, member_path_names, member_pins,
-                                            member_run, member_size, scratch_dirs)
+                                            member_reference, member_run, member_size,
+                                            scratch_dirs)
 from anomalyzoo.deploy.model import ERROR
-from anomalyzoo.deploy.paths import (GRAPH_PATHS, INT8_PATHS, OPENVINO_PATHS, path_threads,
+from anomalyzoo.deploy.paths import (BF16, FP32, INFER_PATHS, LIBRARY_PACKAGES, ONNXRUNTIME,
+                                     OPENVINO, V1_PATH, InferPath, is_graph, path_threads,
                                      require_onnxruntime_for_v1)
 from anomalyzoo.deploy.predictor import Predictor, predictor
+from anomalyzoo.deploy.scorer_paths import scorer_paths
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.hardware import cores, cpu_has_bf16
+from anomalyzoo.hardware import cores, cpu_has_bf16, stream_threads
 from anomalyzoo.runs import probe_cache
 from anomalyzoo.models.weights import RefusedCheckpoint
 from anomalyzoo.runs.probe_cache import cpu_model
@@ -72,9 +79,41 @@ TIE = 0.95     # fps this close to the fastest is within the probe's noise
 # a path whose per-frame errors differ from the test stage's path by more than this (relative)
 # is not chosen: half the stream's stated bf16 tolerance (2e-3), as the check frames are few
 PARITY_REL_TOL = 1e-3
-FP32_PATHS = ("onnx", "openvino", "channels_last", "fused", "eager")
-BF16_PATHS = ("bf16", "bf16_weights", "openvino_bf16")
-COMPILED = ("compile", "compile_bf16")
+
+
+def cpu_paths() -> dict[str, InferPath]:
+    """The registered paths a CPU runs (a plugin's included), in registration order."""
+    return {n: p for n, p in INFER_PATHS.declared().items() if p.device == "cpu"}
+
+
+class PathFamily(Sequence):
+    """The CPU paths auto measures for a run of a precision ``family`` (all but the compiled),
+    read from the declarations at each use: a path a plugin registers after this import joins.
+    A tuple in its place (a test's monkeypatch) narrows what auto measures."""
+
+    def __init__(self, family: str):
+        self.family = family
+
+    def _names(self) -> tuple[str, ...]:
+        return tuple(n for n, p in cpu_paths().items() if p.precision == self.family and not p.compiled)
+
+    def __getitem__(self, index):
+        return self._names()[index]
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    def __add__(self, other) -> tuple[str, ...]:
+        return self._names() + tuple(other)
+
+    def __radd__(self, other) -> tuple[str, ...]:
+        return tuple(other) + self._names()
+
+    def __repr__(self) -> str:
+        return f"PathFamily({self.family!r}: {', '.join(self._names())})"
+
+
+FP32_PATHS, BF16_PATHS = PathFamily(FP32), PathFamily(BF16)
 
 
 def cache_path() -> Path:
@@ -92,9 +131,10 @@ def write_cache(path: Path, key: str, entry: dict) -> None:
 def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch_size: int,
               threads, frame_size: tuple[int, int], preprocess_version: int) -> str:
     """What the measured ranking depends on: the machine, the network and the workload (the
-    probe's reader prepares each frame as the model's version does a video file's: 3x apart
-    at 1080p between versions 1 and 2, and version 3 from PyAV's YUV frame, whose entries
-    say so, as entries measured on its BGR path before must not be reused)."""
+    probe's reader prepares each frame as the model's version does a video file's, whose
+    costs differ (docs/benchmarks.md, Preprocessing; benchmarks/preprocess_profile.py), and
+    version 3 from PyAV's YUV frame, whose entries say so, as entries measured on its BGR
+    path before must not be reused)."""
     reader = " from YUV" if uses_pyav(preprocess_version) else ""
     return (f"{cpu_model()} | {cores()} cores | torch {torch.__version__} | {model_name} "
             f"{image_size}px | {precision} | {mode} b{batch_size} | {threads} threads | "
@@ -105,35 +145,60 @@ def _other_precision(precision: str) -> str:
     return f"not the run's precision ({precision}): its labels would not be the test stage's"
 
 
-def _installed(package: str) -> bool:
-    return importlib.util.find_spec(package) is not None
+def _installed(library: str) -> bool:
+    """Whether ``library``'s package is installed (torch always is)."""
+    package = LIBRARY_PACKAGES.get(library)
+    return package is None or importlib.util.find_spec(package) is not None
+
+
+NOT_INSTALLED = {ONNXRUNTIME: "onnxruntime is not installed",
+                 OPENVINO: "openvino is not installed (pip install anomalyzoo[openvino])"}
+COMPILE_TOO_SLOW = "torch.compile takes longer than the probe (name the path to use it)"
+EMULATED_BF16 = "no native bf16 on this CPU (emulated, slower than fp32)"
+NO_NATIVE_BF16 = "no native bf16 on this CPU: skipped, not parity-tested"
+
+
+def _prune_missing(keep: list[str], pruned: dict, have: dict[str, bool]) -> None:
+    """Of ``keep`` and not yet pruned, prune the paths whose library is not installed."""
+    declared = INFER_PATHS.declared()
+    pruned.update({p: NOT_INSTALLED[declared[p].library] for p in keep
+                   if p not in pruned and not have.get(declared[p].library, True)})
+
+
+def _prune_here(keep: list[str], pruned: dict, native_bf16: bool, have: dict[str, bool]) -> None:
+    """Of ``keep``, prune what this CPU cannot run well: a bf16 path but the reference (the test
+    stage's own path, the only one with its labels) without native bf16, then a path whose
+    library is not installed."""
+    declared = INFER_PATHS.declared()
+    if not native_bf16:
+        pruned.update({p: NO_NATIVE_BF16 if declared[p].native_bf16 else EMULATED_BF16
+                       for p in keep if declared[p].precision == BF16 and not declared[p].reference})
+    _prune_missing(keep, pruned, have)
 
 
 def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
                onnx_only: bool = False, scores_frames: bool = False,
                have_openvino: bool = False, bf16_features: bool = False) -> tuple[list[str], dict]:
-    """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``;
+    """-> (the paths to measure, {pruned path: why}) for a run evaluated at ``precision``,
+    read from the paths' declarations (deploy/paths.py), in their registration order;
     ``onnx_only``: a version-1 export, whose network only ONNX Runtime can run;
     ``scores_frames``: a FrameScorer, which runs on its reference path, onnx or openvino
     (``bf16_features``: one whose features run in bf16, deploy/scorer_paths.py);
     ``have_openvino``: whether the openvino package is installed."""
+    paths = cpu_paths()
+    have = {ONNXRUNTIME: have_onnxruntime, OPENVINO: have_openvino}
     if scores_frames:  # deploy/scorer_paths.py: fp32 graphs, or bf16 features at a bf16 run
-        fp32, bf16 = ["onnx", "openvino", "eager"], ["openvino_bf16", "bf16"]
         at_bf16 = bf16_features and precision.startswith("bf16")
+        # the FrameScorer rule's paths, its graphs first, its reference (the test stage's) last
+        fp32, bf16 = ([*names[1:], names[0]] for names in map(scorer_paths, (FP32, BF16)))
         keep, other = (bf16, fp32) if at_bf16 else (fp32, bf16)
         why = "a model that scores frames runs on its reference path, onnx or openvino"
-        pruned = {p: why for p in FP32_PATHS + BF16_PATHS + COMPILED if p not in fp32 + bf16}
+        pruned = {p: why for p, d in paths.items() if not d.int8 and p not in fp32 + bf16}
         pruned.update({p: _other_precision(precision) if bf16_features else
                        "its features run in fp32 (exact values)" for p in other})
         pruned.update({p: "int8 would clip a frame scorer's errors to the normal frames' range"
-                       for p in INT8_PATHS})
-        if not have_onnxruntime and "onnx" in keep:
-            pruned["onnx"] = "onnxruntime is not installed"
-        if not have_openvino:
-            pruned.update({p: "openvino is not installed (pip install anomalyzoo[openvino])"
-                           for p in keep if p.startswith("openvino")})
-        if at_bf16 and not native_bf16:  # the test stage's own path stays: it has its labels
-            pruned["openvino_bf16"] = "no native bf16 on this CPU: skipped, not parity-tested"
+                       for p, d in paths.items() if d.int8})
+        _prune_here(keep, pruned, native_bf16, have)
         return [p for p in keep if p not in pruned], pruned
     if onnx_only:
         require_onnxruntime_for_v1(have_onnxruntime)
@@ -141,29 +206,18 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
                "(task=export from_run=<training run>) to measure them")
         if precision.startswith("bf16"):
             why += f": its fp32 ONNX model runs instead of the run's {precision}"
-        pruned = {p: why for p in FP32_PATHS + BF16_PATHS + COMPILED if p != "onnx"}
+        pruned = {p: why for p, d in paths.items() if not d.int8 and p != V1_PATH}
         # OpenVINO could run the ONNX file, but the parity check needs a torch path's errors
         pruned.update({p: "a version-1 export has no weights to check OpenVINO's errors "
                           "against; re-export it (task=export from_run=<training run>) to "
-                          "measure it" for p in OPENVINO_PATHS})
-        pruned.update({p: _other_precision(precision) for p in INT8_PATHS})
-        return ["onnx"], pruned
+                          "measure it" for p, d in paths.items() if d.library == OPENVINO})
+        pruned.update({p: _other_precision(precision) for p, d in paths.items() if d.int8})
+        return [V1_PATH], pruned
     bf16_run = precision.startswith("bf16")
-    family = BF16_PATHS if bf16_run else FP32_PATHS
-    pruned = {p: _other_precision(precision) for p in (FP32_PATHS if bf16_run else BF16_PATHS) + INT8_PATHS}
-    pruned.update({p: "torch.compile takes longer than the probe (name the path to use it)"
-                   for p in COMPILED})
-    keep = list(family)
-    if bf16_run and not native_bf16:
-        # bf16 stays: it is the test stage's own path, the only one with its labels
-        pruned["bf16_weights"] = "no native bf16 on this CPU (emulated, slower than fp32)"
-        # OpenVINO would quietly run it in f32 or emulate it; its build refuses it
-        pruned["openvino_bf16"] = "no native bf16 on this CPU: skipped, not parity-tested"
-    if not have_onnxruntime and "onnx" in keep:
-        pruned["onnx"] = "onnxruntime is not installed"
-    if not have_openvino:
-        pruned.update({p: "openvino is not installed (pip install anomalyzoo[openvino])"
-                       for p in OPENVINO_PATHS if p in keep and p not in pruned})
+    keep, family = (list(BF16_PATHS), BF16) if bf16_run else (list(FP32_PATHS), FP32)
+    pruned = {p: COMPILE_TOO_SLOW if d.compiled else _other_precision(precision)
+              for p, d in paths.items() if d.compiled or d.precision != family}
+    _prune_here(keep, pruned, native_bf16, have)
     return [p for p in keep if p not in pruned], pruned
 
 
@@ -241,10 +295,10 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
     DeployedModel on this CPU. The timings come from the cache, else are measured now and
     cached; the parity check (each path's errors within PARITY_REL_TOL of the test stage's
     path on a few frames) runs every time: it depends on the weights and the score."""
-    paths, pruned = candidates(model.precision, cpu_has_bf16(), _installed("onnxruntime"),
+    paths, pruned = candidates(model.precision, cpu_has_bf16(), _installed(ONNXRUNTIME),
                                onnx_only=model.artifacts.onnx_only,
                                scores_frames=model.scores_frames,
-                               have_openvino=_installed("openvino"),
+                               have_openvino=_installed(OPENVINO),
                                bf16_features=model.bf16_features)
     mode = "realtime" if realtime else "offline"
     budget = budget_ms if realtime else None
@@ -265,7 +319,7 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
             # the ONNX paths of an export never load its network
             art = replace(model.artifacts_for(path), threads=path_threads(threads, path),
                           workdir=workdir)
-            if art.net is not None or path not in GRAPH_PATHS:
+            if art.net is not None or not is_graph(path):
                 art = replace(art, net=copy.deepcopy(art.network()))
             predictors[path] = predictor(art, model.precision, path, {ERROR: model.score_fn})
         return predictors[path]
@@ -347,24 +401,26 @@ MEMBER_PROBE_S = 0.5  # per member and candidate, after its warm-up
 def member_candidates(member, native_bf16: bool, have_onnxruntime: bool,
                       have_openvino: bool) -> tuple[list[str], dict]:
     """-> (the paths to measure for one fused member, {pruned path: why}), its reference
-    (eager) first: a Reconstructor member's fp32 paths (and bf16 ones on a native bf16 CPU:
-    candidates, kept only when they agree with eager), a FrameScorer member's scorer paths,
-    a model=focus member's eager only; never torch.compile or int8."""
+    (eager) first, read from the paths' declarations: a Reconstructor member's CPU paths of
+    either precision family (bf16 ones on a native bf16 CPU: candidates, kept only when they
+    agree with eager), a FrameScorer member's scorer paths, a model=focus member's eager
+    only; never a compiled path or int8."""
     names = member_path_names(member)
+    declared = INFER_PATHS.declared()
     if member.scores_frames:
         keep, pruned = list(names), {}
     else:
-        keep = ["eager"] + [p for p in FP32_PATHS + BF16_PATHS if p != "eager"]
-        pruned = {p: "torch.compile takes longer than the probe (pin it to use it)" for p in COMPILED}
-        pruned.update({p: "int8 has no calibration frames of a member's" for p in INT8_PATHS})
+        paths = cpu_paths()
+        reference = member_reference("cpu")
+        keep = [reference] + [p for p in FP32_PATHS + BF16_PATHS
+                              if declared[p].member and p != reference]
+        pruned = {p: "torch.compile takes longer than the probe (pin it to use it)"
+                  for p, d in paths.items() if d.compiled}
+        pruned.update({p: "int8 has no calibration frames of a member's"
+                       for p, d in paths.items() if not d.member})
     if not native_bf16:
-        pruned.update({p: "no native bf16 on this CPU (emulated, slower than fp32)"
-                       for p in keep if "bf16" in p})
-    if not have_onnxruntime and "onnx" in keep:
-        pruned["onnx"] = "onnxruntime is not installed"
-    if not have_openvino:
-        pruned.update({p: "openvino is not installed (pip install anomalyzoo[openvino])"
-                       for p in keep if p.startswith("openvino") and p not in pruned})
+        pruned.update({p: EMULATED_BF16 for p in keep if declared[p].precision == BF16})
+    _prune_missing(keep, pruned, {ONNXRUNTIME: have_onnxruntime, OPENVINO: have_openvino})
     return [p for p in keep if p not in pruned], pruned
 
 
@@ -422,12 +478,12 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
     t0 = time.perf_counter()
     fused = model.artifacts.network()
     pinned = member_pins(fused, pins)
-    torch_threads = path_threads(threads, "eager")
-    torch.set_num_threads(torch_threads)
+    torch.set_num_threads(stream_threads(threads))
     x = to_input(check_frames(model))
     focus = torch.ones(len(x), dtype=torch.float64) if fused.reads_focus else None
     dirs = scratch_dirs(fused, model.artifacts.workdir)
-    native, have_ort, have_ov = cpu_has_bf16(), _installed("onnxruntime"), _installed("openvino")
+    native, have_ort, have_ov = cpu_has_bf16(), _installed(ONNXRUNTIME), _installed(OPENVINO)
+    eager = member_reference("cpu")  # every member's reference: the fused test stage's fp32
     runs, records, references = [], [], []
     for i, (member, pin, workdir) in enumerate(zip(fused.members, pinned, dirs)):
         size = member_size(model.image_size, member)
@@ -440,7 +496,7 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
             return built[path]
 
         xm = member.member_input(x)
-        reference = build("eager")(xm, focus).double().numpy()
+        reference = build(eager)(xm, focus).double().numpy()
         references.append(reference)
         if pin is not None:
             paths, pruned = [pin], {}
@@ -453,12 +509,12 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
                 parity[path] = deviation(build(path)(xm, focus).double().numpy(), reference)
             except Exception as exc:  # noqa: BLE001 - a cached path that cannot build now
                 pruned[path] = f"failed to build: {exc}"
-        agreeing = [p for p in parity if p == "eager" or parity[p] <= PARITY_REL_TOL]
+        agreeing = [p for p in parity if p == eager or parity[p] <= PARITY_REL_TOL]
         for p in parity:
             if p not in agreeing:
-                pruned[p] = (f"its errors differ from eager's by up to {parity[p]:.1e} "
+                pruned[p] = (f"its errors differ from {eager}'s by up to {parity[p]:.1e} "
                              f"(relative; more than {PARITY_REL_TOL:g})")
-        choice = pin if pin is not None else min(agreeing, key=lambda p: timings[p], default="eager")
+        choice = pin if pin is not None else min(agreeing, key=lambda p: timings[p], default=eager)
         runs.append(build(choice))
         records.append({"member": i, "model": member.model_name, "path": choice,
                         "pinned": pin is not None, "candidates": timings, "pruned": pruned,
@@ -477,7 +533,7 @@ def fused_auto_path(model, *, threads, batch_size: int, pins=None) -> tuple[str,
     predict = Predictor(scorer.label, {ERROR: model.score_fn}, score_frames=scorer,
                         clip=model.clip, reads_focus=scorer.reads_focus, member_paths=scorer.paths)
     return scorer.label, predict, {
-        "choice": scorer.label, "why": "per member: the fastest path whose errors agree with eager's",
+        "choice": scorer.label, "why": f"per member: the fastest path whose errors agree with {eager}'s",
         "member_paths": records, "fused_parity_rel_deviation": fused_deviation,
-        "reference_path": "eager", "cache_file": str(cache_path()),
+        "reference_path": eager, "cache_file": str(cache_path()),
         "auto_s": time.perf_counter() - t0}

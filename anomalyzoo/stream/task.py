@@ -38,12 +38,11 @@ from anomalyzoo.data.clips import ClipSpec, checked_span
 from anomalyzoo.data.sources.frames import folder_reader
 from anomalyzoo.deploy.member_paths import is_fused, member_pins, member_records
 from anomalyzoo.deploy.model import ERROR, load_deployed, refuse_degenerate
-from anomalyzoo.deploy.paths import path_threads
-from anomalyzoo.deploy.predictor import (AUTO, FrameScorerView, concrete_path, machine_device,
-                                         predictor)
+from anomalyzoo.deploy.paths import AUTO, path_threads, resolve_path
+from anomalyzoo.deploy.predictor import FrameScorerView, machine_device, predictor
 from anomalyzoo.deploy.scorer_paths import refuse_focus_path
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.hardware import check_stream_batch
+from anomalyzoo.hardware import check_stream_batch, stream_threads
 from anomalyzoo.registry import TASKS
 from anomalyzoo.runs.layout import STREAM_SUMMARY as SUMMARY_FILE
 from anomalyzoo.runs.owner import claim_run_dir, owns_run_dir
@@ -223,15 +222,18 @@ def _predictor(cfg: DictConfig, model, batch_size: int, frame_size: tuple[int, i
         path, predict, auto = fused_auto_path(model, threads=threads, batch_size=batch_size,
                                               pins=pins)
     elif fused or pins is not None:  # pins for a model that is not fused: one line, here
-        predict = predictor(replace(model.artifacts_for(path), threads=path_threads(threads, "eager")),
+        predict = predictor(replace(model.artifacts_for(path), threads=stream_threads(threads)),
                             model.precision, path, {ERROR: model.score_fn}, members=pins)
     elif path == AUTO and not torch.cuda.is_available() and measurable:
         path, predict, auto = auto_path(
             model, threads=threads, batch_size=batch_size, realtime=str(sc.mode) == "realtime",
             pace=float(sc.pace_fps or fps) * sources, budget_ms=_budget(sc.get("latency_budget_ms")),
             queue_size=int(sc.queue_size) * sources, frame_size=frame_size)
-    else:  # the predictor resolves auto (deploy/predictor.py); threads follow the path's library
-        named = concrete_path(path, model.precision, machine_device(), model.artifacts.onnx_only)
+    else:  # auto: the reference path (deploy/paths.resolve_path); threads follow its library
+        # (bf16_features read for auto only: a named graph path never loads an export's weights)
+        named = resolve_path(path, model.precision, machine_device(), model.artifacts.onnx_only,
+                             scores_frames=model.scores_frames,
+                             bf16_features=path == AUTO and model.bf16_features)
         predict = model.predictor(path, path_threads(threads, named))
     predict.warm_up(model.image_size, (1, batch_size))
     return predict, auto
