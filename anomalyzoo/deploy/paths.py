@@ -423,9 +423,9 @@ def path_threads(setting, path: str) -> int | None:
     cores - 1 for torch paths (the decoder keeps a core: hardware.stream_threads) and
     ONNX Runtime's default (all cores) for its paths, whose idle threads sleep.
     OpenVINO's paths count as torch paths here: its latency hint pins one worker per core
-    (ENABLE_CPU_PINNING), so all cores would leave the decoder none. Why, in latency beside
-    the decoder: docs/benchmarks.md (Threads and OpenMP waiting; OpenVINO paths), measured by
-    benchmarks/inference_paths.py. A name that is no path (a fused label) counts as torch's."""
+    (ENABLE_CPU_PINNING), so all cores would leave the decoder none. The latency each choice
+    gives beside the decoder: ``benchmarks/inference_paths.py --latency`` (docs/benchmarks.md,
+    Threads and OpenMP waiting). A name that is no path (a fused label) counts as torch's."""
     declared = INFER_PATHS.declaration(path)
     if setting or declared is None or declared.library != ONNXRUNTIME:
         return stream_threads(setting)
