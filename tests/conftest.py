@@ -30,10 +30,12 @@ if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-# Test files that reuse another file's expensive work through the worker's basetemp run on
-# the same xdist worker (else each worker builds it): the notebooks read test_sweep's sweep.
+# Test files that reuse another file's expensive work (through the worker's basetemp or a
+# session fixture) run on the same xdist worker, else each worker builds it: the notebooks
+# read test_sweep's sweep, the extreme-value table starts from test_ranges' every_config.
 # Paths below tests/.
-SAME_WORKER_AS = {"project/test_notebooks.py": "sweep/test_sweep.py"}
+SAME_WORKER_AS = {"project/test_notebooks.py": "sweep/test_sweep.py",
+                  "trust/test_extremes.py": "config/test_ranges.py"}
 
 
 def worker_group(test_file: str) -> str:
@@ -232,6 +234,15 @@ def every_choice() -> list[list[str]]:
                   if n.endswith(".yaml")} if group in store.repo else set()
         choices += [[f"{group}={n}"] for n in sorted(names)]
     return choices
+
+
+@pytest.fixture(scope="session")
+def every_config() -> list[tuple[list[str], object]]:
+    """(overrides, composed config) per option of every group (every_choice): composing is
+    Hydra's ~0.1 s each, so the range tests and the extreme-value table share one pass (their
+    files run on one worker: SAME_WORKER_AS). Read-only: a test that sets values changes a
+    ``copy.deepcopy`` of a config."""
+    return [(overrides, compose_cfg(overrides)) for overrides in every_choice()]
 
 
 def config_leaves(node, prefix=""):

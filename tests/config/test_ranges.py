@@ -9,17 +9,14 @@ from __future__ import annotations
 import fnmatch
 import json
 import logging
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from conftest import (compose_cfg, config_leaves, every_choice, number_like,
-                      refusals_of_every_task)
+from conftest import compose_cfg, config_leaves, number_like, refusals_of_every_task
 from data_fixtures import write_saras
+from helpers.cli import anomalyzoo_in_process
 from omegaconf import OmegaConf
 
 from anomalyzoo import ranges
@@ -117,13 +114,6 @@ def test_every_relation_refuses_a_value_that_breaks_it(overrides, key):
         k, v = other.split("=")
         if "." in k:
             assert f"{k}={v}" in str(err.value)
-
-
-@pytest.fixture(scope="module")
-def every_config():
-    """(overrides, composed config) per option of every group: composing is Hydra's ~0.2 s
-    each, so the tests below share one pass."""
-    return [(overrides, compose_cfg(overrides)) for overrides in every_choice()]
 
 
 def test_the_shipped_configs_are_inside_every_range(every_config):
@@ -413,17 +403,14 @@ def test_valid_command_lines_and_hydra_flags_pass_the_check():
         check_command_line(argv)
 
 
-def _cli(*argv, cwd) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    env.pop("HYDRA_FULL_ERROR", None)
-    return subprocess.run([sys.executable, "-m", "anomalyzoo", *argv], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=120)
-
-
-def test_the_cli_prints_one_line_and_exits_2_for_a_hydra_mistake(tmp_path):
-    res = _cli("model=nope", cwd=tmp_path)
-    assert res.returncode == 2, res.stderr
-    lines = res.stderr.strip().splitlines()
+def test_the_cli_prints_one_line_and_exits_2_for_a_hydra_mistake(tmp_path, monkeypatch, capsys):
+    # the entry point in this process (a subprocess's own stderr is checked by test_fit_guards'
+    # one-line refusals)
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+    with pytest.raises(SystemExit) as exit_:
+        anomalyzoo_in_process(monkeypatch, tmp_path, "model=nope")
+    assert exit_.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: key 'model': no option 'nope'")
     assert "resae" in lines[0] and "tiny_ae" in lines[0]  # plugin models are choices too
 

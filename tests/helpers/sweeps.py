@@ -1,5 +1,5 @@
-"""The tiny multirun sweep, through the real entry point, that the sweep and notebook tests
-read; and the entry point called in this process."""
+"""The tiny multirun sweep, through the real entry point in a subprocess, that the sweep and
+notebook tests read."""
 import os
 import subprocess
 import sys
@@ -15,15 +15,6 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
 def anomalyzoo(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "anomalyzoo", *args], cwd=cwd, env=ENV,
                           capture_output=True, text=True, timeout=deadline(300))
-
-
-def anomalyzoo_in_process(monkeypatch, cwd: Path, *args: str) -> None:
-    """The same entry point, in this process: saves the ~5 s import of a subprocess."""
-    from anomalyzoo.__main__ import cli
-
-    monkeypatch.chdir(cwd)
-    monkeypatch.setattr(sys, "argv", ["anomalyzoo", *args])
-    cli()
 
 
 def tiny_data_overrides(base: Path) -> list[str]:

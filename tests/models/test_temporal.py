@@ -336,7 +336,7 @@ def test_a_comparison_scores_every_detector_on_the_frames_the_longest_clip_score
 
 def test_a_sweep_over_the_clip_length_tabulates_every_run_on_common_frames(tiny_saras, tmp_path,
                                                                           monkeypatch):
-    from helpers.sweeps import anomalyzoo_in_process
+    from helpers.cli import anomalyzoo_in_process
 
     from anomalyzoo.sweep import summary
     from anomalyzoo.sweep.results import find_runs

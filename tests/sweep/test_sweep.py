@@ -4,7 +4,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from helpers.sweeps import anomalyzoo_in_process, run_tiny_sweep
+from helpers.cli import anomalyzoo_in_process
+from helpers.sweeps import run_tiny_sweep
 from omegaconf import OmegaConf
 
 from anomalyzoo.config import CONF_DIR, compose

@@ -14,6 +14,7 @@ failed.
 """
 from __future__ import annotations
 
+import copy
 import fnmatch
 import functools
 import tracemalloc
@@ -22,8 +23,8 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
-from conftest import (compose_cfg, config_leaves, every_choice, number_like,
-                      refusals_of_every_task, scene_images, write_with_pyav)
+from conftest import (compose_cfg, config_leaves, number_like, refusals_of_every_task,
+                      scene_images, write_with_pyav)
 from lightning.fabric.utilities.seed import max_seed_value, min_seed_value
 from omegaconf import OmegaConf, open_dict
 
@@ -70,15 +71,16 @@ ADDED = "+trainer.*"
 
 
 @pytest.fixture(scope="module")
-def table():
+def table(every_config):
     """(overrides, composed config, its keys): the default config with every key, then one
-    per option of every group with the keys that option sets, then the default config with
-    the +trainer.* keys build.TRAINER_RANGES holds."""
+    per option of every group with the keys that option sets (a copy of conftest's
+    every_config: the test sets values in place), then the default config with the
+    +trainer.* keys build.TRAINER_RANGES holds."""
     base = compose_cfg([])
     default = dict(config_leaves(OmegaConf.to_container(base, resolve=False)))
     rows = [([], base, _settings(base, None))]
-    for overrides in every_choice():
-        cfg = compose_cfg(overrides)
+    for overrides, composed in every_config:
+        cfg = copy.deepcopy(composed)
         rows.append((overrides, cfg, _settings(cfg, default)))
     rows.append(([ADDED], compose_cfg([]), [r.key for r in TRAINER_RANGES]))
     return rows
