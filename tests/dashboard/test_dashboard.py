@@ -158,6 +158,16 @@ def browser():
     return webdriver.Chrome(options=opts, service=webdriver.ChromeService(executable_path=DRIVER))
 
 
+@pytest.fixture(scope="module")
+def driver():
+    """One headless Chromium for the module's browser tests (it starts in seconds on a busy
+    machine, and before any stream: its start-up never uses up a clip); each test loads its
+    own page and leaves it for about:blank, so no page holds a closed server's connection."""
+    chrome = browser()
+    yield chrome
+    chrome.quit()
+
+
 def points(driver) -> int:
     return driver.execute_script(
         "const d = window.dashboard; return d && d.plot ? d.plot.data[0].length : -1;")
@@ -176,12 +186,11 @@ def get(url: str, path: str, method: str = "GET", headers: dict | None = None) -
 
 @pytest.mark.slow
 @needs_browser
-def test_live_page_shows_the_stream_as_it_runs(trained_run, clip, tmp_path, dashboards):
+def test_live_page_shows_the_stream_as_it_runs(trained_run, clip, tmp_path, dashboards, driver):
     threshold = json.loads((trained_run / "metrics.json").read_text())["threshold"]
     held = 20  # the stream waits before it shows this frame, until the page has caught up
     dashboards.hold(held)
     stream = Stream(trained_run, clip, tmp_path / "stream", dashboards)
-    driver = browser()
     try:
         driver.get(stream.url)
         first = wait_for(lambda: points(driver) == held and held, 15, "the first points")
@@ -225,7 +234,7 @@ def test_live_page_shows_the_stream_as_it_runs(trained_run, clip, tmp_path, dash
         driver.save_screenshot(str(tmp_path / "dashboard.png"))
         assert (tmp_path / "dashboard.png").stat().st_size > 10_000
     finally:
-        driver.quit()
+        driver.get("about:blank")
     assert n == len(stream.frames_on_disk()) == CLIP_FRAMES
     noisy = [e for e in json.loads(get(stream.url, "/api/snapshot")[1])["events"]
              if e["start_frame"] <= 50 <= e["end_frame"]]
@@ -234,10 +243,8 @@ def test_live_page_shows_the_stream_as_it_runs(trained_run, clip, tmp_path, dash
 
 @pytest.mark.slow
 @needs_browser
-def test_a_browser_leaving_mid_stream_costs_no_frame(trained_run, clip, tmp_path, dashboards):
-    # chromium first: its start-up (seconds on a busy CI box, or beside another xdist worker)
-    # would otherwise use up the 3 s clip before the browser could leave mid-stream
-    driver = browser()
+def test_a_browser_leaving_mid_stream_costs_no_frame(trained_run, clip, tmp_path, dashboards,
+                                                    driver):
     dashboards.hold(60)  # mid-stream until the browser has left and come back
     try:
         stream = Stream(trained_run, clip, tmp_path / "stream", dashboards, pace_fps=40)
@@ -253,7 +260,7 @@ def test_a_browser_leaving_mid_stream_costs_no_frame(trained_run, clip, tmp_path
         assert stream.thread.is_alive(), "the browser must leave while the stream runs"
     finally:
         dashboards.hold()
-        driver.quit()
+        driver.get("about:blank")
     summary = stream.join()
     idle.close()
     rows = stream.frames_on_disk()
@@ -269,8 +276,7 @@ def test_a_browser_leaving_mid_stream_costs_no_frame(trained_run, clip, tmp_path
 @pytest.mark.slow
 @needs_browser
 def test_the_live_page_shows_each_source_of_a_multi_source_stream(trained_run, clip, tmp_path,
-                                                                   dashboards):
-    driver = browser()  # first: its start-up would use up the clip (as above)
+                                                                   dashboards, driver):
     try:
         stream = Stream(trained_run, f"[{clip},{clip}]", tmp_path / "stream", dashboards,
                         pace_fps=40)
@@ -292,7 +298,7 @@ def test_the_live_page_shows_each_source_of_a_multi_source_stream(trained_run, c
         assert points(driver) == CLIP_FRAMES
         assert "1: " in driver.find_element("id", "status-source").text
     finally:
-        driver.quit()
+        driver.get("about:blank")
     assert [s["frames_scored"] for s in summary["sources"]] == [CLIP_FRAMES, CLIP_FRAMES]
     # the directory replays with one lane per source too
     snap = snapshot_of(stream.out)
@@ -416,9 +422,8 @@ def test_replay_of_a_fit_run(trained_run):
 
 @pytest.mark.slow
 @needs_browser
-def test_replay_page_of_a_fit_run(trained_run):
+def test_replay_page_of_a_fit_run(trained_run, driver):
     server = serve_directory(trained_run, port=0)
-    driver = browser()
     try:
         driver.get(server.url)
         wait_for(lambda: points(driver) == 30, 15, "test_1's 30 scored frames")  # 60 at stride 2
@@ -430,7 +435,7 @@ def test_replay_page_of_a_fit_run(trained_run):
                  "test_2")
         assert driver.find_element("css selector", "#event-rows tr").text.startswith("bleeding 10 30")
     finally:
-        driver.quit()
+        driver.get("about:blank")
         server.close()
 
 
@@ -460,7 +465,8 @@ def test_replay_without_the_extra_names_it(trained_run, monkeypatch):
 
 @pytest.mark.slow
 @needs_browser
-def test_type_names_from_a_shared_run_are_shown_as_text_never_markup(trained_run, tmp_path):
+def test_type_names_from_a_shared_run_are_shown_as_text_never_markup(trained_run, tmp_path,
+                                                                      driver):
     """A crafted anomaly type name (it comes from anomalies.csv via metrics.json) cannot run
     script in the page: the per-type table is built from text nodes."""
     shared = Path(shutil.copytree(trained_run, tmp_path / "shared"))
@@ -469,7 +475,6 @@ def test_type_names_from_a_shared_run_are_shown_as_text_never_markup(trained_run
     metrics["per_type"][crafted] = metrics["per_type"]["smoke"]
     (shared / "metrics.json").write_text(json.dumps(metrics))
     server = serve_directory(shared, port=0)
-    driver = browser()
     try:
         driver.get(server.url)
         wait_for(lambda: points(driver) == 30, 15, "test_1's 30 scored frames")
@@ -478,13 +483,13 @@ def test_type_names_from_a_shared_run_are_shown_as_text_never_markup(trained_run
         assert not driver.find_elements("css selector", "#metrics img")
         assert driver.execute_script("return window.pwned === undefined;")
     finally:
-        driver.quit()
+        driver.get("about:blank")
         server.close()
 
 
 @pytest.mark.slow
 @needs_browser
-def test_a_video_name_with_a_quote_still_renders_its_event_table(trained_run, tmp_path):
+def test_a_video_name_with_a_quote_still_renders_its_event_table(trained_run, tmp_path, driver):
     """The event rows are keyed by the video's name, which comes from the run's scores.csv: a
     quote in it once broke the row lookup's selector, and the table stopped rendering."""
     shared = Path(shutil.copytree(trained_run, tmp_path / "shared"))
@@ -493,7 +498,6 @@ def test_a_video_name_with_a_quote_still_renders_its_event_table(trained_run, tm
     scores.write_text(scores.read_text().replace("test_1,", f'"{quoted.replace(chr(34), 2 * chr(34))}",'))
     assert quoted in snapshot_of(shared)["videos"]  # the crafted name reaches the page
     server = serve_directory(shared, port=0)
-    driver = browser()
     try:
         driver.get(server.url)
         wait_for(lambda: points(driver) == 30, 15, "the quoted video's 30 scored frames")
@@ -504,5 +508,5 @@ def test_a_video_name_with_a_quote_still_renders_its_event_table(trained_run, tm
                  5, "test_2")
         assert driver.find_element("css selector", "#event-rows tr").text.startswith("bleeding 10 30")
     finally:
-        driver.quit()
+        driver.get("about:blank")
         server.close()
