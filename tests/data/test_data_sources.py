@@ -11,7 +11,6 @@ import pytest
 from anomalyzoo.data import build_splits, generate_dataset
 from anomalyzoo.data import video as video_io
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.registry import DATASETS
 from data_fixtures import (data_cfg, frame_ids, write_cholec80, write_folder, write_saras,
                            write_video)
 

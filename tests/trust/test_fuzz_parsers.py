@@ -11,7 +11,6 @@ import json
 import math
 import shutil
 import tempfile
-import zipfile
 from functools import lru_cache
 from pathlib import Path
 
