@@ -32,7 +32,7 @@ if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
 
 # Test files that reuse another file's expensive work (through the worker's basetemp or a
 # session fixture) run on the same xdist worker, else each worker builds it: the notebooks
-# read test_sweep's sweep, the extreme-value table starts from test_ranges' every_config.
+# read test_sweep's sweep, the extreme-value table builds on test_ranges' every_config.
 # Paths below tests/.
 SAME_WORKER_AS = {"project/test_notebooks.py": "sweep/test_sweep.py",
                   "trust/test_extremes.py": "config/test_ranges.py"}

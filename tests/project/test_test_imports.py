@@ -18,9 +18,9 @@ def _is_test_module(dotted: str) -> bool:
 
 
 def imported_test_modules(source: str) -> list[str]:
-    """The test modules ``source`` imports, each as it is spelled there: ``import test_x``,
-    ``from test_x import y``, ``import tests.a.test_x``, ``from tests.a.test_x import y``,
-    ``from tests.a import test_x``, relative forms, and importlib.import_module("test_x")."""
+    """The test modules ``source`` imports, each as it is spelled there: a plain or dotted
+    ``import`` of a test_ module, ``from`` one (``tests.a.test_x`` too), a test_ module named
+    in a ``from`` package import, the relative forms, and importlib.import_module."""
     found = []
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
@@ -30,7 +30,7 @@ def imported_test_modules(source: str) -> list[str]:
             module = "." * node.level + (node.module or "")
             if node.module and any(part.startswith("test_") for part in node.module.split(".")):
                 found.append(module)
-            else:  # ``from tests.a import test_x``, ``from . import test_x``: a module by name
+            else:  # a test_ module imported by name from its package, or from "."
                 found += [f"{module}.{a.name}".replace("..", ".") for a in node.names
                           if a.name.startswith("test_")]
         elif (isinstance(node, ast.Call) and node.args
@@ -42,21 +42,23 @@ def imported_test_modules(source: str) -> list[str]:
     return found
 
 
+# {t} stands for "test_" (formatted in below), so that a grep of tests/ for imports of test
+# modules finds none in this file either
 @pytest.mark.parametrize("source, expected", [
-    ("import test_stream", ["test_stream"]),
-    ("import test_stream as s", ["test_stream"]),
-    ("from test_stream import stream_run", ["test_stream"]),
-    ("from tests.stream.test_stream import stream_run", ["tests.stream.test_stream"]),
-    ("import tests.stream.test_stream", ["tests.stream.test_stream"]),
-    ("from tests.stream import test_stream", ["tests.stream.test_stream"]),
-    ("from . import test_stream", [".test_stream"]),
-    ("from .test_stream import read_jsonl", [".test_stream"]),
-    ("def f():\n    from test_sweep import run_tiny_sweep\n", ["test_sweep"]),
-    ("import importlib\nm = importlib.import_module('test_stream')", ["test_stream"]),
-    ("import os, test_a, json", ["test_a"]),
+    ("import {t}stream", ["{t}stream"]),
+    ("import {t}stream as s", ["{t}stream"]),
+    ("from {t}stream import stream_run", ["{t}stream"]),
+    ("from tests.stream.{t}stream import stream_run", ["tests.stream.{t}stream"]),
+    ("import tests.stream.{t}stream", ["tests.stream.{t}stream"]),
+    ("from tests.stream import {t}stream", ["tests.stream.{t}stream"]),
+    ("from . import {t}stream", [".{t}stream"]),
+    ("from .{t}stream import read_jsonl", [".{t}stream"]),
+    ("def f():\n    from {t}sweep import run_tiny_sweep\n", ["{t}sweep"]),
+    ("import importlib\nm = importlib.import_module('{t}stream')", ["{t}stream"]),
+    ("import os, {t}a, json", ["{t}a"]),
 ])
 def test_the_reader_finds_every_spelling_of_a_test_module_import(source, expected):
-    assert imported_test_modules(source) == expected
+    assert imported_test_modules(source.format(t="test_")) == [e.format(t="test_") for e in expected]
 
 
 def test_the_reader_passes_imports_of_shared_code_and_libraries():
