@@ -155,7 +155,7 @@ def pad_videos(errors: np.ndarray, videos: np.ndarray, gap: int) -> np.ndarray:
 
 
 def count_events(anomalous: np.ndarray, open_frames: int, close_frames: int) -> int:
-    """The events ``stream.events.EventTracker`` raises on a 0/1 sequence, counted without
+    """The events ``decision.events.EventTracker`` raises on a 0/1 sequence, counted without
     stepping it: runs of anomalous frames split by ``close_frames`` or more normal ones form
     one chain each, and a chain is one event when one of its runs has ``open_frames``."""
     d = np.diff(np.r_[0, np.asarray(anomalous, dtype=np.int8), 0])

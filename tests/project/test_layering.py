@@ -13,8 +13,9 @@ this test (which reads only Import/ImportFrom nodes) does not see it.
 
 Bottom to top, as README's package table says (``MAY_IMPORT`` below is that table):
 errors, vocabulary < ranges, registry, hardware, overrides < runs < data < models, losses,
-scores < decision < dashboard < deploy < {stream, report} < engine < sweep < config, tasks
-< __main__. ``tasks`` is the dispatcher (``run(cfg)``), the only unit ``__main__`` reaches the
+scores < decision < dashboard < deploy < {stream, report} < engine < sweep < tasks < __main__;
+config (composing a config as the CLI does) imports only the base modules, and engine (a fused
+model's members) and __main__ use it. ``tasks`` is the dispatcher (``run(cfg)``), the only unit ``__main__`` reaches the
 tasks through; engine/ keeps training. stream/ (live) and report/ (offline) are siblings: both
 build on decision/, neither imports the other.
 """
