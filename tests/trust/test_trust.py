@@ -247,21 +247,37 @@ def test_the_generator_hands_off_json_in_a_private_directory(tmp_path, monkeypat
     a fresh directory only this user can enter, and the same results as rendering in-process."""
     import subprocess
 
+    from anomalyzoo.data.progress import Progress
     from anomalyzoo.data.synthetic import writer
     from anomalyzoo.data.synthetic.anomalies import Span
 
     jobs = [writer.VideoJob(f"clip_{i}", f"train/clip_{i}.mp4", (0, 5, i), "cholec80", (48, 32),
                             25.0, 6, (Span("smoke", 2, 4),) if i else (), 1.0) for i in range(2)]
-    handoffs, real_run = [], subprocess.run
+    handoffs = []
 
-    def spy(args, input, **kw):
-        sent = json.loads(input)  # not a pickle: JSON parses it
-        private = Path(sent["results"]).parent
-        handoffs.append((private, private.stat().st_mode & 0o777))
-        return real_run(args, input=input, **kw)
+    class Tap:
+        """A child's stdin, read on its way: what the parent hands off."""
 
-    monkeypatch.setattr(writer.subprocess, "run", spy)
-    in_children = writer.render_all(jobs, tmp_path / "children", workers=2)
+        def __init__(self, pipe):
+            self.pipe = pipe
+
+        def write(self, data: bytes) -> int:
+            sent = json.loads(data)  # not a pickle: JSON parses it
+            private = Path(sent["results"]).parent
+            handoffs.append((private, private.stat().st_mode & 0o777))
+            return self.pipe.write(data)
+
+        def __getattr__(self, name):
+            return getattr(self.pipe, name)
+
+    class Spied(subprocess.Popen):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.stdin = Tap(self.stdin)
+
+    monkeypatch.setattr(writer.subprocess, "Popen", Spied)
+    with Progress(sum(job.n_frames for job in jobs), "frame", "test") as bar:
+        in_children = writer.render_all(jobs, tmp_path / "children", 2, bar)
     in_process = [writer.render_job(job, str(tmp_path / "here")) for job in jobs]
     assert in_children == in_process and in_process[1].phases and in_process[1].tools
     assert len(handoffs) == 2 and len({p for p, _ in handoffs}) == 2
