@@ -199,20 +199,27 @@ def announce_generation(argv: list[str]) -> None:
     """A fit on a fresh cache first generates its synthetic data, a minute or more: say so
     seconds in, before load_all's imports and Hydra's logging, from this command's config
     composed without the plugins. A command that composes only with them, or that has a Hydra
-    flag (-m, --cfg, ...), is announced by the generator itself when it starts."""
+    flag (-m, --cfg, ...), is announced by the generator itself when it starts. Best effort:
+    whatever goes wrong here says nothing, and the command, composed again with the plugins,
+    reports its own mistakes with their keys."""
     if any(arg.startswith("-") for arg in argv):
         return
-    from hydra import compose, initialize_config_dir
-    from hydra.errors import HydraException
-    from omegaconf.errors import OmegaConfBaseException
-
     try:
-        with initialize_config_dir(config_dir=CONF_DIR, version_base=VERSION_BASE):
-            cfg = compose(config_name=CONFIG_NAME, overrides=list(argv))
-    except (HydraException, OmegaConfBaseException, ValueError):
-        return  # composed again with the plugins next, and a mistake reported there
+        _announce_generation(argv)
+    except Exception:  # noqa: BLE001 - the real run says it, if it is a mistake at all
+        return
+
+
+def _announce_generation(argv: list[str]) -> None:
+    from hydra import compose, initialize_config_dir
+
+    from anomalyzoo.ranges import check_ranges
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base=VERSION_BASE):
+        cfg = compose(config_name=CONFIG_NAME, overrides=list(argv))
     if cfg.get("task") != "fit":
         return
+    check_ranges(cfg)  # as tasks.run does first: a command it refuses announces nothing
     from anomalyzoo.data.synthetic import announce
 
     handler = logging.StreamHandler(sys.stdout)

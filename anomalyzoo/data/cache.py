@@ -29,9 +29,10 @@ entry as its single-size build writes it (same name, bytes and index, focus incl
 later run at one size reads it. A run that reads one source at several sizes (model=fused
 with members at their own sizes) thus decodes each source once.
 
-A source's load reads its videos inside ``decoding(total)``: the decodes it needs, from any
-thread, advance one progress bar over the ``total`` videos, and one line says what was decoded
-when it is done (a decode outside it says so in a line of its own).
+A source's load reads its videos (data=folder: its image lists) inside ``decoding(total)``: the
+decodes it needs, from any thread, advance one progress bar over the ``total`` entries, and one
+line says what was decoded when all of them are done; a load that fails says nothing more than
+its error (a decode outside it says so in a line of its own).
 """
 from __future__ import annotations
 
@@ -111,8 +112,8 @@ class _Decodes:
     """What one load read, from any thread: its videos, a bar shown from its first decode on
     (a load that finds every entry cached shows none), and the line saying what it decoded."""
 
-    def __init__(self, total: int, cache: FrameCache):
-        self.total, self.cache = total, cache
+    def __init__(self, total: int, cache: FrameCache, unit: str):
+        self.total, self.cache, self.unit = total, cache, unit
         self.read = self.decoded = self.frames = 0
         self.bar: Progress | None = None
         self._start = time.perf_counter()
@@ -121,7 +122,7 @@ class _Decodes:
     def decode_starts(self) -> None:
         with self._lock:
             if self.bar is None:
-                self.bar = Progress(self.total, "video", "frame cache", initial=self.read)
+                self.bar = Progress(self.total, self.unit, "frame cache", initial=self.read)
 
     def video_read(self, frames: int | None) -> None:
         """One more video read; ``frames``: it was decoded, into that many frames."""
@@ -133,14 +134,17 @@ class _Decodes:
             if self.bar is not None:
                 self.bar.advance()
 
-    def close(self) -> None:
+    def close(self, summary: bool) -> None:
+        """Take the bar away; ``summary``: the load succeeded, so say what it decoded."""
         if self.bar is None:
-            log.debug("frame cache: all %d videos read from %s", self.read, self.cache.dir)
+            if summary:
+                log.debug("frame cache: all %d %ss read from %s", self.read, self.unit,
+                          self.cache.dir)
             return
         self.bar.close()
-        if self.decoded:  # else another run decoded them while this one waited for it
-            log.info("frame cache: decoded %d video%s (%d frames at %s px) in %.0f s -> %s",
-                     self.decoded, "" if self.decoded == 1 else "s", self.frames,
+        if summary and self.decoded:  # else another run decoded them while this one waited
+            log.info("frame cache: decoded %d %s%s (%d frames at %s px) in %.0f s -> %s",
+                     self.decoded, self.unit, "" if self.decoded == 1 else "s", self.frames,
                      ", ".join(map(str, self.cache.sizes)), time.perf_counter() - self._start,
                      self.cache.dir)
 
@@ -164,18 +168,22 @@ class FrameCache:
         return (self.image_size, *self.also_sizes)
 
     @contextmanager
-    def decoding(self, total: int):
-        """Reads of ``total`` videos (from any thread) share one progress bar and one summary
-        line of what they decoded, said when they are done."""
+    def decoding(self, total: int, unit: str = "video"):
+        """Reads of ``total`` entries (videos, or ``unit``s), from any thread, share one
+        progress bar and one summary line of what they decoded, said when all of them are
+        done; a read that fails takes the bar away and says nothing (its error is the line).
+        Every read must have returned by the end of the block (a pool shut down in it)."""
         if self._decodes is not None:  # inside a load already: its bar counts these too
             yield
             return
-        self._decodes = _Decodes(total, self)
+        decodes = self._decodes = _Decodes(total, self, unit)
+        done = False
         try:
             yield
+            done = True
         finally:
-            decodes, self._decodes = self._decodes, None
-            decodes.close()
+            self._decodes = None
+            decodes.close(summary=done)
 
     def at_size(self, image_size: int) -> FrameCache:
         """The same cache (directory, stride, preprocessing) at another size, alone."""
@@ -229,12 +237,14 @@ class FrameCache:
         one pass of ``decode()``: native frames ``(index, frame)``. ``indices``: the
         frame_index the entries must hold (None: whatever they hold); ``frames_of``: the video
         a frame's preprocessing error names."""
+        decodes = self._decodes  # read once: the load's, from start to end of this read
         wanted = [_Entry(c, c.entry_path(stem, key))
                   for c in (self, *map(self.at_size, self.also_sizes))]
         missing = [e for e in wanted if self._readable(e, indices, warn=True) is None]
-        frames = self._build_missing(stem, missing, decode, indices, frames_of) if missing else None
-        if self._decodes is not None:
-            self._decodes.video_read(frames)
+        frames = (self._build_missing(stem, missing, decode, indices, frames_of, decodes)
+                  if missing else None)
+        if decodes is not None:
+            decodes.video_read(frames)
         elif frames is not None:
             log.info("frame cache: decoded %s (%d frames at %s px) -> %s", stem, frames,
                      ", ".join(map(str, self.sizes)), self.dir)
@@ -251,8 +261,10 @@ class FrameCache:
             return None
 
     def _build_missing(self, stem: str, missing: list[_Entry], decode,
-                       indices: list[int] | None, frames_of: Path | None) -> int | None:
-        """-> how many frames it decoded; None: every entry was built by another run."""
+                       indices: list[int] | None, frames_of: Path | None,
+                       decodes: _Decodes | None) -> int | None:
+        """-> how many frames it decoded; None: every entry was built by another run.
+        ``decodes``: the load this read belongs to, whose bar it starts."""
         # Concurrent runs on one cache decode an entry once: the others wait, then read it.
         # Locks are taken in path order, so two runs wanting overlapping sizes never deadlock.
         # Creating a lock file or the cache directory on a full disk is the entry's one line too.
@@ -266,8 +278,8 @@ class FrameCache:
                 return None
             for e in todo:
                 log.debug("frame cache: decoding %s -> %s", stem, e.npy)
-            if self._decodes is not None:
-                self._decodes.decode_starts()
+            if decodes is not None:
+                decodes.decode_starts()
             frames = self._build(todo, self._prepared(decode(), [e.cache for e in todo],
                                                       frames_of))
             for e in todo:

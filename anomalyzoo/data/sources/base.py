@@ -233,13 +233,13 @@ class VideoSource(ABC):
         videos = list(dict.fromkeys(v for ids in plan.splits.values() for v in ids))
         # OpenCV decodes and resizes without holding the GIL, so a first run's cache build
         # takes one thread per core (half the time on 2 cores). The first failure cancels
-        # the videos not yet started.
-        pool = ThreadPoolExecutor(max(1, min(cores(), len(videos))))
-        try:
-            with self.cache.decoding(len(videos)):  # one progress bar, one line when done
+        # the videos not yet started; the decodes under way end before the bar does.
+        with self.cache.decoding(len(videos)):  # one progress bar, one line when done
+            pool = ThreadPoolExecutor(max(1, min(cores(), len(videos))))
+            try:
                 per_video = dict(zip(videos, pool.map(lambda v: self.frameset(v, plan), videos)))
-        finally:
-            pool.shutdown(cancel_futures=True)
+            finally:
+                pool.shutdown(cancel_futures=True)
         # train and calib hold normal frames only; test keeps every frame with its label
         return {
             "train": join([normal_only(per_video[v]) for v in plan.splits["train"]], self.image_size),

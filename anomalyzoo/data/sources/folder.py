@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -35,8 +35,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from anomalyzoo.data.frameset import FrameSet
-from anomalyzoo.data.sources.base import (SPLITS, config_value, empty_frameset, frame_cache,
-                                          int_setting, join)
+from anomalyzoo.data.sources.base import SPLITS, config_value, frame_cache, int_setting, join
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.registry import DATASETS
 from anomalyzoo.runs.reading import require_regular_file
@@ -129,6 +128,17 @@ def class_folders(parent: Path) -> list[Path]:
     return sorted(p for p in parent.iterdir() if p.is_dir())
 
 
+@dataclass(frozen=True)
+class Part:
+    """Images that become one cache entry (one folder's share of a split): ``(sorted
+    position, path)`` each; the video id is ``kind``, or with ``video_prefix``
+    ``<prefix>-<NNN>`` per image."""
+    images: list[tuple[int, Path]]
+    name: str
+    kind: str
+    video_prefix: str | None = None
+
+
 @DATASETS.register("folder")
 class Folder:
     def __init__(self, cfg: DictConfig):
@@ -140,7 +150,13 @@ class Folder:
         if not root.is_dir():
             raise AnomalyzooError(f"data root does not exist: {root}", path=root, key="data.root")
         layout = detect_layout(root, config_value(self.cfg, "layout", "auto"))
-        splits = self._load_mvtec(root) if layout == "mvtec" else self._load_normal_anomalous(root)
+        plan = self._plan_mvtec(root) if layout == "mvtec" else self._plan_normal_anomalous(root)
+        # every folder is listed and checked before anything is decoded; then one progress
+        # bar and one line for the decode, as a video source's load has
+        parts = {split: [p for p in split_parts if p.images] for split, split_parts in plan.items()}
+        with self.cache.decoding(sum(map(len, parts.values())), unit="image list"):
+            splits = {split: join([self._frames(p) for p in split_parts], self.cache.image_size)
+                      for split, split_parts in parts.items()}
         # images, not videos: no clip can be made of them (data/clips.py refuses)
         return {name: replace(fs, time_ordered=False) for name, fs in splits.items()}
 
@@ -149,7 +165,7 @@ class Folder:
         stride, so frame_index is the image's sorted position in its folder."""
         return list(enumerate(list_images(folder)))[::self.cache.stride]
 
-    def _load_normal_anomalous(self, root: Path) -> dict[str, FrameSet]:
+    def _plan_normal_anomalous(self, root: Path) -> dict[str, list[Part]]:
         if not (root / "normal").is_dir():
             raise AnomalyzooError("missing normal/ folder of the folder layout", path=root / "normal")
         normal = self._listed(root / "normal")
@@ -164,14 +180,13 @@ class Folder:
                 anomalous[type_dir.name] = self._listed(type_dir)
         positions = split_positions(len(normal), config_value(self.cfg, "split_fractions"),
                                     int_setting(self.cfg, "seed", 0))
-        parts = {name: self._frames([normal[i] for i in pos], f"folder-{NORMAL}-{name}", NORMAL)
-                 for name, pos in positions.items()}
-        tests = [parts["test"]] + [self._frames(images, f"folder-{kind}-test", kind)
-                                   for kind, images in anomalous.items() if images]
-        return {"train": parts["train"], "calib": parts["calib"],
-                "test": join([t for t in tests if len(t)], self.cache.image_size)}
+        plan = {name: [Part([normal[i] for i in pos], f"folder-{NORMAL}-{name}", NORMAL)]
+                for name, pos in positions.items()}
+        plan["test"] += [Part(images, f"folder-{kind}-test", kind)
+                         for kind, images in anomalous.items()]
+        return plan
 
-    def _load_mvtec(self, root: Path) -> dict[str, FrameSet]:
+    def _plan_mvtec(self, root: Path) -> dict[str, list[Part]]:
         fraction = calib_fraction(config_value(self.cfg, "calib_fraction"))
         seed = int_setting(self.cfg, "seed", 0)
         train_dir, test_dir = root / "train", root / "test"
@@ -188,7 +203,6 @@ class Folder:
         if (test_dir / NORMAL).is_dir():
             raise AnomalyzooError(f"'{NORMAL}' is reserved for normal images (MVTec calls them "
                                   f"good/); rename this defect type", path=test_dir / NORMAL)
-        # every folder is listed and checked before anything is decoded
         train = self._listed(train_dir / MVTEC_NORMAL)
         if not train:
             raise AnomalyzooError("no images found", path=train_dir / MVTEC_NORMAL)
@@ -198,26 +212,22 @@ class Folder:
         calib = set(calib_positions(len(train), fraction, seed, train_dir / MVTEC_NORMAL).tolist())
         parts = {"train": [im for i, im in enumerate(train) if i not in calib],
                  "calib": [im for i, im in enumerate(train) if i in calib]}
-        out = {split: self._frames(images, f"folder-mvtec-train-{split}", NORMAL,
-                                   video_prefix=f"train-{MVTEC_NORMAL}")
-               for split, images in parts.items()}
+        plan = {split: [Part(images, f"folder-mvtec-train-{split}", NORMAL,
+                             video_prefix=f"train-{MVTEC_NORMAL}")]
+                for split, images in parts.items()}
         # normal test images first, then each defect type in sorted order
         order = [MVTEC_NORMAL] + [d for d in tests if d != MVTEC_NORMAL]
-        out["test"] = join([self._frames(tests[d], f"folder-mvtec-test-{d}",
-                                         NORMAL if d == MVTEC_NORMAL else d,
-                                         video_prefix=f"test-{d}")
-                            for d in order if tests[d]], self.cache.image_size)
-        return out
+        plan["test"] = [Part(tests[d], f"folder-mvtec-test-{d}",
+                             NORMAL if d == MVTEC_NORMAL else d, video_prefix=f"test-{d}")
+                        for d in order]
+        return plan
 
-    def _frames(self, images: list[tuple[int, Path]], name: str, kind: str,
-                video_prefix: str | None = None) -> FrameSet:
-        """One cache entry per (folder, split). The video id is ``kind`` (the whole folder
-        is one video) or, with ``video_prefix``, ``<prefix>-<NNN>`` per image."""
-        if not images:
-            return empty_frameset(self.cache.image_size)
-        cached = self.cache.images([p for _, p in images], [i for i, _ in images], name)
-        n = len(images)
-        videos = (np.full(n, kind) if video_prefix is None
-                  else np.array([f"{video_prefix}-{i:03d}" for i, _ in images]))
+    def _frames(self, part: Part) -> FrameSet:
+        """A part's images, read from (or decoded into) its cache entry."""
+        cached = self.cache.images([p for _, p in part.images], [i for i, _ in part.images],
+                                   part.name)
+        n, kind = len(part.images), part.kind
+        videos = (np.full(n, kind) if part.video_prefix is None
+                  else np.array([f"{part.video_prefix}-{i:03d}" for i, _ in part.images]))
         return FrameSet(cached.frames, np.full(n, int(kind != NORMAL), np.int64),
                         np.full(n, kind), videos, cached.frame_index)

@@ -14,21 +14,28 @@ from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from anomalyzoo.errors import AnomalyzooError
-from anomalyzoo.hardware import cores
 
 from .params import resolve, video_frames
 
 log = logging.getLogger(__name__)
 
 # One worker's CPU time per frame (render + mp4v write) per megapixel of frame, and the CPU
-# time a worker process takes to start (its imports): `python benchmarks/synthetic_rate.py`
-# on the 2-core development machine (AMD EPYC) measured 8.5 ms per 720x480 frame over the
-# default plan's mix of normal and anomalous frames (0.0247 s per megapixel-frame) and a
-# 2.6 s start.
+# time a worker process takes to start (its imports): CPU time, not wall time, so that the
+# estimate is what idle cores take whatever else ran beside the measurement. Both are what
+# `python benchmarks/synthetic_rate.py` prints (its docstring says how it measures them).
 SECONDS_PER_MEGAPIXEL_FRAME = 0.0247
 WORKER_START_S = 2.6
 
 _said: set[str] = set()
+
+
+def cores() -> int:
+    """The cores this process may run on, as ``anomalyzoo.hardware.cores`` counts them
+    (that module imports torch; this one imports none of its own)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
 
 
 def worker_count(workers: int | None, videos: int) -> int:

@@ -248,8 +248,9 @@ def write_dataset(layout: str, root: Path, cfg: dict) -> Path:
         make_dir(staging)
         try:
             jobs = plan_jobs(layout, cfg)
+            frames = sum(j.n_frames for j in jobs)
             announce(layout, root, cfg)  # before the first frame: generating takes a while
-            with Progress(sum(j.n_frames for j in jobs), "frame", f"synthetic {layout}") as bar:
+            with Progress(frames, "frame", f"synthetic {layout}") as bar:
                 results = render_all(jobs, staging, cfg["workers"], bar)
             write_annotations(layout, staging, jobs, results, cfg["fps"])
             (staging / MARKER).write_text(copy_identity(layout, cfg))  # last: the copy is complete
@@ -259,6 +260,8 @@ def write_dataset(layout: str, root: Path, cfg: dict) -> Path:
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
+    # the plan's frames: every one was written, or no copy was published (the bar only
+    # counts what the workers' stdout reported)
     log.info("synthetic %s: generated %d videos (%d frames) in %.0f s -> %s", layout, len(jobs),
-             bar.count, bar.seconds, root)
+             frames, bar.seconds, root)
     return root
