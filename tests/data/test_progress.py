@@ -1,24 +1,31 @@
 """What a long step says: generation is announced before its first frame and summed up when
 done, a load's cache decode and a closed-form fit each log one line with the right counts
-(no line per video), and a worker's progress lines add up to the frames it wrote."""
+(no line per video; none for a load that fails), a worker's progress lines add up to the
+frames it wrote, and a line logged under a shown bar is written once, through tqdm."""
 from __future__ import annotations
 
 import io
 import json
 import logging
 import re
+import sys
+import time
 from pathlib import Path
 
 import pytest
 import torch
 from conftest import compose_cfg
-from data_fixtures import data_cfg, write_saras
+from data_fixtures import data_cfg, write_folder, write_saras
+from omegaconf import OmegaConf
 
 from anomalyzoo.__main__ import announce_generation
 from anomalyzoo.data import build_splits
+from anomalyzoo.data import video as video_io
+from anomalyzoo.data.generate_task import generate as generate_task
 from anomalyzoo.data.progress import Progress
+from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.data.sources.roots import synthetic_root
-from anomalyzoo.data.synthetic import generate, worker, writer
+from anomalyzoo.data.synthetic import announce, generate, worker, writer
 from anomalyzoo.data.synthetic.announce import announce_first_use, estimate_s
 from anomalyzoo.data.synthetic.params import resolve
 from anomalyzoo.registry import MODELS
@@ -51,9 +58,16 @@ def synthetic_lines(tmp_path):
     logger.setLevel(level)
 
 
+class BarCountingNothing(Progress):
+    def advance(self, n: int = 1) -> None:
+        pass
+
+
 def test_generation_is_announced_before_its_first_frame_and_summed_up_when_done(
-        tmp_path, synthetic_lines):
+        tmp_path, synthetic_lines, monkeypatch):
     root = tmp_path / "saras"
+    # the summary counts the plan's frames, not the progress the workers reported
+    monkeypatch.setattr(writer, "Progress", BarCountingNothing)
     generate("saras", root, **SMALL)
     (first, on_disk_then), (last, on_disk_at_end) = synthetic_lines[0], synthetic_lines[-1]
     assert on_disk_then == []  # said before any frame was written
@@ -64,6 +78,16 @@ def test_generation_is_announced_before_its_first_frame_and_summed_up_when_done(
     assert last.endswith(f"-> {root}")
     assert on_disk_at_end == ["clip_01.mp4", "clip_02.mp4", "test_01.mp4"]
     assert len(synthetic_lines) == 2  # nothing per video
+
+
+def test_task_generate_logs_the_generators_summary_only(tmp_path, caplog):
+    cfg = OmegaConf.create({"data": data_cfg("saras", tmp_path / "cache", root=str(tmp_path / "out"),
+                                             synthetic={"seed": 0, "intensity": 1.0, **SMALL})})
+    caplog.set_level(logging.INFO, logger="anomalyzoo")
+    assert generate_task(cfg) == {"root": str(tmp_path / "out")}
+    lines = [r.getMessage() for r in caplog.records if r.name.startswith("anomalyzoo")]
+    assert [line.split(":")[0] for line in lines] == ["synthetic saras"] * 2, lines
+    assert "generating 3 videos" in lines[0] and "generated 3 videos (40 frames)" in lines[1]
 
 
 def test_the_command_line_announces_a_missing_copy_once_and_the_generator_does_not_repeat_it(
@@ -84,8 +108,10 @@ def test_the_command_line_says_it_before_loading_anything_and_only_for_a_fit(
         tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "cache"))
     sizes = [f"+data.synthetic.{key}={value}" for key, value in SMALL.items()]
-    for quiet in (["task=stream", *sizes], ["-m", *sizes], ["model=nope", *sizes]):
-        announce_generation(quiet)  # no fit, a Hydra flag, a config only the task composes
+    for quiet in (["task=stream", *sizes], ["-m", *sizes], ["model=nope", *sizes],
+                  ["data.image_size=5000", *sizes]):
+        # no fit, a Hydra flag, a config only the task composes, a size the run refuses
+        announce_generation(quiet)
         assert capsys.readouterr().out == ""
     announce_generation(sizes)
     line = capsys.readouterr().out
@@ -96,25 +122,104 @@ def test_the_command_line_says_it_before_loading_anything_and_only_for_a_fit(
     assert not (tmp_path / "cache").exists()  # said only
 
 
-def test_a_load_decodes_under_one_summary_line_and_none_per_video(tmp_path, caplog, capsys):
+def test_the_early_announcement_says_nothing_whatever_goes_wrong_in_it(
+        tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("ANOMALYZOO_CACHE", str(tmp_path / "cache"))
+
+    def broken(data_cfg):
+        raise RuntimeError("a bug in the early step")
+
+    monkeypatch.setattr(announce, "announce_first_use", broken)
+    announce_generation([f"+data.synthetic.{key}={value}" for key, value in SMALL.items()])
+    assert capsys.readouterr() == ("", "")  # no traceback: the command goes on to its own checks
+    assert announce.log.handlers == [] and announce.log.level == logging.NOTSET
+
+
+def saras_videos(tmp_path: Path):
+    # stride 2: 10 frames from each 20-frame clip, 15 from the 30-frame test clip
     root = write_saras(tmp_path / "saras", train={"clip_01": 20, "clip_02": 20, "clip_03": 20},
                        test={"test_01": 30}, anomalies=[("test_01", 5, 10, "smoke")])
-    cfg = data_cfg("saras", tmp_path / "cache", root=str(root), calib_videos=1)
+    return data_cfg("saras", tmp_path / "cache", root=str(root), calib_videos=1)
+
+
+def folder_images(tmp_path: Path):
+    # 10 normal images: 7 train, 2 calib, 1 test; an empty type folder is no entry
+    root = write_folder(tmp_path / "images", 10, {"scratch": 3, "empty": 0})
+    return data_cfg("folder", tmp_path / "cache", root=str(root))
+
+
+@pytest.mark.parametrize("source, decoded", [
+    (saras_videos, r"4 videos \(45 frames at 16 px\)"),
+    (folder_images, r"4 image lists \(13 frames at 16 px\)"),
+])
+def test_a_load_decodes_under_one_summary_line_and_none_per_entry(source, decoded, tmp_path,
+                                                                  caplog, capsys):
+    cfg = source(tmp_path)
     caplog.set_level(logging.DEBUG, logger="anomalyzoo.data.cache")
     build_splits(cfg)
     lines = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "anomalyzoo.data.cache"]
     info = [m for level, m in lines if level >= logging.INFO]
-    # stride 2: 10 frames from each 20-frame clip, 15 from the 30-frame test clip
     assert len(info) == 1, info
-    assert re.fullmatch(rf"frame cache: decoded 4 videos \(45 frames at 16 px\) in \d+ s -> "
+    assert re.fullmatch(rf"frame cache: decoded {decoded} in \d+ s -> "
                         rf"{re.escape(str(tmp_path / 'cache' / 'frames'))}", info[0])
     assert sum(m.startswith("frame cache: decoding ") for level, m in lines
-               if level == logging.DEBUG) == 4  # the per-video lines are DEBUG's
+               if level == logging.DEBUG) == 4  # the per-entry lines are DEBUG's
     assert capsys.readouterr().err == ""  # stderr is no terminal here: no bar
     caplog.clear()
     build_splits(cfg)  # every entry cached: nothing decoded, nothing said
     assert not [r for r in caplog.records
                 if r.name == "anomalyzoo.data.cache" and r.levelno >= logging.INFO]
+
+
+def test_a_failed_load_logs_no_summary_and_no_decode_outlives_it(tmp_path, caplog, monkeypatch):
+    root = write_saras(tmp_path / "saras", train={"clip_01": 4, "clip_02": 4, "clip_03": 4},
+                       test={"test_01": 4}, anomalies=[])
+    cfg = data_cfg("saras", tmp_path / "cache", root=str(root), calib_videos=1)
+    finished = []
+    real = video_io.iter_frames
+
+    def frames(path, *args, **kwargs):
+        if path.stem == "clip_02":  # fails once clip_01 is decoded, while clip_03 decodes
+            time.sleep(0.1)
+            raise AnomalyzooError("cannot decode", path=path)
+        if path.stem == "clip_03":
+            time.sleep(0.3)
+        yield from real(path, *args, **kwargs)
+        finished.append(path.stem)
+
+    monkeypatch.setattr(video_io, "iter_frames", frames)
+    monkeypatch.setattr("anomalyzoo.data.sources.base.cores", lambda: 2)
+    caplog.set_level(logging.INFO, logger="anomalyzoo.data.cache")
+    with pytest.raises(AnomalyzooError, match="cannot decode"):
+        build_splits(cfg)
+    assert {"clip_01", "clip_03"} <= set(finished)  # under way at the error: ended before it
+    # neither a summary of clip_01's decode nor a line of clip_03's, which ended after the error
+    assert [r.getMessage() for r in caplog.records if r.name == "anomalyzoo.data.cache"] == []
+
+
+class Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_line_logged_under_a_shown_bar_is_written_once_through_tqdm(monkeypatch):
+    monkeypatch.setattr(sys, "stderr", Terminal())  # the bar is shown on a terminal only
+    out = Terminal()
+    monkeypatch.setattr(sys, "stdout", out)
+    console, file_log = logging.StreamHandler(sys.stdout), logging.StreamHandler(io.StringIO())
+    console.setFormatter(logging.Formatter("[%(levelname)s] - %(message)s"))
+    root = logging.getLogger()
+    monkeypatch.setattr(root, "handlers", [console, file_log])
+    monkeypatch.setattr(root, "level", logging.INFO)
+    bar = Progress(4, "video", "frame cache")
+    assert root.handlers[0] is file_log and root.handlers[1] is not console  # tqdm's now
+    logging.getLogger("anomalyzoo.test").info("a warning from a decode thread")
+    bar.advance(4)
+    bar.close()
+    assert root.handlers == [console, file_log]  # given back when the bar goes
+    assert out.getvalue() == "[INFO] - a warning from a decode thread\n"
+    assert file_log.stream.getvalue() == "a warning from a decode thread\n"
+    assert "frame cache" in sys.stderr.getvalue()  # the bar was drawn there
 
 
 def test_a_worker_reports_every_frame_it_writes_and_stray_output_counts_for_nothing(
