@@ -73,7 +73,7 @@ from anomalyzoo.decision.events import EventTracker
 from anomalyzoo.decision.smoothing import build_smoother
 from anomalyzoo.deploy.member_paths import MembersScorer, is_fused, member_size
 from anomalyzoo.deploy.model import DeployedModel, load_deployed
-from anomalyzoo.deploy.paths import INFER_PATHS, path_threads
+from anomalyzoo.deploy.paths import BF16, INFER_PATHS, path_threads
 from anomalyzoo.deploy.predictor import Predictor
 from anomalyzoo.deploy.scorer_paths import scorer_path_names
 from anomalyzoo.errors import AnomalyzooError
@@ -91,7 +91,6 @@ from common.video import video_size, write_video
 CPU_PATHS = ["eager", "channels_last", "fused", "bf16", "bf16_weights", "compile", "compile_bf16",
              "onnx", "int8", "openvino", "openvino_bf16"]
 GPU_PATHS = ["cuda", "cuda_fp16", "cuda_bf16"]
-BF16_PATHS = ("bf16", "bf16_weights", "compile_bf16")
 # refused where they cannot run as named (openvino_bf16 without native bf16): left out by default
 OPTIONAL = {"openvino": "openvino", "openvino_bf16": "openvino"}
 BATCHES = (1, OFFLINE_BATCH, 64)
@@ -318,13 +317,21 @@ def member_timings(predict: Predictor, image_size: int) -> list[tuple[str, str, 
             for m, run, path in zip(scorer.fused.members, scorer.runs, scorer.paths)]
 
 
+def emulates_bf16(name: str) -> bool:
+    """A CPU path that runs bf16 emulated on a CPU without native bf16 (bf16, bf16_weights,
+    compile_bf16); one declared native_bf16 (openvino_bf16) is refused there instead."""
+    declared = INFER_PATHS.declaration(name)
+    return (declared is not None and declared.precision == BF16 and declared.device == "cpu"
+            and not declared.native_bf16)
+
+
 def path_row(bench: Bench, name: str, predict: Predictor, setup_s: float, args, native_bf16: bool,
              video: Path, decode: tuple[float, float]) -> dict:
     """One path's row: ms and core-ms per frame at each batch, stream fps beside its ceiling."""
     focus = (lambda n: np.ones(n)) if predict.reads_focus else (lambda n: None)
     predict.images(sample_images(bench, 1), focus=focus(1))  # first call: compiles / allocates
     row = {"bench": bench.label, "path": name, "setup_s": setup_s}
-    emulated = name in BF16_PATHS and not native_bf16
+    emulated = emulates_bf16(name) and not native_bf16
     for batch in BATCHES:
         if emulated and batch > 1:
             row[batch] = None

@@ -43,7 +43,7 @@ import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from anomalyzoo.data.clips import last_frame
-from anomalyzoo.deploy.paths import AUTO, INFER_PATHS, Artifacts, precision_path
+from anomalyzoo.deploy.paths import AUTO, INFER_PATHS, Artifacts, resolve_path
 from anomalyzoo.deploy.scorer_paths import scorer_path, scorer_path_names
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.fused import FOCUS_MEMBER, KEY as MEMBERS_MODEL_KEY, FusedDetector, Member
@@ -51,6 +51,7 @@ from anomalyzoo.models.fused import FOCUS_MEMBER, KEY as MEMBERS_MODEL_KEY, Fuse
 log = logging.getLogger(__name__)
 
 MEMBERS_KEY = "infer.members"
+MEMBER_PRECISION = "32-true"  # the fused test stage's arithmetic, whatever the run's precision
 LABEL = "members:"  # Predictor.path (and metrics.json infer_path) when members' paths differ
 # a member's input [B, C, s, s] on the CPU and the frames' native focus [B] (or None) -> errors [B]
 MemberRun = Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor]
@@ -75,8 +76,8 @@ def _export_model_name(art: Artifacts) -> str | None:
 
 
 def member_reference(device: str) -> str:
-    """Every member's reference path: fp32 torch (the fused test stage's arithmetic)."""
-    return precision_path("32-true", device)
+    """Every member's reference path: ``auto`` at MEMBER_PRECISION (fp32 torch)."""
+    return resolve_path(AUTO, MEMBER_PRECISION, device)
 
 
 def member_path_names(member: Member, device: str = "cpu") -> tuple[str, ...]:
@@ -85,7 +86,7 @@ def member_path_names(member: Member, device: str = "cpu") -> tuple[str, ...]:
     if member.reads_focus:
         return (reference,)
     if member.scores_frames:
-        names = scorer_path_names(member.net, "32-true", device)
+        names = scorer_path_names(member.net, MEMBER_PRECISION, device)
         if getattr(member.net, "bf16_features", False):
             names += tuple(p for p in scorer_path_names(member.net, "bf16-mixed", device)
                            if p not in names)
@@ -163,7 +164,7 @@ def member_choices(fused: FusedDetector, infer_path: str, pins: list[str | None]
         if pin is not None:
             paths.append(pin)
         elif infer_path in (AUTO, reference) or infer_path in names:
-            paths.append(reference if infer_path == AUTO else infer_path)
+            paths.append(resolve_path(infer_path, MEMBER_PRECISION, device))
         else:
             paths.append(reference)
             why = ("reads the native focus: its torch path only" if member.reads_focus
@@ -186,7 +187,7 @@ def member_run(member: Member, size: int, path: str, *, device: str = "cpu",
     net = member.net if path == member_reference(device) else copy.deepcopy(member.net)
     art = Artifacts(net, size, threads=threads, workdir=workdir)
     if member.scores_frames:
-        _, score, _ = scorer_path(art, path, device, member.model_name, "32-true")
+        _, score, _ = scorer_path(art, path, device, member.model_name, MEMBER_PRECISION)
         if member.reads_focus:
             return lambda x, focus: score(x, False, focus)[0]
         return lambda x, focus: score(x, False)[0]

@@ -32,10 +32,11 @@ from anomalyzoo.deploy.export_meta import (ONNX_ONLY_VERSION, check_onnx_input, 
                                            export_clip, export_file, export_preprocess_version,
                                            read_export_meta)
 from anomalyzoo.deploy.onnx import ONNX_ERRORS
-from anomalyzoo.deploy.paths import AUTO, Artifacts, INFER_PATHS, is_int8, resolve_path
+from anomalyzoo.deploy.paths import (AUTO, BF16, Artifacts, INFER_PATHS, is_int8, resolve_path,
+                                     scorer_family)
 from anomalyzoo.deploy.predictor import Predictor, predictor
 from anomalyzoo.deploy.member_paths import LABEL as MEMBERS_LABEL
-from anomalyzoo.deploy.scorer_paths import refuse_int8, runs_bf16
+from anomalyzoo.deploy.scorer_paths import refuse_int8
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import resolve_precision
 from anomalyzoo.models.focus import reads_focus
@@ -105,9 +106,11 @@ class DeployedModel:
     @property
     def bf16_features(self) -> bool:
         """A FrameScorer whose features run in bf16 at a bf16 precision (deploy/scorer_paths.py)."""
-        # the precision first: an fp32 export's ONNX paths never load its weights.pt
-        return (self.scores_frames and self.precision.startswith("bf16")
-                and not self.artifacts.onnx_only and runs_bf16(self.artifacts.network(), self.precision))
+        # the network is asked at a bf16 precision only: an fp32 export's ONNX paths never load
+        # its weights.pt
+        return (self.scores_frames and not self.artifacts.onnx_only
+                and scorer_family(self.precision, lambda: getattr(self.artifacts.network(),
+                                                                  "bf16_features", False)) == BF16)
 
     @property
     def scores_frames(self) -> bool:

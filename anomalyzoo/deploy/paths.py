@@ -95,14 +95,23 @@ class PathRegistry(Registry):
     """The inference paths: a Registry whose entries are InferPaths (what each path is), kept
     in registration order, the order the stream's ``auto`` measures a precision's paths in."""
 
-    def register(self, name: str, *, config: dict | None = None) -> Callable[[InferPath], InferPath]:
-        add = super().register(name, config=config)
+    def register(self, name: str) -> Callable[[InferPath], InferPath]:
+        """Decorator; a path publishes no config (``infer.path`` names it). A second reference
+        of one precision family on one device is refused: the test stage runs the one."""
+        add = super().register(name)
 
         def declared(path: InferPath) -> InferPath:
             if not isinstance(path, InferPath):
                 raise AnomalyzooError(f"inference path '{name}' must be registered as an "
                                       f"InferPath (deploy/paths.py: how it is built and what it "
                                       f"is), got {path!r:.80}")
+            if path.reference:
+                existing = self.reference(path.precision, path.device)
+                if existing not in (None, name):
+                    raise AnomalyzooError(f"inference path '{name}' is declared the reference of "
+                                          f"{path.precision} on {path.device}, which '{existing}' "
+                                          f"already is: a precision has one reference path (what "
+                                          f"the test stage runs); register it with reference=False")
             return add(path)
 
         return declared
@@ -110,6 +119,11 @@ class PathRegistry(Registry):
     def declared(self) -> dict[str, InferPath]:
         """Every path's declaration, in registration order."""
         return dict(self._items)
+
+    def reference(self, family: str, device: str) -> str | None:
+        """The path declared the reference of a precision ``family`` on ``device``; None: none."""
+        return next((n for n, p in self._items.items()
+                     if p.reference and p.precision == family and p.device == device), None)
 
     def declaration(self, name) -> InferPath | None:
         """``name``'s declaration; None for a name that is no path (``auto``, a fused label)."""
@@ -134,6 +148,16 @@ def is_graph(name: str) -> bool:
 def precision_family(precision: str) -> str:
     """A Lightning ``precision`` -> the precision family of the paths that run it."""
     return BF16 if precision.startswith("bf16") else FP16 if precision.startswith("16") else FP32
+
+
+def scorer_family(precision: str, bf16_features: bool | Callable[[], bool]) -> str:
+    """The precision family a FrameScorer runs at (deploy/scorer_paths.py), decided here only:
+    bf16 for one whose features may run in bf16 (``bf16_features``: a model's flag, or a
+    callable that reads it, asked only at a bf16 precision so that an fp32 export never loads
+    its network to answer) at a bf16 run ``precision``; else fp32 (exact feature values)."""
+    if precision_family(precision) != BF16:
+        return FP32
+    return BF16 if (bf16_features() if callable(bf16_features) else bf16_features) else FP32
 
 
 @dataclass(frozen=True)
@@ -412,7 +436,8 @@ def openvino_bf16(art: Artifacts) -> Reconstruct:
 def openvino_int8(art: Artifacts) -> Reconstruct:
     """OpenVINO's CPU plugin on the static int8 model (the ``int8`` path's QDQ file, the same
     calibration), with OpenVINO's int8 kernels: a fast path on a CPU without native bf16 (its
-    speed against ONNX Runtime's int8: benchmarks/openvino_int8.py, docs/benchmarks.md);
+    speed against ONNX Runtime's int8: benchmarks/openvino_int8.py, docs/benchmarks.md,
+    "OpenVINO's own int8 (NNCF)");
     like int8, check AUROC against eager first."""
     _openvino()
     return openvino_reconstruct(openvino_compiled(int8_model(art), art.threads, bf16=False))
@@ -425,7 +450,8 @@ def path_threads(setting, path: str) -> int | None:
     OpenVINO's paths count as torch paths here: its latency hint pins one worker per core
     (ENABLE_CPU_PINNING), so all cores would leave the decoder none. The latency each choice
     gives beside the decoder: ``benchmarks/inference_paths.py --latency`` (docs/benchmarks.md,
-    Threads and OpenMP waiting). A name that is no path (a fused label) counts as torch's."""
+    "Threads and OpenMP waiting: realtime latency"). A name that is no path (a fused label)
+    counts as torch's."""
     declared = INFER_PATHS.declaration(path)
     if setting or declared is None or declared.library != ONNXRUNTIME:
         return stream_threads(setting)
@@ -462,10 +488,6 @@ for _name, _declared in (
     INFER_PATHS.register(_name)(_declared)
 del _name, _declared
 
-# The built-in paths' groups, read by tests and benchmarks (the code reads the declarations,
-# so that a plugin's paths join them)
-INT8_PATHS = tuple(n for n, p in INFER_PATHS.declared().items() if p.int8)
-GRAPH_PATHS = tuple(n for n, p in INFER_PATHS.declared().items() if p.graph)
 # a version-1 export's network: its fp32 ONNX graph (model.onnx), on ONNX Runtime only
 V1_PATH = "onnx"
 
@@ -477,15 +499,19 @@ def torch_device(device_type: str) -> str:
 
 def reference_path(family: str, device_type: str = "cpu") -> str | None:
     """The declared reference path of a precision ``family`` on ``device_type``; None: none."""
-    device = torch_device(device_type)
-    return next((n for n, p in INFER_PATHS.declared().items()
-                 if p.reference and p.precision == family and p.device == device), None)
+    return INFER_PATHS.reference(family, torch_device(device_type))
 
 
 def precision_path(precision: str, device_type: str) -> str:
     """The inference path that runs a network at a Lightning ``precision`` on ``device_type``:
     what the test stage runs, and whose precision ``auto`` keeps (the declared reference)."""
-    path = reference_path(precision_family(precision), device_type)
+    return _reference_of(precision_family(precision), device_type, precision)
+
+
+def _reference_of(family: str, device_type: str, precision: str) -> str:
+    """``reference_path``, refused with one line naming the run's ``precision`` where none is
+    declared (fp16 has a GPU's only)."""
+    path = reference_path(family, device_type)
     if path is None:
         raise AnomalyzooError(f"precision '{precision}' needs a GPU; on a CPU use bf16-mixed or "
                               f"32-true", key="trainer.precision")
@@ -498,8 +524,8 @@ def resolve_path(infer_path: str, precision: str, device_type: str = "cpu", onnx
     ``task=stream``: a named path is checked against the registered ones and kept (what it
     cannot run is refused where it is built); ``auto`` is the reference path (declared
     ``reference``) of the precision the model runs at on ``device_type``: a Reconstructor's
-    at the run's ``precision``; a FrameScorer's (``scores_frames``) in fp32, or in bf16 for one
-    whose features run in bf16 (``bf16_features``) at a bf16 precision (deploy/scorer_paths.py);
+    at the run's ``precision``; a FrameScorer's (``scores_frames``) at ``scorer_family``'s, fp32
+    or, for one whose features may run in bf16 (``bf16_features``), bf16 at a bf16 precision;
     a version-1 export's (``onnx_only``), whose network only ONNX Runtime runs: V1_PATH. On a
     CPU the stream's ``auto`` measures instead (stream/auto_path.py), among the paths whose
     errors agree with the one the test stage ran."""
@@ -512,5 +538,5 @@ def resolve_path(infer_path: str, precision: str, device_type: str = "cpu", onnx
         require_onnxruntime_for_v1(importlib.util.find_spec("onnxruntime") is not None)
         return V1_PATH
     if scores_frames:
-        precision = "bf16-mixed" if bf16_features and precision.startswith("bf16") else "32-true"
+        return _reference_of(scorer_family(precision, bf16_features), device_type, precision)
     return precision_path(precision, device_type)

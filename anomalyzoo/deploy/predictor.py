@@ -31,7 +31,6 @@ touching the network again.
 """
 from __future__ import annotations
 
-import importlib.util  # tests patch importlib.util.find_spec (resolve_path) through here
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -160,9 +159,6 @@ def _device_type(net: nn.Module | None) -> str:
     if tensor is not None and tensor.device.type != "cpu":
         return tensor.device.type
     return machine_device()
-
-
-concrete_path = resolve_path  # infer.path -> a path (deploy/paths.py), importable from here too
 
 
 def predictor(model: nn.Module | Artifacts, precision: str, infer_path: str = AUTO,

@@ -19,10 +19,10 @@ from typing import Callable
 import torch
 
 from anomalyzoo.deploy.onnx import ONNX_ERRORS, ONNX_INPUT, ONNX_MAP, example_input
-from anomalyzoo.deploy.paths import (AUTO, BF16, FP32, INFER_PATHS, ONNXRUNTIME, Artifacts,
+from anomalyzoo.deploy.paths import (AUTO, BF16, INFER_PATHS, ONNXRUNTIME, OPENVINO, Artifacts,
                                      fp32_onnx, is_int8, openvino_compiled, ort_session,
                                      precision_path, reference_path, resolve_path,
-                                     require_native_bf16, torch_device)
+                                     require_native_bf16, scorer_family, torch_device)
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.focus import reads_focus
 
@@ -53,11 +53,6 @@ def refuse_focus_path(infer_path: str, model_name: str, reference: str | None = 
                               f"alone); use infer.path={reference} or auto", key="infer.path")
 
 
-def runs_bf16(net, precision: str) -> bool:
-    """Whether ``net`` computes its features in bf16 at the run ``precision``."""
-    return bool(getattr(net, "bf16_features", False)) and precision.startswith("bf16")
-
-
 def scorer_paths(family: str, device: str = "cpu") -> tuple[str, ...]:
     """The FrameScorer rule: the paths declared ``frame_scorer`` of a precision ``family``,
     torch's on ``device``, its reference (what the test stage runs) first."""
@@ -72,7 +67,7 @@ def scorer_path_names(net, precision: str = "32-true", device: str = "cpu") -> t
     """The paths a FrameScorer runs on at a run ``precision``, its reference first: the fp32
     reference, onnx and openvino; for a model whose features run in bf16 at a bf16
     precision, its bf16 reference and openvino_bf16 (``scorer_paths``)."""
-    return scorer_paths(BF16 if runs_bf16(net, precision) else FP32, device)
+    return scorer_paths(scorer_family(precision, getattr(net, "bf16_features", False)), device)
 
 
 def _named_paths(net, device: str) -> tuple[str, ...]:
@@ -102,7 +97,7 @@ def _torch_scorer(net, device: str, image_size: int | None, bf16: bool) -> tuple
     return score, has_map
 
 
-def _onnx_scorer(art: Artifacts) -> tuple[ScoreFrames, bool]:
+def _onnx_scorer(art: Artifacts, path: str) -> tuple[ScoreFrames, bool]:
     session = ort_session(fp32_onnx(art), art.threads)
     names = [o.name for o in session.get_outputs()]
     if ONNX_ERRORS not in names:
@@ -118,10 +113,11 @@ def _onnx_scorer(art: Artifacts) -> tuple[ScoreFrames, bool]:
     return score, has_map
 
 
-def _openvino_scorer(art: Artifacts, path: str, bf16: bool) -> tuple[ScoreFrames, bool]:
-    if INFER_PATHS.get(path).native_bf16:
+def _openvino_scorer(art: Artifacts, path: str) -> tuple[ScoreFrames, bool]:
+    declared = INFER_PATHS.get(path)
+    if declared.native_bf16:
         require_native_bf16(path)
-    compiled = openvino_compiled(fp32_onnx(art), art.threads, bf16)
+    compiled = openvino_compiled(fp32_onnx(art), art.threads, declared.precision == BF16)
     names = [o.get_any_name() for o in compiled.outputs]
     if ONNX_ERRORS not in names:
         raise AnomalyzooError(f"the ONNX model has no {ONNX_ERRORS!r} output (it has {names})",
@@ -137,6 +133,23 @@ def _openvino_scorer(art: Artifacts, path: str, bf16: bool) -> tuple[ScoreFrames
     return score, has_map
 
 
+# a graph library's runner of the errors graph: (Artifacts, path) -> (ScoreFrames, has a map)
+GRAPH_SCORERS: dict[str, Callable[[Artifacts, str], tuple[ScoreFrames, bool]]] = {
+    ONNXRUNTIME: _onnx_scorer, OPENVINO: _openvino_scorer}
+
+
+def _graph_scorer(art: Artifacts, path: str) -> tuple[ScoreFrames, bool]:
+    """``path``'s graph through the runner of its declared library; a library with none (a
+    plugin's) is refused with one line."""
+    library = INFER_PATHS.get(path).library
+    if library not in GRAPH_SCORERS:
+        raise AnomalyzooError(f"inference path '{path}' is declared frame_scorer on library "
+                              f"'{library}', which has no FrameScorer runner (deploy/"
+                              f"scorer_paths.py runs torch, {', '.join(GRAPH_SCORERS)})",
+                              key="infer.path")
+    return GRAPH_SCORERS[library](art, path)
+
+
 def scorer_path(art: Artifacts, infer_path: str, device: str, model_name: str,
                 precision: str = "32-true") -> tuple[str, ScoreFrames, bool]:
     """-> (the concrete path, its ScoreFrames, whether it gives an anomaly map) for
@@ -148,9 +161,7 @@ def scorer_path(art: Artifacts, infer_path: str, device: str, model_name: str,
         # an export's graph: no network loaded
         if reads_focus(art.net):
             refuse_focus_path(infer_path, model_name, precision_path("32-true", device))
-        if declared.library == ONNXRUNTIME:
-            return (infer_path, *_onnx_scorer(art))
-        return (infer_path, *_openvino_scorer(art, infer_path, bf16=declared.precision == BF16))
+        return (infer_path, *_graph_scorer(art, infer_path))
     net = art.network()
     if infer_path == AUTO:
         infer_path = resolve_path(AUTO, precision, device, scores_frames=True,

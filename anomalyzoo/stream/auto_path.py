@@ -56,7 +56,7 @@ from anomalyzoo.deploy.member_paths import (MembersScorer, member_path_names, me
 from anomalyzoo.deploy.model import ERROR
 from anomalyzoo.deploy.paths import (BF16, FP32, INFER_PATHS, LIBRARY_PACKAGES, ONNXRUNTIME,
                                      OPENVINO, V1_PATH, InferPath, is_graph, path_threads,
-                                     require_onnxruntime_for_v1)
+                                     precision_family, require_onnxruntime_for_v1, scorer_family)
 from anomalyzoo.deploy.predictor import Predictor, predictor
 from anomalyzoo.deploy.scorer_paths import scorer_paths
 from anomalyzoo.errors import AnomalyzooError
@@ -132,7 +132,8 @@ def cache_key(model_name: str, image_size: int, precision: str, mode: str, batch
               threads, frame_size: tuple[int, int], preprocess_version: int) -> str:
     """What the measured ranking depends on: the machine, the network and the workload (the
     probe's reader prepares each frame as the model's version does a video file's, whose
-    costs differ (docs/benchmarks.md, Preprocessing; benchmarks/preprocess_profile.py), and
+    costs differ (docs/benchmarks.md, "Preprocessing at 720p, 1080p and 4K";
+    benchmarks/preprocess_profile.py), and
     version 3 from PyAV's YUV frame, whose entries say so, as entries measured on its BGR
     path before must not be reused)."""
     reader = " from YUV" if uses_pyav(preprocess_version) else ""
@@ -188,7 +189,7 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
     paths = cpu_paths()
     have = {ONNXRUNTIME: have_onnxruntime, OPENVINO: have_openvino}
     if scores_frames:  # deploy/scorer_paths.py: fp32 graphs, or bf16 features at a bf16 run
-        at_bf16 = bf16_features and precision.startswith("bf16")
+        at_bf16 = scorer_family(precision, bf16_features) == BF16
         # the FrameScorer rule's paths, its graphs first, its reference (the test stage's) last
         fp32, bf16 = ([*names[1:], names[0]] for names in map(scorer_paths, (FP32, BF16)))
         keep, other = (bf16, fp32) if at_bf16 else (fp32, bf16)
@@ -204,7 +205,7 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
         require_onnxruntime_for_v1(have_onnxruntime)
         why = ("a version-1 export has no weights a torch path can load safely; re-export it "
                "(task=export from_run=<training run>) to measure them")
-        if precision.startswith("bf16"):
+        if precision_family(precision) == BF16:
             why += f": its fp32 ONNX model runs instead of the run's {precision}"
         pruned = {p: why for p, d in paths.items() if not d.int8 and p != V1_PATH}
         # OpenVINO could run the ONNX file, but the parity check needs a torch path's errors
@@ -213,8 +214,9 @@ def candidates(precision: str, native_bf16: bool, have_onnxruntime: bool,
                           "measure it" for p, d in paths.items() if d.library == OPENVINO})
         pruned.update({p: _other_precision(precision) for p, d in paths.items() if d.int8})
         return [V1_PATH], pruned
-    bf16_run = precision.startswith("bf16")
-    keep, family = (list(BF16_PATHS), BF16) if bf16_run else (list(FP32_PATHS), FP32)
+    # a CPU has no fp16 path: an fp16 run measures fp32's (its reference refuses the CPU)
+    family = BF16 if precision_family(precision) == BF16 else FP32
+    keep = list(BF16_PATHS if family == BF16 else FP32_PATHS)
     pruned = {p: COMPILE_TOO_SLOW if d.compiled else _other_precision(precision)
               for p, d in paths.items() if d.compiled or d.precision != family}
     _prune_here(keep, pruned, native_bf16, have)
@@ -337,6 +339,8 @@ def auto_path(model, *, threads, batch_size: int, realtime: bool, pace: float,
         if not ref_errors:
             try:
                 ref_errors.append(errors(reference))
+            except RefusedCheckpoint:
+                raise  # crafted weights stop the stream, as in the probe (timings cached: none ran)
             except AnomalyzooError as exc:  # e.g. openvino_bf16 on a CPU without native bf16
                 raise AnomalyzooError(
                     f"the test stage ran on infer.path={reference}, which cannot run here "

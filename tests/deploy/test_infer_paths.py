@@ -1,4 +1,5 @@
 """Inference-path parity: every path's AUROC within 0.005 of fp32 eager on the same frames."""
+import importlib.util
 from dataclasses import replace
 
 import numpy as np
@@ -6,12 +7,11 @@ import pytest
 import torch
 from torchmetrics.functional.classification import binary_auroc
 
-import anomalyzoo.deploy.predictor as predictor_module
 from anomalyzoo.data import build_splits
 from anomalyzoo.deploy import paths as infer_paths
 from anomalyzoo.deploy.model import ERROR, load_deployed
-from anomalyzoo.deploy.paths import int8_model
-from anomalyzoo.deploy.predictor import concrete_path, predictor
+from anomalyzoo.deploy.paths import int8_model, resolve_path
+from anomalyzoo.deploy.predictor import predictor
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.hardware import cpu_has_bf16
 from anomalyzoo.runs.rundir import RunDir
@@ -69,26 +69,26 @@ def test_int8_is_quantized_from_a_run_on_its_calibration_frames(trained_run, exp
 
 def test_auto_is_the_reference_path_of_the_runs_precision(monkeypatch):
     # what the test stage runs at that precision (measuring is the stream's auto, auto_path.py)
-    assert concrete_path("auto", "32-true") == "eager"  # fp32, the fp32 test stage's own path
-    assert concrete_path("auto", "bf16-mixed") == "bf16"  # whatever this CPU has: parity first
-    assert concrete_path("onnx", "bf16-mixed") == "onnx"  # a named path is kept
+    assert resolve_path("auto", "32-true") == "eager"  # fp32, the fp32 test stage's own path
+    assert resolve_path("auto", "bf16-mixed") == "bf16"  # whatever this CPU has: parity first
+    assert resolve_path("onnx", "bf16-mixed") == "onnx"  # a named path is kept
     with pytest.raises(AnomalyzooError, match="key 'trainer.precision'.*needs a GPU"):
-        concrete_path("auto", "16-mixed")
+        resolve_path("auto", "16-mixed")
     # a version-1 export's network runs on ONNX Runtime only, at any precision
-    assert concrete_path("auto", "bf16-mixed", onnx_only=True) == "onnx"
-    assert concrete_path("auto", "32-true", "cuda", onnx_only=True) == "onnx"
-    assert concrete_path("auto", "bf16-mixed", "cuda") == "cuda_bf16"
-    assert concrete_path("auto", "16-mixed", "cuda") == "cuda_fp16"
-    assert concrete_path("auto", "32-true", "cuda") == "cuda"
+    assert resolve_path("auto", "bf16-mixed", onnx_only=True) == "onnx"
+    assert resolve_path("auto", "32-true", "cuda", onnx_only=True) == "onnx"
+    assert resolve_path("auto", "bf16-mixed", "cuda") == "cuda_bf16"
+    assert resolve_path("auto", "16-mixed", "cuda") == "cuda_fp16"
+    assert resolve_path("auto", "32-true", "cuda") == "cuda"
     net = torch.nn.Conv2d(3, 3, 1)
     assert predictor(net, "32-true", device_type="cpu").path == "eager"
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # a network on a CPU-only machine
     assert predictor(net, "32-true").path == "eager" and predictor(net, "bf16-mixed").path == "bf16"
     # auto never depends on onnxruntime being installed, except for a version-1 export
-    monkeypatch.setattr(predictor_module.importlib.util, "find_spec", lambda name: None)
-    assert concrete_path("auto", "32-true") == "eager"
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
+    assert resolve_path("auto", "32-true") == "eager"
     with pytest.raises(AnomalyzooError, match="ONNX Runtime only"):
-        concrete_path("auto", "32-true", onnx_only=True)
+        resolve_path("auto", "32-true", onnx_only=True)
 
 
 def test_the_test_stage_runs_the_path_of_its_precision():
@@ -99,7 +99,7 @@ def test_the_test_stage_runs_the_path_of_its_precision():
 
 def test_unknown_or_unavailable_path_is_a_clear_error(trained_run, monkeypatch):
     with pytest.raises(AnomalyzooError, match="unknown inference path 'fast'; available: .*onnx"):
-        concrete_path("fast", "32-true")
+        resolve_path("fast", "32-true")
     model = load_deployed(trained_run)
     with pytest.raises(AnomalyzooError, match="unknown inference path 'fast'; available: .*onnx"):
         model.predictor("fast")

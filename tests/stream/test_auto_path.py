@@ -4,7 +4,7 @@ import json
 import pytest
 
 from anomalyzoo.deploy.model import ERROR
-from anomalyzoo.deploy.paths import INT8_PATHS
+from anomalyzoo.deploy.paths import INFER_PATHS, is_int8
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.stream import auto_path
 from anomalyzoo.stream.auto_path import BF16_PATHS, FP32_PATHS, candidates, choose
@@ -62,7 +62,8 @@ def test_rules_prune_but_keep_the_runs_precision():
         paths, pruned = candidates(precision, native_bf16=True, have_onnxruntime=True, onnx_only=True,
                                    have_openvino=True)
         assert paths == ["onnx"] and "version-1 export" in pruned["eager"] and "int8" in pruned
-        assert set(pruned) == set(FP32_PATHS + BF16_PATHS + INT8_PATHS + ("compile", "compile_bf16")) - {"onnx"}
+        int8 = {p for p in INFER_PATHS.list() if is_int8(p)}
+        assert set(pruned) == (set(FP32_PATHS + BF16_PATHS + ("compile", "compile_bf16")) | int8) - {"onnx"}
     with pytest.raises(AnomalyzooError, match="ONNX Runtime only"):
         candidates("32-true", native_bf16=True, have_onnxruntime=False, onnx_only=True)
 

@@ -13,7 +13,7 @@ import torch
 import yaml
 from conftest import compose_cfg
 
-from anomalyzoo.deploy.paths import GRAPH_PATHS
+from anomalyzoo.deploy.paths import is_graph
 from anomalyzoo.tasks import run
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.models.weights import run_state_dict
@@ -211,7 +211,7 @@ def test_a_crafted_weights_file_is_refused_by_every_torch_path(exported, tiny_sa
     craft(shared / "weights.pt", marker)
     if path in AUTO_PRECISION:
         _rewrite_meta(shared, lambda m: m.update(precision=AUTO_PRECISION[path]))
-    if path in GRAPH_PATHS:
+    if is_graph(path):
         assert _stream(shared, path, tiny_saras, tmp_path / "out")["frames_scored"] == 30
     else:
         with pytest.raises(AnomalyzooError) as err:
