@@ -42,6 +42,7 @@ def run(cfg: DictConfig) -> dict:
     check_machine(cfg)  # and every size within this machine's memory and cores
     if cfg.get("threads"):
         # Parallel sweep jobs on few cores: one intra-op thread each keeps OpenMP threads from
-        # spin-waiting on each other (docs/benchmarks.md, "1 intra-op thread instead of 2")
+        # spin-waiting on each other (docs/benchmarks.md, the row "1 intra-op thread instead of 2"
+        # under "The Zen 1 EPYC (AVX2, no native bf16)")
         torch.set_num_threads(int(cfg.threads))
     return TASKS.get(str(cfg.task))(cfg)

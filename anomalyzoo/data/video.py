@@ -38,7 +38,7 @@ class PyAVCapture:
 
     retrieve() hands over the decoded ``av.VideoFrame`` itself: nothing is converted until
     preprocess_frame scales it, so the full-size BGR conversion and copy OpenCV makes of
-    every frame is never made (docs/benchmarks.md measures both decoders). One decoder
+    every frame is never made (docs/benchmarks.md, "Preprocessing version 3: PyAV's decoder"). One decoder
     thread: the cache decodes one video per core and the stream one per source, beside the
     model."""
 

@@ -121,7 +121,9 @@ def candidates(precision: str, channels_last, threads: int, busy: int, native_bf
                ) -> list[tuple[str, bool, int]]:
     """(precision, channels_last, threads) to probe for the run's settings."""
     precisions = PRECISION_CANDIDATES if precision == "auto" else (precision,)
-    if not native_bf16:  # emulated bf16: two orders slower than fp32, never worth a probe
+    # emulated bf16 is never worth a probe (docs/benchmarks.md, "Training throughput": a CPU
+    # without native bf16)
+    if not native_bf16:
         precisions = tuple(p for p in precisions if not p.startswith("bf16")) or precisions
     layouts = (False, True) if channels_last == "auto" else (resolve_channels_last(channels_last),)
     counts = sorted({threads, max(1, threads - busy)}, reverse=True)

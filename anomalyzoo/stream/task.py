@@ -182,7 +182,9 @@ def _detectors(sc: DictConfig, policy, n_sources: int, realtime: bool, events_mo
                                   MAX_PENDING if realtime else None)
 
 
-OFFLINE_BATCH = 16  # batch 16 reaches most of batch 64's per-frame speed (docs/benchmarks.md)
+# batch 16 reaches batch 64's per-frame speed (docs/benchmarks.md, "Every path on the AMX Xeon":
+# its b16 and b64 columns)
+OFFLINE_BATCH = 16
 
 
 def _batch_size(setting, mode: str, sources: int = 1) -> int:

@@ -22,4 +22,5 @@ members: null
 # intra-op threads for every task. Unset (null), the stream gives its path all cores but one:
 # the decode thread keeps its core. `python -m anomalyzoo` sets OMP_WAIT_POLICY=PASSIVE
 # unless the environment already has it: idle OpenMP threads sleep instead of spinning
-# (a spinning pool made realtime latency 100x worse on 2 cores: docs/benchmarks.md).
+# (what a spinning pool does to realtime latency on 2 cores: docs/benchmarks.md,
+# "Threads and OpenMP waiting: realtime latency").
