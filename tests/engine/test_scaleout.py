@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 from conftest import compose_cfg, deadline, train_tiny
-from helpers.cli import anomalyzoo_in_process
 from omegaconf import OmegaConf
 
 from anomalyzoo.config import CONF_DIR
@@ -145,20 +144,16 @@ def test_ddp_metrics_agree_with_a_single_process_run(ddp_run, single_run):
 
 
 @pytest.mark.slow
-def test_submitit_local_sweep_writes_the_summary(tiny_saras, base, ddp_run, monkeypatch,
-                                                 capsys):
+def test_submitit_local_sweep_writes_the_summary(tiny_saras, base, ddp_run):
     """Two cells through hydra/launcher=submitit_local, the local executor of the plugin
-    that hydra/launcher=slurm uses: each run is a pickled job in its own process (launched
-    from the entry point in this process)."""
+    that hydra/launcher=slurm uses: each run is a pickled job in its own process."""
     sweep = base / "sweep"
-    for key in ("PYTHONPATH", "OMP_NUM_THREADS", "HYDRA_FULL_ERROR"):  # the jobs inherit them
-        monkeypatch.setenv(key, ENV[key])
     # The cache is warm from the DDP run: concurrent first use is not what this tests.
-    anomalyzoo_in_process(monkeypatch, base, "-m", "hydra/launcher=submitit_local",
-                          *data_overrides(tiny_saras, base / "cache"), "trainer.max_epochs=1",
-                          "threads=1", "seed=0,1", f"hydra.sweep.dir={sweep}")
-    said = capsys.readouterr()
-    assert "Submitit 'local' sweep output dir" in said.out + said.err
+    res = anomalyzoo("-m", "hydra/launcher=submitit_local", *data_overrides(tiny_saras, base / "cache"),
+                     "trainer.max_epochs=1", "threads=1", "seed=0,1", f"hydra.sweep.dir={sweep}",
+                     cwd=base)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "Submitit 'local' sweep output dir" in res.stdout + res.stderr
     rows = summary.read_summary_csv(sweep / "summary.csv")
     assert [(r["run"], r["seed"], r["status"]) for r in rows] == [(0, 0, "ok"), (1, 1, "ok")]
     assert all(0.0 <= r["auroc"] <= 1.0 for r in rows)
