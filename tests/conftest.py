@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import tempfile
 import time
 from pathlib import Path
@@ -329,6 +330,17 @@ def restore_torch_threads():
     threads = torch.get_num_threads()
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(autouse=True)
+def restore_sigint_handler():
+    """The CLI's Ctrl-C handling, and the stream's, set the process's SIGINT handler; a test
+    that runs them in this process hands the next test Python's handler back, so a test that
+    presses Ctrl-C (signal.raise_signal) meets the handler a fresh command has."""
+    before = signal.getsignal(signal.SIGINT)
+    yield
+    if signal.getsignal(signal.SIGINT) is not before:
+        signal.signal(signal.SIGINT, before)
 
 
 @pytest.fixture(scope="session", autouse=True)
