@@ -1,11 +1,20 @@
-"""The tiny multirun sweep, through the real entry point, that the sweep and notebook tests
-read."""
+"""The tiny multirun sweep, through the real entry point in a subprocess, that the sweep and
+notebook tests read."""
+import os
+import subprocess
+import sys
 from pathlib import Path
 
-import pytest
-import torch
+from conftest import deadline
 from data_fixtures import write_saras
-from helpers.cli import anomalyzoo_in_process
+
+# Tiny tensors: one thread each, so a busy 2-core machine does not stall on spin-waits.
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
+
+
+def anomalyzoo(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "anomalyzoo", *args], cwd=cwd, env=ENV,
+                          capture_output=True, text=True, timeout=deadline(300))
 
 
 def tiny_data_overrides(base: Path) -> list[str]:
@@ -24,20 +33,12 @@ def run_tiny_sweep(base: Path) -> Path:
     lr=1e30 turns the loss NaN at the second step at either precision and layout; 1e10
     did not under fp32 channels-last, where BatchNorm kept the exploded activations finite.
 
-    ``python -m anomalyzoo -m ...`` in this process (Hydra's basic launcher runs the jobs one
-    after another here too). Idempotent, so test_notebooks reuses the same sweep within one
-    session (conftest's SAME_WORKER_AS runs it on test_sweep's worker).
+    Idempotent, so test_notebooks reuses the same sweep within one session (conftest's
+    SAME_WORKER_AS runs it on test_sweep's worker).
     """
     sweep = base / "tiny_sweep"
     if not (sweep / "summary.csv").is_file():
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)  # tiny tensors: a busy 2-core machine stalls on spin-waits
-        try:
-            with pytest.MonkeyPatch.context() as mp:
-                mp.setenv("HYDRA_FULL_ERROR", "1")
-                anomalyzoo_in_process(mp, base, "-m", *tiny_data_overrides(base),
-                                      "model.skip=residual,bogus", "model.optim.lr=1e-3,1e30",
-                                      "seed=0,1", f"hydra.sweep.dir={sweep}")
-        finally:
-            torch.set_num_threads(threads)
+        proc = anomalyzoo("-m", *tiny_data_overrides(base), "model.skip=residual,bogus",
+                          "model.optim.lr=1e-3,1e30", "seed=0,1", f"hydra.sweep.dir={sweep}", cwd=base)
+        assert proc.returncode == 0, proc.stderr[-3000:]
     return sweep

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow  # each notebook runs in a fresh kernel; the secon
 
 def execute(name: str, cwd: Path, monkeypatch, **env: str) -> nbformat.NotebookNode:
     """Run a notebook in a fresh kernel that inherits ``env``; a failing cell raises."""
-    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # tiny tensors: a busy 2-core machine stalls on spin-waits
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # tiny tensors: see helpers.sweeps.ENV
     for key, value in env.items():
         monkeypatch.setenv(key, value)
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
