@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 from conftest import compose_cfg, deadline, train_tiny
-from helpers.cli import anomalyzoo_in_process
 
 from anomalyzoo.tasks import run
 from anomalyzoo.overrides import check_added_keys
@@ -89,7 +88,7 @@ def _tiny_args(tiny_saras, tmp: Path, epochs: int) -> list[str]:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
-def test_an_interrupted_fit_resumes_to_the_same_epochs(tiny_saras, tmp_path, sig, monkeypatch):
+def test_an_interrupted_fit_resumes_to_the_same_epochs(tiny_saras, tmp_path, sig):
     epochs = 40  # long enough that the signal lands mid-training on any machine
     args = _tiny_args(tiny_saras, tmp_path, epochs)
     proc = _cli(args)
@@ -121,9 +120,9 @@ def test_an_interrupted_fit_resumes_to_the_same_epochs(tiny_saras, tmp_path, sig
     # the command the interrupted run printed; to a nearer end than 40 epochs, which only had
     # to outlast the signal (a resume may change max_epochs, never below what last.ckpt did)
     end = interrupted_at + 3
-    # the resume from the entry point in this process (the interrupted fit was the process
-    # a signal had to reach)
-    anomalyzoo_in_process(monkeypatch, tmp_path, *args, *how, f"model.epochs={end}")
+    resumed = _cli([*args, *how, f"model.epochs={end}"])
+    out, err = resumed.communicate(timeout=deadline(240))
+    assert resumed.returncode == 0, err
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["params"]["epochs"] == end
     assert load_checkpoint(last)["epoch"] == end - 1  # training went on to the end
