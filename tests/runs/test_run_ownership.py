@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 import torch
 from conftest import compose_cfg, tiny_train_overrides, train_tiny
-from helpers.cli import anomalyzoo_in_process
 from helpers.run_dirs import snapshot
 
 from anomalyzoo.engine.checkpointing import RngState
@@ -165,8 +164,7 @@ def _cli(args: list[str]) -> subprocess.Popen:
 
 
 @pytest.mark.slow
-def test_a_second_fit_into_a_running_fit_s_directory_fails_at_once(tiny_saras, tmp_path,
-                                                                  monkeypatch, capsys):
+def test_a_second_fit_into_a_running_fit_s_directory_fails_at_once(tiny_saras, tmp_path):
     run_dir = tmp_path / "run"
     args = ["model=tiny_ae", f"data.root={tiny_saras}", "data.stride=2", "data.calib_videos=1",
             f"data.cache_dir={tmp_path / 'cache'}", f"run_dir={run_dir}", "model.epochs=40",
@@ -181,15 +179,12 @@ def test_a_second_fit_into_a_running_fit_s_directory_fails_at_once(tiny_saras, t
         first.send_signal(signal.SIGSTOP)  # holds its lock, writes nothing while we look
         time.sleep(0.3)
         before = snapshot(run_dir)
-        # a plain second fit, and a resume=true of that same run, from the entry point in
-        # this process (its own open of the lock file: flock refuses it as it refuses another
-        # process's)
-        for i, extra in enumerate([[], ["resume=true"]]):
-            with pytest.raises(SystemExit) as exit_:
-                anomalyzoo_in_process(monkeypatch, tmp_path, *args, *extra,
-                                      f"hydra.run.dir={tmp_path / f'hydra_{i}'}")
-            err = capsys.readouterr().err
-            assert exit_.value.code == 2, err
+        # a plain second fit, and a resume=true of that same run, started together
+        second = [_cli([*args, *extra, f"hydra.run.dir={tmp_path / f'hydra_{i}'}"])
+                  for i, extra in enumerate([[], ["resume=true"]])]
+        for proc in second:
+            _, err = proc.communicate(timeout=120)
+            assert proc.returncode == 2, err
             errors = [line for line in err.splitlines() if line.startswith("error:")]
             assert errors == [f"error: {run_dir}, key 'run_dir': run_dir is in use by another "
                               f"anomalyzoo process (pid {first.pid} task=fit); wait for it to end "
