@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import compose_cfg, deadline
-from helpers.cli import anomalyzoo_in_process
 
 from anomalyzoo.tasks import run
 from anomalyzoo.runs.errors_store import ErrorStore
@@ -126,16 +125,12 @@ def test_cli_smoke_run_with_the_plugin_model(tiny_saras, tmp_path):
     assert json.loads((run_dir / "metrics.json").read_text())["params"]["model"] == "tiny_ae"
 
 
-def test_cli_missing_root_names_the_key_and_exits_2(tmp_path, monkeypatch, capsys):
-    # the entry point in this process: a subprocess's stderr is the smoke run's above and
-    # test_fit_guards' one-line refusals
-    with pytest.raises(SystemExit) as exit_:
-        anomalyzoo_in_process(monkeypatch, tmp_path, "model=tiny_ae",
-                              f"data.root={tmp_path / 'absent'}", f"data.cache_dir={tmp_path}")
-    assert exit_.value.code == 2
-    err = capsys.readouterr().err
-    assert "data.root" in err and "absent" in err
-    assert "Traceback" not in err
+def test_cli_missing_root_names_the_key_and_exits_2(tmp_path):
+    res = _cli(["model=tiny_ae", f"data.root={tmp_path / 'absent'}", f"data.cache_dir={tmp_path}"],
+               cwd=tmp_path)
+    assert res.returncode == 2
+    assert "data.root" in res.stderr and "absent" in res.stderr
+    assert "Traceback" not in res.stderr
 
 
 
