@@ -12,6 +12,7 @@ import shutil
 import signal
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import av
@@ -333,14 +334,17 @@ def restore_torch_threads():
 
 
 @pytest.fixture(autouse=True)
-def restore_sigint_handler():
-    """The CLI's Ctrl-C handling, and the stream's, set the process's SIGINT handler; a test
-    that runs them in this process hands the next test Python's handler back, so a test that
-    presses Ctrl-C (signal.raise_signal) meets the handler a fresh command has."""
-    before = signal.getsignal(signal.SIGINT)
+def restore_sigint_handler(request):
+    """The CLI's Ctrl-C handling, and the stream's, set the process's SIGINT handler: every
+    test starts with Python's own, the handler a fresh command has, so a test that presses
+    Ctrl-C (signal.raise_signal) meets what a user's command meets."""
+    found = signal.getsignal(signal.SIGINT)
+    if found is not signal.default_int_handler:  # a test before this one left it: say so
+        warnings.warn(f"{request.node.nodeid} started with SIGINT handled by {found!r}; "
+                      "reset to Python's own")
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     yield
-    if signal.getsignal(signal.SIGINT) is not before:
-        signal.signal(signal.SIGINT, before)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session", autouse=True)

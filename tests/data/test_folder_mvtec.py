@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -11,8 +14,10 @@ import pytest
 from anomalyzoo.data import build_splits
 from anomalyzoo.errors import AnomalyzooError
 from anomalyzoo.vocabulary import NORMAL
+from conftest import deadline
 from data_fixtures import data_cfg, encode_frame, frame_ids
-from helpers.cli import anomalyzoo_in_process
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def write_images(folder: Path, n: int) -> None:
@@ -158,16 +163,18 @@ def test_a_broken_tree_names_the_folder_or_file(tmp_path, how):
     assert "\n" not in str(err.value)
 
 
-def test_cli_runs_end_to_end_on_an_mvtec_tree(tmp_path, monkeypatch, capsys):
-    """The real entry point (in this process): data=folder on an MVTec tree, with the
-    closed-form colorhist model (8 calibration images: a dual band on fewer than 7 is
-    refused)."""
+def test_cli_runs_end_to_end_on_an_mvtec_tree(tmp_path):
+    """The real entry point: data=folder on an MVTec tree, with the closed-form colorhist model
+    (8 calibration images: a dual band on fewer than 7 is refused)."""
     root = write_mvtec(tmp_path / "bottle", n_train=40, n_good=4, defects={"crack": 3, "scratch": 2})
-    anomalyzoo_in_process(monkeypatch, tmp_path, "data=folder", "model=colorhist",
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    res = subprocess.run([sys.executable, "-m", "anomalyzoo", "data=folder", "model=colorhist",
                           f"data.root={root}", f"data.cache_dir={tmp_path / 'cache'}",
                           "model.input_size=32", f"run_dir={tmp_path / 'run'}",
-                          "trainer.enable_progress_bar=false", "threads=1")
-    assert "auroc=" in capsys.readouterr().out.strip().splitlines()[-1]
+                          "trainer.enable_progress_bar=false"],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=deadline(240))
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "auroc=" in res.stdout.strip().splitlines()[-1]
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert (metrics["frames"], metrics["anomalous_frames"]) == (9, 5)
     assert set(metrics["per_type"]) == {"crack", "scratch"}
