@@ -23,6 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from omegaconf import OmegaConf
 from conftest import compose_cfg, deadline, wait_for_first_frame
 from data_fixtures import SIZE, data_cfg, write_folder, write_saras, write_video
 
@@ -39,7 +40,6 @@ from anomalyzoo.stream import task as stream_task
 from anomalyzoo.stream import writers
 from anomalyzoo.decision.detector import Detector
 from anomalyzoo.decision.events import END_OF_STREAM, EventTracker, INTERRUPTED
-from anomalyzoo.stream.observer import StreamObserver
 from anomalyzoo.decision.smoothing import build_smoother
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -102,10 +102,19 @@ def test_ctrl_c_on_a_realtime_stream_is_a_clean_stop_with_exit_130(trained_run, 
     assert events and events[-1][-1] == INTERRUPTED and int(events[-1][2]) <= rows[-1]["frame"]
 
 
-class _CtrlCAt(StreamObserver):
-    """Presses Ctrl-C (a real SIGINT to this process) while frame ``at`` is handled."""
+# Run in a fresh interpreter: the stream's Ctrl-C handling depends on the process's SIGINT
+# state, which a long-lived test worker carries from every test before (a worker died here).
+_CTRL_C_MID_BATCH = r'''
+import json, signal, sys
+from omegaconf import OmegaConf
+from anomalyzoo.stream import task as stream_task
+from anomalyzoo.stream.observer import StreamObserver
+from anomalyzoo.tasks import run
 
-    def __init__(self, at: int):
+
+class CtrlCAt(StreamObserver):
+    # presses Ctrl-C (a real SIGINT to this process) while frame `at` is handled
+    def __init__(self, at):
         self.at, self.frames = at, []
 
     def frame(self, step, latency_ms, image, recon):
@@ -114,25 +123,40 @@ class _CtrlCAt(StreamObserver):
             signal.raise_signal(signal.SIGINT)
 
 
+seen = CtrlCAt(at=9)
+stream_task._observer = lambda cfg, out: seen
+try:
+    run(OmegaConf.create(sys.stdin.read()))
+    error = None
+except stream_task.StreamInterrupted as exc:
+    error = str(exc)
+print(json.dumps({"frames": seen.frames, "error": error,
+                  "handed_back": signal.getsignal(signal.SIGINT) is signal.default_int_handler}))
+'''
+
+
 def test_ctrl_c_mid_batch_finishes_the_batch_and_closes_the_event_as_interrupted(
-        trained_run, tmp_path, monkeypatch):
-    seen = _CtrlCAt(at=9)
-    monkeypatch.setattr(stream_task, "_observer", lambda cfg, out: seen)
+        trained_run, tmp_path):
     video = write_noise_video(tmp_path / "clip.mp4", 60)
     out = tmp_path / "stream"
-    with pytest.raises(stream_task.StreamInterrupted, match="stopped by Ctrl-C") as err:
-        run(stream_cfg(trained_run, video, out, "stream.batch_size=4", "stream.stride=1",
-                       "stream.open_frames=1", "stream.close_frames=100"))
+    cfg = stream_cfg(trained_run, video, out, "stream.batch_size=4", "stream.stride=1",
+                     "stream.open_frames=1", "stream.close_frames=100")
+    proc = subprocess.run([sys.executable, "-c", _CTRL_C_MID_BATCH], input=OmegaConf.to_yaml(cfg),
+                          capture_output=True, text=True, cwd=tmp_path, timeout=deadline(120),
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    seen = json.loads(proc.stdout.strip().splitlines()[-1])
     rows = jsonl(out / "stream.jsonl")
     summary = json.loads((out / "stream_summary.json").read_text())
     # the batch holding frame 9 was scored, written and shown whole, and nothing after it
-    assert seen.frames == [r["frame"] for r in rows] == list(range(len(rows)))
+    assert seen["frames"] == [r["frame"] for r in rows] == list(range(len(rows)))
     assert summary["frames_scored"] == len(rows) and 9 < len(rows) < 60
     assert summary["stopped_by"] == "interrupt" and summary["completed"] is False
-    assert f"after {len(rows)} frames" in str(err.value)
+    assert seen["error"] and "stopped by Ctrl-C" in seen["error"]
+    assert f"after {len(rows)} frames" in seen["error"]
     events = event_rows(out / "events.csv")
     assert len(events) == 1 and events[0][-1] == INTERRUPTED and int(events[0][2]) == rows[-1]["frame"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handed back
+    assert seen["handed_back"]  # the stream gave Python's own handler back
 
 
 class _Above1:
