@@ -135,17 +135,23 @@ print(json.dumps({"frames": seen.frames, "error": error,
 '''
 
 
+def _in_a_fresh_interpreter(code: str, cfg, cwd: Path) -> dict:
+    """Run ``code`` on the composed ``cfg`` (its stdin) in a new Python; its last stdout line,
+    a JSON object, is what it saw."""
+    proc = subprocess.run([sys.executable, "-c", code], input=OmegaConf.to_yaml(cfg),
+                          capture_output=True, text=True, cwd=cwd, timeout=deadline(120),
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def test_ctrl_c_mid_batch_finishes_the_batch_and_closes_the_event_as_interrupted(
         trained_run, tmp_path):
     video = write_noise_video(tmp_path / "clip.mp4", 60)
     out = tmp_path / "stream"
     cfg = stream_cfg(trained_run, video, out, "stream.batch_size=4", "stream.stride=1",
                      "stream.open_frames=1", "stream.close_frames=100")
-    proc = subprocess.run([sys.executable, "-c", _CTRL_C_MID_BATCH], input=OmegaConf.to_yaml(cfg),
-                          capture_output=True, text=True, cwd=tmp_path, timeout=deadline(120),
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    seen = json.loads(proc.stdout.strip().splitlines()[-1])
+    seen = _in_a_fresh_interpreter(_CTRL_C_MID_BATCH, cfg, tmp_path)
     rows = jsonl(out / "stream.jsonl")
     summary = json.loads((out / "stream_summary.json").read_text())
     # the batch holding frame 9 was scored, written and shown whole, and nothing after it
@@ -717,16 +723,32 @@ def test_a_refused_dashboard_leaves_no_stream_files(trained_run, tmp_path, monke
     assert sorted(p.name for p in out.iterdir()) == [".anomalyzoo.lock"]
 
 
-def test_ctrl_c_after_the_last_frame_still_writes_the_summary(trained_run, tmp_path, monkeypatch):
-    summary = stream_task._summary
+_CTRL_C_AFTER_THE_LAST_FRAME = r'''
+import json, signal, sys
+from omegaconf import OmegaConf
+from anomalyzoo.stream import task as stream_task
+from anomalyzoo.tasks import run
 
-    def interrupted_summary(*args):
-        signal.raise_signal(signal.SIGINT)  # Ctrl-C once the scoring loop has ended
-        return summary(*args)
+summary = stream_task._summary
 
-    monkeypatch.setattr(stream_task, "_summary", interrupted_summary)
+
+def interrupted_summary(*args):
+    signal.raise_signal(signal.SIGINT)  # Ctrl-C once the scoring loop has ended
+    return summary(*args)
+
+
+stream_task._summary = interrupted_summary
+result = run(OmegaConf.create(sys.stdin.read()))
+print(json.dumps({"result": result,
+                  "handed_back": signal.getsignal(signal.SIGINT) is signal.default_int_handler}))
+'''
+
+
+def test_ctrl_c_after_the_last_frame_still_writes_the_summary(trained_run, tmp_path):
     out = tmp_path / "stream"
-    result = run(stream_cfg(trained_run, write_noise_video(tmp_path / "clip.mp4", 8), out))
+    cfg = stream_cfg(trained_run, write_noise_video(tmp_path / "clip.mp4", 8), out)
+    seen = _in_a_fresh_interpreter(_CTRL_C_AFTER_THE_LAST_FRAME, cfg, tmp_path)
+    result = seen["result"]
     assert json.loads((out / "stream_summary.json").read_text()) == result
     assert result["stopped_by"] == "end"
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert seen["handed_back"]
